@@ -1,0 +1,92 @@
+"""Parameter records of the control law (frozen, validated at construction). The YAML loader builds them."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from bpe_quadrotor_ros.errors import InputError
+
+
+def _finite(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{name}: must be a finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of one agent.
+
+    Attributes:
+        kp: follower: bearing gain k_p of the BPE law [1/s^2]; leader: PD position gain [1/s^2]. > 0.
+        kd: follower: relative-velocity gain k_d [1/s]; leader: PD velocity gain [1/s]. > 0.
+        n: attitude gain n_i of the angular-rate law [1/s]. > 0.
+        ko: collision-avoidance gain k_o (0 switches the term off). >= 0.
+        k_yaw: yaw-hold gain [1/s] (CONTROL_SPEC: the law leaves yaw unobserved). >= 0.
+    """
+
+    kp: float
+    kd: float
+    n: float
+    ko: float = 0.0
+    k_yaw: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd", "n", "ko", "k_yaw"):
+            _finite(name, getattr(self, name))
+        for name in ("kp", "kd", "n"):
+            if getattr(self, name) <= 0.0:
+                raise InputError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        for name in ("ko", "k_yaw"):
+            if getattr(self, name) < 0.0:
+                raise InputError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class CollisionParams:
+    """Collision-avoidance term parameters (CONTROL_SPEC, collision term; erratum E2: 0 < eps2 < eps1).
+
+    Attributes:
+        r: safety radius [m]; d_ij = |p_ij| - r.
+        eps1: distance margin [m] beyond which the term is zero.
+        eps2: distance margin [m] below which gamma = 1/z.
+        z_floor: smallest margin [m] used inside the safety radius so the term stays finite (and is reported).
+    """
+
+    r: float = 0.10
+    eps1: float = 0.5
+    eps2: float = 0.1
+    z_floor: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for name in ("r", "eps1", "eps2", "z_floor"):
+            _finite(name, getattr(self, name))
+        if self.r < 0.0:
+            raise InputError(f"r: must be >= 0, got {self.r!r}")
+        if not 0.0 < self.eps2 < self.eps1:
+            raise InputError(
+                f"eps1, eps2: need 0 < eps2 < eps1 (CONTROL_SPEC erratum E2), got eps1={self.eps1!r}, eps2={self.eps2!r}"
+            )
+        if not 0.0 < self.z_floor < self.eps2:
+            raise InputError(f"z_floor: need 0 < z_floor < eps2, got {self.z_floor!r}")
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Saturation of the virtual acceleration.
+
+    Attributes:
+        max_accel: largest |u| [m/s^2].
+        max_tilt_deg: largest angle [deg] between the desired thrust axis r3* and the vertical e3.
+    """
+
+    max_accel: float = 19.62
+    max_tilt_deg: float = 45.0
+
+    def __post_init__(self) -> None:
+        _finite("max_accel", self.max_accel)
+        _finite("max_tilt_deg", self.max_tilt_deg)
+        if self.max_accel <= 0.0:
+            raise InputError(f"max_accel: must be > 0, got {self.max_accel!r}")
+        if not 0.0 < self.max_tilt_deg < 90.0:
+            raise InputError(f"max_tilt_deg: must be in (0, 90), got {self.max_tilt_deg!r}")
