@@ -1,0 +1,251 @@
+"""Which processes a formation flight starts, with which parameters and environment (pure: no rclpy, no launch).
+
+``plan_formation`` is the one function both ``scripts/fly`` (through ``runner.py``) and
+``launch/formation.launch.py`` call, so a flight on mock vehicles and a ``ros2 launch`` on a real install start
+the same set of nodes with the same parameters:
+
+- one mock vehicle per agent (``mock_vehicle``; left out for real vehicles / PX4 SITL), started first so the
+  autopilot ports are bound before a controller talks to them;
+- the leader (agent 1), then the followers in id order (``leader`` / ``follower``).
+
+Isolation (so that flights and tests side by side do not hear each other): every flight gets its own
+``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a MAVLink UDP port offset added to the SITL
+ports of every vehicle (``mavlink/px4.py: sitl_ports``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from bpe_quadrotor_ros.errors import ConfigError
+
+PACKAGE = "bpe_quadrotor_ros"
+NODES_PACKAGE = f"{PACKAGE}.nodes"
+
+# ROS_DOMAIN_ID values that map to valid DDS ports on Linux (RTPS port rule with the default ephemeral range).
+DOMAIN_ID_MAX = 101
+# Largest port offset that keeps 14580 + (n - 1) + offset below 65536 for a generous formation size.
+PORT_OFFSET_MAX = 50_000
+
+ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequence[str]
+
+
+class ConfigLike(Protocol):
+    """The part of ``config.FormationConfig`` the plan reads: ``agents`` (sorted by id 1..n, each with ``id`` and
+    ``role``), ``trajectory.sample(t)`` and ``mission.duration_s``."""
+
+    @property
+    def agents(self) -> Sequence[Any]: ...
+
+    @property
+    def trajectory(self) -> Any: ...
+
+    @property
+    def mission(self) -> Any: ...
+
+
+def format_param(value: ParamValue) -> str:
+    """A parameter value as rclpy parses it from ``-p name:=value`` (YAML), keeping its type.
+
+    Floats always carry a decimal point (rclpy refuses an int for a double parameter); lists are YAML flow
+    sequences; strings are passed as they are (quoted when YAML would read them as another type).
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ConfigError(f"parameter value must be finite, got {value!r}")
+        return repr(value)
+    if isinstance(value, str):
+        if value == "" or value.lower() in ("true", "false", "yes", "no", "on", "off", "null", "~") or _numeric(value):
+            return "'" + value.replace("'", "''") + "'"
+        return value
+    items: list[ParamValue] = list(value)
+    if not items:
+        raise ConfigError("parameter value: empty lists have no type for rclpy")
+    return "[" + ", ".join(format_param(v) for v in items) + "]"
+
+
+def _numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class ProcessSpec:
+    """One process of a flight.
+
+    Attributes:
+        name: unique readable name (``mock_vehicle_2``, ``leader_1``, ``follower_3``), also its log file stem.
+        executable: console script / module name under ``bpe_quadrotor_ros.nodes``
+            (``mock_vehicle``, ``leader``, ``follower``).
+        kind: ``"mock"`` (a vehicle) or ``"controller"`` (leader or follower; its exit ends the mission).
+        vehicle_id: agent id k (1 = leader).
+        parameters: ROS parameters as ordered ``(name, value)`` pairs.
+    """
+
+    name: str
+    executable: str
+    kind: str
+    vehicle_id: int
+    parameters: tuple[tuple[str, ParamValue], ...]
+
+    @property
+    def module(self) -> str:
+        """Python module that runs it (``python -m <module>``)."""
+        return f"{NODES_PACKAGE}.{self.executable}"
+
+    def parameter_dict(self) -> dict[str, ParamValue]:
+        """Parameters as a dict (what ``launch_ros.actions.Node(parameters=[...])`` takes)."""
+        return dict(self.parameters)
+
+    def ros_args(self) -> tuple[str, ...]:
+        """``--ros-args -p name:=value ...`` for the command line."""
+        args: list[str] = ["--ros-args"]
+        for name, value in self.parameters:
+            args += ["-p", f"{name}:={format_param(value)}"]
+        return tuple(args)
+
+    def command(self, python: str) -> tuple[str, ...]:
+        """Full argv: ``python -m bpe_quadrotor_ros.nodes.<executable> --ros-args ...``."""
+        return (python, "-m", self.module, *self.ros_args())
+
+
+@dataclass(frozen=True)
+class LaunchPlan:
+    """Everything a flight starts.
+
+    Attributes:
+        config_file: experiment YAML (absolute path) every node reads.
+        duration_s: formation phase length [s] passed to the controllers.
+        domain_id: ROS_DOMAIN_ID of every process of the flight.
+        port_offset: MAVLink UDP port offset of every vehicle.
+        processes: mocks first (id order), then the leader, then the followers (id order).
+        env: environment variables to set in every child.
+    """
+
+    config_file: str
+    duration_s: float
+    domain_id: int
+    port_offset: int
+    processes: tuple[ProcessSpec, ...]
+    env: tuple[tuple[str, str], ...] = field(default=())
+
+    @property
+    def mocks(self) -> tuple[ProcessSpec, ...]:
+        return tuple(p for p in self.processes if p.kind == "mock")
+
+    @property
+    def controllers(self) -> tuple[ProcessSpec, ...]:
+        return tuple(p for p in self.processes if p.kind == "controller")
+
+    @property
+    def vehicle_ids(self) -> tuple[int, ...]:
+        return tuple(p.vehicle_id for p in self.controllers)
+
+    def process(self, name: str) -> ProcessSpec:
+        """The process called ``name`` (KeyError if none)."""
+        for p in self.processes:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    def environment(self, base: Mapping[str, str]) -> dict[str, str]:
+        """``base`` (e.g. ``os.environ``) with the flight's isolation variables set."""
+        env = dict(base)
+        env.update(self.env)
+        return env
+
+
+def isolation_env(domain_id: int) -> tuple[tuple[str, str], ...]:
+    """Environment that keeps a flight's DDS traffic on this host and in its own domain."""
+    return (
+        ("ROS_DOMAIN_ID", str(domain_id)),
+        ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+        ("ROS_STATIC_PEERS", ""),
+        ("PYTHONUNBUFFERED", "1"),  # child logs reach their files as they happen, also when killed
+    )
+
+
+def _check_int(name: str, value: int, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{name}: must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+def plan_formation(
+    config: ConfigLike,
+    config_file: str,
+    *,
+    domain_id: int,
+    port_offset: int = 0,
+    duration_s: float | None = None,
+    mock_vehicles: bool = True,
+    mock_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
+    controller_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
+) -> LaunchPlan:
+    """The processes of one formation flight.
+
+    Args:
+        config: the loaded experiment (``config.load_config``): agents sorted by id 1..n, agent 1 the leader.
+        config_file: path of the experiment YAML, passed to every node as ``config_file``.
+        domain_id: ROS_DOMAIN_ID of the flight, in [0, 101].
+        port_offset: MAVLink UDP port offset (>= 0) added to the SITL ports of every vehicle.
+        duration_s: formation phase length [s] (> 0); None: the config's ``mission.duration_s``.
+        mock_vehicles: start a mock vehicle per agent (False on PX4 SITL or real vehicles).
+        mock_parameters: extra mock parameters per vehicle id (noise, dropout, ...), override the plan's.
+        controller_parameters: extra leader/follower parameters per vehicle id.
+
+    Returns:
+        The plan. Each mock starts on the floor under its agent's desired position at t = 0
+        (``initial_position`` = x, y of p_i*(0) [m, NED]), so the take-off ends near the formation.
+
+    Raises:
+        ConfigError: bad domain id, port offset, duration or agent list.
+    """
+    _check_int("domain_id", domain_id, 0, DOMAIN_ID_MAX)
+    _check_int("port_offset", port_offset, 0, PORT_OFFSET_MAX)
+    duration = float(config.mission.duration_s if duration_s is None else duration_s)
+    if not math.isfinite(duration) or duration <= 0.0:
+        raise ConfigError(f"duration_s: must be a finite number > 0, got {duration_s!r}")
+    agents = list(config.agents)
+    ids = [int(a.id) for a in agents]
+    if ids != list(range(1, len(ids) + 1)) or not ids:
+        raise ConfigError(f"agents: ids must be 1..n in order, got {ids}")
+    if agents[0].role != "leader" or any(a.role != "follower" for a in agents[1:]):
+        raise ConfigError("agents: agent 1 must be the only leader, the others followers")
+    extra_mock = dict(mock_parameters or {})
+    extra_ctrl = dict(controller_parameters or {})
+    for name, extra in (("mock_parameters", extra_mock), ("controller_parameters", extra_ctrl)):
+        unknown = sorted(set(extra) - set(ids))
+        if unknown:
+            raise ConfigError(f"{name}: no agent with id {unknown}")
+
+    p0 = config.trajectory.sample(0.0)[0]  # (n, 3) desired positions at t = 0 [m, NED], rows by id
+    common: list[tuple[str, ParamValue]] = [("config_file", str(config_file)), ("mavlink_port_offset", port_offset)]
+    processes: list[ProcessSpec] = []
+    if mock_vehicles:
+        for row, k in enumerate(ids):
+            params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])])])
+            params.update(extra_mock.get(k, {}))
+            processes.append(ProcessSpec(f"mock_vehicle_{k}", "mock_vehicle", "mock", k, tuple(params.items())))
+    for a in agents:
+        k = int(a.id)
+        params = dict([("id", k), *common, ("duration_s", duration)])
+        params.update(extra_ctrl.get(k, {}))
+        processes.append(ProcessSpec(f"{a.role}_{k}", str(a.role), "controller", k, tuple(params.items())))
+    return LaunchPlan(
+        config_file=str(config_file),
+        duration_s=duration,
+        domain_id=domain_id,
+        port_offset=port_offset,
+        processes=tuple(processes),
+        env=isolation_env(domain_id),
+    )

@@ -1,0 +1,64 @@
+"""Start a whole formation on a real ROS 2 install: ``ros2 launch bpe_quadrotor_ros formation.launch.py``.
+
+Arguments (``name:=value``):
+    config       experiment YAML path or shipped name (default ``paper_flight``)
+    duration     formation phase length [s] (default: the config's mission.duration_s)
+    port_offset  MAVLink UDP port offset added to the SITL ports (default 0: plain PX4 SITL)
+    domain_id    ROS_DOMAIN_ID of every node (default: inherited from the environment, else 0)
+    mock         ``true`` starts a mock vehicle per agent; ``false`` for PX4 SITL / real vehicles (default true)
+
+The set of nodes and their parameters come from ``bpe_quadrotor_ros.launch_plan.plan_formation``, the same
+function ``scripts/fly`` uses, so both start the same flight.
+"""
+
+from __future__ import annotations  # noqa: I001 (ruff takes the repo's launch/ folder for the launch package)
+
+import os
+from typing import Any
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.launch_plan import PACKAGE, plan_formation
+
+
+def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
+    """Resolve the launch arguments, plan the flight, and return its actions."""
+    path = resolve_config(LaunchConfiguration("config").perform(context))
+    duration = LaunchConfiguration("duration").perform(context)
+    domain = LaunchConfiguration("domain_id").perform(context)
+    plan = plan_formation(
+        load_config(path),
+        str(path),
+        domain_id=int(domain) if domain else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+        port_offset=int(LaunchConfiguration("port_offset").perform(context)),
+        duration_s=float(duration) if duration else None,
+        mock_vehicles=LaunchConfiguration("mock").perform(context).lower() in ("true", "1", "yes"),
+    )
+    actions: list[Any] = [SetEnvironmentVariable(name=k, value=v) for k, v in plan.env]
+    actions += [
+        Node(
+            package=PACKAGE,
+            executable=p.executable,
+            name=p.name,
+            parameters=[p.parameter_dict()],
+            output="screen",
+        )
+        for p in plan.processes
+    ]
+    return actions
+
+
+def generate_launch_description() -> Any:
+    """Launch description: the arguments above and one OpaqueFunction that plans the flight."""
+    return LaunchDescription([
+        DeclareLaunchArgument("config", default_value="paper_flight", description="experiment YAML or name"),
+        DeclareLaunchArgument("duration", default_value="", description="formation phase [s]; empty: config"),
+        DeclareLaunchArgument("port_offset", default_value="0", description="MAVLink UDP port offset"),
+        DeclareLaunchArgument("domain_id", default_value="", description="ROS_DOMAIN_ID; empty: environment"),
+        DeclareLaunchArgument("mock", default_value="true", description="start mock vehicles (false: PX4)"),
+        OpaqueFunction(function=_setup),
+    ])

@@ -1,0 +1,195 @@
+"""launch_plan: which processes a flight starts, their parameters and isolation (pure, no ROS)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.launch_plan import format_param, plan_formation
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class _Agent:
+    id: int
+    role: str
+
+
+@dataclass(frozen=True)
+class _Mission:
+    duration_s: float = 120.0
+
+
+@dataclass(frozen=True)
+class _Trajectory:
+    p0: np.ndarray
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        z = np.zeros_like(self.p0)
+        return self.p0 + t, z, z, z
+
+
+@dataclass(frozen=True)
+class _Config:
+    agents: tuple[_Agent, ...]
+    trajectory: _Trajectory
+    mission: _Mission = field(default_factory=_Mission)
+
+
+def _config(n: int = 3) -> _Config:
+    agents = (_Agent(1, "leader"),) + tuple(_Agent(k, "follower") for k in range(2, n + 1))
+    p0 = np.array([[float(k), -float(k), -1.0] for k in range(1, n + 1)])
+    return _Config(agents, _Trajectory(p0))
+
+
+def test_processes_order_names_and_kinds() -> None:
+    plan = plan_formation(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100)
+    assert [p.name for p in plan.processes] == [
+        "mock_vehicle_1", "mock_vehicle_2", "mock_vehicle_3", "leader_1", "follower_2", "follower_3",
+    ]
+    assert [p.executable for p in plan.controllers] == ["leader", "follower", "follower"]
+    assert plan.vehicle_ids == (1, 2, 3)
+    assert all(p.kind == "mock" for p in plan.mocks)
+    assert plan.process("follower_3").module == "bpe_quadrotor_ros.nodes.follower"
+    with pytest.raises(KeyError):
+        plan.process("follower_4")
+
+
+def test_parameters_duration_offset_initial_position() -> None:
+    plan = plan_formation(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100, duration_s=12)
+    f3 = plan.process("follower_3").parameter_dict()
+    assert f3 == {"id": 3, "config_file": "/x/paper.yaml", "mavlink_port_offset": 4100, "duration_s": 12.0}
+    assert isinstance(f3["duration_s"], float)
+    m2 = plan.process("mock_vehicle_2").parameter_dict()
+    assert m2["initial_position"] == [2.0, -2.0]  # x, y of p_2*(0), NED
+    assert m2["mavlink_port_offset"] == 4100
+    # Default duration from the config's mission.
+    assert plan_formation(_config(2), "c.yaml", domain_id=0).process("leader_1").parameter_dict()["duration_s"] == 120.0
+
+
+def test_command_line_keeps_types() -> None:
+    plan = plan_formation(_config(2), "/x/p.yaml", domain_id=82, port_offset=4200, duration_s=5.0)
+    cmd = plan.process("mock_vehicle_2").command("/usr/bin/python3")
+    assert cmd[:4] == ("/usr/bin/python3", "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args")
+    assert "id:=2" in cmd and "mavlink_port_offset:=4200" in cmd and "initial_position:=[2.0, -2.0]" in cmd
+    assert "duration_s:=5.0" in plan.process("leader_1").command("py")
+    assert format_param(True) == "true" and format_param(3) == "3" and format_param(3.0) == "3.0"
+    assert format_param("true") == "'true'" and format_param("12") == "'12'" and format_param("a/b.yaml") == "a/b.yaml"
+    assert format_param([1, 2]) == "[1, 2]"
+    with pytest.raises(ConfigError):
+        format_param(float("nan"))
+
+
+def test_isolation_environment() -> None:
+    plan = plan_formation(_config(2), "c.yaml", domain_id=83, port_offset=4300)
+    env = plan.environment({"ROS_DOMAIN_ID": "0", "HOME": "/h"})
+    assert env["ROS_DOMAIN_ID"] == "83"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["HOME"] == "/h"
+
+
+def test_overrides_and_no_mocks() -> None:
+    plan = plan_formation(
+        _config(3), "c.yaml", domain_id=84, mock_parameters={2: {"mocap_hz": 50.0}},
+        controller_parameters={3: {"duration_s": 1.0}},
+    )
+    assert plan.process("mock_vehicle_2").parameter_dict()["mocap_hz"] == 50.0
+    assert "mocap_hz" not in plan.process("mock_vehicle_1").parameter_dict()
+    assert plan.process("follower_3").parameter_dict()["duration_s"] == 1.0
+    real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
+    assert real.mocks == () and len(real.controllers) == 3
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"domain_id": 102}, {"domain_id": -1}, {"domain_id": 80, "port_offset": -5},
+        {"domain_id": 80, "duration_s": 0.0}, {"domain_id": 80, "duration_s": float("inf")},
+        {"domain_id": 80, "mock_parameters": {7: {"x": 1}}},
+    ],
+)
+def test_bad_arguments_raise(kwargs: dict[str, Any]) -> None:
+    with pytest.raises(ConfigError):
+        plan_formation(_config(3), "c.yaml", **kwargs)
+
+
+def test_bad_agent_list_raises() -> None:
+    cfg = _config(3)
+    with pytest.raises(ConfigError, match="ids"):
+        plan_formation(_Config(cfg.agents[1:], cfg.trajectory), "c.yaml", domain_id=80)
+    two_leaders = (_Agent(1, "leader"), _Agent(2, "leader"))
+    with pytest.raises(ConfigError, match="leader"):
+        plan_formation(_Config(two_leaders, cfg.trajectory), "c.yaml", domain_id=80)
+
+
+class _Recorder:
+    """Stands in for a launch class: keeps its constructor arguments."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration(_Recorder):
+    values: ClassVar[dict[str, str]] = {}
+
+    def perform(self, context: Any) -> str:
+        return self.values[self.args[0]]
+
+
+def _stub_launch(monkeypatch: pytest.MonkeyPatch) -> None:
+    launch = types.ModuleType("launch")
+    launch.LaunchDescription = _Recorder  # type: ignore[attr-defined]
+    actions = types.ModuleType("launch.actions")
+    actions.DeclareLaunchArgument = _Recorder  # type: ignore[attr-defined]
+    actions.OpaqueFunction = _Recorder  # type: ignore[attr-defined]
+    actions.SetEnvironmentVariable = _Recorder  # type: ignore[attr-defined]
+    subs = types.ModuleType("launch.substitutions")
+    subs.LaunchConfiguration = _LaunchConfiguration  # type: ignore[attr-defined]
+    launch_ros = types.ModuleType("launch_ros")
+    ros_actions = types.ModuleType("launch_ros.actions")
+    ros_actions.Node = _Recorder  # type: ignore[attr-defined]
+    for name, mod in {
+        "launch": launch, "launch.actions": actions, "launch.substitutions": subs,
+        "launch_ros": launch_ros, "launch_ros.actions": ros_actions,
+    }.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+
+
+def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """launch/formation.launch.py with a stub ``launch``: its nodes are exactly the plan's, same parameters."""
+    pytest.importorskip("bpe_quadrotor_ros.config")
+    _stub_launch(monkeypatch)
+    spec = importlib.util.spec_from_file_location("formation_launch", REPO / "launch" / "formation.launch.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    desc = mod.generate_launch_description()
+    entities = desc.args[0]
+    declared = {e.args[0] for e in entities if isinstance(e, _Recorder) and "default_value" in e.kwargs}
+    assert {"config", "duration", "port_offset", "domain_id", "mock"} <= declared
+    opaque = [e for e in entities if "function" in e.kwargs]
+    assert len(opaque) == 1
+    _LaunchConfiguration.values = {
+        "config": "paper_flight", "duration": "7.5", "port_offset": "4400", "domain_id": "85", "mock": "true",
+    }
+    actions = opaque[0].kwargs["function"](context=None)
+    nodes = [a for a in actions if "executable" in a.kwargs]
+    env = {a.kwargs["name"]: a.kwargs["value"] for a in actions if "value" in a.kwargs}
+    assert env["ROS_DOMAIN_ID"] == "85" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    from bpe_quadrotor_ros.config import load_config, resolve_config
+
+    path = resolve_config("paper_flight")
+    plan = plan_formation(load_config(path), str(path), domain_id=85, port_offset=4400, duration_s=7.5)
+    assert [n.kwargs["executable"] for n in nodes] == [p.executable for p in plan.processes]
+    assert [n.kwargs["name"] for n in nodes] == [p.name for p in plan.processes]
+    assert [n.kwargs["parameters"] for n in nodes] == [[p.parameter_dict()] for p in plan.processes]
+    assert all(n.kwargs["package"] == "bpe_quadrotor_ros" for n in nodes)
