@@ -1,0 +1,359 @@
+"""Physics of the mock PX4 vehicle: ``sim/vehicle.py`` plus PX4's inner loops, for one vehicle (numpy only).
+
+The mock autopilot hands this model a setpoint; the model turns it into body rates [rad/s, FRD] and a
+collective thrust [N] and integrates ``sim/vehicle.py`` at a fixed step, whatever the command rate:
+
+- :class:`RateSetpoint` (OFFBOARD, SET_ATTITUDE_TARGET with attitude ignored): rates pass to the first-order
+  rate loop; a NaN rate means "hold the current rate on that axis" (PX4_MAVLINK.md section 3, [S15]).
+- :class:`AttitudeSetpoint` (OFFBOARD with a quaternion): a proportional attitude loop gives the rates.
+- :class:`PositionSetpoint` (HOLD, TAKEOFF, LAND, RTL): a cascaded P position / PI velocity controller, the
+  mock's stand-in for PX4's multicopter position controller, with velocity limits and a tilt limit.
+- :class:`IdleSetpoint` (disarmed, or armed on the ground): zero thrust, zero rates.
+
+The normalised thrust ``u`` in [0, 1] becomes Newtons through the vehicle's thrust curve, scaled by
+``thrust_scale``; the true mass is ``mass * mass_scale``. The position controller believes the nominal
+curve and mass (as PX4 believes its hover-thrust estimate), so the mismatch options test robustness.
+Time is always passed in; nothing here reads a clock, and nothing here logs: :meth:`MockModel.step` returns
+the names of the clamps it had to apply.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bpe_quadrotor_ros.control.geometry import E3, GRAVITY, wrap_angle
+from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
+from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState, hover_state, step
+
+DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (CONTROL_SPEC, flight experiment)
+MAX_RATE = math.radians(1000.0)  # [rad/s] commanded body rates are clipped here (PX4 MC_*RATE_MAX order)
+
+# Names of the clamps step() may report (the node logs each once).
+CLAMP_ALTITUDE = "altitude above the ceiling clamped"
+CLAMP_SPEED = "speed above the limit clamped"
+CLAMP_RANGE = "horizontal position beyond the range clamped"
+CLAMP_NONFINITE = "non-finite state reset to rest"
+
+
+@dataclass(frozen=True)
+class MockModelParams:
+    """Physical parameters of the mock vehicle.
+
+    Attributes:
+        mass: nominal mass [kg] (what the autopilot's controller believes).
+        thrust_curve: nominal normalised-thrust curve (``u`` in [0, 1] -> N).
+        mass_scale: true mass = ``mass * mass_scale`` (robustness tests), > 0.
+        thrust_scale: true thrust = ``thrust_scale * thrust_curve.thrust(u)``, > 0.
+        rate_tau: time constant [s] of the first-order body-rate loop (PX4's rate controller), >= 0.
+        thrust_tau: time constant [s] of the first-order thrust (motor) response, >= 0.
+        wind: (3,) constant external force [N, NED] (wind, disturbance).
+        floor_z: NED z [m] of the floor.
+        ceiling: height [m] above the floor past which the state is clamped (never crash on thrust 1.0 forever).
+        max_speed: speed [m/s] past which the velocity is clamped.
+        max_range: horizontal distance [m] from the origin past which the position is clamped.
+    """
+
+    mass: float = DEFAULT_MASS
+    thrust_curve: ThrustCurve = field(default_factory=ArctanThrustCurve)
+    mass_scale: float = 1.0
+    thrust_scale: float = 1.0
+    rate_tau: float = 0.02
+    thrust_tau: float = 0.0
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    floor_z: float = 0.0
+    ceiling: float = 100.0
+    max_speed: float = 30.0
+    max_range: float = 1000.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "mass_scale", "thrust_scale", "ceiling", "max_speed", "max_range"):
+            check_positive(name, getattr(self, name))
+        for name in ("rate_tau", "thrust_tau"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise InputError(f"{name}: must be a finite number >= 0, got {v!r}")
+        check_array("wind", self.wind, (3,))
+        check_array("floor_z", [self.floor_z], (1,))
+        if self.thrust_curve.thrust(1.0) * self.thrust_scale <= self.mass * self.mass_scale * GRAVITY:
+            raise InputError("thrust_curve: full thrust cannot lift the (scaled) mass")
+
+
+@dataclass(frozen=True)
+class PositionGains:
+    """Gains and limits of the mock's autopilot position controller (PX4 MPC_* defaults, rounded).
+
+    Attributes:
+        kp_pos: position gain [1/s].
+        kp_vel: velocity gain [1/s].
+        ki_vel: velocity integral gain [1/s^2].
+        i_max: bound of the integral term [m/s^2].
+        k_att: attitude gain [1/s] (tilt).
+        k_yaw: yaw gain [1/s].
+        max_vel_xy: horizontal speed limit [m/s].
+        max_vel_up: climb speed limit [m/s].
+        max_vel_down: descent speed limit [m/s].
+        max_tilt: tilt limit [rad].
+    """
+
+    kp_pos: float = 1.0
+    kp_vel: float = 3.0
+    ki_vel: float = 1.0
+    i_max: float = 6.0
+    k_att: float = 10.0
+    k_yaw: float = 2.0
+    max_vel_xy: float = 2.0
+    max_vel_up: float = 1.5
+    max_vel_down: float = 1.0
+    max_tilt: float = 0.6
+
+
+@dataclass(frozen=True)
+class IdleSetpoint:
+    """Motors off (disarmed) or at ground idle (armed, landed)."""
+
+
+@dataclass(frozen=True)
+class RateSetpoint:
+    """Body rates and normalised collective thrust (OFFBOARD rate stream).
+
+    Attributes:
+        rates: (3,) body rates [rad/s, FRD]; NaN on an axis = no correction there (hold the current rate).
+        thrust: normalised collective thrust in [0, 1].
+    """
+
+    rates: FloatArray
+    thrust: float
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """Attitude and normalised collective thrust (OFFBOARD attitude stream).
+
+    Attributes:
+        R: (3, 3) desired attitude, body FRD -> world NED.
+        thrust: normalised collective thrust in [0, 1].
+    """
+
+    R: FloatArray
+    thrust: float
+
+
+@dataclass(frozen=True)
+class PositionSetpoint:
+    """Target of the autopilot position controller (HOLD, TAKEOFF, LAND, RTL).
+
+    Attributes:
+        p: (3,) target position [m, NED].
+        yaw: heading to hold [rad, NED].
+        vz: if not None, vertical velocity to track instead of the z target [m/s, NED, down positive].
+    """
+
+    p: FloatArray
+    yaw: float
+    vz: float | None = None
+
+
+Setpoint = IdleSetpoint | RateSetpoint | AttitudeSetpoint | PositionSetpoint
+
+
+def _vee_attitude_error(R: FloatArray, R_d: FloatArray) -> FloatArray:
+    """``0.5 vee(R_d^T R - R^T R_d)``: (3,) attitude error [rad, body FRD] (small-angle: the rotation vector)."""
+    E = R_d.T @ R - R.T @ R_d
+    return 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
+
+
+class MockModel:
+    """One mock vehicle: state, the autopilot's inner controllers, and fixed-step integration.
+
+    Args:
+        params: physical parameters.
+        p0: (3,) initial position [m, NED] (``z`` is usually the floor).
+        yaw0: initial heading [rad, NED].
+        dt: physics step [s] (1 / physics rate; >= 250 Hz is the design rate).
+        gains: position-controller gains.
+        t0: time [s] of the initial state (any clock; only differences matter).
+    """
+
+    def __init__(
+        self,
+        params: MockModelParams,
+        p0: FloatArray,
+        yaw0: float = 0.0,
+        dt: float = 1.0 / 250.0,
+        gains: PositionGains | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        self.params = params
+        self.gains = gains or PositionGains()
+        self.dt = check_positive("dt", dt)
+        p0 = check_array("p0", p0, (3,))
+        true_mass = params.mass * params.mass_scale
+        self._vparams = VehicleParams(
+            mass=true_mass, rate_tau=params.rate_tau, thrust_tau=params.thrust_tau, floor_z=params.floor_z,
+        )
+        self._force = np.asarray(params.wind, dtype=np.float64).reshape(1, 3)
+        self._force_or_none = self._force if np.any(self._force != 0.0) else None
+        x = hover_state(p0.reshape(1, 3), true_mass, yaw0)
+        self.state: VehicleState = VehicleState(x.p, x.v, x.R, x.omega, np.zeros(1))
+        self._last_good = self.state
+        self.t = float(t0)
+        self._integral = np.zeros(3)
+        self.last_thrust_u = 0.0  # normalised thrust of the last step [0, 1]
+        self.last_rates_cmd = np.zeros(3)  # body-rate command of the last step [rad/s, FRD]
+        self._hover_u = params.thrust_curve.command(params.mass * GRAVITY)[0]
+
+    # --- read-only views of the state -------------------------------------------------------------------
+    @property
+    def p(self) -> FloatArray:
+        """(3,) position [m, NED]."""
+        return self.state.p[0]
+
+    @property
+    def v(self) -> FloatArray:
+        """(3,) velocity [m/s, NED]."""
+        return self.state.v[0]
+
+    @property
+    def R(self) -> FloatArray:
+        """(3, 3) attitude, body FRD -> world NED."""
+        return self.state.R[0]
+
+    @property
+    def omega(self) -> FloatArray:
+        """(3,) body rates [rad/s, FRD]."""
+        return self.state.omega[0]
+
+    @property
+    def hover_throttle(self) -> float:
+        """Normalised thrust that hovers the *nominal* vehicle."""
+        return float(self._hover_u)
+
+    @property
+    def height(self) -> float:
+        """Height above the floor [m]."""
+        return float(self.params.floor_z - self.state.p[0, 2])
+
+    def on_ground(self, tol: float = 0.02) -> bool:
+        """True when resting on (within ``tol`` [m] of) the floor and not moving fast."""
+        return self.height <= tol and float(np.linalg.norm(self.v)) < 0.3
+
+    def reset_integrator(self) -> None:
+        """Forget the position controller's integral (on mode changes that restart the controller)."""
+        self._integral[:] = 0.0
+
+    # --- controllers ------------------------------------------------------------------------------------
+    def _position_control(self, sp: PositionSetpoint, dt: float) -> tuple[FloatArray, float]:
+        """Cascaded P position / PI velocity control -> (rates (3,) [rad/s, FRD], normalised thrust)."""
+        g = self.gains
+        p, v, R = self.p, self.v, self.R
+        v_sp = g.kp_pos * (sp.p - p)
+        n_xy = math.hypot(v_sp[0], v_sp[1])
+        if n_xy > g.max_vel_xy:
+            v_sp[:2] *= g.max_vel_xy / n_xy
+        if sp.vz is not None:
+            v_sp[2] = sp.vz
+        v_sp[2] = min(max(v_sp[2], -g.max_vel_up), g.max_vel_down)
+        e_v = v_sp - v
+        self._integral = np.clip(self._integral + g.ki_vel * e_v * dt, -g.i_max, g.i_max)
+        a = g.kp_vel * e_v + self._integral
+        f = GRAVITY * E3 - a  # specific force the rotors must give, NED (CONTROL_SPEC E3)
+        f[2] = max(f[2], 0.3 * GRAVITY)  # never command rotors to push down
+        f_xy = math.hypot(f[0], f[1])
+        max_xy = f[2] * math.tan(g.max_tilt)
+        if f_xy > max_xy:
+            f[:2] *= max_xy / f_xy
+        thrust_n = self.params.mass * float(np.linalg.norm(f))
+        b = R.T @ (f / np.linalg.norm(f))  # desired body z axis in body coordinates
+        rates = g.k_att * np.array([-b[1], b[0], 0.0])  # n [e3]x R^T r3* (CONTROL_SPEC, attitude law)
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        rates[2] = -g.k_yaw * wrap_angle(yaw - sp.yaw)
+        u, _ = self.params.thrust_curve.command(thrust_n)
+        return rates, u
+
+    def command_for(self, sp: Setpoint, dt: float) -> tuple[FloatArray, float]:
+        """Body-rate command (3,) [rad/s, FRD] and normalised thrust [0, 1] for a setpoint."""
+        if isinstance(sp, RateSetpoint):
+            rates = np.where(np.isfinite(sp.rates), sp.rates, self.omega)  # NaN: hold rate (PX4 [S15])
+            u = sp.thrust if math.isfinite(sp.thrust) else 0.0
+        elif isinstance(sp, AttitudeSetpoint):
+            rates = -self.gains.k_att * _vee_attitude_error(self.R, sp.R)
+            u = sp.thrust if math.isfinite(sp.thrust) else 0.0
+        elif isinstance(sp, PositionSetpoint):
+            rates, u = self._position_control(sp, dt)
+        else:
+            self._integral[:] = 0.0
+            return np.zeros(3), 0.0
+        return np.clip(rates, -MAX_RATE, MAX_RATE), min(max(u, 0.0), 1.0)
+
+    # --- integration ------------------------------------------------------------------------------------
+    def step(self, sp: Setpoint, dt: float | None = None) -> list[str]:
+        """Advance one physics step of ``dt`` [s] (default: the model's step) under setpoint ``sp``.
+
+        Returns:
+            The names of the clamps applied (``CLAMP_*``), usually empty.
+        """
+        h = self.dt if dt is None else dt
+        rates, u = self.command_for(sp, h)
+        self.last_rates_cmd, self.last_thrust_u = rates, u
+        thrust_n = self.params.thrust_scale * self.params.thrust_curve.thrust(u) if u > 0.0 else 0.0
+        x = step(self.state, rates.reshape(1, 3), np.array([thrust_n]), h, self._vparams, self._force_or_none)
+        self.t += h
+        self.state, events = self._clamp(x)
+        return events
+
+    def advance_to(self, t: float, sp: Setpoint, max_steps: int = 50) -> tuple[int, float, list[str]]:
+        """Integrate in fixed steps until the model time reaches ``t`` [s] (within half a step).
+
+        At most ``max_steps`` steps are taken; if the caller fell further behind, the model time jumps to
+        ``t`` (real-time catch-up is bounded) and the skipped time is returned.
+
+        Returns:
+            ``(steps taken, skipped time [s], clamp names)``.
+        """
+        n = 0
+        events: list[str] = []
+        while self.t + 0.5 * self.dt <= t and n < max_steps:
+            events.extend(self.step(sp))
+            n += 1
+        skipped = 0.0
+        if self.t + 0.5 * self.dt <= t:
+            skipped = t - self.t
+            self.t = t
+        return n, skipped, events
+
+    def _clamp(self, x: VehicleState) -> tuple[VehicleState, list[str]]:
+        """Keep the state sane: finite, below the ceiling, under the speed limit, within range."""
+        events: list[str] = []
+        if not (np.all(np.isfinite(x.p)) and np.all(np.isfinite(x.v)) and np.all(np.isfinite(x.R))
+                and np.all(np.isfinite(x.omega)) and np.all(np.isfinite(x.thrust))):
+            good = self._last_good
+            p = good.p.copy()
+            p[:, 2] = self.params.floor_z
+            rest = hover_state(p, self._vparams.mass, math.atan2(good.R[0, 1, 0], good.R[0, 0, 0]))
+            self._integral[:] = 0.0
+            return VehicleState(rest.p, rest.v, rest.R, rest.omega, np.zeros(1)), [CLAMP_NONFINITE]
+        p, v = x.p, x.v
+        top = self.params.floor_z - self.params.ceiling
+        if p[0, 2] < top:
+            p, v = p.copy(), v.copy()
+            p[0, 2] = top
+            v[0, 2] = max(v[0, 2], 0.0)
+            events.append(CLAMP_ALTITUDE)
+        speed = float(np.linalg.norm(v[0]))
+        if speed > self.params.max_speed:
+            v = v * (self.params.max_speed / speed)
+            events.append(CLAMP_SPEED)
+        r = math.hypot(p[0, 0], p[0, 1])
+        if r > self.params.max_range:
+            p = p.copy()
+            p[0, :2] *= self.params.max_range / r
+            events.append(CLAMP_RANGE)
+        if events:
+            x = VehicleState(p, v, x.R, x.omega, x.thrust)
+        self._last_good = x
+        return x, events
