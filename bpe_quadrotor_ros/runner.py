@@ -1,0 +1,501 @@
+"""Process-group management for a formation flight: start, watch and always stop the children (no rclpy here).
+
+Every child runs in its own session / process group (``start_new_session``), so a Ctrl-C in the terminal
+reaches only the runner, and the runner can signal a child together with anything the child started. Stopping
+escalates SIGINT -> SIGTERM -> SIGKILL with timeouts, for every child still alive, from ``close()``, from an
+``atexit`` hook and from the SIGINT/SIGTERM/SIGHUP handlers (which turn the signal into ``Interrupted`` in the
+main thread, so the flight loop can land the vehicles first). The one case left is a SIGKILL of the runner
+itself: its children then keep running until their own mission ends (they exit after landing).
+
+``run_flight`` is the flight loop ``scripts/fly`` uses: mocks first (waits until their autopilot UDP port is
+bound), then the controllers; it ends when every controller has exited 0, when a child fails (the message names
+it; the others are told to land through the observer's land-all), on timeout, or on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import errno
+import fcntl
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any, Protocol, Self
+
+from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.launch_plan import LaunchPlan, ProcessSpec
+from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+# Default range the runner picks a domain id from (tests use 80-89 explicitly; other suites use other ranges).
+AUTO_DOMAIN_IDS = tuple(range(90, 100))
+DOMAIN_ENV = "BPE_FLY_DOMAIN_ID"
+PORT_OFFSET_ENV = "BPE_FLY_PORT_OFFSET"
+
+
+class Interrupted(BpeError, KeyboardInterrupt):
+    """The runner received SIGINT/SIGTERM/SIGHUP (the message names the signal)."""
+
+
+class FlightError(BpeError, RuntimeError):
+    """A flight could not start (a child died at start-up, a port never came up, ...)."""
+
+
+@dataclass
+class Child:
+    """One started process.
+
+    Attributes:
+        name: process name (``ProcessSpec.name``), also the log file stem.
+        popen: the process; its pid is also its process group id.
+        log_path: file holding its stdout and stderr.
+        started: ``time.monotonic()`` at start [s].
+        critical: a non-zero exit of this child ends the flight.
+    """
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log_path: Path
+    started: float
+    critical: bool = True
+    _log: IO[bytes] | None = field(default=None, repr=False)
+
+    @property
+    def pid(self) -> int:
+        return int(self.popen.pid)
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit code (negative: killed by that signal), None while running."""
+        return self.popen.poll()
+
+    def signal_group(self, sig: int) -> bool:
+        """Send ``sig`` to the child's process group; False if the group is gone."""
+        try:
+            os.killpg(self.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            return False
+        return True
+
+
+def describe_exit(code: int | None) -> str:
+    """Readable exit status: ``exit code 1``, ``killed by SIGKILL``, ``running``."""
+    if code is None:
+        return "running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class ProcessGroup:
+    """Children of one flight, each in its own process group, stopped for sure.
+
+    Args:
+        log_dir: folder for ``<name>.log`` (created).
+        sigint_timeout_s: how long a child gets to exit after SIGINT [s] before SIGTERM.
+        sigterm_timeout_s: how long after SIGTERM [s] before SIGKILL.
+        install_signal_handlers: turn SIGINT/SIGTERM/SIGHUP into ``Interrupted`` (main thread only).
+    """
+
+    def __init__(
+        self,
+        log_dir: Path,
+        *,
+        sigint_timeout_s: float = 8.0,
+        sigterm_timeout_s: float = 3.0,
+        install_signal_handlers: bool = True,
+    ) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.sigint_timeout_s = sigint_timeout_s
+        self.sigterm_timeout_s = sigterm_timeout_s
+        self.children: list[Child] = []
+        self._previous: dict[int, Any] = {}
+        self._stopping = False
+        atexit.register(self.close)
+        if install_signal_handlers:
+            import threading
+
+            if threading.current_thread() is threading.main_thread():
+                for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                    self._previous[sig] = signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        if self._stopping:
+            return  # already stopping everything; a second Ctrl-C must not cut the clean-up short
+        raise Interrupted(f"received {signal.Signals(signum).name}")
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self, name: str, argv: Sequence[str], env: Mapping[str, str] | None = None, *,
+              critical: bool = True) -> Child:
+        """Start ``argv`` in its own session, stdout+stderr to ``<log_dir>/<name>.log``."""
+        if any(c.name == name for c in self.children):
+            raise ConfigError(f"process name {name!r} is already used in this flight")
+        log_path = self.log_dir / f"{name}.log"
+        log = open(log_path, "wb")  # noqa: SIM115 (kept open for the child's lifetime, closed in close())
+        try:
+            popen = subprocess.Popen(
+                list(argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                env=dict(env) if env is not None else None, start_new_session=True,
+            )
+        except OSError as exc:
+            log.close()
+            raise FlightError(f"{name}: cannot start {argv[0]!r}: {exc}") from exc
+        child = Child(name, popen, log_path, time.monotonic(), critical, log)
+        self.children.append(child)
+        return child
+
+    def child(self, name: str) -> Child:
+        """The child called ``name`` (KeyError if none)."""
+        for c in self.children:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def alive(self) -> list[Child]:
+        return [c for c in self.children if c.returncode is None]
+
+    def exited(self) -> list[Child]:
+        return [c for c in self.children if c.returncode is not None]
+
+    def stop(self, names: Iterable[str] | None = None) -> dict[str, int | None]:
+        """Stop the named children (default all): SIGINT, then SIGTERM, then SIGKILL, each with its timeout.
+
+        The whole process group of each child is signalled (grandchildren too). Returns name -> exit code.
+        """
+        wanted = set(names) if names is not None else None
+        targets = [c for c in self.children if wanted is None or c.name in wanted]
+        was_stopping, self._stopping = self._stopping, True
+        try:
+            for sig, timeout in ((signal.SIGINT, self.sigint_timeout_s), (signal.SIGTERM, self.sigterm_timeout_s),
+                                 (signal.SIGKILL, 5.0)):
+                running = [c for c in targets if c.returncode is None]
+                if not running:
+                    break
+                for c in running:
+                    c.signal_group(sig)
+                    if sig == signal.SIGKILL:
+                        continue
+                    c.signal_group(signal.SIGCONT)  # a SIGSTOPped child must run to handle the signal
+                _wait_all(running, timeout)
+            for c in targets:  # leftovers of a group whose leader has exited (best effort)
+                c.signal_group(signal.SIGKILL)
+        finally:
+            self._stopping = was_stopping
+        return {c.name: c.returncode for c in targets}
+
+    def close(self) -> None:
+        """Stop every child, close the log files, restore the signal handlers. Idempotent."""
+        self._stopping = True
+        try:
+            self.stop()
+        finally:
+            for c in self.children:
+                if c._log is not None:
+                    c._log.close()
+                    c._log = None
+            for sig, handler in self._previous.items():
+                with contextlib.suppress(ValueError, TypeError):
+                    signal.signal(sig, handler)
+            self._previous.clear()
+            atexit.unregister(self.close)
+            self._stopping = False
+
+
+def _wait_all(children: Sequence[Child], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    for c in children:
+        remaining = deadline - time.monotonic()
+        try:
+            c.popen.wait(timeout=max(remaining, 0.0))
+        except subprocess.TimeoutExpired:
+            pass
+
+
+# --- isolation: domain id and MAVLink port offset per flight --------------------------------------------------
+
+
+@dataclass
+class Isolation:
+    """A flight's ROS_DOMAIN_ID and MAVLink port offset, with the lock that reserves them on this host."""
+
+    domain_id: int
+    port_offset: int
+    _lock: IO[str] | None = field(default=None, repr=False)
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+
+def default_port_offset(domain_id: int) -> int:
+    """Port offset tied to a domain id: 4000 + 100 * (domain_id mod 60), in 4000-9900 (room for 40 vehicles)."""
+    return 4000 + 100 * (domain_id % 60)
+
+
+def udp_port_free(port: int) -> bool:
+    """True if nothing is bound to UDP ``127.0.0.1:port``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return False
+            raise
+    return True
+
+
+def _ports(n_vehicles: int, offset: int) -> list[int]:
+    return [p for k in range(1, n_vehicles + 1) for p in sitl_ports(k, offset)]
+
+
+def _try_lock(domain_id: int) -> IO[str] | None:
+    path = Path(tempfile.gettempdir()) / f"bpe_quadrotor_ros-domain-{domain_id}.lock"
+    f = open(path, "a")  # noqa: SIM115 (held for the flight)
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        return None
+    return f
+
+
+def reserve_isolation(
+    n_vehicles: int,
+    domain_id: int | None = None,
+    port_offset: int | None = None,
+    *,
+    env: Mapping[str, str] | None = None,
+    candidates: Sequence[int] = AUTO_DOMAIN_IDS,
+) -> Isolation:
+    """Pick the flight's domain id and port offset.
+
+    Order: the arguments, then ``BPE_FLY_DOMAIN_ID`` / ``BPE_FLY_PORT_OFFSET`` from ``env``, then the first id of
+    ``candidates`` not locked by another flight on this host whose MAVLink ports are free. The port offset
+    defaults to ``default_port_offset(domain_id)``.
+
+    Raises:
+        ConfigError: bad values in the environment, an explicit port offset whose ports are taken, or no free id.
+    """
+    env = os.environ if env is None else env
+    try:
+        if domain_id is None and env.get(DOMAIN_ENV):
+            domain_id = int(env[DOMAIN_ENV])
+        if port_offset is None and env.get(PORT_OFFSET_ENV):
+            port_offset = int(env[PORT_OFFSET_ENV])
+    except ValueError as exc:
+        raise ConfigError(f"{DOMAIN_ENV}/{PORT_OFFSET_ENV}: must be integers ({exc})") from exc
+    if domain_id is not None:
+        offset = default_port_offset(domain_id) if port_offset is None else port_offset
+        busy = [p for p in _ports(n_vehicles, offset) if not udp_port_free(p)]
+        if busy:
+            raise ConfigError(f"port offset {offset}: UDP ports {busy} are in use (another flight?); pick another")
+        return Isolation(domain_id, offset, _try_lock(domain_id))
+    for d in candidates:
+        offset = default_port_offset(d) if port_offset is None else port_offset
+        lock = _try_lock(d)
+        if lock is None:
+            continue
+        if all(udp_port_free(p) for p in _ports(n_vehicles, offset)):
+            return Isolation(d, offset, lock)
+        lock.close()
+    raise ConfigError(f"no free ROS domain id in {list(candidates)}: set --domain-id / {DOMAIN_ENV}")
+
+
+# --- the flight loop --------------------------------------------------------------------------------------------
+
+
+class FlightObserver(Protocol):
+    """What the flight loop needs from the ROS side (recorder.FlightMonitor implements it)."""
+
+    def status_line(self) -> str:
+        """One line of progress (phase of each vehicle, ...)."""
+        ...
+
+    def land_all(self) -> None:
+        """Ask every controller to land now (land-all topic)."""
+        ...
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    """How a flight ended.
+
+    Attributes:
+        ok: every controller exited 0 and nothing failed.
+        message: one line, naming the failed child if any.
+        returncodes: name -> exit code of every child (negative: signal).
+        failed: names of the children that failed (in the order noticed).
+        interrupted: the runner got SIGINT/SIGTERM/SIGHUP.
+        elapsed_s: wall time from the first start to the end of the stop [s].
+    """
+
+    ok: bool
+    message: str
+    returncodes: dict[str, int | None]
+    failed: tuple[str, ...]
+    interrupted: bool
+    elapsed_s: float
+
+
+def wait_for_ports(group: ProcessGroup, mocks: Sequence[tuple[Child, int]], timeout_s: float) -> None:
+    """Wait until every mock has bound its autopilot UDP port.
+
+    Raises:
+        FlightError: a mock exited, or a port was not bound within ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    pending = list(mocks)
+    while pending:
+        for child, port in list(pending):
+            if child.returncode is not None:
+                raise FlightError(f"{child.name} exited at start-up ({describe_exit(child.returncode)}); "
+                                  f"see {child.log_path}")
+            if not udp_port_free(port):
+                pending.remove((child, port))
+        if pending and time.monotonic() > deadline:
+            names = ", ".join(f"{c.name} (UDP {p})" for c, p in pending)
+            raise FlightError(f"{names}: autopilot port not bound after {timeout_s:.0f} s; see the logs")
+        time.sleep(0.05)
+
+
+def run_flight(
+    plan: LaunchPlan,
+    group: ProcessGroup,
+    *,
+    python: str = sys.executable,
+    observer: FlightObserver | None = None,
+    timeout_s: float | None = None,
+    land_timeout_s: float = 30.0,
+    ready_timeout_s: float = 20.0,
+    progress_period_s: float = 2.0,
+    console: Callable[[str], None] = print,
+    env: Mapping[str, str] | None = None,
+) -> FlightResult:
+    """Fly ``plan``: start its processes in ``group``, watch them, stop them all. Never leaves a child running.
+
+    Args:
+        plan: from ``launch_plan.plan_formation``.
+        group: where the children go (their logs are in ``group.log_dir``).
+        python: interpreter that runs the nodes.
+        observer: progress and land-all (None: no ROS side; a failure then only stops the processes).
+        timeout_s: the flight fails if the controllers are not all done after this [s]
+            (default: duration + 90 s for take-off, landing and start-up).
+        land_timeout_s: after a failure, how long the others get to land after land-all [s].
+        ready_timeout_s: how long the mocks get to bind their MAVLink ports [s].
+        progress_period_s: console progress period [s].
+        console: where progress and the result go.
+        env: base environment of the children (default ``os.environ``), plus the plan's isolation.
+    """
+    t_start = time.monotonic()
+    timeout = plan.duration_s + 90.0 if timeout_s is None else timeout_s
+    child_env = plan.environment(os.environ if env is None else env)
+    failed: list[str] = []
+    interrupted = False
+    message = ""
+    controllers: list[Child] = []
+    try:
+        mocks = []
+        for spec in plan.mocks:
+            child = group.start(spec.name, spec.command(python), child_env)
+            mocks.append((child, sitl_ports(spec.vehicle_id, plan.port_offset)[0]))
+        wait_for_ports(group, mocks, ready_timeout_s)
+        controllers = [group.start(s.name, s.command(python), child_env) for s in plan.controllers]
+        console(f"[fly] started {len(group.children)} processes (ROS_DOMAIN_ID={plan.domain_id}, "
+                f"port offset {plan.port_offset}, logs in {group.log_dir})")
+        next_progress = time.monotonic()
+        while True:
+            bad = _failures(group.children, controllers)
+            if bad:
+                failed += [c.name for c in bad]
+                message = "; ".join(f"{c.name} failed ({describe_exit(c.returncode)}, log {c.log_path})" for c in bad)
+                console(f"[fly] FAILED: {message}; landing the others")
+                _land_others(group, controllers, observer, land_timeout_s, console)
+                break
+            if all(c.returncode == 0 for c in controllers):
+                message = f"all {len(controllers)} controllers finished their mission"
+                break
+            elapsed = time.monotonic() - t_start
+            if elapsed > timeout:
+                running = [c.name for c in controllers if c.returncode is None]
+                failed += running
+                message = f"timeout after {elapsed:.0f} s: {', '.join(running)} still running"
+                console(f"[fly] FAILED: {message}; landing")
+                _land_others(group, controllers, observer, land_timeout_s, console)
+                break
+            if time.monotonic() >= next_progress:
+                status = observer.status_line() if observer is not None else ""
+                console(f"[fly] t={elapsed:6.1f} s  {status}".rstrip())
+                next_progress += progress_period_s
+            time.sleep(0.1)
+    except Interrupted as exc:
+        interrupted = True
+        message = f"interrupted ({exc}); landing and stopping"
+        console(f"[fly] {message}")
+        with contextlib.suppress(Interrupted):
+            _land_others(group, controllers, observer, min(land_timeout_s, 15.0), console)
+    except FlightError as exc:
+        message = str(exc)
+        failed.append(message.split(" ", 1)[0].rstrip(":"))
+        console(f"[fly] FAILED: {message}")
+    finally:
+        codes = group.stop()
+    ok = not failed and not interrupted and bool(controllers) and all(c.returncode == 0 for c in controllers)
+    return FlightResult(ok, message, codes, tuple(failed), interrupted, time.monotonic() - t_start)
+
+
+def _failures(children: Sequence[Child], controllers: Sequence[Child]) -> list[Child]:
+    """Children that ended the flight: a non-zero exit, or a mock that exited while a controller still runs."""
+    controllers_running = any(c.returncode is None for c in controllers)
+    out = []
+    for c in children:
+        code = c.returncode
+        if code is None or not c.critical:
+            continue
+        if code != 0 or (c not in controllers and controllers_running):
+            out.append(c)
+    return out
+
+
+def _land_others(group: ProcessGroup, controllers: Sequence[Child], observer: FlightObserver | None,
+                 timeout_s: float, console: Callable[[str], None]) -> None:
+    """Land-all through the observer, then give the controllers still running ``timeout_s`` to finish."""
+    running = [c for c in controllers if c.returncode is None]
+    if not running:
+        return
+    if observer is None:
+        console("[fly] no ROS observer: cannot send land-all; stopping the controllers (PX4 failsafe lands them)")
+        return
+    observer.land_all()
+    deadline = time.monotonic() + timeout_s
+    while any(c.returncode is None for c in running) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [c.name for c in running if c.returncode is None]
+    if left:
+        console(f"[fly] {', '.join(left)} did not finish within {timeout_s:.0f} s of land-all; stopping them")
+
+
+def child_summary(result: FlightResult, specs: Sequence[ProcessSpec]) -> list[dict[str, Any]]:
+    """Per process: name, kind, vehicle id, exit code and its description (for summary.json)."""
+    return [
+        {"name": s.name, "kind": s.kind, "vehicle_id": s.vehicle_id, "exit_code": result.returncodes.get(s.name),
+         "exit": describe_exit(result.returncodes.get(s.name))}
+        for s in specs
+    ]
