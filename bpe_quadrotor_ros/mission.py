@@ -1,0 +1,478 @@
+"""The mission and safety state machine of one vehicle (pure: no rclpy, no pymavlink, no clock).
+
+The node steps :class:`Mission` from its control timer with an :class:`Observation` (time, link status, data
+freshness, the last command acknowledgement, the shared start time) and carries out the :class:`Step` it returns:
+which setpoint stream to send, which vehicle command to issue (at most one per step, issued once), whether the
+vehicle is ready for the shared start, and what to report. Nothing here sleeps: every wait is a phase with a
+timeout, so the same machine runs under wall time, simulated time and in unit tests.
+
+Sequence (happy path)::
+
+    WAIT_LINK -> PRESTREAM -> ARMING -> TAKEOFF -> READY -> OFFBOARD -> FORMATION -> LANDING -> DONE
+
+- WAIT_LINK: heartbeat alive and fresh own + neighbour data.
+- PRESTREAM: hover-ish setpoints stream (PX4 ignores them outside OFFBOARD, but OFFBOARD needs a live stream).
+- ARMING: ARM issued; done once the heartbeat shows armed.
+- TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 holds (HOLD) within ``start_tolerance_m``.
+- READY: airborne and holding for ``settle_s``, then ``ready`` (the leader announces t0 once every vehicle is ready).
+- OFFBOARD: at t >= t0, OFFBOARD requested; done once the heartbeat shows it. The law's stream is already on.
+- FORMATION: the law, until ``t - t0 >= duration_s``.
+- LANDING: LAND issued; done once disarmed (PX4 auto-disarms after landing).
+
+Safe path: a fault (stale own or neighbour data, dead link, non-finite command, outside the geofence) or a failed
+step (rejected or unacknowledged command, timeout) once airborne goes to SAFE_HOLD (PX4 HOLD), then LANDING if the
+fault persists ``hold_before_land_s``. A HOLD that clears is *not* resumed: the vehicle stays in HOLD until the
+formation's end time (or ``max_hold_s``) and then lands, because a neighbour that came back may be anywhere and the
+formation's other vehicles may already be on their own safe path. Failures before take-off end in FAILED (after a
+LAND if the vehicle got armed, which lands/disarms it on the ground). A land-all request lands from any phase.
+If the autopilot leaves OFFBOARD on its own (failsafe, pilot), the machine stops commanding (EXTERNAL) and waits
+for the disarm: it never fights the autopilot or a pilot.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+from bpe_quadrotor_ros.errors import ConfigError
+
+
+class Phase(str, Enum):
+    """Mission phase of one vehicle (the value is what the state topic shows)."""
+
+    WAIT_LINK = "WAIT_LINK"
+    PRESTREAM = "PRESTREAM"
+    ARMING = "ARMING"
+    TAKEOFF = "TAKEOFF"
+    READY = "READY"
+    OFFBOARD = "OFFBOARD"
+    FORMATION = "FORMATION"
+    SAFE_HOLD = "SAFE_HOLD"
+    LANDING = "LANDING"
+    EXTERNAL = "EXTERNAL"
+    DONE = "DONE"
+    FAILED = "FAILED"
+
+
+PHASE_CODES: dict[Phase, int] = {p: k for k, p in enumerate(Phase)}  # numeric phase in the terms topic
+FINAL_PHASES = frozenset({Phase.DONE, Phase.FAILED})
+AIRBORNE_PHASES = frozenset({Phase.TAKEOFF, Phase.READY, Phase.OFFBOARD, Phase.FORMATION, Phase.SAFE_HOLD})
+
+
+class Stream(str, Enum):
+    """Which setpoints the node sends this tick."""
+
+    NONE = "NONE"  # nothing (link not up yet, the mission is over, or the autopilot took over)
+    HOVER = "HOVER"  # level, hover thrust: keeps PX4's offboard signal alive, ignored outside OFFBOARD
+    LAW = "LAW"  # the formation law's output (the node sends HOVER when the law cannot be computed)
+
+
+class Command(str, Enum):
+    """Vehicle commands the machine issues (the node maps them onto the vehicle link)."""
+
+    ARM = "ARM"
+    TAKEOFF = "TAKEOFF"
+    OFFBOARD = "OFFBOARD"
+    HOLD = "HOLD"
+    LAND = "LAND"
+
+
+@dataclass(frozen=True)
+class MissionSettings:
+    """Timing and tolerances of the mission (all times in seconds of the node clock).
+
+    Attributes:
+        duration_s: length of the formation phase (> 0).
+        hold_before_land_s: a fault lasting this long in SAFE_HOLD lands the vehicle (>= 0).
+        start_tolerance_m: largest |z - z*(0)| [m] at which the take-off counts as done (> 0).
+        settle_s: time holding after take-off before the vehicle reports ready (>= 0).
+        prestream_s: setpoint stream before arming (PX4 wants > 1 s of signal) (>= 0).
+        link_timeout_s: WAIT_LINK limit (heartbeat + fresh data) (> 0).
+        arm_timeout_s, takeoff_timeout_s, mode_timeout_s, land_timeout_s: per-step acknowledgement limits (> 0).
+        start_timeout_s: READY limit without a shared start (> 0).
+        max_hold_s: longest SAFE_HOLD without a known formation end time before landing (> 0).
+        land_retry_s: period of LAND re-sends while landing is not confirmed (> 0).
+    """
+
+    duration_s: float
+    hold_before_land_s: float = 2.0
+    start_tolerance_m: float = 0.3
+    settle_s: float = 1.0
+    prestream_s: float = 1.5
+    link_timeout_s: float = 60.0
+    arm_timeout_s: float = 5.0
+    takeoff_timeout_s: float = 30.0
+    start_timeout_s: float = 120.0
+    mode_timeout_s: float = 3.0
+    land_timeout_s: float = 60.0
+    max_hold_s: float = 30.0
+    land_retry_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("hold_before_land_s", "settle_s", "prestream_s"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0.0:
+                raise ConfigError(f"mission: {name}: must be a finite number >= 0, got {value!r}")
+        for name in (
+            "duration_s", "start_tolerance_m", "link_timeout_s", "arm_timeout_s", "takeoff_timeout_s",
+            "start_timeout_s", "mode_timeout_s", "land_timeout_s", "max_hold_s", "land_retry_s",
+        ):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value <= 0.0:
+                raise ConfigError(f"mission: {name}: must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the machine needs of the vehicle link's status.
+
+    Attributes:
+        alive: a heartbeat arrived within the link's timeout.
+        armed: the heartbeat's armed flag.
+        mode: PX4 mode name ("HOLD", "OFFBOARD", "LAND", "TAKEOFF", "RTL", ...), "" if unknown.
+        on_ground: landed state says on the ground (None: unknown).
+    """
+
+    alive: bool
+    armed: bool
+    mode: str
+    on_ground: bool | None = None
+
+
+@dataclass(frozen=True)
+class CommandFeedback:
+    """Result of the last issued command. ``done`` False: no answer yet; ``ok``: accepted (and, for a mode, shown)."""
+
+    command: Command
+    done: bool
+    ok: bool
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Everything the machine looks at in one step.
+
+    Attributes:
+        t: node clock [s] (wall or simulated time).
+        link: vehicle status from the link.
+        own_fresh: own motion-capture data is fresh.
+        stale: ids of neighbours whose data is stale (or never arrived).
+        altitude_error: |z - z*(0)| [m] from own motion capture, None if unknown.
+        in_geofence: own position inside the geofence box (True when unknown: staleness covers that).
+        t0: shared formation start time [s, node clock], None until announced.
+        land_requested: a land-all request arrived.
+        command_fault: why the law's command could not be computed this tick (e.g. non-finite input), or None.
+        ack: feedback on the last issued command, or None.
+    """
+
+    t: float
+    link: VehicleStatus
+    own_fresh: bool = True
+    stale: tuple[int, ...] = ()
+    altitude_error: float | None = None
+    in_geofence: bool = True
+    t0: float | None = None
+    land_requested: bool = False
+    command_fault: str | None = None
+    ack: CommandFeedback | None = None
+
+
+@dataclass(frozen=True)
+class Step:
+    """What the node does after one step.
+
+    Attributes:
+        phase: phase after the step.
+        stream: setpoints to send this tick.
+        command: command to issue now (issued exactly once; its feedback comes back in ``Observation.ack``).
+        ready: airborne, holding and settled: the vehicle may start the formation.
+        faults: current fault reasons (empty when healthy).
+        events: human-readable transitions and failures of this step (for the log).
+        finished: the mission is over (DONE or FAILED); ``success``: it completed as planned (or on a land-all).
+    """
+
+    phase: Phase
+    stream: Stream
+    command: Command | None = None
+    ready: bool = False
+    faults: tuple[str, ...] = ()
+    events: tuple[str, ...] = ()
+    finished: bool = False
+    success: bool = False
+
+
+@dataclass
+class _State:
+    phase: Phase = Phase.WAIT_LINK
+    entered: float | None = None
+    pending: Command | None = None
+    issued_at: float = 0.0
+    fault_since: float | None = None
+    failures: list[str] = field(default_factory=list)
+    landing_requested_by_user: bool = False
+
+
+_STREAM: dict[Phase, Stream] = {
+    Phase.WAIT_LINK: Stream.NONE,
+    Phase.PRESTREAM: Stream.HOVER,
+    Phase.ARMING: Stream.HOVER,
+    Phase.TAKEOFF: Stream.HOVER,
+    Phase.READY: Stream.HOVER,
+    Phase.OFFBOARD: Stream.LAW,
+    Phase.FORMATION: Stream.LAW,
+    # Until PX4 shows HOLD the law keeps flying the vehicle, collision term included; once in HOLD PX4 ignores it.
+    Phase.SAFE_HOLD: Stream.LAW,
+    # Until PX4 shows LAND (a refused LAND leaves it in OFFBOARD) the law keeps flying; PX4 ignores it after.
+    Phase.LANDING: Stream.LAW,
+    # Stop streaming: after an offboard-loss failsafe PX4 returns to OFFBOARD as soon as a stream resumes (PX4_MAVLINK 4).
+    Phase.EXTERNAL: Stream.NONE,
+    Phase.DONE: Stream.NONE,
+    Phase.FAILED: Stream.NONE,
+}
+
+
+class Mission:
+    """The per-vehicle mission state machine. Call :meth:`step` once per control tick."""
+
+    def __init__(self, settings: MissionSettings) -> None:
+        self.settings = settings
+        self._s = _State()
+
+    @property
+    def phase(self) -> Phase:
+        """Current phase."""
+        return self._s.phase
+
+    @property
+    def failures(self) -> tuple[str, ...]:
+        """Every failure reported so far (empty on a clean mission)."""
+        return tuple(self._s.failures)
+
+    def step(self, obs: Observation) -> Step:
+        """Advance the machine by one observation and return what to do now."""
+        s = self._s
+        if s.entered is None:
+            s.entered = obs.t
+        events: list[str] = []
+        command: Command | None = None
+        faults = self._faults(obs)
+
+        def go(phase: Phase, why: str, cmd: Command | None = None, failure: bool = False) -> None:
+            nonlocal command
+            events.append(f"{s.phase.value} -> {phase.value}: {why}")
+            if failure:
+                s.failures.append(f"{s.phase.value}: {why}")
+            s.phase, s.entered = phase, obs.t
+            if phase == Phase.SAFE_HOLD:
+                s.fault_since = obs.t if faults else None
+            if cmd is not None:
+                command = cmd
+                s.pending, s.issued_at = cmd, obs.t
+
+        ack = obs.ack if obs.ack is not None and obs.ack.command == s.pending else None
+        rejected = ack is not None and ack.done and not ack.ok
+        accepted = ack is not None and ack.done and ack.ok
+        elapsed = obs.t - s.entered
+
+        if obs.land_requested and s.phase not in FINAL_PHASES and s.phase != Phase.LANDING:
+            s.landing_requested_by_user = True
+            if obs.link.armed or s.phase in AIRBORNE_PHASES:
+                go(Phase.LANDING, "land-all requested", Command.LAND)
+            else:
+                go(Phase.DONE, "land-all requested before take-off")
+        elif s.phase == Phase.WAIT_LINK:
+            if obs.link.alive and not faults:
+                go(Phase.PRESTREAM, "link alive and data fresh")
+            elif elapsed >= self.settings.link_timeout_s:
+                go(Phase.FAILED, "timed out waiting for " + ", ".join(faults), failure=True)
+        elif s.phase == Phase.PRESTREAM:
+            if faults:
+                go(Phase.WAIT_LINK, ", ".join(faults))
+            elif elapsed >= self.settings.prestream_s:
+                go(Phase.ARMING, "setpoint stream running", Command.ARM)
+        elif s.phase == Phase.ARMING:
+            if rejected:
+                self._abort_on_ground(go, obs, f"arming refused: {ack.reason if ack else ''}")
+            elif obs.link.armed:
+                go(Phase.TAKEOFF, "armed", Command.TAKEOFF)
+            elif elapsed >= self.settings.arm_timeout_s:
+                self._abort_on_ground(go, obs, "arming timed out")
+        elif s.phase == Phase.TAKEOFF:
+            if rejected:
+                go(Phase.LANDING, f"take-off refused: {ack.reason if ack else ''}", Command.LAND, failure=True)
+            elif not obs.link.armed:
+                go(Phase.FAILED, "disarmed during take-off", failure=True)
+            elif (
+                accepted
+                and obs.link.mode == "HOLD"
+                and obs.link.on_ground is not True
+                and obs.altitude_error is not None
+                and obs.altitude_error <= self.settings.start_tolerance_m
+            ):
+                go(Phase.READY, "take-off done, holding")
+            elif elapsed >= self.settings.takeoff_timeout_s:
+                go(Phase.LANDING, "take-off timed out", Command.LAND, failure=True)
+        elif s.phase == Phase.READY:
+            if faults:
+                go(Phase.SAFE_HOLD, ", ".join(faults), Command.HOLD, failure=True)
+            elif obs.link.mode != "HOLD":
+                go(Phase.EXTERNAL, f"mode changed to {obs.link.mode or '?'} while holding", failure=True)
+            elif obs.t0 is not None and obs.t >= obs.t0:
+                if elapsed >= self.settings.settle_s:
+                    go(Phase.OFFBOARD, "formation start", Command.OFFBOARD)
+                elif obs.t >= obs.t0 + self.settings.mode_timeout_s:
+                    go(Phase.LANDING, "missed the formation start", Command.LAND, failure=True)
+            elif obs.t0 is None and elapsed >= self.settings.start_timeout_s:
+                go(Phase.LANDING, "no formation start announced", Command.LAND, failure=True)
+        elif s.phase == Phase.OFFBOARD:
+            if rejected:
+                go(Phase.SAFE_HOLD, f"OFFBOARD refused: {ack.reason if ack else ''}", Command.HOLD, failure=True)
+            elif faults:
+                go(Phase.SAFE_HOLD, ", ".join(faults), Command.HOLD, failure=True)
+            elif obs.link.mode == "OFFBOARD":
+                go(Phase.FORMATION, "OFFBOARD active")
+            elif elapsed >= self.settings.mode_timeout_s:
+                go(Phase.SAFE_HOLD, "OFFBOARD not shown in time", Command.HOLD, failure=True)
+        elif s.phase == Phase.FORMATION:
+            if faults:
+                go(Phase.SAFE_HOLD, ", ".join(faults), Command.HOLD, failure=True)
+            elif obs.link.mode != "OFFBOARD":
+                go(Phase.EXTERNAL, f"autopilot left OFFBOARD (now {obs.link.mode or '?'})", failure=True)
+            elif obs.t0 is not None and obs.t - obs.t0 >= self.settings.duration_s:
+                go(Phase.LANDING, "formation duration flown", Command.LAND)
+        elif s.phase == Phase.SAFE_HOLD:
+            s.fault_since = (s.fault_since if s.fault_since is not None else obs.t) if faults else None
+            end = obs.t0 + self.settings.duration_s if obs.t0 is not None else s.entered + self.settings.max_hold_s
+            if rejected:
+                go(Phase.LANDING, f"HOLD refused: {ack.reason if ack else ''}", Command.LAND, failure=True)
+            elif s.pending == Command.HOLD and not accepted and elapsed >= self.settings.mode_timeout_s:
+                go(Phase.LANDING, "HOLD not shown in time", Command.LAND, failure=True)
+            elif s.fault_since is not None and obs.t - s.fault_since >= self.settings.hold_before_land_s:
+                go(Phase.LANDING, "fault persists in HOLD: " + ", ".join(faults), Command.LAND, failure=True)
+            elif obs.t >= end:
+                go(Phase.LANDING, "holding until the formation end, then landing", Command.LAND)
+        elif s.phase == Phase.LANDING:
+            if not obs.link.armed and obs.link.on_ground is not False:
+                ok = not s.failures
+                go(Phase.DONE if ok else Phase.FAILED, "landed and disarmed")
+            elif elapsed >= self.settings.land_timeout_s:
+                go(Phase.FAILED, "landing not confirmed in time", failure=True)
+            elif obs.t - s.issued_at >= self.settings.land_retry_s and (rejected or obs.link.mode != "LAND"):
+                command = Command.LAND  # re-send until PX4 shows LAND (the link acknowledges each attempt)
+                s.pending, s.issued_at = Command.LAND, obs.t
+                events.append("LANDING: LAND re-sent" + (f" ({ack.reason})" if rejected and ack else ""))
+        elif s.phase == Phase.EXTERNAL and not obs.link.armed:
+            go(Phase.FAILED, "disarmed after an external mode change")
+
+        if s.phase != Phase.SAFE_HOLD:
+            s.fault_since = None
+        ready = s.phase == Phase.READY and obs.t - (s.entered or obs.t) >= self.settings.settle_s
+        finished = s.phase in FINAL_PHASES
+        success = s.phase == Phase.DONE
+        return Step(
+            phase=s.phase, stream=_STREAM[s.phase], command=command, ready=ready, faults=tuple(faults),
+            events=tuple(events), finished=finished, success=success,
+        )
+
+    def _faults(self, obs: Observation) -> list[str]:
+        faults: list[str] = []
+        if not obs.link.alive:
+            faults.append("no heartbeat")
+        if not obs.own_fresh:
+            faults.append("own motion capture stale")
+        if obs.stale:
+            faults.append("neighbour " + ", ".join(str(j) for j in obs.stale) + " stale")
+        if obs.command_fault:
+            faults.append(f"bad command: {obs.command_fault}")
+        if not obs.in_geofence and self._s.phase in AIRBORNE_PHASES:
+            faults.append("outside the geofence")
+        return faults
+
+    def _abort_on_ground(self, go: Callable[..., None], obs: Observation, why: str) -> None:
+        # Armed but not flying: LAND on the ground disarms it (PX4 also auto-disarms after COM_DISARM_PRFLT).
+        if obs.link.armed:
+            go(Phase.LANDING, why, Command.LAND, failure=True)
+        else:
+            go(Phase.FAILED, why, failure=True)
+
+
+def shutdown_command(status: VehicleStatus) -> Command | None:
+    """Command to issue when the node leaves (Ctrl-C, SIGTERM, exception) before closing the link.
+
+    Armed in OFFBOARD, the vehicle would lose its setpoint stream: HOLD it (PX4 holds without a stream; the
+    node waits for the acknowledgement with a bounded wait and falls back to LAND). In any other mode PX4 flies on
+    its own (HOLD, TAKEOFF, LAND, RTL) and nothing is sent.
+    """
+    if status.armed and status.mode == "OFFBOARD":
+        return Command.HOLD
+    return None
+
+
+def stale_ids(now: float, last_rx: Mapping[int, float | None], staleness_s: float) -> tuple[int, ...]:
+    """Ids whose newest sample is older than ``staleness_s`` [s] at ``now`` [s] (or never arrived), sorted."""
+    return tuple(sorted(k for k, t in last_rx.items() if t is None or now - t > staleness_s))
+
+
+def inside_box(p: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> bool:
+    """Whether position ``p`` (3,) [m, NED] lies in the axis-aligned box ``lo``..``hi`` (3,) [m, NED]."""
+    return all(a <= x <= b for x, a, b in zip(p, lo, hi))
+
+
+def formation_start(
+    now: float, ready: Mapping[int, bool], ids: Sequence[int], delay_s: float
+) -> float | None:
+    """Shared start time t0 = now + delay_s [s] once every vehicle in ``ids`` reports ready, else None."""
+    if ids and all(ready.get(k, False) for k in ids):
+        return now + delay_s
+    return None
+
+
+@dataclass(frozen=True)
+class TickTiming:
+    """Timing of one control tick.
+
+    Attributes:
+        lateness_s: tick start minus its due time [s] (>= 0 once the schedule is running).
+        late: started more than half a period late.
+        period_s: time since the previous tick [s] (nan on the first).
+    """
+
+    lateness_s: float
+    late: bool
+    period_s: float
+
+
+class TickClock:
+    """Due times of a fixed-rate loop and the lateness of each tick (steady clock seconds in, nothing read here).
+
+    The schedule is anchored at the first tick; a tick more than a whole period late re-anchors it (the timer
+    skipped ticks), so one stall counts as one late tick rather than every tick after it.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        if not math.isfinite(period_s) or period_s <= 0.0:
+            raise ConfigError(f"control period: must be > 0, got {period_s!r}")
+        self.period_s = period_s
+        self._due: float | None = None
+        self._last: float | None = None
+        self.ticks = 0
+        self.late_ticks = 0
+
+    def tick(self, t_start: float) -> TickTiming:
+        """Record a tick that started at ``t_start`` [s, steady clock]."""
+        if self._due is None:
+            self._due = t_start
+        lateness = t_start - self._due
+        late = lateness > 0.5 * self.period_s
+        period = float("nan") if self._last is None else t_start - self._last
+        self._last = t_start
+        self.ticks += 1
+        self.late_ticks += int(late)
+        self._due += self.period_s
+        if t_start - self._due > self.period_s or lateness < -0.5 * self.period_s:
+            self._due = t_start + self.period_s  # re-anchor after a stall or an early wake-up
+        return TickTiming(lateness_s=max(lateness, 0.0), late=late, period_s=period)
+
