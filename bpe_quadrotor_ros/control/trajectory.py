@@ -1,0 +1,825 @@
+"""Desired trajectories ``p_i*(t)`` with analytic velocity, acceleration (the paper's ``u_i*``) and jerk.
+
+Everything is NED metres and seconds; time is always an argument (nothing here reads a clock). A
+:class:`Trajectory` describes one agent, a :class:`FormationTrajectory` all agents ``1..n``. Both are
+vectorised over time (:meth:`Trajectory.sample_many`) because the offline simulator precomputes ~10^4 samples.
+
+Breakpoints are the times where ``v``, ``a`` or ``j`` is discontinuous (for instance the ``|t - 40|`` kink of
+scenario S2). At a breakpoint every sampler returns the right-hand limit, so an integrator that restarts at a
+breakpoint starts from the correct values. Breakpoints may lie outside a mission window (e.g. a piecewise-linear
+function that holds its first value before its first knot has a breakpoint there): callers filter to their window.
+
+The paper's scenarios (CONTROL_SPEC "Scenarios of the paper") are :func:`paper_s1`, :func:`paper_s2` and
+:func:`paper_flight`; they are built from the same building blocks a user can compose in YAML.
+
+YAML schema (the experiment file's ``trajectory`` block, parsed by :func:`build_formation_trajectory`)
+-----------------------------------------------------------------------------------------------------
+Either a paper scenario::
+
+    trajectory: {scenario: paper_s1}          # paper_s1 | paper_s2 | paper_flight
+
+or one block per agent id (keys exactly the agent ids)::
+
+    trajectory:
+      agents:
+        1: {type: linear, start: [0.0, 0.0, -1.0], velocity: [0.0, 0.2, 0.0]}
+        2: {type: sum, terms: [<block>, <block>]}
+
+Blocks (vectors are ``[x, y, z]`` in NED metres; times in s; angles in rad; every key not marked optional is
+required, unknown keys are an error)::
+
+    {type: static,  point: [x, y, z]}                        p = point
+    {type: linear,  start: [x, y, z], velocity: [vx, vy, vz]} p = start + velocity t
+    {type: scaled,  offset: [x, y, z], scale: <scalar>}       p = s(t) offset
+    {type: rotation, axis: [ax, ay, az], rate: w,             p = center + s(t) Rot(axis, w t + phase) r0
+       offset: [x, y, z] | radius: r,                         (right-hand rotation about the unit axis;
+       phase: 0.0, center: [0, 0, 0], scale: 1.0}             phase, center, scale optional)
+    {type: sum, terms: [<block>, ...]}                        p = sum of the terms (e.g. leader path + offset)
+    {type: piecewise, time: relative, segments:               segment k is active on [start_k, start_k+1);
+       [{start: t0, block: <block>}, ...]}                    the first one also before t0, the last one forever
+
+``rotation`` takes exactly one of ``offset`` (the vector from the centre at angle 0) or ``radius`` (then the
+vector at angle 0 is ``radius`` times north, ``[1, 0, 0]``, projected onto the plane normal to the axis, or east
+if the axis is north). ``piecewise``: ``time: relative`` (the default) evaluates segment k's block at
+``t - start_k``; ``time: absolute`` evaluates it at ``t``. Segment starts must increase strictly and the desired
+position must be continuous at every switch (a jump would be an impulsive command); velocity may jump, and
+the switch times are breakpoints.
+
+Scalars (``scale``) are a number or one of::
+
+    {type: constant, value: c}
+    {type: piecewise_linear, times: [t0, t1, ...], values: [s0, s1, ...], extrapolate: hold}   # or linear
+    {type: sinusoid, amplitude: A, rate: w, mean: 0.0, phase: 0.0}    s = mean + A sin(w t + phase)
+
+``piecewise_linear`` times increase strictly; ``extrapolate: hold`` (default) keeps the end values outside
+``[t0, tn]``, ``linear`` continues the end slopes. Its knots where the slope changes are breakpoints.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bpe_quadrotor_ros.control.validate import FloatArray, check_array
+from bpe_quadrotor_ros.errors import ConfigError, InputError
+
+Samples = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+"""``(p, v, a, j)``: positions [m], velocities [m/s], accelerations [m/s^2], jerks [m/s^3], NED."""
+
+_CONTINUITY_TOL_M = 1e-9  # a piecewise switch may not move the desired position by more than this
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Scalar functions of time (scale factors, amplitudes, altitudes), with three analytic derivatives.
+# --------------------------------------------------------------------------------------------------------------
+class ScalarFunction(ABC):
+    """A scalar function of time ``s(t)`` with analytic ``s'``, ``s''``, ``s'''``."""
+
+    @abstractmethod
+    def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(s, s', s'', s''')`` at times ``t``: each (k,), for ``t`` (k,) [s]. Right-hand limit at a kink."""
+
+    @property
+    @abstractmethod
+    def breakpoints(self) -> tuple[float, ...]:
+        """Sorted times [s] where a derivative of ``s`` is discontinuous."""
+
+
+@dataclass(frozen=True)
+class ConstantScalar(ScalarFunction):
+    """``s(t) = value``."""
+
+    value: float
+
+    def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        z = np.zeros_like(t)
+        return np.full_like(t, self.value), z, z, z
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return ()
+
+
+@dataclass(frozen=True)
+class SinusoidScalar(ScalarFunction):
+    """``s(t) = mean + amplitude sin(rate t + phase)``; rate [rad/s], phase [rad]."""
+
+    amplitude: float
+    rate: float
+    mean: float = 0.0
+    phase: float = 0.0
+
+    def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        th = self.rate * t + self.phase
+        s, c = np.sin(th), np.cos(th)
+        w, amp = self.rate, self.amplitude
+        return self.mean + amp * s, amp * w * c, -amp * w**2 * s, -amp * w**3 * c
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return ()
+
+
+class PiecewiseLinearScalar(ScalarFunction):
+    """Linear interpolation through knots ``(times[k], values[k])``.
+
+    Args:
+        times: (m,) knot times [s], strictly increasing, m >= 1.
+        values: (m,) values at the knots.
+        extrapolate: ``"hold"`` keeps the end values outside the knots, ``"linear"`` continues the end slopes.
+    """
+
+    def __init__(self, times: Sequence[float], values: Sequence[float], extrapolate: str = "hold") -> None:
+        tk = check_array("times", times, (None,))
+        vk = check_array("values", values, (tk.shape[0],))
+        if tk.shape[0] < 1:
+            raise InputError("times: needs at least one knot")
+        if np.any(np.diff(tk) <= 0.0):
+            raise InputError(f"times: must increase strictly, got {tk.tolist()}")
+        if extrapolate not in ("hold", "linear"):
+            raise InputError(f"extrapolate: must be 'hold' or 'linear', got {extrapolate!r}")
+        if extrapolate == "linear" and tk.shape[0] < 2:
+            raise InputError("extrapolate: 'linear' needs at least two knots")
+        self.times = tk
+        self.values = vk
+        self.extrapolate = extrapolate
+        inner = np.diff(vk) / np.diff(tk) if tk.shape[0] > 1 else np.zeros(0)
+        if extrapolate == "hold":
+            left = right = 0.0
+        else:
+            left, right = float(inner[0]), float(inner[-1])
+        # Region r = searchsorted(times, t, 'right'): r = 0 before the first knot, r = m after the last one.
+        self._slopes = np.concatenate(([left], inner, [right]))
+        self._anchor_t = np.concatenate(([tk[0]], tk))
+        self._anchor_v = np.concatenate(([vk[0]], vk))
+        jumps = np.abs(np.diff(self._slopes)) > 0.0
+        self._breakpoints = tuple(float(x) for x in tk[jumps])
+
+    def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        # side='right' puts a knot into the segment that starts there: the right-hand limit.
+        r = np.searchsorted(self.times, t, side="right")
+        slope = self._slopes[r]
+        z = np.zeros_like(t)
+        return self._anchor_v[r] + slope * (t - self._anchor_t[r]), slope, z, z
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return self._breakpoints
+
+    def __repr__(self) -> str:
+        return (
+            f"PiecewiseLinearScalar(times={self.times.tolist()}, values={self.values.tolist()}, "
+            f"extrapolate={self.extrapolate!r})"
+        )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Trajectories of one agent
+# --------------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrajectorySample:
+    """Desired state of one agent at one time.
+
+    Attributes:
+        p: (3,) position [m, NED].
+        v: (3,) velocity [m/s, NED].
+        a: (3,) acceleration [m/s^2, NED] (the paper's feed-forward ``u_i*``).
+        j: (3,) jerk [m/s^3, NED] (used for ``du_i``, CONTROL_SPEC thrust and attitude).
+    """
+
+    p: FloatArray
+    v: FloatArray
+    a: FloatArray
+    j: FloatArray
+
+
+class Trajectory(ABC):
+    """Desired trajectory of one agent with analytic derivatives (NED, SI units)."""
+
+    @abstractmethod
+    def _eval(self, t: FloatArray) -> Samples:
+        """Unchecked evaluation: ``t`` is a finite float64 (k,) array; returns four (k, 3) arrays."""
+
+    @property
+    @abstractmethod
+    def breakpoints(self) -> tuple[float, ...]:
+        """Sorted times [s] where v, a or j is discontinuous; samplers return the right-hand limit there."""
+
+    def sample(self, t: float) -> TrajectorySample:
+        """Desired position, velocity, acceleration and jerk at time ``t`` [s] (right-hand limit at a breakpoint)."""
+        tt = check_array("t", [t], (1,))
+        p, v, a, j = self._eval(tt)
+        return TrajectorySample(p=p[0], v=v[0], a=a[0], j=j[0])
+
+    def sample_many(self, t: FloatArray) -> Samples:
+        """Vectorised :meth:`sample`.
+
+        Args:
+            t: (k,) times [s].
+
+        Returns:
+            ``(p, v, a, j)``, each (k, 3) [m, m/s, m/s^2, m/s^3, NED].
+        """
+        return self._eval(check_array("t", t, (None,)))
+
+
+def _vec(t: FloatArray, x: FloatArray) -> FloatArray:
+    """A (3,) vector repeated for each of the (k,) times: (k, 3)."""
+    return np.broadcast_to(x, (t.shape[0], 3)).copy()
+
+
+class StaticPoint(Trajectory):
+    """``p = point``: a hover point or a constant offset.
+
+    Args:
+        point: (3,) position [m, NED].
+    """
+
+    def __init__(self, point: FloatArray | Sequence[float]) -> None:
+        self.point = check_array("point", point, (3,))
+
+    def _eval(self, t: FloatArray) -> Samples:
+        z = np.zeros((t.shape[0], 3))
+        return _vec(t, self.point), z, z.copy(), z.copy()
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return ()
+
+    def __repr__(self) -> str:
+        return f"StaticPoint({self.point.tolist()})"
+
+
+class LinearMotion(Trajectory):
+    """``p = start + velocity t``: translation at constant velocity.
+
+    Args:
+        start: (3,) position at t = 0 [m, NED].
+        velocity: (3,) velocity [m/s, NED].
+    """
+
+    def __init__(self, start: FloatArray | Sequence[float], velocity: FloatArray | Sequence[float]) -> None:
+        self.start = check_array("start", start, (3,))
+        self.velocity = check_array("velocity", velocity, (3,))
+
+    def _eval(self, t: FloatArray) -> Samples:
+        z = np.zeros((t.shape[0], 3))
+        return self.start + t[:, None] * self.velocity, _vec(t, self.velocity), z, z.copy()
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return ()
+
+    def __repr__(self) -> str:
+        return f"LinearMotion(start={self.start.tolist()}, velocity={self.velocity.tolist()})"
+
+
+def _scale_product(s: tuple[FloatArray, FloatArray, FloatArray, FloatArray], f: Samples) -> Samples:
+    """Product rule for ``p = s(t) f(t)`` with scalar s (k,) and vector f (k, 3), up to the third derivative."""
+    s0, s1, s2, s3 = (x[:, None] for x in s)
+    f0, f1, f2, f3 = f
+    return (
+        s0 * f0,
+        s1 * f0 + s0 * f1,
+        s2 * f0 + 2.0 * s1 * f1 + s0 * f2,
+        s3 * f0 + 3.0 * s2 * f1 + 3.0 * s1 * f2 + s0 * f3,
+    )
+
+
+class ScaledOffset(Trajectory):
+    """``p = s(t) offset``: an offset whose length varies in time (e.g. S1's breathing agent 2).
+
+    Args:
+        offset: (3,) vector [m, NED].
+        scale: scalar function of time (dimensionless).
+    """
+
+    def __init__(self, offset: FloatArray | Sequence[float], scale: ScalarFunction) -> None:
+        self.offset = check_array("offset", offset, (3,))
+        self.scale = scale
+
+    def _eval(self, t: FloatArray) -> Samples:
+        z = np.zeros((t.shape[0], 3))
+        return _scale_product(self.scale.eval(t), (_vec(t, self.offset), z, z, z))
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return self.scale.breakpoints
+
+    def __repr__(self) -> str:
+        return f"ScaledOffset(offset={self.offset.tolist()}, scale={self.scale!r})"
+
+
+class Rotation(Trajectory):
+    """``p = center + s(t) Rot(axis, rate t + phase) offset``: circular motion or a rotating (rescaled) offset.
+
+    ``Rot(k, theta)`` is the right-hand rotation by ``theta`` about the unit axis ``k`` (Rodrigues), so
+    ``Rotation(axis=[0, 1, 0], offset=d, rate=0.5)`` is the paper's ``R_y(t/2) d``.
+
+    Args:
+        axis: (3,) rotation axis (any non-zero length) [NED].
+        offset: (3,) vector from the centre at angle 0 [m, NED].
+        rate: angular rate [rad/s].
+        phase: angle at t = 0 [rad].
+        center: (3,) centre [m, NED].
+        scale: scalar function of time multiplying the rotated offset (default 1).
+    """
+
+    def __init__(
+        self,
+        axis: FloatArray | Sequence[float],
+        offset: FloatArray | Sequence[float],
+        rate: float,
+        phase: float = 0.0,
+        center: FloatArray | Sequence[float] = (0.0, 0.0, 0.0),
+        scale: ScalarFunction | None = None,
+    ) -> None:
+        ax = check_array("axis", axis, (3,))
+        norm = float(np.linalg.norm(ax))
+        if norm < 1e-12:
+            raise InputError("axis: must be non-zero")
+        self.axis = ax / norm
+        self.offset = check_array("offset", offset, (3,))
+        self.rate = float(check_array("rate", rate, ()))
+        self.phase = float(check_array("phase", phase, ()))
+        self.center = check_array("center", center, (3,))
+        self.scale = scale if scale is not None else ConstantScalar(1.0)
+        # Rodrigues: Rot(k, th) r0 = r_par + cos(th) a + sin(th) b with a = r0 - r_par, b = k x a.
+        self._par = self.axis * float(self.axis @ self.offset)
+        self._a = self.offset - self._par
+        self._b = np.cross(self.axis, self._a)
+
+    @staticmethod
+    def offset_for_radius(axis: FloatArray | Sequence[float], radius: float) -> FloatArray:
+        """The angle-0 offset for a given radius: ``radius`` times north projected normal to the axis (east if
+        the axis is north). Returns (3,) [m, NED]."""
+        ax = check_array("axis", axis, (3,))
+        norm = float(np.linalg.norm(ax))
+        if norm < 1e-12:
+            raise InputError("axis: must be non-zero")
+        k = ax / norm
+        for ref in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+            perp = ref - k * float(k @ ref)
+            if np.linalg.norm(perp) > 1e-6:
+                return float(radius) * perp / float(np.linalg.norm(perp))
+        raise AssertionError("unreachable: north and east cannot both be parallel to an axis")
+
+    def _eval(self, t: FloatArray) -> Samples:
+        th = self.rate * t + self.phase
+        c, s = np.cos(th)[:, None], np.sin(th)[:, None]
+        w, a, b = self.rate, self._a, self._b
+        f = (
+            self._par + c * a + s * b,
+            w * (-s * a + c * b),
+            -(w**2) * (c * a + s * b),
+            w**3 * (s * a - c * b),
+        )
+        p, v, acc, j = _scale_product(self.scale.eval(t), f)
+        return p + self.center, v, acc, j
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return self.scale.breakpoints
+
+    def __repr__(self) -> str:
+        return (
+            f"Rotation(axis={self.axis.tolist()}, offset={self.offset.tolist()}, rate={self.rate}, "
+            f"phase={self.phase}, center={self.center.tolist()}, scale={self.scale!r})"
+        )
+
+
+class SumTrajectory(Trajectory):
+    """``p = sum_k p_k``: composes blocks, e.g. a leader path plus a rotating rescaled offset (scenario S2).
+
+    Args:
+        terms: the blocks, at least one.
+    """
+
+    def __init__(self, terms: Sequence[Trajectory]) -> None:
+        if len(terms) < 1:
+            raise InputError("terms: needs at least one block")
+        self.terms = tuple(terms)
+
+    def _eval(self, t: FloatArray) -> Samples:
+        p, v, a, j = self.terms[0]._eval(t)
+        p, v, a, j = p.copy(), v.copy(), a.copy(), j.copy()
+        for term in self.terms[1:]:
+            dp, dv, da, dj = term._eval(t)
+            p += dp
+            v += dv
+            a += da
+            j += dj
+        return p, v, a, j
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        return tuple(sorted({b for term in self.terms for b in term.breakpoints}))
+
+    def __repr__(self) -> str:
+        return f"SumTrajectory({list(self.terms)!r})"
+
+
+class PiecewiseTrajectory(Trajectory):
+    """Segments in time: segment k is active on ``[starts[k], starts[k+1])``.
+
+    The first segment is also used before its start, the last one forever after its start.
+
+    Args:
+        segments: ``(start [s], block)`` pairs with strictly increasing starts.
+        relative: True evaluates segment k's block at ``t - starts[k]`` (each segment starts at its own zero);
+            False evaluates it at absolute ``t``.
+
+    Raises:
+        InputError: starts not increasing, or the desired position jumps at a switch.
+    """
+
+    def __init__(self, segments: Sequence[tuple[float, Trajectory]], relative: bool = True) -> None:
+        if len(segments) < 1:
+            raise InputError("segments: needs at least one segment")
+        starts = check_array("segments[].start", [s for s, _ in segments], (None,))
+        if np.any(np.diff(starts) <= 0.0):
+            raise InputError(f"segments: starts must increase strictly, got {starts.tolist()}")
+        self.starts = starts
+        self.blocks = tuple(b for _, b in segments)
+        self.relative = relative
+        for k in range(1, len(self.blocks)):
+            tk = np.array([starts[k]])
+            before = self.blocks[k - 1]._eval(tk - (starts[k - 1] if relative else 0.0))[0][0]
+            after = self.blocks[k]._eval(tk - (starts[k] if relative else 0.0))[0][0]
+            jump = float(np.linalg.norm(after - before))
+            if jump > _CONTINUITY_TOL_M:
+                raise InputError(
+                    f"segments[{k}]: the desired position jumps by {jump:.6g} m at t = {starts[k]:g} s "
+                    "(segments must join continuously)"
+                )
+
+    def _eval(self, t: FloatArray) -> Samples:
+        k = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.blocks) - 1)
+        out = [np.empty((t.shape[0], 3)) for _ in range(4)]
+        for idx in np.unique(k):
+            mask = k == idx
+            tau = t[mask] - (self.starts[idx] if self.relative else 0.0)
+            for dst, src in zip(out, self.blocks[idx]._eval(tau)):
+                dst[mask] = src
+        return out[0], out[1], out[2], out[3]
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        n = len(self.blocks)
+        bps = {float(s) for s in self.starts[1:]}
+        for k, block in enumerate(self.blocks):
+            lo = -math.inf if k == 0 else float(self.starts[k])
+            hi = math.inf if k == n - 1 else float(self.starts[k + 1])
+            shift = float(self.starts[k]) if self.relative else 0.0
+            bps.update(b + shift for b in block.breakpoints if lo <= b + shift < hi)
+        return tuple(sorted(bps))
+
+    def __repr__(self) -> str:
+        return f"PiecewiseTrajectory(starts={self.starts.tolist()}, blocks={list(self.blocks)!r}, relative={self.relative})"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The formation
+# --------------------------------------------------------------------------------------------------------------
+class FormationTrajectory:
+    """Desired trajectories of all agents, ids ``1..n``.
+
+    Args:
+        agents: agent id -> trajectory; ids must be exactly 1..n.
+    """
+
+    def __init__(self, agents: Mapping[int, Trajectory]) -> None:
+        ids = tuple(sorted(agents))
+        if not ids or ids != tuple(range(1, len(ids) + 1)):
+            raise InputError(f"agents: ids must be exactly 1..n, got {list(ids)}")
+        for i in ids:
+            if not isinstance(agents[i], Trajectory):
+                raise InputError(f"agents[{i}]: not a Trajectory ({type(agents[i]).__name__})")
+        self.ids: tuple[int, ...] = ids
+        self._trajs = tuple(agents[i] for i in ids)
+
+    @property
+    def n(self) -> int:
+        """Number of agents."""
+        return len(self.ids)
+
+    def __getitem__(self, agent_id: int) -> Trajectory:
+        """Trajectory of agent ``agent_id``; InputError naming the known ids if there is none."""
+        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or not 1 <= agent_id <= len(self.ids):
+            raise InputError(f"agent_id: no trajectory for agent {agent_id!r}; known ids {list(self.ids)}")
+        return self._trajs[agent_id - 1]
+
+    def __contains__(self, agent_id: object) -> bool:
+        return agent_id in self.ids
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self.ids)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]:
+        """Union over agents of their breakpoints [s], sorted."""
+        return tuple(sorted({b for tr in self._trajs for b in tr.breakpoints}))
+
+    def sample(self, t: float) -> Samples:
+        """``(p, v, a, j)`` of all agents at time ``t`` [s]: each (n, 3), rows ordered as :attr:`ids`."""
+        tt = check_array("t", [t], (1,))
+        p, v, a, j = self._stack(tt)
+        return p[0], v[0], a[0], j[0]
+
+    def sample_many(self, t: FloatArray) -> Samples:
+        """``(p, v, a, j)`` at times ``t`` (k,) [s]: each (k, n, 3), agent axis ordered as :attr:`ids`."""
+        return self._stack(check_array("t", t, (None,)))
+
+    def _stack(self, t: FloatArray) -> Samples:
+        per = [tr._eval(t) for tr in self._trajs]
+        p, v, a, j = (np.stack([s[q] for s in per], axis=1) for q in range(4))
+        return p, v, a, j
+
+    def __repr__(self) -> str:
+        return f"FormationTrajectory({dict(zip(self.ids, self._trajs))!r})"
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The paper's scenarios (CONTROL_SPEC "Scenarios of the paper")
+# --------------------------------------------------------------------------------------------------------------
+_NORTH_STEP = (0.0, 0.2, 0.0)  # S1: every agent translates along y at 1/5 m/s
+
+
+def paper_s1() -> FormationTrajectory:
+    """Scenario S1 (time-varying shape, 4 agents): ``p1* = [1, t/5, 1]``,
+    ``p2* = [-1 - 0.75 sin t, t/5, 1 + 0.75 sin t]``, ``p3* = [-1, t/5, -1]``, ``p4* = [1, t/5, -1]``."""
+    return FormationTrajectory(
+        {
+            1: LinearMotion([1.0, 0.0, 1.0], _NORTH_STEP),
+            2: SumTrajectory(
+                [
+                    LinearMotion([-1.0, 0.0, 1.0], _NORTH_STEP),
+                    ScaledOffset([-0.75, 0.0, 0.75], SinusoidScalar(amplitude=1.0, rate=1.0)),
+                ]
+            ),
+            3: LinearMotion([-1.0, 0.0, -1.0], _NORTH_STEP),
+            4: LinearMotion([1.0, 0.0, -1.0], _NORTH_STEP),
+        }
+    )
+
+
+S2_KINK_S = 40.0  # S2: the formation is smallest at t = 40 s (the |t - 40| kink, a breakpoint)
+
+
+def paper_s2() -> FormationTrajectory:
+    """Scenario S2 (rotating rigid shape rescaled through a window, 4 agents): ``p1* = [0, 0.4 t, 0]``,
+    ``p_i* = p1* + R_y(t/2) d_i``, ``d_2 = (1 + |t - 40|/20) e3``, ``d_3 = R_y(-2pi/3) d_2``,
+    ``d_4 = R_y(-4pi/3) d_2``. Breakpoint at 40 s (velocity jumps by 0.1 m/s for agents 2..4)."""
+    leader = LinearMotion([0.0, 0.0, 0.0], [0.0, 0.4, 0.0])
+    # 1 + |t - 40|/20 for every t: knots 0, 40, 80 with values 3, 1, 3 and linear extrapolation.
+    scale = PiecewiseLinearScalar([0.0, S2_KINK_S, 80.0], [3.0, 1.0, 3.0], extrapolate="linear")
+    agents: dict[int, Trajectory] = {1: leader}
+    for i, phase in ((2, 0.0), (3, -2.0 * math.pi / 3.0), (4, -4.0 * math.pi / 3.0)):
+        # R_y(t/2) R_y(phase) d = R_y(t/2 + phase) d
+        offset = Rotation(axis=[0.0, 1.0, 0.0], offset=[0.0, 0.0, 1.0], rate=0.5, phase=phase, scale=scale)
+        agents[i] = SumTrajectory([leader, offset])
+    return FormationTrajectory(agents)
+
+
+FLIGHT_OMEGA = 2.0 * math.pi * 0.25  # [rad/s] flight experiment circle rate
+FLIGHT_KNOTS_S = (0.0, 30.0, 80.0, 130.0)  # t = 0, t1, t2, t3
+
+
+def paper_flight() -> FormationTrajectory:
+    """The flight experiment (3 agents), the published code's formula for index i = 0, 1, 2 (agent id i + 1):
+    ``p_i* = [A_i(t) sin(w t - i pi/2), A_i(t) cos(w t - i pi/2), z_i(t)]``, ``w = 2 pi 0.25``.
+
+    Followers: ``A_i`` = 0.75 i until 30 s, linear to 0.25 i at 80 s, back to 0.75 i at 130 s; ``z`` = -0.5 m
+    until 30 s, linear to -1.25 m at 80 s and -2.0 m at 130 s. Leader: ``A = 0``, ``z`` linear from -1.0 m to
+    -2.1 m over 130 s. End values are held after 130 s. Breakpoints 0 (leader), 30, 80, 130 s.
+    """
+    agents: dict[int, Trajectory] = {
+        1: ScaledOffset([0.0, 0.0, 1.0], PiecewiseLinearScalar([0.0, 130.0], [-1.0, -2.1])),
+    }
+    z = PiecewiseLinearScalar(FLIGHT_KNOTS_S, [-0.5, -0.5, -1.25, -2.0])
+    for i in (1, 2):
+        amp = PiecewiseLinearScalar(FLIGHT_KNOTS_S, [0.75 * i, 0.75 * i, 0.25 * i, 0.75 * i])
+        # [sin th, cos th, 0] with th = w t - i pi/2 is east [0, 1, 0] rotated by +th about -z (up):
+        # Rodrigues with k = -e3, a = e2 gives b = k x a = e1, so cos(th) e2 + sin(th) e1.
+        circle = Rotation(
+            axis=[0.0, 0.0, -1.0], offset=[0.0, 1.0, 0.0], rate=FLIGHT_OMEGA, phase=-i * math.pi / 2.0, scale=amp
+        )
+        agents[i + 1] = SumTrajectory([circle, ScaledOffset([0.0, 0.0, 1.0], z)])
+    return FormationTrajectory(agents)
+
+
+SCENARIOS: dict[str, Callable[[], FormationTrajectory]] = {
+    "paper_s1": paper_s1,
+    "paper_s2": paper_s2,
+    "paper_flight": paper_flight,
+}
+"""Scenario name (the YAML ``trajectory.scenario``) -> constructor."""
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Spec parsing helpers (shared with bpe_quadrotor_ros.config): every error names ``where`` and the key.
+# --------------------------------------------------------------------------------------------------------------
+def check_keys(spec: Any, where: str, required: Sequence[str] = (), optional: Sequence[str] = ()) -> Mapping[str, Any]:
+    """Check that ``spec`` is a mapping with all ``required`` keys and no key outside ``required + optional``.
+
+    Raises:
+        ConfigError: ``"<where>: ..."`` naming the missing or unknown key (with the closest known key).
+    """
+    if not isinstance(spec, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {type(spec).__name__} ({spec!r})")
+    known = list(required) + list(optional)
+    for key in spec:
+        if not isinstance(key, str) or key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"{where}.{key}: unknown key{hint}; known keys: {', '.join(known)}")
+    for key in required:
+        if key not in spec:
+            raise ConfigError(f"{where}.{key}: required key is missing")
+    return spec
+
+
+def spec_number(value: Any, where: str) -> float:
+    """A finite number (int or float, not bool) as float; ConfigError naming ``where`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number, got {type(value).__name__} ({value!r})")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: must be finite, got {value!r}")
+    return float(value)
+
+
+def spec_vector(value: Any, where: str, length: int | None = 3) -> FloatArray:
+    """A list of finite numbers (of ``length`` entries when given) as a float64 array."""
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{where}: expected a list of numbers, got {type(value).__name__} ({value!r})")
+    if length is not None and len(value) != length:
+        raise ConfigError(f"{where}: expected {length} numbers, got {len(value)}")
+    return np.array([spec_number(x, f"{where}[{k}]") for k, x in enumerate(value)], dtype=np.float64)
+
+
+def spec_str(value: Any, where: str, choices: Sequence[str] | None = None) -> str:
+    """A string (one of ``choices`` when given)."""
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {type(value).__name__} ({value!r})")
+    if choices is not None and value not in choices:
+        close = difflib.get_close_matches(value, list(choices), n=1, cutoff=0.6)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ConfigError(f"{where}: unknown value {value!r}{hint}; expected one of {', '.join(choices)}")
+    return value
+
+
+def _block_type(spec: Any, where: str, types: Sequence[str]) -> str:
+    if not isinstance(spec, Mapping):
+        raise ConfigError(f"{where}: expected a mapping with a 'type' key, got {type(spec).__name__} ({spec!r})")
+    if "type" not in spec:
+        raise ConfigError(f"{where}.type: required key is missing (one of {', '.join(types)})")
+    return spec_str(spec["type"], f"{where}.type", types)
+
+
+_SCALAR_TYPES = ("constant", "piecewise_linear", "sinusoid")
+
+
+def build_scalar(spec: Any, where: str) -> ScalarFunction:
+    """A scalar function of time from its YAML spec (a number or a typed mapping, see the module docstring)."""
+    if isinstance(spec, (int, float)) and not isinstance(spec, bool):
+        return ConstantScalar(spec_number(spec, where))
+    kind = _block_type(spec, where, _SCALAR_TYPES)
+    try:
+        if kind == "constant":
+            check_keys(spec, where, ("type", "value"))
+            return ConstantScalar(spec_number(spec["value"], f"{where}.value"))
+        if kind == "sinusoid":
+            check_keys(spec, where, ("type", "amplitude", "rate"), ("mean", "phase"))
+            return SinusoidScalar(
+                amplitude=spec_number(spec["amplitude"], f"{where}.amplitude"),
+                rate=spec_number(spec["rate"], f"{where}.rate"),
+                mean=spec_number(spec.get("mean", 0.0), f"{where}.mean"),
+                phase=spec_number(spec.get("phase", 0.0), f"{where}.phase"),
+            )
+        check_keys(spec, where, ("type", "times", "values"), ("extrapolate",))
+        times = spec_vector(spec["times"], f"{where}.times", None)
+        values = spec_vector(spec["values"], f"{where}.values", len(times))
+        extrapolate = spec_str(spec.get("extrapolate", "hold"), f"{where}.extrapolate", ("hold", "linear"))
+        return PiecewiseLinearScalar(times.tolist(), values.tolist(), extrapolate)
+    except InputError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+_BLOCK_TYPES = ("static", "linear", "scaled", "rotation", "sum", "piecewise")
+
+
+def build_trajectory(spec: Any, where: str) -> Trajectory:
+    """One agent's trajectory from its YAML block (schema in the module docstring).
+
+    Raises:
+        ConfigError: ``"<where>.<key>: <reason>"`` for an unknown block type or key, a missing key, a wrong type.
+    """
+    kind = _block_type(spec, where, _BLOCK_TYPES)
+    try:
+        if kind == "static":
+            check_keys(spec, where, ("type", "point"))
+            return StaticPoint(spec_vector(spec["point"], f"{where}.point"))
+        if kind == "linear":
+            check_keys(spec, where, ("type", "start", "velocity"))
+            return LinearMotion(
+                spec_vector(spec["start"], f"{where}.start"), spec_vector(spec["velocity"], f"{where}.velocity")
+            )
+        if kind == "scaled":
+            check_keys(spec, where, ("type", "offset", "scale"))
+            return ScaledOffset(
+                spec_vector(spec["offset"], f"{where}.offset"), build_scalar(spec["scale"], f"{where}.scale")
+            )
+        if kind == "rotation":
+            check_keys(spec, where, ("type", "axis", "rate"), ("offset", "radius", "phase", "center", "scale"))
+            axis = spec_vector(spec["axis"], f"{where}.axis")
+            if ("offset" in spec) == ("radius" in spec):
+                raise ConfigError(f"{where}: give exactly one of 'offset' or 'radius'")
+            if "offset" in spec:
+                offset = spec_vector(spec["offset"], f"{where}.offset")
+            else:
+                offset = Rotation.offset_for_radius(axis, spec_number(spec["radius"], f"{where}.radius"))
+            return Rotation(
+                axis=axis,
+                offset=offset,
+                rate=spec_number(spec["rate"], f"{where}.rate"),
+                phase=spec_number(spec.get("phase", 0.0), f"{where}.phase"),
+                center=spec_vector(spec.get("center", [0.0, 0.0, 0.0]), f"{where}.center"),
+                scale=build_scalar(spec.get("scale", 1.0), f"{where}.scale"),
+            )
+        if kind == "sum":
+            check_keys(spec, where, ("type", "terms"))
+            terms = spec["terms"]
+            if not isinstance(terms, list) or not terms:
+                raise ConfigError(f"{where}.terms: expected a non-empty list of blocks, got {terms!r}")
+            return SumTrajectory([build_trajectory(b, f"{where}.terms[{k}]") for k, b in enumerate(terms)])
+        check_keys(spec, where, ("type", "segments"), ("time",))
+        relative = spec_str(spec.get("time", "relative"), f"{where}.time", ("relative", "absolute")) == "relative"
+        segs = spec["segments"]
+        if not isinstance(segs, list) or not segs:
+            raise ConfigError(f"{where}.segments: expected a non-empty list of {{start, block}}, got {segs!r}")
+        parsed: list[tuple[float, Trajectory]] = []
+        for k, seg in enumerate(segs):
+            w = f"{where}.segments[{k}]"
+            check_keys(seg, w, ("start", "block"))
+            parsed.append((spec_number(seg["start"], f"{w}.start"), build_trajectory(seg["block"], f"{w}.block")))
+        return PiecewiseTrajectory(parsed, relative=relative)
+    except InputError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _agent_key(key: Any, where: str) -> int:
+    if isinstance(key, bool):
+        raise ConfigError(f"{where}: agent key {key!r} is not an integer id")
+    if isinstance(key, int):
+        return key
+    if isinstance(key, str) and key.strip().isdigit():
+        return int(key)
+    raise ConfigError(f"{where}: agent key {key!r} is not an integer id")
+
+
+def build_formation_trajectory(spec: Mapping[str, Any], where: str) -> FormationTrajectory:
+    """The formation's trajectories from the YAML ``trajectory`` block.
+
+    Args:
+        spec: ``{scenario: <name>}`` (one of :data:`SCENARIOS`) or ``{agents: {<id>: <block>, ...}}``.
+        where: prefix for error messages, e.g. ``"flight.yaml: trajectory"``.
+
+    Raises:
+        ConfigError: unknown scenario (listing the known ones), unknown block type or key, ids not 1..n.
+    """
+    if not isinstance(spec, Mapping):
+        raise ConfigError(f"{where}: expected a mapping with 'scenario' or 'agents', got {type(spec).__name__}")
+    if ("scenario" in spec) == ("agents" in spec):
+        check_keys(spec, where, (), ("scenario", "agents"))
+        raise ConfigError(f"{where}: give exactly one of 'scenario' ({', '.join(SCENARIOS)}) or 'agents'")
+    if "scenario" in spec:
+        check_keys(spec, where, ("scenario",))
+        name = spec["scenario"]
+        if not isinstance(name, str) or name not in SCENARIOS:
+            close = difflib.get_close_matches(str(name), list(SCENARIOS), n=1, cutoff=0.6)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"{where}.scenario: unknown scenario {name!r}{hint}; known: {', '.join(SCENARIOS)}")
+        return SCENARIOS[name]()
+    check_keys(spec, where, ("agents",))
+    agents = spec["agents"]
+    if not isinstance(agents, Mapping) or not agents:
+        raise ConfigError(f"{where}.agents: expected a mapping agent id -> block, got {agents!r}")
+    built: dict[int, Trajectory] = {}
+    for key, block in agents.items():
+        agent_id = _agent_key(key, f"{where}.agents")
+        if agent_id in built:
+            raise ConfigError(f"{where}.agents.{agent_id}: duplicate agent id")
+        built[agent_id] = build_trajectory(block, f"{where}.agents.{agent_id}")
+    try:
+        return FormationTrajectory(built)
+    except InputError as exc:
+        raise ConfigError(f"{where}.{exc}") from None
