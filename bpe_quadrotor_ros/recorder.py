@@ -1,0 +1,384 @@
+"""Flight recording to MCAP (ROS 2 profile, CDR): readable by PlotJuggler, Foxglove and ``mcap_ros2``.
+
+``FlightRecorder`` subscribes to every topic of the flight's ROS graph (known ones from the start, the rest as
+they appear, like ``ros2 bag record -a``), takes each message as serialized CDR (``raw=True``: no Python
+deserialization on the hot path) and writes it with the message definition found in the installed ``.msg``
+files, so readers need no ROS install.
+
+``FlightMonitor`` is the runner's ROS side (``runner.FlightObserver``): one node in the runner's process, spun by
+a single-threaded executor on a background thread, that owns the recorder, follows the vehicles' mission state
+for the console, and publishes land-all.
+
+Run alone: ``python -m bpe_quadrotor_ros.recorder OUT.mcap [--topic T ...]`` records until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import re
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import IO, Any, Self
+
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from bpe_quadrotor_ros.errors import ConfigError
+
+# Topics never worth recording (parameter chatter of every node).
+IGNORED_TOPICS = frozenset({"/parameter_events"})
+# Land-all request: std_msgs/Empty, reliable and latched (ros_io.LATCHED_QOS) so a late joiner still lands.
+LAND_ALL_TOPIC = "/formation/land_all"
+# Per-vehicle mission state for the console (std_msgs/String with the phase name), if the nodes publish it.
+STATE_TOPIC = "/vehicle{id}/state"
+
+_PRIMITIVES = frozenset({
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
+    "int64", "uint64", "string", "wstring", "time", "duration",
+})
+_SEPARATOR = "=" * 80
+
+
+def _share_dirs() -> list[Path]:
+    """Folders holding ``<package>/msg/<Type>.msg``: AMENT_PREFIX_PATH entries and this interpreter's prefix."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes += [sys.prefix, "/opt/ros/jazzy"]
+    out: list[Path] = []
+    for p in prefixes:
+        d = Path(p) / "share"
+        if d.is_dir() and d not in out:
+            out.append(d)
+    return out
+
+
+def _msg_file(type_name: str, dirs: Sequence[Path]) -> Path:
+    pkg, kind, name = _split_type(type_name)
+    for d in dirs:
+        f = d / pkg / kind / f"{name}.msg"
+        if f.is_file():
+            return f
+    raise ConfigError(f"{type_name}: no {pkg}/{kind}/{name}.msg under {[str(d) for d in dirs]}")
+
+
+def _split_type(type_name: str) -> tuple[str, str, str]:
+    parts = type_name.split("/")
+    if len(parts) == 3:
+        return parts[0], parts[1], parts[2]
+    if len(parts) == 2:
+        return parts[0], "msg", parts[1]
+    raise ConfigError(f"message type {type_name!r}: expected 'pkg/msg/Type'")
+
+
+def _dependencies(text: str, pkg: str) -> list[str]:
+    """Message types a .msg text uses, as 'pkg/msg/Type', in order of first use."""
+    deps: list[str] = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        ftype = re.sub(r"(\[.*?\]|<=\d+)$", "", line.split()[0])
+        ftype = re.sub(r"<=\d+", "", ftype)
+        if ftype in _PRIMITIVES or "=" in line.split()[0]:
+            continue
+        if ftype == "Header":
+            ftype = "std_msgs/Header"
+        p, _, name = ftype.rpartition("/")
+        full = f"{p or pkg}/msg/{name}" if "/msg/" not in ftype else ftype
+        if full not in deps:
+            deps.append(full)
+    return deps
+
+
+def message_definition(type_name: str, dirs: Sequence[Path] | None = None) -> str:
+    """Full ROS 2 message definition of ``type_name`` (e.g. ``geometry_msgs/msg/PoseStamped``) for an MCAP schema.
+
+    The type's own .msg text, then every nested type once, each after a ``====`` line and ``MSG: pkg/msg/Type``
+    (the ``ros2msg`` schema encoding rosbag2 writes).
+
+    Raises:
+        ConfigError: a .msg file is not found.
+    """
+    dirs = _share_dirs() if dirs is None else list(dirs)
+    pkg, _, _ = _split_type(type_name)
+    main = _msg_file(type_name, dirs).read_text()
+    parts = [main.rstrip("\n")]
+    seen = {type_name}
+    queue = _dependencies(main, pkg)
+    while queue:
+        dep = queue.pop(0)
+        if dep in seen:
+            continue
+        seen.add(dep)
+        text = _msg_file(dep, dirs).read_text()
+        parts.append(f"{_SEPARATOR}\nMSG: {dep}\n{text.rstrip(chr(10))}")
+        queue += [d for d in _dependencies(text, dep.split("/")[0]) if d not in seen]
+    return "\n".join(parts) + "\n"
+
+
+def message_class(type_name: str) -> Any:
+    """The Python class of ``pkg/msg/Type``."""
+    pkg, kind, name = _split_type(type_name)
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"{type_name}: cannot import its Python class ({exc})") from exc
+
+
+def _compression() -> CompressionType:
+    for name, ctype in (("zstandard", CompressionType.ZSTD), ("lz4", CompressionType.LZ4)):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            continue
+        return ctype
+    return CompressionType.NONE
+
+
+class McapSink:
+    """Thread-safe MCAP writer of serialized ROS 2 messages (one schema per type, one channel per topic)."""
+
+    def __init__(self, path: Path, metadata: dict[str, str] | None = None) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._writer = Writer(self._file, compression=_compression())
+        self._writer.start(profile="ros2", library="bpe_quadrotor_ros recorder")
+        if metadata:
+            self._writer.add_metadata("flight", metadata)
+        self._lock = threading.Lock()
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self._closed = False
+
+    def add_channel(self, topic: str, type_name: str) -> None:
+        """Declare ``topic`` with message type ``pkg/msg/Type`` (schema looked up once per type)."""
+        with self._lock:
+            if topic in self._channels or self._closed:
+                return
+            schema = self._schemas.get(type_name)
+            if schema is None:
+                schema = self._writer.register_schema(
+                    type_name, SchemaEncoding.ROS2, message_definition(type_name).encode()
+                )
+                self._schemas[type_name] = schema
+            self._channels[topic] = self._writer.register_channel(topic, MessageEncoding.CDR, schema)
+            self._seq[topic] = 0
+            self.counts[topic] = 0
+
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None) -> None:
+        """Write one serialized (CDR) message of a declared topic; log time defaults to now (UNIX ns)."""
+        t = time.time_ns() if log_time_ns is None else log_time_ns
+        with self._lock:
+            if self._closed:
+                return
+            self._seq[topic] += 1
+            self.counts[topic] += 1
+            self._writer.add_message(self._channels[topic], log_time=t, data=data, publish_time=t,
+                                     sequence=self._seq[topic])
+
+    def close(self) -> None:
+        """Finish the file (summary, index); idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+
+class FlightRecorder:
+    """Records the topics of a ROS graph into an ``McapSink`` through an existing node.
+
+    Args:
+        node: rclpy node that owns the subscriptions (spun by the caller).
+        sink: where messages go.
+        topics: ``(topic, "pkg/msg/Type")`` subscribed at once (so the first samples are not lost).
+        discover: also subscribe to every other topic that appears (checked every ``discovery_period_s``).
+        include: only record topics for which this returns True (default: all but ``IGNORED_TOPICS``).
+    """
+
+    def __init__(self, node: Any, sink: McapSink, topics: Iterable[tuple[str, str]] = (), *,
+                 discover: bool = True, discovery_period_s: float = 0.5,
+                 include: Callable[[str], bool] | None = None) -> None:
+        self.node = node
+        self.sink = sink
+        self._include = include or (lambda t: t not in IGNORED_TOPICS)
+        self._subs: dict[str, Any] = {}
+        self._own_topics: set[str] = set()
+        for topic, type_name in topics:
+            self.subscribe(topic, type_name)
+        self._timer = node.create_timer(discovery_period_s, self.discover) if discover else None
+
+    def ignore(self, topic: str) -> None:
+        """Do not record ``topic`` (e.g. the recorder node's own publications)."""
+        self._own_topics.add(topic)
+
+    def subscribe(self, topic: str, type_name: str) -> bool:
+        """Start recording ``topic``; False if already recorded or filtered out."""
+        if topic in self._subs or not self._include(topic) or topic in self._own_topics:
+            return False
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        # Mirror the publishers: a reliable+latched reader only where every publisher offers it, so the
+        # subscription matches all of them and still gets latched samples (formation start time, land-all).
+        infos = self.node.get_publishers_info_by_topic(topic)
+        reliable = bool(infos) and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+        latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+        qos = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=200,
+            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+        )
+        try:
+            cls = message_class(type_name)
+            self.sink.add_channel(topic, type_name)
+        except ConfigError as exc:
+            self.node.get_logger().warning(f"not recording {topic}: {exc}")
+            self._subs[topic] = None
+            return False
+        self._subs[topic] = self.node.create_subscription(
+            cls, topic, lambda data, t=topic: self.sink.write(t, data), qos, raw=True
+        )
+        return True
+
+    def discover(self) -> None:
+        """Subscribe to topics that appeared since the last call."""
+        for topic, types in self.node.get_topic_names_and_types():
+            if topic not in self._subs and types:
+                self.subscribe(topic, types[0])
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(t for t, s in self._subs.items() if s is not None)
+
+
+def mocap_topics(ids: Iterable[int]) -> list[tuple[str, str]]:
+    """The motion-capture topics of vehicles ``ids`` with their types (ros_io.POSE_TOPIC / TWIST_TOPIC)."""
+    from bpe_quadrotor_ros.ros_io import POSE_TOPIC, TWIST_TOPIC, topic_for
+
+    out: list[tuple[str, str]] = []
+    for k in ids:
+        out += [(topic_for(POSE_TOPIC, k), "geometry_msgs/msg/PoseStamped"),
+                (topic_for(TWIST_TOPIC, k), "geometry_msgs/msg/TwistStamped")]
+    return out
+
+
+class FlightMonitor:
+    """The runner's ROS side: recorder, console status, land-all (``runner.FlightObserver``).
+
+    Args:
+        out: MCAP file to write.
+        ids: vehicle ids of the flight.
+        domain_id: ROS_DOMAIN_ID of the flight (the context is created for it; the runner's own environment is
+            left alone).
+        metadata: key/values stored in the MCAP ``flight`` metadata record.
+    """
+
+    def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import Empty, String
+
+        from bpe_quadrotor_ros.ros_io import LATCHED_QOS, STATUS_QOS, topic_for
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.ids = list(ids)
+        self._context = Context()
+        # The runner owns SIGINT (it lands the vehicles first): rclpy must not install its handler.
+        rclpy.init(context=self._context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("fly_monitor", context=self._context)
+        self.sink = McapSink(out, metadata)
+        self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids))
+        self.recorder.ignore(LAND_ALL_TOPIC)
+        self._land_pub = self.node.create_publisher(Empty, LAND_ALL_TOPIC, LATCHED_QOS)
+        self.sink.add_channel(LAND_ALL_TOPIC, "std_msgs/msg/Empty")
+        self.phases: dict[int, str] = {}
+        self._state_subs = [
+            self.node.create_subscription(String, topic_for(STATE_TOPIC, k), self._on_state(k), STATUS_QOS)
+            for k in self.ids
+        ]
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, name="fly_monitor", daemon=True)
+        self._thread.start()
+
+    def _on_state(self, k: int) -> Callable[[Any], None]:
+        def cb(msg: Any) -> None:
+            self.phases[k] = str(msg.data)
+
+        return cb
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            self._executor.spin()
+        except ExternalShutdownException:
+            pass
+
+    def status_line(self) -> str:
+        """``v1 FORMATION | v2 FORMATION | ...`` (``?`` until a state arrives), plus the recorded topic count."""
+        phases = " | ".join(f"v{k} {self.phases.get(k, '?')}" for k in self.ids)
+        return f"{phases}  ({len(self.recorder.topics)} topics recorded)"
+
+    def land_all(self) -> None:
+        """Publish land-all (latched) and record it."""
+        from rclpy.serialization import serialize_message
+        from std_msgs.msg import Empty
+
+        msg = Empty()
+        self._land_pub.publish(msg)
+        self.sink.write(LAND_ALL_TOPIC, serialize_message(msg))
+
+    def close(self) -> None:
+        """Stop spinning, finish the MCAP file, shut the context down. Idempotent."""
+        import rclpy
+
+        if self._context.ok():
+            self._executor.shutdown(timeout_sec=2.0)
+            rclpy.try_shutdown(context=self._context)
+        self._thread.join(timeout=3.0)
+        self.sink.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone recorder: ``python -m bpe_quadrotor_ros.recorder OUT.mcap [--ids 1 2 3]``; stops on Ctrl-C."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--ids", type=int, nargs="*", default=[], help="vehicle ids whose mocap is subscribed at once")
+    args = parser.parse_args(argv)
+    rclpy.init()
+    node = rclpy.create_node("flight_recorder")
+    sink = McapSink(args.out)
+    FlightRecorder(node, sink, mocap_topics(args.ids))
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        sink.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
