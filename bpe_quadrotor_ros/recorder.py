@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import os
 import re
 import sys
@@ -32,9 +33,10 @@ from bpe_quadrotor_ros.errors import ConfigError
 
 # Topics never worth recording (parameter chatter of every node).
 IGNORED_TOPICS = frozenset({"/parameter_events"})
-# Land-all request: std_msgs/Empty, reliable and latched (ros_io.LATCHED_QOS) so a late joiner still lands.
-LAND_ALL_TOPIC = "/formation/land_all"
-# Per-vehicle mission state for the console (std_msgs/String with the phase name), if the nodes publish it.
+# Land-all request the controllers obey (node_params land_topic): std_msgs/String with the reason, reliable and
+# latched (ros_io.LATCHED_QOS) so a late joiner still lands.
+LAND_ALL_TOPIC = "/formation/land"
+# Per-vehicle health/mission state (node_params state_topic): std_msgs/String holding a JSON object with "phase".
 STATE_TOPIC = "/vehicle{id}/state"
 
 _PRIMITIVES = frozenset({
@@ -286,7 +288,7 @@ class FlightMonitor:
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from std_msgs.msg import Empty, String
+        from std_msgs.msg import String
 
         from bpe_quadrotor_ros.ros_io import LATCHED_QOS, STATUS_QOS, topic_for
 
@@ -299,8 +301,8 @@ class FlightMonitor:
         self.sink = McapSink(out, metadata)
         self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids))
         self.recorder.ignore(LAND_ALL_TOPIC)
-        self._land_pub = self.node.create_publisher(Empty, LAND_ALL_TOPIC, LATCHED_QOS)
-        self.sink.add_channel(LAND_ALL_TOPIC, "std_msgs/msg/Empty")
+        self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
+        self.sink.add_channel(LAND_ALL_TOPIC, "std_msgs/msg/String")
         self.phases: dict[int, str] = {}
         self._state_subs = [
             self.node.create_subscription(String, topic_for(STATE_TOPIC, k), self._on_state(k), STATUS_QOS)
@@ -313,7 +315,12 @@ class FlightMonitor:
 
     def _on_state(self, k: int) -> Callable[[Any], None]:
         def cb(msg: Any) -> None:
-            self.phases[k] = str(msg.data)
+            try:
+                state = json.loads(msg.data)
+                phase = str(state.get("phase", "?")) if isinstance(state, dict) else str(state)
+            except ValueError:
+                phase = str(msg.data)[:20]
+            self.phases[k] = phase
 
         return cb
 
@@ -330,12 +337,12 @@ class FlightMonitor:
         phases = " | ".join(f"v{k} {self.phases.get(k, '?')}" for k in self.ids)
         return f"{phases}  ({len(self.recorder.topics)} topics recorded)"
 
-    def land_all(self) -> None:
-        """Publish land-all (latched) and record it."""
+    def land_all(self, reason: str = "fly: land-all") -> None:
+        """Publish land-all (latched) with ``reason`` and record it."""
         from rclpy.serialization import serialize_message
-        from std_msgs.msg import Empty
+        from std_msgs.msg import String
 
-        msg = Empty()
+        msg = String(data=reason)
         self._land_pub.publish(msg)
         self.sink.write(LAND_ALL_TOPIC, serialize_message(msg))
 

@@ -13,7 +13,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import Empty, String
+from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.recorder import (
@@ -56,7 +56,7 @@ def test_monitor_records_known_and_discovered_topics_and_lands(tmp_path: Path) -
     monitor = FlightMonitor(out, [1], DOMAIN, metadata={"config": "x.yaml"})
     try:
         got_land: list[object] = []
-        node.create_subscription(Empty, LAND_ALL_TOPIC, got_land.append, LATCHED_QOS)
+        node.create_subscription(String, LAND_ALL_TOPIC, got_land.append, LATCHED_QOS)
         pose_pub = node.create_publisher(PoseStamped, "/vehicle1/mocap/pose", SENSOR_QOS)
         state_pub = node.create_publisher(String, "/vehicle1/state", STATUS_QOS)
         extra_pub = node.create_publisher(String, "/vehicle1/extra", STATUS_QOS)
@@ -67,7 +67,7 @@ def test_monitor_records_known_and_discovered_topics_and_lands(tmp_path: Path) -
             msg.header.frame_id = "world"
             msg.pose.position.x = float(sent)
             pose_pub.publish(msg)
-            state_pub.publish(String(data="FORMATION"))
+            state_pub.publish(String(data='{"phase": "FORMATION", "id": 1}'))
             extra_pub.publish(String(data=f"n{sent}"))
             sent += 1
             ex.spin_once(timeout_sec=0.01)
@@ -90,9 +90,9 @@ def test_monitor_records_known_and_discovered_topics_and_lands(tmp_path: Path) -
     assert len(poses) >= 20
     xs = [p.pose.position.x for p in poses]  # type: ignore[attr-defined]
     assert xs == sorted(xs) and poses[0].header.frame_id == "world"  # type: ignore[attr-defined]
-    assert data["/vehicle1/state"][-1].data == "FORMATION"  # type: ignore[attr-defined]
+    assert "FORMATION" in data["/vehicle1/state"][-1].data  # type: ignore[attr-defined]
     assert len(data["/vehicle1/extra"]) >= 1  # discovered after the start
-    assert len(data[LAND_ALL_TOPIC]) == 1
+    assert [m.data for m in data[LAND_ALL_TOPIC]] == ["fly: land-all"]  # type: ignore[attr-defined]
     with open(out, "rb") as f:
         meta = list(make_reader(f).iter_metadata())
     assert meta[0].metadata == {"config": "x.yaml"}
