@@ -50,6 +50,7 @@ STATUSTEXT_GRACE_S = 0.15  # a rejection's STATUSTEXT may travel just behind its
 TICK_S = 0.02  # ticker period: heartbeat scheduling and command retries
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
 DEFAULT_SERIAL_BAUD = 57600
+STATUSTEXT_CHUNK_LEN = 50  # STATUSTEXT.text is char[50]
 
 _MODE_ALIASES = {
     "AUTO.LOITER": "HOLD",
@@ -762,6 +763,7 @@ class VehicleLink:
         self._finishing: list[_Job] = []  # rejection grace windows and mode confirmations
         self._next_hb = -math.inf
         self._logged_causes: set[str] = set()
+        self._text_chunks: dict[int, list[str]] = {}
 
         # counters (diagnostics)
         self.setpoints_sent = 0
@@ -1265,8 +1267,17 @@ class VehicleLink:
         text = msg.text
         if isinstance(text, (bytes, bytearray)):
             text = text.decode("utf-8", errors="replace")
-        text = str(text).rstrip("\x00").strip()
+        text = str(text).rstrip("\x00")
         sev = int(msg.severity)
+        chunk_id = int(getattr(msg, "id", 0) or 0)
+        if chunk_id != 0:
+            # MAVLink 2 long texts come in 50-char chunks sharing an id; the last one is shorter than 50
+            parts = self._text_chunks.setdefault(chunk_id, [])
+            parts.append(text)
+            if len(text) >= STATUSTEXT_CHUNK_LEN and len(parts) < 32:
+                return
+            text = "".join(self._text_chunks.pop(chunk_id))
+        text = text.strip()
         self._statustexts.append((now, sev, text))
         self._log(f"vehicle {self.target_system} [sev {sev}]: {text}")
         for job in ([self._active] if self._active else []) + self._finishing:
