@@ -30,7 +30,7 @@ def check_array(name: str, value: Any, shape: tuple[int | None, ...]) -> FloatAr
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise InputError(f"{name}: expected shape {want}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise InputError(f"{name}: contains a non-finite value (NaN or inf)")
     return arr
 

@@ -66,22 +66,78 @@ def hover_state(p: FloatArray, mass: float, yaw: float = 0.0) -> VehicleState:
     return VehicleState(p.copy(), np.zeros((n, 3)), R, np.zeros((n, 3)), np.full(n, mass * GRAVITY))
 
 
+# [w]x as a flat (9,) row: entries (0,1)=-w2, (0,2)=w1, (1,0)=w2, (1,2)=-w0, (2,0)=-w1, (2,1)=w0.
+_SKEW_DST = np.array([1, 2, 3, 5, 6, 7])
+_SKEW_SRC = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
+
+
 def skew_batch(w: FloatArray) -> FloatArray:
     """(n, 3, 3) skew matrices of (n, 3) vectors."""
-    out = np.zeros(w.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
-    return out
+    out = np.zeros((w.shape[0], 9))
+    out[:, _SKEW_DST] = w[:, _SKEW_SRC] * _SKEW_SIGN
+    return out.reshape(-1, 3, 3)
+
+
+_G_E3 = GRAVITY * E3
 
 
 def translational_accel(R: FloatArray, thrust: FloatArray, mass: float, force: FloatArray | None) -> FloatArray:
     """``v' = -(T/m) R e3 + g e3 (+ f_ext/m)`` for (n, 3, 3) R and (n,) T [N]; returns (n, 3) [m/s^2, NED]."""
-    acc = -(thrust / mass)[:, None] * R[:, :, 2]
-    acc[:, 2] += GRAVITY
+    acc = (thrust * (-1.0 / mass))[:, None] * R[:, :, 2] + _G_E3
     if force is not None:
         acc += force / mass
     return acc
+
+
+# Packed state layout (n, 19): [p (3), v (3), R row-major (9), omega (3), thrust (1)]; RK sums become one operation.
+PACKED_SIZE = 19
+
+
+def pack(x: VehicleState) -> FloatArray:
+    """(n, 19) packed copy of a state."""
+    return np.concatenate([x.p, x.v, x.R.reshape(-1, 9), x.omega, x.thrust[:, None]], axis=1)
+
+
+def unpack(X: FloatArray) -> VehicleState:
+    """State viewing a packed (n, 19) array (no copy)."""
+    return VehicleState(X[:, 0:3], X[:, 3:6], X[:, 6:15].reshape(-1, 3, 3), X[:, 15:18], X[:, 18])
+
+
+def packed_derivative(
+    X: FloatArray,
+    omega_cmd: FloatArray,
+    thrust_cmd: FloatArray,
+    params: VehicleParams,
+    force: FloatArray | None = None,
+) -> FloatArray:
+    """Time derivative of a packed (n, 19) state: the model itself (``derivative`` wraps it).
+
+    Args:
+        X: (n, 19) packed state (see ``pack``).
+        omega_cmd: (n, 3) commanded body rates [rad/s, FRD].
+        thrust_cmd: (n,) commanded collective thrust [N].
+        params: vehicle parameters.
+        force: optional (n, 3) external force [N, NED] (wind, disturbance).
+    """
+    R = X[:, 6:15].reshape(-1, 3, 3)
+    K = np.empty_like(X)
+    if params.rate_tau <= 0.0:
+        omega = omega_cmd
+        K[:, 15:18] = 0.0
+    else:
+        omega = X[:, 15:18]
+        K[:, 15:18] = (omega_cmd - omega) * (1.0 / params.rate_tau)
+    if params.thrust_tau <= 0.0:
+        thrust = thrust_cmd
+        K[:, 18] = 0.0
+    else:
+        thrust = X[:, 18]
+        K[:, 18] = (thrust_cmd - thrust) * (1.0 / params.thrust_tau)
+    K[:, 0:3] = X[:, 3:6]
+    K[:, 3:6] = translational_accel(R, thrust, params.mass, force)
+    K[:, 6:15] = (R @ skew_batch(omega)).reshape(-1, 9)
+    return K
 
 
 def derivative(
@@ -91,26 +147,8 @@ def derivative(
     params: VehicleParams,
     force: FloatArray | None = None,
 ) -> VehicleState:
-    """Time derivative of the state (as a ``VehicleState`` of rates of change).
-
-    Args:
-        x: current state of n vehicles.
-        omega_cmd: (n, 3) commanded body rates [rad/s, FRD].
-        thrust_cmd: (n,) commanded collective thrust [N].
-        params: vehicle parameters.
-        force: optional (n, 3) external force [N, NED] (wind, disturbance).
-    """
-    omega = omega_cmd if params.rate_tau <= 0.0 else x.omega
-    thrust = thrust_cmd if params.thrust_tau <= 0.0 else x.thrust
-    d_omega = np.zeros_like(x.omega) if params.rate_tau <= 0.0 else (omega_cmd - x.omega) / params.rate_tau
-    d_thrust = np.zeros_like(x.thrust) if params.thrust_tau <= 0.0 else (thrust_cmd - x.thrust) / params.thrust_tau
-    return VehicleState(
-        p=x.v,
-        v=translational_accel(x.R, thrust, params.mass, force),
-        R=x.R @ skew_batch(omega),
-        omega=d_omega,
-        thrust=d_thrust,
-    )
+    """Time derivative of the state, as a ``VehicleState`` of rates of change (see ``packed_derivative``)."""
+    return unpack(packed_derivative(pack(x), omega_cmd, thrust_cmd, params, force))
 
 
 def axpy(x: VehicleState, h: float, dx: VehicleState) -> VehicleState:
@@ -184,14 +222,18 @@ def step(
         params: vehicle parameters.
         force: optional (n, 3) external force [N, NED].
     """
-    k1 = derivative(x, omega_cmd, thrust_cmd, params, force)
-    k2 = derivative(axpy(x, 0.5 * dt, k1), omega_cmd, thrust_cmd, params, force)
-    k3 = derivative(axpy(x, 0.5 * dt, k2), omega_cmd, thrust_cmd, params, force)
-    k4 = derivative(axpy(x, dt, k3), omega_cmd, thrust_cmd, params, force)
-    out = rk4_combine(x, dt, k1, k2, k3, k4)
-    out = replace(out, R=orthonormalize_batch(out.R))
-    if params.rate_tau <= 0.0:
-        out = replace(out, omega=np.array(omega_cmd, dtype=np.float64))
-    if params.thrust_tau <= 0.0:
-        out = replace(out, thrust=np.array(thrust_cmd, dtype=np.float64))
-    return apply_ground(out, params)
+    X = pack(x)
+    k1 = packed_derivative(X, omega_cmd, thrust_cmd, params, force)
+    k2 = packed_derivative(X + (0.5 * dt) * k1, omega_cmd, thrust_cmd, params, force)
+    k3 = packed_derivative(X + (0.5 * dt) * k2, omega_cmd, thrust_cmd, params, force)
+    k4 = packed_derivative(X + dt * k3, omega_cmd, thrust_cmd, params, force)
+    return finish_step(X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), omega_cmd, thrust_cmd, params)
+
+
+def finish_step(X: FloatArray, omega_cmd: FloatArray, thrust_cmd: FloatArray, params: VehicleParams) -> VehicleState:
+    """State after an integration step of packed ``X``: R back on SO(3), ideal loops equal their command, ground."""
+    out = unpack(X)
+    omega = np.array(omega_cmd, dtype=np.float64) if params.rate_tau <= 0.0 else out.omega.copy()
+    thrust = np.array(thrust_cmd, dtype=np.float64) if params.thrust_tau <= 0.0 else out.thrust.copy()
+    x = VehicleState(out.p.copy(), out.v.copy(), orthonormalize_batch(out.R), omega, thrust)
+    return apply_ground(x, params)

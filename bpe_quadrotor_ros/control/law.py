@@ -1,0 +1,388 @@
+"""The bearing-based leader-follower control law (CONTROL_SPEC.md), NED/FRD, SI units.
+
+Two layers:
+
+* Vectorised primitives (``bearing_terms``, ``collision_terms``, ``saturate``, ``thrust_and_axis``, ``body_rates``) that work on
+  stacked arrays, so the offline simulator evaluates a whole formation per call. They trust their inputs.
+* ``follower_command`` and ``leader_command``: one agent's full command from only what that agent may know, validated at the
+  edge. A follower's signature takes no absolute position: bearings, relative velocities (and, for the collision term only,
+  distances), its own attitude, the desired trajectories and gains.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from bpe_quadrotor_ros.control.geometry import E3, GRAVITY
+from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
+from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
+from bpe_quadrotor_ros.errors import InputError
+
+_G_E3 = GRAVITY * E3
+_ONES3 = np.ones(3)
+_C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+# Smallest vertical specific force kept when saturating [m/s^2]: the rotors can only push "up" (along -r3 in NED).
+MIN_VERTICAL_SPECIFIC_FORCE = 0.2 * GRAVITY
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One agent's command and the terms it was made of.
+
+    Attributes:
+        omega: (3,) body-rate command [rad/s, FRD], yaw-hold term included.
+        thrust: collective thrust [N].
+        u: (3,) virtual acceleration used, after saturation [m/s^2, NED].
+        u_b: (3,) bearing term incl. feed-forward u* (leader: PD + feed-forward) [m/s^2, NED].
+        u_c: (3,) collision term [m/s^2, NED] (zero for the leader).
+        r3_star: (3,) desired body z axis [NED].
+        accel_saturated: |u| was limited to ``Limits.max_accel``.
+        tilt_saturated: the tilt of r3* was limited to ``Limits.max_tilt_deg`` (or thrust kept pointing up).
+        inside_safety_radius: a neighbour was closer than ``r`` (the term was clamped and stays finite).
+        min_distance: smallest neighbour distance [m]; ``inf`` if none or unknown.
+    """
+
+    omega: FloatArray
+    thrust: float
+    u: FloatArray
+    u_b: FloatArray
+    u_c: FloatArray
+    r3_star: FloatArray
+    accel_saturated: bool
+    tilt_saturated: bool
+    inside_safety_radius: bool
+    min_distance: float
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Vectorised primitives
+# --------------------------------------------------------------------------------------------------------------------
+def projector_apply(g: FloatArray, x: FloatArray) -> FloatArray:
+    """``P(g) x = x - g (g . x)`` row by row for (E, 3) unit ``g`` and (E, 3) ``x``."""
+    out: FloatArray = x - g * (g * x).sum(axis=-1, keepdims=True)
+    return out
+
+
+def bearing_terms(g: FloatArray, p_ij_star: FloatArray, vt_ij: FloatArray, kp: FloatArray, kd: FloatArray) -> FloatArray:
+    """Per-edge bearing term ``-k_p P(g_ij) p_ij* + k_d vt_ij`` (CONTROL_SPEC, follower law; sign of k_d: erratum E1).
+
+    Args:
+        g: (E, 3) measured unit bearings i -> j [NED].
+        p_ij_star: (E, 3) desired relative positions p_j* - p_i* [m, NED].
+        vt_ij: (E, 3) relative velocity errors (v_j - v_i) - (v_j* - v_i*) [m/s, NED].
+        kp: (E,) bearing gains; kd: (E,) relative-velocity gains.
+
+    Returns:
+        (E, 3) [m/s^2, NED], to be summed over each follower's neighbours and added to u_i*.
+    """
+    # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
+    gx = (g * p_ij_star) @ _ONES3
+    out: FloatArray = kd[:, None] * vt_ij - kp[:, None] * (p_ij_star - g * gx[:, None])
+    return out
+
+
+def gamma(z: FloatArray, eps1: float, eps2: float) -> FloatArray:
+    """The collision weight gamma(z) (CONTROL_SPEC, with the eps ordering of erratum E2: 0 < eps2 < eps1).
+
+    ``0`` for z > eps1, ``phi(z)/z`` on [eps2, eps1], ``1/z`` on (0, eps2); C^1 on (0, inf). Callers clamp z > 0.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    phi = 0.5 - 0.5 * np.cos(np.pi * (np.clip(z, eps2, eps1) - eps1) / (eps2 - eps1))
+    out = np.where(z > eps1, 0.0, np.where(z >= eps2, phi, 1.0) / z)
+    return np.asarray(out, dtype=np.float64)
+
+
+def collision_terms(
+    g: FloatArray, v_ij: FloatArray, distance: FloatArray, ko: FloatArray, params: CollisionParams
+) -> tuple[FloatArray, FloatArray]:
+    """Per-edge collision term ``k_o gamma(d_ij) g g^T v_ij`` with ``d_ij = |p_ij| - r``.
+
+    Args:
+        g: (E, 3) unit bearings [NED]; v_ij: (E, 3) relative velocities v_j - v_i [m/s, NED].
+        distance: (E,) |p_ij| [m]; ko: (E,) gains.
+        params: collision parameters.
+
+    Returns:
+        ``(terms (E, 3) [m/s^2, NED], inside (E,) bool)``; ``inside`` marks d_ij <= 0 (inside the safety radius),
+        where the margin is clamped to ``z_floor`` so the term stays finite.
+    """
+    d = distance - params.r
+    inside = d <= 0.0
+    z = np.maximum(d, params.z_floor)
+    w = ko * gamma(z, params.eps1, params.eps2) * np.sum(g * v_ij, axis=-1)
+    return w[:, None] * g, inside
+
+
+def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Limit |u| and the tilt of the specific force ``f = g e3 - u`` (row by row).
+
+    |u| is scaled down to ``max_accel``; then f is kept pointing up enough (``f_z >= 0.2 g``) and its horizontal part is
+    shortened so the tilt of r3* from e3 stays within ``max_tilt_deg``.
+
+    Args:
+        u: (n, 3) virtual accelerations [m/s^2, NED].
+        limits: saturation limits.
+
+    Returns:
+        ``(u_sat (n, 3), accel_saturated (n,) bool, tilt_saturated (n,) bool)``.
+    """
+    uu = u * u
+    norm2 = uu @ _ONES3
+    accel_sat = norm2 > limits.max_accel * limits.max_accel
+    if accel_sat.any():
+        u = u * np.where(accel_sat, limits.max_accel / np.sqrt(np.maximum(norm2, 1e-24)), 1.0)[:, None]
+        uu = u * u
+    fz = GRAVITY - u[:, 2]
+    fz_new = np.maximum(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * math.tan(math.radians(limits.max_tilt_deg))
+    tilt_sat = (uu[:, 0] + uu[:, 1]) > max_xy * max_xy
+    tilt_sat |= fz < MIN_VERTICAL_SPECIFIC_FORCE
+    if tilt_sat.any():
+        fxy = np.sqrt(uu[:, 0] + uu[:, 1])
+        k = np.where(fxy > max_xy, max_xy / np.maximum(fxy, 1e-12), 1.0)
+        u = np.column_stack([u[:, 0] * k, u[:, 1] * k, GRAVITY - fz_new])
+    return u, accel_sat, tilt_sat
+
+
+def thrust_and_axis(u: FloatArray, mass: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Thrust and desired body z axis from the virtual acceleration (CONTROL_SPEC, erratum E3).
+
+    ``f = g e3 - u``, ``T = m |f|``, ``r3* = f / |f|`` (at hover r3* = +e3: FRD z points down, rotors push up).
+    The paper prints ``r3* = (u - g e3)/|u - g e3|``, which at hover is -e3 (CONTROL_SPEC E3).
+
+    Args:
+        u: (n, 3) [m/s^2, NED] (saturated, so f never vanishes); mass: (n,) [kg].
+
+    Returns:
+        ``(T (n,) [N], r3_star (n, 3))``.
+    """
+    f = _G_E3 - u
+    fn = np.sqrt((f * f) @ _ONES3)
+    return mass * fn, f / fn[:, None]
+
+
+def body_rates(
+    R: FloatArray,
+    r3_star: FloatArray,
+    thrust: FloatArray,
+    du: FloatArray,
+    mass: FloatArray,
+    n_gain: FloatArray,
+    k_yaw: FloatArray,
+    yaw_error: FloatArray,
+) -> FloatArray:
+    """Angular-rate command (CONTROL_SPEC; feed-forward sign of erratum E4) plus the yaw-hold term.
+
+    ``Omega = n [e3]x R^T r3* - (m/T) P(e3) R^T [r3*]x du``, then ``Omega_z = -k_yaw wrap(psi - psi*)``.
+
+    Args:
+        R: (n, 3, 3) attitudes FRD -> NED.
+        r3_star: (n, 3) desired body z axes [NED].
+        thrust: (n,) [N]; du: (n, 3) derivative of u [m/s^3, NED] (the desired jerk).
+        mass: (n,) [kg]; n_gain: (n,) [1/s]; k_yaw: (n,) [1/s]; yaw_error: (n,) wrapped psi - psi* [rad].
+
+    Returns:
+        (n, 3) body rates [rad/s, FRD].
+    """
+    # Body-frame vectors b = R^T r3* (desired axis) and q = R^T du, in one batched product; R^T [r3*]x du = b x q.
+    bq = np.concatenate([r3_star, du], axis=1).reshape(-1, 2, 3) @ R  # (n, 2, 3): rows r3*^T R and du^T R
+    b0, b1, b2 = bq[:, 0, 0], bq[:, 0, 1], bq[:, 0, 2]
+    q0, q1, q2 = bq[:, 1, 0], bq[:, 1, 1], bq[:, 1, 2]
+    s = mass / thrust
+    omega = np.empty((len(thrust), 3))
+    # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
+    omega[:, 0] = -n_gain * b1 - s * (b1 * q2 - b2 * q1)
+    omega[:, 1] = n_gain * b0 - s * (b2 * q0 - b0 * q2)
+    omega[:, 2] = -k_yaw * yaw_error
+    return omega
+
+
+def cross_rows(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product of (n, 3) arrays (cheaper than np.cross for small n)."""
+    out: FloatArray = a[:, _C1] * b[:, _C2] - a[:, _C2] * b[:, _C1]
+    return out
+
+
+def wrap_angles(a: FloatArray) -> FloatArray:
+    """Wrap angles [rad] to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def yaw_errors(R: FloatArray, yaw_ref: FloatArray) -> FloatArray:
+    """Wrapped yaw errors psi - psi* [rad] of (n, 3, 3) attitudes against (n,) references."""
+    return wrap_angles(np.arctan2(R[:, 1, 0], R[:, 0, 0]) - yaw_ref)
+
+
+def gain_condition(kp: float, kd: float, n_neighbours: int) -> tuple[bool, float]:
+    """The paper's sufficient gain condition ``k_d > 1`` and ``0 < k_p < 4/N - 4/(k_d^2 N^3)``.
+
+    Returns:
+        ``(holds, kp_bound)``. It is sufficient, not necessary (the paper's flight gains violate it): warn, never refuse.
+    """
+    N = float(n_neighbours)
+    bound = 4.0 / N - 4.0 / (kd * kd * N**3)
+    return (kd > 1.0 and 0.0 < kp < bound), bound
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# One agent, validated
+# --------------------------------------------------------------------------------------------------------------------
+def relative_desired(
+    i: int, neighbours: Sequence[int], ids: Sequence[int], p_star: FloatArray, v_star: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Desired relative positions and velocities of agent ``i`` to its neighbours.
+
+    Args:
+        i: agent id; neighbours: neighbour ids; ids: the ids of the rows of ``p_star``/``v_star``.
+        p_star, v_star: (n, 3) desired positions [m] and velocities [m/s] of all agents [NED].
+
+    Returns:
+        ``(p_ij_star (k, 3), v_ij_star (k, 3))`` with ``p_ij* = p_j* - p_i*``.
+    """
+    row = {a: r for r, a in enumerate(ids)}
+    try:
+        ri, rj = row[i], [row[j] for j in neighbours]
+    except KeyError as exc:
+        raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
+    return p_star[rj] - p_star[ri], v_star[rj] - v_star[ri]
+
+
+def _finish(
+    u_b: FloatArray,
+    u_c: FloatArray,
+    R: FloatArray,
+    j_star: FloatArray,
+    gains: Gains,
+    mass: float,
+    limits: Limits,
+    yaw_ref: float,
+    inside: bool,
+    min_distance: float,
+) -> ControlOutput:
+    u, acc_sat, tilt_sat = saturate((u_b + u_c)[None, :], limits)
+    m = np.array([mass])
+    T, r3 = thrust_and_axis(u, m)
+    omega = body_rates(
+        R[None], r3, T, j_star[None], m, np.array([gains.n]), np.array([gains.k_yaw]),
+        yaw_errors(R[None], np.array([yaw_ref])),
+    )
+    return ControlOutput(
+        omega=omega[0], thrust=float(T[0]), u=u[0], u_b=u_b, u_c=u_c, r3_star=r3[0],
+        accel_saturated=bool(acc_sat[0]), tilt_saturated=bool(tilt_sat[0]),
+        inside_safety_radius=inside, min_distance=min_distance,
+    )
+
+
+def _check_rotation(R: FloatArray) -> FloatArray:
+    R = check_array("R", R, (3, 3))
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0.0:
+        raise InputError("R: not a rotation matrix (R^T R != I or det <= 0)")
+    return R
+
+
+def follower_command(
+    bearings: FloatArray,
+    rel_velocities: FloatArray,
+    distances: FloatArray | None,
+    R: FloatArray,
+    p_ij_star: FloatArray,
+    v_ij_star: FloatArray,
+    u_star: FloatArray,
+    j_star: FloatArray,
+    gains: Gains,
+    mass: float,
+    collision: CollisionParams,
+    limits: Limits,
+    yaw_ref: float = 0.0,
+) -> ControlOutput:
+    """A follower's full command from bearings and relative velocities to its k neighbours (CONTROL_SPEC).
+
+    ``u = u* + sum_j (-k_p P(g_ij) p_ij* + k_d vt_ij) + sum_j k_o gamma(d_ij) g_ij g_ij^T v_ij``, saturated, then
+    thrust, desired axis and body rates. No absolute position enters.
+
+    Args:
+        bearings: (k, 3) unit bearings g_ij to the neighbours [NED] (re-normalised here).
+        rel_velocities: (k, 3) relative velocities v_ij = v_j - v_i [m/s, NED].
+        distances: (k,) neighbour distances |p_ij| [m] for the collision term, or None (term off: bearing-only sensing).
+        R: (3, 3) own attitude, FRD -> NED.
+        p_ij_star, v_ij_star: (k, 3) desired relative positions [m] and velocities [m/s] [NED].
+        u_star: (3,) own desired acceleration [m/s^2, NED]; j_star: (3,) own desired jerk [m/s^3, NED] (used as du).
+        gains: the agent's gains; mass: [kg] (the controller's model of it).
+        collision: collision parameters; limits: saturation limits.
+        yaw_ref: desired yaw psi* [rad].
+
+    Raises:
+        InputError: wrong shape, non-finite value, zero bearing, no neighbour, not a rotation.
+    """
+    g = check_array("bearings", bearings, (None, 3))
+    k = g.shape[0]
+    if k == 0:
+        raise InputError("bearings: a follower needs at least one neighbour")
+    gn = np.linalg.norm(g, axis=1)
+    if (gn < 1e-6).any():
+        raise InputError("bearings: a bearing has zero length")
+    g = g / gn[:, None]
+    v_ij = check_array("rel_velocities", rel_velocities, (k, 3))
+    p_s = check_array("p_ij_star", p_ij_star, (k, 3))
+    v_s = check_array("v_ij_star", v_ij_star, (k, 3))
+    u_s = check_array("u_star", u_star, (3,))
+    j_s = check_array("j_star", j_star, (3,))
+    R = _check_rotation(R)
+    mass = check_positive("mass", mass)
+    if not math.isfinite(yaw_ref):
+        raise InputError("yaw_ref: must be finite")
+    kp, kd = np.full(k, gains.kp), np.full(k, gains.kd)
+    u_b = u_s + bearing_terms(g, p_s, v_ij - v_s, kp, kd).sum(axis=0)
+    inside, dmin = False, math.inf
+    u_c = np.zeros(3)
+    if distances is not None:
+        d = check_array("distances", distances, (k,))
+        if np.any(d < 0.0):
+            raise InputError("distances: must be >= 0")
+        dmin = float(d.min())
+        if gains.ko > 0.0:
+            terms, ins = collision_terms(g, v_ij, d, np.full(k, gains.ko), collision)
+            u_c = terms.sum(axis=0)
+            inside = bool(ins.any())
+        else:
+            inside = bool(np.any(d <= collision.r))
+    return _finish(u_b, u_c, R, j_s, gains, mass, limits, yaw_ref, inside, dmin)
+
+
+def leader_command(
+    p: FloatArray,
+    v: FloatArray,
+    R: FloatArray,
+    p_star: FloatArray,
+    v_star: FloatArray,
+    u_star: FloatArray,
+    j_star: FloatArray,
+    gains: Gains,
+    mass: float,
+    limits: Limits,
+    yaw_ref: float = 0.0,
+) -> ControlOutput:
+    """The leader's command: ``u_1 = u_1* - k_p (p - p*) - k_d (v - v*)`` (it knows its own position), then as a follower.
+
+    Args:
+        p, v: (3,) own position [m] and velocity [m/s] [NED]; R: (3, 3) attitude FRD -> NED.
+        p_star, v_star, u_star, j_star: (3,) desired position, velocity, acceleration, jerk [NED].
+        gains: kp, kd are the leader's PD gains; mass [kg]; limits; yaw_ref [rad].
+    """
+    p = check_array("p", p, (3,))
+    v = check_array("v", v, (3,))
+    R = _check_rotation(R)
+    p_s = check_array("p_star", p_star, (3,))
+    v_s = check_array("v_star", v_star, (3,))
+    u_s = check_array("u_star", u_star, (3,))
+    j_s = check_array("j_star", j_star, (3,))
+    mass = check_positive("mass", mass)
+    if not math.isfinite(yaw_ref):
+        raise InputError("yaw_ref: must be finite")
+    u_b = u_s - gains.kp * (p - p_s) - gains.kd * (v - v_s)
+    return _finish(u_b, np.zeros(3), R, j_s, gains, mass, limits, yaw_ref, False, math.inf)

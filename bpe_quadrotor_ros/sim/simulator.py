@@ -1,0 +1,404 @@
+"""Offline closed-loop simulator of a whole formation (numpy only).
+
+The paper's vehicle model (``sim/vehicle.py``) in closed loop with the control law (``control/law.py`` primitives,
+vectorised over the formation). Control either at every integrator stage (``control_hz=None``: continuous, the paper's
+simulation) or computed at a fixed rate and held (33 Hz, like the flights), optional first-order lag on body rates and
+thrust. Fixed-step RK4, attitude kept on SO(3); every discontinuity of the desired trajectory (the S2 kink at t = 40 s) is
+made a step boundary, so no RK stage straddles it.
+
+The simulator evaluates the followers' law exactly as a follower could: from bearings, relative velocities and distances
+formed from the simulated states; absolute positions enter only the leader's law and the error records.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from bpe_quadrotor_ros.control import law
+from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
+from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.sim import vehicle
+
+
+class TrajectoryLike(Protocol):
+    """What the simulator needs of a desired formation trajectory (``control.trajectory.FormationTrajectory``)."""
+
+    ids: tuple[int, ...]
+    breakpoints: tuple[float, ...]
+
+    def sample_many(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]: ...
+
+
+@dataclass(frozen=True)
+class SimAgent:
+    """One agent of the simulated formation.
+
+    Attributes:
+        id: agent id (1 = leader); role: "leader" or "follower"; neighbours: neighbour ids.
+        gains: control gains; mass: the controller's mass [kg]; yaw_ref: desired yaw [rad].
+    """
+
+    id: int
+    role: str
+    neighbours: tuple[int, ...]
+    gains: Gains
+    mass: float
+    yaw_ref: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Simulation options.
+
+    Attributes:
+        duration: simulated time [s].
+        dt: integrator step [s] (continuous control: also the control step).
+        control_hz: None = continuous control (at every RK stage); else a held command at this rate [Hz].
+        rate_tau, thrust_tau: first-order inner-loop time constants [s] (0 = ideal, the paper's model).
+        position_offset: largest initial follower position offset from its desired position [m].
+        velocity_offset: largest initial follower velocity offset [m/s].
+        seed: seed of the initial offsets.
+        record_every: keep every k-th step in the result.
+        mass_scale: true mass / controller mass (robustness tests).
+        initial_p, initial_v: optional (n, 3) initial positions/velocities overriding the seeded offsets.
+    """
+
+    duration: float
+    dt: float = 0.01
+    control_hz: float | None = None
+    rate_tau: float = 0.0
+    thrust_tau: float = 0.0
+    position_offset: float = 1.5
+    velocity_offset: float = 1.0
+    seed: int = 0
+    record_every: int = 1
+    mass_scale: float = 1.0
+    initial_p: FloatArray | None = None
+    initial_v: FloatArray | None = None
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Recorded time series (k samples, n agents in id order).
+
+    Attributes:
+        t: (k,) [s]; ids: agent ids of the rows.
+        p, v: (k, n, 3) [m], [m/s] NED; R: (k, n, 3, 3); p_star, v_star: (k, n, 3) desired.
+        u_c: (k, n, 3) collision term [m/s^2]; min_distance: (k, n) smallest neighbour distance [m] (inf for the leader).
+        accel_saturated, tilt_saturated, inside_safety_radius: (k, n) bool flags of the command in force.
+        r3_star: (k, n, 3) desired body axis; thrust: (k, n) [N].
+        wall_time_s: wall-clock time of the run [s].
+    """
+
+    t: FloatArray
+    ids: tuple[int, ...]
+    p: FloatArray
+    v: FloatArray
+    R: FloatArray
+    p_star: FloatArray
+    v_star: FloatArray
+    u_c: FloatArray
+    min_distance: FloatArray
+    accel_saturated: FloatArray
+    tilt_saturated: FloatArray
+    inside_safety_radius: FloatArray
+    r3_star: FloatArray
+    thrust: FloatArray
+    wall_time_s: float = 0.0
+    edges: tuple[tuple[int, int], ...] = field(default=())
+
+    @property
+    def position_error(self) -> FloatArray:
+        """(k, n) |p - p*| [m]."""
+        out: FloatArray = np.linalg.norm(self.p - self.p_star, axis=-1)
+        return out
+
+    @property
+    def velocity_error(self) -> FloatArray:
+        """(k, n) |v - v*| [m/s]."""
+        out: FloatArray = np.linalg.norm(self.v - self.v_star, axis=-1)
+        return out
+
+    @property
+    def attitude_error(self) -> FloatArray:
+        """(k, n) |R e3 - r3*| (thrust-axis tracking error)."""
+        out: FloatArray = np.linalg.norm(self.R[..., :, 2] - self.r3_star, axis=-1)
+        return out
+
+
+class _Command(NamedTuple):
+    omega: FloatArray
+    thrust: FloatArray
+    u_c: FloatArray
+    r3: FloatArray
+    edge_dist: FloatArray
+    acc_sat: FloatArray
+    tilt_sat: FloatArray
+    inside: FloatArray
+
+
+class FormationController:
+    """The control law of a whole formation, vectorised: every agent's command from the stacked state.
+
+    Followers use only g_ij (from p_j - p_i), v_ij, |p_ij| (collision term), their attitude and the desired trajectories.
+    """
+
+    def __init__(self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits) -> None:
+        self.ids = tuple(a.id for a in agents)
+        row = {a.id: r for r, a in enumerate(agents)}
+        self.n = len(agents)
+        leaders = [r for r, a in enumerate(agents) if a.role == "leader"]
+        if len(leaders) != 1:
+            raise InputError(f"agents: need exactly one leader, got {len(leaders)}")
+        self.leader = leaders[0]
+        ei, ej = [], []
+        for r, a in enumerate(agents):
+            if a.role == "leader":
+                continue
+            if not a.neighbours:
+                raise InputError(f"agent {a.id}: a follower needs at least one neighbour")
+            for j in a.neighbours:
+                ei.append(r)
+                ej.append(row[j])
+        self.edges = tuple((agents[i].id, agents[j].id) for i, j in zip(ei, ej))
+        self.I, self.J = np.array(ei, dtype=int), np.array(ej, dtype=int)
+        self.M = np.zeros((self.n, len(ei)))  # incidence: sums edge terms into their follower's row
+        self.M[self.I, np.arange(len(ei))] = 1.0
+        self.D = np.zeros((len(ei), self.n))  # signed incidence: (D @ x)_e = x_j - x_i
+        self.D[np.arange(len(ei)), self.J] += 1.0
+        self.D[np.arange(len(ei)), self.I] -= 1.0
+        self.kp_e = np.array([agents[i].gains.kp for i in ei])
+        self.kd_e = np.array([agents[i].gains.kd for i in ei])
+        self.edge_rows = self.I
+        self.ko_e = np.array([agents[i].gains.ko for i in ei])
+        self.use_collision = bool(np.any(self.ko_e > 0.0))
+        la = agents[self.leader]
+        self.kp_l, self.kd_l = la.gains.kp, la.gains.kd
+        self.mass = np.array([a.mass for a in agents])
+        self.n_gain = np.array([a.gains.n for a in agents])
+        self.k_yaw = np.array([a.gains.k_yaw for a in agents])
+        self.yaw_ref = np.array([a.yaw_ref for a in agents])
+        self.collision, self.limits = collision, limits
+
+    def relative(self, ps: FloatArray, vs: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Desired relative positions and velocities per edge: (..., E, 3) from (..., n, 3) desired p*, v*."""
+        return ps[..., self.J, :] - ps[..., self.I, :], vs[..., self.J, :] - vs[..., self.I, :]
+
+    def command(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
+        """Commands of all agents from (n, 3) p, v, (n, 3, 3) R and the desired values at this time."""
+        p_ij = self.D @ p  # p_j - p_i per edge, as one product with the signed incidence matrix
+        dist = np.sqrt((p_ij * p_ij) @ _ONES3)
+        g = p_ij / dist[:, None]
+        v_ij = self.D @ v
+        terms = law.bearing_terms(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
+        u = d.u + self.M @ terms
+        lr = self.leader
+        u[lr] = d.u[lr] - self.kp_l * (p[lr] - d.p[lr]) - self.kd_l * (v[lr] - d.v[lr])
+        u_c: FloatArray = _ZEROS3
+        inside: FloatArray = _FALSE
+        if self.use_collision:
+            cterms, cin = law.collision_terms(g, v_ij, dist, self.ko_e, self.collision)
+            u_c = self.M @ cterms
+            inside = (self.M @ cin.astype(float)) > 0.0
+            u = u + u_c
+        u, acc_sat, tilt_sat = law.saturate(u, self.limits)
+        T, r3 = law.thrust_and_axis(u, self.mass)
+        omega = law.body_rates(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, law.yaw_errors(R, self.yaw_ref))
+        return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
+
+    def min_distances(self, edge_dist: FloatArray) -> FloatArray:
+        """(n,) smallest neighbour distance per agent from (E,) edge distances (inf for the leader)."""
+        out = np.full(self.n, np.inf)
+        np.minimum.at(out, self.I, edge_dist)
+        return out
+
+
+_ZEROS3 = np.zeros(3)
+_ONES3 = np.ones(3)
+_FALSE = np.zeros(1, dtype=bool)
+
+
+@dataclass(frozen=True)
+class Desired:
+    """Desired values at one time: (n, 3) p, v, u (= a*), j for all agents, (E, 3) p_ij*, v_ij* per edge."""
+
+    p: FloatArray
+    v: FloatArray
+    u: FloatArray
+    j: FloatArray
+    p_ij: FloatArray
+    v_ij: FloatArray
+
+
+class _DesiredTable:
+    """Desired values at a set of times, evaluated once and vectorised over time."""
+
+    def __init__(self, trajectory: TrajectoryLike, t: FloatArray, ctrl: FormationController) -> None:
+        self.P, self.V, self.A, self.J = trajectory.sample_many(t)
+        self.Pij, self.Vij = ctrl.relative(self.P, self.V)
+
+    def __getitem__(self, k: int) -> Desired:
+        return Desired(self.P[k], self.V[k], self.A[k], self.J[k], self.Pij[k], self.Vij[k])
+
+
+def initial_state(
+    agents: Sequence[SimAgent], p0: FloatArray, v0: FloatArray, options: SimOptions, true_mass: float
+) -> vehicle.VehicleState:
+    """Initial state: the leader on its trajectory, followers offset by seeded random vectors (the paper's protocol)."""
+    rng = np.random.default_rng(options.seed)
+    n = len(agents)
+    p, v = p0.copy(), v0.copy()
+    for r, a in enumerate(agents):
+        if a.role == "leader":
+            continue
+        for arr, mag in ((p, options.position_offset), (v, options.velocity_offset)):
+            d = rng.normal(size=3)
+            arr[r] += mag * rng.uniform(0.5, 1.0) * d / np.linalg.norm(d)
+    if options.initial_p is not None:
+        p = np.array(options.initial_p, dtype=np.float64)
+    if options.initial_v is not None:
+        v = np.array(options.initial_v, dtype=np.float64)
+    x = vehicle.hover_state(p, true_mass)
+    yaw = np.array([a.yaw_ref for a in agents])
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.zeros((n, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return vehicle.VehicleState(p, v, R, x.omega, np.array([a.mass for a in agents]) * 9.81)
+
+
+def _time_grid(duration: float, dt: float, breakpoints: Sequence[float], control_dt: float | None) -> FloatArray:
+    """Step boundaries: uniform dt, plus every trajectory breakpoint and (held control) every control instant."""
+    n = int(math.ceil(duration / dt - 1e-9))
+    pts = [np.linspace(0.0, n * dt, n + 1)]
+    pts.append(np.array([b for b in breakpoints if 0.0 < b < duration]))
+    if control_dt is not None:
+        pts.append(np.arange(0.0, duration, control_dt))
+    grid = np.unique(np.round(np.concatenate(pts), 12))
+    grid = grid[grid <= duration + 1e-12]
+    # drop slivers next to breakpoints so no step is much shorter than dt/100
+    keep = np.concatenate([[True], np.diff(grid) > dt * 1e-2])
+    out: FloatArray = grid[keep]
+    return out
+
+
+def simulate(
+    agents: Sequence[SimAgent],
+    trajectory: TrajectoryLike,
+    collision: CollisionParams,
+    limits: Limits,
+    options: SimOptions,
+    progress: Callable[[float], None] | None = None,
+) -> SimResult:
+    """Run the closed loop and record it.
+
+    Args:
+        agents: the agents, ids 1..n in order (id 1 the leader).
+        trajectory: desired formation trajectory (rows in the same id order).
+        collision, limits: law parameters.
+        options: simulation options.
+        progress: optional callback receiving the simulated time [s] about once per simulated second.
+    """
+    if tuple(a.id for a in agents) != tuple(trajectory.ids):
+        raise InputError(f"agents {[a.id for a in agents]} do not match the trajectory's ids {list(trajectory.ids)}")
+    if options.duration <= 0.0 or options.dt <= 0.0:
+        raise InputError("options: duration and dt must be > 0")
+    wall0 = time.perf_counter()
+    ctrl = FormationController(agents, collision, limits)
+    true_mass = float(np.mean(ctrl.mass)) * options.mass_scale
+    params = vehicle.VehicleParams(mass=true_mass, rate_tau=options.rate_tau, thrust_tau=options.thrust_tau)
+    if np.ptp(ctrl.mass) > 0.0:
+        raise InputError("simulate: agents with different masses are not supported by the offline simulator")
+    control_dt = None if options.control_hz is None else 1.0 / options.control_hz
+    grid = _time_grid(options.duration, options.dt, trajectory.breakpoints, control_dt)
+    # Desired states at every step start, midpoint and end, evaluated once, vectorised over time.
+    mids = 0.5 * (grid[:-1] + grid[1:])
+    # Stage times sit strictly inside a step or at its start: a breakpoint is only ever a step start, where sample()
+    # returns the right-hand limit; the end stage of a step uses the left-hand limit (evaluated just before).
+    ends = grid[1:] - 1e-9
+    D0, Dm, De = (_DesiredTable(trajectory, tt, ctrl) for tt in (grid, mids, ends))
+    if control_dt is None and options.dt * float(ctrl.n_gain.max()) > 2.5:
+        # RK4 is stable on the real axis up to |lambda dt| = 2.78; the attitude loop has lambda = -n.
+        raise InputError(
+            f"dt: {options.dt} s is too long for continuous control with attitude gain n = {ctrl.n_gain.max()}: "
+            f"use dt <= {2.5 / ctrl.n_gain.max():.3g} s"
+        )
+
+    x = initial_state(agents, D0.P[0], D0.V[0], options, true_mass)
+    k_total = len(grid)
+    rec_idx = np.arange(0, k_total, max(1, options.record_every))
+    if rec_idx[-1] != k_total - 1:
+        rec_idx = np.append(rec_idx, k_total - 1)
+    rec_set = np.zeros(k_total, dtype=bool)
+    rec_set[rec_idx] = True
+    nrec, n = len(rec_idx), len(agents)
+    out_p, out_v = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
+    out_R = np.zeros((nrec, n, 3, 3))
+    out_uc, out_r3 = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
+    out_T, out_d = np.zeros((nrec, n)), np.zeros((nrec, n))
+    out_as, out_ts, out_in = (np.zeros((nrec, n), dtype=bool) for _ in range(3))
+
+    held: _Command | None = None
+    next_control = 0.0
+    ri = 0
+    next_progress = 1.0
+    for k in range(k_total):
+        t = grid[k]
+        if control_dt is None:
+            cmd0 = ctrl.command(x.p, x.v, x.R, D0[k])
+        elif held is None or t >= next_control - 1e-9:
+            held = ctrl.command(x.p, x.v, x.R, D0[k])
+            next_control += control_dt
+        if rec_set[k]:
+            c = held if held is not None else cmd0
+            out_p[ri], out_v[ri], out_R[ri] = x.p, x.v, x.R
+            out_uc[ri], out_r3[ri], out_T[ri], out_d[ri] = c.u_c, c.r3, c.thrust, ctrl.min_distances(c.edge_dist)
+            out_as[ri], out_ts[ri], out_in[ri] = c.acc_sat, c.tilt_sat, c.inside
+            ri += 1
+        if k == k_total - 1:
+            break
+        h = grid[k + 1] - t
+        if held is not None:
+            x = vehicle.step(x, held.omega, held.thrust, h, params)
+        else:
+            x = _rk4_closed_loop(x, h, ctrl, params, cmd0, Dm[k], De[k])
+        if progress is not None and t >= next_progress:
+            progress(float(t))
+            next_progress += 1.0
+        if not np.isfinite(x.p).all():
+            raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
+    return SimResult(
+        t=grid[rec_idx], ids=ctrl.ids, p=out_p, v=out_v, R=out_R, p_star=D0.P[rec_idx], v_star=D0.V[rec_idx], u_c=out_uc,
+        min_distance=out_d, accel_saturated=out_as, tilt_saturated=out_ts, inside_safety_radius=out_in, r3_star=out_r3,
+        thrust=out_T, wall_time_s=time.perf_counter() - wall0, edges=ctrl.edges,
+    )
+
+
+def _rk4_closed_loop(
+    x: vehicle.VehicleState,
+    h: float,
+    ctrl: FormationController,
+    params: vehicle.VehicleParams,
+    c1: _Command,
+    mid: Desired,
+    end: Desired,
+) -> vehicle.VehicleState:
+    """One RK4 step of the shared vehicle model with the control law evaluated at every stage (continuous control)."""
+    X = vehicle.pack(x)
+    k1 = vehicle.packed_derivative(X, c1.omega, c1.thrust, params)
+    X2 = X + (0.5 * h) * k1
+    c2 = ctrl.command(X2[:, 0:3], X2[:, 3:6], X2[:, 6:15].reshape(-1, 3, 3), mid)
+    k2 = vehicle.packed_derivative(X2, c2.omega, c2.thrust, params)
+    X3 = X + (0.5 * h) * k2
+    c3 = ctrl.command(X3[:, 0:3], X3[:, 3:6], X3[:, 6:15].reshape(-1, 3, 3), mid)
+    k3 = vehicle.packed_derivative(X3, c3.omega, c3.thrust, params)
+    X4 = X + h * k3
+    c4 = ctrl.command(X4[:, 0:3], X4[:, 3:6], X4[:, 6:15].reshape(-1, 3, 3), end)
+    k4 = vehicle.packed_derivative(X4, c4.omega, c4.thrust, params)
+    return vehicle.finish_step(X + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), c4.omega, c4.thrust, params)
