@@ -1,0 +1,421 @@
+"""Flight report: read a flight's MCAP recording, compute ``summary.json`` and plots like the offline simulator's.
+
+Analysis only: the position error of a vehicle is ``|p_i(t) - p_i*(t - t0)|`` with ``p_i`` from motion capture
+and ``t0`` the shared formation start (``/formation/start``); the controllers never see absolute positions.
+
+Metrics per follower (``summary["followers"][str(id)]``), over the formation phase ``[t0, t0 + duration]``:
+
+- ``final_position_error_m``: median error over the last ``FINAL_WINDOW_S`` of the phase (a median, so one
+  noisy mocap sample does not decide it);
+- ``rms_position_error_m``: RMS error over ``[t0 + settle_s, t0 + duration]``; ``settle_s`` is
+  ``min(mission.settle_s, duration / 2)`` unless given (the report states the value it used);
+- ``max_collision_term_mps2`` (largest |u_c| the follower sent), ``min_neighbour_distance_m`` (mocap, over its
+  neighbours N_i), ``ticks`` and ``late_ticks`` (a tick starting more than half a period after it was due), and
+  the health events (state changes) with their times relative to t0.
+
+Timing figures (for the benchmark report): control-timer period error (p50/p99) and the age of the newest
+neighbour pose when a setpoint leaves (median/p99), from the controllers' per-tick terms.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.ros_io import pose_to_ned, stamp_to_sec, topic_for
+
+FINAL_WINDOW_S = 1.0
+POSE_TOPIC = "/vehicle{id}/mocap/pose"
+STATE_TOPIC = "/vehicle{id}/state"
+TERMS_TOPIC = "/vehicle{id}/control/terms"
+START_TOPIC = "/formation/start"
+LAND_TOPIC = "/formation/land"
+
+
+@dataclass(frozen=True)
+class Track:
+    """Motion-capture track of one vehicle.
+
+    Attributes:
+        t: (k,) sample times [s, UNIX, from the message stamps].
+        p: (k, 3) positions [m, NED].
+    """
+
+    t: FloatArray
+    p: FloatArray
+
+
+@dataclass(frozen=True)
+class Terms:
+    """Per-tick control terms one controller published.
+
+    Attributes:
+        t: (k,) receive times [s, UNIX].
+        values: field name -> (k,) values, as laid out by the node (see ``parse_terms``).
+    """
+
+    t: FloatArray
+    values: Mapping[str, FloatArray]
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What the report reads from one flight's MCAP file.
+
+    Attributes:
+        tracks: vehicle id -> mocap track.
+        t0: formation start [s, UNIX]; None if never announced.
+        states: vehicle id -> [(time [s, UNIX], parsed state JSON object)] in order.
+        terms: vehicle id -> per-tick terms.
+        land: [(time [s, UNIX], reason)] land-all requests.
+        counts: topic -> number of messages in the file.
+    """
+
+    tracks: Mapping[int, Track]
+    t0: float | None
+    states: Mapping[int, list[tuple[float, dict[str, Any]]]]
+    terms: Mapping[int, Terms]
+    land: list[tuple[float, str]]
+    counts: Mapping[str, int] = field(default_factory=dict)
+
+
+def _vehicle_of(topic: str, pattern: str) -> int | None:
+    head, _, tail = pattern.partition("{id}")
+    if topic.startswith(head) and topic.endswith(tail):
+        middle = topic[len(head):len(topic) - len(tail)]
+        if middle.isdigit():
+            return int(middle)
+    return None
+
+
+def parse_terms(msg: Any) -> dict[str, float]:
+    """One ``/vehicle{id}/control/terms`` Float64MultiArray -> field name -> value.
+
+    The node labels its layout: ``layout.dim[k].label`` names entry k when there is one dim per entry, or a single
+    dim's label holds the comma-separated names. Unlabelled arrays come back as ``"0"``, ``"1"``, ...
+    """
+    data = [float(x) for x in msg.data]
+    dims = list(msg.layout.dim)
+    if len(dims) == 1 and "," in dims[0].label:
+        names = [s.strip() for s in dims[0].label.split(",")]
+    elif len(dims) == len(data) and all(d.label for d in dims):
+        names = [d.label for d in dims]
+    else:
+        names = [str(k) for k in range(len(data))]
+    return dict(zip(names, data))
+
+
+def read_recording(path: Path) -> Recording:
+    """Read the flight topics of an MCAP recording (poses, states, terms, start, land-all)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    poses: dict[int, tuple[list[float], list[FloatArray]]] = {}
+    states: dict[int, list[tuple[float, dict[str, Any]]]] = {}
+    terms_rows: dict[int, tuple[list[float], list[dict[str, float]]]] = {}
+    land: list[tuple[float, str]] = []
+    t0: float | None = None
+    counts: dict[str, int] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        if summary is not None and summary.statistics is not None:
+            for cid, n in summary.statistics.channel_message_counts.items():
+                counts[summary.channels[cid].topic] = int(n)
+        wanted = [c.topic for c in (summary.channels.values() if summary else [])
+                  if c.topic in (START_TOPIC, LAND_TOPIC) or any(
+                      _vehicle_of(c.topic, pat) is not None for pat in (POSE_TOPIC, STATE_TOPIC, TERMS_TOPIC))]
+        for _schema, channel, message, msg in reader.iter_decoded_messages(topics=wanted):
+            topic = channel.topic
+            t_log = message.log_time * 1e-9
+            if topic == START_TOPIC:
+                t0 = stamp_to_sec(msg)
+            elif topic == LAND_TOPIC:
+                land.append((t_log, str(msg.data)))
+            elif (k := _vehicle_of(topic, POSE_TOPIC)) is not None:
+                p, _ = pose_to_ned(msg)
+                ts, ps = poses.setdefault(k, ([], []))
+                ts.append(stamp_to_sec(msg.header.stamp))
+                ps.append(p)
+            elif (k := _vehicle_of(topic, STATE_TOPIC)) is not None:
+                try:
+                    state = json.loads(msg.data)
+                except ValueError:
+                    state = {"raw": str(msg.data)}
+                states.setdefault(k, []).append((t_log, state if isinstance(state, dict) else {"value": state}))
+            elif (k := _vehicle_of(topic, TERMS_TOPIC)) is not None:
+                ts, rows = terms_rows.setdefault(k, ([], []))
+                ts.append(t_log)
+                rows.append(parse_terms(msg))
+    tracks = {}
+    for k, (ts, ps) in poses.items():
+        order = np.argsort(ts, kind="stable")
+        tracks[k] = Track(np.asarray(ts)[order], np.asarray(ps).reshape(-1, 3)[order])
+    terms = {}
+    for k, (ts, rows) in terms_rows.items():
+        names = sorted({n for r in rows for n in r})
+        terms[k] = Terms(np.asarray(ts), {n: np.array([r.get(n, math.nan) for r in rows]) for n in names})
+    return Recording(tracks, t0, states, terms, land, counts)
+
+
+def _interp(track: Track, t: FloatArray) -> FloatArray:
+    """(k, 3) positions of ``track`` at times ``t`` (linear interpolation)."""
+    return np.stack([np.interp(t, track.t, track.p[:, c]) for c in range(3)], axis=1)
+
+
+def _nan_to_none(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _percentiles(x: FloatArray, qs: Sequence[float]) -> list[float | None]:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return [None for _ in qs]
+    return [float(v) for v in np.percentile(x, qs)]
+
+
+def _first(values: Mapping[str, FloatArray], *names: str) -> FloatArray | None:
+    for n in names:
+        if n in values:
+            return values[n]
+    return None
+
+
+def _health_events(states: list[tuple[float, dict[str, Any]]], t0: float) -> list[dict[str, Any]]:
+    """State changes (phase, health, fault text) as events with their time relative to t0 [s]."""
+    events: list[dict[str, Any]] = []
+    last: tuple[Any, ...] | None = None
+    for t, s in states:
+        key = (s.get("phase"), s.get("health"), s.get("fault"), s.get("mode"))
+        if key != last:
+            ev = {"t_s": round(t - t0, 3)}
+            ev.update({k: v for k, v in zip(("phase", "health", "fault", "mode"), key) if v is not None})
+            if s.get("reason"):
+                ev["reason"] = s["reason"]
+            events.append(ev)
+            last = key
+    return events
+
+
+def _last_state(states: list[tuple[float, dict[str, Any]]]) -> dict[str, Any]:
+    return states[-1][1] if states else {}
+
+
+def _tick_counts(terms: Terms | None, state: Mapping[str, Any]) -> tuple[int | None, int | None]:
+    """(ticks, late_ticks): the node's own counters in its last state if present, else counted from the terms."""
+    ticks = state.get("ticks")
+    late = state.get("late_ticks")
+    if ticks is None and terms is not None:
+        ticks = int(terms.t.size)
+    if late is None and terms is not None:
+        flags = _first(terms.values, "late")
+        if flags is not None:
+            late = int(np.nansum(flags > 0.5))
+    return (None if ticks is None else int(ticks)), (None if late is None else int(late))
+
+
+def compute_summary(
+    rec: Recording,
+    config: Any,
+    *,
+    duration_s: float,
+    settle_s: float | None = None,
+) -> dict[str, Any]:
+    """``summary.json`` content for one flight.
+
+    Args:
+        rec: from ``read_recording``.
+        config: the flight's ``FormationConfig``.
+        duration_s: formation phase length [s] the controllers were given.
+        settle_s: start of the RMS window after t0 [s]; None: ``min(mission.settle_s, duration_s / 2)``.
+    """
+    settle = min(float(config.mission.settle_s), 0.5 * duration_s) if settle_s is None else float(settle_s)
+    out: dict[str, Any] = {
+        "config": str(config.source), "name": config.name, "duration_s": duration_s, "settle_s": settle,
+        "final_window_s": FINAL_WINDOW_S, "t0_unix_s": rec.t0, "followers": {}, "leader": {},
+        "land_all": [], "timing": {},
+    }
+    t0 = rec.t0
+    if t0 is None:
+        out["error"] = "no formation start (/formation/start) in the recording: the formation never started"
+    ref = t0 if t0 is not None else min((tr.t[0] for tr in rec.tracks.values() if tr.t.size), default=0.0)
+    out["land_all"] = [{"t_s": round(t - ref, 3), "reason": r} for t, r in rec.land]
+    periods: list[FloatArray] = []
+    ages: list[FloatArray] = []
+    for agent in config.agents:
+        k = int(agent.id)
+        track = rec.tracks.get(k)
+        terms = rec.terms.get(k)
+        states = rec.states.get(k, [])
+        entry: dict[str, Any] = {"health_events": _health_events(states, ref)}
+        last = _last_state(states)
+        if last.get("phase") is not None:
+            entry["final_phase"] = last.get("phase")
+        ticks, late = _tick_counts(terms, last)
+        entry["ticks"], entry["late_ticks"] = ticks, late
+        if terms is not None:
+            dt = np.diff(terms.t)
+            period = _first(terms.values, "period_s")
+            periods.append(period if period is not None else dt)
+            age = _first(terms.values, "neighbour_age_s", "max_neighbour_age_s", "newest_neighbour_age_s")
+            if age is not None:
+                ages.append(age)
+        if track is not None and track.t.size and t0 is not None:
+            in_phase = (track.t >= t0) & (track.t <= t0 + duration_s)
+            t = track.t[in_phase]
+            if t.size:
+                p_star = config.trajectory.sample_many(t - t0)[0][:, k - 1, :]
+                err = np.linalg.norm(track.p[in_phase] - p_star, axis=1)
+                final = err[t >= t0 + duration_s - FINAL_WINDOW_S]
+                rms = err[t >= t0 + settle]
+                entry["final_position_error_m"] = float(np.median(final)) if final.size else float(err[-1])
+                entry["rms_position_error_m"] = float(np.sqrt(np.mean(rms**2))) if rms.size else None
+                entry["max_position_error_m"] = float(err.max())
+                dists = [np.linalg.norm(_interp(rec.tracks[j], t) - track.p[in_phase], axis=1)
+                         for j in agent.neighbours if j in rec.tracks]
+                entry["min_neighbour_distance_m"] = float(min(d.min() for d in dists)) if dists else None
+        if agent.role == "follower":
+            uc = None if terms is None else _collision_norm(terms)
+            if uc is not None and t0 is not None:
+                mask = (terms.t >= t0) & (terms.t <= t0 + duration_s)  # type: ignore[union-attr]
+                entry["max_collision_term_mps2"] = float(np.nanmax(uc[mask])) if mask.any() else 0.0
+            else:
+                entry["max_collision_term_mps2"] = None
+            for key in ("final_position_error_m", "rms_position_error_m", "min_neighbour_distance_m"):
+                entry.setdefault(key, None)
+            out["followers"][str(k)] = entry
+        else:
+            out["leader"] = {"id": k, **entry}
+    if periods:
+        p = np.concatenate(periods)
+        nominal = 1.0 / float(config.rates.control_hz)
+        err = np.abs(p - nominal) * 1e3
+        p50, p99 = _percentiles(err, (50, 99))
+        out["timing"]["period_error_ms"] = {"p50": p50, "p99": p99, "nominal_period_ms": nominal * 1e3}
+    if ages:
+        a50, a99 = _percentiles(np.concatenate(ages) * 1e3, (50, 99))
+        out["timing"]["neighbour_pose_age_ms"] = {"median": a50, "p99": a99}
+    total = sum(e["ticks"] or 0 for e in [*out["followers"].values(), out["leader"]] if e)
+    late_total = sum(e["late_ticks"] or 0 for e in [*out["followers"].values(), out["leader"]] if e)
+    out["timing"]["ticks"], out["timing"]["late_ticks"] = total, late_total
+    out["timing"]["late_fraction"] = late_total / total if total else None
+    return out
+
+
+def _collision_norm(terms: Terms) -> FloatArray | None:
+    """(k,) |u_c| [m/s^2] per tick from the terms (``uc_norm`` or the components ``uc_x``..``uc_z``)."""
+    direct = _first(terms.values, "uc_norm", "u_c_norm", "collision_norm")
+    if direct is not None:
+        return np.abs(direct)
+    comps = [_first(terms.values, f"uc_{c}", f"u_c_{c}") for c in "xyz"]
+    if all(c is not None for c in comps):
+        return np.linalg.norm(np.stack(comps, axis=1), axis=1)  # type: ignore[arg-type]
+    return None
+
+
+def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -> list[Path]:
+    """3D paths (actual vs desired), position error per follower, and |u_c| against distance (paper Fig. 9)."""
+    from bpe_quadrotor_ros import plotting
+
+    written: list[Path] = []
+    ids = [int(a.id) for a in config.agents]
+    if rec.t0 is None or not all(k in rec.tracks for k in ids):
+        return written
+    t0 = rec.t0
+    t = np.arange(0.0, duration_s, 0.05)
+    p = np.stack([_interp(rec.tracks[k], t + t0) for k in ids], axis=1)
+    p_star = config.trajectory.sample_many(t)[0]
+    edges = [(int(a.id), int(j)) for a in config.agents for j in a.neighbours]
+    path = out_dir / "paths_3d.png"
+    plotting.plot_paths_3d(path, t, p, p_star, ids, edges, f"{config.name}: flown (mocap) and desired paths")
+    written.append(path)
+    errors = {int(a.id): np.linalg.norm(p[:, a.id - 1] - p_star[:, a.id - 1], axis=1) for a in config.followers}
+    path = out_dir / "position_errors.png"
+    plotting.plot_errors(path, t, errors, "|p_i - p_i*| [m]", f"{config.name}: follower position errors")
+    written.append(path)
+    path = out_dir / "collision_vs_distance.png"
+    if _plot_collision(path, rec, config, t0, duration_s):
+        written.append(path)
+    return written
+
+
+def _plot_collision(path: Path, rec: Recording, config: Any, t0: float, duration_s: float) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    drawn = False
+    for a in config.followers:
+        terms = rec.terms.get(int(a.id))
+        if terms is None:
+            continue
+        uc = _collision_norm(terms)
+        d = _first(terms.values, "min_distance", "min_distance_m")
+        if uc is None or d is None:
+            continue
+        mask = (terms.t >= t0) & (terms.t <= t0 + duration_s) & np.isfinite(d)
+        ax.scatter(d[mask], uc[mask], s=4, label=f"follower {a.id}")
+        drawn = True
+    ax.axvline(config.collision.r, color="k", lw=0.8, ls="--", label="r")
+    ax.axvline(config.collision.r + config.collision.eps1, color="grey", lw=0.8, ls=":", label="r + eps1")
+    ax.set_xlabel("smallest neighbour distance [m]")
+    ax.set_ylabel("|u_c| [m/s^2]")
+    ax.set_title(f"{config.name}: collision term against distance")
+    ax.legend()
+    fig.tight_layout()
+    if drawn:
+        fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return drawn
+
+
+def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float, settle_s: float | None = None,
+                 extra: Mapping[str, Any] | None = None, plots: bool = True) -> dict[str, Any]:
+    """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary."""
+    rec = read_recording(recording)
+    summary = compute_summary(rec, config, duration_s=duration_s, settle_s=settle_s)
+    summary["recording"] = str(recording)
+    summary["topics"] = dict(sorted(rec.counts.items()))
+    if extra:
+        summary.update(extra)
+    if plots:
+        try:
+            summary["plots"] = [str(p) for p in write_plots(out_dir, rec, config, duration_s)]
+        except ImportError as exc:  # plotting.py missing or matplotlib absent: the numbers still count
+            summary["plots"] = []
+            summary["plot_error"] = str(exc)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_nan_to_none) + "\n")
+    return summary
+
+
+def format_summary(summary: Mapping[str, Any]) -> str:
+    """A few console lines: per follower final/RMS error, min distance, late ticks."""
+    lines = [f"settle {summary['settle_s']:.1f} s, formation {summary['duration_s']:.1f} s"]
+    for k, e in summary.get("followers", {}).items():
+        def f(x: Any, fmt: str = "{:.3f}") -> str:
+            return "n/a" if x is None else fmt.format(x)
+
+        lines.append(
+            f"  follower {k}: final error {f(e.get('final_position_error_m'))} m, RMS {f(e.get('rms_position_error_m'))}"
+            f" m, min neighbour distance {f(e.get('min_neighbour_distance_m'))} m, |u_c| max "
+            f"{f(e.get('max_collision_term_mps2'))} m/s^2, late ticks {e.get('late_ticks')}/{e.get('ticks')}"
+        )
+    if summary.get("error"):
+        lines.append(f"  {summary['error']}")
+    return "\n".join(lines)
+
+
+__all__ = [
+    "Recording", "Terms", "Track", "compute_summary", "format_summary", "parse_terms", "read_recording",
+    "topic_for", "write_plots", "write_report",
+]

@@ -1,0 +1,152 @@
+"""``fly``: fly a whole formation from one experiment YAML on mock vehicles, record it, report it.
+
+    scripts/fly config/paper_flight.yaml --duration 30 --out runs/paper
+
+Starts a mock vehicle per agent, the leader and the followers as separate processes (``launch_plan``), waits
+for the mission (take-off, formation for ``--duration`` s, landing) to end, stops everything, and writes into
+``--out``: ``flight.mcap`` (every topic; PlotJuggler / Foxglove), ``logs/<process>.log``, ``plan.json``,
+``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
+(the message names the process), 2 on a bad command line or config.
+
+Isolation: ``--domain-id`` / ``BPE_FLY_DOMAIN_ID`` (default: a free id in 90-99, locked for the flight),
+``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.launch_plan import LaunchPlan, ParamValue, plan_formation
+
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _param(text: str) -> tuple[int, str, ParamValue]:
+    """``ID:NAME=VALUE`` (VALUE read as YAML, so ``0.5`` is a float and ``[1.0, 2.0]`` a list)."""
+    try:
+        head, value = text.split("=", 1)
+        vid, name = head.split(":", 1)
+        return int(vid), name, yaml.safe_load(value)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected ID:NAME=VALUE ({exc})") from exc
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fly", description=__doc__.split("\n", 1)[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("config", help="experiment YAML path, or a shipped name (paper_flight, paper_s1, paper_s2)")
+    p.add_argument("--duration", type=float, default=None, help="formation phase [s] (default: the config's)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one in 90-99)")
+    p.add_argument("--port-offset", type=int, default=None, help="MAVLink UDP port offset (default: from domain)")
+    p.add_argument("--settle", type=float, default=None,
+                   help="RMS error window starts this long after t0 [s] (default: min(mission.settle_s, duration/2))")
+    p.add_argument("--timeout", type=float, default=None, help="fail if not done after this [s] (default duration+90)")
+    p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
+                   help="extra mock vehicle parameter (repeatable), e.g. 2:mocap_noise_m=0.002")
+    p.add_argument("--node-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
+                   help="extra leader/follower parameter (repeatable)")
+    p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
+    return p
+
+
+def _grouped(items: Sequence[tuple[int, str, ParamValue]]) -> dict[int, dict[str, ParamValue]]:
+    out: dict[int, dict[str, ParamValue]] = {}
+    for vid, name, value in items:
+        out.setdefault(vid, {})[name] = value
+    return out
+
+
+def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
+    """The runner's environment with this package importable by ``python -m`` in the children."""
+    env = dict(os.environ if base is None else base)
+    paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if str(PACKAGE_ROOT) not in paths:
+        env["PYTHONPATH"] = os.pathsep.join([str(PACKAGE_ROOT), *paths])
+    return env
+
+
+def write_plan(path: Path, plan: LaunchPlan, python: str) -> None:
+    doc: dict[str, Any] = {
+        "config_file": plan.config_file, "duration_s": plan.duration_s, "domain_id": plan.domain_id,
+        "port_offset": plan.port_offset, "env": dict(plan.env),
+        "processes": [{"name": p.name, "kind": p.kind, "vehicle_id": p.vehicle_id,
+                       "parameters": p.parameter_dict(), "command": list(p.command(python))} for p in plan.processes],
+    }
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
+    from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.flight_report import format_summary, write_report
+    from bpe_quadrotor_ros.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
+
+    args = build_parser().parse_args(argv)
+    try:
+        path = resolve_config(args.config).resolve()
+        config = load_config(path)
+        iso = reserve_isolation(config.n, args.domain_id, args.port_offset)
+    except ConfigError as exc:
+        print(f"fly: {exc}", file=sys.stderr)
+        return 2
+    python = sys.executable
+    try:
+        plan = plan_formation(
+            config, str(path), domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
+            mock_parameters=_grouped(args.mock_param), controller_parameters=_grouped(args.node_param),
+        )
+    except ConfigError as exc:
+        iso.release()
+        print(f"fly: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    write_plan(out / "plan.json", plan, python)
+    recording = out / "flight.mcap"
+    print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, recording {recording}")
+    started = time.time()
+    from bpe_quadrotor_ros.recorder import FlightMonitor
+
+    monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
+                            metadata={"config": str(path), "duration_s": str(plan.duration_s),
+                                      "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)})
+    group = ProcessGroup(out / "logs")
+    try:
+        result = run_flight(plan, group, python=python, observer=monitor, timeout_s=args.timeout,
+                            env=child_environment())
+    finally:
+        group.close()
+        monitor.close()
+        iso.release()
+    print(f"[fly] {'OK' if result.ok else 'FAILED'}: {result.message} ({result.elapsed_s:.1f} s)")
+    extra = {
+        "ok": result.ok, "message": result.message, "failed": list(result.failed),
+        "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
+        "domain_id": plan.domain_id, "port_offset": plan.port_offset,
+        "processes": child_summary(result, plan.processes),
+    }
+    try:
+        summary = write_report(out, recording, config, duration_s=plan.duration_s, settle_s=args.settle,
+                               extra=extra, plots=not args.no_plots)
+        print(format_summary(summary))
+    except (BpeError, OSError, ValueError) as exc:
+        (out / "summary.json").write_text(json.dumps({**extra, "report_error": str(exc)}, indent=2) + "\n")
+        print(f"[fly] report failed: {exc}", file=sys.stderr)
+        return 1
+    print(f"[fly] wrote {out / 'summary.json'}")
+    return 0 if result.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
