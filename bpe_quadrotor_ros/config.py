@@ -379,7 +379,7 @@ def _thrust_curve(spec: Any, mass: float, where: str) -> ThrustCurve:
     return curve
 
 
-def _vehicle(defaults: Mapping[str, Any], own: Any, where: str) -> VehicleConfig:
+def _vehicle(defaults: Mapping[str, Any], own: Any, where: str, prefix: str) -> VehicleConfig:
     keys = ("mass", "thrust_curve")
     check_keys(own, where, (), keys)
     merged = {**defaults, **own}
@@ -388,7 +388,7 @@ def _vehicle(defaults: Mapping[str, Any], own: Any, where: str) -> VehicleConfig
     if "thrust_curve" not in merged:
         raise ConfigError(f"{where}.thrust_curve: required key is missing (here or in defaults.vehicle)")
     mass = _num(merged, "mass", where, lo=0.0)
-    tc_where = f"{where}.thrust_curve" if "thrust_curve" in own else "defaults.vehicle.thrust_curve"
+    tc_where = f"{where}.thrust_curve" if "thrust_curve" in own else f"{prefix}defaults.vehicle.thrust_curve"
     curve = _thrust_curve(merged["thrust_curve"], mass, tc_where)
     return VehicleConfig(mass=mass, thrust_curve=curve, thrust_curve_spec=dict(merged["thrust_curve"]))
 
@@ -549,7 +549,7 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
             if g not in merged:
                 raise ConfigError(f"{w}.gains.{g}: required key is missing (here or in defaults.gains)")
         gains = validate_gains(merged, f"{w}.gains")
-        vehicle = _vehicle(dvehicle, spec.get("vehicle") or {}, f"{w}.vehicle")
+        vehicle = _vehicle(dvehicle, spec.get("vehicle") or {}, f"{w}.vehicle", where)
         yaw = _num(spec, "yaw_deg", w, 0.0)
         agents.append(AgentConfig(id=agent_id, role=role, neighbours=nbrs, gains=gains, vehicle=vehicle, yaw_deg=yaw))
     ids = sorted(index)
