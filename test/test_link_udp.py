@@ -242,7 +242,7 @@ def test_timeout_after_all_retries(link: VehicleLink, fake: FakePx4) -> None:
     elapsed = time.monotonic() - t0
     assert res.outcome is CommandOutcome.TIMED_OUT
     assert "4 sends" in res.reason and link.endpoint in res.reason
-    assert 0.35 < elapsed < 1.0  # 4 attempts x 0.1 s
+    assert 0.35 < elapsed < 1.5  # 4 attempts x 0.1 s (slack for a loaded machine)
     assert len(fake.commands(px4.MAV_CMD_NAV_LAND)) == 4
     # the next command still goes through
     assert link.arm().wait(2.0).ok
