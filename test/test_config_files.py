@@ -104,3 +104,15 @@ def test_paper_flight() -> None:
     assert hi[2] > 0.0
     np.testing.assert_allclose(p.min(axis=0), [-1.5, -1.5, -2.1], atol=1e-3)
     np.testing.assert_allclose(p.max(axis=0), [1.5, 1.5, -0.5], atol=1e-3)
+
+
+def test_example_custom_composes_building_blocks() -> None:
+    c = _load("example_custom")
+    assert "scenario" not in c.raw["trajectory"]
+    assert _topology(c) == {1: (), 2: (1,), 3: (1, 2)}
+    assert c.trajectory.breakpoints == (20.0, 25.0, 30.0, 40.0)
+    assert gain_condition_warnings(c) == []
+    # the leader's circle closes at 40 s, where it switches to a hover at its start point
+    p0 = c.trajectory[1].sample(0.0).p
+    np.testing.assert_allclose(c.trajectory[1].sample(40.0 - 1e-9).p, p0, atol=1e-8)
+    np.testing.assert_allclose(c.trajectory[1].sample(45.0).v, 0.0)
