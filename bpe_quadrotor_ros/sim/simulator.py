@@ -274,16 +274,21 @@ def initial_state(
 
 
 def _time_grid(duration: float, dt: float, breakpoints: Sequence[float], control_dt: float | None) -> FloatArray:
-    """Step boundaries: uniform dt, plus every trajectory breakpoint and (held control) every control instant."""
-    n = int(math.ceil(duration / dt - 1e-9))
-    pts = [np.linspace(0.0, n * dt, n + 1)]
-    pts.append(np.array([b for b in breakpoints if 0.0 < b < duration]))
-    if control_dt is not None:
-        pts.append(np.arange(0.0, duration, control_dt))
-    grid = np.unique(np.round(np.concatenate(pts), 12))
+    """Step boundaries: uniform steps of at most dt (held control: each control period split evenly), plus every
+    trajectory breakpoint, so that no RK stage straddles a discontinuity of the desired trajectory."""
+    if control_dt is None:
+        n = int(math.ceil(duration / dt - 1e-9))
+        base = np.linspace(0.0, n * dt, n + 1)
+    else:
+        sub = max(1, int(math.ceil(control_dt / dt - 1e-9)))
+        n = int(math.ceil(duration / control_dt - 1e-9)) * sub
+        base = np.linspace(0.0, n * control_dt / sub, n + 1)
+    bps = np.array([b for b in breakpoints if 0.0 < b < duration])
+    grid = np.unique(np.round(np.concatenate([base, bps]), 12))
     grid = grid[grid <= duration + 1e-12]
-    # drop slivers next to breakpoints so no step is much shorter than dt/100
+    # drop slivers next to breakpoints so no step is much shorter than dt/100 (keep the breakpoints themselves)
     keep = np.concatenate([[True], np.diff(grid) > dt * 1e-2])
+    keep |= np.isin(grid, bps)
     out: FloatArray = grid[keep]
     return out
 

@@ -1,0 +1,176 @@
+"""``simulate CONFIG --out DIR``: run one experiment YAML in the offline simulator, write summary, time series, plots.
+
+Installed as the executable ``simulate`` (``ros2 run bpe_quadrotor_ros simulate paper_s2 --out out/s2``) and wrapped by
+``scripts/simulate``. Bad input ends with a one-line error naming the file, key and reason, exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bpe_quadrotor_ros.config import FormationConfig, gain_condition_warnings, load_config, resolve_config
+from bpe_quadrotor_ros.control.bpe import bpe_mu
+from bpe_quadrotor_ros.errors import BpeError
+from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
+
+REPORT_TIMES_S = (20.0, 40.0, 60.0)
+BPE_WINDOW_S = 10.0
+
+
+def sim_agents(cfg: FormationConfig) -> list[SimAgent]:
+    """The simulator's view of a config's agents."""
+    return [
+        SimAgent(a.id, a.role, a.neighbours, a.gains, a.vehicle.mass, math.radians(a.yaw_deg)) for a in cfg.agents
+    ]
+
+
+def run(cfg: FormationConfig, options: SimOptions, quiet: bool = False) -> SimResult:
+    """Simulate a config, printing progress on runs that take more than a couple of seconds."""
+    start = time.monotonic()
+    last = [start]
+
+    def progress(t_sim: float) -> None:
+        now = time.monotonic()
+        if not quiet and now - start > 2.0 and now - last[0] > 1.0:
+            last[0] = now
+            print(f"simulate: t = {t_sim:6.1f} / {options.duration:.1f} s", file=sys.stderr, flush=True)
+
+    return simulate(sim_agents(cfg), cfg.trajectory, cfg.collision, cfg.limits, options, progress=progress)
+
+
+def summarize(cfg: FormationConfig, res: SimResult, options: SimOptions) -> dict[str, Any]:
+    """The run's summary.json content."""
+    e_p, e_v = res.position_error, res.velocity_error
+    t_bpe = np.arange(0.0, options.duration + 1e-9, 0.05)
+    window = min(BPE_WINDOW_S, options.duration / 2.0)
+    mu = bpe_mu(
+        t_bpe, cfg.trajectory.sample_many(t_bpe)[0], res.ids, {a.id: a.neighbours for a in cfg.followers}, window
+    )
+    followers: dict[str, Any] = {}
+    for r, a in enumerate(res.ids):
+        if r == 0:
+            continue
+        at = {f"{ts:g}": float(np.interp(ts, res.t, e_p[:, r])) for ts in REPORT_TIMES_S if ts <= res.t[-1]}
+        at["end"] = float(e_p[-1, r])
+        followers[str(a)] = {
+            "neighbours": list(cfg.agent(a).neighbours),
+            "final_position_error_m": float(e_p[-1, r]),
+            "final_velocity_error_mps": float(e_v[-1, r]),
+            "max_position_error_m": float(e_p[:, r].max()),
+            "position_error_at_s": at,
+            "bpe_mu": mu[a],
+            "max_collision_term_mps2": float(np.linalg.norm(res.u_c[:, r], axis=-1).max()),
+            "min_neighbour_distance_m": float(res.min_distance[:, r].min()),
+            "accel_saturated_fraction": float(res.accel_saturated[:, r].mean()),
+            "tilt_saturated_fraction": float(res.tilt_saturated[:, r].mean()),
+            "inside_safety_radius_samples": int(res.inside_safety_radius[:, r].sum()),
+        }
+    return {
+        "config": cfg.source,
+        "name": cfg.name,
+        "duration_s": float(res.t[-1]),
+        "wall_time_s": res.wall_time_s,
+        "sim_to_wall_ratio": float(res.t[-1] / max(res.wall_time_s, 1e-9)),
+        "control": "continuous" if options.control_hz is None else f"held at {options.control_hz:g} Hz",
+        "dt_s": options.dt,
+        "seed": options.seed,
+        "bpe_window_s": window,
+        "leader": {"final_position_error_m": float(e_p[-1, 0]), "max_position_error_m": float(e_p[:, 0].max())},
+        "followers": followers,
+        "gain_condition_warnings": gain_condition_warnings(cfg),
+    }
+
+
+def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any], out: Path, plots: bool) -> None:
+    """summary.json, timeseries.npz and the PNG figures."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    np.savez_compressed(
+        out / "timeseries.npz", t=res.t, ids=np.array(res.ids), p=res.p, v=res.v, p_star=res.p_star,
+        v_star=res.v_star, R=res.R, r3_star=res.r3_star, thrust=res.thrust, u_c=res.u_c,
+        min_distance=res.min_distance,
+    )
+    if not plots:
+        return
+    from bpe_quadrotor_ros import plotting  # matplotlib only when figures are wanted
+
+    fol = {a: r for r, a in enumerate(res.ids) if r > 0}
+    label = f"{cfg.name}: "
+    plotting.plot_paths_3d(out / "paths_3d.png", res.t, res.p, res.p_star, res.ids, res.edges, label + "3D paths")
+    plotting.plot_errors(out / "position_error.png", res.t, {a: res.position_error[:, r] for a, r in fol.items()},
+                         "|p_i - p_i*| [m]", label + "position error per follower")
+    plotting.plot_errors(out / "velocity_error.png", res.t, {a: res.velocity_error[:, r] for a, r in fol.items()},
+                         "|v_i - v_i*| [m/s]", label + "velocity error per follower")
+    plotting.plot_errors(out / "attitude_error.png", res.t, {a: res.attitude_error[:, r] for a, r in fol.items()},
+                         "|R_i e3 - r3*|", label + "thrust-axis tracking error per follower")
+    if any(a.gains.ko > 0.0 for a in cfg.followers):
+        plotting.plot_collision(
+            out / "collision.png", res.t, {a: np.linalg.norm(res.u_c[:, r], axis=-1) for a, r in fol.items()},
+            {a: res.min_distance[:, r] for a, r in fol.items()}, label + "collision term and neighbour distance",
+        )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="simulate", description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("config", help="experiment YAML path, or a shipped config name (paper_s1, paper_s2, paper_flight)")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--duration", type=float, help="simulated time [s] (default: the config's mission.duration_s)")
+    p.add_argument("--dt", type=float, help="integrator step [s] (default: the config's sim.dt)")
+    p.add_argument("--control-hz", type=float,
+                   help="hold the command at this rate [Hz] (default: continuous control, the paper's simulation)")
+    p.add_argument("--seed", type=int, help="seed of the initial errors (default: the config's sim.seed)")
+    p.add_argument("--rate-tau", type=float, help="body-rate lag time constant [s] (default: the config's)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress or result lines")
+    return p
+
+
+def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
+    """Simulation options from the config's sim section and the command line."""
+    s = cfg.sim
+    return SimOptions(
+        duration=args.duration if args.duration is not None else cfg.mission.duration_s,
+        dt=args.dt if args.dt is not None else s.dt,
+        control_hz=args.control_hz,
+        rate_tau=args.rate_tau if args.rate_tau is not None else s.rate_tau,
+        thrust_tau=s.thrust_tau,
+        position_offset=s.initial_position_offset_m,
+        velocity_offset=s.initial_velocity_offset_mps,
+        seed=args.seed if args.seed is not None else s.seed,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = load_config(resolve_config(args.config))
+        options = options_for(cfg, args)
+        res = run(cfg, options, args.quiet)
+        summary = summarize(cfg, res, options)
+        write_outputs(cfg, res, summary, args.out, not args.no_plots)
+    except BpeError as exc:
+        print(f"simulate: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"simulate: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        worst = max(f["final_position_error_m"] for f in summary["followers"].values())
+        print(f"simulate: {cfg.name}: {summary['duration_s']:.1f} s simulated in {res.wall_time_s:.2f} s "
+              f"({summary['control']}); worst final follower position error {worst:.3g} m; wrote {args.out}")
+        for w in summary["gain_condition_warnings"]:
+            print(f"simulate: warning: {w}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
