@@ -190,16 +190,18 @@ def _first(values: Mapping[str, FloatArray], *names: str) -> FloatArray | None:
 
 
 def _health_events(states: list[tuple[float, dict[str, Any]]], t0: float) -> list[dict[str, Any]]:
-    """State changes (phase, health, fault text) as events with their time relative to t0 [s]."""
+    """Changes of phase, health, faults, failures and autopilot mode, with their time relative to t0 [s]."""
     events: list[dict[str, Any]] = []
     last: tuple[Any, ...] | None = None
     for t, s in states:
-        key = (s.get("phase"), s.get("health"), s.get("fault"), s.get("mode"))
+        key = (s.get("phase"), s.get("healthy"), tuple(s.get("faults") or ()), tuple(s.get("failures") or ()),
+               s.get("mode"))
         if key != last:
-            ev = {"t_s": round(t - t0, 3)}
-            ev.update({k: v for k, v in zip(("phase", "health", "fault", "mode"), key) if v is not None})
-            if s.get("reason"):
-                ev["reason"] = s["reason"]
+            ev: dict[str, Any] = {"t_s": round(t - t0, 3), "phase": key[0], "healthy": key[1], "mode": key[4]}
+            if key[2]:
+                ev["faults"] = list(key[2])
+            if key[3]:
+                ev["failures"] = list(key[3])
             events.append(ev)
             last = key
     return events
@@ -262,12 +264,15 @@ def compute_summary(
         ticks, late = _tick_counts(terms, last)
         entry["ticks"], entry["late_ticks"] = ticks, late
         if terms is not None:
-            dt = np.diff(terms.t)
-            period = _first(terms.values, "period_s")
-            periods.append(period if period is not None else dt)
-            age = _first(terms.values, "neighbour_age_s", "max_neighbour_age_s", "newest_neighbour_age_s")
+            phase_mask = _formation_mask(terms, t0, duration_s)
+            period = _first(terms.values, "tick_period_s")
+            periods.append((period if period is not None else np.diff(terms.t, prepend=np.nan))[phase_mask])
+            age = _first(terms.values, "newest_pose_age_s")
             if age is not None:
-                ages.append(age)
+                ages.append(age[phase_mask])
+            late_flags = _first(terms.values, "late")
+            entry["formation_ticks"] = int(phase_mask.sum())
+            entry["formation_late_ticks"] = None if late_flags is None else int((late_flags[phase_mask] > 0.5).sum())
         if track is not None and track.t.size and t0 is not None:
             in_phase = (track.t >= t0) & (track.t <= t0 + duration_s)
             t = track.t[in_phase]
@@ -284,9 +289,9 @@ def compute_summary(
                 entry["min_neighbour_distance_m"] = float(min(d.min() for d in dists)) if dists else None
         if agent.role == "follower":
             uc = None if terms is None else _collision_norm(terms)
-            if uc is not None and t0 is not None:
-                mask = (terms.t >= t0) & (terms.t <= t0 + duration_s)  # type: ignore[union-attr]
-                entry["max_collision_term_mps2"] = float(np.nanmax(uc[mask])) if mask.any() else 0.0
+            if uc is not None and terms is not None and t0 is not None:
+                mask = _formation_mask(terms, t0, duration_s) & np.isfinite(uc)
+                entry["max_collision_term_mps2"] = float(np.max(uc[mask])) if mask.any() else 0.0
             else:
                 entry["max_collision_term_mps2"] = None
             for key in ("final_position_error_m", "rms_position_error_m", "min_neighbour_distance_m"):
@@ -308,6 +313,17 @@ def compute_summary(
     out["timing"]["ticks"], out["timing"]["late_ticks"] = total, late_total
     out["timing"]["late_fraction"] = late_total / total if total else None
     return out
+
+
+def _formation_mask(terms: Terms, t0: float | None, duration_s: float) -> np.ndarray:
+    """(k,) ticks of the formation phase: the node's own ``t_formation`` in [0, duration], else receive times."""
+    tf = _first(terms.values, "t_formation")
+    if tf is None:
+        if t0 is None:
+            return np.zeros(terms.t.shape, dtype=bool)
+        tf = terms.t - t0
+    with np.errstate(invalid="ignore"):
+        return np.asarray((tf >= 0.0) & (tf <= duration_s))
 
 
 def _collision_norm(terms: Terms) -> FloatArray | None:
@@ -341,42 +357,20 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
     path = out_dir / "position_errors.png"
     plotting.plot_errors(path, t, errors, "|p_i - p_i*| [m]", f"{config.name}: follower position errors")
     written.append(path)
-    path = out_dir / "collision_vs_distance.png"
-    if _plot_collision(path, rec, config, t0, duration_s):
-        written.append(path)
-    return written
-
-
-def _plot_collision(path: Path, rec: Recording, config: Any, t0: float, duration_s: float) -> bool:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    drawn = False
+    term, dist = {}, {}
     for a in config.followers:
         terms = rec.terms.get(int(a.id))
-        if terms is None:
+        uc = None if terms is None else _collision_norm(terms)
+        nbrs = [j for j in a.neighbours if j in rec.tracks]
+        if uc is None or terms is None or terms.t.size < 2 or not nbrs:
             continue
-        uc = _collision_norm(terms)
-        d = _first(terms.values, "min_distance", "min_distance_m")
-        if uc is None or d is None:
-            continue
-        mask = (terms.t >= t0) & (terms.t <= t0 + duration_s) & np.isfinite(d)
-        ax.scatter(d[mask], uc[mask], s=4, label=f"follower {a.id}")
-        drawn = True
-    ax.axvline(config.collision.r, color="k", lw=0.8, ls="--", label="r")
-    ax.axvline(config.collision.r + config.collision.eps1, color="grey", lw=0.8, ls=":", label="r + eps1")
-    ax.set_xlabel("smallest neighbour distance [m]")
-    ax.set_ylabel("|u_c| [m/s^2]")
-    ax.set_title(f"{config.name}: collision term against distance")
-    ax.legend()
-    fig.tight_layout()
-    if drawn:
-        fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return drawn
+        term[int(a.id)] = np.interp(t + t0, terms.t, uc)
+        dist[int(a.id)] = np.min([np.linalg.norm(p[:, j - 1] - p[:, a.id - 1], axis=1) for j in nbrs], axis=0)
+    if term:
+        path = out_dir / "collision_vs_distance.png"
+        plotting.plot_collision(path, t, term, dist, f"{config.name}: collision term and neighbour distance")
+        written.append(path)
+    return written
 
 
 def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float, settle_s: float | None = None,

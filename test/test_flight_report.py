@@ -1,0 +1,124 @@
+"""flight_report: metrics from a synthetic MCAP recording whose answers are known (no processes, no DDS)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.flight_report import compute_summary, format_summary, read_recording, write_report
+from bpe_quadrotor_ros.recorder import McapSink
+from bpe_quadrotor_ros.ros_io import fill_pose, sec_to_stamp
+
+T0 = 1_700_000_000.0  # formation start [s, UNIX]
+DURATION = 8.0
+FIELDS = ["t", "t_formation", "u_c_x", "u_c_y", "u_c_z", "min_distance", "late", "tick_period_s", "newest_pose_age_s"]
+
+
+def _offset(k: int, tf: float) -> np.ndarray:
+    """Synthetic tracking error of vehicle k at formation time tf [m, NED]: follower 3 decays from 0.4 m to 0.02."""
+    if k == 3:
+        return np.array([0.02 + 0.38 * math.exp(-tf), 0.0, 0.0])
+    return np.array([0.0, 0.01, 0.0])
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+    cfg = load_config(resolve_config("paper_flight"))
+    out = tmp_path_factory.mktemp("report")
+    sink = McapSink(out / "flight.mcap")
+    for k in (1, 2, 3):
+        sink.add_channel(f"/vehicle{k}/mocap/pose", "geometry_msgs/msg/PoseStamped")
+        sink.add_channel(f"/vehicle{k}/state", "std_msgs/msg/String")
+        sink.add_channel(f"/vehicle{k}/control/terms", "std_msgs/msg/Float64MultiArray")
+    sink.add_channel("/formation/start", "builtin_interfaces/msg/Time")
+    sink.write("/formation/start", serialize_message(sec_to_stamp(T0)), int((T0 - 1.0) * 1e9))
+    for step in range(-100, int((DURATION + 1.0) * 100)):  # 100 Hz from 1 s before t0 to 1 s after the end
+        tf = step / 100.0
+        p_star = cfg.trajectory.sample(max(tf, 0.0))[0]
+        t_ns = int((T0 + tf) * 1e9)
+        for k in (1, 2, 3):
+            msg = fill_pose(PoseStamped(), p_star[k - 1] + _offset(k, max(tf, 0.0)), np.eye(3))
+            msg.header.stamp = sec_to_stamp(T0 + tf)
+            sink.write(f"/vehicle{k}/mocap/pose", serialize_message(msg), t_ns)
+            if step % 3 == 0:  # ~33 Hz terms and state
+                late = 1.0 if (k == 2 and step in (300, 303)) else 0.0
+                uc = 0.5 if (k == 3 and step == 201) else 0.1 * k
+                values = [T0 + tf, tf if tf >= 0 else math.nan, uc, 0.0, 0.0, 1.0, late, 0.0303 + 0.001 * (step % 2),
+                          0.004]
+                terms = Float64MultiArray(data=values)
+                terms.layout.dim = [MultiArrayDimension(label=",".join(FIELDS), size=len(values), stride=len(values))]
+                sink.write(f"/vehicle{k}/control/terms", serialize_message(terms), t_ns)
+                phase = "READY" if tf < 0 else ("FORMATION" if tf < 5.0 or k != 2 else "SAFE_HOLD")
+                state = {"id": k, "phase": phase, "healthy": phase != "SAFE_HOLD", "faults": [], "mode": "OFFBOARD",
+                         "ticks": step // 3 + 34, "late_ticks": 2 if k == 2 and step > 303 else 0}
+                sink.write(f"/vehicle{k}/state", serialize_message(String(data=json.dumps(state))), t_ns)
+    sink.close()
+    return out, cfg
+
+
+def test_position_errors_and_windows(flight: tuple[Path, object]) -> None:
+    out, cfg = flight
+    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, settle_s=4.0)
+    f3 = s["followers"]["3"]
+    assert f3["final_position_error_m"] == pytest.approx(0.02 + 0.38 * math.exp(-7.5), abs=2e-3)
+    expected_rms = math.sqrt(np.mean([(0.02 + 0.38 * math.exp(-t)) ** 2 for t in np.arange(4.0, 8.0001, 0.01)]))
+    assert f3["rms_position_error_m"] == pytest.approx(expected_rms, rel=0.02)
+    assert f3["max_position_error_m"] == pytest.approx(0.40, abs=2e-3)
+    assert s["followers"]["2"]["final_position_error_m"] == pytest.approx(0.01, abs=1e-6)
+    assert s["settle_s"] == 4.0 and s["t0_unix_s"] == pytest.approx(T0)
+
+
+def test_collision_distance_ticks_events_timing(flight: tuple[Path, object]) -> None:
+    out, cfg = flight
+    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION)
+    assert s["settle_s"] == min(cfg.mission.settle_s, DURATION / 2)
+    f2, f3 = s["followers"]["2"], s["followers"]["3"]
+    assert f3["max_collision_term_mps2"] == pytest.approx(0.5)
+    assert f2["max_collision_term_mps2"] == pytest.approx(0.2)
+    # Follower 3's neighbours are 1 and 2; desired distances from the trajectory, minus the synthetic offsets.
+    t = np.arange(0.0, DURATION, 0.01)
+    p = cfg.trajectory.sample_many(t)[0]
+    off3 = np.array([[0.02 + 0.38 * math.exp(-x), 0.0, 0.0] for x in t])
+    off12 = np.array([0.0, 0.01, 0.0])
+    d = min(np.linalg.norm(p[:, j] + off12 - p[:, 2] - off3, axis=1).min() for j in (0, 1))
+    assert f3["min_neighbour_distance_m"] == pytest.approx(d, abs=5e-3)
+    assert f2["late_ticks"] == 2 and f2["formation_late_ticks"] == 2 and f3["late_ticks"] == 0
+    assert f2["ticks"] > 250
+    phases = [e["phase"] for e in f2["health_events"]]
+    assert phases == ["READY", "FORMATION", "SAFE_HOLD"]
+    hold = f2["health_events"][2]
+    assert hold["t_s"] == pytest.approx(5.0, abs=0.04) and hold["healthy"] is False
+    timing = s["timing"]
+    assert timing["period_error_ms"]["p50"] == pytest.approx(0.0, abs=1.1)
+    assert timing["neighbour_pose_age_ms"]["median"] == pytest.approx(4.0)
+    assert timing["late_fraction"] == pytest.approx(2 / timing["ticks"])
+
+
+def test_write_report_files(flight: tuple[Path, object]) -> None:
+    out, cfg = flight
+    summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION, extra={"ok": True})
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["ok"] is True and set(on_disk["followers"]) == {"2", "3"}
+    for key in ("final_position_error_m", "rms_position_error_m", "max_collision_term_mps2",
+                "min_neighbour_distance_m", "late_ticks", "ticks", "health_events"):
+        assert key in on_disk["followers"]["3"]
+    for name in ("paths_3d.png", "position_errors.png", "collision_vs_distance.png"):
+        assert (out / name).stat().st_size > 1000
+    assert "follower 3: final error" in format_summary(summary)
+
+
+def test_no_start_is_reported(tmp_path: Path) -> None:
+    cfg = load_config(resolve_config("paper_flight"))
+    sink = McapSink(tmp_path / "empty.mcap")
+    sink.close()
+    s = compute_summary(read_recording(tmp_path / "empty.mcap"), cfg, duration_s=5.0)
+    assert "never started" in s["error"]
+    assert s["followers"]["2"]["final_position_error_m"] is None
