@@ -109,7 +109,7 @@ def parse_terms(msg: Any) -> dict[str, float]:
         names = [d.label for d in dims]
     else:
         names = [str(k) for k in range(len(data))]
-    return dict(zip(names, data))
+    return dict(zip(names, data, strict=False))
 
 
 def read_recording(path: Path) -> Recording:
@@ -400,8 +400,9 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             return "n/a" if x is None else fmt.format(x)
 
         lines.append(
-            f"  follower {k}: final error {f(e.get('final_position_error_m'))} m, RMS {f(e.get('rms_position_error_m'))}"
-            f" m, min neighbour distance {f(e.get('min_neighbour_distance_m'))} m, |u_c| max "
+            f"  follower {k}: final error {f(e.get('final_position_error_m'))} m, "
+            f"RMS {f(e.get('rms_position_error_m'))} m, "
+            f"min neighbour distance {f(e.get('min_neighbour_distance_m'))} m, |u_c| max "
             f"{f(e.get('max_collision_term_mps2'))} m/s^2, late ticks {e.get('late_ticks')}/{e.get('ticks')}"
         )
     if summary.get("error"):

@@ -61,7 +61,8 @@ def main() -> int:
     p_now, v_now, _, _ = cfg.trajectory.sample(5.0)
     poses, twists = {}, {}
     for k in [agent.id, *agent.neighbours]:
-        poses[k] = fill_pose(PoseStamped(), p_now[k - 1] + 0.05 * rng.standard_normal(3), rotmat_from_euler_zyx(0.05, -0.03, 0.2))
+        R = rotmat_from_euler_zyx(0.05, -0.03, 0.2)
+        poses[k] = fill_pose(PoseStamped(), p_now[k - 1] + 0.05 * rng.standard_normal(3), R)
         twists[k] = fill_twist(TwistStamped(), v_now[k - 1], np.zeros(3))
     transport = _NullTransport()
     link = VehicleLink("udpin:127.0.0.1:0", agent.id, agent.vehicle.thrust_curve, transport=transport)

@@ -118,7 +118,9 @@ def _pid_alive(pid: int) -> bool:
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-def _fly(plan: LaunchPlan, tmp_path: Path, python: str, env: dict[str, str], **kw: object) -> tuple[FlightResult, list[str]]:
+def _fly(
+    plan: LaunchPlan, tmp_path: Path, python: str, env: dict[str, str], **kw: object
+) -> tuple[FlightResult, list[str]]:
     lines: list[str] = []
     with ProcessGroup(tmp_path / "logs", sigint_timeout_s=2.0, sigterm_timeout_s=1.0) as group:
         result = run_flight(plan, group, python=python, console=lines.append, env={**os.environ, **env},
@@ -142,8 +144,8 @@ def test_flight_ends_when_controllers_finish(tmp_path: Path, fake_python: str) -
 def test_failing_child_is_named_and_others_land(tmp_path: Path, fake_python: str) -> None:
     obs = _Observer()
     t0 = time.monotonic()
-    result, lines = _fly(_plan(4010), tmp_path, fake_python, {"FAKE_follower_3": "exit3@0.2", "FAKE_leader_1": "forever"},
-                         observer=obs, land_timeout_s=0.5)
+    env = {"FAKE_follower_3": "exit3@0.2", "FAKE_leader_1": "forever"}
+    result, lines = _fly(_plan(4010), tmp_path, fake_python, env, observer=obs, land_timeout_s=0.5)
     assert not result.ok and result.failed == ("follower_3",)
     assert "follower_3 failed (exit code 3" in result.message
     assert any("FAILED" in line and "follower_3" in line for line in lines)
