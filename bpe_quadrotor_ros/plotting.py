@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
 
+
 def _color(k: int) -> str:
     return f"C{k % 10}"
 
@@ -63,7 +64,9 @@ def plot_paths_3d(
     ax.set_xlabel("north x [m]")
     ax.set_ylabel("east y [m]")
     ax.set_zlabel("up -z [m]")
-    ax.set_title(title + f"\n(dashed: desired; black: sensing graph at t = {', '.join(f'{t[k]:.0f}' for k in k_snap)} s)")
+    ax.set_title(
+        title + f"\n(dashed: desired; black: sensing graph at t = {', '.join(f'{t[k]:.0f}' for k in k_snap)} s)"
+    )
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -28,17 +28,23 @@ TWIST_TOPIC = "/vehicle{id}/mocap/twist"  # geometry_msgs/TwistStamped, linear: 
 
 # Sensor data: newest sample wins, losing one is fine; depth 1 keeps latency low.
 SENSOR_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
     durability=DurabilityPolicy.VOLATILE,
 )
 # Events every late joiner must see (formation start time, land-all): reliable and latched.
 LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 # Diagnostics and status streams.
 STATUS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
 
@@ -95,6 +101,8 @@ def fill_twist(msg: TwistStamped, v_ned: FloatArray, omega_frd: FloatArray) -> T
     v = enu_to_ned(v_ned)
     msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = float(v[0]), float(v[1]), float(v[2])
     msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (
-        float(omega_frd[0]), float(-omega_frd[1]), float(-omega_frd[2]),
+        float(omega_frd[0]),
+        float(-omega_frd[1]),
+        float(-omega_frd[2]),
     )
     return msg

@@ -28,9 +28,7 @@ BPE_WINDOW_S = 10.0
 
 def sim_agents(cfg: FormationConfig) -> list[SimAgent]:
     """The simulator's view of a config's agents."""
-    return [
-        SimAgent(a.id, a.role, a.neighbours, a.gains, a.vehicle.mass, math.radians(a.yaw_deg)) for a in cfg.agents
-    ]
+    return [SimAgent(a.id, a.role, a.neighbours, a.gains, a.vehicle.mass, math.radians(a.yaw_deg)) for a in cfg.agents]
 
 
 def run(cfg: FormationConfig, options: SimOptions, quiet: bool = False) -> SimResult:
@@ -95,8 +93,17 @@ def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any],
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     np.savez_compressed(
-        out / "timeseries.npz", t=res.t, ids=np.array(res.ids), p=res.p, v=res.v, p_star=res.p_star,
-        v_star=res.v_star, R=res.R, r3_star=res.r3_star, thrust=res.thrust, u_c=res.u_c,
+        out / "timeseries.npz",
+        t=res.t,
+        ids=np.array(res.ids),
+        p=res.p,
+        v=res.v,
+        p_star=res.p_star,
+        v_star=res.v_star,
+        R=res.R,
+        r3_star=res.r3_star,
+        thrust=res.thrust,
+        u_c=res.u_c,
         min_distance=res.min_distance,
     )
     if not plots:
@@ -106,16 +113,34 @@ def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any],
     fol = {a: r for r, a in enumerate(res.ids) if r > 0}
     label = f"{cfg.name}: "
     plotting.plot_paths_3d(out / "paths_3d.png", res.t, res.p, res.p_star, res.ids, res.edges, label + "3D paths")
-    plotting.plot_errors(out / "position_error.png", res.t, {a: res.position_error[:, r] for a, r in fol.items()},
-                         "|p_i - p_i*| [m]", label + "position error per follower")
-    plotting.plot_errors(out / "velocity_error.png", res.t, {a: res.velocity_error[:, r] for a, r in fol.items()},
-                         "|v_i - v_i*| [m/s]", label + "velocity error per follower")
-    plotting.plot_errors(out / "attitude_error.png", res.t, {a: res.attitude_error[:, r] for a, r in fol.items()},
-                         "|R_i e3 - r3*|", label + "thrust-axis tracking error per follower")
+    plotting.plot_errors(
+        out / "position_error.png",
+        res.t,
+        {a: res.position_error[:, r] for a, r in fol.items()},
+        "|p_i - p_i*| [m]",
+        label + "position error per follower",
+    )
+    plotting.plot_errors(
+        out / "velocity_error.png",
+        res.t,
+        {a: res.velocity_error[:, r] for a, r in fol.items()},
+        "|v_i - v_i*| [m/s]",
+        label + "velocity error per follower",
+    )
+    plotting.plot_errors(
+        out / "attitude_error.png",
+        res.t,
+        {a: res.attitude_error[:, r] for a, r in fol.items()},
+        "|R_i e3 - r3*|",
+        label + "thrust-axis tracking error per follower",
+    )
     if any(a.gains.ko > 0.0 for a in cfg.followers):
         plotting.plot_collision(
-            out / "collision.png", res.t, {a: np.linalg.norm(res.u_c[:, r], axis=-1) for a, r in fol.items()},
-            {a: res.min_distance[:, r] for a, r in fol.items()}, label + "collision term and neighbour distance",
+            out / "collision.png",
+            res.t,
+            {a: np.linalg.norm(res.u_c[:, r], axis=-1) for a, r in fol.items()},
+            {a: res.min_distance[:, r] for a, r in fol.items()},
+            label + "collision term and neighbour distance",
         )
 
 
@@ -125,8 +150,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="output folder")
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the config's mission.duration_s)")
     p.add_argument("--dt", type=float, help="integrator step [s] (default: the config's sim.dt)")
-    p.add_argument("--control-hz", type=float,
-                   help="hold the command at this rate [Hz] (default: continuous control, the paper's simulation)")
+    p.add_argument(
+        "--control-hz",
+        type=float,
+        help="hold the command at this rate [Hz] (default: continuous control, the paper's simulation)",
+    )
     p.add_argument("--seed", type=int, help="seed of the initial errors (default: the config's sim.seed)")
     p.add_argument("--rate-tau", type=float, help="body-rate lag time constant [s] (default: the config's)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -165,8 +193,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not args.quiet:
         worst = max(f["final_position_error_m"] for f in summary["followers"].values())
-        print(f"simulate: {cfg.name}: {summary['duration_s']:.1f} s simulated in {res.wall_time_s:.2f} s "
-              f"({summary['control']}); worst final follower position error {worst:.3g} m; wrote {args.out}")
+        print(
+            f"simulate: {cfg.name}: {summary['duration_s']:.1f} s simulated in {res.wall_time_s:.2f} s "
+            f"({summary['control']}); worst final follower position error {worst:.3g} m; wrote {args.out}"
+        )
         for w in summary["gain_condition_warnings"]:
             print(f"simulate: warning: {w}", file=sys.stderr)
     return 0

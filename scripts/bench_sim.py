@@ -18,8 +18,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
-from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, simulate  # noqa: E402
+from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 
 
 def main() -> int:
@@ -27,13 +27,20 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     runs = [("paper_s2", None), ("paper_s1", None), ("paper_s2", 33.0)]
-    print(f"{'scenario':10} {'control':>12} {'dt [s]':>7} {'wall med [s]':>13} {'wall min [s]':>13} "
-          f"{'sim/wall':>9} {'worst final err [m]':>20}")
+    print(
+        f"{'scenario':10} {'control':>12} {'dt [s]':>7} {'wall med [s]':>13} {'wall min [s]':>13} "
+        f"{'sim/wall':>9} {'worst final err [m]':>20}"
+    )
     for name, hz in runs:
         cfg = load_config(resolve_config(name))
-        opts = SimOptions(duration=cfg.mission.duration_s, dt=cfg.sim.dt if hz is None else 0.01, control_hz=hz,
-                          position_offset=cfg.sim.initial_position_offset_m,
-                          velocity_offset=cfg.sim.initial_velocity_offset_mps, seed=cfg.sim.seed)
+        opts = SimOptions(
+            duration=cfg.mission.duration_s,
+            dt=cfg.sim.dt if hz is None else 0.01,
+            control_hz=hz,
+            position_offset=cfg.sim.initial_position_offset_m,
+            velocity_offset=cfg.sim.initial_velocity_offset_mps,
+            seed=cfg.sim.seed,
+        )
         walls, err = [], 0.0
         for _ in range(args.repeat if hz is None else 1):
             res = simulate(sim_agents(cfg), cfg.trajectory, cfg.collision, cfg.limits, opts)
@@ -41,8 +48,9 @@ def main() -> int:
             err = float(res.position_error[-1, 1:].max())
         med = statistics.median(walls)
         mode = "continuous" if hz is None else f"{hz:g} Hz held"
-        print(f"{name:10} {mode:>12} {opts.dt:7.3f} {med:13.3f} {min(walls):13.3f} "
-              f"{opts.duration / med:9.1f} {err:20.3g}")
+        print(
+            f"{name:10} {mode:>12} {opts.dt:7.3f} {med:13.3f} {min(walls):13.3f} {opts.duration / med:9.1f} {err:20.3g}"
+        )
     return 0
 
 

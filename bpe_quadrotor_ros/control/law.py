@@ -2,11 +2,12 @@
 
 Two layers:
 
-* Vectorised primitives (``bearing_terms``, ``collision_terms``, ``saturate``, ``thrust_and_axis``, ``body_rates``) that work on
-  stacked arrays, so the offline simulator evaluates a whole formation per call. They trust their inputs.
-* ``follower_command`` and ``leader_command``: one agent's full command from only what that agent may know, validated at the
-  edge. A follower's signature takes no absolute position: bearings, relative velocities (and, for the collision term only,
-  distances), its own attitude, the desired trajectories and gains.
+* Vectorised primitives (``bearing_terms``, ``collision_terms``, ``saturate``, ``thrust_and_axis``,
+  ``body_rates``) that work on stacked arrays, so the offline simulator evaluates a whole formation per call.
+  They trust their inputs.
+* ``follower_command`` and ``leader_command``: one agent's full command from only what that agent may know,
+  validated at the edge. A follower's signature takes no absolute position: bearings, relative velocities (and,
+  for the collision term only, distances), its own attitude, the desired trajectories and gains.
 """
 
 from __future__ import annotations
@@ -16,12 +17,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bpe_quadrotor_ros.control.geometry import E3, GRAVITY
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
 from bpe_quadrotor_ros.errors import InputError
 
+BoolArray = NDArray[np.bool_]
 _G_E3 = GRAVITY * E3
 _ONES3 = np.ones(3)
 _C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
@@ -68,7 +71,9 @@ def projector_apply(g: FloatArray, x: FloatArray) -> FloatArray:
     return out
 
 
-def bearing_terms(g: FloatArray, p_ij_star: FloatArray, vt_ij: FloatArray, kp: FloatArray, kd: FloatArray) -> FloatArray:
+def bearing_terms(
+    g: FloatArray, p_ij_star: FloatArray, vt_ij: FloatArray, kp: FloatArray, kd: FloatArray
+) -> FloatArray:
     """Per-edge bearing term ``-k_p P(g_ij) p_ij* + k_d vt_ij`` (CONTROL_SPEC, follower law; sign of k_d: erratum E1).
 
     Args:
@@ -99,7 +104,7 @@ def gamma(z: FloatArray, eps1: float, eps2: float) -> FloatArray:
 
 def collision_terms(
     g: FloatArray, v_ij: FloatArray, distance: FloatArray, ko: FloatArray, params: CollisionParams
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, BoolArray]:
     """Per-edge collision term ``k_o gamma(d_ij) g g^T v_ij`` with ``d_ij = |p_ij| - r``.
 
     Args:
@@ -118,7 +123,7 @@ def collision_terms(
     return w[:, None] * g, inside
 
 
-def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, FloatArray, FloatArray]:
+def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, BoolArray]:
     """Limit |u| and the tilt of the specific force ``f = g e3 - u`` (row by row).
 
     |u| is scaled down to ``max_accel``; then f is kept pointing up enough (``f_z >= 0.2 g``) and its horizontal part is
@@ -222,7 +227,8 @@ def gain_condition(kp: float, kd: float, n_neighbours: int) -> tuple[bool, float
     """The paper's sufficient gain condition ``k_d > 1`` and ``0 < k_p < 4/N - 4/(k_d^2 N^3)``.
 
     Returns:
-        ``(holds, kp_bound)``. It is sufficient, not necessary (the paper's flight gains violate it): warn, never refuse.
+        ``(holds, kp_bound)``. It is sufficient, not necessary (the paper's flight gains violate it): warn, never
+        refuse.
     """
     N = float(n_neighbours)
     bound = 4.0 / N - 4.0 / (kd * kd * N**3)
@@ -268,13 +274,26 @@ def _finish(
     m = np.array([mass])
     T, r3 = thrust_and_axis(u, m)
     omega = body_rates(
-        R[None], r3, T, j_star[None], m, np.array([gains.n]), np.array([gains.k_yaw]),
+        R[None],
+        r3,
+        T,
+        j_star[None],
+        m,
+        np.array([gains.n]),
+        np.array([gains.k_yaw]),
         yaw_errors(R[None], np.array([yaw_ref])),
     )
     return ControlOutput(
-        omega=omega[0], thrust=float(T[0]), u=u[0], u_b=u_b, u_c=u_c, r3_star=r3[0],
-        accel_saturated=bool(acc_sat[0]), tilt_saturated=bool(tilt_sat[0]),
-        inside_safety_radius=inside, min_distance=min_distance,
+        omega=omega[0],
+        thrust=float(T[0]),
+        u=u[0],
+        u_b=u_b,
+        u_c=u_c,
+        r3_star=r3[0],
+        accel_saturated=bool(acc_sat[0]),
+        tilt_saturated=bool(tilt_sat[0]),
+        inside_safety_radius=inside,
+        min_distance=min_distance,
     )
 
 
@@ -367,7 +386,9 @@ def leader_command(
     limits: Limits,
     yaw_ref: float = 0.0,
 ) -> ControlOutput:
-    """The leader's command: ``u_1 = u_1* - k_p (p - p*) - k_d (v - v*)`` (it knows its own position), then as a follower.
+    """The leader's command: ``u_1 = u_1* - k_p (p - p*) - k_d (v - v*)`` (it knows its own position).
+
+    Thrust, desired axis and body rates follow as for a follower.
 
     Args:
         p, v: (3,) own position [m] and velocity [m/s] [NED]; R: (3, 3) attitude FRD -> NED.

@@ -65,7 +65,8 @@ class CollisionParams:
             raise InputError(f"r: must be >= 0, got {self.r!r}")
         if not 0.0 < self.eps2 < self.eps1:
             raise InputError(
-                f"eps1, eps2: need 0 < eps2 < eps1 (CONTROL_SPEC erratum E2), got eps1={self.eps1!r}, eps2={self.eps2!r}"
+                "eps1, eps2: need 0 < eps2 < eps1 (CONTROL_SPEC erratum E2), "
+                f"got eps1={self.eps1!r}, eps2={self.eps2!r}"
             )
         if not 0.0 < self.z_floor < self.eps2:
             raise InputError(f"z_floor: need 0 < z_floor < eps2, got {self.z_floor!r}")

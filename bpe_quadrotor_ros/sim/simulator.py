@@ -3,8 +3,8 @@
 The paper's vehicle model (``sim/vehicle.py``) in closed loop with the control law (``control/law.py`` primitives,
 vectorised over the formation). Control either at every integrator stage (``control_hz=None``: continuous, the paper's
 simulation) or computed at a fixed rate and held (33 Hz, like the flights), optional first-order lag on body rates and
-thrust. Fixed-step RK4, attitude kept on SO(3); every discontinuity of the desired trajectory (the S2 kink at t = 40 s) is
-made a step boundary, so no RK stage straddles it.
+thrust. Fixed-step RK4, attitude kept on SO(3); every discontinuity of the desired trajectory (the S2 kink at
+t = 40 s) is made a step boundary, so no RK stage straddles it.
 
 The simulator evaluates the followers' law exactly as a follower could: from bearings, relative velocities and distances
 formed from the simulated states; absolute positions enter only the leader's law and the error records.
@@ -21,6 +21,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from bpe_quadrotor_ros.control import law
+from bpe_quadrotor_ros.control.law import BoolArray
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import InputError
@@ -30,8 +31,11 @@ from bpe_quadrotor_ros.sim import vehicle
 class TrajectoryLike(Protocol):
     """What the simulator needs of a desired formation trajectory (``control.trajectory.FormationTrajectory``)."""
 
-    ids: tuple[int, ...]
-    breakpoints: tuple[float, ...]
+    @property
+    def ids(self) -> tuple[int, ...]: ...
+
+    @property
+    def breakpoints(self) -> tuple[float, ...]: ...
 
     def sample_many(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]: ...
 
@@ -91,7 +95,8 @@ class SimResult:
     Attributes:
         t: (k,) [s]; ids: agent ids of the rows.
         p, v: (k, n, 3) [m], [m/s] NED; R: (k, n, 3, 3); p_star, v_star: (k, n, 3) desired.
-        u_c: (k, n, 3) collision term [m/s^2]; min_distance: (k, n) smallest neighbour distance [m] (inf for the leader).
+        u_c: (k, n, 3) collision term [m/s^2].
+        min_distance: (k, n) smallest neighbour distance [m] (inf for the leader).
         accel_saturated, tilt_saturated, inside_safety_radius: (k, n) bool flags of the command in force.
         r3_star: (k, n, 3) desired body axis; thrust: (k, n) [N].
         wall_time_s: wall-clock time of the run [s].
@@ -139,15 +144,16 @@ class _Command(NamedTuple):
     u_c: FloatArray
     r3: FloatArray
     edge_dist: FloatArray
-    acc_sat: FloatArray
-    tilt_sat: FloatArray
-    inside: FloatArray
+    acc_sat: BoolArray
+    tilt_sat: BoolArray
+    inside: BoolArray
 
 
 class FormationController:
     """The control law of a whole formation, vectorised: every agent's command from the stacked state.
 
-    Followers use only g_ij (from p_j - p_i), v_ij, |p_ij| (collision term), their attitude and the desired trajectories.
+    Followers use only g_ij (from p_j - p_i), v_ij, |p_ij| (collision term), their attitude and the desired
+    trajectories.
     """
 
     def __init__(self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits) -> None:
@@ -167,7 +173,7 @@ class FormationController:
             for j in a.neighbours:
                 ei.append(r)
                 ej.append(row[j])
-        self.edges = tuple((agents[i].id, agents[j].id) for i, j in zip(ei, ej))
+        self.edges = tuple((agents[i].id, agents[j].id) for i, j in zip(ei, ej, strict=True))
         self.I, self.J = np.array(ei, dtype=int), np.array(ej, dtype=int)
         self.M = np.zeros((self.n, len(ei)))  # incidence: sums edge terms into their follower's row
         self.M[self.I, np.arange(len(ei))] = 1.0
@@ -202,7 +208,7 @@ class FormationController:
         lr = self.leader
         u[lr] = d.u[lr] - self.kp_l * (p[lr] - d.p[lr]) - self.kd_l * (v[lr] - d.v[lr])
         u_c: FloatArray = _ZEROS3
-        inside: FloatArray = _FALSE
+        inside: BoolArray = _FALSE
         if self.use_collision:
             cterms, cin = law.collision_terms(g, v_ij, dist, self.ko_e, self.collision)
             u_c = self.M @ cterms
@@ -379,9 +385,22 @@ def simulate(
         if not np.isfinite(x.p).all():
             raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
     return SimResult(
-        t=grid[rec_idx], ids=ctrl.ids, p=out_p, v=out_v, R=out_R, p_star=D0.P[rec_idx], v_star=D0.V[rec_idx], u_c=out_uc,
-        min_distance=out_d, accel_saturated=out_as, tilt_saturated=out_ts, inside_safety_radius=out_in, r3_star=out_r3,
-        thrust=out_T, wall_time_s=time.perf_counter() - wall0, edges=ctrl.edges,
+        t=grid[rec_idx],
+        ids=ctrl.ids,
+        p=out_p,
+        v=out_v,
+        R=out_R,
+        p_star=D0.P[rec_idx],
+        v_star=D0.V[rec_idx],
+        u_c=out_uc,
+        min_distance=out_d,
+        accel_saturated=out_as,
+        tilt_saturated=out_ts,
+        inside_safety_radius=out_in,
+        r3_star=out_r3,
+        thrust=out_T,
+        wall_time_s=time.perf_counter() - wall0,
+        edges=ctrl.edges,
     )
 
 

@@ -153,10 +153,14 @@ def derivative(
 
 def axpy(x: VehicleState, h: float, dx: VehicleState) -> VehicleState:
     """``x + h * dx`` field by field."""
-    return VehicleState(x.p + h * dx.p, x.v + h * dx.v, x.R + h * dx.R, x.omega + h * dx.omega, x.thrust + h * dx.thrust)
+    return VehicleState(
+        x.p + h * dx.p, x.v + h * dx.v, x.R + h * dx.R, x.omega + h * dx.omega, x.thrust + h * dx.thrust
+    )
 
 
-def rk4_combine(x: VehicleState, h: float, k1: VehicleState, k2: VehicleState, k3: VehicleState, k4: VehicleState) -> VehicleState:
+def rk4_combine(
+    x: VehicleState, h: float, k1: VehicleState, k2: VehicleState, k3: VehicleState, k4: VehicleState
+) -> VehicleState:
     """Classical RK4 update ``x + h/6 (k1 + 2 k2 + 2 k3 + k4)``."""
     w = h / 6.0
     return VehicleState(
