@@ -120,7 +120,7 @@ def test_offboard_arm_rules_and_ack_targets() -> None:
     assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == [TEMP]
     rig.run(0.3, rig.hover_stream)
     acks = rig.send(rig.cli.command_long_encode(SYSID, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-    ack = [a for a in acks if a.get_type() == "COMMAND_ACK"][0]
+    ack = next(a for a in acks if a.get_type() == "COMMAND_ACK")
     assert ack.result == OK and (ack.target_system, ack.target_component) == (245, 190)
     assert (ack.get_srcSystem(), ack.get_srcComponent()) == (SYSID, 1)
     rig.run(1.0, rig.hover_stream)
