@@ -162,6 +162,24 @@ def hover_setpoint(mass: float) -> tuple[FloatArray, float]:
     return np.zeros(3), mass * GRAVITY
 
 
+@dataclass(frozen=True)
+class _FailedResult:
+    reason: str
+    ok: bool = False
+
+    def __str__(self) -> str:
+        return self.reason
+
+
+class _FailedCommand:
+    """A command the link refused to send (closed link, bad argument): done, not ok, with the reason."""
+
+    done = True
+
+    def __init__(self, reason: str) -> None:
+        self.result = _FailedResult(reason)
+
+
 @dataclass
 class _Sample:
     """A stored measurement (already NED) and its receive time on the node clock [s]."""
@@ -384,12 +402,10 @@ class AgentNode(Node):
         )
         self._edge_fault = None
         step = self.mission.step(obs)
-        for event in step.events:
-            (self.get_logger().warning if "FAILED" in event or "SAFE_HOLD" in event else self.get_logger().info)(
-                event
-            )
         if step.command is not None:
-            self._issue(step.command)
+            self._issue(step.command)  # first: nothing below may keep a safety command from leaving
+        for event in step.events:
+            self._log_event(event)
         omega, thrust, clipped = self._stream(step.stream, out)
         self._last_step = step
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
@@ -502,18 +518,29 @@ class AgentNode(Node):
             self._log_throttled(f"ack-{cmd.value}", f"{cmd.value} failed: {reason}")
         return CommandFeedback(cmd, done=True, ok=ok, reason=reason)
 
-    def _issue(self, cmd: Command) -> None:
-        link = self._require_link()
-        self.get_logger().info(f"command {cmd.value}")
-        if cmd == Command.ARM:
-            pending = link.arm()
-        elif cmd == Command.TAKEOFF:
-            # PX4 takes param7 as AMSL; the local z of home is 0, so home AMSL + the start altitude -z*(0).
-            pending = link.takeoff(self.params.home_amsl_m - float(self.p0_star[2]))
-        elif cmd == Command.LAND:
-            pending = link.land()
+    def _log_event(self, event: str) -> None:
+        # rclpy fixes a call site's severity on first use: one call site per severity.
+        if "FAILED" in event or "SAFE_HOLD" in event or "re-sent" in event:
+            self.get_logger().warning(event)
         else:
-            pending = link.set_mode(cmd.value)
+            self.get_logger().info(event)
+
+    def _issue(self, cmd: Command) -> None:
+        """Hand a mission command to the link; a link error becomes a failed command the mission sees."""
+        try:
+            link = self._require_link()
+            if cmd == Command.ARM:
+                pending = link.arm()
+            elif cmd == Command.TAKEOFF:
+                # PX4 takes param7 as AMSL; the local z of home is 0, so home AMSL + the start altitude -z*(0).
+                pending = link.takeoff(self.params.home_amsl_m - float(self.p0_star[2]))
+            elif cmd == Command.LAND:
+                pending = link.land()
+            else:
+                pending = link.set_mode(cmd.value)
+        except BpeError as exc:
+            pending = _FailedCommand(f"{cmd.value}: {exc}")
+        self.get_logger().info(f"command {cmd.value}")
         self._pending = (cmd, pending)
 
     def _stream(self, stream: Stream, out: ControlOutput | None) -> tuple[FloatArray | None, float, bool]:
@@ -707,17 +734,21 @@ def run(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         stop.append(signum)
 
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
         print(f"{role} (id {vid}): error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+        for s, h in previous.items():
+            signal.signal(s, h)
         return EXIT_CONFIG
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     node: AgentNode | None = None
     code = EXIT_OK
     try:
         name = f"{role}_{vid}" if vid.isdigit() else role
         node = AgentNode(role, link_factory=link_factory, node_name=name)
+        if stop:  # a signal during start-up
+            return EXIT_OK
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop and not node.finished:

@@ -1,0 +1,379 @@
+"""In-process node tests: a follower/leader spun with a fake vehicle link and fake motion capture; plus the
+command-line start-up errors and SIGTERM handling in a subprocess (ROS_DOMAIN_ID 70-79, MAVLink offsets 3000+)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64MultiArray, String
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.control.law import follower_command, relative_desired
+from bpe_quadrotor_ros.control.validate import check_array
+from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand, SetpointReport
+from bpe_quadrotor_ros.mission import PHASE_CODES, Phase
+from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode
+from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
+
+REPO = Path(__file__).resolve().parents[1]
+DOMAIN_ID = 73
+CONFIG = resolve_config("paper_flight")
+CFG = load_config(CONFIG)
+FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
+
+
+class FakeLink:
+    """The vehicle link's surface, answering like PX4 at once; records setpoints and commands."""
+
+    def __init__(self) -> None:
+        self.alive, self.armed, self.mode, self.landed_state = True, False, "HOLD", 1
+        self.setpoints: list[tuple[float, np.ndarray, float]] = []
+        self.commands: list[tuple[float, str]] = []
+        self.started = self.closed = False
+        self.lock = threading.Lock()
+
+    def start(self) -> None:
+        self.started = True
+
+    def close(self) -> None:
+        self.closed = True
+
+    @property
+    def status(self) -> SimpleNamespace:
+        return SimpleNamespace(alive=self.alive, armed=self.armed, mode=self.mode, landed_state=self.landed_state)
+
+    @property
+    def telemetry(self) -> None:
+        return None
+
+    def send_rates_thrust(self, omega_frd: np.ndarray, thrust_n: float) -> SetpointReport:
+        omega = check_array("omega_frd", omega_frd, (3,))
+        with self.lock:
+            self.setpoints.append((time.monotonic(), omega.copy(), float(thrust_n)))
+        return SetpointReport(0.5, False)
+
+    def _done(self, name: str, ok: bool = True) -> PendingCommand:
+        with self.lock:
+            self.commands.append((time.monotonic(), name))
+        pending = PendingCommand(name)
+        pending._resolve(CommandResult(CommandOutcome.ACCEPTED if ok else CommandOutcome.REJECTED, name, ""))
+        return pending
+
+    def arm(self) -> PendingCommand:
+        self.armed = True
+        return self._done("arm")
+
+    def takeoff(self, altitude_amsl_m: float = math.nan) -> PendingCommand:
+        self.takeoff_alt = altitude_amsl_m
+        self.mode, self.landed_state = "HOLD", 2  # climbed and holding (the fake mocap already shows p*(0))
+        return self._done("takeoff")
+
+    def land(self) -> PendingCommand:
+        self.mode, self.armed, self.landed_state = "LAND", False, 1
+        return self._done("land")
+
+    def set_mode(self, name: str) -> PendingCommand:
+        self.mode = name
+        return self._done(f"set_mode({name})")
+
+    def names(self) -> list[str]:
+        with self.lock:
+            return [c for _, c in self.commands]
+
+
+class World:
+    """Fake motion capture: static vehicles at given NED positions, level and facing north, at 100 Hz."""
+
+    def __init__(self, node: Node, positions: dict[int, np.ndarray]) -> None:
+        self.node = node
+        self.positions = positions
+        self.silent: set[int] = set()
+        self.pubs = {
+            k: (node.create_publisher(PoseStamped, f"/vehicle{k}/mocap/pose", SENSOR_QOS),
+                node.create_publisher(TwistStamped, f"/vehicle{k}/mocap/twist", SENSOR_QOS))
+            for k in positions
+        }
+        node.create_timer(0.01, self.publish)
+
+    def publish(self) -> None:
+        for k, (pose_pub, twist_pub) in self.pubs.items():
+            if k in self.silent:
+                continue
+            pose, twist = PoseStamped(), TwistStamped()
+            pose.header.frame_id = twist.header.frame_id = "world"
+            fill_pose(pose, self.positions[k], np.eye(3))
+            fill_twist(twist, np.zeros(3), np.zeros(3))
+            pose_pub.publish(pose)
+            twist_pub.publish(twist)
+
+
+@pytest.fixture
+def ctx(monkeypatch: pytest.MonkeyPatch) -> Iterator[Context]:
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+def p_star0() -> np.ndarray:
+    return CFG.trajectory.sample(0.0)[0]
+
+
+def make_node(ctx: Context, role: str, vid: int, fake: FakeLink, **params: Any) -> AgentNode:
+    overrides = [Parameter("id", value=vid), Parameter("ready_settle_s", value=0.0), *(
+        Parameter(k, value=v) for k, v in params.items())]
+    return AgentNode(role, link_factory=lambda p, a, log: fake, node_name=f"{role}_{vid}_test", context=ctx,
+                     parameter_overrides=overrides)
+
+
+def spin_until(executor: SingleThreadedExecutor, cond: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.01)
+        if cond():
+            return True
+    return False
+
+
+class Harness:
+    def __init__(self, ctx: Context, role: str = "follower", vid: int = 2, **params: Any) -> None:
+        self.fake = FakeLink()
+        self.node = make_node(ctx, role, vid, fake=self.fake, **params)
+        self.aux = Node("test_world", context=ctx)
+        p0 = p_star0()
+        self.positions = {k: p0[k - 1].copy() for k in (1, 2, 3)}
+        self.positions[2] = self.positions[2] + np.array([0.2, -0.1, 0.05])  # off the formation: a non-trivial law
+        self.world = World(self.aux, self.positions)
+        self.terms: list[Float64MultiArray] = []
+        self.states: list[dict[str, Any]] = []
+        self.aux.create_subscription(Float64MultiArray, f"/vehicle{vid}/control/terms", self.terms.append, STATUS_QOS)
+        self.aux.create_subscription(
+            String, f"/vehicle{vid}/state", lambda m: self.states.append(json.loads(m.data)), STATUS_QOS
+        )
+        self.start_pub = self.aux.create_publisher(TimeMsg, "/formation/start", LATCHED_QOS)
+        self.land_pub = self.aux.create_publisher(String, "/formation/land", LATCHED_QOS)
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(self.node)
+        self.ex.add_node(self.aux)
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def phase(self) -> str:
+        return self.node.mission.phase.value
+
+    def until(self, cond: Callable[[], bool], timeout_s: float) -> bool:
+        return spin_until(self.ex, cond, timeout_s)
+
+    def fly_to_formation(self) -> float:
+        assert self.until(lambda: self.phase() == "READY", 5.0), self.phase()
+        t0 = self.now() + 0.2
+        self.start_pub.publish(sec_to_stamp(t0))
+        assert self.until(lambda: self.phase() == "FORMATION", 3.0), self.phase()
+        return t0
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.node.shutdown_vehicle()
+        self.node.destroy_node()
+        self.aux.destroy_node()
+
+
+@pytest.fixture
+def follower(ctx: Context) -> Iterator[Harness]:
+    h = Harness(ctx)
+    yield h
+    h.close()
+
+
+def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harness) -> None:
+    h = follower
+    t0 = h.fly_to_formation()
+    assert h.fake.names() == ["arm", "takeoff", "set_mode(OFFBOARD)"]
+    assert h.fake.takeoff_alt == pytest.approx(-p_star0()[1][2])  # home AMSL 0 + start altitude of agent 2
+    n0 = len(h.fake.setpoints)
+    t_start = time.monotonic()
+    h.until(lambda: time.monotonic() - t_start >= 1.5, 2.0)
+    sent = list(h.fake.setpoints[n0:])
+    rate = (len(sent) - 1) / (sent[-1][0] - sent[0][0])
+    assert 29.0 <= rate <= 36.0, rate
+    assert h.phase() == "FORMATION"
+
+    # every setpoint sent in formation is the law's output for the data the node had (static mocap here)
+    checked = 0
+    for msg in h.terms[-20:]:
+        d = msg.data
+        if d[FIELD["phase"]] != PHASE_CODES[Phase.FORMATION]:
+            continue
+        tau = d[FIELD["t_formation"]]
+        assert tau == pytest.approx(d[FIELD["t"]] - t0, abs=1e-6)
+        p, v, a, j = CFG.trajectory.sample(tau)
+        pij_s, vij_s = relative_desired(2, (1,), (1, 2, 3), p, v)
+        p_ij = h.positions[1] - h.positions[2]
+        out = follower_command(
+            (p_ij / np.linalg.norm(p_ij))[None], np.zeros((1, 3)), np.array([np.linalg.norm(p_ij)]), np.eye(3),
+            pij_s, vij_s, a[1], j[1], CFG.agent(2).gains, CFG.agent(2).vehicle.mass, CFG.collision, CFG.limits,
+        )
+        omega = np.array([d[FIELD["omega_x"]], d[FIELD["omega_y"]], d[FIELD["omega_z"]]])
+        np.testing.assert_allclose(omega, out.omega, atol=1e-9)
+        assert d[FIELD["thrust"]] == pytest.approx(out.thrust, rel=1e-9)
+        np.testing.assert_allclose([d[FIELD["u_b_x"]], d[FIELD["u_b_y"]], d[FIELD["u_b_z"]]], out.u_b, atol=1e-9)
+        assert any(np.allclose(o, omega, atol=1e-12) and th == pytest.approx(out.thrust) for _, o, th in sent)
+        np.testing.assert_allclose(d[-3:], p_ij / np.linalg.norm(p_ij), atol=1e-9)  # bearing g_21, NED
+        assert d[FIELD["newest_pose_age_s"]] < 0.1
+        checked += 1
+    assert checked >= 10
+    labels = h.terms[-1].layout.dim[0].label.split(",")
+    assert labels[: len(TERMS_FIELDS)] == list(TERMS_FIELDS) and labels[-3:] == ["g_1_x", "g_1_y", "g_1_z"]
+    assert h.states[-1]["phase"] == "FORMATION" and h.states[-1]["healthy"] is True
+
+
+def test_stale_neighbour_sends_hold_within_half_a_second(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.until(lambda: False, 0.3)
+    t_stop = time.monotonic()
+    h.world.silent.add(1)  # the leader's mocap stops
+    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.0)
+    t_hold = next(t for t, c in h.fake.commands if c == "set_mode(HOLD)")
+    assert t_hold - t_stop < 0.5
+    assert h.phase() == "SAFE_HOLD"
+    assert h.until(lambda: any("neighbour 1 stale" in f for f in h.states[-1]["faults"]), 0.5)
+    # it persists: LAND after hold_before_land_s (2 s in paper_flight), and the mission ends on the safe path
+    assert h.until(lambda: h.node.finished, 3.5)
+    assert h.fake.names()[-1] == "land" and h.node.exit_code == 1
+
+
+def test_land_all_topic_lands(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.land_pub.publish(String(data="test: land-all"))
+    assert h.until(lambda: h.node.finished, 2.0)
+    assert h.fake.names()[-1] == "land" and h.node.exit_code == 0
+
+
+def test_shutdown_in_offboard_commands_hold_before_closing(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    n = len(h.fake.setpoints)
+    h.node.shutdown_vehicle(timeout_s=1.0)
+    assert h.fake.names()[-1] == "set_mode(HOLD)" and h.fake.closed
+    assert len(h.fake.setpoints) >= n  # no error; stream kept up to the acknowledgement
+
+
+def test_gain_update_in_flight_is_validated(follower: Harness) -> None:
+    node = follower.node
+    bad = node.set_parameters([Parameter("kp", value=-1.0)])[0]
+    assert not bad.successful and "kp" in bad.reason and "> 0" in bad.reason
+    assert node.gains.kp == CFG.agent(2).gains.kp
+    good = node.set_parameters([Parameter("kp", value=3.0), Parameter("ko", value=0.0)])
+    assert all(r.successful for r in good)
+    assert node.gains.kp == 3.0 and node.gains.ko == 0.0
+    assert node.get_parameter("kp").value == 3.0
+    ro = node.set_parameters([Parameter("staleness_s", value=1.0)])[0]
+    assert not ro.successful  # read-only in flight
+
+
+def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> None:
+    h = Harness(ctx, role="leader", vid=1)
+    try:
+        starts: list[float] = []
+        h.aux.create_subscription(TimeMsg, "/formation/start", lambda m: starts.append(m.sec + 1e-9 * m.nanosec),
+                                  LATCHED_QOS)
+        pubs = {k: h.aux.create_publisher(String, f"/vehicle{k}/state", STATUS_QOS) for k in (2, 3)}
+        ready = {2: True, 3: False}
+
+        def publish_states() -> None:
+            for k, pub in pubs.items():
+                pub.publish(String(data=json.dumps({"id": k, "phase": "READY", "ready": ready[k]})))
+
+        h.aux.create_timer(0.05, publish_states)
+        assert h.until(lambda: h.phase() == "READY", 5.0)
+        h.until(lambda: False, 0.5)
+        assert starts == []  # vehicle 3 is not ready
+        ready[3] = True
+        assert h.until(lambda: bool(starts), 2.0)
+        assert starts[0] == pytest.approx(h.now() + 1.0, abs=0.3)  # t0 = now + start_delay_s
+        assert h.until(lambda: h.phase() == "FORMATION", 3.0)
+    finally:
+        h.close()
+
+
+# ---------------------------------------------------------------------------------------------- subprocesses
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID + 1), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _run(args: list[str], timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "bpe_quadrotor_ros.nodes.follower", "--ros-args", *args],
+                          capture_output=True, text=True, timeout=timeout, env=_env(), cwd=REPO)
+
+
+def test_unknown_id_exits_non_zero_with_one_line_naming_id_and_file() -> None:
+    r = _run(["-p", "id:=9"])
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "9" in lines[0] and "paper_flight.yaml" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_malformed_config_exits_non_zero_with_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("name: broken\nagents: [1, 2\n")
+    r = _run(["-p", "id:=2", "-p", f"config_file:={bad}"])
+    assert r.returncode != 0
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "broken.yaml" in lines[0] and "id 2" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_sigterm_stops_a_waiting_follower_cleanly() -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bpe_quadrotor_ros.nodes.follower", "--ros-args", "-p", "id:=2",
+         "-p", "mavlink_port_offset:=3100"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO,
+    )
+    try:
+        assert proc.stderr is not None
+        head: list[str] = []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:  # wait until it is up and waiting for a heartbeat that never comes
+            line = proc.stderr.readline()
+            head.append(line)
+            if "follower 2:" in line or not line:
+                break
+        assert proc.poll() is None, "".join(head)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10.0)
+        assert proc.returncode == 0, "".join(head) + err
+        assert "stopped by signal SIGTERM" in err and "Traceback" not in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
