@@ -102,7 +102,7 @@ class PositionGains:
 
     kp_pos: float = 1.0
     kp_vel: float = 3.0
-    ki_vel: float = 1.0
+    ki_vel: float = 2.0
     i_max: float = 6.0
     k_att: float = 10.0
     k_yaw: float = 2.0

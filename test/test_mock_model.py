@@ -1,0 +1,129 @@
+"""Physics of the mock vehicle (numpy only): hover, floor, takeoff, rate lag, NaN axes, clamps, mismatch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bpe_quadrotor_ros.control.geometry import GRAVITY, rotmat_from_euler_zyx
+from bpe_quadrotor_ros.control.thrust_curve import LinearThrustCurve
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.sim.mock_model import (
+    CLAMP_ALTITUDE,
+    AttitudeSetpoint,
+    IdleSetpoint,
+    MockModel,
+    MockModelParams,
+    PositionSetpoint,
+    RateSetpoint,
+)
+
+DT = 1.0 / 250.0
+
+
+def run(m: MockModel, sp: object, seconds: float) -> list[str]:
+    events: list[str] = []
+    for _ in range(round(seconds / DT)):
+        events.extend(m.step(sp))  # type: ignore[arg-type]
+    return events
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+def test_hover_thrust_in_the_air_stays_put() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, -2.0]))
+    m.state.thrust[:] = m.params.mass * GRAVITY
+    run(m, RateSetpoint(np.zeros(3), m.hover_throttle), 2.0)
+    assert m.p == pytest.approx([0.0, 0.0, -2.0], abs=1e-3)
+    assert m.params.thrust_curve.thrust(m.hover_throttle) == pytest.approx(m.params.mass * GRAVITY, rel=1e-9)
+
+
+def test_rests_on_the_floor_with_idle_and_low_thrust() -> None:
+    m = MockModel(MockModelParams(), np.array([1.0, 2.0, 0.0]))
+    run(m, IdleSetpoint(), 1.0)
+    assert m.p == pytest.approx([1.0, 2.0, 0.0]) and m.on_ground()
+    run(m, RateSetpoint(np.array([0.3, 0.0, 0.0]), 0.9 * m.hover_throttle), 1.0)
+    assert m.p[2] == pytest.approx(0.0) and m.R[2, 2] == pytest.approx(1.0)  # level, not tipping over the floor
+
+
+def test_position_controller_takes_off_holds_and_moves() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, 0.0]))
+    run(m, PositionSetpoint(np.array([0.0, 0.0, -2.5]), 0.0), 5.0)
+    assert m.p == pytest.approx([0.0, 0.0, -2.5], abs=0.1) and not m.on_ground()
+    run(m, PositionSetpoint(np.array([2.0, -1.0, -2.5]), 0.5), 6.0)
+    assert m.p == pytest.approx([2.0, -1.0, -2.5], abs=0.1)
+    assert math.atan2(m.R[1, 0], m.R[0, 0]) == pytest.approx(0.5, abs=0.02)
+    run(m, PositionSetpoint(m.p.copy(), 0.5, vz=0.7), 1.5)
+    assert m.v[2] == pytest.approx(0.7, abs=0.1)  # descends at the commanded speed
+    run(m, PositionSetpoint(m.p.copy(), 0.5, vz=0.7), 4.0)
+    assert m.on_ground()
+
+
+def test_mass_and_thrust_mismatch_is_absorbed_by_the_integrator() -> None:
+    m = MockModel(MockModelParams(mass_scale=1.2, thrust_scale=0.9), np.array([0.0, 0.0, 0.0]))
+    run(m, PositionSetpoint(np.array([0.0, 0.0, -1.0]), 0.0), 10.0)
+    assert m.p[2] == pytest.approx(-1.0, abs=0.05)
+    ideal = MockModel(MockModelParams(), np.array([0.0, 0.0, -1.0]))
+    assert m.last_thrust_u > ideal.hover_throttle * 1.2  # it needed more thrust than the nominal hover
+
+
+def test_rate_lag_is_first_order_with_rate_tau() -> None:
+    tau = 0.05
+    m = MockModel(MockModelParams(rate_tau=tau), np.array([0.0, 0.0, -5.0]))
+    n = round(tau / DT)
+    run(m, RateSetpoint(np.array([1.0, 0.0, 0.0]), m.hover_throttle), n * DT)
+    assert m.omega[0] == pytest.approx(1.0 - math.exp(-n * DT / tau), abs=0.01)  # ~63 % after one time constant
+    fast = MockModel(MockModelParams(rate_tau=0.0), np.array([0.0, 0.0, -5.0]))
+    fast.step(RateSetpoint(np.array([1.0, 0.0, 0.0]), fast.hover_throttle))
+    assert fast.omega[0] == pytest.approx(1.0)
+
+
+def test_nan_rate_axis_holds_the_current_rate() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, -5.0]))
+    run(m, RateSetpoint(np.array([0.0, 0.0, 0.8]), m.hover_throttle), 0.5)
+    run(m, RateSetpoint(np.array([0.0, 0.0, math.nan]), m.hover_throttle), 0.5)
+    assert m.omega[2] == pytest.approx(0.8, abs=1e-3)  # no correction on yaw
+    run(m, RateSetpoint(np.array([0.0, 0.0, 0.0]), m.hover_throttle), 0.5)
+    assert m.omega[2] == pytest.approx(0.0, abs=1e-3)
+
+
+def test_attitude_setpoint_is_tracked() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, -5.0]))
+    R_d = rotmat_from_euler_zyx(0.2, -0.1, 0.4)
+    run(m, AttitudeSetpoint(R_d, m.hover_throttle), 1.5)
+    assert m.R == pytest.approx(R_d, abs=1e-3)
+
+
+def test_full_thrust_forever_is_clamped_not_crashed() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, 0.0]))
+    events = run(m, RateSetpoint(np.zeros(3), 1.0), 8.0)
+    assert CLAMP_ALTITUDE in events
+    assert m.height == pytest.approx(100.0) and np.all(np.isfinite(m.p))
+    assert float(np.linalg.norm(m.v)) <= 30.0 + 1e-9
+
+
+def test_wind_pushes_and_fixed_step_catch_up(rng: np.random.Generator) -> None:
+    m = MockModel(MockModelParams(wind=(0.41, 0.0, 0.0)), np.array([0.0, 0.0, -5.0]), t0=10.0)
+    m.state.thrust[:] = m.params.mass * GRAVITY
+    n, skipped, _ = m.advance_to(11.0, RateSetpoint(np.zeros(3), m.hover_throttle), max_steps=1000)
+    assert n == 250 and skipped == 0.0
+    assert m.p[0] == pytest.approx(0.5 * 1.0 * 1.0**2, rel=0.02)  # a = F / m = 1 m/s^2
+    jitter = rng.uniform(0.0, 0.02, 50).cumsum() + 11.0
+    total = sum(m.advance_to(float(t), IdleSetpoint())[0] for t in jitter)
+    assert abs(total - round((jitter[-1] - 11.0) / DT)) <= 1  # steps follow time, not calls
+    n, skipped, _ = m.advance_to(m.t + 5.0, IdleSetpoint(), max_steps=50)
+    assert n == 50 and skipped == pytest.approx(5.0 - 50 * DT)
+
+
+def test_parameter_validation() -> None:
+    with pytest.raises(InputError, match="mass_scale"):
+        MockModelParams(mass_scale=0.0)
+    with pytest.raises(InputError, match="rate_tau"):
+        MockModelParams(rate_tau=-1.0)
+    with pytest.raises(InputError, match="lift"):
+        MockModelParams(thrust_curve=LinearThrustCurve(0.9, 0.41), mass=0.41, mass_scale=1.2)
