@@ -30,6 +30,10 @@ DOMAIN_ID_MAX = 101
 # Largest port offset that keeps 14580 + (n - 1) + offset below 65536 for a generous formation size.
 PORT_OFFSET_MAX = 50_000
 
+# AMSL altitude [m] of the mock vehicle's floor (mavlink/autopilot.py Px4Params.origin_alt_m, PX4 SITL's default
+# home). The controllers turn their take-off height into PX4's AMSL param7 with it (node_params home_amsl_m).
+MOCK_HOME_AMSL_M = 488.0
+
 ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequence[str]
 
 
@@ -205,7 +209,8 @@ def plan_formation(
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
-        (``initial_position`` = x, y of p_i*(0) [m, NED]), so the take-off ends near the formation.
+        (``initial_position`` = x, y of p_i*(0) [m, NED]), so the take-off ends near the formation; with mocks the
+        controllers get ``home_amsl_m`` = ``MOCK_HOME_AMSL_M`` (the mock's floor altitude, for take-off param7).
 
     Raises:
         ConfigError: bad domain id, port offset, duration or agent list.
@@ -239,6 +244,8 @@ def plan_formation(
     for a in agents:
         k = int(a.id)
         params = dict([("id", k), *common, ("duration_s", duration)])
+        if mock_vehicles:
+            params["home_amsl_m"] = MOCK_HOME_AMSL_M
         params.update(extra_ctrl.get(k, {}))
         processes.append(ProcessSpec(f"{a.role}_{k}", str(a.role), "controller", k, tuple(params.items())))
     return LaunchPlan(

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.launch_plan import format_param, plan_formation
+from bpe_quadrotor_ros.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -67,7 +67,8 @@ def test_processes_order_names_and_kinds() -> None:
 def test_parameters_duration_offset_initial_position() -> None:
     plan = plan_formation(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100, duration_s=12)
     f3 = plan.process("follower_3").parameter_dict()
-    assert f3 == {"id": 3, "config_file": "/x/paper.yaml", "mavlink_port_offset": 4100, "duration_s": 12.0}
+    assert f3 == {"id": 3, "config_file": "/x/paper.yaml", "mavlink_port_offset": 4100, "duration_s": 12.0,
+                  "home_amsl_m": MOCK_HOME_AMSL_M}
     assert isinstance(f3["duration_s"], float)
     m2 = plan.process("mock_vehicle_2").parameter_dict()
     assert m2["initial_position"] == [2.0, -2.0]  # x, y of p_2*(0), NED
@@ -107,6 +108,14 @@ def test_overrides_and_no_mocks() -> None:
     assert plan.process("follower_3").parameter_dict()["duration_s"] == 1.0
     real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
     assert real.mocks == () and len(real.controllers) == 3
+    assert "home_amsl_m" not in real.process("leader_1").parameter_dict()  # real PX4: the node's own setting
+
+
+def test_mock_home_altitude_matches_the_mock() -> None:
+    """Take-off param7 is AMSL: the controllers must use the mock's floor altitude, or the mock never climbs."""
+    from bpe_quadrotor_ros.mavlink.autopilot import Px4Params
+
+    assert Px4Params().origin_alt_m == MOCK_HOME_AMSL_M
 
 
 @pytest.mark.parametrize(
