@@ -1246,6 +1246,14 @@ class VehicleLink:
 
     def _on_heartbeat(self, msg: MavMessage, now: float) -> None:
         hb = decode_heartbeat(int(msg.base_mode), int(msg.custom_mode), int(msg.system_status))
+        if self._hb_time is not None and now - self._hb_time > self._hb_timeout and self._alive_reported:
+            # the ticker missed the gap (loaded machine): count it here so that no loss goes unrecorded
+            self._alive_reported = False
+            self.link_losses += 1
+            self._log(
+                f"link {self.endpoint!r}: vehicle {self.target_system} was lost "
+                f"(no HEARTBEAT for {now - self._hb_time:.2f} s)"
+            )
         prev = self._hb
         self._hb, self._hb_time = hb, now
         self._hb_count += 1
