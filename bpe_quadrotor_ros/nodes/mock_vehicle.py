@@ -189,7 +189,7 @@ def read_parameters(node: Node) -> MockVehicleParams:
 
 
 class MockVehicleNode(Node):
-    """Thin node: physics + MAVLink in one timer, motion capture in another (SingleThreadedExecutor)."""
+    """Thin node: physics, MAVLink and motion capture in one timer (SingleThreadedExecutor)."""
 
     def __init__(self, node_name: str = "mock_vehicle") -> None:
         super().__init__(node_name)
@@ -208,8 +208,11 @@ class MockVehicleNode(Node):
         self._rng = np.random.default_rng(prm.seed)
         self._mocap_queue: deque[tuple[float, Any, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = deque()
         self.stats = {"steps": 0, "skipped_s": 0.0, "mocap": 0, "dropped": 0, "start": now}
+        # One timer: physics, MAVLink and motion capture share it, so that under CPU load the executor cannot
+        # starve one of them (a second, always-late timer loses to the first in rclpy's wait set).
+        self._mocap_period = 1.0 / prm.mocap_hz
+        self._next_mocap = now
         self.create_timer(1.0 / prm.physics_hz, self._on_physics)
-        self.create_timer(1.0 / prm.mocap_hz, self._on_mocap)
         self.get_logger().info(
             f"mock PX4 vehicle {prm.id}: sysid {prm.id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
             f"start {prm.initial_position} m NED, mass {prm.model.mass:g} kg x{prm.model.mass_scale:g}, "
@@ -233,6 +236,11 @@ class MockVehicleNode(Node):
             self.log("physics fell behind real time; skipped time", f"{skipped:.3f} s")
         for c in clamps:
             self.log(c, f"at {self.model.p.round(2).tolist()} m NED")
+        if now >= self._next_mocap:
+            self._next_mocap += self._mocap_period
+            if self._next_mocap < now:  # fell behind: no burst, keep the rate from here
+                self._next_mocap = now + self._mocap_period
+            self._on_mocap()
 
     def _on_mocap(self) -> None:
         prm = self.params

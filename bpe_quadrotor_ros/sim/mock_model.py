@@ -329,8 +329,8 @@ class MockModel:
     def _clamp(self, x: VehicleState) -> tuple[VehicleState, list[str]]:
         """Keep the state sane: finite, below the ceiling, under the speed limit, within range."""
         events: list[str] = []
-        if not (np.all(np.isfinite(x.p)) and np.all(np.isfinite(x.v)) and np.all(np.isfinite(x.R))
-                and np.all(np.isfinite(x.omega)) and np.all(np.isfinite(x.thrust))):
+        # One scalar test (a NaN or inf anywhere makes the sum non-finite): this runs every physics step.
+        if not math.isfinite(float(x.p.sum() + x.v.sum() + x.R.sum() + x.omega.sum() + x.thrust.sum())):
             good = self._last_good
             p = good.p.copy()
             p[:, 2] = self.params.floor_z
