@@ -13,8 +13,12 @@ Sequence (happy path)::
 - WAIT_LINK: heartbeat alive and fresh own + neighbour data.
 - PRESTREAM: hover-ish setpoints stream (PX4 ignores them outside OFFBOARD, but OFFBOARD needs a live stream).
 - ARMING: ARM issued; done once the heartbeat shows armed.
-- TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 holds (HOLD) within ``start_tolerance_m``.
-- READY: airborne and holding for ``settle_s``, then ``ready`` (the leader announces t0 once every vehicle is ready).
+- PRESTREAM arms only while the data is fresh (a short gap on the ground just delays arming).
+- TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 has shown TAKEOFF (or in-air) and then
+  holds (HOLD) within ``start_tolerance_m`` of the start altitude.
+- READY: airborne and holding for ``settle_s`` with fresh data, then ``ready`` (the leader announces t0 once every
+  vehicle is ready). PX4 already holds here, so a fault only withholds readiness; one lasting
+  ``hold_before_land_s`` lands the vehicle.
 - OFFBOARD: at t >= t0, OFFBOARD requested; done once the heartbeat shows it. The law's stream is already on.
 - FORMATION: the law, until ``t - t0 >= duration_s``.
 - LANDING: LAND issued; done once disarmed (PX4 auto-disarms after landing).
@@ -34,12 +38,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 from bpe_quadrotor_ros.errors import ConfigError
 
 
-class Phase(str, Enum):
+class Phase(StrEnum):
     """Mission phase of one vehicle (the value is what the state topic shows)."""
 
     WAIT_LINK = "WAIT_LINK"
@@ -61,7 +65,7 @@ FINAL_PHASES = frozenset({Phase.DONE, Phase.FAILED})
 AIRBORNE_PHASES = frozenset({Phase.TAKEOFF, Phase.READY, Phase.OFFBOARD, Phase.FORMATION, Phase.SAFE_HOLD})
 
 
-class Stream(str, Enum):
+class Stream(StrEnum):
     """Which setpoints the node sends this tick."""
 
     NONE = "NONE"  # nothing (link not up yet, the mission is over, or the autopilot took over)
@@ -69,7 +73,7 @@ class Stream(str, Enum):
     LAW = "LAW"  # the formation law's output (the node sends HOVER when the law cannot be computed)
 
 
-class Command(str, Enum):
+class Command(StrEnum):
     """Vehicle commands the machine issues (the node maps them onto the vehicle link)."""
 
     ARM = "ARM"
@@ -213,6 +217,7 @@ class _State:
     fault_since: float | None = None
     failures: list[str] = field(default_factory=list)
     landing_requested_by_user: bool = False
+    seen_takeoff: bool = False
 
 
 _STREAM: dict[Phase, Stream] = {
@@ -227,7 +232,7 @@ _STREAM: dict[Phase, Stream] = {
     Phase.SAFE_HOLD: Stream.LAW,
     # Until PX4 shows LAND (a refused LAND leaves it in OFFBOARD) the law keeps flying; PX4 ignores it after.
     Phase.LANDING: Stream.LAW,
-    # Stop streaming: after an offboard-loss failsafe PX4 returns to OFFBOARD as soon as a stream resumes (PX4_MAVLINK 4).
+    # Stop streaming: after an offboard-loss failsafe PX4 returns to OFFBOARD once a stream resumes (PX4_MAVLINK 4).
     Phase.EXTERNAL: Stream.NONE,
     Phase.DONE: Stream.NONE,
     Phase.FAILED: Stream.NONE,
@@ -266,7 +271,7 @@ class Mission:
             if failure:
                 s.failures.append(f"{s.phase.value}: {why}")
             s.phase, s.entered = phase, obs.t
-            if phase == Phase.SAFE_HOLD:
+            if phase in (Phase.SAFE_HOLD, Phase.READY):
                 s.fault_since = obs.t if faults else None
             if cmd is not None:
                 command = cmd
@@ -289,10 +294,11 @@ class Mission:
             elif elapsed >= self.settings.link_timeout_s:
                 go(Phase.FAILED, "timed out waiting for " + ", ".join(faults), failure=True)
         elif s.phase == Phase.PRESTREAM:
-            if faults:
-                go(Phase.WAIT_LINK, ", ".join(faults))
-            elif elapsed >= self.settings.prestream_s:
+            # On the ground a short data gap is harmless: keep streaming, arm only while everything is fresh.
+            if elapsed >= self.settings.prestream_s and not faults:
                 go(Phase.ARMING, "setpoint stream running", Command.ARM)
+            elif elapsed >= self.settings.link_timeout_s:
+                go(Phase.FAILED, "data never fresh for arming: " + ", ".join(faults), failure=True)
         elif s.phase == Phase.ARMING:
             if rejected:
                 self._abort_on_ground(go, obs, f"arming refused: {ack.reason if ack else ''}")
@@ -301,12 +307,14 @@ class Mission:
             elif elapsed >= self.settings.arm_timeout_s:
                 self._abort_on_ground(go, obs, "arming timed out")
         elif s.phase == Phase.TAKEOFF:
+            s.seen_takeoff = s.seen_takeoff or obs.link.mode == "TAKEOFF" or obs.link.on_ground is False
             if rejected:
                 go(Phase.LANDING, f"take-off refused: {ack.reason if ack else ''}", Command.LAND, failure=True)
             elif not obs.link.armed:
                 go(Phase.FAILED, "disarmed during take-off", failure=True)
             elif (
                 accepted
+                and s.seen_takeoff  # the HOLD before the take-off (boot mode) must not count as its end
                 and obs.link.mode == "HOLD"
                 and obs.link.on_ground is not True
                 and obs.altitude_error is not None
@@ -316,8 +324,14 @@ class Mission:
             elif elapsed >= self.settings.takeoff_timeout_s:
                 go(Phase.LANDING, "take-off timed out", Command.LAND, failure=True)
         elif s.phase == Phase.READY:
-            if faults:
-                go(Phase.SAFE_HOLD, ", ".join(faults), Command.HOLD, failure=True)
+            # PX4 already holds: a fault only withholds readiness and the start; if it persists, land.
+            s.fault_since = (s.fault_since if s.fault_since is not None else obs.t) if faults else None
+            if s.fault_since is not None and obs.t - s.fault_since >= self.settings.hold_before_land_s:
+                go(Phase.LANDING, "fault persists while holding: " + ", ".join(faults), Command.LAND, failure=True)
+            elif faults:
+                if obs.t0 is not None and obs.t >= obs.t0 + self.settings.mode_timeout_s:
+                    go(Phase.LANDING, "missed the formation start: " + ", ".join(faults), Command.LAND,
+                       failure=True)
             elif obs.link.mode != "HOLD":
                 go(Phase.EXTERNAL, f"mode changed to {obs.link.mode or '?'} while holding", failure=True)
             elif obs.t0 is not None and obs.t >= obs.t0:
@@ -367,9 +381,11 @@ class Mission:
         elif s.phase == Phase.EXTERNAL and not obs.link.armed:
             go(Phase.FAILED, "disarmed after an external mode change")
 
-        if s.phase != Phase.SAFE_HOLD:
+        if s.phase not in (Phase.SAFE_HOLD, Phase.READY):
             s.fault_since = None
-        ready = s.phase == Phase.READY and obs.t - (s.entered or obs.t) >= self.settings.settle_s
+        ready = (
+            s.phase == Phase.READY and not faults and obs.t - (s.entered or obs.t) >= self.settings.settle_s
+        )
         finished = s.phase in FINAL_PHASES
         success = s.phase == Phase.DONE
         return Step(
@@ -418,7 +434,7 @@ def stale_ids(now: float, last_rx: Mapping[int, float | None], staleness_s: floa
 
 def inside_box(p: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> bool:
     """Whether position ``p`` (3,) [m, NED] lies in the axis-aligned box ``lo``..``hi`` (3,) [m, NED]."""
-    return all(a <= x <= b for x, a, b in zip(p, lo, hi))
+    return all(a <= x <= b for x, a, b in zip(p, lo, hi, strict=True))
 
 
 def formation_start(

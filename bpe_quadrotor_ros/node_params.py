@@ -102,8 +102,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("control_hz", float, "control loop rate [Hz] (> 0); default: rates.control_hz"),
     ParamSpec("start_delay_s", float, "leader: t0 = now + start_delay_s once every vehicle is ready [s] (> 0)",
               1.0),
-    ParamSpec("home_amsl_m", float, "home altitude AMSL [m]: take-off param7 = home_amsl_m - z_i*(0) "
-              "(0 for the mock vehicle)", 0.0),
+    ParamSpec("home_amsl_m", float, "home (floor) altitude AMSL [m]: take-off param7 = home_amsl_m - z_i*(0); "
+              "488.0 = PX4 SITL's default home and the mock's origin; set it for a real vehicle", 488.0),
     ParamSpec("link_timeout_s", float, "wait for heartbeat and fresh data before giving up [s] (> 0)", 60.0),
     ParamSpec("takeoff_timeout_s", float, "take-off must reach the start altitude within this [s] (> 0)", 30.0),
     ParamSpec("start_timeout_s", float, "ready vehicles land if no start is announced within this [s] (> 0)",
@@ -133,7 +133,8 @@ class NodeParams:
         start_topic, land_topic, land_service: formation-wide names.
         bearing_source: "mocap" or "topic".
         duration_s [s], staleness_s [s], control_hz [Hz], start_delay_s [s], home_amsl_m [m, AMSL],
-        link_timeout_s, takeoff_timeout_s, start_timeout_s, ready_settle_s, shutdown_timeout_s [s]: see :data:`PARAMETERS`.
+        link_timeout_s, takeoff_timeout_s, start_timeout_s, ready_settle_s, shutdown_timeout_s [s]: see
+        :data:`PARAMETERS`.
         exit_when_done: leave the process when the mission is over.
         gains: the gains at start-up (later updates live in the node).
     """

@@ -211,7 +211,7 @@ def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harne
     h = follower
     t0 = h.fly_to_formation()
     assert h.fake.names() == ["arm", "takeoff", "set_mode(OFFBOARD)"]
-    assert h.fake.takeoff_alt == pytest.approx(-p_star0()[1][2])  # home AMSL 0 + start altitude of agent 2
+    assert h.fake.takeoff_alt == pytest.approx(488.0 - p_star0()[1][2])  # home AMSL + start altitude of agent 2
     n0 = len(h.fake.setpoints)
     t_start = time.monotonic()
     h.until(lambda: time.monotonic() - t_start >= 1.5, 2.0)

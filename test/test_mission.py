@@ -57,7 +57,7 @@ class Sim:
         if cmd == Command.ARM:
             st = replace(st, armed=True)
         elif cmd == Command.TAKEOFF:
-            st = replace(st, mode="HOLD", on_ground=False)  # climbs and holds (altitude set by the test)
+            st = replace(st, mode="TAKEOFF", on_ground=False)  # climbs, then holds (see run())
             self.obs = replace(self.obs, altitude_error=self.climb_error)
         elif cmd == Command.OFFBOARD:
             st = replace(st, mode="OFFBOARD")
@@ -73,6 +73,8 @@ class Sim:
             self.t += DT
             self.obs = replace(self.obs, t=self.t, link=self.status, ack=self.ack, **obs_changes)  # type: ignore[arg-type]
             step = self.m.step(self.obs)
+            if self.status.mode == "TAKEOFF" and Command.TAKEOFF not in self.silent:
+                self.status = replace(self.status, mode="HOLD")  # PX4: take-off done -> AUTO.LOITER
             self.log.append(step)
             if step.command is not None:
                 self.react(step.command)
@@ -347,3 +349,41 @@ def test_settings_are_validated() -> None:
         MissionSettings(duration_s=0.0)
     with pytest.raises(ConfigError, match="hold_before_land_s"):
         MissionSettings(duration_s=1.0, hold_before_land_s=float("nan"))
+
+
+def test_takeoff_not_done_on_the_hold_shown_before_the_climb() -> None:
+    sim = Sim(Mission(SETTINGS))
+    sim.silent = {Command.TAKEOFF}  # the command hangs: the heartbeat still shows the boot HOLD, on the ground
+    sim.run(1.5)
+    assert sim.m.phase == Phase.TAKEOFF
+    # accepted, altitude fine, mode HOLD - but PX4 never showed TAKEOFF or in-air: not done
+    sim.ack = CommandFeedback(Command.TAKEOFF, done=True, ok=True)
+    sim.run(0.5, altitude_error=0.0)
+    assert sim.m.phase == Phase.TAKEOFF
+    sim.status = replace(sim.status, mode="TAKEOFF", on_ground=False)
+    sim.run(DT, altitude_error=0.0)
+    sim.status = replace(sim.status, mode="HOLD")
+    sim.run(DT, altitude_error=0.0)
+    assert sim.m.phase == Phase.READY
+
+
+def test_short_gap_on_the_ground_delays_arming_only() -> None:
+    sim = Sim(Mission(SETTINGS))
+    sim.run(0.5)
+    assert sim.m.phase == Phase.PRESTREAM
+    step = sim.run(1.0, own_fresh=False)
+    assert step.phase == Phase.PRESTREAM and step.stream == Stream.HOVER and sim.commands == []
+    sim.run(DT, own_fresh=True)
+    assert sim.commands == [Command.ARM]
+
+
+def test_transient_fault_while_ready_withholds_readiness_without_hold() -> None:
+    sim = Sim(Mission(SETTINGS))
+    fly_to_ready(sim)
+    step = sim.run(0.3, stale=(2,))
+    assert step.phase == Phase.READY and not step.ready and sim.commands[-1] == Command.TAKEOFF
+    step = sim.run(DT, stale=())
+    assert step.phase == Phase.READY and step.ready
+    sim.run(SETTINGS.hold_before_land_s + 2 * DT, stale=(2,))  # persists: land
+    assert sim.commands[-1] == Command.LAND
+    assert any("fault persists while holding" in f for f in sim.m.failures)
