@@ -49,7 +49,7 @@ def test_s2_is_bpe_for_every_follower() -> None:
     assert set(mu) == {2, 3, 4}
     for i in (2, 3, 4):
         assert mu[i] > 0.3  # measured 0.404 with a 10 s window
-    # one rotation about y never excites y: a too-short window is far less exciting
+    # over a short window the bearing hardly turns, so its own direction is barely excited (measured mu 0.005)
     short = bpe_mu(t, sample_positions(traj, t), traj.ids, S2_NEIGHBOURS, window_s=0.5)
     assert all(short[i] < mu[i] for i in (2, 3, 4))
 
