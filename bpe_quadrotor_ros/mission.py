@@ -14,8 +14,8 @@ Sequence (happy path)::
 - PRESTREAM: hover-ish setpoints stream (PX4 ignores them outside OFFBOARD, but OFFBOARD needs a live stream).
 - ARMING: ARM issued; done once the heartbeat shows armed.
 - PRESTREAM arms only while the data is fresh (a short gap on the ground just delays arming).
-- TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 has shown TAKEOFF (or in-air) and then
-  holds (HOLD) within ``start_tolerance_m`` of the start altitude.
+- TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 holds (HOLD) in the air within
+  ``start_tolerance_m`` of the start altitude, after a heartbeat showed TAKEOFF (or ``TAKEOFF_CONFIRM_S`` later).
 - READY: airborne and holding for ``settle_s`` with fresh data, then ``ready`` (the leader announces t0 once every
   vehicle is ready). PX4 already holds here, so a fault only withholds readiness; one lasting
   ``hold_before_land_s`` lands the vehicle.
@@ -60,6 +60,7 @@ class Phase(StrEnum):
     FAILED = "FAILED"
 
 
+TAKEOFF_CONFIRM_S = 2.0  # [s] > 2 heartbeat periods (PX4: 1 Hz): a HOLD shown this long after TAKEOFF is new
 PHASE_CODES: dict[Phase, int] = {p: k for k, p in enumerate(Phase)}  # numeric phase in the terms topic
 FINAL_PHASES = frozenset({Phase.DONE, Phase.FAILED})
 AIRBORNE_PHASES = frozenset({Phase.TAKEOFF, Phase.READY, Phase.OFFBOARD, Phase.FORMATION, Phase.SAFE_HOLD})
@@ -307,14 +308,16 @@ class Mission:
             elif elapsed >= self.settings.arm_timeout_s:
                 self._abort_on_ground(go, obs, "arming timed out")
         elif s.phase == Phase.TAKEOFF:
-            s.seen_takeoff = s.seen_takeoff or obs.link.mode == "TAKEOFF" or obs.link.on_ground is False
+            s.seen_takeoff = s.seen_takeoff or obs.link.mode == "TAKEOFF"
             if rejected:
                 go(Phase.LANDING, f"take-off refused: {ack.reason if ack else ''}", Command.LAND, failure=True)
             elif not obs.link.armed:
                 go(Phase.FAILED, "disarmed during take-off", failure=True)
             elif (
                 accepted
-                and s.seen_takeoff  # the HOLD before the take-off (boot mode) must not count as its end
+                # The boot HOLD shown before the climb must not count as its end: PX4 must have shown TAKEOFF,
+                # or a short climb fell between two 1 Hz heartbeats and a later one shows HOLD.
+                and (s.seen_takeoff or elapsed >= TAKEOFF_CONFIRM_S)
                 and obs.link.mode == "HOLD"
                 and obs.link.on_ground is not True
                 and obs.altitude_error is not None

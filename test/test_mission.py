@@ -358,7 +358,8 @@ def test_takeoff_not_done_on_the_hold_shown_before_the_climb() -> None:
     assert sim.m.phase == Phase.TAKEOFF
     # accepted, altitude fine, mode HOLD - but PX4 never showed TAKEOFF or in-air: not done
     sim.ack = CommandFeedback(Command.TAKEOFF, done=True, ok=True)
-    sim.run(0.5, altitude_error=0.0)
+    sim.status = replace(sim.status, on_ground=False)  # EXTENDED_SYS_STATE is faster than the heartbeat
+    sim.run(0.3, altitude_error=0.0)
     assert sim.m.phase == Phase.TAKEOFF
     sim.status = replace(sim.status, mode="TAKEOFF", on_ground=False)
     sim.run(DT, altitude_error=0.0)
@@ -387,3 +388,16 @@ def test_transient_fault_while_ready_withholds_readiness_without_hold() -> None:
     sim.run(SETTINGS.hold_before_land_s + 2 * DT, stale=(2,))  # persists: land
     assert sim.commands[-1] == Command.LAND
     assert any("fault persists while holding" in f for f in sim.m.failures)
+
+
+def test_takeoff_done_without_seeing_takeoff_after_the_confirmation_time() -> None:
+    sim = Sim(Mission(SETTINGS))
+    sim.silent = {Command.TAKEOFF}
+    sim.run(1.2)
+    assert sim.m.phase == Phase.TAKEOFF
+    sim.ack = CommandFeedback(Command.TAKEOFF, done=True, ok=True)
+    sim.status = replace(sim.status, on_ground=False)  # a short climb fell between two heartbeats
+    sim.run(1.0, altitude_error=0.0)
+    assert sim.m.phase == Phase.TAKEOFF
+    sim.run(1.5, altitude_error=0.0)
+    assert sim.m.phase == Phase.READY
