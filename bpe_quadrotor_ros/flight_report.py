@@ -271,6 +271,11 @@ def compute_summary(
             if age is not None:
                 ages.append(age[phase_mask])
             late_flags = _first(terms.values, "late")
+            t_node = _first(terms.values, "t")
+            if t_node is not None:
+                period_s = 1.0 / float(config.rates.control_hz)
+                lat = grid_lateness(t_node[phase_mask], period_s)
+                entry["formation_late_ticks_grid"] = int((lat > 0.5 * period_s).sum())
             entry["formation_ticks"] = int(phase_mask.sum())
             entry["formation_late_ticks"] = None if late_flags is None else int((late_flags[phase_mask] > 0.5).sum())
         if track is not None and track.t.size and t0 is not None:
@@ -324,6 +329,25 @@ def _formation_mask(terms: Terms, t0: float | None, duration_s: float) -> np.nda
         tf = terms.t - t0
     with np.errstate(invalid="ignore"):
         return np.asarray((tf >= 0.0) & (tf <= duration_s))
+
+
+def grid_lateness(t: FloatArray, period_s: float) -> FloatArray:
+    """(k,) lateness [s] of ticks started at ``t`` (k,) [s] against the timer's own grid ``c + m * period``.
+
+    A ROS timer keeps its phase (rcl skips missed periods), so each tick's due time is the grid point just before
+    it; the grid phase ``c`` is the most common start-time residue (0.5 ms bins), i.e. where on-time ticks fall.
+    A tick later than 0.9 period aliases to its lateness modulo the period (then undercounted).
+    """
+    t = np.asarray(t, dtype=float)
+    t = t[np.isfinite(t)]
+    if t.size == 0:
+        return np.zeros(0)
+    r = np.mod(t - t[0], period_s)
+    bins = max(1, int(round(period_s / 5e-4)))
+    hist, edges = np.histogram(r, bins=bins, range=(0.0, period_s))
+    c = edges[int(np.argmax(hist))]
+    early = 0.1 * period_s  # ticks up to this much before the phase are early (negative lateness), not late
+    return np.asarray(np.mod(r - c + early, period_s) - early)
 
 
 def _collision_norm(terms: Terms) -> FloatArray | None:

@@ -122,3 +122,22 @@ def test_no_start_is_reported(tmp_path: Path) -> None:
     s = compute_summary(read_recording(tmp_path / "empty.mcap"), cfg, duration_s=5.0)
     assert "never started" in s["error"]
     assert s["followers"]["2"]["final_position_error_m"] is None
+
+
+@pytest.fixture()
+def rng() -> np.random.Generator:
+    return np.random.default_rng(0)
+
+
+def test_grid_lateness_counts_late_ticks_once(rng: np.random.Generator) -> None:
+    """Lateness against the timer's own grid: a stall is one late tick, not every tick after it."""
+    from bpe_quadrotor_ros.flight_report import grid_lateness
+
+    period = 1.0 / 33.0
+    t = 100.0 + np.arange(330) * period + rng.normal(0.0, 3e-4, 330)
+    t[40] += 0.02  # late by 20 ms > 15 ms
+    t[80] += 0.01  # 10 ms: not late
+    t = np.delete(t, 120)  # a skipped tick (rcl keeps the phase)
+    lat = grid_lateness(t, period)
+    assert np.flatnonzero(lat > 0.5 * period).tolist() == [40]
+    assert lat[40] == pytest.approx(0.02, abs=2e-3) and lat[80] == pytest.approx(0.01, abs=2e-3)
