@@ -1,0 +1,208 @@
+"""Multi-process flights on mock vehicles: real processes, real DDS (own ROS_DOMAIN_ID, localhost), real MAVLink UDP.
+
+Two flights of ``config/paper_flight.yaml`` (3 vehicles, N2 = {1}, N3 = {1, 2}), shortened, each shared by the
+assertions on it (module-scoped fixtures):
+
+(a) ``converged``: a normal flight through ``runner.run_flight`` with 2 mm / 1 cm/s mocap noise. Bound asserted
+    per follower: median position error over the last second of the formation < ``FINAL_BOUND_M`` (0.15 m) and
+    every controller finished its mission. Why it holds: the start points are reached within the mission's
+    start tolerance (0.3 m) before t0; the law is exponentially stable (paper Theorem 1; the paper's flight
+    gains k_p 5.5, k_d 5.2 give closed-loop rates of a few rad/s), far below the 33 Hz hold's Nyquist rate
+    (~100 rad/s), so sampling costs little; 2 mm mocap noise enters the bearings at |p_ij| ~ 0.75-1.5 m as ~2 mrad,
+    i.e. millimetres of steady error; what remains is the lag of the mock's inner loops on the 0.25 Hz circle,
+    a few centimetres. 0.15 m leaves room for a loaded CI machine (late ticks) without passing a diverging run.
+(b)+(c) ``faults``: one flight, driven step by step. During the formation the test SIGSTOPs the leader's mock
+    vehicle (its mocap stops) and SIGKILLs follower 3's controller at the same instant:
+    (b) follower 2, whose only neighbour is the leader, goes to SAFE_HOLD and its vehicle to HOLD within 0.5 s of
+        the leader's last pose (staleness 0.3 s + one tick + the command), and nothing crashes;
+    (c) vehicle 3, no longer commanded, ends in RTL (the mock's PX4 default), HOLD or LAND through the offboard-loss
+        failsafe (COM_OF_LOSS_T 1 s).
+ROS_DOMAIN_ID 81/82, MAVLink port offsets 4100/4200 (this suite's ranges).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.flight_report import read_recording, write_report
+from bpe_quadrotor_ros.fly_cli import child_environment
+from bpe_quadrotor_ros.launch_plan import LaunchPlan, plan_formation
+from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+from bpe_quadrotor_ros.recorder import FlightMonitor
+from bpe_quadrotor_ros.runner import FlightResult, ProcessGroup, reserve_isolation, run_flight, wait_for_ports
+
+pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
+
+FINAL_BOUND_M = 0.15
+HOLD_WITHIN_S = 0.5
+DURATION_A = 12.0
+NOISE = {"mocap_pos_std": 0.002, "mocap_vel_std": 0.01}
+_LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
+
+
+def _log_events(path: Path, pattern: str) -> list[tuple[float, str]]:
+    """(ROS time [s], message) of the log lines of a node whose message matches ``pattern``."""
+    out = []
+    for line in path.read_text(errors="replace").splitlines():
+        m = _LOG_LINE.match(line)
+        if m and re.search(pattern, m.group(3)):
+            out.append((float(m.group(2)), m.group(3)))
+    return out
+
+
+@dataclass
+class Flight:
+    out: Path
+    plan: LaunchPlan
+    config: Any
+    result: FlightResult | None = None
+    summary: dict[str, Any] | None = None
+    extra: dict[str, Any] | None = None
+
+
+def _plan(domain: int, offset: int, duration: float) -> tuple[LaunchPlan, Any]:
+    path = resolve_config("paper_flight").resolve()
+    cfg = load_config(path)
+    iso = reserve_isolation(cfg.n, domain, offset)
+    iso.release()  # only the port check: the ids are this suite's own
+    plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=duration,
+                          mock_parameters={k: NOISE for k in (1, 2, 3)})
+    return plan, cfg
+
+
+@pytest.fixture(scope="module")
+def converged(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    out = tmp_path_factory.mktemp("flight_a")
+    plan, cfg = _plan(81, 4100, DURATION_A)
+    flight = Flight(out, plan, cfg)
+    monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
+    lines: list[str] = []
+    try:
+        with ProcessGroup(out / "logs") as group:
+            flight.result = run_flight(plan, group, observer=monitor, console=lines.append, env=child_environment(),
+                                       timeout_s=DURATION_A + 75.0)
+    finally:
+        monitor.close()
+    flight.summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION_A, plots=False)
+    flight.extra = {"console": lines}
+    yield flight
+
+
+def test_a_flight_completes(converged: Flight) -> None:
+    r = converged.result
+    assert r is not None and r.ok, f"{r.message if r else ''}; logs in {converged.out / 'logs'}"
+    assert set(r.returncodes.values()) == {0}
+    assert any("FORMATION" in line for line in converged.extra["console"])  # type: ignore[index]
+
+
+def test_a_formation_converges(converged: Flight) -> None:
+    s = converged.summary
+    assert s is not None and s.get("error") is None, s
+    for k in ("2", "3"):
+        f = s["followers"][k]
+        assert f["final_position_error_m"] < FINAL_BOUND_M, (k, f)
+        assert f["rms_position_error_m"] < 2 * FINAL_BOUND_M, (k, f)
+        assert f["min_neighbour_distance_m"] > converged.config.collision.r, (k, f)
+        assert f["ticks"] > 0.9 * DURATION_A * converged.config.rates.control_hz
+        assert "FORMATION" in [e["phase"] for e in f["health_events"]]
+
+
+def test_a_recording_is_complete(converged: Flight) -> None:
+    counts = read_recording(converged.out / "flight.mcap").counts
+    for k in (1, 2, 3):
+        assert counts[f"/vehicle{k}/mocap/pose"] > 50 * DURATION_A  # 100 Hz mocap, allowing losses
+        assert counts[f"/vehicle{k}/control/terms"] > 20 * DURATION_A
+    assert counts["/formation/start"] == 1
+
+
+def _wait(cond: Any, timeout_s: float, what: str, group: ProcessGroup) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        dead = [f"{c.name} ({c.returncode})" for c in group.exited()]
+        if dead:
+            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def faults(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    out = tmp_path_factory.mktemp("flight_bc")
+    plan, cfg = _plan(82, 4200, 30.0)
+    flight = Flight(out, plan, cfg, extra={})
+    env = plan.environment(child_environment())
+    monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
+    try:
+        with ProcessGroup(out / "logs") as group:
+            mocks = [(group.start(s.name, s.command(sys.executable), env), sitl_ports(s.vehicle_id, 4200)[0])
+                     for s in plan.mocks]
+            wait_for_ports(group, mocks, 20.0)
+            for s in plan.controllers:
+                group.start(s.name, s.command(sys.executable), env)
+            _wait(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0, "FORMATION", group)
+            time.sleep(2.0)
+            mock1, follower3 = group.child("mock_vehicle_1"), group.child("follower_3")
+            flight.extra["t_fault"] = time.time()
+            os.kill(mock1.pid, signal.SIGSTOP)
+            os.kill(follower3.pid, signal.SIGKILL)
+            time.sleep(3.5)  # HOLD takes 0.3-0.5 s, the offboard-loss failsafe 1 s (+ a 1 Hz heartbeat)
+            os.kill(mock1.pid, signal.SIGCONT)
+            monitor.land_all("test: land after the faults")
+            deadline = time.monotonic() + 40.0
+            while time.monotonic() < deadline and any(
+                group.child(n).returncode is None for n in ("leader_1", "follower_2")
+            ):
+                time.sleep(0.1)
+            flight.extra["codes"] = group.stop()
+    finally:
+        monitor.close()
+    yield flight
+
+
+def test_b_neighbour_silent_follower_holds_fast(faults: Flight) -> None:
+    rec = read_recording(faults.out / "flight.mcap")
+    t_fault = faults.extra["t_fault"]  # type: ignore[index]
+    # Last leader pose before the stop (recorded log time), then follower 2's first SAFE_HOLD state.
+    last_pose = max(t for t in rec.tracks[1].t if t <= t_fault + 0.05)
+    hold_states = [t for t, s in rec.states[2] if s.get("phase") == "SAFE_HOLD" and t > last_pose]
+    assert hold_states, "follower 2 never reached SAFE_HOLD"
+    assert hold_states[0] - last_pose < HOLD_WITHIN_S, hold_states[0] - last_pose
+    faults_text = [s.get("faults") for t, s in rec.states[2] if t == hold_states[0]][0]
+    assert any("1" in f for f in faults_text), faults_text  # the fault names the silent neighbour
+    # The vehicle itself switched to HOLD (mock's log, ROS time) within the same bound.
+    modes = _log_events(faults.out / "logs" / "mock_vehicle_2.log", r"^mode HOLD")
+    assert any(0 < t - last_pose < HOLD_WITHIN_S for t, _ in modes), (last_pose, modes)
+
+
+def test_b_nothing_crashed(faults: Flight) -> None:
+    codes = faults.extra["codes"]  # type: ignore[index]
+    assert codes["follower_3"] == -signal.SIGKILL
+    for name in ("mock_vehicle_1", "mock_vehicle_2", "mock_vehicle_3"):
+        assert codes[name] == 0, (name, codes)
+    for name in ("leader_1", "follower_2"):
+        assert codes[name] in (0, 1), (name, codes)  # 1: mission ended on the safe path, as it should
+    for log in (faults.out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(errors="replace"), log
+
+
+def test_c_killed_follower_vehicle_fails_safe(faults: Flight) -> None:
+    t_fault = faults.extra["t_fault"]  # type: ignore[index]
+    modes = _log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^mode (RTL|HOLD|LAND)")
+    after = [(t - t_fault, m) for t, m in modes if t > t_fault]
+    assert after, "vehicle 3 never left OFFBOARD after its controller was killed"
+    dt, mode = after[0]
+    assert 0.9 < dt < 2.5, after  # COM_OF_LOSS_T = 1 s after the last setpoint
+    failsafe = _log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^failsafe: offboard signal lost")
+    assert failsafe and failsafe[0][0] > t_fault, failsafe
