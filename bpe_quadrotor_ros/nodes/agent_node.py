@@ -388,13 +388,16 @@ class AgentNode(Node):
         if self.role == "leader" and self._t0 is None and self._last_step is not None:
             self._maybe_announce_start(now)
         stale = self._stale_neighbours(now)
+        in_fence = True if p_own is None else inside_box(p_own, *self.geofence)
+        if not in_fence:
+            self._log_throttled("geofence", f"outside the geofence {self.geofence} at p = {np.round(p_own, 3)} m NED")
         obs = Observation(
             t=now,
             link=status,
             own_fresh=not self._own_stale(now),
             stale=stale,
             altitude_error=None if p_own is None else abs(float(p_own[2]) - float(self.p0_star[2])),
-            in_geofence=True if p_own is None else inside_box(p_own, *self.geofence),
+            in_geofence=in_fence,
             t0=self._t0,
             land_requested=self._land_reason is not None,
             command_fault=fault or self._edge_fault,
