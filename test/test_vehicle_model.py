@@ -156,3 +156,18 @@ def test_orthonormalize_batch_pulls_a_perturbed_matrix_back(rng: np.random.Gener
     noisy = R + 1e-6 * rng.normal(size=R.shape)
     assert so3_error(noisy) > 1e-7
     assert so3_error(vehicle.orthonormalize_batch(noisy)) < 1e-10  # second order: ~(1e-6)^2
+
+
+def test_apply_ground_leaves_a_climbing_vehicle_free() -> None:
+    # on the floor, enough thrust to climb and already rising: not clamped to rest (take-off is not undone)
+    params = VehicleParams(mass=MASS, floor_z=0.0)
+    x = vehicle.hover_state(np.array([[0.0, 0.0, 0.0]]), MASS)
+    v, w = np.array([[0.1, 0.0, -0.5]]), np.array([[0.2, 0.0, 0.0]])
+    x = VehicleState(x.p, v, x.R, w, np.array([1.5 * MASS * GRAVITY]))
+    y = vehicle.apply_ground(x, params)
+    assert y.v[0] == pytest.approx([0.1, 0.0, -0.5])
+    assert y.omega[0] == pytest.approx([0.2, 0.0, 0.0])
+    # the same vehicle with too little thrust is put to rest
+    weak = VehicleState(x.p, x.v, x.R, x.omega, np.array([0.5 * MASS * GRAVITY]))
+    z = vehicle.apply_ground(weak, params)
+    assert np.abs(z.v).max() == 0.0 and np.abs(z.omega).max() == 0.0
