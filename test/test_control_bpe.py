@@ -84,8 +84,13 @@ def constant_bearing_run() -> SimResult:
     p0 = p0.copy()
     p0[1] += ALONG_OFFSET * G_STAR + NORMAL_OFFSET
     agents = [SimAgent(1, "leader", (), GAINS, MASS), SimAgent(2, "follower", (1,), GAINS, MASS)]
-    return simulate(agents, CONSTANT_BEARING, CollisionParams(), Limits(),
-                    SimOptions(duration=40.0, dt=0.1, initial_p=p0, initial_v=v0))
+    return simulate(
+        agents,
+        CONSTANT_BEARING,
+        CollisionParams(),
+        Limits(),
+        SimOptions(duration=40.0, dt=0.1, initial_p=p0, initial_v=v0),
+    )
 
 
 def test_without_bpe_the_distance_error_does_not_converge(constant_bearing_run: SimResult) -> None:
@@ -113,8 +118,9 @@ def s2_along_bearing_run() -> SimResult:
     agents = [SimAgent(1, "leader", (), GAINS, MASS)] + [
         SimAgent(i, "follower", nb, GAINS, MASS) for i, nb in S2_NEIGHBOURS.items()
     ]
-    return simulate(agents, traj, CollisionParams(), Limits(),
-                    SimOptions(duration=80.0, dt=0.1, initial_p=p0, initial_v=v0))
+    return simulate(
+        agents, traj, CollisionParams(), Limits(), SimOptions(duration=80.0, dt=0.1, initial_p=p0, initial_v=v0)
+    )
 
 
 def test_with_bpe_the_same_offset_converges(s2_along_bearing_run: SimResult) -> None:

@@ -31,8 +31,9 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(0)
 
 
-def printed_bearing_terms(g: np.ndarray, p_ij_star: np.ndarray, vt_ij: np.ndarray, kp: np.ndarray,
-                          kd: np.ndarray) -> np.ndarray:
+def printed_bearing_terms(
+    g: np.ndarray, p_ij_star: np.ndarray, vt_ij: np.ndarray, kp: np.ndarray, kd: np.ndarray
+) -> np.ndarray:
     """The paper's printed follower term: ``-k_p P(g) p_ij* - k_d vt_ij`` (E1: the wrong sign)."""
     return -kp[:, None] * law.projector_apply(g, p_ij_star) - kd[:, None] * vt_ij
 
@@ -55,7 +56,7 @@ def double_integrator_follower(bearing_fn: BearingFn, duration: float, dt: float
     """
     traj = paper_s2()
     steps = int(round(duration / dt))
-    ts = np.arange(2 * steps + 1) * (0.5 * dt)  # RK4 stage times: every half step, sampled once
+    ts = np.arange(2 * steps + 1, dtype=np.float64) * (0.5 * dt)  # RK4 stage times: every half step, sampled once
     P1, V1, _, _ = traj[1].sample_many(ts)
     P2, V2, A2, _ = traj[2].sample_many(ts)
     kp, kd = np.array([SIM_GAINS.kp]), np.array([SIM_GAINS.kd])
@@ -181,6 +182,7 @@ def test_e2_the_c1_check_catches_broken_weights() -> None:
         return np.where(z > EPS2, 0.0, 1.0 / z)  # eps1 = 0.1 < eps2 = 0.5 leaves no blending interval
 
     assert c1_defects(printed, EPS2)[0] > 1.0
+
     # A linear blend instead of phi: continuous, but kinked at both ends
     def linear_blend(z: np.ndarray) -> np.ndarray:
         s = np.clip((EPS1 - z) / (EPS1 - EPS2), 0.0, 1.0)
@@ -202,8 +204,18 @@ def closing_follower(distance: float, closing_speed: float, ko: float = 0.4) -> 
     z = np.zeros(3)
     v_ij = np.array([[-closing_speed, 0.0, 0.0]])  # v_j - v_i: negative along g = closing in
     return law.follower_command(
-        g, v_ij, np.array([distance]), np.eye(3), distance * g, v_ij, z, z, Gains(kp=1.9, kd=3.0, n=20.0, ko=ko),
-        MASS, CollisionParams(r=0.1, eps1=EPS1, eps2=EPS2), Limits(max_accel=1e6, max_tilt_deg=89.0),
+        g,
+        v_ij,
+        np.array([distance]),
+        np.eye(3),
+        distance * g,
+        v_ij,
+        z,
+        z,
+        Gains(kp=1.9, kd=3.0, n=20.0, ko=ko),
+        MASS,
+        CollisionParams(r=0.1, eps1=EPS1, eps2=EPS2),
+        Limits(max_accel=1e6, max_tilt_deg=89.0),
     )
 
 
@@ -262,10 +274,10 @@ def test_e3_axis_and_thrust_realise_the_commanded_acceleration(rng: np.random.Ge
     T, r3 = law.thrust_and_axis(u, np.full(20, MASS))
     for k in range(20):
         R = rotation_with_axis(r3[k], rng)
-        acc = vehicle.translational_accel(R[None], T[k:k + 1], MASS, None)[0]
+        acc = vehicle.translational_accel(R[None], T[k : k + 1], MASS, None)[0]
         assert acc == pytest.approx(u[k], abs=1e-12)
         R_printed = rotation_with_axis(printed_axis(u[k]), rng)
-        acc_printed = vehicle.translational_accel(R_printed[None], T[k:k + 1], MASS, None)[0]
+        acc_printed = vehicle.translational_accel(R_printed[None], T[k : k + 1], MASS, None)[0]
         assert np.linalg.norm(acc_printed - u[k]) > GRAVITY  # e.g. at hover it falls at 2 g
 
 
@@ -302,10 +314,10 @@ def _circle_attitude_error(variant: str, monkeypatch: pytest.MonkeyPatch) -> flo
     """Mean |R e3 - r3*| of a leader flying a 1 m circle at 1 rad/s with a slow attitude loop (n = 2), t in [5, 10]."""
     orig = law.body_rates
 
-    def no_feed_forward(R, r3, T, du, *rest):  # type: ignore[no-untyped-def]
+    def no_feed_forward(R: np.ndarray, r3: np.ndarray, T: np.ndarray, du: np.ndarray, *rest: np.ndarray) -> np.ndarray:
         return orig(R, r3, T, np.zeros_like(du), *rest)
 
-    def plus_sign(R, r3, T, du, *rest):  # type: ignore[no-untyped-def]
+    def plus_sign(R: np.ndarray, r3: np.ndarray, T: np.ndarray, du: np.ndarray, *rest: np.ndarray) -> np.ndarray:
         return orig(R, r3, T, -du, *rest)  # the feed-forward is linear in du: this flips its sign
 
     fn = {"law": orig, "none": no_feed_forward, "plus": plus_sign}[variant]
@@ -314,7 +326,10 @@ def _circle_attitude_error(variant: str, monkeypatch: pytest.MonkeyPatch) -> flo
         traj = FormationTrajectory({1: Rotation(axis=[0, 0, -1.0], offset=[1.0, 0, 0], rate=1.0, center=[0, 0, -1.0])})
         s0 = traj[1].sample(0.0)
         res = simulate(
-            [SimAgent(1, "leader", (), Gains(kp=4.0, kd=4.0, n=2.0), MASS)], traj, CollisionParams(), Limits(),
+            [SimAgent(1, "leader", (), Gains(kp=4.0, kd=4.0, n=2.0), MASS)],
+            traj,
+            CollisionParams(),
+            Limits(),
             SimOptions(duration=10.0, dt=0.05, initial_p=s0.p[None], initial_v=s0.v[None]),
         )
     finally:

@@ -112,8 +112,9 @@ def test_bearing_term_is_nonzero_off_formation(rng: np.random.Generator) -> None
 def test_zero_command_error_at_hover(yaw: float) -> None:
     R = rot_z(yaw)
     z = np.zeros(3)
-    out = law.leader_command(np.array([1.0, 2.0, -1.0]), z, R, np.array([1.0, 2.0, -1.0]), z, z, z, SIM_GAINS, MASS,
-                             LIMITS, yaw_ref=yaw)
+    out = law.leader_command(
+        np.array([1.0, 2.0, -1.0]), z, R, np.array([1.0, 2.0, -1.0]), z, z, z, SIM_GAINS, MASS, LIMITS, yaw_ref=yaw
+    )
     assert out.thrust == pytest.approx(MASS * GRAVITY, rel=1e-12)
     assert out.r3_star == pytest.approx(E3, abs=1e-12)
     assert out.omega == pytest.approx(z, abs=1e-12)
@@ -121,8 +122,21 @@ def test_zero_command_error_at_hover(yaw: float) -> None:
     # a follower exactly in formation, level, on a hover trajectory: the same zero command
     g = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
     ps = np.array([[0.0, 2.0, 0.0], [1.5, 0.0, 0.0]])
-    fo = law.follower_command(g, np.zeros((2, 3)), np.array([2.0, 1.5]), R, ps, np.zeros((2, 3)), z, z,
-                              Gains(kp=1.9, kd=3.0, n=20.0, ko=0.4), MASS, COLL, LIMITS, yaw_ref=yaw)
+    fo = law.follower_command(
+        g,
+        np.zeros((2, 3)),
+        np.array([2.0, 1.5]),
+        R,
+        ps,
+        np.zeros((2, 3)),
+        z,
+        z,
+        Gains(kp=1.9, kd=3.0, n=20.0, ko=0.4),
+        MASS,
+        COLL,
+        LIMITS,
+        yaw_ref=yaw,
+    )
     assert fo.thrust == pytest.approx(MASS * GRAVITY, rel=1e-12)
     assert fo.r3_star == pytest.approx(E3, abs=1e-12)
     assert fo.omega == pytest.approx(z, abs=1e-12)
@@ -138,8 +152,8 @@ def test_follower_command_equals_the_vectorised_primitives(rng: np.random.Genera
         out = law.follower_command(**kw)  # type: ignore[arg-type]
         g, v_ij = np.asarray(kw["bearings"]), np.asarray(kw["rel_velocities"])
         R, u_s, j_s = np.asarray(kw["R"]), np.asarray(kw["u_star"]), np.asarray(kw["j_star"])
-        u_b = u_s + law.bearing_terms(g, kw["p_ij_star"], v_ij - kw["v_ij_star"], np.full(k, 1.9),  # type: ignore
-                                      np.full(k, 3.0)).sum(axis=0)
+        ps, vs = np.asarray(kw["p_ij_star"]), np.asarray(kw["v_ij_star"])
+        u_b = u_s + law.bearing_terms(g, ps, v_ij - vs, np.full(k, 1.9), np.full(k, 3.0)).sum(axis=0)
         terms, inside = law.collision_terms(g, v_ij, np.asarray(kw["distances"]), np.full(k, 0.4), COLL)
         u, acc, tilt = law.saturate((u_b + terms.sum(axis=0))[None], LIMITS)
         T, r3 = law.thrust_and_axis(u, np.array([MASS]))
@@ -152,7 +166,7 @@ def test_follower_command_equals_the_vectorised_primitives(rng: np.random.Genera
         assert out.r3_star == pytest.approx(r3[0], abs=1e-12)
         assert out.omega == pytest.approx(om[0], abs=1e-12)
         assert out.inside_safety_radius == bool(inside.any())
-        assert out.min_distance == pytest.approx(float(np.min(kw["distances"])))  # type: ignore[arg-type]
+        assert out.min_distance == pytest.approx(float(np.min(np.asarray(kw["distances"]))))
         assert (out.accel_saturated, out.tilt_saturated) == (bool(acc[0]), bool(tilt[0]))
         # and the primitives are the spec: independent restatement of the rate law
         ref = spec_body_rates(R, r3[0], float(T[0]), j_s, MASS, 20.0)
@@ -341,8 +355,12 @@ def test_follower_rejects_zero_bearing_and_no_neighbour(rng: np.random.Generator
     with pytest.raises(InputError, match="bearings.*zero"):
         law.follower_command(**kw)  # type: ignore[arg-type]
     kw = follower_kwargs(rng, k=1)
-    kw.update(bearings=np.zeros((0, 3)), rel_velocities=np.zeros((0, 3)), p_ij_star=np.zeros((0, 3)),
-              v_ij_star=np.zeros((0, 3)))
+    kw.update(
+        bearings=np.zeros((0, 3)),
+        rel_velocities=np.zeros((0, 3)),
+        p_ij_star=np.zeros((0, 3)),
+        v_ij_star=np.zeros((0, 3)),
+    )
     with pytest.raises(InputError, match="bearings"):
         law.follower_command(**kw)  # type: ignore[arg-type]
 
@@ -371,8 +389,9 @@ def test_a_rotation_is_accepted(rng: np.random.Generator) -> None:
 @pytest.mark.parametrize("name", ["p", "v", "p_star", "v_star", "u_star", "j_star"])
 def test_leader_rejects_bad_input_naming_the_argument(name: str) -> None:
     z = np.zeros(3)
-    kw: dict[str, object] = dict(p=z, v=z, R=np.eye(3), p_star=z, v_star=z, u_star=z, j_star=z, gains=SIM_GAINS,
-                                 mass=MASS, limits=LIMITS)
+    kw: dict[str, object] = dict(
+        p=z, v=z, R=np.eye(3), p_star=z, v_star=z, u_star=z, j_star=z, gains=SIM_GAINS, mass=MASS, limits=LIMITS
+    )
     kw[name] = np.array([0.0, np.nan, 0.0])
     with pytest.raises(InputError, match=f"^{name}:"):
         law.leader_command(**kw)  # type: ignore[arg-type]

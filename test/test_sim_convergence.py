@@ -6,6 +6,8 @@ Each scenario runs once per module (module-scoped fixtures): S2 with continuous 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pytest
 
@@ -22,7 +24,7 @@ S2_NEIGHBOURS = {2: (1,), 3: (2,), 4: (3,)}
 FOLLOWERS = slice(1, 4)
 
 
-def agents(neighbours: dict[int, tuple[int, ...]]) -> list[SimAgent]:
+def agents(neighbours: Mapping[int, tuple[int, ...]]) -> list[SimAgent]:
     return [SimAgent(1, "leader", (), GAINS, MASS)] + [
         SimAgent(i, "follower", nb, GAINS, MASS) for i, nb in neighbours.items()
     ]
@@ -125,8 +127,7 @@ def test_s2_kink_is_a_step_boundary() -> None:
     # dt = 0.07 s does not divide 40 s, so t = 40 is on the grid only because it is a trajectory breakpoint
     dt = 0.07
     assert abs(S2_KINK_S / dt - round(S2_KINK_S / dt)) > 0.1
-    res = simulate(agents(S2_NEIGHBOURS), paper_s2(), CollisionParams(), Limits(),
-                   SimOptions(duration=40.3, dt=dt))
+    res = simulate(agents(S2_NEIGHBOURS), paper_s2(), CollisionParams(), Limits(), SimOptions(duration=40.3, dt=dt))
     assert S2_KINK_S in res.t
     k = int(np.nonzero(res.t == S2_KINK_S)[0][0])
     assert 0.0 < res.t[k] - res.t[k - 1] <= dt + 1e-12
