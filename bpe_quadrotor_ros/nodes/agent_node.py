@@ -389,7 +389,7 @@ class AgentNode(Node):
             self._maybe_announce_start(now)
         stale = self._stale_neighbours(now)
         in_fence = True if p_own is None else inside_box(p_own, *self.geofence)
-        if not in_fence:
+        if p_own is not None and not in_fence:
             self._log_throttled("geofence", f"outside the geofence {self.geofence} at p = {np.round(p_own, 3)} m NED")
         obs = Observation(
             t=now,
