@@ -93,21 +93,10 @@ def test_held_simulator_keeps_r_orthonormal(s2_held: SimResult) -> None:
     assert np.linalg.det(s2_held.R) == pytest.approx(np.ones(s2_held.R.shape[:2]), abs=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sim/vehicle.py orthonormalize_batch (line ~175, used by finish_step) does one Newton step of the polar "
-    "decomposition; after an RK4 step with |omega| dt ~ 1 rad (allowed: dt n <= 2.5) R stays off SO(3): "
-    "|R^T R - I| = 8.9e-3, det 0.991 right after t = 0 in S2 at dt = 0.1",
-)
 def test_continuous_simulator_keeps_r_orthonormal_at_dt_01(s2: SimResult) -> None:
     assert so3_defect(s2.R) < 1e-9
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sim/vehicle.py orthonormalize_batch: a single Newton step does not restore SO(3) after a large RK4 step "
-    "(omega dt = 1 rad: |R^T R - I| = 1.1e-4; 2 rad: 0.17, det 0.83)",
-)
 @pytest.mark.parametrize("omega_dt", [1.0, 2.0])
 def test_one_large_step_stays_on_so3(omega_dt: float) -> None:
     x = vehicle.hover_state(np.zeros((1, 3)), MASS)

@@ -173,13 +173,25 @@ def rk4_combine(
 
 
 def orthonormalize_batch(R: FloatArray) -> FloatArray:
-    """Project (n, 3, 3) matrices back onto SO(3) (one Newton step of the polar decomposition).
+    """Project (n, 3, 3) matrices back onto SO(3) (the orthogonal factor of the polar decomposition).
 
-    After an RK4 step R is within ~1e-9 of orthonormal, where ``R (3 I - R^T R) / 2`` is exact to second order.
+    Newton iterations ``R <- R (3 I - R^T R) / 2`` converge quadratically from an RK4 step's small drift; a large
+    drift (a big rotation per step) takes a few more passes, and a matrix too far off falls back to the SVD.
     """
-    RtR = np.swapaxes(R, -1, -2) @ R
-    out: FloatArray = 0.5 * R @ (3.0 * np.eye(3) - RtR)
-    return out
+    eye = np.eye(3)
+    for _ in range(6):
+        RtR = np.swapaxes(R, -1, -2) @ R
+        err = float(np.abs(RtR - eye).max())
+        if err < 1e-13:
+            break
+        if err > 0.5:
+            u, _s, vt = np.linalg.svd(R)
+            d = np.sign(np.linalg.det(u @ vt))
+            u[:, :, -1] *= d[:, None]
+            out: FloatArray = u @ vt
+            return out
+        R = 0.5 * R @ (3.0 * eye - RtR)
+    return R
 
 
 def apply_ground(x: VehicleState, params: VehicleParams) -> VehicleState:
