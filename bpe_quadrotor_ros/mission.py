@@ -467,8 +467,8 @@ class TickTiming:
 class TickClock:
     """Due times of a fixed-rate loop and the lateness of each tick (steady clock seconds in, nothing read here).
 
-    The schedule is anchored at the first tick; a tick more than a whole period late re-anchors it (the timer
-    skipped ticks), so one stall counts as one late tick rather than every tick after it.
+    The schedule is anchored at the first tick and follows rcl's timer: after a stall the timer skips the grid
+    points it missed and resumes on the grid, so one stall counts as one late tick rather than every tick after it.
     """
 
     def __init__(self, period_s: float) -> None:
@@ -491,7 +491,10 @@ class TickClock:
         self.ticks += 1
         self.late_ticks += int(late)
         self._due += self.period_s
-        if t_start - self._due > self.period_s or lateness < -0.5 * self.period_s:
-            self._due = t_start + self.period_s  # re-anchor after a stall or an early wake-up
+        while self._due <= t_start:
+            # grid points the timer skipped: rcl moves its next call to the first grid point after now
+            self._due += self.period_s
+        if lateness < -0.5 * self.period_s:
+            self._due = t_start + self.period_s  # re-anchor after an early wake-up
         return TickTiming(lateness_s=max(lateness, 0.0), late=late, period_s=period)
 

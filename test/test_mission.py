@@ -336,12 +336,21 @@ def test_helpers() -> None:
 
 
 def test_tick_clock_counts_late_ticks_once_per_stall() -> None:
+    # rcl timers keep their grid: after a stall the next call is the first grid point after now (0.21, 0.24)
     clock = TickClock(0.03)
-    starts = [0.0, 0.03, 0.06, 0.0905, 0.2, 0.23, 0.26]
+    starts = [0.0, 0.03, 0.06, 0.0905, 0.2, 0.21, 0.24]
     timings = [clock.tick(t) for t in starts]
     assert [t.late for t in timings] == [False, False, False, False, True, False, False]
     assert clock.late_ticks == 1 and clock.ticks == 7
     assert math.isnan(timings[0].period_s) and timings[1].period_s == pytest.approx(0.03)
+
+
+def test_tick_clock_one_skipped_period_is_one_late_tick() -> None:
+    # the grid point 0.09 was skipped: the tick at 0.12 ran for it (late), the following ones are on time
+    clock = TickClock(0.03)
+    timings = [clock.tick(t) for t in [0.0, 0.03, 0.06, 0.12, 0.15, 0.18, 0.21]]
+    assert [t.late for t in timings] == [False, False, False, True, False, False, False]
+    assert clock.late_ticks == 1
 
 
 def test_settings_are_validated() -> None:
