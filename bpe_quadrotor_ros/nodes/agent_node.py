@@ -180,12 +180,23 @@ class _FailedCommand:
         self.result = _FailedResult(reason)
 
 
-@dataclass
 class _Sample:
-    """A stored measurement (already NED) and its receive time on the node clock [s]."""
+    """A stored measurement and its receive time on the node clock [s].
 
-    value: Any
-    t_rx: float
+    With ``convert``, the message is kept as received and converted to NED (``ros_io``) on first use: a callback
+    runs for every motion-capture message (hundreds per second), a control tick uses only the newest one.
+    """
+
+    __slots__ = ("_raw", "_convert", "_value", "t_rx")
+
+    def __init__(self, value: Any, t_rx: float, convert: Callable[[Any], Any] | None = None) -> None:
+        self._raw, self._convert, self._value, self.t_rx = value, convert, value, t_rx
+
+    @property
+    def value(self) -> Any:
+        if self._convert is not None:
+            self._value, self._convert = self._convert(self._raw), None
+        return self._value
 
 
 class AgentNode(Node):
@@ -323,13 +334,13 @@ class AgentNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_pose(self, j: int, msg: PoseStamped) -> None:
-        self._pose[j] = _Sample(pose_to_ned(msg), self._now())
+        self._pose[j] = _Sample(msg, self._now(), pose_to_ned)
 
     def _on_twist(self, j: int, msg: TwistStamped) -> None:
-        self._twist[j] = _Sample(twist_to_ned(msg), self._now())
+        self._twist[j] = _Sample(msg, self._now(), twist_to_ned)
 
     def _on_bearing(self, j: int, msg: Vector3Stamped) -> None:
-        self._bearing[j] = _Sample(bearing_to_ned(msg), self._now())
+        self._bearing[j] = _Sample(msg, self._now(), bearing_to_ned)
 
     def _on_start(self, msg: TimeMsg) -> None:
         t0 = stamp_to_sec(msg)

@@ -48,6 +48,8 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "config_file": ("", "experiment YAML (name of a shipped config or a path); '' = default quad at the origin"),
     "mavlink_port_offset": (0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL layout"),
     "physics_hz": (250.0, "physics integration rate [Hz], >= 50; fixed step, independent of the command rate"),
+    "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics catch-up in fixed steps, mocap), "
+                "> 0; raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step"),
     "mocap_hz": (100.0, "motion-capture publication rate [Hz], > 0"),
     "mocap_pos_std": (0.0, "motion-capture position noise, standard deviation [m], >= 0"),
     "mocap_vel_std": (0.0, "motion-capture velocity noise, standard deviation [m/s], >= 0"),
@@ -86,6 +88,7 @@ class MockVehicleParams:
     config_file: str
     mavlink_port_offset: int
     physics_hz: float
+    loop_hz: float
     mocap_hz: float
     mocap_pos_std: float
     mocap_vel_std: float
@@ -162,10 +165,10 @@ def read_parameters(node: Node) -> MockVehicleParams:
     wind = [float(v) for v in get("wind")]
     if len(wind) != 3:
         raise ConfigError(f"wind: expected 3 values [N, NED], got {wind}")
-    floats = {n: float(get(n)) for n in ("physics_hz", "mocap_hz", "mocap_pos_std", "mocap_vel_std",
+    floats = {n: float(get(n)) for n in ("physics_hz", "loop_hz", "mocap_hz", "mocap_pos_std", "mocap_vel_std",
                                           "mocap_latency_s", "mocap_dropout")}
-    if not floats["physics_hz"] >= 50.0 or not floats["mocap_hz"] > 0.0:
-        raise ConfigError(f"physics_hz >= 50 and mocap_hz > 0 required, got {floats}")
+    if not floats["physics_hz"] >= 50.0 or not floats["mocap_hz"] > 0.0 or not floats["loop_hz"] > 0.0:
+        raise ConfigError(f"physics_hz >= 50, loop_hz > 0 and mocap_hz > 0 required, got {floats}")
     if not all(math.isfinite(v) and v >= 0.0 for v in floats.values()) or not floats["mocap_dropout"] < 1.0:
         raise ConfigError(f"mocap noise/latency must be finite and >= 0, dropout in [0, 1): {floats}")
     try:
@@ -180,7 +183,8 @@ def read_parameters(node: Node) -> MockVehicleParams:
     x, y = xy if xy is not None else (0.0, 0.0)
     return MockVehicleParams(
         id=vid, config_file=cfile, mavlink_port_offset=int(get("mavlink_port_offset")),
-        physics_hz=floats["physics_hz"], mocap_hz=floats["mocap_hz"], mocap_pos_std=floats["mocap_pos_std"],
+        physics_hz=floats["physics_hz"], loop_hz=max(floats["loop_hz"], floats["mocap_hz"]),
+        mocap_hz=floats["mocap_hz"], mocap_pos_std=floats["mocap_pos_std"],
         mocap_vel_std=floats["mocap_vel_std"], mocap_latency_s=floats["mocap_latency_s"],
         mocap_dropout=floats["mocap_dropout"], seed=int(get("seed")), pose_topic=str(get("pose_topic")),
         twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")), model=model, px4=px4_params,
@@ -212,11 +216,12 @@ class MockVehicleNode(Node):
         # starve one of them (a second, always-late timer loses to the first in rclpy's wait set).
         self._mocap_period = 1.0 / prm.mocap_hz
         self._next_mocap = now
-        self.create_timer(1.0 / prm.physics_hz, self._on_physics)
+        self.create_timer(1.0 / prm.loop_hz, self._on_physics)
         self.get_logger().info(
             f"mock PX4 vehicle {prm.id}: sysid {prm.id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
             f"start {prm.initial_position} m NED, mass {prm.model.mass:g} kg x{prm.model.mass_scale:g}, "
-            f"physics {prm.physics_hz:g} Hz, mocap {prm.mocap_hz:g} Hz on {ros_io.topic_for(prm.pose_topic, prm.id)}")
+            f"physics {prm.physics_hz:g} Hz (loop {prm.loop_hz:g} Hz), mocap {prm.mocap_hz:g} Hz on "
+            f"{ros_io.topic_for(prm.pose_topic, prm.id)}")
 
     def _on_physics(self) -> None:
         now = time.monotonic()

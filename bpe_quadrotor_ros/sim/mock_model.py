@@ -56,6 +56,8 @@ class MockModelParams:
         ceiling: height [m] above the floor past which the state is clamped (never crash on thrust 1.0 forever).
         max_speed: speed [m/s] past which the velocity is clamped.
         max_range: horizontal distance [m] from the origin past which the position is clamped.
+        integrator: ``"euler"`` (semi-implicit, one model evaluation per step: cheap enough for real time at
+            250 Hz, where dt = 4 ms is small against every time constant) or ``"rk4"``.
     """
 
     mass: float = DEFAULT_MASS
@@ -69,6 +71,7 @@ class MockModelParams:
     ceiling: float = 100.0
     max_speed: float = 30.0
     max_range: float = 1000.0
+    integrator: str = "euler"
 
     def __post_init__(self) -> None:
         for name in ("mass", "mass_scale", "thrust_scale", "ceiling", "max_speed", "max_range"):
@@ -79,6 +82,8 @@ class MockModelParams:
                 raise InputError(f"{name}: must be a finite number >= 0, got {v!r}")
         check_array("wind", self.wind, (3,))
         check_array("floor_z", [self.floor_z], (1,))
+        if self.integrator not in ("euler", "rk4"):
+            raise InputError(f"integrator: 'euler' or 'rk4', got {self.integrator!r}")
         if self.thrust_curve.thrust(1.0) * self.thrust_scale <= self.mass * self.mass_scale * GRAVITY:
             raise InputError("thrust_curve: full thrust cannot lift the (scaled) mass")
 
@@ -301,7 +306,10 @@ class MockModel:
         rates, u = self.command_for(sp, h)
         self.last_rates_cmd, self.last_thrust_u = rates, u
         thrust_n = self.params.thrust_scale * self.params.thrust_curve.thrust(u) if u > 0.0 else 0.0
-        x = step(self.state, rates.reshape(1, 3), np.array([thrust_n]), h, self._vparams, self._force_or_none)
+        x = step(
+            self.state, rates.reshape(1, 3), np.array([thrust_n]), h, self._vparams, self._force_or_none,
+            method=self.params.integrator,
+        )
         self.t += h
         self.state, events = self._clamp(x)
         return events

@@ -7,6 +7,7 @@ controller and motor response) and ground contact. Time is always passed in; not
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -227,8 +228,9 @@ def step(
     dt: float,
     params: VehicleParams,
     force: FloatArray | None = None,
+    method: str = "rk4",
 ) -> VehicleState:
-    """Advance the state by ``dt`` [s] with the commands held constant (RK4, R kept on SO(3), ground contact).
+    """Advance the state by ``dt`` [s] with the commands held constant (R kept on SO(3), ground contact).
 
     Args:
         x: state of n vehicles.
@@ -237,9 +239,22 @@ def step(
         dt: step [s].
         params: vehicle parameters.
         force: optional (n, 3) external force [N, NED].
+        method: ``"rk4"`` (classical Runge-Kutta, the offline simulator's) or ``"euler"`` (semi-implicit Euler:
+            one model evaluation per step, for the real-time mock at >= 250 Hz where steps are small).
     """
     X = pack(x)
     k1 = packed_derivative(X, omega_cmd, thrust_cmd, params, force)
+    if method == "euler":
+        Xn = X + dt * k1
+        Xn[:, 0:3] = X[:, 0:3] + dt * Xn[:, 3:6]  # position from the updated velocity (symplectic)
+        # the first-order inner loops have an exact step response: use it rather than Euler's
+        if params.rate_tau > 0.0:
+            Xn[:, 15:18] = omega_cmd + (X[:, 15:18] - omega_cmd) * math.exp(-dt / params.rate_tau)
+        if params.thrust_tau > 0.0:
+            Xn[:, 18] = thrust_cmd + (X[:, 18] - thrust_cmd) * math.exp(-dt / params.thrust_tau)
+        return finish_step(Xn, omega_cmd, thrust_cmd, params)
+    if method != "rk4":
+        raise ValueError(f"method: 'rk4' or 'euler', got {method!r}")
     k2 = packed_derivative(X + (0.5 * dt) * k1, omega_cmd, thrust_cmd, params, force)
     k3 = packed_derivative(X + (0.5 * dt) * k2, omega_cmd, thrust_cmd, params, force)
     k4 = packed_derivative(X + dt * k3, omega_cmd, thrust_cmd, params, force)
