@@ -39,10 +39,13 @@ ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequen
 
 class ConfigLike(Protocol):
     """The part of ``config.FormationConfig`` the plan reads: ``agents`` (sorted by id 1..n, each with ``id`` and
-    ``role``), ``trajectory.sample(t)`` and ``mission.duration_s``."""
+    ``role``), ``trajectory.sample(t)``, ``mission.duration_s`` and ``rates.mocap_hz``."""
 
     @property
     def agents(self) -> Sequence[Any]: ...
+
+    @property
+    def rates(self) -> Any: ...
 
     @property
     def trajectory(self) -> Any: ...
@@ -238,7 +241,8 @@ def plan_formation(
     processes: list[ProcessSpec] = []
     if mock_vehicles:
         for row, k in enumerate(ids):
-            params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])])])
+            params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])]),
+                           ("mocap_hz", float(config.rates.mocap_hz))])
             params.update(extra_mock.get(k, {}))
             processes.append(ProcessSpec(f"mock_vehicle_{k}", "mock_vehicle", "mock", k, tuple(params.items())))
     for a in agents:

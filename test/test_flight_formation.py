@@ -121,7 +121,8 @@ def test_a_formation_converges(converged: Flight) -> None:
 def test_a_recording_is_complete(converged: Flight) -> None:
     counts = read_recording(converged.out / "flight.mcap").counts
     for k in (1, 2, 3):
-        assert counts[f"/vehicle{k}/mocap/pose"] > 50 * DURATION_A  # 100 Hz mocap, allowing losses
+        # the experiment's mocap rate (rates.mocap_hz, passed to the mocks), allowing losses
+        assert counts[f"/vehicle{k}/mocap/pose"] > 0.5 * converged.config.rates.mocap_hz * DURATION_A
         assert counts[f"/vehicle{k}/control/terms"] > 20 * DURATION_A
     assert counts["/formation/start"] == 1
 

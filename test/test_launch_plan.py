@@ -30,6 +30,11 @@ class _Mission:
 
 
 @dataclass(frozen=True)
+class _Rates:
+    mocap_hz: float = 50.0
+
+
+@dataclass(frozen=True)
 class _Trajectory:
     p0: np.ndarray
 
@@ -43,6 +48,7 @@ class _Config:
     agents: tuple[_Agent, ...]
     trajectory: _Trajectory
     mission: _Mission = field(default_factory=_Mission)
+    rates: _Rates = field(default_factory=_Rates)
 
 
 def _config(n: int = 3) -> _Config:
@@ -72,6 +78,7 @@ def test_parameters_duration_offset_initial_position() -> None:
     assert isinstance(f3["duration_s"], float)
     m2 = plan.process("mock_vehicle_2").parameter_dict()
     assert m2["initial_position"] == [2.0, -2.0]  # x, y of p_2*(0), NED
+    assert m2["mocap_hz"] == 50.0  # the experiment's rates.mocap_hz
     assert m2["mavlink_port_offset"] == 4100
     # Default duration from the config's mission.
     assert plan_formation(_config(2), "c.yaml", domain_id=0).process("leader_1").parameter_dict()["duration_s"] == 120.0
