@@ -107,11 +107,11 @@ def test_isolation_environment() -> None:
 
 def test_overrides_and_no_mocks() -> None:
     plan = plan_formation(
-        _config(3), "c.yaml", domain_id=84, mock_parameters={2: {"mocap_hz": 50.0}},
+        _config(3), "c.yaml", domain_id=84, mock_parameters={2: {"mocap_hz": 120.0}},
         controller_parameters={3: {"duration_s": 1.0}},
     )
-    assert plan.process("mock_vehicle_2").parameter_dict()["mocap_hz"] == 50.0
-    assert "mocap_hz" not in plan.process("mock_vehicle_1").parameter_dict()
+    assert plan.process("mock_vehicle_2").parameter_dict()["mocap_hz"] == 120.0
+    assert plan.process("mock_vehicle_1").parameter_dict()["mocap_hz"] == 50.0  # the experiment's rate
     assert plan.process("follower_3").parameter_dict()["duration_s"] == 1.0
     real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
     assert real.mocks == () and len(real.controllers) == 3
