@@ -742,17 +742,21 @@ def load_config(path: str | os.PathLike[str]) -> FormationConfig:
 
 
 def config_dir() -> Path:
-    """The shipped ``config/`` folder: the installed ``share/bpe_quadrotor_ros/config`` if the package is
-    installed (found through ament_index_python), else the source tree's ``config/``."""
+    """The shipped ``config/`` folder.
+
+    The ``config/`` beside the imported package when running from a source checkout (so the files match the code
+    in use), else the installed ``share/bpe_quadrotor_ros/config`` (found through ament_index_python).
+    """
+    source = Path(__file__).resolve().parent.parent / "config"
+    if source.is_dir() and (source.parent / "package.xml").is_file():
+        return source
     try:
         from ament_index_python.packages import get_package_share_directory  # lazy: optional outside ROS
 
         share = Path(get_package_share_directory(PACKAGE)) / "config"
     except Exception:  # noqa: BLE001 - not installed, no AMENT_PREFIX_PATH, or no ament_index_python at all
-        share = None
-    if share is not None and share.is_dir():
-        return share
-    return Path(__file__).resolve().parent.parent / "config"
+        return source
+    return share if share.is_dir() else source
 
 
 def resolve_config(name_or_path: str) -> Path:
