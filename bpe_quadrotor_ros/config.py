@@ -653,7 +653,7 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         geofence_max=_vec3(s, "geofence_max", sw, ds.geofence_max),
         hold_before_land_s=_num(s, "hold_before_land_s", sw, ds.hold_before_land_s, lo=0.0, lo_strict=False),
     )
-    for axis, lo, hi in zip("xyz", safety.geofence_min, safety.geofence_max):
+    for axis, lo, hi in zip("xyz", safety.geofence_min, safety.geofence_max, strict=False):
         if not lo < hi:
             raise ConfigError(f"{sw}.geofence_min: {axis} = {lo:g} must be below geofence_max {axis} = {hi:g}")
 

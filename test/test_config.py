@@ -379,7 +379,8 @@ def test_trajectory_agents_must_match_agent_ids() -> None:
 def test_unknown_scenario_lists_the_known_ones() -> None:
     rejects(
         cfg(trajectory={"scenario": "paper_flght"}),
-        r"trajectory\.scenario: unknown scenario 'paper_flght' \(did you mean 'paper_flight'\?\); known: paper_s1, paper_s2, paper_flight",
+        r"trajectory\.scenario: unknown scenario 'paper_flght' \(did you mean 'paper_flight'\?\); "
+        r"known: paper_s1, paper_s2, paper_flight",
     )
 
 

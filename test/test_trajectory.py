@@ -274,7 +274,7 @@ def test_yaml_blocks_rebuild_s2_exactly(rng: np.random.Generator) -> None:
     ref = paper_s2()
     assert ft.breakpoints == ref.breakpoints
     t = rng.uniform(0.0, 80.0, 100)
-    for mine, theirs in zip(ft.sample_many(t), ref.sample_many(t)):
+    for mine, theirs in zip(ft.sample_many(t), ref.sample_many(t), strict=False):
         np.testing.assert_allclose(mine, theirs, atol=1e-12)
 
 

@@ -465,7 +465,7 @@ class PiecewiseTrajectory(Trajectory):
         for idx in np.unique(k):
             mask = k == idx
             tau = t[mask] - (self.starts[idx] if self.relative else 0.0)
-            for dst, src in zip(out, self.blocks[idx]._eval(tau)):
+            for dst, src in zip(out, self.blocks[idx]._eval(tau), strict=False):
                 dst[mask] = src
         return out[0], out[1], out[2], out[3]
 
@@ -481,7 +481,8 @@ class PiecewiseTrajectory(Trajectory):
         return tuple(sorted(bps))
 
     def __repr__(self) -> str:
-        return f"PiecewiseTrajectory(starts={self.starts.tolist()}, blocks={list(self.blocks)!r}, relative={self.relative})"
+        blocks = list(self.blocks)
+        return f"PiecewiseTrajectory(starts={self.starts.tolist()}, blocks={blocks!r}, relative={self.relative})"
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -545,7 +546,7 @@ class FormationTrajectory:
         return p, v, a, j
 
     def __repr__(self) -> str:
-        return f"FormationTrajectory({dict(zip(self.ids, self._trajs))!r})"
+        return f"FormationTrajectory({dict(zip(self.ids, self._trajs, strict=False))!r})"
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -1,1 +1,4 @@
-"""Everything that speaks MAVLink (pymavlink): the PX4 vehicle link and the mock autopilot. Nothing else imports pymavlink."""
+"""Everything that speaks MAVLink (pymavlink): the PX4 vehicle link and the mock autopilot.
+
+Nothing outside this package imports pymavlink.
+"""

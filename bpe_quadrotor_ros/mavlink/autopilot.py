@@ -703,9 +703,9 @@ class MockAutopilot:
             self._att_target = (m, list(q / n), [0.0, 0.0, 0.0], thrust)
             return
         raw = [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)]
-        rates = np.array([math.nan if m & bit else r for r, bit in zip(raw, (1, 2, 4))])
+        rates = np.array([math.nan if m & bit else r for r, bit in zip(raw, (1, 2, 4), strict=False)])
         given = [not m & bit for bit in (1, 2, 4)]
-        if any(g and not math.isfinite(r) for g, r in zip(given, raw)):
+        if any(g and not math.isfinite(r) for g, r in zip(given, raw, strict=False)):
             self.log("non-finite body rate: no correction on that axis (PX4 holds the current rate)", repr(raw))
         finite = rates[np.isfinite(rates)]
         if finite.size and float(np.max(np.abs(finite))) > MAX_RATE:
