@@ -80,6 +80,11 @@ class _Mission:
     duration_s: float = 0.6
 
 
+@dataclass(frozen=True)
+class _Rates:
+    mocap_hz: float = 50.0
+
+
 class _Trajectory:
     def sample(self, t: float) -> tuple[np.ndarray, ...]:
         z = np.zeros((3, 3))
@@ -91,6 +96,7 @@ class _Config:
     agents: tuple[_Agent, ...] = (_Agent(1, "leader"), _Agent(2, "follower"), _Agent(3, "follower"))
     trajectory: _Trajectory = field(default_factory=_Trajectory)
     mission: _Mission = field(default_factory=_Mission)
+    rates: _Rates = field(default_factory=_Rates)
 
 
 def _plan(offset: int) -> LaunchPlan:
@@ -180,9 +186,14 @@ def test_timeout_fails_the_flight(tmp_path: Path, fake_python: str) -> None:
 
 def test_ctrl_c_stops_everything(tmp_path: Path, fake_python: str) -> None:
     env = {"FAKE_leader_1": "forever", "FAKE_follower_2": "forever", "FAKE_follower_3": "forever"}
-    threading.Timer(0.8, os.kill, (os.getpid(), signal.SIGINT)).start()
+    plan = _plan(4040)  # before the timer: a failure here must not leave a SIGINT armed against pytest
+    timer = threading.Timer(0.8, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
     obs = _Observer()
-    result, _ = _fly(_plan(4040), tmp_path, fake_python, env, observer=obs, land_timeout_s=0.2)
+    try:
+        result, _ = _fly(plan, tmp_path, fake_python, env, observer=obs, land_timeout_s=0.2)
+    finally:
+        timer.cancel()
     assert result.interrupted and not result.ok and obs.land_calls == 1
     assert all(code is not None for code in result.returncodes.values())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after close()
