@@ -187,6 +187,8 @@ class FormationController:
         self.use_collision = bool(np.any(self.ko_e > 0.0))
         la = agents[self.leader]
         self.kp_l, self.kd_l = la.gains.kp, la.gains.kd
+        self.kp_rows, self.kd_rows = np.zeros((self.n, 1)), np.zeros((self.n, 1))
+        self.kp_rows[self.leader], self.kd_rows[self.leader] = self.kp_l, self.kd_l
         self.mass = np.array([a.mass for a in agents])
         self.n_gain = np.array([a.gains.n for a in agents])
         self.k_yaw = np.array([a.gains.k_yaw for a in agents])
@@ -204,9 +206,8 @@ class FormationController:
         g = p_ij / dist[:, None]
         v_ij = self.D @ v
         terms = law.bearing_terms(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
-        u = d.u + self.M @ terms
-        lr = self.leader
-        u[lr] = d.u[lr] - self.kp_l * (p[lr] - d.p[lr]) - self.kd_l * (v[lr] - d.v[lr])
+        # leader row: its PD law on its own position (kp_rows/kd_rows are zero on every follower row)
+        u = d.u + self.M @ terms - self.kp_rows * (p - d.p) - self.kd_rows * (v - d.v)
         u_c: FloatArray = _ZEROS3
         inside: BoolArray = _FALSE
         if self.use_collision:
@@ -359,16 +360,18 @@ def simulate(
     next_control = 0.0
     ri = 0
     next_progress = 1.0
+    X = vehicle.pack(x)  # the state travels packed (n, 19): RK sums are single operations
     for k in range(k_total):
         t = grid[k]
+        p, v, R = X[:, 0:3], X[:, 3:6], X[:, 6:15].reshape(-1, 3, 3)
         if control_dt is None:
-            cmd0 = ctrl.command(x.p, x.v, x.R, D0[k])
+            cmd0 = ctrl.command(p, v, R, D0[k])
         elif held is None or t >= next_control - 1e-9:
-            held = ctrl.command(x.p, x.v, x.R, D0[k])
+            held = ctrl.command(p, v, R, D0[k])
             next_control += control_dt
         if rec_set[k]:
             c = held if held is not None else cmd0
-            out_p[ri], out_v[ri], out_R[ri] = x.p, x.v, x.R
+            out_p[ri], out_v[ri], out_R[ri] = p, v, R
             out_uc[ri], out_r3[ri], out_T[ri], out_d[ri] = c.u_c, c.r3, c.thrust, ctrl.min_distances(c.edge_dist)
             out_as[ri], out_ts[ri], out_in[ri] = c.acc_sat, c.tilt_sat, c.inside
             ri += 1
@@ -376,13 +379,13 @@ def simulate(
             break
         h = grid[k + 1] - t
         if held is not None:
-            x = vehicle.step(x, held.omega, held.thrust, h, params)
+            X = vehicle.pack(vehicle.step(vehicle.unpack(X), held.omega, held.thrust, h, params))
         else:
-            x = _rk4_closed_loop(x, h, ctrl, params, cmd0, Dm[k], De[k])
+            X = _rk4_closed_loop(X, h, ctrl, params, cmd0, Dm[k], De[k])
         if progress is not None and t >= next_progress:
             progress(float(t))
             next_progress += 1.0
-        if not np.isfinite(x.p).all():
+        if not math.isfinite(X[:, 0:6].sum()):
             raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
     return SimResult(
         t=grid[rec_idx],
@@ -405,16 +408,16 @@ def simulate(
 
 
 def _rk4_closed_loop(
-    x: vehicle.VehicleState,
+    X: FloatArray,
     h: float,
     ctrl: FormationController,
     params: vehicle.VehicleParams,
     c1: _Command,
     mid: Desired,
     end: Desired,
-) -> vehicle.VehicleState:
-    """One RK4 step of the shared vehicle model with the control law evaluated at every stage (continuous control)."""
-    X = vehicle.pack(x)
+) -> FloatArray:
+    """One RK4 step of the shared vehicle model (packed (n, 19) state) with the control law evaluated at every
+    stage (continuous control); R is put back on SO(3) and ideal inner loops take the last stage's command."""
     k1 = vehicle.packed_derivative(X, c1.omega, c1.thrust, params)
     X2 = X + (0.5 * h) * k1
     c2 = ctrl.command(X2[:, 0:3], X2[:, 3:6], X2[:, 6:15].reshape(-1, 3, 3), mid)
@@ -425,4 +428,10 @@ def _rk4_closed_loop(
     X4 = X + h * k3
     c4 = ctrl.command(X4[:, 0:3], X4[:, 3:6], X4[:, 6:15].reshape(-1, 3, 3), end)
     k4 = vehicle.packed_derivative(X4, c4.omega, c4.thrust, params)
-    return vehicle.finish_step(X + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), c4.omega, c4.thrust, params)
+    Xn = X + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    Xn[:, 6:15] = vehicle.orthonormalize_rows9(Xn[:, 6:15])
+    if params.rate_tau <= 0.0:
+        Xn[:, 15:18] = c4.omega
+    if params.thrust_tau <= 0.0:
+        Xn[:, 18] = c4.thrust
+    return Xn

@@ -81,6 +81,21 @@ def skew_batch(w: FloatArray) -> FloatArray:
 
 
 _G_E3 = GRAVITY * E3
+_ONES3 = np.ones(3)
+_C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+# R' = R [omega]x row by row: row i of R [w]x is r_i x w (r_i the i-th row of R). Index maps into the flat (n, 9) R
+# and (n, 3) omega so that the nine entries come from two products and one difference.
+_RR_A = np.array([1, 2, 0, 4, 5, 3, 7, 8, 6])
+_RR_WB = np.array([2, 0, 1, 2, 0, 1, 2, 0, 1])
+_RR_C = np.array([2, 0, 1, 5, 3, 4, 8, 6, 7])
+_RR_WD = np.array([1, 2, 0, 1, 2, 0, 1, 2, 0])
+
+
+def rotation_rate(R9: FloatArray, omega: FloatArray) -> FloatArray:
+    """``R [omega]x`` as flat (n, 9) rows, from flat (n, 9) R (row-major) and (n, 3) body rates [rad/s, FRD]."""
+    out: FloatArray = R9[:, _RR_A] * omega[:, _RR_WB] - R9[:, _RR_C] * omega[:, _RR_WD]
+    return out
 
 
 def translational_accel(R: FloatArray, thrust: FloatArray, mass: float, force: FloatArray | None) -> FloatArray:
@@ -122,22 +137,20 @@ def packed_derivative(
         force: optional (n, 3) external force [N, NED] (wind, disturbance).
     """
     R = X[:, 6:15].reshape(-1, 3, 3)
-    K = np.empty_like(X)
     if params.rate_tau <= 0.0:
-        omega = omega_cmd
-        K[:, 15:18] = 0.0
+        omega, d_omega = omega_cmd, np.zeros((X.shape[0], 3))
     else:
         omega = X[:, 15:18]
-        K[:, 15:18] = (omega_cmd - omega) * (1.0 / params.rate_tau)
+        d_omega = (omega_cmd - omega) * (1.0 / params.rate_tau)
     if params.thrust_tau <= 0.0:
-        thrust = thrust_cmd
-        K[:, 18] = 0.0
+        thrust, d_thrust = thrust_cmd, np.zeros((X.shape[0], 1))
     else:
         thrust = X[:, 18]
-        K[:, 18] = (thrust_cmd - thrust) * (1.0 / params.thrust_tau)
-    K[:, 0:3] = X[:, 3:6]
-    K[:, 3:6] = translational_accel(R, thrust, params.mass, force)
-    K[:, 6:15] = (R @ skew_batch(omega)).reshape(-1, 9)
+        d_thrust = ((thrust_cmd - thrust) * (1.0 / params.thrust_tau))[:, None]
+    dR = rotation_rate(X[:, 6:15], omega)
+    K: FloatArray = np.concatenate(
+        [X[:, 3:6], translational_accel(R, thrust, params.mass, force), dR, d_omega, d_thrust], axis=1
+    )
     return K
 
 
@@ -173,26 +186,23 @@ def rk4_combine(
     )
 
 
-def orthonormalize_batch(R: FloatArray) -> FloatArray:
-    """Project (n, 3, 3) matrices back onto SO(3) (the orthogonal factor of the polar decomposition).
+def orthonormalize_rows9(R9: FloatArray) -> FloatArray:
+    """Flat (n, 9) row-major matrices put back on SO(3): Gram-Schmidt on the rows (x, then y, z = x cross y).
 
-    Newton iterations ``R <- R (3 I - R^T R) / 2`` converge quadratically from an RK4 step's small drift; a large
-    drift (a big rotation per step) takes a few more passes, and a matrix too far off falls back to the SVD.
+    Exact to rounding in one pass whatever the drift (a big rotation per RK4 step drifts more); after an RK4 step
+    the drift is ~1e-9, so the bias of Gram-Schmidt towards the first row is far below the integration error.
     """
-    eye = np.eye(3)
-    for _ in range(6):
-        RtR = np.swapaxes(R, -1, -2) @ R
-        err = float(np.abs(RtR - eye).max())
-        if err < 1e-13:
-            break
-        if err > 0.5:
-            u, _s, vt = np.linalg.svd(R)
-            d = np.sign(np.linalg.det(u @ vt))
-            u[:, :, -1] *= d[:, None]
-            out: FloatArray = u @ vt
-            return out
-        R = 0.5 * R @ (3.0 * eye - RtR)
-    return R
+    x = R9[:, 0:3] / np.sqrt((R9[:, 0:3] * R9[:, 0:3]) @ _ONES3)[:, None]
+    y = R9[:, 3:6] - x * ((x * R9[:, 3:6]) @ _ONES3)[:, None]
+    y = y / np.sqrt((y * y) @ _ONES3)[:, None]
+    z = x[:, _C1] * y[:, _C2] - x[:, _C2] * y[:, _C1]
+    out: FloatArray = np.concatenate([x, y, z], axis=1)
+    return out
+
+
+def orthonormalize_batch(R: FloatArray) -> FloatArray:
+    """Put (n, 3, 3) matrices back on SO(3) (see ``orthonormalize_rows9``)."""
+    return orthonormalize_rows9(R.reshape(-1, 9)).reshape(-1, 3, 3)
 
 
 def apply_ground(x: VehicleState, params: VehicleParams) -> VehicleState:
