@@ -245,6 +245,7 @@ class AgentNode(Node):
         self.yaw_ref = math.radians(float(self.agent.yaw_deg))
         self.use_bearing_topic = self.role == "follower" and p.bearing_source == "topic"
         self.p0_star = np.asarray(self.config.trajectory.sample(0.0)[0][self.row], dtype=float)  # [m, NED]
+        self._desired_cache: tuple[float, Any] | None = None
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
         self.mission = Mission(MissionSettings(
@@ -466,6 +467,13 @@ class AgentNode(Node):
         # Before the start (and during take-off) the law is evaluated at the start point of the trajectory.
         return 0.0 if self._t0 is None else max(0.0, now - self._t0)
 
+    def _desired(self, now: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Desired (p, v, a, j) of every agent at the formation time of ``now``, sampled once per tick."""
+        t = self._formation_time(now)
+        if self._desired_cache is None or self._desired_cache[0] != t:
+            self._desired_cache = (t, self.config.trajectory.sample(t))
+        return self._desired_cache[1]
+
     def _compute(self, now: float) -> tuple[ControlOutput | None, str | None]:
         """The law's command from the stored data, or (None, reason) if it cannot be computed."""
         need_pose = (self.vid,) if self.use_bearing_topic else (self.vid, *self.neighbours)
@@ -476,7 +484,7 @@ class AgentNode(Node):
             or any(j not in self._bearing for j in need_bearing)
         ):
             return None, None  # no data yet: staleness reports it, not a command fault
-        p_star, v_star, a_star, j_star = self.config.trajectory.sample(self._formation_time(now))
+        p_star, v_star, a_star, j_star = self._desired(now)
         (p_i, R_i), v_i = self._pose[self.vid].value, self._twist[self.vid].value
         try:
             if self.role == "leader":
@@ -590,7 +598,7 @@ class AgentNode(Node):
         nan3 = [math.nan] * 3
         e_p, e_v = nan3, nan3
         if self.vid in self._pose and self.vid in self._twist:
-            p_star, v_star, _, _ = self.config.trajectory.sample(self._formation_time(now))
+            p_star, v_star, _, _ = self._desired(now)
             e_p = list(self._pose[self.vid].value[0] - p_star[self.row])
             e_v = list(self._twist[self.vid].value - v_star[self.row])
         newest, oldest = self._pose_ages(now)
