@@ -28,6 +28,7 @@ Topics (all per vehicle k unless formation-wide; names are parameters, see ``nod
 
 from __future__ import annotations
 
+import array
 import json
 import math
 import re
@@ -246,6 +247,7 @@ class AgentNode(Node):
         self.use_bearing_topic = self.role == "follower" and p.bearing_source == "topic"
         self.p0_star = np.asarray(self.config.trajectory.sample(0.0)[0][self.row], dtype=float)  # [m, NED]
         self._desired_cache: tuple[float, Any] | None = None
+        self._terms_dim: MultiArrayDimension | None = None
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
         self.mission = Mission(MissionSettings(
@@ -619,9 +621,12 @@ class AgentNode(Node):
         for j in self.neighbours:
             values += self._bearing_of(j)
         msg = Float64MultiArray()
-        labels = list(TERMS_FIELDS) + [f"g_{j}_{a}" for j in self.neighbours for a in "xyz"]
-        msg.layout.dim = [MultiArrayDimension(label=",".join(labels), size=len(values), stride=len(values))]
-        msg.data = [float(v) for v in values]
+        if self._terms_dim is None or self._terms_dim.size != len(values):
+            labels = list(TERMS_FIELDS) + [f"g_{j}_{a}" for j in self.neighbours for a in "xyz"]
+            self._terms_dim = MultiArrayDimension(label=",".join(labels), size=len(values), stride=len(values))
+        msg.layout.dim = [self._terms_dim]
+        # array('d') is taken as is by the rclpy setter (a list is type-checked element by element)
+        msg.data = array.array("d", values)
         self._terms_pub.publish(msg)
 
     def _bearing_of(self, j: int) -> list[float]:
