@@ -265,6 +265,16 @@ def test_stale_neighbour_sends_hold_within_half_a_second(follower: Harness) -> N
     assert h.fake.names()[-1] == "land" and h.node.exit_code == 1
 
 
+def test_nan_neighbour_pose_sends_hold_and_names_the_problem(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.world.positions[1] = np.full(3, math.nan)  # a motion-capture glitch: the leader's pose turns NaN
+    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.0)
+    assert h.phase() == "SAFE_HOLD"
+    assert h.until(lambda: any("non-finite" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]["faults"]
+    assert all(np.isfinite(sp[1]).all() and math.isfinite(sp[2]) for sp in h.fake.setpoints)  # never sent NaN
+
+
 def test_land_all_topic_lands(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
