@@ -5,12 +5,11 @@ from __future__ import annotations
 import importlib.util
 import sys
 import types
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
-import numpy as np
 import pytest
+from fakes import FakeAgent, FakeConfig, fake_config
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
@@ -18,43 +17,8 @@ from bpe_quadrotor_ros.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_f
 REPO = Path(__file__).resolve().parents[1]
 
 
-@dataclass(frozen=True)
-class _Agent:
-    id: int
-    role: str
-
-
-@dataclass(frozen=True)
-class _Mission:
-    duration_s: float = 120.0
-
-
-@dataclass(frozen=True)
-class _Rates:
-    mocap_hz: float = 50.0
-
-
-@dataclass(frozen=True)
-class _Trajectory:
-    p0: np.ndarray
-
-    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        z = np.zeros_like(self.p0)
-        return self.p0 + t, z, z, z
-
-
-@dataclass(frozen=True)
-class _Config:
-    agents: tuple[_Agent, ...]
-    trajectory: _Trajectory
-    mission: _Mission = field(default_factory=_Mission)
-    rates: _Rates = field(default_factory=_Rates)
-
-
-def _config(n: int = 3) -> _Config:
-    agents = (_Agent(1, "leader"),) + tuple(_Agent(k, "follower") for k in range(2, n + 1))
-    p0 = np.array([[float(k), -float(k), -1.0] for k in range(1, n + 1)])
-    return _Config(agents, _Trajectory(p0))
+def _config(n: int = 3) -> FakeConfig:
+    return fake_config(n)
 
 
 def test_processes_order_names_and_kinds() -> None:
@@ -141,10 +105,10 @@ def test_bad_arguments_raise(kwargs: dict[str, Any]) -> None:
 def test_bad_agent_list_raises() -> None:
     cfg = _config(3)
     with pytest.raises(ConfigError, match="ids"):
-        plan_formation(_Config(cfg.agents[1:], cfg.trajectory), "c.yaml", domain_id=80)
-    two_leaders = (_Agent(1, "leader"), _Agent(2, "leader"))
+        plan_formation(FakeConfig(cfg.agents[1:], cfg.trajectory), "c.yaml", domain_id=80)
+    two_leaders = (FakeAgent(1, "leader"), FakeAgent(2, "leader"))
     with pytest.raises(ConfigError, match="leader"):
-        plan_formation(_Config(two_leaders, cfg.trajectory), "c.yaml", domain_id=80)
+        plan_formation(FakeConfig(two_leaders, cfg.trajectory), "c.yaml", domain_id=80)
 
 
 class _Recorder:

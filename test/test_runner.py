@@ -14,11 +14,10 @@ import sys
 import textwrap
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import pytest
+from fakes import fake_config
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.launch_plan import LaunchPlan, plan_formation
@@ -69,38 +68,8 @@ def fake_python(tmp_path: Path) -> str:
     return str(path)
 
 
-@dataclass(frozen=True)
-class _Agent:
-    id: int
-    role: str
-
-
-@dataclass(frozen=True)
-class _Mission:
-    duration_s: float = 0.6
-
-
-@dataclass(frozen=True)
-class _Rates:
-    mocap_hz: float = 50.0
-
-
-class _Trajectory:
-    def sample(self, t: float) -> tuple[np.ndarray, ...]:
-        z = np.zeros((3, 3))
-        return (z, z, z, z)
-
-
-@dataclass(frozen=True)
-class _Config:
-    agents: tuple[_Agent, ...] = (_Agent(1, "leader"), _Agent(2, "follower"), _Agent(3, "follower"))
-    trajectory: _Trajectory = field(default_factory=_Trajectory)
-    mission: _Mission = field(default_factory=_Mission)
-    rates: _Rates = field(default_factory=_Rates)
-
-
 def _plan(offset: int) -> LaunchPlan:
-    return plan_formation(_Config(), "/nonexistent.yaml", domain_id=81, port_offset=offset)
+    return plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=offset)
 
 
 class _Observer:
