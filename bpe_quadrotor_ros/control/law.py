@@ -19,15 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from bpe_quadrotor_ros.control.geometry import E3, GRAVITY
+from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
 from bpe_quadrotor_ros.errors import InputError
 
 BoolArray = NDArray[np.bool_]
-_G_E3 = GRAVITY * E3
-_ONES3 = np.ones(3)
-_C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
 
 # Smallest vertical specific force kept when saturating [m/s^2]: the rotors can only push "up" (along -r3 in NED).
 MIN_VERTICAL_SPECIFIC_FORCE = 0.2 * GRAVITY
@@ -85,10 +82,16 @@ def bearing_terms(
     Returns:
         (E, 3) [m/s^2, NED], to be summed over each follower's neighbours and added to u_i*.
     """
-    # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
-    gx = (g * p_ij_star) @ _ONES3
-    out: FloatArray = kd[:, None] * vt_ij - kp[:, None] * (p_ij_star - g * gx[:, None])
-    return out
+    out = []
+    for (g0, g1, g2), (s0, s1, s2), (w0, w1, w2), kp_e, kd_e in zip(
+        g.tolist(), p_ij_star.tolist(), vt_ij.tolist(), kp.tolist(), kd.tolist(), strict=True
+    ):
+        gs = g0 * s0 + g1 * s1 + g2 * s2
+        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
+        out.append((
+            kd_e * w0 - kp_e * (s0 - g0 * gs), kd_e * w1 - kp_e * (s1 - g1 * gs), kd_e * w2 - kp_e * (s2 - g2 * gs),
+        ))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
 
 
 def gamma(z: FloatArray, eps1: float, eps2: float) -> FloatArray:
@@ -136,22 +139,28 @@ def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, Bool
     Returns:
         ``(u_sat (n, 3), accel_saturated (n,) bool, tilt_saturated (n,) bool)``.
     """
-    uu = u * u
-    norm2 = uu @ _ONES3
-    accel_sat = norm2 > limits.max_accel * limits.max_accel
-    if accel_sat.any():
-        u = u * np.where(accel_sat, limits.max_accel / np.sqrt(np.maximum(norm2, 1e-24)), 1.0)[:, None]
-        uu = u * u
-    fz = GRAVITY - u[:, 2]
-    fz_new = np.maximum(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-    max_xy = fz_new * math.tan(math.radians(limits.max_tilt_deg))
-    tilt_sat = (uu[:, 0] + uu[:, 1]) > max_xy * max_xy
-    tilt_sat |= fz < MIN_VERTICAL_SPECIFIC_FORCE
-    if tilt_sat.any():
-        fxy = np.sqrt(uu[:, 0] + uu[:, 1])
-        k = np.where(fxy > max_xy, max_xy / np.maximum(fxy, 1e-12), 1.0)
-        u = np.column_stack([u[:, 0] * k, u[:, 1] * k, GRAVITY - fz_new])
-    return u, accel_sat, tilt_sat
+    a_max = limits.max_accel
+    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    rows, acc_flags, tilt_flags = [], [], []
+    for ux, uy, uz in u.tolist():
+        n2 = ux * ux + uy * uy + uz * uz
+        acc = n2 > a_max * a_max
+        if acc:
+            k = a_max / math.sqrt(n2)
+            ux, uy, uz = ux * k, uy * k, uz * k
+        fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
+        fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+        max_xy = fz_new * tan_max
+        fxy = math.sqrt(ux * ux + uy * uy)
+        tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
+        if tilt:
+            k = max_xy / fxy if fxy > max_xy else 1.0
+            ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
+        rows.append((ux, uy, uz))
+        acc_flags.append(acc)
+        tilt_flags.append(tilt)
+    u_sat = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    return u_sat, np.array(acc_flags, dtype=bool), np.array(tilt_flags, dtype=bool)
 
 
 def thrust_and_axis(u: FloatArray, mass: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -166,9 +175,13 @@ def thrust_and_axis(u: FloatArray, mass: FloatArray) -> tuple[FloatArray, FloatA
     Returns:
         ``(T (n,) [N], r3_star (n, 3))``.
     """
-    f = _G_E3 - u
-    fn = np.sqrt((f * f) @ _ONES3)
-    return mass * fn, f / fn[:, None]
+    T, r3 = [], []
+    for (ux, uy, uz), m in zip(u.tolist(), mass.tolist(), strict=True):
+        fx, fy, fz = -ux, -uy, GRAVITY - uz
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        T.append(m * fn)
+        r3.append((fx / fn, fy / fn, fz / fn))
+    return np.array(T, dtype=np.float64), np.array(r3, dtype=np.float64).reshape(-1, 3)
 
 
 def body_rates(
@@ -194,33 +207,28 @@ def body_rates(
     Returns:
         (n, 3) body rates [rad/s, FRD].
     """
-    # Body-frame vectors b = R^T r3* (desired axis) and q = R^T du, in one batched product; R^T [r3*]x du = b x q.
-    bq = np.concatenate([r3_star, du], axis=1).reshape(-1, 2, 3) @ R  # (n, 2, 3): rows r3*^T R and du^T R
-    b0, b1, b2 = bq[:, 0, 0], bq[:, 0, 1], bq[:, 0, 2]
-    q0, q1, q2 = bq[:, 1, 0], bq[:, 1, 1], bq[:, 1, 2]
-    s = mass / thrust
-    omega = np.empty((len(thrust), 3))
-    # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
-    omega[:, 0] = -n_gain * b1 - s * (b1 * q2 - b2 * q1)
-    omega[:, 1] = n_gain * b0 - s * (b2 * q0 - b0 * q2)
-    omega[:, 2] = -k_yaw * yaw_error
-    return omega
-
-
-def cross_rows(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Row-wise cross product of (n, 3) arrays (cheaper than np.cross for small n)."""
-    out: FloatArray = a[:, _C1] * b[:, _C2] - a[:, _C2] * b[:, _C1]
-    return out
-
-
-def wrap_angles(a: FloatArray) -> FloatArray:
-    """Wrap angles [rad] to [-pi, pi)."""
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    out = []
+    for Ri, (r0, r1, r2), T, (d0, d1, d2), m, n, ky, ye in zip(
+        R.tolist(), r3_star.tolist(), thrust.tolist(), du.tolist(), mass.tolist(), n_gain.tolist(), k_yaw.tolist(),
+        yaw_error.tolist(), strict=True,
+    ):
+        (a0, a1, a2), (c0, c1, c2), (e0, e1, e2) = Ri
+        # body-frame vectors: b = R^T r3* (desired axis), q = R^T du; R^T [r3*]x du = b x q
+        b0, b1, b2 = a0 * r0 + c0 * r1 + e0 * r2, a1 * r0 + c1 * r1 + e1 * r2, a2 * r0 + c2 * r1 + e2 * r2
+        q0, q1, q2 = a0 * d0 + c0 * d1 + e0 * d2, a1 * d0 + c1 * d1 + e1 * d2, a2 * d0 + c2 * d1 + e2 * d2
+        s = m / T
+        # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
+        out.append((-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -ky * ye))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
 
 
 def yaw_errors(R: FloatArray, yaw_ref: FloatArray) -> FloatArray:
     """Wrapped yaw errors psi - psi* [rad] of (n, 3, 3) attitudes against (n,) references."""
-    return wrap_angles(np.arctan2(R[:, 1, 0], R[:, 0, 0]) - yaw_ref)
+    pi, two_pi = math.pi, 2.0 * math.pi
+    r10, r00 = R[:, 1, 0].tolist(), R[:, 0, 0].tolist()
+    refs = yaw_ref.tolist() if np.ndim(yaw_ref) else [float(yaw_ref)] * len(r10)
+    out = [(math.atan2(a, b) - ref + pi) % two_pi - pi for a, b, ref in zip(r10, r00, refs, strict=True)]
+    return np.array(out, dtype=np.float64)
 
 
 def gain_condition(kp: float, kd: float, n_neighbours: int) -> tuple[bool, float]:

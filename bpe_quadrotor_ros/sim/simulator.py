@@ -222,9 +222,10 @@ class FormationController:
 
     def min_distances(self, edge_dist: FloatArray) -> FloatArray:
         """(n,) smallest neighbour distance per agent from (E,) edge distances (inf for the leader)."""
-        out = np.full(self.n, np.inf)
-        np.minimum.at(out, self.I, edge_dist)
-        return out
+        out = [math.inf] * self.n
+        for i, d in zip(self.I.tolist(), edge_dist.tolist(), strict=True):
+            out[i] = min(out[i], d)
+        return np.array(out)
 
 
 _ZEROS3 = np.zeros(3)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from bpe_quadrotor_ros.control.geometry import E3, GRAVITY
+from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.validate import FloatArray
 
 
@@ -67,40 +67,20 @@ def hover_state(p: FloatArray, mass: float, yaw: float = 0.0) -> VehicleState:
     return VehicleState(p.copy(), np.zeros((n, 3)), R, np.zeros((n, 3)), np.full(n, mass * GRAVITY))
 
 
-# [w]x as a flat (9,) row: entries (0,1)=-w2, (0,2)=w1, (1,0)=w2, (1,2)=-w0, (2,0)=-w1, (2,1)=w0.
-_SKEW_DST = np.array([1, 2, 3, 5, 6, 7])
-_SKEW_SRC = np.array([2, 1, 2, 0, 1, 0])
-_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])
 
-
-def skew_batch(w: FloatArray) -> FloatArray:
-    """(n, 3, 3) skew matrices of (n, 3) vectors."""
-    out = np.zeros((w.shape[0], 9))
-    out[:, _SKEW_DST] = w[:, _SKEW_SRC] * _SKEW_SIGN
-    return out.reshape(-1, 3, 3)
-
-
-_G_E3 = GRAVITY * E3
-_ONES3 = np.ones(3)
-_C1, _C2 = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-# R' = R [omega]x row by row: row i of R [w]x is r_i x w (r_i the i-th row of R). Index maps into the flat (n, 9) R
-# and (n, 3) omega so that the nine entries come from two products and one difference.
-_RR_A = np.array([1, 2, 0, 4, 5, 3, 7, 8, 6])
-_RR_WB = np.array([2, 0, 1, 2, 0, 1, 2, 0, 1])
-_RR_C = np.array([2, 0, 1, 5, 3, 4, 8, 6, 7])
-_RR_WD = np.array([1, 2, 0, 1, 2, 0, 1, 2, 0])
-
-
-def rotation_rate(R9: FloatArray, omega: FloatArray) -> FloatArray:
-    """``R [omega]x`` as flat (n, 9) rows, from flat (n, 9) R (row-major) and (n, 3) body rates [rad/s, FRD]."""
-    out: FloatArray = R9[:, _RR_A] * omega[:, _RR_WB] - R9[:, _RR_C] * omega[:, _RR_WD]
-    return out
+def _accel_row(r02: float, r12: float, r22: float, thrust: float, inv_mass: float) -> tuple[float, float, float]:
+    """``-(T/m) R e3 + g e3`` for one vehicle from the third column of R."""
+    a = -thrust * inv_mass
+    return a * r02, a * r12, a * r22 + GRAVITY
 
 
 def translational_accel(R: FloatArray, thrust: FloatArray, mass: float, force: FloatArray | None) -> FloatArray:
     """``v' = -(T/m) R e3 + g e3 (+ f_ext/m)`` for (n, 3, 3) R and (n,) T [N]; returns (n, 3) [m/s^2, NED]."""
-    acc = (thrust * (-1.0 / mass))[:, None] * R[:, :, 2] + _G_E3
+    inv_m = 1.0 / mass
+    acc = np.array(
+        [_accel_row(c[0], c[1], c[2], T, inv_m) for c, T in zip(R[:, :, 2].tolist(), thrust.tolist(), strict=True)],
+        dtype=np.float64,
+    ).reshape(-1, 3)
     if force is not None:
         acc += force / mass
     return acc
@@ -136,21 +116,30 @@ def packed_derivative(
         params: vehicle parameters.
         force: optional (n, 3) external force [N, NED] (wind, disturbance).
     """
-    R = X[:, 6:15].reshape(-1, 3, 3)
-    if params.rate_tau <= 0.0:
-        omega, d_omega = omega_cmd, np.zeros((X.shape[0], 3))
-    else:
-        omega = X[:, 15:18]
-        d_omega = (omega_cmd - omega) * (1.0 / params.rate_tau)
-    if params.thrust_tau <= 0.0:
-        thrust, d_thrust = thrust_cmd, np.zeros((X.shape[0], 1))
-    else:
-        thrust = X[:, 18]
-        d_thrust = ((thrust_cmd - thrust) * (1.0 / params.thrust_tau))[:, None]
-    dR = rotation_rate(X[:, 6:15], omega)
-    K: FloatArray = np.concatenate(
-        [X[:, 3:6], translational_accel(R, thrust, params.mass, force), dR, d_omega, d_thrust], axis=1
-    )
+    inv_m = 1.0 / params.mass
+    lag_w, lag_t = params.rate_tau > 0.0, params.thrust_tau > 0.0
+    inv_tw = 1.0 / params.rate_tau if lag_w else 0.0
+    inv_tt = 1.0 / params.thrust_tau if lag_t else 0.0
+    forces = force.tolist() if force is not None else None
+    rows = []
+    # A loop over vehicles: for the few vehicles simulated here, plain floats cost less than numpy's per-call overhead.
+    for k, (x, wc, tc) in enumerate(zip(X.tolist(), omega_cmd.tolist(), thrust_cmd.tolist(), strict=True)):
+        w0, w1, w2 = x[15:18] if lag_w else wc
+        T = x[18] if lag_t else tc
+        ax, ay, az = _accel_row(x[8], x[11], x[14], T, inv_m)
+        if forces is not None:
+            ax, ay, az = ax + forces[k][0] * inv_m, ay + forces[k][1] * inv_m, az + forces[k][2] * inv_m
+        row = [x[3], x[4], x[5], ax, ay, az]
+        for i in (6, 9, 12):  # R' = R [w]x: row i of it is (row i of R) x w
+            r0, r1, r2 = x[i], x[i + 1], x[i + 2]
+            row += (r1 * w2 - r2 * w1, r2 * w0 - r0 * w2, r0 * w1 - r1 * w0)
+        if lag_w:
+            row += ((wc[0] - w0) * inv_tw, (wc[1] - w1) * inv_tw, (wc[2] - w2) * inv_tw)
+        else:
+            row += (0.0, 0.0, 0.0)
+        row.append((tc - T) * inv_tt if lag_t else 0.0)
+        rows.append(row)
+    K: FloatArray = np.array(rows, dtype=np.float64).reshape(-1, PACKED_SIZE)
     return K
 
 
@@ -192,12 +181,16 @@ def orthonormalize_rows9(R9: FloatArray) -> FloatArray:
     Exact to rounding in one pass whatever the drift (a big rotation per RK4 step drifts more); after an RK4 step
     the drift is ~1e-9, so the bias of Gram-Schmidt towards the first row is far below the integration error.
     """
-    x = R9[:, 0:3] / np.sqrt((R9[:, 0:3] * R9[:, 0:3]) @ _ONES3)[:, None]
-    y = R9[:, 3:6] - x * ((x * R9[:, 3:6]) @ _ONES3)[:, None]
-    y = y / np.sqrt((y * y) @ _ONES3)[:, None]
-    z = x[:, _C1] * y[:, _C2] - x[:, _C2] * y[:, _C1]
-    out: FloatArray = np.concatenate([x, y, z], axis=1)
-    return out
+    out = []
+    for x0, x1, x2, y0, y1, y2, _, _, _ in R9.tolist():
+        k = 1.0 / math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        x0, x1, x2 = x0 * k, x1 * k, x2 * k
+        d = x0 * y0 + x1 * y1 + x2 * y2
+        y0, y1, y2 = y0 - d * x0, y1 - d * x1, y2 - d * x2
+        k = 1.0 / math.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        y0, y1, y2 = y0 * k, y1 * k, y2 * k
+        out.append((x0, x1, x2, y0, y1, y2, x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0))
+    return np.array(out, dtype=np.float64).reshape(-1, 9)
 
 
 def orthonormalize_batch(R: FloatArray) -> FloatArray:
