@@ -101,6 +101,8 @@ EXIT_CONFIG = 2  # bad parameters / experiment file / endpoint at start-up
 STATE_READY_MAX_AGE_S = 1.0  # leader: a vehicle's ready flag counts only if its state is this fresh [s]
 LOG_THROTTLE_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
+STATE_PERIOD_S = 0.1  # [s] state topic period when nothing changes (changes are published at once)
+_STATE_VOLATILE = frozenset({"t", "ticks", "late_ticks"})  # fields that change every tick
 
 # Layout of /vehicle{k}/control/terms (std_msgs/Float64MultiArray). NED [m, m/s, m/s^2], FRD [rad/s], N, s.
 # Flags are 0.0/1.0; unknown values are NaN. After these fields: 3 entries per neighbour (bearing g_ij, NED), in
@@ -248,6 +250,7 @@ class AgentNode(Node):
         self.p0_star = np.asarray(self.config.trajectory.sample(0.0)[0][self.row], dtype=float)  # [m, NED]
         self._desired_cache: tuple[float, Any] | None = None
         self._terms_dim: MultiArrayDimension | None = None
+        self._state_key, self._next_state = "", -math.inf
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
         self.mission = Mission(MissionSettings(
@@ -648,7 +651,13 @@ class AgentNode(Node):
         }
 
     def _publish_state(self, now: float, step: Step, status: VehicleStatus) -> None:
-        self._state_pub.publish(String(data=json.dumps(self.state_json(now, step, status))))
+        """Publish the state at once when it changes, else every STATE_PERIOD_S (it is JSON, read by every node)."""
+        state = self.state_json(now, step, status)
+        key = json.dumps({k: v for k, v in state.items() if k not in _STATE_VOLATILE})
+        if key == self._state_key and now < self._next_state:
+            return
+        self._state_key, self._next_state = key, now + STATE_PERIOD_S
+        self._state_pub.publish(String(data=json.dumps(state)))
 
     def _publish_diagnostics(self, step: Step, status: VehicleStatus) -> None:
         st = DiagnosticStatus()
