@@ -293,7 +293,8 @@ class Mission:
             if obs.link.alive and not faults:
                 go(Phase.PRESTREAM, "link alive and data fresh")
             elif elapsed >= self.settings.link_timeout_s:
-                go(Phase.FAILED, "timed out waiting for " + ", ".join(faults), failure=True)
+                why = f"link or data not ready after {self.settings.link_timeout_s:g} s: " + ", ".join(faults)
+                go(Phase.FAILED, why, failure=True)
         elif s.phase == Phase.PRESTREAM:
             # On the ground a short data gap is harmless: keep streaming, arm only while everything is fresh.
             if elapsed >= self.settings.prestream_s and not faults:
