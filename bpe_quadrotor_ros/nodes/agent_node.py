@@ -31,13 +31,10 @@ from __future__ import annotations
 import array
 import json
 import math
-import re
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import FrameType
 from typing import Any, Protocol
 
 import numpy as np
@@ -84,6 +81,7 @@ from bpe_quadrotor_ros.mission import (
     stale_ids,
 )
 from bpe_quadrotor_ros.node_params import NodeParams, expand, read_params, updated_gains
+from bpe_quadrotor_ros.nodes.lifecycle import StopSignals, peek_id
 from bpe_quadrotor_ros.ros_io import (
     LATCHED_QOS,
     SENSOR_QOS,
@@ -747,15 +745,6 @@ class AgentNode(Node):
 # ---------------------------------------------------------------------------------------------------- main
 
 
-def _peek_id(args: Sequence[str]) -> str:
-    """The ``-p id:=k`` value in the command line, for error messages before the node exists."""
-    for a in args:
-        m = re.fullmatch(r"id:=(\S+)", a)
-        if m:
-            return m.group(1)
-    return "?"
-
-
 def run(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
     """Run one follower/leader node until its mission is over or it is stopped; returns the exit code.
 
@@ -764,53 +753,44 @@ def run(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory 
     the vehicle is made safe before the context goes down).
     """
     argv = list(sys.argv if args is None else args)
-    vid = _peek_id(argv)
-    stop: list[int] = []
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.append(signum)
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
-        print(f"{role} (id {vid}): error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
-        for s, h in previous.items():
-            signal.signal(s, h)
-        return EXIT_CONFIG
-    node: AgentNode | None = None
-    code = EXIT_OK
-    try:
-        name = f"{role}_{vid}" if vid.isdigit() else role
-        node = AgentNode(role, link_factory=link_factory, node_name=name)
-        if stop:  # a signal during start-up
-            return EXIT_OK
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop and not node.finished:
-            executor.spin_once(timeout_sec=0.05)
-        if node.finished and not node.params.exit_when_done:
-            while not stop:
-                executor.spin_once(timeout_sec=0.1)
-        code = node.exit_code if node.finished else EXIT_OK
-        if stop:
-            node.get_logger().info(f"stopped by signal {signal.Signals(stop[0]).name}")
-    except KeyboardInterrupt:
+    vid = peek_id(argv, missing="?")
+    with StopSignals() as stop:
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+            print(f"{role} (id {vid}): error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+            return EXIT_CONFIG
+        node: AgentNode | None = None
         code = EXIT_OK
-    except BpeError as exc:
-        print(f"{role} (id {vid}): error: {exc}".replace("\n", " "), file=sys.stderr)
-        code = EXIT_CONFIG if node is None else EXIT_FAILED
-    except Exception as exc:  # noqa: BLE001 - unexpected: still one line and a safe vehicle
-        print(f"{role} (id {vid}): unexpected error: {type(exc).__name__}: {exc}".replace("\n", " "),
-              file=sys.stderr)
-        code = EXIT_FAILED
-    finally:
-        if node is not None:
-            node.shutdown_vehicle()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
+        try:
+            name = f"{role}_{vid}" if vid.isdigit() else role
+            node = AgentNode(role, link_factory=link_factory, node_name=name)
+            if stop:  # a signal during start-up
+                return EXIT_OK
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop and not node.finished:
+                executor.spin_once(timeout_sec=0.05)
+            if node.finished and not node.params.exit_when_done:
+                while not stop:
+                    executor.spin_once(timeout_sec=0.1)
+            code = node.exit_code if node.finished else EXIT_OK
+            if stop:
+                node.get_logger().info(f"stopped by signal {stop.name}")
+        except KeyboardInterrupt:
+            code = EXIT_OK
+        except BpeError as exc:
+            print(f"{role} (id {vid}): error: {exc}".replace("\n", " "), file=sys.stderr)
+            code = EXIT_CONFIG if node is None else EXIT_FAILED
+        except Exception as exc:  # noqa: BLE001 - unexpected: still one line and a safe vehicle
+            print(f"{role} (id {vid}): unexpected error: {type(exc).__name__}: {exc}".replace("\n", " "),
+                  file=sys.stderr)
+            code = EXIT_FAILED
+        finally:
+            if node is not None:
+                node.shutdown_vehicle()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

@@ -15,13 +15,11 @@ SIGINT / SIGTERM end it cleanly with exit code 0. Parameters: see :data:`PARAMET
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -38,6 +36,7 @@ from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurv
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, MockAutopilot, Px4Params, UdpAutopilotEndpoint
+from bpe_quadrotor_ros.nodes.lifecycle import StopSignals, peek_id
 from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModel, MockModelParams
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -285,50 +284,35 @@ class MockVehicleNode(Node):
         self.endpoint.close()
 
 
-def _peek_id(argv: Sequence[str]) -> str:
-    """The ``id:=k`` of the command line (for a unique node name before parameters are read), or ''."""
-    for a in argv:
-        if a.startswith("id:="):
-            return a[4:].strip()
-    return ""
-
-
 def run(args: Sequence[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM; returns the exit code (0 on a signal, 2 on a bad configuration)."""
-    stop: list[int] = []
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.append(signum)
-
     argv = list(sys.argv if args is None else args)
     try:
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
         print(f"mock_vehicle: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
         return EXIT_CONFIG
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     node: MockVehicleNode | None = None
     code = EXIT_OK
-    try:
-        vid = _peek_id(argv)
-        node = MockVehicleNode(f"mock_vehicle_{vid}" if vid.isdigit() else "mock_vehicle")
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.05)
-        node.get_logger().info(f"stopped by signal {signal.Signals(stop[0]).name}; {node.summary()}")
-    except KeyboardInterrupt:
-        code = EXIT_OK
-    except BpeError as exc:
-        print(f"mock_vehicle: error: {exc}".replace("\n", " "), file=sys.stderr)
-        code = EXIT_CONFIG if node is None else EXIT_FAILED
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        for s, h in previous.items():
-            signal.signal(s, h)
+    with StopSignals() as stop:
+        try:
+            vid = peek_id(argv)
+            node = MockVehicleNode(f"mock_vehicle_{vid}" if vid.isdigit() else "mock_vehicle")
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while not stop:
+                executor.spin_once(timeout_sec=0.05)
+            node.get_logger().info(f"stopped by signal {stop.name}; {node.summary()}")
+        except KeyboardInterrupt:
+            code = EXIT_OK
+        except BpeError as exc:
+            print(f"mock_vehicle: error: {exc}".replace("\n", " "), file=sys.stderr)
+            code = EXIT_CONFIG if node is None else EXIT_FAILED
+        finally:
+            if node is not None:
+                node.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

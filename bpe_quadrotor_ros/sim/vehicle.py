@@ -154,27 +154,6 @@ def derivative(
     return unpack(packed_derivative(pack(x), omega_cmd, thrust_cmd, params, force))
 
 
-def axpy(x: VehicleState, h: float, dx: VehicleState) -> VehicleState:
-    """``x + h * dx`` field by field."""
-    return VehicleState(
-        x.p + h * dx.p, x.v + h * dx.v, x.R + h * dx.R, x.omega + h * dx.omega, x.thrust + h * dx.thrust
-    )
-
-
-def rk4_combine(
-    x: VehicleState, h: float, k1: VehicleState, k2: VehicleState, k3: VehicleState, k4: VehicleState
-) -> VehicleState:
-    """Classical RK4 update ``x + h/6 (k1 + 2 k2 + 2 k3 + k4)``."""
-    w = h / 6.0
-    return VehicleState(
-        x.p + w * (k1.p + 2.0 * k2.p + 2.0 * k3.p + k4.p),
-        x.v + w * (k1.v + 2.0 * k2.v + 2.0 * k3.v + k4.v),
-        x.R + w * (k1.R + 2.0 * k2.R + 2.0 * k3.R + k4.R),
-        x.omega + w * (k1.omega + 2.0 * k2.omega + 2.0 * k3.omega + k4.omega),
-        x.thrust + w * (k1.thrust + 2.0 * k2.thrust + 2.0 * k3.thrust + k4.thrust),
-    )
-
-
 def orthonormalize_rows9(R9: FloatArray) -> FloatArray:
     """Flat (n, 9) row-major matrices put back on SO(3): Gram-Schmidt on the rows (x, then y, z = x cross y).
 
