@@ -29,7 +29,7 @@ setup(
             f"leader = {PACKAGE}.nodes.leader:main",
             f"mock_vehicle = {PACKAGE}.nodes.mock_vehicle:main",
             f"simulate = {PACKAGE}.simulate_cli:main",
-            f"fly = {PACKAGE}.fly_cli:main",
+            f"fly = {PACKAGE}.flight.fly_cli:main",
         ],
     },
 )

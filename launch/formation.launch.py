@@ -7,7 +7,7 @@ Arguments (``name:=value``):
     domain_id    ROS_DOMAIN_ID of every node (default: inherited from the environment, else 0)
     mock         ``true`` starts a mock vehicle per agent; ``false`` for PX4 SITL / real vehicles (default true)
 
-The set of nodes and their parameters come from ``bpe_quadrotor_ros.launch_plan.plan_formation``, the same
+The set of nodes and their parameters come from ``bpe_quadrotor_ros.flight.launch_plan.plan_formation``, the same
 function ``scripts/fly`` uses, so both start the same flight.
 """
 
@@ -22,7 +22,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.launch_plan import PACKAGE, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import PACKAGE, plan_formation
 
 
 def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:

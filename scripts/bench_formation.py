@@ -67,7 +67,7 @@ def fly(n: int, duration_s: float, out: Path, mocap_hz: float) -> dict[str, Any]
                    + yaml.safe_dump(formation_config(n, duration_s, mocap_hz), sort_keys=False))
     t = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "bpe_quadrotor_ros.fly_cli", str(cfg), "--duration", str(duration_s),
+        [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", str(cfg), "--duration", str(duration_s),
          "--out", str(out / f"n{n}"), "--no-plots"],
         cwd=ROOT, capture_output=True, text=True, timeout=duration_s + 240,
     )

@@ -35,12 +35,12 @@ from typing import Any
 import pytest
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.flight_report import read_recording, write_report
-from bpe_quadrotor_ros.fly_cli import child_environment
-from bpe_quadrotor_ros.launch_plan import LaunchPlan, plan_formation
+from bpe_quadrotor_ros.flight.fly_cli import child_environment
+from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, plan_formation
+from bpe_quadrotor_ros.flight.recorder import FlightMonitor
+from bpe_quadrotor_ros.flight.report import read_recording, write_report
+from bpe_quadrotor_ros.flight.runner import FlightResult, ProcessGroup, reserve_isolation, run_flight, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
-from bpe_quadrotor_ros.recorder import FlightMonitor
-from bpe_quadrotor_ros.runner import FlightResult, ProcessGroup, reserve_isolation, run_flight, wait_for_ports
 
 pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
 

@@ -16,7 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.recorder import (
+from bpe_quadrotor_ros.flight.recorder import (
     LAND_ALL_TOPIC,
     FlightMonitor,
     message_definition,

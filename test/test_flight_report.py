@@ -13,8 +13,8 @@ from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.flight_report import compute_summary, format_summary, read_recording, write_report
-from bpe_quadrotor_ros.recorder import McapSink
+from bpe_quadrotor_ros.flight.recorder import McapSink
+from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
 from bpe_quadrotor_ros.ros_io import fill_pose, sec_to_stamp
 
 T0 = 1_700_000_000.0  # formation start [s, UNIX]
@@ -131,7 +131,7 @@ def rng() -> np.random.Generator:
 
 def test_grid_lateness_counts_late_ticks_once(rng: np.random.Generator) -> None:
     """Lateness against the timer's own grid: a stall is one late tick, not every tick after it."""
-    from bpe_quadrotor_ros.flight_report import grid_lateness
+    from bpe_quadrotor_ros.flight.report import grid_lateness
 
     period = 1.0 / 33.0
     t = 100.0 + np.arange(330) * period + rng.normal(0.0, 3e-4, 330)

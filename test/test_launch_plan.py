@@ -12,7 +12,7 @@ import pytest
 from fakes import FakeAgent, FakeConfig, fake_config
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -20,8 +20,8 @@ import pytest
 from fakes import fake_config
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.launch_plan import LaunchPlan, plan_formation
-from bpe_quadrotor_ros.runner import (
+from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, plan_formation
+from bpe_quadrotor_ros.flight.runner import (
     FlightResult,
     Isolation,
     ProcessGroup,
@@ -198,7 +198,7 @@ def test_no_orphans_when_runner_gets_sigterm(tmp_path: Path) -> None:
         f"""\
         import sys, time
         from pathlib import Path
-        from bpe_quadrotor_ros.runner import ProcessGroup
+        from bpe_quadrotor_ros.flight.runner import ProcessGroup
         g = ProcessGroup(Path({str(tmp_path)!r}), sigint_timeout_s=1.0, sigterm_timeout_s=1.0)
         c = g.start("sleeper", ["sleep", "60"])
         print(c.pid, flush=True)

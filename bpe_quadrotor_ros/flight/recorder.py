@@ -9,7 +9,7 @@ files, so readers need no ROS install.
 a single-threaded executor on a background thread, that owns the recorder, follows the vehicles' mission state
 for the console, and publishes land-all.
 
-Run alone: ``python -m bpe_quadrotor_ros.recorder OUT.mcap [--topic T ...]`` records until SIGINT/SIGTERM.
+Run alone: ``python -m bpe_quadrotor_ros.flight.recorder OUT.mcap [--topic T ...]`` records until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -364,7 +364,7 @@ class FlightMonitor:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Stand-alone recorder: ``python -m bpe_quadrotor_ros.recorder OUT.mcap [--ids 1 2 3]``; stops on Ctrl-C."""
+    """Stand-alone recorder: ``python -m bpe_quadrotor_ros.flight.recorder OUT.mcap [--ids 1 2 3]``; stops on Ctrl-C."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 

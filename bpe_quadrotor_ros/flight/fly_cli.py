@@ -26,9 +26,9 @@ from typing import Any
 import yaml
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.launch_plan import LaunchPlan, ParamValue, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ParamValue, plan_formation
 
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 def _param(text: str) -> tuple[int, str, ParamValue]:
@@ -89,8 +89,8 @@ def write_plan(path: Path, plan: LaunchPlan, python: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config import load_config, resolve_config
-    from bpe_quadrotor_ros.flight_report import format_summary, write_report
-    from bpe_quadrotor_ros.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
+    from bpe_quadrotor_ros.flight.report import format_summary, write_report
+    from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
 
     args = build_parser().parse_args(argv)
     try:
@@ -116,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     recording = out / "flight.mcap"
     print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, recording {recording}")
     started = time.time()
-    from bpe_quadrotor_ros.recorder import FlightMonitor
+    from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 
     monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),

@@ -32,7 +32,7 @@ from types import FrameType
 from typing import IO, Any, Protocol, Self
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.launch_plan import LaunchPlan, ProcessSpec
+from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ProcessSpec
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
 # Default range the runner picks a domain id from (tests use 80-89 explicitly; other suites use other ranges).
