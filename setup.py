@@ -28,6 +28,8 @@ setup(
             f"follower = {PACKAGE}.nodes.follower:main",
             f"leader = {PACKAGE}.nodes.leader:main",
             f"mock_vehicle = {PACKAGE}.nodes.mock_vehicle:main",
+            f"mock_fleet = {PACKAGE}.nodes.mock_fleet:main",
+            f"formation = {PACKAGE}.nodes.formation:main",
             f"simulate = {PACKAGE}.simulate_cli:main",
             f"fly = {PACKAGE}.flight.fly_cli:main",
         ],
