@@ -129,6 +129,92 @@ def test_sample_many_equals_sample(name: str, rng: np.random.Generator) -> None:
             np.testing.assert_array_equal(s.j, J[k, row])
 
 
+# The fast path may differ from numpy's only where math.sin/cos and np.sin/cos round differently: a few ulp.
+FAST_RTOL, FAST_ATOL = 1e-13, 1e-13
+
+
+def _assert_rows_match(ft: FormationTrajectory, t: float, agent_ids: list[int]) -> None:
+    ref = ft.sample(t)
+    fast = ft.sample_agents(t, agent_ids)
+    rows = [agent_id - 1 for agent_id in agent_ids]
+    for q, name in enumerate("pvaj"):
+        assert fast[q].shape == (len(agent_ids), 3) and fast[q].dtype == np.float64
+        np.testing.assert_allclose(fast[q], ref[q][rows], rtol=FAST_RTOL, atol=FAST_ATOL, err_msg=f"{name} at t={t}")
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIOS))
+def test_sample_agents_equals_the_rows_of_sample(name: str, rng: np.random.Generator) -> None:
+    make, duration = SCENARIOS[name]
+    ft = make()
+    # random times, every breakpoint (the right-hand limit) and just before it, before the start and after the end
+    bps = np.array(ft.breakpoints)
+    times = np.concatenate([rng.uniform(-5.0, duration + 20.0, 200), bps, bps - 1e-9])
+    for t in times:
+        agent_ids = [int(x) for x in rng.choice(ft.ids, size=int(rng.integers(1, ft.n + 1)), replace=False)]
+        _assert_rows_match(ft, float(t), agent_ids)
+    _assert_rows_match(ft, 7.0, [1, 1, ft.n])  # repeats allowed, order kept
+
+
+def test_sample_agents_equals_sample_for_every_block(rng: np.random.Generator) -> None:
+    blocks = _blocks()
+    ft = FormationTrajectory({k + 1: blocks[name] for k, name in enumerate(sorted(blocks))})
+    bps = np.array(ft.breakpoints)
+    for t in np.concatenate([rng.uniform(-3.0, 10.0, 300), bps, bps - 1e-9]):
+        _assert_rows_match(ft, float(t), list(ft.ids))
+
+
+def test_sample_agents_falls_back_on_eval_for_other_subclasses(rng: np.random.Generator) -> None:
+    class Cubic(Trajectory):  # only the vectorised _eval, as a user's block would have
+        def _eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            o = np.ones((t.shape[0], 3))
+            return (t**3)[:, None] * o, (3 * t**2)[:, None] * o, (6 * t)[:, None] * o, 6.0 * o
+
+        @property
+        def breakpoints(self) -> tuple[float, ...]:
+            return ()
+
+    class Square(ConstantScalar):  # a scalar without its own eval1
+        def eval(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            z = np.zeros_like(t)
+            return t * t, 2.0 * t, z + 2.0, z
+
+        def eval1(self, t: float) -> tuple[float, float, float, float]:
+            return super(ConstantScalar, self).eval1(t)
+
+    ft = FormationTrajectory({1: Cubic(), 2: ScaledOffset([1.0, -2.0, 0.5], Square(0.0))})
+    for t in rng.uniform(-3.0, 3.0, 20):
+        _assert_rows_match(ft, float(t), [2, 1])
+
+
+def test_sample_agents_rejects_bad_time_and_unknown_ids() -> None:
+    ft = paper_flight()
+    for bad in (float("nan"), float("inf"), "soon"):
+        with pytest.raises(InputError, match="t:"):
+            ft.sample_agents(bad, [1])  # type: ignore[arg-type]
+    with pytest.raises(InputError, match=r"agent 4.*known ids \[1, 2, 3\]"):
+        ft.sample_agents(1.0, [1, 4])
+    p, v, a, j = ft.sample_agents(np.float64(2.5), [])
+    assert p.shape == v.shape == a.shape == j.shape == (0, 3)
+
+
+def test_sample_agents_is_much_faster_than_sample() -> None:
+    ft = paper_flight()
+    n = 300
+
+    def cost(f: object) -> float:  # best of 3 [s]: the machine is shared
+        best = math.inf
+        for _ in range(3):
+            start = time.perf_counter()
+            for k in range(n):
+                f(0.03 * k)  # type: ignore[operator]
+            best = min(best, time.perf_counter() - start)
+        return best
+
+    full = cost(ft.sample)
+    fast = cost(lambda t: ft.sample_agents(t, (3, 1, 2)))
+    assert fast < 0.5 * full, f"sample_agents {fast / n * 1e6:.1f} us vs sample {full / n * 1e6:.1f} us per call"
+
+
 def test_s1_matches_the_paper_formula(rng: np.random.Generator) -> None:
     ft = paper_s1()
     assert ft.ids == (1, 2, 3, 4) and ft.breakpoints == ()

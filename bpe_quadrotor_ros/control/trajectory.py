@@ -3,6 +3,9 @@
 Everything is NED metres and seconds; time is always an argument (nothing here reads a clock). A
 :class:`Trajectory` describes one agent, a :class:`FormationTrajectory` all agents ``1..n``. Both are
 vectorised over time (:meth:`Trajectory.sample_many`) because the offline simulator precomputes ~10^4 samples.
+A controller tick needs the opposite: a few agents at one time. :meth:`FormationTrajectory.sample_agents` serves it
+with plain-float math (numpy's per-call cost dominates on (1, 3) arrays); it agrees with :meth:`sample_many` to
+rounding (``math.sin`` and ``np.sin`` may differ in the last bit).
 
 Breakpoints are the times where ``v``, ``a`` or ``j`` is discontinuous (for instance the ``|t - 40|`` kink of
 scenario S2). At a breakpoint every sampler returns the right-hand limit, so an integrator that restarts at a
@@ -57,6 +60,7 @@ Scalars (``scale``) are a number or one of::
 
 from __future__ import annotations
 
+import bisect
 import difflib
 import math
 from abc import ABC, abstractmethod
@@ -72,6 +76,14 @@ from bpe_quadrotor_ros.errors import ConfigError, InputError
 Samples = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
 """``(p, v, a, j)``: positions [m], velocities [m/s], accelerations [m/s^2], jerks [m/s^3], NED."""
 
+Vec3 = tuple[float, float, float]
+Sample1 = tuple[Vec3, Vec3, Vec3, Vec3]
+"""``(p, v, a, j)`` of one agent at one time as plain floats [m, m/s, m/s^2, m/s^3, NED] (the fast path)."""
+Scalar1 = tuple[float, float, float, float]
+"""``(s, s', s'', s''')`` at one time as plain floats."""
+
+_Z3: Vec3 = (0.0, 0.0, 0.0)
+
 _CONTINUITY_TOL_M = 1e-9  # a piecewise switch may not move the desired position by more than this
 
 
@@ -84,6 +96,14 @@ class ScalarFunction(ABC):
     @abstractmethod
     def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(s, s', s'', s''')`` at times ``t``: each (k,), for ``t`` (k,) [s]. Right-hand limit at a kink."""
+
+    def eval1(self, t: float) -> Scalar1:
+        """``(s, s', s'', s''')`` at one finite time ``t`` [s] as floats, unchecked; the values of :meth:`eval`.
+
+        The built-in functions override it with plain-float math; a subclass that does not falls back on :meth:`eval`.
+        """
+        s0, s1, s2, s3 = self.eval(np.array([t], dtype=np.float64))
+        return float(s0[0]), float(s1[0]), float(s2[0]), float(s3[0])
 
     @property
     @abstractmethod
@@ -100,6 +120,9 @@ class ConstantScalar(ScalarFunction):
     def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         z = np.zeros_like(t)
         return np.full_like(t, self.value), z, z, z
+
+    def eval1(self, t: float) -> Scalar1:
+        return self.value, 0.0, 0.0, 0.0
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -118,6 +141,12 @@ class SinusoidScalar(ScalarFunction):
     def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         th = self.rate * t + self.phase
         s, c = np.sin(th), np.cos(th)
+        w, amp = self.rate, self.amplitude
+        return self.mean + amp * s, amp * w * c, -amp * w**2 * s, -amp * w**3 * c
+
+    def eval1(self, t: float) -> Scalar1:
+        th = self.rate * t + self.phase
+        s, c = math.sin(th), math.cos(th)
         w, amp = self.rate, self.amplitude
         return self.mean + amp * s, amp * w * c, -amp * w**2 * s, -amp * w**3 * c
 
@@ -160,6 +189,11 @@ class PiecewiseLinearScalar(ScalarFunction):
         self._anchor_v = np.concatenate(([vk[0]], vk))
         jumps = np.abs(np.diff(self._slopes)) > 0.0
         self._breakpoints = tuple(float(x) for x in tk[jumps])
+        # Lists for eval1: bisect_right on a list is searchsorted(side='right') without numpy's per-call cost.
+        self._times_l: list[float] = tk.tolist()
+        self._slopes_l: list[float] = self._slopes.tolist()
+        self._anchor_t_l: list[float] = self._anchor_t.tolist()
+        self._anchor_v_l: list[float] = self._anchor_v.tolist()
 
     def eval(self, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         # side='right' puts a knot into the segment that starts there: the right-hand limit.
@@ -167,6 +201,11 @@ class PiecewiseLinearScalar(ScalarFunction):
         slope = self._slopes[r]
         z = np.zeros_like(t)
         return self._anchor_v[r] + slope * (t - self._anchor_t[r]), slope, z, z
+
+    def eval1(self, t: float) -> Scalar1:
+        r = bisect.bisect_right(self._times_l, t)  # the right-hand limit at a knot, as in eval
+        slope = self._slopes_l[r]
+        return self._anchor_v_l[r] + slope * (t - self._anchor_t_l[r]), slope, 0.0, 0.0
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -206,6 +245,16 @@ class Trajectory(ABC):
     def _eval(self, t: FloatArray) -> Samples:
         """Unchecked evaluation: ``t`` is a finite float64 (k,) array; returns four (k, 3) arrays."""
 
+    def _eval1(self, t: float) -> Sample1:
+        """Unchecked evaluation at one finite time ``t`` [s], as plain floats: the values of :meth:`_eval`.
+
+        The built-in blocks override it with float math that repeats :meth:`_eval` operation by operation, so the
+        two agree to the last bit except where ``math.sin``/``math.cos`` and numpy's differ. A subclass that does
+        not override it falls back on :meth:`_eval`.
+        """
+        p, v, a, j = self._eval(np.array([t], dtype=np.float64))
+        return _tuple3(p[0]), _tuple3(v[0]), _tuple3(a[0]), _tuple3(j[0])
+
     @property
     @abstractmethod
     def breakpoints(self) -> tuple[float, ...]:
@@ -229,6 +278,12 @@ class Trajectory(ABC):
         return self._eval(check_array("t", t, (None,)))
 
 
+def _tuple3(x: FloatArray | Sequence[float]) -> Vec3:
+    """A (3,) array or sequence as a tuple of three floats."""
+    a, b, c = x.tolist() if isinstance(x, np.ndarray) else x
+    return float(a), float(b), float(c)
+
+
 def _vec(t: FloatArray, x: FloatArray) -> FloatArray:
     """A (3,) vector repeated for each of the (k,) times: (k, 3)."""
     return np.broadcast_to(x, (t.shape[0], 3)).copy()
@@ -243,10 +298,14 @@ class StaticPoint(Trajectory):
 
     def __init__(self, point: FloatArray | Sequence[float]) -> None:
         self.point = check_array("point", point, (3,))
+        self._point1 = _tuple3(self.point)
 
     def _eval(self, t: FloatArray) -> Samples:
         z = np.zeros((t.shape[0], 3))
         return _vec(t, self.point), z, z.copy(), z.copy()
+
+    def _eval1(self, t: float) -> Sample1:
+        return self._point1, _Z3, _Z3, _Z3
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -267,10 +326,15 @@ class LinearMotion(Trajectory):
     def __init__(self, start: FloatArray | Sequence[float], velocity: FloatArray | Sequence[float]) -> None:
         self.start = check_array("start", start, (3,))
         self.velocity = check_array("velocity", velocity, (3,))
+        self._start1, self._velocity1 = _tuple3(self.start), _tuple3(self.velocity)
 
     def _eval(self, t: FloatArray) -> Samples:
         z = np.zeros((t.shape[0], 3))
         return self.start + t[:, None] * self.velocity, _vec(t, self.velocity), z, z.copy()
+
+    def _eval1(self, t: float) -> Sample1:
+        (s0, s1, s2), (w0, w1, w2) = self._start1, self._velocity1
+        return (s0 + t * w0, s1 + t * w1, s2 + t * w2), self._velocity1, _Z3, _Z3
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -292,6 +356,26 @@ def _scale_product(s: tuple[FloatArray, FloatArray, FloatArray, FloatArray], f: 
     )
 
 
+def _scale_product1(s: Scalar1, f: Sample1) -> Sample1:
+    """:func:`_scale_product` at one time, in floats: the same operations in the same order, per axis."""
+    s0, s1, s2, s3 = s
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = f
+    return (
+        (s0 * a0, s0 * a1, s0 * a2),
+        (s1 * a0 + s0 * b0, s1 * a1 + s0 * b1, s1 * a2 + s0 * b2),
+        (
+            s2 * a0 + 2.0 * s1 * b0 + s0 * c0,
+            s2 * a1 + 2.0 * s1 * b1 + s0 * c1,
+            s2 * a2 + 2.0 * s1 * b2 + s0 * c2,
+        ),
+        (
+            s3 * a0 + 3.0 * s2 * b0 + 3.0 * s1 * c0 + s0 * d0,
+            s3 * a1 + 3.0 * s2 * b1 + 3.0 * s1 * c1 + s0 * d1,
+            s3 * a2 + 3.0 * s2 * b2 + 3.0 * s1 * c2 + s0 * d2,
+        ),
+    )
+
+
 class ScaledOffset(Trajectory):
     """``p = s(t) offset``: an offset whose length varies in time (e.g. S1's breathing agent 2).
 
@@ -303,10 +387,14 @@ class ScaledOffset(Trajectory):
     def __init__(self, offset: FloatArray | Sequence[float], scale: ScalarFunction) -> None:
         self.offset = check_array("offset", offset, (3,))
         self.scale = scale
+        self._offset1 = _tuple3(self.offset)
 
     def _eval(self, t: FloatArray) -> Samples:
         z = np.zeros((t.shape[0], 3))
         return _scale_product(self.scale.eval(t), (_vec(t, self.offset), z, z, z))
+
+    def _eval1(self, t: float) -> Sample1:
+        return _scale_product1(self.scale.eval1(t), (self._offset1, _Z3, _Z3, _Z3))
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -354,6 +442,8 @@ class Rotation(Trajectory):
         self._par = self.axis * float(self.axis @ self.offset)
         self._a = self.offset - self._par
         self._b = np.cross(self.axis, self._a)
+        self._par1, self._a1, self._b1 = _tuple3(self._par), _tuple3(self._a), _tuple3(self._b)
+        self._center1 = _tuple3(self.center)
 
     @staticmethod
     def offset_for_radius(axis: FloatArray | Sequence[float], radius: float) -> FloatArray:
@@ -382,6 +472,23 @@ class Rotation(Trajectory):
         )
         p, v, acc, j = _scale_product(self.scale.eval(t), f)
         return p + self.center, v, acc, j
+
+    def _eval1(self, t: float) -> Sample1:
+        th = self.rate * t + self.phase
+        c, s = math.cos(th), math.sin(th)
+        w = self.rate
+        w2, w3 = -(w**2), w**3
+        (r0, r1, r2), (a0, a1, a2), (b0, b1, b2) = self._par1, self._a1, self._b1
+        # per axis, the operations of _eval: par + c a + s b, w (-s a + c b), -w^2 (c a + s b), w^3 (s a - c b)
+        f = (
+            (r0 + c * a0 + s * b0, r1 + c * a1 + s * b1, r2 + c * a2 + s * b2),
+            (w * (-s * a0 + c * b0), w * (-s * a1 + c * b1), w * (-s * a2 + c * b2)),
+            (w2 * (c * a0 + s * b0), w2 * (c * a1 + s * b1), w2 * (c * a2 + s * b2)),
+            (w3 * (s * a0 - c * b0), w3 * (s * a1 - c * b1), w3 * (s * a2 - c * b2)),
+        )
+        (p0, p1, p2), v, acc, j = _scale_product1(self.scale.eval1(t), f)
+        c0, c1, c2 = self._center1
+        return (p0 + c0, p1 + c1, p2 + c2), v, acc, j
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -417,6 +524,16 @@ class SumTrajectory(Trajectory):
             j += dj
         return p, v, a, j
 
+    def _eval1(self, t: float) -> Sample1:
+        p, v, a, j = self.terms[0]._eval1(t)
+        for term in self.terms[1:]:  # left to right, as _eval accumulates
+            dp, dv, da, dj = term._eval1(t)
+            p = (p[0] + dp[0], p[1] + dp[1], p[2] + dp[2])
+            v = (v[0] + dv[0], v[1] + dv[1], v[2] + dv[2])
+            a = (a[0] + da[0], a[1] + da[1], a[2] + da[2])
+            j = (j[0] + dj[0], j[1] + dj[1], j[2] + dj[2])
+        return p, v, a, j
+
     @property
     def breakpoints(self) -> tuple[float, ...]:
         return tuple(sorted({b for term in self.terms for b in term.breakpoints}))
@@ -448,6 +565,7 @@ class PiecewiseTrajectory(Trajectory):
         self.starts = starts
         self.blocks = tuple(b for _, b in segments)
         self.relative = relative
+        self._starts_l: list[float] = starts.tolist()
         for k in range(1, len(self.blocks)):
             tk = np.array([starts[k]])
             before = self.blocks[k - 1]._eval(tk - (starts[k - 1] if relative else 0.0))[0][0]
@@ -468,6 +586,10 @@ class PiecewiseTrajectory(Trajectory):
             for dst, src in zip(out, self.blocks[idx]._eval(tau), strict=False):
                 dst[mask] = src
         return out[0], out[1], out[2], out[3]
+
+    def _eval1(self, t: float) -> Sample1:
+        k = min(max(bisect.bisect_right(self._starts_l, t) - 1, 0), len(self.blocks) - 1)  # as _eval's clip
+        return self.blocks[k]._eval1(t - self._starts_l[k] if self.relative else t)
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -535,6 +657,37 @@ class FormationTrajectory:
         tt = check_array("t", [t], (1,))
         p, v, a, j = self._stack(tt)
         return p[0], v[0], a[0], j[0]
+
+    def sample_agents(self, t: float, agent_ids: Sequence[int]) -> Samples:
+        """``(p, v, a, j)`` of the agents ``agent_ids`` only, at time ``t`` [s]: the controller tick's fast path.
+
+        A follower needs its own row and its neighbours' rows, not the whole formation; this evaluates only those,
+        in plain floats (no numpy call per block). The values are :meth:`sample`'s rows to rounding (``math.sin``
+        and ``math.cos`` may differ from numpy's in the last bit).
+
+        Args:
+            t: time [s], finite.
+            agent_ids: ids to evaluate, in the order wanted (repeats allowed), e.g. ``(i, *neighbours)``.
+
+        Returns:
+            ``(p, v, a, j)``, each (len(agent_ids), 3) [m, m/s, m/s^2, m/s^3, NED], row r for ``agent_ids[r]``.
+
+        Raises:
+            InputError: ``t`` not a finite number, or an unknown agent id (naming the known ids).
+        """
+        try:
+            tf = float(t)
+        except (TypeError, ValueError):
+            tf = math.nan
+        if not math.isfinite(tf):
+            check_array("t", [t], (1,))  # raises with the message of sample()
+        rows = [self[agent_id]._eval1(tf) for agent_id in agent_ids]  # self[...] names an unknown id
+        if not rows:
+            z = np.zeros((0, 3))
+            return z, z.copy(), z.copy(), z.copy()
+        # One (4, k, 3) array built from the floats, cut into four contiguous (k, 3) blocks.
+        p, v, a, j = np.array(list(zip(*rows, strict=True)), dtype=np.float64)
+        return p, v, a, j
 
     def sample_many(self, t: FloatArray) -> Samples:
         """``(p, v, a, j)`` at times ``t`` (k,) [s]: each (k, n, 3), agent axis ordered as :attr:`ids`."""
