@@ -196,13 +196,19 @@ def declare(node: Node, specs: Iterable[ParamSpec], defaults: Defaults | None = 
     return values
 
 
-def unknown_overrides(node: Node) -> list[str]:
-    """Names given with ``-p`` / ``--params-file`` for this node that it does not declare (sorted)."""
+def unknown_overrides(node: Node, extra_known: Iterable[str] = ()) -> list[str]:
+    """Names given with ``-p`` / ``--params-file`` for this node that it does not declare (sorted).
+
+    ``extra_known``: names that belong to the process hosting the node (``formation``'s own ``ids``): a global
+    ``-p`` reaches every node of the process, so they are not typos here.
+    """
     # rclpy keeps the command-line and params-file overrides in this dict; there is no public accessor.
     overrides: Mapping[str, Any] = getattr(node, "_parameter_overrides", {})
+    extra = frozenset(extra_known)
     return sorted(
         name for name in overrides
-        if name not in SPECS and name not in RCLPY_PARAMETERS and not name.startswith("qos_overrides.")
+        if name not in SPECS and name not in RCLPY_PARAMETERS and name not in extra
+        and not name.startswith("qos_overrides.")
     )
 
 
@@ -244,12 +250,13 @@ def _check_pattern(name: str, value: str, *keys: str) -> None:
             raise ConfigError(f"parameter {name}: pattern must contain {key}, got {value!r}")
 
 
-def read_params(node: Node, role: str) -> tuple[NodeParams, FormationConfig]:
+def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple[NodeParams, FormationConfig]:
     """Declare every parameter on ``node``, load and check the experiment file, return (params, config).
 
     Args:
         node: the node (its ``-p`` / ``--params-file`` overrides are already attached).
         role: "leader" or "follower" (the id must have this role in the file).
+        extra_known: parameter names of the hosting process, not of this node (see :func:`unknown_overrides`).
 
     Raises:
         ConfigError: a bad or missing file, an id the file does not know or with the other role, a bad value
@@ -281,7 +288,7 @@ def read_params(node: Node, role: str) -> tuple[NodeParams, FormationConfig]:
     if offset < 0:
         raise ConfigError(f"parameter mavlink_port_offset: must be >= 0, got {offset}")
     values = declare(node, (p for p in PARAMETERS if p.stage == 2), config_defaults(config, vehicle_id))
-    unknown = unknown_overrides(node)
+    unknown = unknown_overrides(node, extra_known)
     if unknown:
         raise ConfigError(f"unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(SPECS))})")
     gains = make_gains(values, f"{source}: agent {vehicle_id} gains")

@@ -32,7 +32,7 @@ from bpe_quadrotor_ros.control.law import follower_command, relative_desired
 from bpe_quadrotor_ros.control.validate import check_array
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand, SetpointReport
 from bpe_quadrotor_ros.mission import PHASE_CODES, Phase
-from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode
+from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_agent
 from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
 
 REPO = Path(__file__).resolve().parents[1]
@@ -143,7 +143,7 @@ def p_star0() -> np.ndarray:
 def make_node(ctx: Context, role: str, vid: int, fake: FakeLink, **params: Any) -> AgentNode:
     overrides = [Parameter("id", value=vid), Parameter("ready_settle_s", value=0.0), *(
         Parameter(k, value=v) for k, v in params.items())]
-    return AgentNode(role, link_factory=lambda p, a, log: fake, node_name=f"{role}_{vid}_test", context=ctx,
+    return make_agent(role, link_factory=lambda p, a, log: fake, node_name=f"{role}_{vid}_test", context=ctx,
                      parameter_overrides=overrides)
 
 

@@ -1,0 +1,99 @@
+"""What the agent nodes use of the vehicle link, as typed protocols.
+
+``mavlink.link.VehicleLink`` is the real implementation; the in-process node tests inject a fake with the same
+surface. Every call returns at once: commands give a :class:`PendingLike` the node's tick polls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Protocol
+
+from bpe_quadrotor_ros.config import AgentConfig
+from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.node_params import NodeParams
+
+
+class LinkStatusLike(Protocol):
+    """The vehicle as its heartbeat shows it."""
+
+    @property
+    def alive(self) -> bool: ...
+    @property
+    def armed(self) -> bool: ...
+    @property
+    def mode(self) -> str: ...
+    @property
+    def landed_state(self) -> int: ...  # MAV_LANDED_STATE (0: undefined)
+
+
+class CommandResultLike(Protocol):
+    """How a command ended; ``str()`` gives the reason."""
+
+    @property
+    def ok(self) -> bool: ...
+
+
+class PendingLike(Protocol):
+    """A command in flight: ``done`` once acknowledged, refused or timed out; then ``result``."""
+
+    @property
+    def done(self) -> bool: ...
+    @property
+    def result(self) -> CommandResultLike | None: ...
+
+
+class SetpointReportLike(Protocol):
+    """What happened to one setpoint: ``clipped`` when the thrust curve clipped the request."""
+
+    @property
+    def clipped(self) -> bool: ...
+
+
+class VehicleLinkLike(Protocol):
+    """The link's surface the nodes use."""
+
+    def start(self) -> None: ...
+    def close(self) -> None: ...
+    @property
+    def status(self) -> LinkStatusLike: ...
+    def send_rates_thrust(self, omega_frd: FloatArray, thrust_n: float) -> SetpointReportLike: ...
+    def arm(self) -> PendingLike: ...
+    def takeoff(self, altitude_amsl_m: float = math.nan) -> PendingLike: ...
+    def land(self) -> PendingLike: ...
+    def set_mode(self, name: str) -> PendingLike: ...
+
+
+LinkFactory = Callable[[NodeParams, AgentConfig, Callable[[str], None]], VehicleLinkLike]
+
+
+def default_link_factory(params: NodeParams, agent: AgentConfig, log: Callable[[str], None]) -> VehicleLinkLike:
+    """The real MAVLink link to this vehicle (PX4, PX4 SITL or the mock)."""
+    from bpe_quadrotor_ros.mavlink.link import VehicleLink
+
+    return VehicleLink(
+        params.mavlink_endpoint, px4.system_id_for(params.vehicle_id), agent.vehicle.thrust_curve, logger=log,
+    )
+
+
+class FailedResult:
+    """The result of a command the link refused to send: not ok, with the reason."""
+
+    ok = False
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return self.reason
+
+
+class FailedCommand:
+    """A command the link refused to send (closed link, bad argument): done at once, not ok, with the reason."""
+
+    done = True
+
+    def __init__(self, reason: str) -> None:
+        self.result: CommandResultLike | None = FailedResult(reason)

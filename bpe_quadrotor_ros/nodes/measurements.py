@@ -1,0 +1,139 @@
+"""What one vehicle measures: its own motion capture and its neighbours', newest sample each, in NED.
+
+The store hands the law what the paper lets a follower have: unit bearings g_ij, relative velocities v_ij and,
+with motion-capture bearings, the distances d_ij (for the collision term only); plus the vehicle's own attitude,
+and its own position and velocity (leader law, geofence, analysis). Samples are taken at the control tick from
+polled subscriptions (``nodes.polled``): no Python runs per motion-capture message, and the tick always uses the
+newest sample. Conversion to NED happens once per sample, on first use (``ros_io``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+from rclpy.node import Node
+
+from bpe_quadrotor_ros.control.geometry import bearing
+from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.mission import stale_ids
+from bpe_quadrotor_ros.node_params import NodeParams, expand
+from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.ros_io import SENSOR_QOS, bearing_to_ned, pose_to_ned, twist_to_ned
+
+Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
+
+
+class MeasurementStore:
+    """Newest motion-capture pose and twist of this vehicle and its neighbours (and measured bearings).
+
+    Args:
+        node: owner of the subscriptions.
+        vid: this vehicle's id.
+        neighbours: ids the law senses (empty for the leader).
+        params: topic patterns and the bearing source.
+        group: the node's :class:`PolledGroup`.
+        on_system_clock: the node runs on the system clock (DDS reception stamps then date the samples).
+    """
+
+    def __init__(
+        self, node: Node, vid: int, neighbours: Sequence[int], params: NodeParams, group: PolledGroup, *,
+        on_system_clock: bool = True,
+    ) -> None:
+        self.vid = vid
+        self.neighbours = tuple(neighbours)
+        self.use_bearing_topic = bool(self.neighbours) and params.bearing_source == "topic"
+        ids = (vid, *self.neighbours)
+
+        def sub(msg_type: object, topic: str, convert: object) -> PolledSubscription:
+            return PolledSubscription(node, msg_type, topic, SENSOR_QOS, group, on_system_clock=on_system_clock,
+                                      convert=convert)  # type: ignore[arg-type]
+
+        self.pose: dict[int, PolledSubscription[Pose]] = {
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned) for j in ids}
+        self.twist: dict[int, PolledSubscription[FloatArray]] = {
+            j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned) for j in ids}
+        self.bearing: dict[int, PolledSubscription[FloatArray]] = {
+            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned)
+            for j in (self.neighbours if self.use_bearing_topic else ())}
+        self._all: list[PolledSubscription[Any]] = [*self.pose.values(), *self.twist.values(),
+                                                     *self.bearing.values()]
+        # what dates a neighbour's bearing: its pose (mocap bearings) or the measured bearing
+        self._bearing_src = self.bearing if self.use_bearing_topic else self.pose
+
+    def poll(self, now: float) -> None:
+        """Take every sample that arrived since the last poll (``now`` [s, node clock])."""
+        for s in self._all:
+            s.poll(now)
+
+    def complete(self) -> bool:
+        """Every sample the law needs has arrived at least once."""
+        need_pose = (self.vid,) if self.use_bearing_topic else (self.vid, *self.neighbours)
+        return (all(self.pose[j].has_value for j in need_pose)
+                and all(s.has_value for s in self.twist.values())
+                and all(s.has_value for s in self.bearing.values()))
+
+    def own(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(p_i (3,) [m, NED], R_i (3, 3) FRD -> NED, v_i (3,) [m/s, NED]); only when :meth:`complete`."""
+        p, R = self.pose[self.vid].value
+        return p, R, self.twist[self.vid].value
+
+    def own_position(self) -> FloatArray | None:
+        """p_i [m, NED], or None before the first pose."""
+        s = self.pose[self.vid]
+        return s.value[0] if s.has_value else None
+
+    def own_velocity(self) -> FloatArray | None:
+        """v_i [m/s, NED], or None before the first twist."""
+        s = self.twist[self.vid]
+        return s.value if s.has_value else None
+
+    def relative(self, p_i: FloatArray, v_i: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """The follower's measurements: g (N, 3) unit bearings, v_ij (N, 3) [m/s, NED], d (N,) [m] or None.
+
+        ``p_i`` only forms the bearings from motion capture (p_j - p_i); the law never sees a position.
+        """
+        if self.use_bearing_topic:
+            g = np.array([self.bearing[j].value for j in self.neighbours])
+            d: FloatArray | None = None
+        else:
+            pairs = [bearing(self.pose[j].value[0] - p_i) for j in self.neighbours]
+            g = np.array([gj for gj, _ in pairs])
+            d = np.array([dj for _, dj in pairs])
+        v_ij = np.array([self.twist[j].value for j in self.neighbours]) - v_i
+        return g, v_ij, d
+
+    def own_stale(self, now: float, staleness_s: float) -> bool:
+        """Own pose or twist older than ``staleness_s`` [s] (or never seen)."""
+        last = {0: self.pose[self.vid].t_rx, 1: self.twist[self.vid].t_rx}
+        return bool(stale_ids(now, last, staleness_s))
+
+    def stale_neighbours(self, now: float, staleness_s: float) -> tuple[int, ...]:
+        """Neighbours whose bearing source or twist is older than ``staleness_s`` [s] (or never seen)."""
+        last: dict[int, float | None] = {}
+        for j in self.neighbours:
+            times = (self.twist[j].t_rx, self._bearing_src[j].t_rx)
+            last[j] = None if None in times else min(t for t in times if t is not None)
+        return stale_ids(now, last, staleness_s)
+
+    def pose_ages(self, now: float) -> tuple[float, float]:
+        """(newest, oldest) age [s] of the neighbour bearings used (own pose for the leader); NaN if none."""
+        ids = self.neighbours or (self.vid,)
+        ages = [now - t for j in ids if (t := self._bearing_src[j].t_rx) is not None]
+        return (min(ages), max(ages)) if ages else (math.nan, math.nan)
+
+    def bearing_of(self, j: int) -> tuple[float, float, float]:
+        """Unit bearing to neighbour j [NED] for the terms topic; NaN if unknown."""
+        if self.use_bearing_topic:
+            s = self.bearing[j]
+            if s.has_value:
+                x, y, z = s.value
+                return float(x), float(y), float(z)
+            return math.nan, math.nan, math.nan
+        if self.pose[j].has_value and self.pose[self.vid].has_value:
+            g, _ = bearing(self.pose[j].value[0] - self.pose[self.vid].value[0])
+            return float(g[0]), float(g[1]), float(g[2])
+        return math.nan, math.nan, math.nan

@@ -1,0 +1,136 @@
+"""Subscriptions read at the consumer's own rate, with no executor wake-up per message.
+
+rclpy's executors cost about 1 ms of Python per wake-up on the machines this package targets, and a callback
+subscription wakes the executor for every message: 100 Hz motion capture of a few neighbours costs a third of a
+core that way. A :class:`PolledSubscription` is a normal rclpy subscription (it shows in ``ros2 node info``, its
+QoS is matched by DDS as usual) whose callback group never lets an executor wait on it; its owner takes what has
+arrived when it needs it (``take_message`` on the subscription handle, a C call), typically once per control tick.
+
+Time of arrival: DDS stamps each sample on reception (``received_timestamp``, system clock); for a node on the
+system clock that is the exact age of the data. Where the rmw gives no stamp, or the node runs on another clock
+(simulated time), the time of the poll that first saw the sample counts instead: never older than the truth by
+more than one poll period, so a staleness check built on it errs on the safe side by at most one tick.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Generic, TypeVar
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+T = TypeVar("T")
+
+
+class PolledGroup(CallbackGroup):
+    """A callback group no executor ever waits on or runs: its subscriptions are read by ``take_message``."""
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        return None
+
+
+def _ignore(msg: Any) -> None:  # never called: the group keeps the subscription out of every wait set
+    return None
+
+
+class PolledSubscription(Generic[T]):
+    """The newest message of one topic, taken on demand.
+
+    Args:
+        node: the owning node (the subscription is created on it).
+        msg_type: message class.
+        topic: topic name.
+        qos: QoS profile (depth 1 for sensor data: the newest sample is all a poll wants).
+        group: the :class:`PolledGroup` (one per node is enough).
+        on_system_clock: the node's clock is the system clock, so DDS reception stamps are on it.
+        convert: optional function applied once to the newest message, on first use of :attr:`value`.
+
+    Attributes:
+        count: messages taken so far.
+        t_rx: arrival time [s, node clock] of the newest message, None before the first.
+    """
+
+    __slots__ = ("_sub", "_msg_type", "_convert", "_raw", "_value", "_converted", "_system", "count", "t_rx")
+
+    def __init__(
+        self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
+        on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
+    ) -> None:
+        self._sub = node.create_subscription(msg_type, topic, _ignore, qos, callback_group=group)
+        self._msg_type = msg_type
+        self._convert = convert
+        self._raw: Any = None
+        self._value: Any = None
+        self._converted = False
+        self._system = on_system_clock
+        self.count = 0
+        self.t_rx: float | None = None
+
+    @property
+    def topic(self) -> str:
+        return str(self._sub.topic_name)
+
+    def take_all(self) -> list[tuple[Any, float | None]]:
+        """Every message waiting (oldest first) with its DDS reception time [s, system clock] or None.
+
+        Does not change the newest sample kept by :meth:`poll`; for readers that want each message (state
+        topics, recorders). A closed subscription (node destroyed) gives an empty list.
+        """
+        out: list[tuple[Any, float | None]] = []
+        handle = self._sub.handle
+        try:
+            with handle:
+                while True:
+                    taken = handle.take_message(self._msg_type, False)
+                    if taken is None:
+                        break
+                    msg, info = taken
+                    rts = int(info.get("received_timestamp", 0) or 0) if isinstance(info, dict) else 0
+                    out.append((msg, rts * 1e-9 if rts > 0 else None))
+        except Exception:  # noqa: BLE001 - InvalidHandle after destroy_node: nothing to take
+            return out
+        return out
+
+    def poll(self, now: float) -> bool:
+        """Take what has arrived; keep the newest. ``now`` [s, node clock] dates it when DDS gives no stamp.
+
+        Returns True if a new message arrived since the last poll.
+        """
+        taken = self.take_all()
+        if not taken:
+            return False
+        msg, rx = taken[-1]
+        self.count += len(taken)
+        self._raw, self._converted = msg, False
+        self.t_rx = min(now, rx) if (self._system and rx is not None) else now
+        return True
+
+    def put(self, msg: Any, t_rx: float) -> None:
+        """Store ``msg`` as if it had arrived at ``t_rx`` [s, node clock] (in-process use and tests)."""
+        self._raw, self._converted, self.t_rx = msg, False, t_rx
+        self.count += 1
+
+    @property
+    def message(self) -> Any:
+        """The newest message as received (None before the first)."""
+        return self._raw
+
+    @property
+    def value(self) -> T:
+        """The newest message, converted once (``convert``); raises whatever ``convert`` raises."""
+        if not self._converted:
+            self._value = self._raw if self._convert is None or self._raw is None else self._convert(self._raw)
+            self._converted = True
+        return self._value
+
+    @property
+    def has_value(self) -> bool:
+        return self._raw is not None
