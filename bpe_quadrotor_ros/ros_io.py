@@ -12,11 +12,9 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from bpe_quadrotor_ros.control.geometry import (
-    enu_to_ned,
-    quat_wxyz_to_rotmat,
-    rot_enu_flu_to_ned_frd,
-    rot_ned_frd_to_enu_flu,
-    rotmat_to_quat_wxyz,
+    quat_wxyz_to_rotmat_rows,
+    rot_rows_enu_flu_to_ned_frd,
+    rotmat_rows_to_quat_wxyz,
 )
 from bpe_quadrotor_ros.control.validate import FloatArray
 
@@ -65,44 +63,54 @@ def sec_to_stamp(t: float) -> TimeMsg:
     return TimeMsg(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
 
 
+# The conversions below run several times per control tick (and per mock publication). They work on the message's
+# plain floats and build one array at the end: numpy's per-call cost is most of the work on 3-vectors and
+# quaternions. The maps are those of control.geometry (CONTROL_SPEC conventions): p_ned = [p_enu.y, p_enu.x,
+# -p_enu.z], R_ned_frd = A R_enu_flu B; results equal the numpy forms (enu_to_ned, quat_wxyz_to_rotmat,
+# rot_enu_flu_to_ned_frd) to rounding.
+
+
 def pose_to_ned(msg: PoseStamped) -> tuple[FloatArray, FloatArray]:
-    """PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED)."""
+    """PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED).
+
+    The quaternion is normalised first; a zero or non-finite one gives a NaN attitude (the core rejects it).
+    """
     p = msg.pose.position
     q = msg.pose.orientation
-    p_ned = enu_to_ned(np.array([p.x, p.y, p.z]))
-    R = rot_enu_flu_to_ned_frd(quat_wxyz_to_rotmat(np.array([q.w, q.x, q.y, q.z])))
-    return p_ned, R
+    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(q.w, q.x, q.y, q.z))
+    return np.array([p.y, p.x, -p.z], dtype=np.float64), np.array(R, dtype=np.float64)
 
 
 def twist_to_ned(msg: TwistStamped) -> FloatArray:
     """TwistStamped linear velocity (ENU world) -> (3,) velocity [m/s, NED]."""
     v = msg.twist.linear
-    return enu_to_ned(np.array([v.x, v.y, v.z]))
+    return np.array([v.y, v.x, -v.z], dtype=np.float64)
 
 
 def bearing_to_ned(msg: Vector3Stamped) -> FloatArray:
     """Vector3Stamped unit bearing (ENU world) -> (3,) unit bearing [NED]."""
     b = msg.vector
-    return enu_to_ned(np.array([b.x, b.y, b.z]))
+    return np.array([b.y, b.x, -b.z], dtype=np.float64)
 
 
 def fill_pose(msg: PoseStamped, p_ned: FloatArray, R_ned_frd: FloatArray) -> PoseStamped:
-    """Write a NED position and FRD->NED attitude into a PoseStamped in ENU/FLU; returns ``msg``."""
-    p = enu_to_ned(p_ned)
-    q = rotmat_to_quat_wxyz(rot_ned_frd_to_enu_flu(R_ned_frd))
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = float(p[0]), float(p[1]), float(p[2])
+    """Write a NED position (3,) [m] and FRD->NED attitude (3, 3) into a PoseStamped in ENU/FLU; returns ``msg``."""
+    x, y, z = np.asarray(p_ned, dtype=np.float64).tolist()
+    rows = np.asarray(R_ned_frd, dtype=np.float64).tolist()
+    qw, qx, qy, qz = rotmat_rows_to_quat_wxyz(rot_rows_enu_flu_to_ned_frd(rows))  # the map is its own inverse
+    pos = msg.pose.position
+    pos.x, pos.y, pos.z = y, x, -z
     o = msg.pose.orientation
-    o.w, o.x, o.y, o.z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    o.w, o.x, o.y, o.z = qw, qx, qy, qz
     return msg
 
 
 def fill_twist(msg: TwistStamped, v_ned: FloatArray, omega_frd: FloatArray) -> TwistStamped:
-    """Write a NED velocity and FRD body rates into a TwistStamped (linear ENU, angular FLU); returns ``msg``."""
-    v = enu_to_ned(v_ned)
-    msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = float(v[0]), float(v[1]), float(v[2])
-    msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (
-        float(omega_frd[0]),
-        float(-omega_frd[1]),
-        float(-omega_frd[2]),
-    )
+    """Write a NED velocity (3,) [m/s] and FRD body rates (3,) [rad/s] into a TwistStamped (linear ENU, angular FLU);
+    returns ``msg``."""
+    vx, vy, vz = np.asarray(v_ned, dtype=np.float64).tolist()
+    wx, wy, wz = np.asarray(omega_frd, dtype=np.float64).tolist()
+    lin, ang = msg.twist.linear, msg.twist.angular
+    lin.x, lin.y, lin.z = vy, vx, -vz
+    ang.x, ang.y, ang.z = wx, -wy, -wz
     return msg

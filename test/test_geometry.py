@@ -129,3 +129,28 @@ def test_orthonormalize_returns_the_nearest_rotation(rng: np.random.Generator) -
     assert np.abs(out.T @ out - np.eye(3)).max() < 1e-12
     assert np.linalg.det(out) == pytest.approx(1.0)
     assert np.abs(out - R).max() < 1e-3
+
+
+def test_bearing_equals_the_numpy_form(rng: np.random.Generator) -> None:
+    for _ in range(200):
+        p = rng.normal(size=3) * rng.uniform(0.01, 100.0)
+        g, d = geo.bearing(p)
+        assert d == pytest.approx(float(np.linalg.norm(p)), rel=1e-15)
+        np.testing.assert_allclose(g, p / np.linalg.norm(p), rtol=0, atol=1e-15)
+    g, d = geo.bearing(np.zeros(3))
+    assert d == 0.0 and np.isnan(g).all()  # as 0/0 in numpy; the law rejects it
+
+
+def test_plain_float_rotation_forms_equal_the_numpy_ones(rng: np.random.Generator) -> None:
+    for _ in range(200):
+        q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        R = geo.quat_wxyz_to_rotmat(q)
+        np.testing.assert_allclose(np.array(geo.quat_wxyz_to_rotmat_rows(*q.tolist())), R, rtol=0, atol=4e-15)
+        np.testing.assert_array_equal(
+            np.array(geo.rot_rows_enu_flu_to_ned_frd(R.tolist())), geo.rot_enu_flu_to_ned_frd(R)
+        )
+        np.testing.assert_array_equal(
+            np.array(geo.rot_rows_enu_flu_to_ned_frd(R.tolist())), geo.rot_ned_frd_to_enu_flu(R)
+        )
+        np.testing.assert_array_equal(np.array(geo.rotmat_rows_to_quat_wxyz(R.tolist())), geo.rotmat_to_quat_wxyz(R))
+    assert np.isnan(np.array(geo.quat_wxyz_to_rotmat_rows(0.0, 0.0, 0.0, 0.0))).all()

@@ -7,10 +7,16 @@ All arrays are float64. Internal helpers trust their inputs (validation happens 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from bpe_quadrotor_ros.control.validate import FloatArray
+
+Vec3 = tuple[float, float, float]
+Rows3 = tuple[Vec3, Vec3, Vec3]
+"""A 3x3 matrix as three row tuples of plain floats: the form of the per-tick fast paths (numpy's per-call cost
+dominates on 3-vectors and 3x3 matrices, so the ROS boundary converts in floats and builds one array at the end)."""
 
 E3: FloatArray = np.array([0.0, 0.0, 1.0])
 GRAVITY = 9.81  # [m/s^2], along +e3 in NED (CONTROL_SPEC conventions)
@@ -39,8 +45,12 @@ def bearing(p_ij: FloatArray) -> tuple[FloatArray, float]:
     Returns:
         ``(g_ij, |p_ij|)``: unit (3,) bearing from i to j, and distance [m].
     """
-    d = float(np.linalg.norm(p_ij))
-    return p_ij / d, d
+    # plain floats: a norm and three divisions cost less than numpy's per-call overhead on a 3-vector
+    x, y, z = np.asarray(p_ij, dtype=np.float64).tolist()
+    d = math.sqrt(x * x + y * y + z * z)
+    if d == 0.0:  # as numpy's 0/0: NaN bearing (callers reject it), never ZeroDivisionError
+        return np.full(3, math.nan), d
+    return np.array([x / d, y / d, z / d]), d
 
 
 def wrap_angle(a: float) -> float:
@@ -82,35 +92,54 @@ def rotmat_from_euler_zyx(roll: float, pitch: float, yaw: float) -> FloatArray:
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
+def _unit_quat_rows(w: float, x: float, y: float, z: float) -> Rows3:
+    """Rotation matrix rows of a unit quaternion (w, x, y, z), in floats (the one copy of the formula)."""
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)),
+        (2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)),
+        (2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)),
+    )
+
+
 def quat_wxyz_to_rotmat(q: FloatArray) -> FloatArray:
     """Rotation matrix of a quaternion given as (w, x, y, z); normalised first."""
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    w, x, y, z = (q / np.linalg.norm(q)).tolist()
+    return np.array(_unit_quat_rows(w, x, y, z))
+
+
+def quat_wxyz_to_rotmat_rows(w: float, x: float, y: float, z: float) -> Rows3:
+    """Plain-float :func:`quat_wxyz_to_rotmat` of a quaternion (w, x, y, z), normalised first; rows of R.
+
+    Equal to it to rounding (the norm is summed in another order). A zero quaternion gives NaN rows, as numpy's 0/0.
+    """
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n == 0.0:
+        n = math.nan
+    return _unit_quat_rows(w / n, x / n, y / n, z / n)
+
+
+def rotmat_rows_to_quat_wxyz(R: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:
+    """Plain-float :func:`rotmat_to_quat_wxyz`: quaternion (w, x, y, z), w >= 0, of a 3x3 matrix given as rows."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = 2.0 * math.sqrt(1.0 + r00 - r11 - r22)
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = 2.0 * math.sqrt(1.0 + r11 - r00 - r22)
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + r22 - r00 - r11)
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
 
 
 def rotmat_to_quat_wxyz(R: FloatArray) -> FloatArray:
     """Quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method)."""
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    out = np.array(q)
-    return out if out[0] >= 0.0 else -out
+    return np.array(rotmat_rows_to_quat_wxyz(np.asarray(R, dtype=np.float64).tolist()))
 
 
 def orthonormalize(R: FloatArray) -> FloatArray:
@@ -142,3 +171,10 @@ def rot_enu_flu_to_ned_frd(R_enu_flu: FloatArray) -> FloatArray:
 def rot_ned_frd_to_enu_flu(R_ned_frd: FloatArray) -> FloatArray:
     """Attitude (3, 3) from NED/FRD to ENU/FLU (inverse of :func:`rot_enu_flu_to_ned_frd`)."""
     return ENU_TO_NED @ R_ned_frd @ FLU_TO_FRD
+
+
+def rot_rows_enu_flu_to_ned_frd(R: Sequence[Sequence[float]]) -> Rows3:
+    """Plain-float :func:`rot_enu_flu_to_ned_frd` on rows: ``A R B`` swaps rows 0 and 1, negates row 2 (A) and
+    negates columns 1 and 2 (B). The map is its own inverse, so it also takes NED/FRD rows to ENU/FLU."""
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+    return (r10, -r11, -r12), (r00, -r01, -r02), (-r20, r21, r22)
