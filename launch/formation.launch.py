@@ -5,7 +5,8 @@ Arguments (``name:=value``):
     duration     formation phase length [s] (default: the config's mission.duration_s)
     port_offset  MAVLink UDP port offset added to the SITL ports (default 0: plain PX4 SITL)
     domain_id    ROS_DOMAIN_ID of every node (default: inherited from the environment, else 0)
-    mock         ``true`` starts a mock vehicle per agent; ``false`` for PX4 SITL / real vehicles (default true)
+    mock         ``true`` starts mock vehicles; ``false`` for PX4 SITL / real vehicles (default true)
+    layout       ``fleet``: one mock_fleet and one formation process (default); ``per-vehicle``: a process per node
 
 The set of nodes and their parameters come from ``bpe_quadrotor_ros.flight.launch_plan.plan_formation``, the same
 function ``scripts/fly`` uses, so both start the same flight.
@@ -14,6 +15,7 @@ function ``scripts/fly`` uses, so both start the same flight.
 from __future__ import annotations  # noqa: I001 (ruff takes the repo's launch/ folder for the launch package)
 
 import os
+import tempfile
 from typing import Any
 
 from launch import LaunchDescription
@@ -37,18 +39,19 @@ def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
         port_offset=int(LaunchConfiguration("port_offset").perform(context)),
         duration_s=float(duration) if duration else None,
         mock_vehicles=LaunchConfiguration("mock").perform(context).lower() in ("true", "1", "yes"),
+        layout=LaunchConfiguration("layout").perform(context),
     )
     actions: list[Any] = [SetEnvironmentVariable(name=k, value=v) for k, v in plan.env]
-    actions += [
-        Node(
-            package=PACKAGE,
-            executable=p.executable,
-            name=p.name,
-            parameters=[p.parameter_dict()],
-            output="screen",
-        )
-        for p in plan.processes
-    ]
+    for p in plan.processes:
+        params: list[Any] = [p.parameter_dict()]
+        if p.node_parameters:  # per-node sections of a process hosting several nodes
+            fd, path_ = tempfile.mkstemp(prefix=f"{p.name}_", suffix=".yaml")
+            with os.fdopen(fd, "w") as f:
+                f.write(p.params_file_text())
+            params.append(path_)
+        # A name remaps every node of the process (__node:=): only for a process of one node.
+        named = {"name": p.name} if len(p.vehicle_ids) == 1 else {}
+        actions.append(Node(package=PACKAGE, executable=p.executable, parameters=params, output="screen", **named))
     return actions
 
 
@@ -60,5 +63,6 @@ def generate_launch_description() -> Any:
         DeclareLaunchArgument("port_offset", default_value="0", description="MAVLink UDP port offset"),
         DeclareLaunchArgument("domain_id", default_value="", description="ROS_DOMAIN_ID; empty: environment"),
         DeclareLaunchArgument("mock", default_value="true", description="start mock vehicles (false: PX4)"),
+        DeclareLaunchArgument("layout", default_value="fleet", description="fleet or per-vehicle"),
         OpaqueFunction(function=_setup),
     ])

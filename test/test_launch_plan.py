@@ -14,6 +14,11 @@ from fakes import FakeAgent, FakeConfig, fake_config
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
 
+
+def plan_pv(*args: Any, **kwargs: Any) -> Any:
+    """The per-vehicle layout: one process per node."""
+    return plan_formation(*args, layout="per-vehicle", **kwargs)
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -22,7 +27,7 @@ def _config(n: int = 3) -> FakeConfig:
 
 
 def test_processes_order_names_and_kinds() -> None:
-    plan = plan_formation(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100)
+    plan = plan_pv(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100)
     assert [p.name for p in plan.processes] == [
         "mock_vehicle_1", "mock_vehicle_2", "mock_vehicle_3", "leader_1", "follower_2", "follower_3",
     ]
@@ -35,7 +40,7 @@ def test_processes_order_names_and_kinds() -> None:
 
 
 def test_parameters_duration_offset_initial_position() -> None:
-    plan = plan_formation(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100, duration_s=12)
+    plan = plan_pv(_config(3), "/x/paper.yaml", domain_id=81, port_offset=4100, duration_s=12)
     f3 = plan.process("follower_3").parameter_dict()
     assert f3 == {"id": 3, "config_file": "/x/paper.yaml", "mavlink_port_offset": 4100, "duration_s": 12.0,
                   "home_amsl_m": MOCK_HOME_AMSL_M}
@@ -45,11 +50,11 @@ def test_parameters_duration_offset_initial_position() -> None:
     assert m2["mocap_hz"] == 50.0  # the experiment's rates.mocap_hz
     assert m2["mavlink_port_offset"] == 4100
     # Default duration from the config's mission.
-    assert plan_formation(_config(2), "c.yaml", domain_id=0).process("leader_1").parameter_dict()["duration_s"] == 120.0
+    assert plan_pv(_config(2), "c.yaml", domain_id=0).process("leader_1").parameter_dict()["duration_s"] == 120.0
 
 
 def test_command_line_keeps_types() -> None:
-    plan = plan_formation(_config(2), "/x/p.yaml", domain_id=82, port_offset=4200, duration_s=5.0)
+    plan = plan_pv(_config(2), "/x/p.yaml", domain_id=82, port_offset=4200, duration_s=5.0)
     cmd = plan.process("mock_vehicle_2").command("/usr/bin/python3")
     assert cmd[:4] == ("/usr/bin/python3", "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args")
     assert "id:=2" in cmd and "mavlink_port_offset:=4200" in cmd and "initial_position:=[2.0, -2.0]" in cmd
@@ -62,7 +67,7 @@ def test_command_line_keeps_types() -> None:
 
 
 def test_isolation_environment() -> None:
-    plan = plan_formation(_config(2), "c.yaml", domain_id=83, port_offset=4300)
+    plan = plan_pv(_config(2), "c.yaml", domain_id=83, port_offset=4300)
     env = plan.environment({"ROS_DOMAIN_ID": "0", "HOME": "/h"})
     assert env["ROS_DOMAIN_ID"] == "83"
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
@@ -70,14 +75,14 @@ def test_isolation_environment() -> None:
 
 
 def test_overrides_and_no_mocks() -> None:
-    plan = plan_formation(
+    plan = plan_pv(
         _config(3), "c.yaml", domain_id=84, mock_parameters={2: {"mocap_hz": 120.0}},
         controller_parameters={3: {"duration_s": 1.0}},
     )
     assert plan.process("mock_vehicle_2").parameter_dict()["mocap_hz"] == 120.0
     assert plan.process("mock_vehicle_1").parameter_dict()["mocap_hz"] == 50.0  # the experiment's rate
     assert plan.process("follower_3").parameter_dict()["duration_s"] == 1.0
-    real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
+    real = plan_pv(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
     assert real.mocks == () and len(real.controllers) == 3
     assert "home_amsl_m" not in real.process("leader_1").parameter_dict()  # real PX4: the node's own setting
 
@@ -155,11 +160,12 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     desc = mod.generate_launch_description()
     entities = desc.args[0]
     declared = {e.args[0] for e in entities if isinstance(e, _Recorder) and "default_value" in e.kwargs}
-    assert {"config", "duration", "port_offset", "domain_id", "mock"} <= declared
+    assert {"config", "duration", "port_offset", "domain_id", "mock", "layout"} <= declared
     opaque = [e for e in entities if "function" in e.kwargs]
     assert len(opaque) == 1
     _LaunchConfiguration.values = {
         "config": "paper_flight", "duration": "7.5", "port_offset": "4400", "domain_id": "85", "mock": "true",
+        "layout": "per-vehicle",
     }
     actions = opaque[0].kwargs["function"](context=None)
     nodes = [a for a in actions if "executable" in a.kwargs]
@@ -168,8 +174,49 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     from bpe_quadrotor_ros.config import load_config, resolve_config
 
     path = resolve_config("paper_flight")
-    plan = plan_formation(load_config(path), str(path), domain_id=85, port_offset=4400, duration_s=7.5)
+    plan = plan_pv(load_config(path), str(path), domain_id=85, port_offset=4400, duration_s=7.5)
     assert [n.kwargs["executable"] for n in nodes] == [p.executable for p in plan.processes]
     assert [n.kwargs["name"] for n in nodes] == [p.name for p in plan.processes]
     assert [n.kwargs["parameters"] for n in nodes] == [[p.parameter_dict()] for p in plan.processes]
     assert all(n.kwargs["package"] == "bpe_quadrotor_ros" for n in nodes)
+
+
+def test_fleet_layout_is_two_processes_whatever_the_size() -> None:
+    plan = plan_formation(_config(5), "/x/p.yaml", domain_id=81, port_offset=4100, duration_s=12.0)
+    assert plan.layout == "fleet"
+    assert [(p.name, p.executable, p.kind) for p in plan.processes] == [
+        ("mock_fleet", "mock_fleet", "mock"), ("formation", "formation", "controller")]
+    assert plan.vehicle_ids == (1, 2, 3, 4, 5)
+    fleet, formation = plan.processes
+    assert fleet.vehicle_ids == formation.vehicle_ids == (1, 2, 3, 4, 5)
+    assert fleet.parameter_dict() == {"config_file": "/x/p.yaml", "mavlink_port_offset": 4100,
+                                      "ids": [1, 2, 3, 4, 5], "mocap_hz": 50.0}
+    assert formation.parameter_dict() == {"config_file": "/x/p.yaml", "mavlink_port_offset": 4100,
+                                          "duration_s": 12.0, "home_amsl_m": MOCK_HOME_AMSL_M}
+    assert "id" not in formation.parameter_dict()  # the formation host sets each node's id itself
+    with pytest.raises(ValueError, match="not one"):
+        _ = fleet.vehicle_id
+
+
+def test_fleet_layout_parameters_fleet_wide_and_per_node() -> None:
+    plan = plan_formation(_config(3), "c.yaml", domain_id=84,
+                          mock_parameters={k: {"mocap_pos_std": 0.002} for k in (1, 2, 3)},
+                          controller_parameters={3: {"kp": 0.5, "bearing_source": "topic"}})
+    assert plan.process("mock_fleet").parameter_dict()["mocap_pos_std"] == 0.002
+    formation = plan.process("formation")
+    assert formation.node_parameters == (("follower_3", (("kp", 0.5), ("bearing_source", "topic"))),)
+    text = formation.params_file_text()
+    assert text == "follower_3:\n  ros__parameters:\n    kp: 0.5\n    bearing_source: topic\n"
+    import yaml
+
+    assert yaml.safe_load(text) == {"follower_3": {"ros__parameters": {"kp": 0.5, "bearing_source": "topic"}}}
+    cmd = formation.command("py", params_file="/tmp/f.yaml")
+    assert cmd[-2:] == ("--params-file", "/tmp/f.yaml")
+    with pytest.raises(ConfigError, match="params-file"):
+        formation.command("py")
+    with pytest.raises(ConfigError, match="per-vehicle"):
+        plan_formation(_config(3), "c.yaml", domain_id=84, mock_parameters={2: {"mocap_pos_std": 0.002}})
+    with pytest.raises(ConfigError, match="layout"):
+        plan_formation(_config(3), "c.yaml", domain_id=84, layout="one-big-process")
+    real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
+    assert [p.name for p in real.processes] == ["formation"]

@@ -39,13 +39,18 @@ FAKE_NODE = textwrap.dedent(
     args = sys.argv
     exe = args[args.index("-m") + 1].rsplit(".", 1)[-1]
     params = dict(a.split(":=", 1) for a in args if ":=" in a)
-    k, off = int(params["id"]), int(params["mavlink_port_offset"])
-    name = ("mock_vehicle" if exe == "mock_vehicle" else exe) + "_" + str(k)
+    off = int(params["mavlink_port_offset"])
+    fleet = exe in ("mock_fleet", "formation")  # one process for every vehicle: no id
+    ids = [int(v) for v in params["ids"].strip("[]").split(",")] if "ids" in params else []
+    k = 0 if fleet else int(params["id"])
+    name = exe if fleet else exe + "_" + str(k)
     how = os.environ.get("FAKE_" + name, "")
     print("fake", name, "pid", os.getpid(), "behaviour", repr(how), flush=True)
-    if exe == "mock_vehicle":
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 14580 + k - 1 + off))
+    if exe in ("mock_vehicle", "mock_fleet"):
+        socks = []
+        for j in (ids or [k]):
+            socks.append(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+            socks[-1].bind(("127.0.0.1", 14580 + j - 1 + off))
         signal.signal(signal.SIGINT, lambda *a: sys.exit(0))
         time.sleep(600)
     if how.startswith("exit"):
@@ -68,8 +73,9 @@ def fake_python(tmp_path: Path) -> str:
     return str(path)
 
 
-def _plan(offset: int) -> LaunchPlan:
-    return plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=offset)
+def _plan(offset: int, layout: str = "per-vehicle") -> LaunchPlan:
+    return plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=offset,
+                          layout=layout)
 
 
 class _Observer:
@@ -114,6 +120,17 @@ def test_flight_ends_when_controllers_finish(tmp_path: Path, fake_python: str) -
     log = (tmp_path / "logs" / "follower_3.log").read_text()
     assert "fake follower_3" in log and "mission done" in log
     assert all(udp_port_free(14580 + i + 4000) for i in range(3))
+
+
+def test_fleet_layout_flight_waits_for_every_port_and_per_node_parameters(tmp_path: Path, fake_python: str) -> None:
+    plan = plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=4020,
+                          controller_parameters={3: {"kp": 0.5}})
+    result, _ = _fly(plan, tmp_path, fake_python, {}, observer=_Observer())
+    assert result.ok, result.message
+    assert result.returncodes == {"mock_fleet": 0, "formation": 0}
+    params = (tmp_path / "logs" / "formation.params.yaml").read_text()
+    assert params == "follower_3:\n  ros__parameters:\n    kp: 0.5\n"
+    assert all(udp_port_free(14580 + i + 4020) for i in range(3))
 
 
 def test_failing_child_is_named_and_others_land(tmp_path: Path, fake_python: str) -> None:

@@ -2,7 +2,8 @@
 
     scripts/fly config/paper_flight.yaml --duration 30 --out runs/paper
 
-Starts a mock vehicle per agent, the leader and the followers as separate processes (``launch_plan``), waits
+Starts the mock vehicles and the controllers (``launch_plan``; ``--layout fleet``: one ``mock_fleet`` and one
+``formation`` process, the default; ``--layout per-vehicle``: a process per vehicle and per controller), waits
 for the mission (take-off, formation for ``--duration`` s, landing) to end, stops everything, and writes into
 ``--out``: ``flight.mcap`` (every topic; PlotJuggler / Foxglove), ``logs/<process>.log``, ``plan.json``,
 ``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
@@ -26,17 +27,20 @@ from typing import Any
 import yaml
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ParamValue, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
+ALL_VEHICLES = 0  # the ID of ``all:NAME=VALUE``
+
+
 def _param(text: str) -> tuple[int, str, ParamValue]:
-    """``ID:NAME=VALUE`` (VALUE read as YAML, so ``0.5`` is a float and ``[1.0, 2.0]`` a list)."""
+    """``ID:NAME=VALUE`` or ``all:NAME=VALUE`` (VALUE read as YAML: ``0.5`` is a float, ``[1.0, 2.0]`` a list)."""
     try:
         head, value = text.split("=", 1)
         vid, name = head.split(":", 1)
-        return int(vid), name, yaml.safe_load(value)
+        return (ALL_VEHICLES if vid == "all" else int(vid)), name, yaml.safe_load(value)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{text!r}: expected ID:NAME=VALUE ({exc})") from exc
 
@@ -53,17 +57,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RMS error window starts this long after t0 [s] (default: min(mission.settle_s, duration/2))")
     p.add_argument("--timeout", type=float, default=None, help="fail if not done after this [s] (default duration+90)")
     p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
-                   help="extra mock vehicle parameter (repeatable), e.g. 2:mocap_noise_m=0.002")
+                   help="extra mock vehicle parameter (repeatable), e.g. all:mocap_pos_std=0.002 (the fleet "
+                        "takes one set for every vehicle: per-vehicle values need --layout per-vehicle)")
     p.add_argument("--node-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
-                   help="extra leader/follower parameter (repeatable)")
+                   help="extra leader/follower parameter (repeatable), e.g. 3:kp=0.5 or all:staleness_s=0.5")
+    p.add_argument("--layout", choices=LAYOUTS, default=LAYOUT_FLEET,
+                   help="fleet: one mock_fleet + one formation process (default); per-vehicle: a process per node")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
     return p
 
 
-def _grouped(items: Sequence[tuple[int, str, ParamValue]]) -> dict[int, dict[str, ParamValue]]:
+def _grouped(items: Sequence[tuple[int, str, ParamValue]], ids: Sequence[int]) -> dict[int, dict[str, ParamValue]]:
+    """Per vehicle id: its parameters (``all`` first, then the vehicle's own, which win)."""
     out: dict[int, dict[str, ParamValue]] = {}
-    for vid, name, value in items:
-        out.setdefault(vid, {})[name] = value
+    for vid, name, value in sorted(items, key=lambda item: item[0] != ALL_VEHICLES):
+        for k in (ids if vid == ALL_VEHICLES else (vid,)):
+            out.setdefault(k, {})[name] = value
     return out
 
 
@@ -80,8 +89,12 @@ def write_plan(path: Path, plan: LaunchPlan, python: str) -> None:
     doc: dict[str, Any] = {
         "config_file": plan.config_file, "duration_s": plan.duration_s, "domain_id": plan.domain_id,
         "port_offset": plan.port_offset, "env": dict(plan.env),
-        "processes": [{"name": p.name, "kind": p.kind, "vehicle_id": p.vehicle_id,
-                       "parameters": p.parameter_dict(), "command": list(p.command(python))} for p in plan.processes],
+        "layout": plan.layout,
+        "processes": [{"name": p.name, "kind": p.kind, "vehicle_ids": list(p.vehicle_ids),
+                       "parameters": p.parameter_dict(),
+                       "node_parameters": {n: dict(v) for n, v in p.node_parameters},
+                       "command": list(p.command(python, params_file=f"logs/{p.name}.params.yaml"))}
+                      for p in plan.processes],
     }
     path.write_text(json.dumps(doc, indent=2) + "\n")
 
@@ -101,10 +114,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fly: {exc}", file=sys.stderr)
         return 2
     python = sys.executable
+    ids = [int(a.id) for a in config.agents]
     try:
         plan = plan_formation(
             config, str(path), domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
-            mock_parameters=_grouped(args.mock_param), controller_parameters=_grouped(args.node_param),
+            mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
+            layout=args.layout,
         )
     except ConfigError as exc:
         iso.release()
@@ -114,7 +129,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write_plan(out / "plan.json", plan, python)
     recording = out / "flight.mcap"
-    print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, recording {recording}")
+    print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, layout {plan.layout}, "
+          f"recording {recording}")
     started = time.time()
     from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 

@@ -2,11 +2,15 @@
 
 ``plan_formation`` is the one function both ``scripts/fly`` (through ``runner.py``) and
 ``launch/formation.launch.py`` call, so a flight on mock vehicles and a ``ros2 launch`` on a real install start
-the same set of nodes with the same parameters:
+the same set of nodes with the same parameters. Two layouts of the same nodes:
 
-- one mock vehicle per agent (``mock_vehicle``; left out for real vehicles / PX4 SITL), started first so the
-  autopilot ports are bound before a controller talks to them;
-- the leader (agent 1), then the followers in id order (``leader`` / ``follower``).
+- ``fleet`` (the default): one ``mock_fleet`` process simulates every vehicle (left out for real vehicles / PX4
+  SITL) and one ``formation`` process hosts every vehicle's controller node - one ground computer flying the
+  formation over MAVLink radios, as in the paper's experiment. Cheapest: two rclpy processes whatever the size.
+- ``per-vehicle``: one ``mock_vehicle`` per agent, then the leader (agent 1) and the followers in id order
+  (``leader`` / ``follower``), each in its own process: the shape of one computer per vehicle.
+
+Mocks start first so the autopilot ports are bound before a controller talks to them.
 
 Isolation (so that flights and tests side by side do not hear each other): every flight gets its own
 ``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a MAVLink UDP port offset added to the SITL
@@ -35,6 +39,10 @@ PORT_OFFSET_MAX = 50_000
 MOCK_HOME_AMSL_M = 488.0
 
 ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequence[str]
+
+LAYOUT_FLEET = "fleet"
+LAYOUT_PER_VEHICLE = "per-vehicle"
+LAYOUTS = (LAYOUT_FLEET, LAYOUT_PER_VEHICLE)
 
 
 class ConfigLike(Protocol):
@@ -91,19 +99,30 @@ class ProcessSpec:
     """One process of a flight.
 
     Attributes:
-        name: unique readable name (``mock_vehicle_2``, ``leader_1``, ``follower_3``), also its log file stem.
+        name: unique readable name (``mock_vehicle_2``, ``leader_1``, ``follower_3``, ``mock_fleet``,
+            ``formation``), also its log file stem.
         executable: console script / module name under ``bpe_quadrotor_ros.nodes``
-            (``mock_vehicle``, ``leader``, ``follower``).
-        kind: ``"mock"`` (a vehicle) or ``"controller"`` (leader or follower; its exit ends the mission).
-        vehicle_id: agent id k (1 = leader).
-        parameters: ROS parameters as ordered ``(name, value)`` pairs.
+            (``mock_vehicle``, ``leader``, ``follower``, ``mock_fleet``, ``formation``).
+        kind: ``"mock"`` (vehicles) or ``"controller"`` (leader and/or followers; its exit ends the mission).
+        vehicle_ids: agent ids k (1 = leader) the process serves.
+        parameters: ROS parameters as ordered ``(name, value)`` pairs (every node of the process gets them).
+        node_parameters: per-node sections ``(node name, ((name, value), ...))`` for a process that hosts several
+            nodes; given to it as a ``--params-file`` (:meth:`params_file_text`).
     """
 
     name: str
     executable: str
     kind: str
-    vehicle_id: int
+    vehicle_ids: tuple[int, ...]
     parameters: tuple[tuple[str, ParamValue], ...]
+    node_parameters: tuple[tuple[str, tuple[tuple[str, ParamValue], ...]], ...] = ()
+
+    @property
+    def vehicle_id(self) -> int:
+        """The one vehicle of a per-vehicle process (ValueError for a fleet or formation process)."""
+        if len(self.vehicle_ids) != 1:
+            raise ValueError(f"{self.name} serves vehicles {list(self.vehicle_ids)}, not one")
+        return self.vehicle_ids[0]
 
     @property
     def module(self) -> str:
@@ -121,9 +140,25 @@ class ProcessSpec:
             args += ["-p", f"{name}:={format_param(value)}"]
         return tuple(args)
 
-    def command(self, python: str) -> tuple[str, ...]:
-        """Full argv: ``python -m bpe_quadrotor_ros.nodes.<executable> --ros-args ...``."""
-        return (python, "-m", self.module, *self.ros_args())
+    def params_file_text(self) -> str:
+        """The ``--params-file`` YAML of :attr:`node_parameters` ('' when there are none)."""
+        if not self.node_parameters:
+            return ""
+        lines: list[str] = []
+        for node, params in self.node_parameters:
+            lines += [f"{node}:", "  ros__parameters:"]
+            lines += [f"    {name}: {format_param(value)}" for name, value in params]
+        return "\n".join(lines) + "\n"
+
+    def command(self, python: str, params_file: str | None = None) -> tuple[str, ...]:
+        """Full argv: ``python -m bpe_quadrotor_ros.nodes.<executable> --ros-args ...``.
+
+        ``params_file``: where :meth:`params_file_text` was written (required when there are node parameters).
+        """
+        if self.node_parameters and not params_file:
+            raise ConfigError(f"{self.name}: per-node parameters need a --params-file path")
+        extra = ("--params-file", params_file) if self.node_parameters and params_file else ()
+        return (python, "-m", self.module, *self.ros_args(), *extra)
 
 
 @dataclass(frozen=True)
@@ -135,8 +170,9 @@ class LaunchPlan:
         duration_s: formation phase length [s] passed to the controllers.
         domain_id: ROS_DOMAIN_ID of every process of the flight.
         port_offset: MAVLink UDP port offset of every vehicle.
-        processes: mocks first (id order), then the leader, then the followers (id order).
+        processes: mocks first (id order), then the controllers (leader first, followers in id order).
         env: environment variables to set in every child.
+        layout: ``"fleet"`` or ``"per-vehicle"`` (see the module docstring).
     """
 
     config_file: str
@@ -145,6 +181,7 @@ class LaunchPlan:
     port_offset: int
     processes: tuple[ProcessSpec, ...]
     env: tuple[tuple[str, str], ...] = field(default=())
+    layout: str = LAYOUT_FLEET
 
     @property
     def mocks(self) -> tuple[ProcessSpec, ...]:
@@ -156,7 +193,7 @@ class LaunchPlan:
 
     @property
     def vehicle_ids(self) -> tuple[int, ...]:
-        return tuple(p.vehicle_id for p in self.controllers)
+        return tuple(k for p in self.controllers for k in p.vehicle_ids)
 
     def process(self, name: str) -> ProcessSpec:
         """The process called ``name`` (KeyError if none)."""
@@ -197,6 +234,7 @@ def plan_formation(
     mock_vehicles: bool = True,
     mock_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
     controller_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
+    layout: str = LAYOUT_FLEET,
 ) -> LaunchPlan:
     """The processes of one formation flight.
 
@@ -207,17 +245,24 @@ def plan_formation(
         port_offset: MAVLink UDP port offset (>= 0) added to the SITL ports of every vehicle.
         duration_s: formation phase length [s] (> 0); None: the config's ``mission.duration_s``.
         mock_vehicles: start a mock vehicle per agent (False on PX4 SITL or real vehicles).
-        mock_parameters: extra mock parameters per vehicle id (noise, dropout, ...), override the plan's.
-        controller_parameters: extra leader/follower parameters per vehicle id.
+        mock_parameters: extra mock parameters per vehicle id (noise, dropout, ...), override the plan's. The
+            fleet simulates every vehicle with one set: there they must be the same for every vehicle.
+        controller_parameters: extra leader/follower parameters per vehicle id (the formation process gets them
+            as per-node sections of a params file).
+        layout: ``"fleet"`` (mock_fleet + formation, the default) or ``"per-vehicle"`` (a process per node).
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
-        (``initial_position`` = x, y of p_i*(0) [m, NED]), so the take-off ends near the formation; with mocks the
-        controllers get ``home_amsl_m`` = ``MOCK_HOME_AMSL_M`` (the mock's floor altitude, for take-off param7).
+        (``initial_position`` = x, y of p_i*(0) [m, NED]; the fleet reads it from the experiment itself), so the
+        take-off ends near the formation; with mocks the controllers get ``home_amsl_m`` = ``MOCK_HOME_AMSL_M``
+        (the mock's floor altitude, for take-off param7).
 
     Raises:
-        ConfigError: bad domain id, port offset, duration or agent list.
+        ConfigError: bad domain id, port offset, duration, layout or agent list; per-vehicle mock parameters in
+            the fleet layout.
     """
+    if layout not in LAYOUTS:
+        raise ConfigError(f"layout: must be one of {', '.join(LAYOUTS)}, got {layout!r}")
     _check_int("domain_id", domain_id, 0, DOMAIN_ID_MAX)
     _check_int("port_offset", port_offset, 0, PORT_OFFSET_MAX)
     duration = float(config.mission.duration_s if duration_s is None else duration_s)
@@ -238,20 +283,34 @@ def plan_formation(
 
     p0 = config.trajectory.sample(0.0)[0]  # (n, 3) desired positions at t = 0 [m, NED], rows by id
     common: list[tuple[str, ParamValue]] = [("config_file", str(config_file)), ("mavlink_port_offset", port_offset)]
-    processes: list[ProcessSpec] = []
+    ctrl_common: list[tuple[str, ParamValue]] = [*common, ("duration_s", duration)]
     if mock_vehicles:
-        for row, k in enumerate(ids):
-            params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])]),
-                           ("mocap_hz", float(config.rates.mocap_hz))])
-            params.update(extra_mock.get(k, {}))
-            processes.append(ProcessSpec(f"mock_vehicle_{k}", "mock_vehicle", "mock", k, tuple(params.items())))
-    for a in agents:
-        k = int(a.id)
-        params = dict([("id", k), *common, ("duration_s", duration)])
+        ctrl_common.append(("home_amsl_m", MOCK_HOME_AMSL_M))
+    mocap: list[tuple[str, ParamValue]] = [("mocap_hz", float(config.rates.mocap_hz))]
+    processes: list[ProcessSpec] = []
+    if layout == LAYOUT_FLEET:
         if mock_vehicles:
-            params["home_amsl_m"] = MOCK_HOME_AMSL_M
-        params.update(extra_ctrl.get(k, {}))
-        processes.append(ProcessSpec(f"{a.role}_{k}", str(a.role), "controller", k, tuple(params.items())))
+            shared = _fleet_wide(extra_mock, ids)
+            params = dict([*common, ("ids", list(ids)), *mocap])
+            params.update(shared)
+            processes.append(ProcessSpec("mock_fleet", "mock_fleet", "mock", tuple(ids), tuple(params.items())))
+        sections = tuple(
+            (f"{a.role}_{int(a.id)}", tuple(extra_ctrl[int(a.id)].items()))
+            for a in agents if extra_ctrl.get(int(a.id)))
+        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl_common),
+                                     sections))
+    else:
+        if mock_vehicles:
+            for row, k in enumerate(ids):
+                params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])]),
+                               *mocap])
+                params.update(extra_mock.get(k, {}))
+                processes.append(ProcessSpec(f"mock_vehicle_{k}", "mock_vehicle", "mock", (k,), tuple(params.items())))
+        for a in agents:
+            k = int(a.id)
+            params = dict([("id", k), *ctrl_common])
+            params.update(extra_ctrl.get(k, {}))
+            processes.append(ProcessSpec(f"{a.role}_{k}", str(a.role), "controller", (k,), tuple(params.items())))
     return LaunchPlan(
         config_file=str(config_file),
         duration_s=duration,
@@ -259,4 +318,16 @@ def plan_formation(
         port_offset=port_offset,
         processes=tuple(processes),
         env=isolation_env(domain_id),
+        layout=layout,
     )
+
+
+def _fleet_wide(extra: Mapping[int, Mapping[str, ParamValue]], ids: Sequence[int]) -> dict[str, ParamValue]:
+    """The mock parameters of a fleet: one set for every vehicle (ConfigError if they differ by vehicle)."""
+    if not extra:
+        return {}
+    sets = [dict(extra.get(k, {})) for k in ids]
+    if any(s != sets[0] for s in sets[1:]):
+        raise ConfigError("mock parameters differ between vehicles; the fleet layout simulates every vehicle with "
+                          "one set: give the same to all, or fly --layout per-vehicle")
+    return sets[0]

@@ -414,10 +414,10 @@ def run_flight(
     try:
         mocks = []
         for spec in plan.mocks:
-            child = group.start(spec.name, spec.command(python), child_env)
-            mocks.append((child, sitl_ports(spec.vehicle_id, plan.port_offset)[0]))
+            child = group.start(spec.name, _command(spec, python, group.log_dir), child_env)
+            mocks += [(child, sitl_ports(k, plan.port_offset)[0]) for k in spec.vehicle_ids]
         wait_for_ports(group, mocks, ready_timeout_s)
-        controllers = [group.start(s.name, s.command(python), child_env) for s in plan.controllers]
+        controllers = [group.start(s.name, _command(s, python, group.log_dir), child_env) for s in plan.controllers]
         console(f"[fly] started {len(group.children)} processes (ROS_DOMAIN_ID={plan.domain_id}, "
                 f"port offset {plan.port_offset}, logs in {group.log_dir})")
         next_progress = time.monotonic()
@@ -461,6 +461,15 @@ def run_flight(
     return FlightResult(ok, message, codes, tuple(failed), interrupted, time.monotonic() - t_start)
 
 
+def _command(spec: ProcessSpec, python: str, folder: Path) -> tuple[str, ...]:
+    """The child's argv; per-node parameters go to ``<folder>/<name>.params.yaml`` (its ``--params-file``)."""
+    if not spec.node_parameters:
+        return spec.command(python)
+    path = folder / f"{spec.name}.params.yaml"
+    path.write_text(spec.params_file_text())
+    return spec.command(python, params_file=str(path))
+
+
 def _failures(children: Sequence[Child], controllers: Sequence[Child]) -> list[Child]:
     """Children that ended the flight: a non-zero exit, or a mock that exited while a controller still runs."""
     controllers_running = any(c.returncode is None for c in controllers)
@@ -493,9 +502,10 @@ def _land_others(group: ProcessGroup, controllers: Sequence[Child], observer: Fl
 
 
 def child_summary(result: FlightResult, specs: Sequence[ProcessSpec]) -> list[dict[str, Any]]:
-    """Per process: name, kind, vehicle id, exit code and its description (for summary.json)."""
+    """Per process: name, kind, vehicle ids, exit code and its description (for summary.json)."""
     return [
-        {"name": s.name, "kind": s.kind, "vehicle_id": s.vehicle_id, "exit_code": result.returncodes.get(s.name),
+        {"name": s.name, "kind": s.kind, "vehicle_ids": list(s.vehicle_ids),
+         "exit_code": result.returncodes.get(s.name),
          "exit": describe_exit(result.returncodes.get(s.name))}
         for s in specs
     ]

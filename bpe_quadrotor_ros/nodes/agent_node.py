@@ -33,18 +33,15 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
@@ -79,7 +76,6 @@ from bpe_quadrotor_ros.mission import (
     shutdown_command,
 )
 from bpe_quadrotor_ros.node_params import NodeParams, expand, read_params, updated_gains
-from bpe_quadrotor_ros.nodes.lifecycle import StopSignals, peek_id
 from bpe_quadrotor_ros.nodes.link_protocol import (
     FailedCommand,
     LinkFactory,
@@ -94,7 +90,7 @@ from bpe_quadrotor_ros.ros_io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stam
 
 __all__ = [
     "EXIT_CONFIG", "EXIT_FAILED", "EXIT_OK", "TERMS_FIELDS", "AgentNode", "FollowerNode", "LeaderNode",
-    "hover_setpoint", "make_agent", "run",
+    "hover_setpoint", "make_agent",
 ]
 
 EXIT_OK = 0  # mission completed (or land-all), or stopped by SIGINT/SIGTERM with the vehicle left safe
@@ -648,60 +644,3 @@ def make_agent(role: str, **kwargs: Any) -> AgentNode:
     if role not in ROLES:
         raise ConfigError(f"role: must be 'follower' or 'leader', got {role!r}")
     return ROLES[role](**kwargs)
-
-
-# ---------------------------------------------------------------------------------------------------- main
-
-
-def run(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
-    """Run one follower/leader node until its mission is over or it is stopped; returns the exit code.
-
-    Jazzy form: ``rclpy.init`` / try / ``KeyboardInterrupt`` / finally (safe shutdown of the vehicle,
-    ``destroy_node``, ``rclpy.try_shutdown``). SIGINT and SIGTERM stop the spin loop (our own handlers, so that
-    the vehicle is made safe before the context goes down).
-    """
-    argv = list(sys.argv if args is None else args)
-    vid = peek_id(argv, missing="?")
-    with StopSignals() as stop:
-        try:
-            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
-            print(f"{role} (id {vid}): error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
-            return EXIT_CONFIG
-        node: AgentNode | None = None
-        code = EXIT_OK
-        try:
-            name = f"{role}_{vid}" if vid.isdigit() else role
-            node = make_agent(role, link_factory=link_factory, node_name=name)
-            if stop:  # a signal during start-up
-                return EXIT_OK
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            while not stop and not node.finished:
-                executor.spin_once(timeout_sec=0.05)
-            if node.finished and not node.params.exit_when_done:
-                while not stop:
-                    executor.spin_once(timeout_sec=0.1)
-            code = node.exit_code if node.finished else EXIT_OK
-            if stop:
-                node.get_logger().info(f"stopped by signal {stop.name}")
-        except KeyboardInterrupt:
-            code = EXIT_OK
-        except BpeError as exc:
-            print(f"{role} (id {vid}): error: {exc}".replace("\n", " "), file=sys.stderr)
-            code = EXIT_CONFIG if node is None else EXIT_FAILED
-        except Exception as exc:  # noqa: BLE001 - unexpected: still one line and a safe vehicle
-            print(f"{role} (id {vid}): unexpected error: {type(exc).__name__}: {exc}".replace("\n", " "),
-                  file=sys.stderr)
-            code = EXIT_FAILED
-        finally:
-            if node is not None:
-                node.shutdown_vehicle()
-                node.destroy_node()
-            rclpy.try_shutdown()
-    return code
-
-
-def main_for(role: str, args: Sequence[str] | None = None) -> None:
-    """Console entry point body: run and exit with its code."""
-    sys.exit(run(role, args))

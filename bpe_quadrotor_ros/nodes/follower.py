@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from bpe_quadrotor_ros.nodes.agent_node import main_for
+from bpe_quadrotor_ros.nodes.agent_host import main_for
 
 
 def main(args: Sequence[str] | None = None) -> None:

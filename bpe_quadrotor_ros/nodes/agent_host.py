@@ -1,0 +1,134 @@
+"""Running agent nodes in a process: one (``follower`` / ``leader``) or several (``formation``).
+
+:func:`run_agents` is the Jazzy ``main()`` body both shapes share: ``rclpy.init`` with our own SIGINT/SIGTERM
+handlers (so the vehicles are made safe before the context goes down), build the nodes, spin one
+SingleThreadedExecutor until every mission is over or a signal arrives, then leave every vehicle safe - all of
+them at once, each streaming its last setpoint while it waits for PX4's acknowledgement - and destroy the nodes.
+
+Exit codes: 0 every mission completed (or stopped by a signal with the vehicles left safe), 1 a mission ended on
+the safe path or an unexpected error, 2 bad parameters, experiment file or endpoint at start-up (one line).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Callable, Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from bpe_quadrotor_ros.errors import BpeError
+from bpe_quadrotor_ros.nodes.agent_node import EXIT_CONFIG, EXIT_FAILED, EXIT_OK, AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.lifecycle import StopSignals, peek_id
+from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
+
+SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
+
+# Builds the process's nodes in the given context: (agents, other nodes such as the formation host).
+Builder = Callable[[Context], tuple[list[AgentNode], list[Node]]]
+
+
+def shutdown_all(agents: Sequence[AgentNode]) -> None:
+    """Leave every vehicle safe at once (each ``shutdown_vehicle`` streams while it waits); never raises."""
+    if len(agents) == 1:
+        agents[0].shutdown_vehicle()
+        return
+    threads = [threading.Thread(target=a.shutdown_vehicle, name=f"shutdown-{a.get_name()}", daemon=True)
+               for a in agents]
+    for th in threads:
+        th.start()
+    for th, a in zip(threads, agents, strict=True):
+        th.join(timeout=2.0 * a.params.shutdown_timeout_s + 1.0 if hasattr(a, "params") else 5.0)
+
+
+def exit_code(agents: Sequence[AgentNode]) -> int:
+    """0 when every finished mission succeeded, else 1 (missions still running count as stopped: 0)."""
+    return EXIT_FAILED if any(a.finished and a.exit_code != EXIT_OK for a in agents) else EXIT_OK
+
+
+def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
+    """Run the nodes ``build`` makes until every mission is over or SIGINT/SIGTERM; returns the exit code.
+
+    Args:
+        label: names the process in one-line errors (``follower (id 2)``, ``formation``).
+        args: command line (default ``sys.argv``), ``--ros-args`` included.
+        build: makes the nodes once ROS is up; a ``BpeError`` from it is a start-up error (exit 2).
+    """
+    argv = list(sys.argv if args is None else args)
+    with StopSignals() as stop:
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+            print(f"{label}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+            return EXIT_CONFIG
+        agents: list[AgentNode] = []
+        others: list[Node] = []
+        code = EXIT_OK
+        started = False
+        try:
+            agents, others = build(rclpy.get_default_context())
+            started = True
+            if stop:  # a signal during start-up
+                return EXIT_OK
+            executor = SingleThreadedExecutor()
+            for node in (*others, *agents):
+                executor.add_node(node)
+            closing: list[threading.Thread] = []
+            closed: set[AgentNode] = set()
+
+            def all_done() -> bool:
+                # A vehicle whose mission is over is left safe and its link closed at once, off the executor
+                # thread (the others keep flying); the process ends when every mission is over.
+                for a in agents:
+                    if a.finished and a not in closed:
+                        closed.add(a)
+                        th = threading.Thread(target=a.shutdown_vehicle, name=f"done-{a.get_name()}", daemon=True)
+                        th.start()
+                        closing.append(th)
+                return len(closed) == len(agents)
+
+            while not stop and not all_done():
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            if all_done() and not all(a.params.exit_when_done for a in agents):
+                while not stop:
+                    executor.spin_once(timeout_sec=0.1)
+            for th in closing:
+                th.join(timeout=5.0)
+            code = exit_code(agents)
+            if stop:
+                (agents or others)[0].get_logger().info(f"stopped by signal {stop.name}")
+        except KeyboardInterrupt:
+            code = EXIT_OK
+        except BpeError as exc:
+            print(f"{label}: error: {exc}".replace("\n", " "), file=sys.stderr)
+            code = EXIT_FAILED if started else EXIT_CONFIG
+        except Exception as exc:  # noqa: BLE001 - unexpected: still one line and safe vehicles
+            print(f"{label}: unexpected error: {type(exc).__name__}: {exc}".replace("\n", " "), file=sys.stderr)
+            code = EXIT_FAILED
+        finally:
+            shutdown_all(agents)
+            for node in (*agents, *others):
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return code
+
+
+def run_agent(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
+    """Run one follower/leader node (``ros2 run bpe_quadrotor_ros follower --ros-args -p id:=2``)."""
+    argv = list(sys.argv if args is None else args)
+    vid = peek_id(argv, missing="?")
+
+    def build(context: Context) -> tuple[list[AgentNode], list[Node]]:
+        name = f"{role}_{vid}" if vid.isdigit() else role
+        return [make_agent(role, link_factory=link_factory, node_name=name, context=context)], []
+
+    return run_agents(f"{role} (id {vid})", argv, build)
+
+
+def main_for(role: str, args: Sequence[str] | None = None) -> None:
+    """Console entry point body of ``follower`` / ``leader``: run and exit with its code."""
+    sys.exit(run_agent(role, args))

@@ -1,0 +1,143 @@
+"""``formation``: every vehicle's controller in one process, as one ground computer flies a formation over radios.
+
+    ros2 run bpe_quadrotor_ros formation --ros-args -p config_file:=paper_flight [-p ids:=[1,2,3]]
+        [--params-file per_node.yaml]
+
+Still one node per quadrotor (``leader_1``, ``follower_2``, ...), each with its own name, parameters, MAVLink
+link, topics and mission, exactly as the ``follower`` / ``leader`` executables run them one per computer. What the
+process shares is the executor and the control clock: one timer of the ``formation`` host node ticks every
+vehicle it hosts, in id order, at the control rate (vehicles with another ``control_hz`` get a timer of their
+own), so the process wakes up once per period instead of once per vehicle - rclpy's wake-up costs about 1 ms.
+
+Parameters:
+- ``-p name:=value`` reaches every node of the process (ROS's rule for a global ``-p``), so ``config_file``,
+  ``mavlink_port_offset``, ``duration_s``, ... set the whole formation; ``id`` is set by the host per node.
+- ``--params-file`` sections per node name (``follower_2: {ros__parameters: {kp: 0.4}}``, ``/**`` for all) set
+  one vehicle, as ROS users expect.
+- the host's own: ``config_file`` (the experiment) and ``ids`` (which of its agents this process flies; default
+  all, e.g. ``[2, 3]`` when the leader runs elsewhere).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
+from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
+from bpe_quadrotor_ros.nodes.agent_host import run_agents
+from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
+
+HOST_NAME = "formation"
+HOST_PARAMETERS = ("ids",)  # the host's own names; config_file is shared with the agents
+
+
+class FormationHost(Node):
+    """The ``formation`` node: reads which agents to fly, builds one agent node each, ticks them.
+
+    Args:
+        context: the rclpy context of every node of the process.
+        link_factory: vehicle link factory handed to every agent (tests inject fakes).
+        **node_kwargs: passed to ``rclpy.node.Node`` (cli_args, parameter_overrides, ...).
+
+    Raises:
+        ConfigError: a bad ``ids``, ``config_file`` or unknown parameter (one line); an agent's own start-up error
+            names the agent. Agents already built are closed again.
+    """
+
+    def __init__(self, context: Context, link_factory: LinkFactory | None = None, **node_kwargs: Any) -> None:
+        super().__init__(HOST_NAME, context=context, **node_kwargs)
+        self.agents: list[AgentNode] = []
+        config_file = self.declare_parameter(
+            "config_file", DEFAULT_CONFIG,
+            ParameterDescriptor(description="experiment YAML (path or shipped name), for every node", read_only=True),
+        ).value
+        self.declare_parameter(
+            "ids", Parameter.Type.INTEGER_ARRAY,
+            ParameterDescriptor(description="agent ids this process flies (default: every agent of the file)",
+                                read_only=True),
+        )
+        overrides: dict[str, Any] = getattr(self, "_parameter_overrides", {})  # no public accessor in rclpy
+        unknown = sorted(n for n in overrides if n not in SPECS and n not in HOST_PARAMETERS
+                         and n not in RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
+        if unknown:
+            raise ConfigError(f"unknown parameter(s) {', '.join(unknown)} (known: "
+                              f"{', '.join(sorted({*SPECS, *HOST_PARAMETERS}))})")
+        self.config: FormationConfig = load_config(resolve_config(str(config_file)))
+        self.ids = self._ids()
+        try:
+            for k in self.ids:
+                role = str(self.config.agent(k).role)
+                self.agents.append(make_agent(
+                    role, link_factory=link_factory, node_name=f"{role}_{k}", own_timer=False,
+                    extra_known=HOST_PARAMETERS, context=context, parameter_overrides=[Parameter("id", value=k)],
+                ))
+        except BaseException:
+            self.close_agents()
+            raise
+        by_period: dict[float, list[AgentNode]] = {}
+        for a in self.agents:
+            by_period.setdefault(1.0 / a.params.control_hz, []).append(a)
+        for period, group in by_period.items():
+            self.create_timer(period, lambda g=group: self._tick(g))
+        self.get_logger().info(
+            f"formation: {self.config.source}, vehicles {list(self.ids)} ("
+            + ", ".join(f"{a.get_name()} at {a.params.control_hz:g} Hz" for a in self.agents) + ")")
+
+    def _ids(self) -> tuple[int, ...]:
+        known = [int(a.id) for a in self.config.agents]
+        try:
+            value = self.get_parameter("ids").value
+        except Exception:  # noqa: BLE001 - unset: ParameterUninitializedException
+            value = None
+        if value is None or len(value) == 0:
+            return tuple(known)
+        ids = tuple(int(v) for v in value)
+        bad = [k for k in ids if k not in known]
+        if bad or len(set(ids)) != len(ids):
+            raise ConfigError(f"{self.config.source}: parameter ids: {list(ids)} must be distinct agent ids of "
+                              f"the experiment ({', '.join(str(k) for k in known)})")
+        return tuple(sorted(ids))
+
+    def _tick(self, group: Sequence[AgentNode]) -> None:
+        for a in group:
+            if not (a.finished and a.params.exit_when_done):
+                a.tick()  # never raises: a fault goes to that vehicle's safe path
+
+    def close_agents(self) -> None:
+        """Close the links of the agents built so far and destroy them (start-up failure)."""
+        for a in self.agents:
+            a.shutdown_vehicle()
+            a.destroy_node()
+        self.agents = []
+
+
+def run(args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
+    """Run the formation process until every mission is over or SIGINT/SIGTERM; returns the exit code."""
+
+    def build(context: Context) -> tuple[list[AgentNode], list[Node]]:
+        host = FormationHost(context, link_factory)
+        return list(host.agents), [host]
+
+    return run_agents(HOST_NAME, args, build)
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Console entry point (``formation``)."""
+    try:
+        sys.exit(run(args))
+    except BpeError as exc:  # pragma: no cover - run() reports its own errors; last guard
+        print(f"{HOST_NAME}: error: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
