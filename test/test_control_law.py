@@ -16,6 +16,7 @@ import pytest
 from bpe_quadrotor_ros.control import law
 from bpe_quadrotor_ros.control.geometry import E3, GRAVITY, projector, quat_wxyz_to_rotmat, rot_x, rot_z, skew
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
+from bpe_quadrotor_ros.control.validate import check_array, check_floats
 from bpe_quadrotor_ros.errors import InputError
 
 MASS = 0.42
@@ -172,6 +173,139 @@ def test_follower_command_equals_the_vectorised_primitives(rng: np.random.Genera
         ref = spec_body_rates(R, r3[0], float(T[0]), j_s, MASS, 20.0)
         assert out.omega[:2] == pytest.approx(ref[:2], abs=1e-10)
         assert out.omega[2] == pytest.approx(-0.8 * float(yaw_err[0]), abs=1e-12)
+
+
+# The one-agent commands compute in plain floats, row by row; the vectorised primitives are the reference. The two
+# run the same operations in the same order, so they differ at most where math.cos and np.cos round differently.
+FAST_TOL = 1e-13
+
+
+def _reference_finish(
+    u_b: np.ndarray,
+    u_c: np.ndarray,
+    R: np.ndarray,
+    j_s: np.ndarray,
+    gains: Gains,
+    mass: float,
+    limits: Limits,
+    yaw_ref: float,
+) -> dict[str, object]:
+    u, acc, tilt = law.saturate((u_b + u_c)[None], limits)
+    T, r3 = law.thrust_and_axis(u, np.array([mass]))
+    yaw_err = law.yaw_errors(R[None], np.array([yaw_ref]))
+    om = law.body_rates(
+        R[None], r3, T, j_s[None], np.array([mass]), np.array([gains.n]), np.array([gains.k_yaw]), yaw_err
+    )
+    return dict(u=u[0], thrust=float(T[0]), r3_star=r3[0], omega=om[0], acc=bool(acc[0]), tilt=bool(tilt[0]))
+
+
+def _assert_output_matches(out: law.ControlOutput, ref: dict[str, object], u_b: np.ndarray, u_c: np.ndarray) -> None:
+    for name, got, want in (
+        ("u_b", out.u_b, u_b),
+        ("u_c", out.u_c, u_c),
+        ("u", out.u, ref["u"]),
+        ("r3_star", out.r3_star, ref["r3_star"]),
+        ("omega", out.omega, ref["omega"]),
+        ("thrust", out.thrust, ref["thrust"]),
+    ):
+        np.testing.assert_allclose(got, want, rtol=FAST_TOL, atol=FAST_TOL, err_msg=name)  # type: ignore[call-overload]
+    for field in ("u_b", "u_c", "u", "r3_star", "omega"):
+        arr = getattr(out, field)
+        assert isinstance(arr, np.ndarray) and arr.shape == (3,) and arr.dtype == np.float64, field
+    assert isinstance(out.thrust, float)
+    assert (out.accel_saturated, out.tilt_saturated) == (ref["acc"], ref["tilt"])
+
+
+def test_fast_follower_command_equals_the_primitives_on_random_inputs(rng: np.random.Generator) -> None:
+    coll = CollisionParams(r=0.1, eps1=0.5, eps2=0.1)
+    branches = {"acc": 0, "tilt": 0, "inside": 0, "collision": 0, "none": 0}
+    for trial in range(600):
+        k = int(rng.integers(1, 5))
+        ko = 0.0 if trial % 4 == 0 else float(rng.uniform(0.1, 2.0))
+        gains = Gains(
+            kp=float(rng.uniform(0.5, 6)),
+            kd=float(rng.uniform(1, 6)),
+            n=float(rng.uniform(1, 20)),
+            ko=ko,
+            k_yaw=float(rng.uniform(0, 2)),
+        )
+        limits = Limits(max_accel=float(rng.uniform(2.0, 25.0)), max_tilt_deg=float(rng.uniform(10.0, 80.0)))
+        scale = float(rng.choice([0.1, 1.0, 10.0]))  # small errors, and large ones that saturate
+        dist = None if trial % 5 == 0 else rng.uniform(0.0, 1.0, k)  # inside r, in the ramp, beyond eps1
+        kw = follower_kwargs(
+            rng,
+            k=k,
+            gains=gains,
+            limits=limits,
+            collision=coll,
+            distances=dist,
+            yaw_ref=float(rng.uniform(-7, 7)),
+            R=quat_wxyz_to_rotmat(rng.normal(size=4)),
+        )
+        kw["bearings"] = np.asarray(kw["bearings"]) * rng.uniform(0.5, 3.0, (k, 1))  # re-normalised by the law
+        kw["rel_velocities"] = scale * np.asarray(kw["rel_velocities"])
+        kw["p_ij_star"] = scale * np.asarray(kw["p_ij_star"])
+        kw["u_star"] = scale * np.asarray(kw["u_star"])
+        out = law.follower_command(**kw)  # type: ignore[arg-type]
+
+        g = np.asarray(kw["bearings"])
+        g = g / np.linalg.norm(g, axis=1, keepdims=True)
+        v_ij, ps, vs = (np.asarray(kw[n]) for n in ("rel_velocities", "p_ij_star", "v_ij_star"))
+        u_b = np.asarray(kw["u_star"]) + law.bearing_terms(
+            g, ps, v_ij - vs, np.full(k, gains.kp), np.full(k, gains.kd)
+        ).sum(axis=0)
+        u_c, inside = np.zeros(3), False
+        if dist is not None and ko > 0.0:
+            terms, ins = law.collision_terms(g, v_ij, dist, np.full(k, ko), coll)
+            u_c, inside = terms.sum(axis=0), bool(ins.any())
+        elif dist is not None:
+            inside = bool(np.any(dist <= coll.r))
+        R, j_s = np.asarray(kw["R"]), np.asarray(kw["j_star"])
+        ref = _reference_finish(u_b, u_c, R, j_s, gains, MASS, limits, float(kw["yaw_ref"]))  # type: ignore[arg-type]
+        _assert_output_matches(out, ref, u_b, u_c)
+        assert out.inside_safety_radius == inside
+        assert out.min_distance == (math.inf if dist is None else float(dist.min()))
+        branches["acc"] += out.accel_saturated
+        branches["tilt"] += out.tilt_saturated
+        branches["inside"] += inside
+        branches["collision"] += bool(np.any(u_c != 0.0))
+        branches["none"] += not (out.accel_saturated or out.tilt_saturated)
+    assert min(branches.values()) >= 20, branches  # every branch was exercised
+
+
+def test_fast_leader_command_equals_the_reference(rng: np.random.Generator) -> None:
+    for _ in range(300):
+        gains = Gains(
+            kp=float(rng.uniform(0.5, 8)),
+            kd=float(rng.uniform(0.5, 8)),
+            n=float(rng.uniform(1, 20)),
+            k_yaw=float(rng.uniform(0, 2)),
+        )
+        p, v, ps, vs, us, js = (float(rng.choice([0.1, 1.0, 10.0])) * rng.normal(size=3) for _ in range(6))
+        R = quat_wxyz_to_rotmat(rng.normal(size=4))
+        yaw_ref = float(rng.uniform(-4, 4))
+        out = law.leader_command(p, v, R, ps, vs, us, js, gains, MASS, LIMITS, yaw_ref)
+        u_b = us - gains.kp * (p - ps) - gains.kd * (v - vs)
+        _assert_output_matches(
+            out, _reference_finish(u_b, np.zeros(3), R, js, gains, MASS, LIMITS, yaw_ref), u_b, np.zeros(3)
+        )
+        assert not out.inside_safety_radius and out.min_distance == math.inf
+
+
+def test_commands_accept_lists_and_other_dtypes(rng: np.random.Generator) -> None:
+    # the fast validation path takes float64 arrays; anything else goes through check_array, with the same result
+    kw = follower_kwargs(rng, k=2, distances=np.array([0.3, 0.45]), gains=Gains(kp=1.9, kd=3.0, n=20.0, ko=0.4))
+    a = law.follower_command(**kw)  # type: ignore[arg-type]
+    as_lists = {n: (np.asarray(x).tolist() if isinstance(x, np.ndarray) else x) for n, x in kw.items()}
+    b = law.follower_command(**as_lists)  # type: ignore[arg-type]
+    as_f32 = {
+        n: (np.asarray(x, dtype=np.float64).astype(">f8") if isinstance(x, np.ndarray) else x) for n, x in kw.items()
+    }  # big-endian float64: another dtype object, same values
+    c = law.follower_command(**as_f32)  # type: ignore[arg-type]
+    for other in (b, c):
+        for field in ("u", "u_b", "u_c", "omega", "r3_star"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(other, field))
+        assert a.thrust == other.thrust
 
 
 def test_follower_renormalises_bearings(rng: np.random.Generator) -> None:
@@ -347,6 +481,36 @@ def test_follower_rejects_bad_input_naming_the_argument(rng: np.random.Generator
     kw[name] = bad
     with pytest.raises(InputError, match=name):
         law.follower_command(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("value", "shape"),
+    [
+        (np.array([[np.nan, 0.0, 1.0]]), (None, 3)),
+        (np.array([np.inf, -np.inf, 0.0]), (3,)),  # inf + -inf: a NaN sum, still caught
+        (np.zeros((2, 3)), (3, 3)),
+        (np.zeros(3), (None, 3)),
+        (np.full((1, 1, 3), np.nan), (1, 1, 3)),  # 3-D: always the full path
+        (np.array(math.nan), ()),
+        ("abc", (3,)),
+        ([1.0, math.nan, 2.0], (3,)),
+    ],
+)
+def test_check_floats_raises_what_check_array_raises(value: object, shape: tuple[int | None, ...]) -> None:
+    with pytest.raises(InputError, match="^x: ") as fast:
+        check_floats("x", value, shape)
+    with pytest.raises(InputError) as full:
+        check_array("x", value, shape)
+    assert str(fast.value) == str(full.value)
+
+
+def test_check_floats_returns_the_values_and_survives_an_overflowing_sum(rng: np.random.Generator) -> None:
+    for shape in ((3,), (4, 3), (3, 3), (0, 3)):
+        x = rng.normal(size=shape)
+        assert check_floats("x", x, shape) == x.tolist()
+    assert check_floats("x", np.float64(2.5), ()) == 2.5
+    big = np.array([[1e308, 1e308, 0.0]])  # finite entries whose sum overflows: the full check decides
+    assert check_floats("x", big, (None, 3)) == big.tolist()
 
 
 def test_follower_rejects_zero_bearing_and_no_neighbour(rng: np.random.Generator) -> None:

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
-from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
+from bpe_quadrotor_ros.control.validate import FloatArray, check_floats, check_positive
 from bpe_quadrotor_ros.errors import InputError
 
 BoolArray = NDArray[np.bool_]
@@ -266,11 +266,46 @@ def relative_desired(
     return p_star[rj] - p_star[ri], v_star[rj] - v_star[ri]
 
 
+# The one-agent commands run once per control tick (33 Hz per vehicle, two cores for a whole flight): their math is
+# plain floats, row by row, because numpy's per-call cost is most of the work on a handful of 3-vectors. Each helper
+# below is one row of a vectorised primitive above, with the same operations in the same order; the tests compare
+# the two on random inputs (test_control_law.py).
+Vec3 = tuple[float, float, float]
+
+
+def _gamma1(z: float, eps1: float, eps2: float) -> float:
+    """One value of :func:`gamma` (erratum E2 ordering, 0 < eps2 < eps1); ``z`` > 0."""
+    if z > eps1:
+        return 0.0
+    if z >= eps2:
+        return (0.5 - 0.5 * math.cos(math.pi * (z - eps1) / (eps2 - eps1))) / z
+    return 1.0 / z
+
+
+def _saturate1(ux: float, uy: float, uz: float, limits: Limits) -> tuple[Vec3, bool, bool]:
+    """One row of :func:`saturate`: ``(u_sat, accel_saturated, tilt_saturated)``."""
+    a_max = limits.max_accel
+    n2 = ux * ux + uy * uy + uz * uz
+    acc = n2 > a_max * a_max
+    if acc:
+        k = a_max / math.sqrt(n2)
+        ux, uy, uz = ux * k, uy * k, uz * k
+    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
+    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * math.tan(math.radians(limits.max_tilt_deg))
+    fxy = math.sqrt(ux * ux + uy * uy)
+    tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
+    if tilt:
+        k = max_xy / fxy if fxy > max_xy else 1.0
+        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
+    return (ux, uy, uz), acc, tilt
+
+
 def _finish(
-    u_b: FloatArray,
-    u_c: FloatArray,
-    R: FloatArray,
-    j_star: FloatArray,
+    u_b: Vec3,
+    u_c: Vec3,
+    R: list[list[float]],
+    j_star: list[float],
     gains: Gains,
     mass: float,
     limits: Limits,
@@ -278,38 +313,59 @@ def _finish(
     inside: bool,
     min_distance: float,
 ) -> ControlOutput:
-    u, acc_sat, tilt_sat = saturate((u_b + u_c)[None, :], limits)
-    m = np.array([mass])
-    T, r3 = thrust_and_axis(u, m)
-    omega = body_rates(
-        R[None],
-        r3,
-        T,
-        j_star[None],
-        m,
-        np.array([gains.n]),
-        np.array([gains.k_yaw]),
-        yaw_errors(R[None], np.array([yaw_ref])),
-    )
+    """Saturation, thrust, desired axis and body rates of one agent: one row of :func:`saturate`,
+    :func:`thrust_and_axis`, :func:`yaw_errors` and :func:`body_rates` (CONTROL_SPEC; errata E3, E4).
+
+    Args:
+        u_b, u_c: bearing (or leader PD) and collision terms [m/s^2, NED]; R: rows of the attitude FRD -> NED;
+        j_star: desired jerk [m/s^3, NED] (used as du); gains, mass [kg], limits, yaw_ref [rad]: as the callers'.
+    """
+    (ux, uy, uz), acc_sat, tilt_sat = _saturate1(u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2], limits)
+    # thrust_and_axis: f = g e3 - u, T = m |f|, r3* = f / |f| (the paper's (u - g e3) points down: erratum E3)
+    fx, fy, fz = -ux, -uy, GRAVITY - uz
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+    T = mass * fn
+    r0, r1, r2 = fx / fn, fy / fn, fz / fn
+    # body_rates, with R^T r3* = b and R^T du = q in the body frame, R^T [r3*]x du = b x q
+    (a0, a1, a2), (c0, c1, c2), (e0, e1, e2) = R
+    d0, d1, d2 = j_star
+    b0, b1, b2 = a0 * r0 + c0 * r1 + e0 * r2, a1 * r0 + c1 * r1 + e1 * r2, a2 * r0 + c2 * r1 + e2 * r2
+    q0, q1, q2 = a0 * d0 + c0 * d1 + e0 * d2, a1 * d0 + c1 * d1 + e1 * d2, a2 * d0 + c2 * d1 + e2 * d2
+    s = mass / T
+    n = gains.n
+    yaw_error = (math.atan2(c0, a0) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi  # yaw_errors: atan2(R10, R00)
+    # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
+    omega = (-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -gains.k_yaw * yaw_error)
     return ControlOutput(
-        omega=omega[0],
-        thrust=float(T[0]),
-        u=u[0],
-        u_b=u_b,
-        u_c=u_c,
-        r3_star=r3[0],
-        accel_saturated=bool(acc_sat[0]),
-        tilt_saturated=bool(tilt_sat[0]),
+        omega=np.array(omega, dtype=np.float64),
+        thrust=T,
+        u=np.array((ux, uy, uz), dtype=np.float64),
+        u_b=np.array(u_b, dtype=np.float64),
+        u_c=np.array(u_c, dtype=np.float64),
+        r3_star=np.array((r0, r1, r2), dtype=np.float64),
+        accel_saturated=acc_sat,
+        tilt_saturated=tilt_sat,
         inside_safety_radius=inside,
         min_distance=min_distance,
     )
 
 
-def _check_rotation(R: FloatArray) -> FloatArray:
-    R = check_array("R", R, (3, 3))
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-3 or np.linalg.det(R) <= 0.0:
+def _check_rotation(R: FloatArray) -> list[list[float]]:
+    """Rows of ``R`` after checking it is a finite (3, 3) rotation: ``|R^T R - I| <= 1e-3`` entry-wise, det > 0."""
+    rows: list[list[float]] = check_floats("R", R, (3, 3))
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    dev = max(
+        abs(a * a + d * d + g * g - 1.0),
+        abs(b * b + e * e + h * h - 1.0),
+        abs(c * c + f * f + i * i - 1.0),
+        abs(a * b + d * e + g * h),
+        abs(a * c + d * f + g * i),
+        abs(b * c + e * f + h * i),
+    )
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if dev > 1e-3 or det <= 0.0:
         raise InputError("R: not a rotation matrix (R^T R != I or det <= 0)")
-    return R
+    return rows
 
 
 def follower_command(
@@ -346,39 +402,55 @@ def follower_command(
     Raises:
         InputError: wrong shape, non-finite value, zero bearing, no neighbour, not a rotation.
     """
-    g = check_array("bearings", bearings, (None, 3))
-    k = g.shape[0]
+    g_rows: list[list[float]] = check_floats("bearings", bearings, (None, 3))
+    k = len(g_rows)
     if k == 0:
         raise InputError("bearings: a follower needs at least one neighbour")
-    gn = np.linalg.norm(g, axis=1)
-    if (gn < 1e-6).any():
-        raise InputError("bearings: a bearing has zero length")
-    g = g / gn[:, None]
-    v_ij = check_array("rel_velocities", rel_velocities, (k, 3))
-    p_s = check_array("p_ij_star", p_ij_star, (k, 3))
-    v_s = check_array("v_ij_star", v_ij_star, (k, 3))
-    u_s = check_array("u_star", u_star, (3,))
-    j_s = check_array("j_star", j_star, (3,))
-    R = _check_rotation(R)
+    g: list[Vec3] = []
+    for x, y, z in g_rows:
+        gn = math.sqrt(x * x + y * y + z * z)
+        if gn < 1e-6:
+            raise InputError("bearings: a bearing has zero length")
+        g.append((x / gn, y / gn, z / gn))
+    v_ij = check_floats("rel_velocities", rel_velocities, (k, 3))
+    p_s = check_floats("p_ij_star", p_ij_star, (k, 3))
+    v_s = check_floats("v_ij_star", v_ij_star, (k, 3))
+    u_s = check_floats("u_star", u_star, (3,))
+    j_s = check_floats("j_star", j_star, (3,))
+    R_rows = _check_rotation(R)
     mass = check_positive("mass", mass)
     if not math.isfinite(yaw_ref):
         raise InputError("yaw_ref: must be finite")
-    kp, kd = np.full(k, gains.kp), np.full(k, gains.kd)
-    u_b = u_s + bearing_terms(g, p_s, v_ij - v_s, kp, kd).sum(axis=0)
+    kp, kd = gains.kp, gains.kd
+    # u_b = u* + sum_j (-k_p P(g_ij) p_ij* + k_d vt_ij): bearing_terms row by row, summed in edge order
+    bx = by = bz = 0.0
+    for e, ((g0, g1, g2), (s0, s1, s2), (w0, w1, w2), (z0, z1, z2)) in enumerate(zip(g, p_s, v_ij, v_s, strict=True)):
+        w0, w1, w2 = w0 - z0, w1 - z1, w2 - z2  # vt_ij = v_ij - v_ij*
+        gs = g0 * s0 + g1 * s1 + g2 * s2
+        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
+        t0, t1, t2 = kd * w0 - kp * (s0 - g0 * gs), kd * w1 - kp * (s1 - g1 * gs), kd * w2 - kp * (s2 - g2 * gs)
+        bx, by, bz = (t0, t1, t2) if e == 0 else (bx + t0, by + t1, bz + t2)
+    u_b = (u_s[0] + bx, u_s[1] + by, u_s[2] + bz)
     inside, dmin = False, math.inf
-    u_c = np.zeros(3)
+    u_c: Vec3 = (0.0, 0.0, 0.0)
     if distances is not None:
-        d = check_array("distances", distances, (k,))
-        if np.any(d < 0.0):
+        d: list[float] = check_floats("distances", distances, (k,))
+        if any(x < 0.0 for x in d):
             raise InputError("distances: must be >= 0")
-        dmin = float(d.min())
+        dmin = min(d)
         if gains.ko > 0.0:
-            terms, ins = collision_terms(g, v_ij, d, np.full(k, gains.ko), collision)
-            u_c = terms.sum(axis=0)
-            inside = bool(ins.any())
+            # collision_terms row by row: k_o gamma(|p_ij| - r) (g^T v_ij) g, margin clamped to z_floor inside r
+            ko, r, zf, eps1, eps2 = gains.ko, collision.r, collision.z_floor, collision.eps1, collision.eps2
+            cx = cy = cz = 0.0
+            for e, ((g0, g1, g2), (w0, w1, w2), dist) in enumerate(zip(g, v_ij, d, strict=True)):
+                margin = dist - r
+                inside = inside or margin <= 0.0
+                w = ko * _gamma1(max(margin, zf), eps1, eps2) * (g0 * w0 + g1 * w1 + g2 * w2)
+                cx, cy, cz = (w * g0, w * g1, w * g2) if e == 0 else (cx + w * g0, cy + w * g1, cz + w * g2)
+            u_c = (cx, cy, cz)
         else:
-            inside = bool(np.any(d <= collision.r))
-    return _finish(u_b, u_c, R, j_s, gains, mass, limits, yaw_ref, inside, dmin)
+            inside = any(x <= collision.r for x in d)
+    return _finish(u_b, u_c, R_rows, j_s, gains, mass, limits, yaw_ref, inside, dmin)
 
 
 def leader_command(
@@ -403,15 +475,20 @@ def leader_command(
         p_star, v_star, u_star, j_star: (3,) desired position, velocity, acceleration, jerk [NED].
         gains: kp, kd are the leader's PD gains; mass [kg]; limits; yaw_ref [rad].
     """
-    p = check_array("p", p, (3,))
-    v = check_array("v", v, (3,))
-    R = _check_rotation(R)
-    p_s = check_array("p_star", p_star, (3,))
-    v_s = check_array("v_star", v_star, (3,))
-    u_s = check_array("u_star", u_star, (3,))
-    j_s = check_array("j_star", j_star, (3,))
+    p = check_floats("p", p, (3,))
+    v = check_floats("v", v, (3,))
+    R_rows = _check_rotation(R)
+    p_s = check_floats("p_star", p_star, (3,))
+    v_s = check_floats("v_star", v_star, (3,))
+    u_s = check_floats("u_star", u_star, (3,))
+    j_s = check_floats("j_star", j_star, (3,))
     mass = check_positive("mass", mass)
     if not math.isfinite(yaw_ref):
         raise InputError("yaw_ref: must be finite")
-    u_b = u_s - gains.kp * (p - p_s) - gains.kd * (v - v_s)
-    return _finish(u_b, np.zeros(3), R, j_s, gains, mass, limits, yaw_ref, False, math.inf)
+    kp, kd = gains.kp, gains.kd
+    u_b = (
+        u_s[0] - kp * (p[0] - p_s[0]) - kd * (v[0] - v_s[0]),
+        u_s[1] - kp * (p[1] - p_s[1]) - kd * (v[1] - v_s[1]),
+        u_s[2] - kp * (p[2] - p_s[2]) - kd * (v[2] - v_s[2]),
+    )
+    return _finish(u_b, (0.0, 0.0, 0.0), R_rows, j_s, gains, mass, limits, yaw_ref, False, math.inf)
