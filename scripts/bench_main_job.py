@@ -1,0 +1,96 @@
+#!/usr/bin/env python3
+"""The main job, N times in a row: does it succeed every time, and at what cost?
+
+Runs ``fly config/paper_flight.yaml --duration 30`` (the README's main job) ``--runs`` times, optionally while
+``--busy`` other processes each keep a core busy (a plain Python loop), and prints per run: success, the whole
+flight's CPU (all processes and the recording, in % of one core, averaged over the flight, from summary.json's
+``cpu`` section), the machine's idle share, the late control ticks of the formation phase and the followers' RMS
+position error; then the totals.
+
+    python scripts/bench_main_job.py [--runs 10] [--busy 1] [--layout fleet] [--duration 30] [--out runs/bench_main]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+BUSY_LOOP = "while True: pass"
+
+
+def one_run(k: int, args: argparse.Namespace) -> dict[str, Any]:
+    out = args.out / f"run{k:02d}"
+    t = time.monotonic()
+    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", args.config, "--duration", str(args.duration),
+           "--out", str(out), "--layout", args.layout, "--no-plots"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=args.duration + 300)
+    wall = time.monotonic() - t
+    path = out / "summary.json"
+    s: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+    rows = [*s.get("followers", {}).values(), s.get("leader") or {}]
+    ticks = sum(r.get("formation_ticks") or 0 for r in rows)
+    late = sum(r.get("formation_late_ticks") or 0 for r in rows)
+    rms = [r.get("rms_position_error_m") for r in s.get("followers", {}).values()]
+    cpu = s.get("cpu") or {}
+    return {
+        "ok": proc.returncode == 0 and bool(s.get("ok")), "exit": proc.returncode, "wall_s": wall,
+        "cpu_pct": cpu.get("total_pct"), "idle_pct": cpu.get("machine_idle_pct"), "saturated": cpu.get("saturated"),
+        "late": late, "ticks": ticks, "late_pct": 100.0 * late / ticks if ticks else math.nan,
+        "rms_m": [x for x in rms if x is not None], "message": s.get("message") or proc.stderr.strip()[-300:],
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--busy", type=int, default=0, help="processes that each keep one core busy meanwhile")
+    ap.add_argument("--config", default="config/paper_flight.yaml")
+    ap.add_argument("--duration", type=float, default=30.0, help="formation phase [s]")
+    ap.add_argument("--layout", default="fleet", choices=("fleet", "per-vehicle"))
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_main")
+    args = ap.parse_args()
+    busy = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(args.busy)]
+    results = []
+    try:
+        print(f"main job x {args.runs}: {args.config}, {args.duration:g} s formation, layout {args.layout}, "
+              f"{args.busy} busy core(s) beside it")
+        print(f"{'run':>3} {'ok':>3} {'CPU %core':>9} {'idle %':>7} {'late/ticks':>11} {'late %':>7} "
+              f"{'RMS m (followers)':>20} {'wall s':>7}")
+        for k in range(1, args.runs + 1):
+            r = one_run(k, args)
+            results.append(r)
+
+            def f(x: Any, fmt: str = "{:.1f}") -> str:
+                return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else fmt.format(x)
+
+            print(f"{k:3d} {'yes' if r['ok'] else 'NO':>3} {f(r['cpu_pct']):>9} {f(r['idle_pct']):>7} "
+                  f"{r['late']:4d}/{r['ticks']:<6d} {f(r['late_pct'], '{:.2f}'):>7} "
+                  f"{' '.join(f(x, '{:.3f}') for x in r['rms_m']):>20} {r['wall_s']:7.1f}", flush=True)
+            if not r["ok"]:
+                print(f"    failed: {r['message']}")
+    finally:
+        for p in busy:
+            p.kill()
+            p.wait()
+    ok = sum(r["ok"] for r in results)
+    cpus = [r["cpu_pct"] for r in results if r["cpu_pct"] is not None]
+    late = sum(r["late"] for r in results)
+    ticks = sum(r["ticks"] for r in results)
+    rms = [x for r in results for x in r["rms_m"]]
+    print(f"successes {ok}/{len(results)}; flight CPU median {statistics.median(cpus) if cpus else math.nan:.1f} % "
+          f"of one core (max {max(cpus) if cpus else math.nan:.1f}); late ticks {late}/{ticks} "
+          f"({100.0 * late / ticks if ticks else math.nan:.2f} %); follower RMS max "
+          f"{max(rms) if rms else math.nan:.3f} m")
+    return 0 if ok == len(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
