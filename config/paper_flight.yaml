@@ -31,9 +31,8 @@ agents:
 collision: {r: 0.10, eps1: 0.5, eps2: 0.1}
 limits: {max_accel: 19.62, max_tilt_deg: 45.0}
 # control at the paper's 33 Hz. mocap_hz is the motion-capture rate the mock vehicles publish (scripts/fly passes it):
-# 50 Hz keeps a 3-vehicle mock flight (6 Python processes and the recorder) inside a 2-core machine with < 1 % late
-# ticks; at 100 Hz the same machine saturates (late ticks ~4 %, pose gaps > 0.3 s). A real arena can run faster.
-rates: {control_hz: 33.0, mocap_hz: 50.0}
+# 100 Hz, an OptiTrack/Vicon-class arena rate.
+rates: {control_hz: 33.0, mocap_hz: 100.0}
 safety:
   staleness_s: 0.3
   geofence_min: [-2.0, -3.0, -2.6]

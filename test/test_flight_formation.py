@@ -1,9 +1,12 @@
 """Multi-process flights on mock vehicles: real processes, real DDS (own ROS_DOMAIN_ID, localhost), real MAVLink UDP.
 
-Two flights of ``config/paper_flight.yaml`` (3 vehicles, N2 = {1}, N3 = {1, 2}), shortened, each shared by the
+Flights of ``config/paper_flight.yaml`` (3 vehicles, N2 = {1}, N3 = {1, 2}), shortened, each shared by the
 assertions on it (module-scoped fixtures):
 
-(a) ``converged``: a normal flight through ``runner.run_flight`` with 2 mm / 1 cm/s mocap noise. Bound asserted
+(a) ``converged``: a normal flight through ``runner.run_flight`` with 2 mm / 1 cm/s mocap noise, flown three
+    times: in the fleet layout (one mock_fleet and one formation process, the default), in the per-vehicle
+    layout (a process per node), and in the fleet layout while another process keeps one core busy (the load
+    test: a flight must not need an idle machine). Bound asserted
     per follower: median position error over the last second of the formation < ``FINAL_BOUND_M`` (0.15 m) and
     every controller finished its mission. Why it holds: the start points are reached within the mission's
     start tolerance (0.3 m) before t0; the law is exponentially stable (paper Theorem 1; the paper's flight
@@ -17,7 +20,7 @@ assertions on it (module-scoped fixtures):
         the leader's last pose (staleness 0.3 s + one tick + the command), and nothing crashes;
     (c) vehicle 3, no longer commanded, ends in RTL (the mock's PX4 default), HOLD or LAND through the offboard-loss
         failsafe (COM_OF_LOSS_T 1 s).
-ROS_DOMAIN_ID 81/82, MAVLink port offsets 4100/4200 (this suite's ranges).
+ROS_DOMAIN_ID 81-84, MAVLink port offsets 4100-4400 (this suite's ranges).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 from collections.abc import Iterator
@@ -71,28 +75,41 @@ class Flight:
     extra: dict[str, Any] | None = None
 
 
-def _plan(domain: int, offset: int, duration: float) -> tuple[LaunchPlan, Any]:
+def _plan(domain: int, offset: int, duration: float, layout: str) -> tuple[LaunchPlan, Any]:
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
     iso = reserve_isolation(cfg.n, domain, offset)
     iso.release()  # only the port check: the ids are this suite's own
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=duration,
-                          mock_parameters={k: NOISE for k in (1, 2, 3)})
+                          mock_parameters={k: NOISE for k in (1, 2, 3)}, layout=layout)
     return plan, cfg
 
 
-@pytest.fixture(scope="module")
-def converged(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
-    out = tmp_path_factory.mktemp("flight_a")
-    plan, cfg = _plan(81, 4100, DURATION_A)
+# (layout, processes keeping a core busy meanwhile, domain id, port offset)
+A_FLIGHTS = {
+    "fleet": ("fleet", 0, 81, 4100),
+    "per-vehicle": ("per-vehicle", 0, 83, 4300),
+    "fleet-one-core-busy": ("fleet", 1, 84, 4400),
+}
+
+
+@pytest.fixture(scope="module", params=list(A_FLIGHTS))
+def converged(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    layout, busy, domain, offset = A_FLIGHTS[request.param]
+    out = tmp_path_factory.mktemp(f"flight_a_{request.param}")
+    plan, cfg = _plan(domain, offset, DURATION_A, layout)
     flight = Flight(out, plan, cfg)
     monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
     lines: list[str] = []
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(busy)]
     try:
         with ProcessGroup(out / "logs") as group:
             flight.result = run_flight(plan, group, observer=monitor, console=lines.append, env=child_environment(),
                                        timeout_s=DURATION_A + 75.0)
     finally:
+        for b in burners:  # ended by PID, whatever happened
+            b.kill()
+            b.wait()
         monitor.close()
     flight.summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION_A, plots=False)
     flight.extra = {"console": lines}
@@ -141,7 +158,7 @@ def _wait(cond: Any, timeout_s: float, what: str, group: ProcessGroup) -> None:
 @pytest.fixture(scope="module")
 def faults(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     out = tmp_path_factory.mktemp("flight_bc")
-    plan, cfg = _plan(82, 4200, 30.0)
+    plan, cfg = _plan(82, 4200, 30.0, "per-vehicle")  # faults hit one process per node
     flight = Flight(out, plan, cfg, extra={})
     env = plan.environment(child_environment())
     monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
