@@ -1,39 +1,67 @@
-"""recorder: MCAP recording over real DDS (in-process, ROS_DOMAIN_ID 80), read back with the ROS 2 decoder."""
+"""recorder: MCAP recording over real DDS (in-process, ROS_DOMAIN_ID 65), read back with the ROS 2 decoder."""
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.recorder import (
+    CLOSE_TIMEOUT_S,
     LAND_ALL_TOPIC,
     FlightMonitor,
+    FlightRecorder,
+    McapSink,
+    PolledGroup,
     message_definition,
+    take_all,
 )
 from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
 
-DOMAIN = 80
+DOMAIN = 65
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rclpy.init, keeps DDS on this host
 
 
-def _read(path: Path) -> dict[str, list[object]]:
-    out: dict[str, list[object]] = {}
+def _read(path: Path) -> dict[str, list[tuple[object, int, int]]]:
+    """topic -> [(decoded message, log_time [ns], publish_time [ns])] in file order."""
+    out: dict[str, list[tuple[object, int, int]]] = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _schema, channel, _message, msg in reader.iter_decoded_messages():
-            out.setdefault(channel.topic, []).append(msg)
+        for _schema, channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((msg, message.log_time, message.publish_time))
     return out
+
+
+@pytest.fixture()
+def fake_vehicle() -> Iterator[tuple[Node, SingleThreadedExecutor]]:
+    """A node in its own context on DOMAIN, spun by the test (spin_once), playing the vehicles' side."""
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=DOMAIN)
+    node = rclpy.create_node("fake_vehicle", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        yield node, ex
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
 
 
 def test_message_definition_nests_types_once() -> None:
@@ -46,15 +74,80 @@ def test_message_definition_nests_types_once() -> None:
         message_definition("geometry_msgs/msg/NoSuchType")
 
 
-def test_monitor_records_known_and_discovered_topics_and_lands(tmp_path: Path) -> None:
+def test_polled_subscription_never_wakes_the_executor(fake_vehicle: tuple[Node, SingleThreadedExecutor]) -> None:
+    """A PolledGroup subscription queues samples in DDS: the spinning executor never runs its callback."""
+    node, ex = fake_vehicle
+    woken: list[object] = []
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    sub = node.create_subscription(String, "/polled", woken.append, qos, raw=True, callback_group=PolledGroup())
+    pub = node.create_publisher(String, "/polled", qos)
+    deadline = time.monotonic() + 5.0
+    while not pub.get_subscription_count() and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    before = time.time_ns()
+    for k in range(20):
+        pub.publish(String(data=f"m{k}"))
+    got: list[tuple[Any, int | None, int | None]] = []
+    deadline = time.monotonic() + 5.0
+    while len(got) < 20 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)  # the executor serves the node: it must skip the polled subscription
+        got += take_all(sub)
+    assert not woken
+    assert [deserialize_message(data, String).data for data, _, _ in got] == [f"m{k}" for k in range(20)]
+    for _data, received, source in got:
+        assert received is not None and source is not None
+        assert before <= source <= received <= time.time_ns()
+
+
+def test_recorder_logs_receive_times_not_poll_times(tmp_path: Path,
+                                                    fake_vehicle: tuple[Node, SingleThreadedExecutor]) -> None:
+    """A sample polled late keeps the time DDS received it as log time and its source time as publish time."""
+    node, ex = fake_vehicle
+    sink = McapSink(tmp_path / "r.mcap")
+    recorder = FlightRecorder(node, sink, [("/vehicle1/mocap/pose", "geometry_msgs/msg/PoseStamped")],
+                              discover=False, poll_period_s=None)
+    seen: list[object] = []
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.BEST_EFFORT,
+                     durability=DurabilityPolicy.VOLATILE)
+    node.create_subscription(PoseStamped, "/vehicle1/mocap/pose", seen.append, qos)  # tells when all arrived
+    pub = node.create_publisher(PoseStamped, "/vehicle1/mocap/pose", SENSOR_QOS)
+    deadline = time.monotonic() + 5.0
+    while pub.get_subscription_count() < 2 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    sent: list[int] = []
+    for k in range(30):
+        msg = PoseStamped()
+        msg.pose.position.x = float(k)
+        sent.append(time.time_ns())
+        pub.publish(msg)
+    deadline = time.monotonic() + 5.0
+    while len(seen) < 30 and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    assert len(seen) == 30
+    polled_at = time.time_ns()
+    deadline = time.monotonic() + 5.0
+    while sink.counts["/vehicle1/mocap/pose"] < 30 and time.monotonic() < deadline:
+        recorder.poll()
+    sink.close()
+    assert recorder.topics == ["/vehicle1/mocap/pose"]
+    poses = _read(tmp_path / "r.mcap")["/vehicle1/mocap/pose"]
+    assert [m.pose.position.x for m, _, _ in poses] == [float(k) for k in range(30)]  # type: ignore[attr-defined]
+    for (_m, log_ns, pub_ns), sent_ns in zip(poses, sent, strict=True):
+        assert sent_ns <= pub_ns <= log_ns <= polled_at
+    assert len({log_ns for _m, log_ns, _ in poses}) == 30  # one receive time each, not one poll time for all
+
+
+def test_monitor_records_known_and_discovered_topics_and_lands(
+        tmp_path: Path, fake_vehicle: tuple[Node, SingleThreadedExecutor]) -> None:
+    node, ex = fake_vehicle
     out = tmp_path / "flight.mcap"
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
-    node = rclpy.create_node("fake_vehicle", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
+    # Published before the monitor exists: recorded only if the discovered subscription mirrors the latching.
+    start_pub = node.create_publisher(Time, "/formation/start", LATCHED_QOS)
+    start_pub.publish(Time(sec=1234, nanosec=5))
     monitor = FlightMonitor(out, [1], DOMAIN, metadata={"config": "x.yaml"})
     try:
+        assert monitor.node.executor is None  # polled by its own thread: no executor wakes per message
         got_land: list[object] = []
         node.create_subscription(String, LAND_ALL_TOPIC, got_land.append, LATCHED_QOS)
         pose_pub = node.create_publisher(PoseStamped, "/vehicle1/mocap/pose", SENSOR_QOS)
@@ -71,28 +164,31 @@ def test_monitor_records_known_and_discovered_topics_and_lands(tmp_path: Path) -
             extra_pub.publish(String(data=f"n{sent}"))
             sent += 1
             ex.spin_once(timeout_sec=0.01)
-            if monitor.phases.get(1) == "FORMATION" and "/vehicle1/extra" in monitor.recorder.topics and sent > 60:
+            if (monitor.phases.get(1) == "FORMATION" and "/vehicle1/extra" in monitor.recorder.topics
+                    and "/formation/start" in monitor.recorder.topics and sent > 60):
                 break
         assert monitor.phases.get(1) == "FORMATION"
-        assert "v1 FORMATION" in monitor.status_line()
+        assert "v1 FORMATION" in monitor.status_line() and monitor.error is None
         monitor.land_all()
         deadline = time.monotonic() + 5.0
         while not got_land and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         assert got_land, "land-all did not arrive"
     finally:
+        t = time.monotonic()
         monitor.close()
-        ex.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        assert time.monotonic() - t < CLOSE_TIMEOUT_S + 1.0
+        monitor.close()  # idempotent
     data = _read(out)
     poses = data["/vehicle1/mocap/pose"]
     assert len(poses) >= 20
-    xs = [p.pose.position.x for p in poses]  # type: ignore[attr-defined]
-    assert xs == sorted(xs) and poses[0].header.frame_id == "world"  # type: ignore[attr-defined]
-    assert "FORMATION" in data["/vehicle1/state"][-1].data  # type: ignore[attr-defined]
+    xs = [p.pose.position.x for p, _, _ in poses]  # type: ignore[attr-defined]
+    assert xs == sorted(xs) and poses[0][0].header.frame_id == "world"  # type: ignore[attr-defined]
+    assert all(pub_ns <= log_ns for _m, log_ns, pub_ns in poses)
+    assert "FORMATION" in data["/vehicle1/state"][-1][0].data  # type: ignore[attr-defined]
     assert len(data["/vehicle1/extra"]) >= 1  # discovered after the start
-    assert [m.data for m in data[LAND_ALL_TOPIC]] == ["fly: land-all"]  # type: ignore[attr-defined]
+    assert [(m.sec, m.nanosec) for m, _, _ in data["/formation/start"]] == [(1234, 5)]  # type: ignore[attr-defined]
+    assert [m.data for m, _, _ in data[LAND_ALL_TOPIC]] == ["fly: land-all"]  # type: ignore[attr-defined]
     with open(out, "rb") as f:
         meta = list(make_reader(f).iter_metadata())
     assert meta[0].metadata == {"config": "x.yaml"}

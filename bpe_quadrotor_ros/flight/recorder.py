@@ -1,15 +1,21 @@
 """Flight recording to MCAP (ROS 2 profile, CDR): readable by PlotJuggler, Foxglove and ``mcap_ros2``.
 
 ``FlightRecorder`` subscribes to every topic of the flight's ROS graph (known ones from the start, the rest as
-they appear, like ``ros2 bag record -a``), takes each message as serialized CDR (``raw=True``: no Python
-deserialization on the hot path) and writes it with the message definition found in the installed ``.msg``
-files, so readers need no ROS install.
+they appear, like ``ros2 bag record -a``) and writes each message as serialized CDR with the message definition
+found in the installed ``.msg`` files, so readers need no ROS install.
 
-``FlightMonitor`` is the runner's ROS side (``runner.FlightObserver``): one node in the runner's process, spun by
-a single-threaded executor on a background thread, that owns the recorder, follows the vehicles' mission state
-for the console, and publishes land-all.
+Its subscriptions are *polled*: they sit in a ``PolledGroup`` that no executor ever serves, so DDS queues the
+samples (KEEP_LAST ``HISTORY_DEPTH``) without waking Python, and ``poll()`` (about 10 Hz) drains each queue with
+``take_message(raw=True)``. An executor wake-up costs about 1 ms of Python per message; a 3-vehicle flight
+delivers ~700 messages/s, which made the recorder the third-largest CPU user of a 2-core machine. Each message
+keeps the time DDS received it (``received_timestamp``) as its MCAP log time and the publisher's
+``source_timestamp`` as its publish time, so draining late does not blur timing analysis.
 
-Run alone: ``python -m bpe_quadrotor_ros.flight.recorder OUT.mcap [--topic T ...]`` records until SIGINT/SIGTERM.
+``FlightMonitor`` is the runner's ROS side (``runner.FlightObserver``): one node in the runner's process, polled
+by one background thread (no executor), that owns the recorder, follows the vehicles' mission state for the
+console from the recorded state messages, and publishes land-all.
+
+Run alone: ``python -m bpe_quadrotor_ros.flight.recorder OUT.mcap [--ids 1 2 ...]`` records until SIGINT/SIGTERM.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import os
 import re
 import sys
@@ -28,9 +35,18 @@ from typing import IO, Any, Self
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
+from rclpy.callback_groups import CallbackGroup
 
 from bpe_quadrotor_ros.errors import ConfigError
 
+# Poll period of the recorder's subscriptions [s]: ~10 Hz keeps the Python work per message small (one drain per
+# topic per poll) and the console status fresh.
+POLL_PERIOD_S = 0.1
+# Samples DDS keeps per recorded topic between polls: 200 holds 2 s of a 100 Hz topic, 20 poll periods of margin
+# for a late poll on a saturated machine before the oldest samples are overwritten.
+HISTORY_DEPTH = 200
+# Longest wait for the monitor's polling thread in close() [s].
+CLOSE_TIMEOUT_S = 3.0
 # Topics never worth recording (parameter chatter of every node).
 IGNORED_TOPICS = frozenset({"/parameter_events"})
 # Land-all request the controllers obey (node_params land_topic): std_msgs/String with the reason, reliable and
@@ -174,15 +190,24 @@ class McapSink:
             self._seq[topic] = 0
             self.counts[topic] = 0
 
-    def write(self, topic: str, data: bytes, log_time_ns: int | None = None) -> None:
-        """Write one serialized (CDR) message of a declared topic; log time defaults to now (UNIX ns)."""
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None:
+        """Write one serialized (CDR) message of a declared topic.
+
+        Args:
+            topic: a topic declared with ``add_channel``.
+            data: the message, CDR-serialized.
+            log_time_ns: when it was received [ns, UNIX]; None: now.
+            publish_time_ns: when it was published [ns, UNIX]; None: the log time.
+        """
         t = time.time_ns() if log_time_ns is None else log_time_ns
         with self._lock:
             if self._closed:
                 return
             self._seq[topic] += 1
             self.counts[topic] += 1
-            self._writer.add_message(self._channels[topic], log_time=t, data=data, publish_time=t,
+            self._writer.add_message(self._channels[topic], log_time=t, data=data,
+                                     publish_time=t if publish_time_ns is None else publish_time_ns,
                                      sequence=self._seq[topic])
 
     def close(self) -> None:
@@ -195,59 +220,126 @@ class McapSink:
             self._file.close()
 
 
-class FlightRecorder:
-    """Records the topics of a ROS graph into an ``McapSink`` through an existing node.
+class PolledGroup(CallbackGroup):
+    """Callback group that no executor ever runs: its entities are read by their owner (``take_message``).
+
+    Executors build their wait set only from entities whose group ``can_execute``, so a subscription in this
+    group never wakes an executor; DDS keeps its samples (up to the QoS history depth) until the owner drains
+    them, e.g. with ``take_all``. One instance may hold any number of entities.
+    """
+
+    def can_execute(self, entity: Any) -> bool:
+        return False
+
+    def beginning_execution(self, entity: Any) -> bool:
+        return False
+
+    def ending_execution(self, entity: Any) -> None:
+        # Never called: beginning_execution never grants an execution.
+        return None
+
+
+def take_all(sub: Any) -> list[tuple[Any, int | None, int | None]]:
+    """Every sample queued on a (polled) subscription, oldest first.
 
     Args:
-        node: rclpy node that owns the subscriptions (spun by the caller).
+        sub: rclpy subscription; with ``raw=True`` the messages come back as CDR ``bytes``.
+
+    Returns:
+        ``(message, received_ns, source_ns)`` per sample: when DDS received it and when it was published
+        [ns, UNIX, system clock]; None (or 0) where the middleware does not say.
+    """
+    out: list[tuple[Any, int | None, int | None]] = []
+    # Holding the handle keeps a concurrent destroy from freeing it mid-drain (as the executor does).
+    with sub.handle:
+        take = sub.handle.take_message
+        while (got := take(sub.msg_type, sub.raw)) is not None:
+            info = got[1]
+            out.append((got[0], info.get("received_timestamp"), info.get("source_timestamp")))
+    return out
+
+
+class FlightRecorder:
+    """Records the topics of a ROS graph into an ``McapSink`` through an existing node, by polling.
+
+    Args:
+        node: rclpy node that owns the subscriptions.
         sink: where messages go.
-        topics: ``(topic, "pkg/msg/Type")`` subscribed at once (so the first samples are not lost).
-        discover: also subscribe to every other topic that appears (checked every ``discovery_period_s``).
+        topics: ``(topic, "pkg/msg/Type")`` subscribed at once (so the first samples are not lost); QoS from
+            their publishers, best effort and volatile if none is up yet (matches every publisher).
+        discover: also subscribe to every other topic that appears (checked every ``discovery_period_s`` [s]).
         include: only record topics for which this returns True (default: all but ``IGNORED_TOPICS``).
+        poll_period_s: period [s] of a node timer that calls ``poll()`` (the caller then spins the node; the
+            executor wakes only for the timer); None: no timer, the caller calls ``poll()`` itself.
+        depth: samples DDS keeps per topic between two polls (KEEP_LAST).
+
+    ``poll()``, ``subscribe()`` and ``discover()`` are meant for one thread at a time (the timer's or the
+    caller's loop); ``topics`` may be read from any thread.
     """
 
     def __init__(self, node: Any, sink: McapSink, topics: Iterable[tuple[str, str]] = (), *,
                  discover: bool = True, discovery_period_s: float = 0.5,
-                 include: Callable[[str], bool] | None = None) -> None:
+                 include: Callable[[str], bool] | None = None,
+                 poll_period_s: float | None = POLL_PERIOD_S, depth: int = HISTORY_DEPTH) -> None:
         self.node = node
         self.sink = sink
+        self.group = PolledGroup()
         self._include = include or (lambda t: t not in IGNORED_TOPICS)
+        self._depth = int(depth)
+        self._lock = threading.Lock()  # guards _subs against topics read from another thread
         self._subs: dict[str, Any] = {}
         self._own_topics: set[str] = set()
+        self._watchers: dict[str, list[Callable[[bytes, int], None]]] = {}
+        self._discover = discover
+        self._discovery_period_s = float(discovery_period_s)
+        self._next_discovery_s = -math.inf
         for topic, type_name in topics:
             self.subscribe(topic, type_name)
-        self._timer = node.create_timer(discovery_period_s, self.discover) if discover else None
+        self._timer = node.create_timer(poll_period_s, self.poll) if poll_period_s is not None else None
 
     def ignore(self, topic: str) -> None:
         """Do not record ``topic`` (e.g. the recorder node's own publications)."""
         self._own_topics.add(topic)
 
-    def subscribe(self, topic: str, type_name: str) -> bool:
-        """Start recording ``topic``; False if already recorded or filtered out."""
-        if topic in self._subs or not self._include(topic) or topic in self._own_topics:
-            return False
+    def watch(self, topic: str, fn: Callable[[bytes, int], None]) -> None:
+        """Also hand every recorded message of ``topic`` to ``fn(cdr_bytes, log_time_ns)``, from ``poll()``."""
+        self._watchers.setdefault(topic, []).append(fn)
+
+    def subscribe(self, topic: str, type_name: str, qos: Any | None = None) -> bool:
+        """Start recording ``topic`` of type ``pkg/msg/Type``; False if already recorded or filtered out.
+
+        Args:
+            qos: rclpy QoSProfile to subscribe with; None: mirror the publishers (see below).
+        """
+        with self._lock:
+            if topic in self._subs or not self._include(topic) or topic in self._own_topics:
+                return False
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        # Mirror the publishers: a reliable+latched reader only where every publisher offers it, so the
-        # subscription matches all of them and still gets latched samples (formation start time, land-all).
-        infos = self.node.get_publishers_info_by_topic(topic)
-        reliable = bool(infos) and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-        latched = bool(infos) and all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-        qos = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=200,
-            reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-            durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-        )
+        if qos is None:
+            # Mirror the publishers: a reliable+latched reader only where every publisher offers it, so the
+            # subscription matches all of them and still gets latched samples (formation start time, land-all).
+            infos = self.node.get_publishers_info_by_topic(topic)
+            reliable = bool(infos) and all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            latched = bool(infos) and all(
+                i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=self._depth,
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+            )
         try:
             cls = message_class(type_name)
             self.sink.add_channel(topic, type_name)
         except ConfigError as exc:
             self.node.get_logger().warning(f"not recording {topic}: {exc}")
-            self._subs[topic] = None
+            with self._lock:
+                self._subs[topic] = None
             return False
-        self._subs[topic] = self.node.create_subscription(
-            cls, topic, lambda data, t=topic: self.sink.write(t, data), qos, raw=True
-        )
+        # The callback never runs (PolledGroup); poll() takes the samples.
+        sub = self.node.create_subscription(cls, topic, _never_called, qos, raw=True, callback_group=self.group)
+        with self._lock:
+            self._subs[topic] = sub
         return True
 
     def discover(self) -> None:
@@ -256,9 +348,42 @@ class FlightRecorder:
             if topic not in self._subs and types:
                 self.subscribe(topic, types[0])
 
+    def poll(self, *, discover: bool = True) -> int:
+        """Write every queued sample of every recorded topic; discover new topics when due. Returns the count.
+
+        Log time is the DDS receive time, publish time the publisher's source time (now if unknown), so a
+        sample written up to a poll period late keeps its exact timing.
+        """
+        if discover and self._discover and time.monotonic() >= self._next_discovery_s:
+            self._next_discovery_s = time.monotonic() + self._discovery_period_s
+            self.discover()
+        with self._lock:
+            subs = [(t, s) for t, s in self._subs.items() if s is not None]
+        written = 0
+        write = self.sink.write
+        for topic, sub in subs:
+            samples = take_all(sub)
+            if not samples:
+                continue
+            now = time.time_ns()
+            watchers = self._watchers.get(topic, ())
+            for data, received, source in samples:
+                log_ns = received or now
+                write(topic, data, log_ns, source or log_ns)
+                for fn in watchers:
+                    fn(data, log_ns)
+            written += len(samples)
+        return written
+
     @property
     def topics(self) -> list[str]:
-        return sorted(t for t, s in self._subs.items() if s is not None)
+        """Recorded topics, sorted."""
+        with self._lock:
+            return sorted(t for t, s in self._subs.items() if s is not None)
+
+
+def _never_called(_msg: Any) -> None:
+    """Callback of the polled subscriptions: their group never lets an executor run it."""
 
 
 def mocap_topics(ids: Iterable[int]) -> list[tuple[str, str]]:
@@ -275,70 +400,97 @@ def mocap_topics(ids: Iterable[int]) -> list[tuple[str, str]]:
 class FlightMonitor:
     """The runner's ROS side: recorder, console status, land-all (``runner.FlightObserver``).
 
+    One node polled by one daemon thread every ``poll_period_s`` (no executor: nothing wakes Python per
+    message). The thread records every topic and parses the vehicles' ``/vehicle{k}/state`` messages it
+    drained into ``phases``; ``status_line``, ``land_all`` and ``close`` are called from the runner's thread.
+
     Args:
         out: MCAP file to write.
         ids: vehicle ids of the flight.
         domain_id: ROS_DOMAIN_ID of the flight (the context is created for it; the runner's own environment is
             left alone).
         metadata: key/values stored in the MCAP ``flight`` metadata record.
+        poll_period_s: recorder poll period [s].
+
+    Attributes:
+        phases: vehicle id -> phase of its newest state message (written by the polling thread).
+        error: first exception the polling thread met (the thread keeps polling), None if none.
     """
 
-    def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None) -> None:
+    def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
+                 *, poll_period_s: float = POLL_PERIOD_S) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import String
 
-        from bpe_quadrotor_ros.ros_io import LATCHED_QOS, STATUS_QOS, topic_for
+        from bpe_quadrotor_ros.ros_io import LATCHED_QOS, topic_for
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.ids = list(ids)
+        self.phases: dict[int, str] = {}
+        self.error: str | None = None
+        self._period_s = float(poll_period_s)
         self._context = Context()
         # The runner owns SIGINT (it lands the vehicles first): rclpy must not install its handler.
         rclpy.init(context=self._context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("fly_monitor", context=self._context)
+        # Nothing spins this node, so parameter services would never answer (``ros2 param`` would hang on it).
+        self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
         self.sink = McapSink(out, metadata)
-        self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids))
+        self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids), poll_period_s=None)
         self.recorder.ignore(LAND_ALL_TOPIC)
+        # Vehicle states from the start, reliable like the controllers' STATUS_QOS, so no phase change is lost
+        # before discovery would have found the topic.
+        state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
+                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        for k in self.ids:
+            topic = topic_for(STATE_TOPIC, k)
+            self.recorder.subscribe(topic, "std_msgs/msg/String", state_qos)
+            self.recorder.watch(topic, self._on_state(k))
         self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
         self.sink.add_channel(LAND_ALL_TOPIC, "std_msgs/msg/String")
-        self.phases: dict[int, str] = {}
-        self._state_subs = [
-            self.node.create_subscription(String, topic_for(STATE_TOPIC, k), self._on_state(k), STATUS_QOS)
-            for k in self.ids
-        ]
-        self._executor = SingleThreadedExecutor(context=self._context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, name="fly_monitor", daemon=True)
+        self._stop = threading.Event()
+        self._close_lock = threading.Lock()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="fly_monitor", daemon=True)
         self._thread.start()
 
-    def _on_state(self, k: int) -> Callable[[Any], None]:
-        def cb(msg: Any) -> None:
+    def _on_state(self, k: int) -> Callable[[bytes, int], None]:
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import String
+
+        def on_state(data: bytes, _t_ns: int) -> None:
+            text = str(deserialize_message(data, String).data)
             try:
-                state = json.loads(msg.data)
+                state = json.loads(text)
                 phase = str(state.get("phase", "?")) if isinstance(state, dict) else str(state)
             except ValueError:
-                phase = str(msg.data)[:20]
+                phase = text[:20]
             self.phases[k] = phase
 
-        return cb
+        return on_state
 
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
+    def _poll(self) -> None:
         try:
-            self._executor.spin()
-        except ExternalShutdownException:
-            pass
+            self.recorder.poll()
+        except Exception as exc:  # keep recording the other topics; the console shows it
+            if self.error is None:
+                self.error = f"{type(exc).__name__}: {exc}"
+
+    def _run(self) -> None:
+        # Event.wait, not sleep: close() wakes the thread at once.
+        while not self._stop.wait(self._period_s):
+            self._poll()
 
     def status_line(self) -> str:
         """``v1 FORMATION | v2 FORMATION | ...`` (``?`` until a state arrives), plus the recorded topic count."""
         phases = " | ".join(f"v{k} {self.phases.get(k, '?')}" for k in self.ids)
-        return f"{phases}  ({len(self.recorder.topics)} topics recorded)"
+        line = f"{phases}  ({len(self.recorder.topics)} topics recorded)"
+        return f"{line}  [recorder error: {self.error}]" if self.error else line
 
     def land_all(self, reason: str = "fly: land-all") -> None:
-        """Publish land-all (latched) with ``reason`` and record it."""
+        """Publish land-all (latched) with ``reason`` and record it. Not after ``close()``."""
         from rclpy.serialization import serialize_message
         from std_msgs.msg import String
 
@@ -347,14 +499,26 @@ class FlightMonitor:
         self.sink.write(LAND_ALL_TOPIC, serialize_message(msg))
 
     def close(self) -> None:
-        """Stop spinning, finish the MCAP file, shut the context down. Idempotent."""
+        """Stop polling, record what is still queued, finish the MCAP file, shut the context down. Idempotent.
+
+        Bounded: the thread is woken at once and waited for at most ``CLOSE_TIMEOUT_S``; if it is still busy
+        then, the last drain is skipped and the node left to the context shutdown.
+        """
         import rclpy
 
-        if self._context.ok():
-            self._executor.shutdown(timeout_sec=2.0)
-            rclpy.try_shutdown(context=self._context)
-        self._thread.join(timeout=3.0)
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=CLOSE_TIMEOUT_S)
+        stopped = not self._thread.is_alive()
+        if stopped:
+            self._poll()  # what arrived since the thread's last poll
         self.sink.close()
+        if stopped:
+            self.node.destroy_node()
+        rclpy.try_shutdown(context=self._context)
 
     def __enter__(self) -> Self:
         return self
@@ -375,12 +539,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     rclpy.init()
     node = rclpy.create_node("flight_recorder")
     sink = McapSink(args.out)
-    FlightRecorder(node, sink, mocap_topics(args.ids))
+    # The node's executor wakes only for the recorder's poll timer (the subscriptions are polled).
+    recorder = FlightRecorder(node, sink, mocap_topics(args.ids))
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        try:
+            recorder.poll(discover=False)  # the samples of the last poll period
+        except Exception:  # the context may be shut down already; the file must still be finished
+            pass
         sink.close()
         node.destroy_node()
         rclpy.try_shutdown()
