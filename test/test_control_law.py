@@ -371,6 +371,20 @@ def test_relative_desired_is_neighbour_minus_self_in_id_order() -> None:
         law.relative_desired(2, (7,), ids, p_star, v_star)
 
 
+def test_relative_desired_equals_row_differences_on_random_inputs(rng: np.random.Generator) -> None:
+    for _ in range(100):
+        n = int(rng.integers(2, 7))
+        ids = [int(x) for x in rng.permutation(np.arange(1, n + 1))]
+        p_star, v_star = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+        i = ids[int(rng.integers(n))]
+        nbrs = [int(x) for x in rng.choice([a for a in ids if a != i], size=int(rng.integers(0, n)), replace=False)]
+        p_ij, v_ij = law.relative_desired(i, nbrs, ids, p_star, v_star)
+        rows, ri = [ids.index(j) for j in nbrs], ids.index(i)
+        assert p_ij.shape == v_ij.shape == (len(nbrs), 3)
+        np.testing.assert_array_equal(p_ij, p_star[rows] - p_star[ri])
+        np.testing.assert_array_equal(v_ij, v_star[rows] - v_star[ri])
+
+
 @pytest.mark.parametrize(
     ("psi", "psi_ref", "expected_error"),
     [

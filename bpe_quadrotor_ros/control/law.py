@@ -263,7 +263,13 @@ def relative_desired(
         ri, rj = row[i], [row[j] for j in neighbours]
     except KeyError as exc:
         raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
-    return p_star[rj] - p_star[ri], v_star[rj] - v_star[ri]
+    # Row differences in floats: fancy indexing and two array subtractions cost more than the arithmetic itself.
+    P, V = np.asarray(p_star, dtype=np.float64).tolist(), np.asarray(v_star, dtype=np.float64).tolist()
+    (pi0, pi1, pi2), (vi0, vi1, vi2) = P[ri], V[ri]
+    p_ij = [(P[r][0] - pi0, P[r][1] - pi1, P[r][2] - pi2) for r in rj]
+    v_ij = [(V[r][0] - vi0, V[r][1] - vi1, V[r][2] - vi2) for r in rj]
+    k = len(rj)
+    return np.array(p_ij, dtype=np.float64).reshape(k, 3), np.array(v_ij, dtype=np.float64).reshape(k, 3)
 
 
 # The one-agent commands run once per control tick (33 Hz per vehicle, two cores for a whole flight): their math is
