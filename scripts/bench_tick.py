@@ -1,17 +1,22 @@
 #!/usr/bin/env python3
-"""Cost of one follower control tick, in-process (no ROS spin): median and p99 in microseconds.
+"""Cost of one follower control tick, in-process (no ROS spin): median and p99 in microseconds, per stage.
 
-A tick is what the follower does between its timer firing and the setpoint leaving:
-  mocap messages -> NED (ros_io), bearings / distances / relative velocities, desired trajectory sample,
-  the BPE law (``control.law.follower_command``), thrust curve conversion and MAVLink SET_ATTITUDE_TARGET
-  encoding (``VehicleLink.send_rates_thrust`` over a transport that drops the bytes).
+A tick is what the follower node does between its timer firing and the setpoint leaving, in the node's order:
+  1. convert   the newest mocap messages -> NED (``ros_io.pose_to_ned``, ``twist_to_ned``): own + neighbours'
+  2. measure   bearings and distances (``geometry.bearing``), relative velocities, as ``(k, 3)`` arrays
+  3. desired   the desired trajectory at t: ``FormationTrajectory.sample_agents(t, (i, *neighbours))``
+               (``--all-rows``: ``sample(t)`` of every agent, as the node did before)
+  4. law       ``relative_desired`` and ``control.law.follower_command``
+  5. send      thrust curve and MAVLink SET_ATTITUDE_TARGET encoding (``VehicleLink.send_rates_thrust``) over a
+               transport that drops the bytes
 
-    python scripts/bench_tick.py [--config paper_flight] [--follower 3] [--n 5000]
+    python scripts/bench_tick.py [--config paper_flight] [--follower 3] [--n 5000] [--all-rows]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -20,13 +25,23 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx
-from bpe_quadrotor_ros.control.law import follower_command, relative_desired
-from bpe_quadrotor_ros.mavlink.link import VehicleLink
-from bpe_quadrotor_ros.ros_io import fill_pose, fill_twist, pose_to_ned, twist_to_ned
+from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.control.geometry import bearing, rotmat_from_euler_zyx  # noqa: E402
+from bpe_quadrotor_ros.control.law import follower_command, relative_desired  # noqa: E402
+from bpe_quadrotor_ros.mavlink.link import VehicleLink  # noqa: E402
+from bpe_quadrotor_ros.ros_io import fill_pose, fill_twist, pose_to_ned, twist_to_ned  # noqa: E402
+
+WARMUP = 500  # ticks run before timing starts
+STAGES = (
+    ("convert", "ROS msg -> NED"),
+    ("measure", "bearings, distances, v_ij"),
+    ("desired", "desired trajectory sample"),
+    ("law", "relative_desired + law"),
+    ("send", "thrust curve + MAVLink encode"),
+    ("tick", "whole tick"),
+)
 
 
 class _NullTransport:
@@ -48,59 +63,79 @@ class _NullTransport:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n", 1)[0])
     ap.add_argument("--config", default="paper_flight")
     ap.add_argument("--follower", type=int, default=3, help="follower id (3: two neighbours in paper_flight)")
     ap.add_argument("--n", type=int, default=5000, help="timed ticks")
+    ap.add_argument("--all-rows", action="store_true", help="sample every agent's row (trajectory.sample(t))")
     args = ap.parse_args()
 
     cfg = load_config(resolve_config(args.config))
     agent = cfg.agent(args.follower)
-    ids = [a.id for a in cfg.agents]
+    vid, nbrs = agent.id, tuple(agent.neighbours)
+    rows = (vid, *nbrs)  # the rows a follower needs: its own, then its neighbours'
+    all_ids = tuple(a.id for a in cfg.agents)
+    gains, mass, collision, limits = agent.gains, agent.vehicle.mass, cfg.collision, cfg.limits
+    yaw_ref = math.radians(agent.yaw_deg)
+    traj = cfg.trajectory
     rng = np.random.default_rng(0)
-    p_now, v_now, _, _ = cfg.trajectory.sample(5.0)
+    p_now, v_now, _, _ = traj.sample(5.0)
     poses, twists = {}, {}
-    for k in [agent.id, *agent.neighbours]:
+    for k in rows:
         R = rotmat_from_euler_zyx(0.05, -0.03, 0.2)
         poses[k] = fill_pose(PoseStamped(), p_now[k - 1] + 0.05 * rng.standard_normal(3), R)
         twists[k] = fill_twist(TwistStamped(), v_now[k - 1], np.zeros(3))
     transport = _NullTransport()
-    link = VehicleLink("udpin:127.0.0.1:0", agent.id, agent.vehicle.thrust_curve, transport=transport)
+    link = VehicleLink("udpin:127.0.0.1:0", vid, agent.vehicle.thrust_curve, transport=transport)
     link.start()
-    seg = {"convert": [], "law": [], "send": [], "tick": []}
+    names = [name for name, _ in STAGES]
+    ns = np.zeros((args.n, len(names)), dtype=np.int64)
+    clock = time.perf_counter_ns
     try:
-        for it in range(args.n + 500):
+        for it in range(args.n + WARMUP):
             t = 5.0 + it / cfg.rates.control_hz
-            a = time.perf_counter_ns()
-            p_i, R = pose_to_ned(poses[agent.id])
-            v_i = twist_to_ned(twists[agent.id])
-            pj = [pose_to_ned(poses[j])[0] for j in agent.neighbours]
-            vj = [twist_to_ned(twists[j]) for j in agent.neighbours]
-            b = time.perf_counter_ns()
-            p_ij = np.array(pj) - p_i
-            dist = np.linalg.norm(p_ij, axis=1)
-            bearings = p_ij / dist[:, None]
-            p_star, v_star, u_star, j_star = cfg.trajectory.sample(t)
-            pij_s, vij_s = relative_desired(agent.id, agent.neighbours, ids, p_star, v_star)
+            t0 = clock()
+            # 1. the node converts each newest sample once, at the tick
+            pose = {j: pose_to_ned(poses[j]) for j in rows}
+            vel = {j: twist_to_ned(twists[j]) for j in rows}
+            t1 = clock()
+            # 2. measurements (nodes/measurements.py): own position only forms the bearings
+            p_i, R_i = pose[vid]
+            v_i = vel[vid]
+            pairs = [bearing(pose[j][0] - p_i) for j in nbrs]
+            g = np.array([gj for gj, _ in pairs])
+            d = np.array([dj for _, dj in pairs])
+            v_ij = np.array([vel[j] for j in nbrs]) - v_i
+            t2 = clock()
+            # 3. desired trajectory: own row + neighbours' rows only (or all of them)
+            if args.all_rows:
+                p_s, v_s, a_s, j_s = traj.sample(t)
+                ids, own = all_ids, vid - 1
+            else:
+                p_s, v_s, a_s, j_s = traj.sample_agents(t, rows)
+                ids, own = rows, 0
+            t3 = clock()
+            # 4. the law
+            pij_s, vij_s = relative_desired(vid, nbrs, ids, p_s, v_s)
             out = follower_command(
-                bearings, np.array(vj) - v_i, dist, R, pij_s, vij_s, u_star[agent.id - 1], j_star[agent.id - 1],
-                agent.gains, agent.vehicle.mass, cfg.collision, cfg.limits, np.radians(agent.yaw_deg),
+                g, v_ij, d, R_i, pij_s, vij_s, a_s[own], j_s[own], gains, mass, collision, limits, yaw_ref
             )
-            c = time.perf_counter_ns()
+            t4 = clock()
+            # 5. the setpoint
             link.send_rates_thrust(out.omega, out.thrust)
-            d = time.perf_counter_ns()
-            if it >= 500:
-                seg["convert"].append(b - a)
-                seg["law"].append(c - b)
-                seg["send"].append(d - c)
-                seg["tick"].append(d - a)
+            t5 = clock()
+            if it >= WARMUP:
+                ns[it - WARMUP] = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t5 - t0)
     finally:
         link.close()
-    print(f"follower tick cost ({args.config}, follower {agent.id}, {len(agent.neighbours)} neighbours, "
-          f"{args.n} ticks, {transport.bytes // (args.n + 500)} bytes/setpoint)")
-    for name, label in (("convert", "ROS msg -> NED"), ("law", "bearings + trajectory + law"),
-                        ("send", "thrust curve + MAVLink encode"), ("tick", "whole tick")):
-        x = np.array(seg[name]) / 1e3
+    mode = "all rows: sample(t)" if args.all_rows else f"rows {list(rows)}: sample_agents(t, rows)"
+    print(
+        f"follower tick cost ({args.config}, follower {vid}, {len(nbrs)} neighbours, {args.n} ticks, "
+        f"{transport.bytes // (args.n + WARMUP)} bytes/setpoint; desired {mode})"
+    )
+    us = ns / 1e3
+    for col, (_, label) in enumerate(STAGES):
+        x = us[:, col]
         print(f"  {label:32s} median {np.median(x):7.1f} us   p99 {np.percentile(x, 99):7.1f} us")
     return 0
 
