@@ -7,7 +7,9 @@ Two layers:
   They trust their inputs.
 * ``follower_command`` and ``leader_command``: one agent's full command from only what that agent may know,
   validated at the edge. A follower's signature takes no absolute position: bearings, relative velocities (and,
-  for the collision term only, distances), its own attitude, the desired trajectories and gains.
+  for the collision term only, distances), its own attitude, the desired trajectories and gains. They run once per
+  control tick, so they compute in plain floats: one row of the primitives, same operations, same order (the tests
+  hold the two equal to rounding).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from bpe_quadrotor_ros.control.geometry import GRAVITY
+from bpe_quadrotor_ros.control.geometry import GRAVITY, Vec3
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.validate import FloatArray, check_floats, check_positive
 from bpe_quadrotor_ros.errors import InputError
@@ -276,7 +278,6 @@ def relative_desired(
 # plain floats, row by row, because numpy's per-call cost is most of the work on a handful of 3-vectors. Each helper
 # below is one row of a vectorised primitive above, with the same operations in the same order; the tests compare
 # the two on random inputs (test_control_law.py).
-Vec3 = tuple[float, float, float]
 
 
 def _gamma1(z: float, eps1: float, eps2: float) -> float:

@@ -70,13 +70,13 @@ from typing import Any
 
 import numpy as np
 
+from bpe_quadrotor_ros.control.geometry import Vec3
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array
 from bpe_quadrotor_ros.errors import ConfigError, InputError
 
 Samples = tuple[FloatArray, FloatArray, FloatArray, FloatArray]
 """``(p, v, a, j)``: positions [m], velocities [m/s], accelerations [m/s^2], jerks [m/s^3], NED."""
 
-Vec3 = tuple[float, float, float]
 Sample1 = tuple[Vec3, Vec3, Vec3, Vec3]
 """``(p, v, a, j)`` of one agent at one time as plain floats [m, m/s, m/s^2, m/s^3, NED] (the fast path)."""
 Scalar1 = tuple[float, float, float, float]
