@@ -127,3 +127,58 @@ def test_parameter_validation() -> None:
         MockModelParams(rate_tau=-1.0)
     with pytest.raises(InputError, match="lift"):
         MockModelParams(thrust_curve=LinearThrustCurve(0.9, 0.41), mass=0.41, mass_scale=1.2)
+
+
+def _full_idle_step(m: MockModel) -> None:
+    """One idle step through the integrator, bypassing the parked shortcut."""
+    parked = MockModel.parked
+    try:
+        MockModel.parked = lambda self: False  # type: ignore[method-assign]
+        m.step(IdleSetpoint())
+    finally:
+        MockModel.parked = parked  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize("thrust_tau", [0.0, 0.05])
+def test_parked_shortcut_equals_the_integrated_step(thrust_tau: float) -> None:
+    m = MockModel(MockModelParams(thrust_tau=thrust_tau), np.array([1.0, -2.0, 0.0]), yaw0=0.7)
+    assert m.parked()  # boot: on the floor, motors off
+    m.state.thrust[:] = 0.5 * m.params.mass * GRAVITY  # spinning down: still parked (cannot lift)
+    m.state.v[0, 2] = 0.1
+    assert not m.parked()  # moving
+    _full_idle_step(m)
+    assert m.parked()
+    ref = MockModel(MockModelParams(thrust_tau=thrust_tau), np.array([1.0, -2.0, 0.0]), yaw0=0.7)
+    ref.state, ref.t = m.state, m.t
+    for _ in range(20):
+        m.step(IdleSetpoint())  # shortcut
+        _full_idle_step(ref)  # the integrator
+    assert m.t == pytest.approx(ref.t, abs=1e-12)
+    for a, b in zip((m.p, m.v, m.R, m.omega, m.state.thrust), (ref.p, ref.v, ref.R, ref.omega, ref.state.thrust),
+                    strict=True):
+        assert a == pytest.approx(b, abs=1e-12)
+    assert m.state.thrust[0] == (pytest.approx(0.5 * m.params.mass * GRAVITY * math.exp(-21 * DT / thrust_tau))
+                                 if thrust_tau else 0.0)
+    assert m.last_thrust_u == 0.0 and not m.last_rates_cmd.any()
+
+
+def test_parked_shortcut_needs_rest_no_wind_and_idle() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, 0.0]))
+    run(m, IdleSetpoint(), 0.1)
+    assert m.parked()
+    run(m, RateSetpoint(np.zeros(3), 1.1 * m.hover_throttle), 0.02)  # lifting off: not parked
+    assert not m.parked()
+    run(m, IdleSetpoint(), 1.0)
+    assert m.parked() and m.p[2] == 0.0
+    windy = MockModel(MockModelParams(wind=(0.1, 0.0, 0.0)), np.array([0.0, 0.0, 0.0]))
+    run(windy, IdleSetpoint(), 0.1)
+    assert not windy.parked()  # a force on a resting vehicle moves it (the integrator decides)
+
+
+def test_rate_command_holds_nan_axes_and_clips() -> None:
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, -5.0]))
+    m.state.omega[0] = [0.1, -0.2, 0.3]
+    rates, u = m.command_for(RateSetpoint(np.array([math.nan, 1e6, -1e6]), 1.5), DT)
+    assert rates.tolist() == [0.1, math.radians(1000.0), -math.radians(1000.0)] and u == 1.0
+    rates, u = m.command_for(RateSetpoint(np.array([0.5, 0.0, math.inf]), math.nan), DT)
+    assert rates.tolist() == [0.5, 0.0, 0.3] and u == 0.0

@@ -245,7 +245,21 @@ class MockModel:
 
     def on_ground(self, tol: float = 0.02) -> bool:
         """True when resting on (within ``tol`` [m] of) the floor and not moving fast."""
-        return self.height <= tol and float(np.linalg.norm(self.v)) < 0.3
+        if self.height > tol:
+            return False
+        v0, v1, v2 = self.v.tolist()  # plain floats: the autopilot asks several times per tick
+        return math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) < 0.3
+
+    def parked(self) -> bool:
+        """True when the vehicle rests exactly on the floor, level and still, its thrust cannot lift it, and no
+        external force acts: then an :class:`IdleSetpoint` step changes nothing but the decay of a lagged thrust."""
+        x = self.state
+        if (self._force_or_none is not None or x.p[0, 2] != self.params.floor_z
+                or not x.thrust[0] <= self._vparams.mass * GRAVITY):
+            return False
+        R = x.R[0]
+        return (R[2, 2] == 1.0 and R[0, 2] == 0.0 and R[1, 2] == 0.0 and R[2, 0] == 0.0 and R[2, 1] == 0.0
+                and not x.v[0].any() and not x.omega[0].any())
 
     def reset_integrator(self) -> None:
         """Forget the position controller's integral (on mode changes that restart the controller)."""
@@ -283,8 +297,11 @@ class MockModel:
     def command_for(self, sp: Setpoint, dt: float) -> tuple[FloatArray, float]:
         """Body-rate command (3,) [rad/s, FRD] and normalised thrust [0, 1] for a setpoint."""
         if isinstance(sp, RateSetpoint):
-            rates = np.where(np.isfinite(sp.rates), sp.rates, self.omega)  # NaN: hold rate (PX4 [S15])
+            # NaN: hold rate (PX4 [S15]). Floats, not np.where/np.clip: this runs every physics step in offboard.
+            rates = np.array([min(max(r if math.isfinite(r) else w, -MAX_RATE), MAX_RATE)
+                              for r, w in zip(sp.rates.tolist(), self.omega.tolist(), strict=True)])
             u = sp.thrust if math.isfinite(sp.thrust) else 0.0
+            return rates, min(max(u, 0.0), 1.0)
         elif isinstance(sp, AttitudeSetpoint):
             rates = -self.gains.k_att * _vee_attitude_error(self.R, sp.R)
             u = sp.thrust if math.isfinite(sp.thrust) else 0.0
@@ -303,6 +320,18 @@ class MockModel:
             The names of the clamps applied (``CLAMP_*``), usually empty.
         """
         h = self.dt if dt is None else dt
+        if isinstance(sp, IdleSetpoint) and self.parked():
+            # Motors off, resting on the floor: ground contact keeps p, v, omega and the level R as they are (to
+            # rounding) and only a lagged thrust decays, so skip the integration, ~90 us of a parked vehicle's step.
+            self._integral[:] = 0.0
+            self.last_rates_cmd, self.last_thrust_u = np.zeros(3), 0.0
+            x = self.state
+            if x.thrust[0] != 0.0:  # the exact first-order step of the motor lag towards 0 (sim/vehicle.step)
+                tau = self.params.thrust_tau
+                thrust = x.thrust * math.exp(-h / tau) if tau > 0.0 else np.zeros(1)
+                self.state = self._last_good = VehicleState(x.p, x.v, x.R, x.omega, thrust)
+            self.t += h
+            return []
         rates, u = self.command_for(sp, h)
         self.last_rates_cmd, self.last_thrust_u = rates, u
         thrust_n = self.params.thrust_scale * self.params.thrust_curve.thrust(u) if u > 0.0 else 0.0
@@ -337,8 +366,11 @@ class MockModel:
     def _clamp(self, x: VehicleState) -> tuple[VehicleState, list[str]]:
         """Keep the state sane: finite, below the ceiling, under the speed limit, within range."""
         events: list[str] = []
-        # One scalar test (a NaN or inf anywhere makes the sum non-finite): this runs every physics step.
-        if not math.isfinite(float(x.p.sum() + x.v.sum() + x.R.sum() + x.omega.sum() + x.thrust.sum())):
+        # One scalar test (a NaN or inf anywhere makes the sum non-finite): this runs every physics step, so on plain
+        # floats (one vehicle: five numpy reductions cost more than the lists).
+        (p0, p1, p2), (v0, v1, v2), R, w = x.p[0].tolist(), x.v[0].tolist(), x.R[0].tolist(), x.omega[0].tolist()
+        if not math.isfinite(p0 + p1 + p2 + v0 + v1 + v2 + sum(R[0]) + sum(R[1]) + sum(R[2]) + sum(w)
+                             + sum(x.thrust.tolist())):
             good = self._last_good
             p = good.p.copy()
             p[:, 2] = self.params.floor_z
@@ -347,16 +379,17 @@ class MockModel:
             return VehicleState(rest.p, rest.v, rest.R, rest.omega, np.zeros(1)), [CLAMP_NONFINITE]
         p, v = x.p, x.v
         top = self.params.floor_z - self.params.ceiling
-        if p[0, 2] < top:
+        if p2 < top:
             p, v = p.copy(), v.copy()
             p[0, 2] = top
             v[0, 2] = max(v[0, 2], 0.0)
+            v2 = float(v[0, 2])
             events.append(CLAMP_ALTITUDE)
-        speed = float(np.linalg.norm(v[0]))
+        speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
         if speed > self.params.max_speed:
             v = v * (self.params.max_speed / speed)
             events.append(CLAMP_SPEED)
-        r = math.hypot(p[0, 0], p[0, 1])
+        r = math.hypot(p0, p1)
         if r > self.params.max_range:
             p = p.copy()
             p[0, :2] *= self.params.max_range / r
