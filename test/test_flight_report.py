@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
 from bpe_quadrotor_ros.ros_io import fill_pose, sec_to_stamp
@@ -29,10 +30,38 @@ def _offset(k: int, tf: float) -> np.ndarray:
     return np.array([0.0, 0.01, 0.0])
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
+RECEIVE_LATENCY_NS = 1_500_000  # publish -> DDS receive in the "polled" recording [ns]
+
+
+class _PolledWriter:
+    """Writes like the polling recorder: per topic, in batches of one poll period (file order is then not
+    log-time order across topics), log time = receive time (stamp + latency), publish time = the stamp."""
+
+    def __init__(self, sink: McapSink, batch: int) -> None:
+        self.sink, self.batch = sink, batch
+        self.queued: dict[str, list[tuple[bytes, int]]] = {}
+        self.steps = 0
+
+    def write(self, topic: str, data: bytes, t_ns: int) -> None:
+        self.queued.setdefault(topic, []).append((data, t_ns))
+
+    def step(self) -> None:
+        self.steps += 1
+        if self.steps % self.batch == 0:
+            self.flush()
+
+    def flush(self) -> None:
+        for topic, items in self.queued.items():
+            for data, t_ns in items:
+                self.sink.write(topic, data, t_ns + RECEIVE_LATENCY_NS, t_ns)
+        self.queued = {}
+
+
+@pytest.fixture(scope="module", params=["direct", "polled"])
+def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, FormationConfig]:
+    """The synthetic flight, written in time order ("direct") or as the polling recorder writes it ("polled")."""
     cfg = load_config(resolve_config("paper_flight"))
-    out = tmp_path_factory.mktemp("report")
+    out = tmp_path_factory.mktemp(f"report_{request.param}")
     sink = McapSink(out / "flight.mcap")
     for k in (1, 2, 3):
         sink.add_channel(f"/vehicle{k}/mocap/pose", "geometry_msgs/msg/PoseStamped")
@@ -40,6 +69,8 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
         sink.add_channel(f"/vehicle{k}/control/terms", "std_msgs/msg/Float64MultiArray")
     sink.add_channel("/formation/start", "builtin_interfaces/msg/Time")
     sink.write("/formation/start", serialize_message(sec_to_stamp(T0)), int((T0 - 1.0) * 1e9))
+    polled = _PolledWriter(sink, batch=10) if request.param == "polled" else None
+    write = polled.write if polled is not None else sink.write
     for step in range(-100, int((DURATION + 1.0) * 100)):  # 100 Hz from 1 s before t0 to 1 s after the end
         tf = step / 100.0
         p_star = cfg.trajectory.sample(max(tf, 0.0))[0]
@@ -47,7 +78,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
         for k in (1, 2, 3):
             msg = fill_pose(PoseStamped(), p_star[k - 1] + _offset(k, max(tf, 0.0)), np.eye(3))
             msg.header.stamp = sec_to_stamp(T0 + tf)
-            sink.write(f"/vehicle{k}/mocap/pose", serialize_message(msg), t_ns)
+            write(f"/vehicle{k}/mocap/pose", serialize_message(msg), t_ns)
             if step % 3 == 0:  # ~33 Hz terms and state
                 late = 1.0 if (k == 2 and step in (300, 303)) else 0.0
                 uc = 0.5 if (k == 3 and step == 201) else 0.1 * k
@@ -55,16 +86,32 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
                           0.004]
                 terms = Float64MultiArray(data=values)
                 terms.layout.dim = [MultiArrayDimension(label=",".join(FIELDS), size=len(values), stride=len(values))]
-                sink.write(f"/vehicle{k}/control/terms", serialize_message(terms), t_ns)
+                write(f"/vehicle{k}/control/terms", serialize_message(terms), t_ns)
                 phase = "READY" if tf < 0 else ("FORMATION" if tf < 5.0 or k != 2 else "SAFE_HOLD")
                 state = {"id": k, "phase": phase, "healthy": phase != "SAFE_HOLD", "faults": [], "mode": "OFFBOARD",
                          "ticks": step // 3 + 34, "late_ticks": 2 if k == 2 and step > 303 else 0}
-                sink.write(f"/vehicle{k}/state", serialize_message(String(data=json.dumps(state))), t_ns)
+                write(f"/vehicle{k}/state", serialize_message(String(data=json.dumps(state))), t_ns)
+        if polled is not None:
+            polled.step()
+    if polled is not None:
+        polled.flush()
     sink.close()
     return out, cfg
 
 
-def test_position_errors_and_windows(flight: tuple[Path, object]) -> None:
+def test_recording_reads_back_every_sample_in_time_order(flight: tuple[Path, FormationConfig]) -> None:
+    """Batched, topic by topic (the polling recorder) or not, each vehicle's samples come back in time order;
+    every other test of this file runs on both recordings, so the metrics hold under the recorder's log times."""
+    out, _cfg = flight
+    rec = read_recording(out / "flight.mcap")
+    for k in (1, 2, 3):
+        assert np.all(np.diff(rec.terms[k].t) > 0)
+        assert np.all(np.diff([t for t, _ in rec.states[k]]) > 0)
+        assert np.all(np.diff(rec.tracks[k].t) > 0)
+    assert rec.counts["/vehicle1/mocap/pose"] == int((DURATION + 2.0) * 100)
+
+
+def test_position_errors_and_windows(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
     s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, settle_s=4.0)
     f3 = s["followers"]["3"]
@@ -76,7 +123,7 @@ def test_position_errors_and_windows(flight: tuple[Path, object]) -> None:
     assert s["settle_s"] == 4.0 and s["t0_unix_s"] == pytest.approx(T0)
 
 
-def test_collision_distance_ticks_events_timing(flight: tuple[Path, object]) -> None:
+def test_collision_distance_ticks_events_timing(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
     s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION)
     assert s["settle_s"] == min(cfg.mission.settle_s, DURATION / 2)
@@ -102,7 +149,7 @@ def test_collision_distance_ticks_events_timing(flight: tuple[Path, object]) -> 
     assert timing["late_fraction"] == pytest.approx(2 / timing["ticks"])
 
 
-def test_write_report_files(flight: tuple[Path, object]) -> None:
+def test_write_report_files(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
     summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION, extra={"ok": True})
     on_disk = json.loads((out / "summary.json").read_text())
@@ -141,3 +188,39 @@ def test_grid_lateness_counts_late_ticks_once(rng: np.random.Generator) -> None:
     lat = grid_lateness(t, period)
     assert np.flatnonzero(lat > 0.5 * period).tolist() == [40]
     assert lat[40] == pytest.approx(0.02, abs=2e-3) and lat[80] == pytest.approx(0.01, abs=2e-3)
+
+
+CPU: dict[str, Any] = {
+    "per_process_pct": {"fly": 4.2, "mock_vehicle_1": 30.5, "follower_2": 41.0},
+    "per_process_cpu_s": {"fly": 1.0, "mock_vehicle_1": 7.2, "follower_2": 9.8}, "total_pct": 75.7,
+    "machine_idle_pct": 55.0, "saturated": False, "cores": 2, "span_s": 24.0,
+}
+
+
+def test_cpu_section_and_lines(flight: tuple[Path, FormationConfig], tmp_path: Path) -> None:
+    from bpe_quadrotor_ros.flight.cpu import CpuResult
+
+    out, cfg = flight
+    result = CpuResult(CPU["per_process_pct"], CPU["per_process_cpu_s"], 75.7, 55.0, False, 2, 24.0)
+    summary = write_report(tmp_path, out / "flight.mcap", cfg, duration_s=DURATION, cpu=result, plots=False)
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    assert on_disk["cpu"] == CPU and summary["cpu"] == CPU
+    text = format_summary(summary)
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip().startswith("cpu ")]
+    assert [ln.split()[1] for ln in lines] == ["fly", "mock_vehicle_1", "follower_2", "total"]
+    assert "30.5 % of one core" in lines[1] and "75.7 %" in lines[3] and "idle 55.0 %" in lines[3]
+    assert "WARNING" not in text
+    # Passed inside extra (as the JSON mapping) it lands in the same section.
+    again = write_report(tmp_path, out / "flight.mcap", cfg, duration_s=DURATION, extra={"cpu": CPU}, plots=False)
+    assert again["cpu"] == CPU
+
+
+def test_saturated_flight_is_flagged(flight: tuple[Path, FormationConfig]) -> None:
+    out, cfg = flight
+    busy = {**CPU, "machine_idle_pct": 3.5, "saturated": False}  # saturated is recomputed from the idle share
+    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, cpu=busy)
+    assert s["cpu"]["saturated"] is True
+    warning = [ln for ln in format_summary(s).splitlines() if "WARNING" in ln]
+    assert len(warning) == 1 and "timing figures of a saturated flight mean nothing" in warning[0]
+    assert "3.5 %" in warning[0]
+    assert "cpu" not in compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION)

@@ -15,6 +15,14 @@ Metrics per follower (``summary["followers"][str(id)]``), over the formation pha
 
 Timing figures (for the benchmark report): control-timer period error (p50/p99) and the age of the newest
 neighbour pose when a setpoint leaves (median/p99), from the controllers' per-tick terms.
+
+CPU (``summary["cpu"]``, when the runner passes ``cpu=CpuSampler.result()``): per process CPU [% of one core],
+the total, the machine's idle share [%] and ``saturated``. Timing figures of a saturated flight measure the
+machine, not the code; ``format_summary`` says so.
+
+Times: message stamps for the mocap tracks; for states, terms and land-all the MCAP log time, which the recorder
+sets to the DDS receive time (not the time it polled), so a sample written up to a poll period late keeps its
+exact time, and the reader yields messages in log-time order whatever order they were written in.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
 from bpe_quadrotor_ros.ros_io import pose_to_ned, stamp_to_sec, topic_for
 
 FINAL_WINDOW_S = 1.0
@@ -230,6 +239,7 @@ def compute_summary(
     *,
     duration_s: float,
     settle_s: float | None = None,
+    cpu: CpuResult | Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``summary.json`` content for one flight.
 
@@ -238,6 +248,7 @@ def compute_summary(
         config: the flight's ``FormationConfig``.
         duration_s: formation phase length [s] the controllers were given.
         settle_s: start of the RMS window after t0 [s]; None: ``min(mission.settle_s, duration_s / 2)``.
+        cpu: ``CpuSampler.result()`` of the flight (or its ``to_json()``); becomes the ``cpu`` section.
     """
     settle = min(float(config.mission.settle_s), 0.5 * duration_s) if settle_s is None else float(settle_s)
     out: dict[str, Any] = {
@@ -317,7 +328,21 @@ def compute_summary(
     late_total = sum(e["late_ticks"] or 0 for e in [*out["followers"].values(), out["leader"]] if e)
     out["timing"]["ticks"], out["timing"]["late_ticks"] = total, late_total
     out["timing"]["late_fraction"] = late_total / total if total else None
+    cpu_section = _cpu_section(cpu)
+    if cpu_section is not None:
+        out["cpu"] = cpu_section
     return out
+
+
+def _cpu_section(cpu: CpuResult | Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """The ``cpu`` section of ``summary.json`` from a ``CpuResult`` or its JSON form; None if not measured."""
+    if cpu is None:
+        return None
+    doc = cpu.to_json() if isinstance(cpu, CpuResult) else dict(cpu)
+    idle = doc.get("machine_idle_pct")
+    # Recomputed, not trusted, so a hand-made mapping cannot contradict its own idle figure.
+    doc["saturated"] = idle is not None and float(idle) < SATURATED_IDLE_PCT
+    return doc
 
 
 def _formation_mask(terms: Terms, t0: float | None, duration_s: float) -> np.ndarray:
@@ -398,14 +423,22 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
 
 
 def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float, settle_s: float | None = None,
-                 extra: Mapping[str, Any] | None = None, plots: bool = True) -> dict[str, Any]:
-    """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary."""
+                 extra: Mapping[str, Any] | None = None, plots: bool = True,
+                 cpu: CpuResult | Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary.
+
+    Args:
+        cpu: ``CpuSampler.result()`` of the flight, written as the ``cpu`` section (a ``"cpu"`` key of ``extra``
+            is taken the same way).
+    """
+    extra = dict(extra or {})
+    extra_cpu = extra.pop("cpu", None)  # a CpuResult is not JSON: it goes through compute_summary
+    cpu = extra_cpu if cpu is None else cpu
     rec = read_recording(recording)
-    summary = compute_summary(rec, config, duration_s=duration_s, settle_s=settle_s)
+    summary = compute_summary(rec, config, duration_s=duration_s, settle_s=settle_s, cpu=cpu)
     summary["recording"] = str(recording)
     summary["topics"] = dict(sorted(rec.counts.items()))
-    if extra:
-        summary.update(extra)
+    summary.update(extra)
     if plots:
         try:
             summary["plots"] = [str(p) for p in write_plots(out_dir, rec, config, duration_s)]
@@ -417,7 +450,7 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
-    """A few console lines: per follower final/RMS error, min distance, late ticks."""
+    """A few console lines: per follower final/RMS error, min distance, late ticks; CPU per process if measured."""
     lines = [f"settle {summary['settle_s']:.1f} s, formation {summary['duration_s']:.1f} s"]
     for k, e in summary.get("followers", {}).items():
         def f(x: Any, fmt: str = "{:.3f}") -> str:
@@ -431,7 +464,27 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         )
     if summary.get("error"):
         lines.append(f"  {summary['error']}")
+    lines += _cpu_lines(summary.get("cpu"))
     return "\n".join(lines)
+
+
+def _cpu_lines(cpu: Mapping[str, Any] | None) -> list[str]:
+    """One line per process [% of one core], the total and the machine's idle share; a WARNING if saturated."""
+    if not cpu:
+        return []
+    per = cpu.get("per_process_pct") or {}
+    width = max((len(n) for n in per), default=0)
+    lines = [f"  cpu {n:<{width}} " + ("  n/a (sampled once)" if p is None else f"{p:5.1f} % of one core")
+             for n, p in per.items()]
+    idle = cpu.get("machine_idle_pct")
+    cores = cpu.get("cores")
+    lines.append(f"  cpu {'total':<{width}} {cpu.get('total_pct', 0.0):5.1f} % of one core "
+                 f"({cores} cores = {100 * (cores or 0)} %), machine idle "
+                 f"{'n/a' if idle is None else f'{idle:.1f} %'}")
+    if cpu.get("saturated"):
+        lines.append(f"  WARNING: the machine was CPU-saturated (idle {idle:.1f} % < {SATURATED_IDLE_PCT:.0f} %): "
+                     "timing figures of a saturated flight mean nothing")
+    return lines
 
 
 __all__ = [
