@@ -11,6 +11,7 @@ the safe path or an unexpected error, 2 bad parameters, experiment file or endpo
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -72,6 +73,7 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
         try:
             agents, others = build(rclpy.get_default_context())
             started = True
+            gc.freeze()  # start-up objects live for the whole flight: keep them out of every collection (tick p99)
             if stop:  # a signal during start-up
                 return EXIT_OK
             executor = SingleThreadedExecutor()

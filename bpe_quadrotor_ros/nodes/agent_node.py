@@ -155,11 +155,12 @@ class AgentNode(Node):
         self.vid = p.vehicle_id
         self.ids: tuple[int, ...] = tuple(int(a.id) for a in self.config.agents)
         self.neighbours: tuple[int, ...] = self._neighbour_ids()
-        self.row = self.ids.index(self.vid)
+        # The desired trajectory is sampled for these agents only, this vehicle first (row 0).
+        self.sampled: tuple[int, ...] = (self.vid, *self.neighbours)
         self.gains: Gains = p.gains
         self.mass = float(self.agent.vehicle.mass)
         self.yaw_ref = math.radians(float(self.agent.yaw_deg))
-        self.p0_star = np.asarray(self.config.trajectory.sample(0.0)[0][self.row], dtype=float)  # [m, NED]
+        self.p0_star = np.asarray(self.config.trajectory.sample_agents(0.0, (self.vid,))[0][0], dtype=float)  # [m, NED]
         self._desired_cache: tuple[float, Any] | None = None
         self._state_key, self._next_state = "", -math.inf
         safety = self.config.safety
@@ -319,10 +320,11 @@ class AgentNode(Node):
         return 0.0 if self._t0 is None else max(0.0, now - self._t0)
 
     def _desired(self, now: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Desired (p, v, a, j) of every agent at the formation time of ``now``, sampled once per tick."""
+        """Desired (p, v, a, j) of :attr:`sampled` (this vehicle, then its neighbours), each (len, 3) in that
+        order, at the formation time of ``now``; sampled once per tick."""
         t = self._formation_time(now)
         if self._desired_cache is None or self._desired_cache[0] != t:
-            self._desired_cache = (t, self.config.trajectory.sample(t))
+            self._desired_cache = (t, self.config.trajectory.sample_agents(t, self.sampled))
         return self._desired_cache[1]
 
     def _compute(self, now: float) -> tuple[ControlOutput | None, str | None]:
@@ -408,8 +410,8 @@ class AgentNode(Node):
         p_own, v_own = m.own_position(), m.own_velocity()
         if p_own is not None and v_own is not None:
             p_star, v_star, _, _ = self._desired(now)
-            b.set3("e_p", p_own - p_star[self.row])
-            b.set3("e_v", v_own - v_star[self.row])
+            b.set3("e_p", p_own - p_star[0])
+            b.set3("e_v", v_own - v_star[0])
         newest, oldest = m.pose_ages(now)
         b.set("t", now)
         b.set("t_formation", math.nan if self._t0 is None else now - self._t0)
@@ -565,9 +567,9 @@ class FollowerNode(AgentNode):
         p_star, v_star, a_star, j_star = desired
         p_i, R_i, v_i = self.measurements.own()
         g, v_ij, d = self.measurements.relative(p_i, v_i)  # own p only forms bearings
-        p_ij_s, v_ij_s = relative_desired(self.vid, self.neighbours, self.ids, p_star, v_star)
+        p_ij_s, v_ij_s = relative_desired(self.vid, self.neighbours, self.sampled, p_star, v_star)
         return follower_command(
-            g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[self.row], j_star[self.row], self.gains, self.mass,
+            g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], self.gains, self.mass,
             self.config.collision, self.config.limits, self.yaw_ref,
         )
 
@@ -604,7 +606,7 @@ class LeaderNode(AgentNode):
         p_star, v_star, a_star, j_star = desired
         p_i, R_i, v_i = self.measurements.own()
         return leader_command(
-            p_i, v_i, R_i, p_star[self.row], v_star[self.row], a_star[self.row], j_star[self.row],
+            p_i, v_i, R_i, p_star[0], v_star[0], a_star[0], j_star[0],
             self.gains, self.mass, self.config.limits, self.yaw_ref,
         )
 
