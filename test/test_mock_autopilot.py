@@ -16,6 +16,7 @@ from bpe_quadrotor_ros.mavlink.autopilot import (
     MockAutopilot,
     Px4Params,
     decode_set_mode,
+    frame_v2,
     parse_datagram,
 )
 from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
@@ -56,7 +57,7 @@ class Rig:
         self.send(self.cli.set_attitude_target_encode(0, SYSID, 1, mask, [0.0, 0.0, 0.0, 0.0], roll, pitch, yaw,
                                                       thrust))
 
-    def run(self, duration: float, every_20hz: Callable[[], None] | None = None) -> None:
+    def run(self, duration: float, every_20hz: Callable[[], object] | None = None) -> None:
         """Advance time: state machine + telemetry + physics at 250 Hz, optional 20 Hz client stream."""
         n = round(duration / DT)
         for k in range(n):
@@ -326,3 +327,59 @@ def test_log_once_and_params() -> None:
     replies = rig.send(rig.cli.param_set_encode(SYSID, 1, b"MIS_TAKEOFF_ALT", 1.5, 9))
     assert replies[0].param_value == pytest.approx(1.5) and rig.ap.params.MIS_TAKEOFF_ALT == 1.5
     assert len(rig.send(rig.cli.param_request_list_encode(SYSID, 1))) == 7
+
+
+def _reference_frame(msg: mavlink2.MAVLink_message, seq: int, sysid: int) -> bytes:
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    mav.seq = seq
+    return bytes(msg.pack(mav))
+
+
+def test_frames_are_pymavlinks_bytes() -> None:
+    rig = Rig()
+    rig.run(0.2, rig.hover_stream)
+    rig.command(px4.MAV_CMD_DO_SET_MODE, *OFFBOARD)
+    rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    rig.run(2.1, rig.hover_stream)  # every stream has been due at least once, ATTITUDE_TARGET in OFFBOARD
+    ap = rig.ap
+    built = [ap._builders[mid](rig.t) for mid in ap._builders]
+    msgs = [m for m in built if m is not None]
+    assert len(msgs) == len(built)
+    msgs += [ap._param_value("COM_OBL_RC_ACT"), ap.mav.command_ack_encode(400, 0, 0, 0, 245, 190),
+             ap.mav.message_interval_encode(30, 10_000), ap.mav.timesync_encode(123, 456),
+             mavlink2.MAVLink_system_time_message(0, 0)]  # all-zero payload: MAVLink 2 keeps one byte
+    kinds = set()
+    for i, m in enumerate(msgs):
+        kinds.add(m.get_type())
+        seq = (250 + i) % 256
+        assert frame_v2(m, seq, SYSID, 1) == _reference_frame(m, seq, SYSID), m.get_type()
+    assert len(kinds) == 17
+    # pack() numbers the frames in order, wrapping at 256.
+    ap.mav.seq = 254
+    frames = ap.pack(msgs[:3])
+    assert [f[4] for f in frames] == [254, 255, 0] and ap.mav.seq == 1
+    assert [m.get_type() for f in frames for m in parse_datagram(f)] == [m.get_type() for m in msgs[:3]]
+
+
+def test_unpackable_replies_and_builders_never_end_the_vehicle() -> None:
+    rig = Rig()
+    # GET_MESSAGE_INTERVAL of an id past uint16 used to raise struct.error from pack(), outside handle()'s guard.
+    replies = rig.send(rig.cli.command_long_encode(SYSID, 1, px4.MAV_CMD_GET_MESSAGE_INTERVAL, 0, 70000.0,
+                                                   *[NAN] * 6))
+    assert [(r.get_type(), r.result) for r in replies] == [("COMMAND_ACK", DENIED)]
+    # Any message whose fields do not fit the wire is dropped by pack(), logged once, and takes no sequence number.
+    seq = rig.ap.mav.seq
+    bad = rig.ap.mav.message_interval_encode(1 << 20, 0)
+    good = rig.ap.mav.message_interval_encode(30, 0)
+    frames = rig.ap.pack([bad, good, bad])
+    assert [m.message_id for f in frames for m in parse_datagram(f)] == [30] and rig.ap.mav.seq == (seq + 1) % 256
+    assert sum("cannot pack MESSAGE_INTERVAL" in m for m in rig.ap.log.messages) == 1
+    # A telemetry builder that raises skips its message; the others still go out.
+    def broken(now: float) -> mavlink2.MAVLink_message:
+        raise ValueError("boom")
+
+    rig.ap._builders[mavlink2.MAVLINK_MSG_ID_ATTITUDE] = broken
+    rig.run(1.0)
+    assert any(m.get_type() == "ATTITUDE_QUATERNION" for m in rig.rx)
+    assert not any(m.get_type() == "ATTITUDE" for m in rig.rx)
+    assert sum("cannot build message 30" in m for m in rig.ap.log.messages) == 1

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Any, TypeAlias
@@ -214,6 +215,47 @@ def decode_set_mode(base_mode: float, main: float, sub: float) -> tuple[Px4Mode 
     return None, True
 
 
+# MAVLink 2 header: magic 0xFD, payload length, incompat and compat flags, sequence, system, component, 24-bit msgid.
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_MCRF4XX: Callable[[bytes, int], int] | None = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's, if pymavlink has it
+
+
+def _payload_only(mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+    """Stands in for ``MAVLink_message._pack``: hands back the payload the generated ``pack()`` built."""
+    return payload
+
+
+def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int) -> bytes:
+    """Unsigned MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
+
+    pymavlink's generated ``pack()`` of each message builds the payload and hands it to ``_pack``, which then
+    spends most of the time on header objects and copies; here the payload comes from the generated code (the field
+    order and arrays stay pymavlink's) and the framing is done at once: trailing zero bytes cut (MAVLink 2, at least
+    one byte kept), header, CRC-16/MCRF4XX over header and payload plus the message's CRC_EXTRA.
+
+    Args:
+        msg: a pymavlink message object.
+        seq: sequence number 0..255.
+        system_id: source system id.
+        component_id: source component id.
+
+    Raises:
+        struct.error: a field does not fit its wire type (the caller guards).
+    """
+    msg._pack = _payload_only  # an instance attribute shadows the method
+    try:
+        payload: bytes = msg.pack(None)
+    finally:
+        del msg._pack
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    mid = msg.get_msgId()  # not msg.id: BATTERY_STATUS has a field called id
+    frame = _V2_HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16) + payload
+    checked = frame[1:] + bytes((type(msg).crc_extra,))
+    crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
+    return frame + _CRC.pack(crc)
+
+
 def new_parser() -> mavlink2.MAVLink:
     """A robust MAVLink 1/2 parser (bad bytes give BAD_DATA messages instead of exceptions)."""
     p = mavlink2.MAVLink(None)
@@ -327,7 +369,11 @@ class MockAutopilot:
                 continue
             due = self._due[mid] + interval
             self._due[mid] = due if due > now else now + interval  # no burst after a stall
-            msg = self._builders[mid](now)
+            try:
+                msg = self._builders[mid](now)
+            except Exception as exc:  # noqa: BLE001 - one bad field must not stop the vehicle (nor the fleet)
+                self.log(f"cannot build message {mid}; not sent", repr(exc))
+                continue
             if msg is not None:
                 out.append(msg)
         return out
@@ -365,11 +411,20 @@ class MockAutopilot:
         return PositionSetpoint(self._hold_p.copy(), self._hold_yaw)
 
     def pack(self, msgs: list[MAVLinkMessage]) -> list[bytes]:
-        """MAVLink 2 frames of ``msgs`` from this system (sysid, compid 1), with the sequence counter."""
+        """MAVLink 2 frames of ``msgs`` from this system (sysid, compid 1), with the sequence counter.
+
+        Never raises: a message whose fields do not fit the wire (a value a peer asked for, say) is dropped, its
+        cause logged once, and takes no sequence number (the receiver sees nothing missing).
+        """
         out = []
+        mav = self.mav
         for m in msgs:
-            out.append(m.pack(self.mav))
-            self.mav.seq = (self.mav.seq + 1) % 256
+            try:
+                out.append(frame_v2(m, mav.seq, self.system_id, px4.MAV_COMP_ID_AUTOPILOT1))
+            except Exception as exc:  # noqa: BLE001 - e.g. struct.error; nothing a peer sends may end the process
+                self.log(f"cannot pack {m.get_type()}; not sent", repr(exc))
+                continue
+            mav.seq = (mav.seq + 1) % 256
         return out
 
     # --- state machine ----------------------------------------------------------------------------------
@@ -584,6 +639,9 @@ class MockAutopilot:
             return self._set_message_interval(p, now)
         if cmd == px4.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = int(p[0]) if _finite(p[0]) else -1
+            if mid > 0xFFFF:  # no such message: MESSAGE_INTERVAL.message_id is a uint16
+                self.log("GET_MESSAGE_INTERVAL of a message id above 65535 denied", f"param1 {p[0]}")
+                return px4.MAV_RESULT_DENIED
             iv = self._interval.get(mid)
             us = 0 if mid not in self._builders else (-1 if iv is None else round(iv * 1e6))
             replies.append(self.mav.message_interval_encode(max(mid, 0), us))
@@ -798,21 +856,23 @@ class MockAutopilot:
         return self.mav.sys_status_encode(_SENSORS | _PREARM, _SENSORS | _PREARM, health, 200, 16200, -1, 100,
                                           0, 0, 0, 0, 0, 0)
 
+    # The builders read the state as plain floats (tolist): ~260 messages/s/vehicle, and numpy scalars cost more.
     def _attitude(self, now: float) -> MAVLinkMessage:
         roll, pitch, yaw = euler_zyx(self.model.R)
-        w = self.model.omega
-        return self.mav.attitude_encode(self._time_boot_ms(now), roll, pitch, yaw, w[0], w[1], w[2])
+        w0, w1, w2 = self.model.omega.tolist()
+        return self.mav.attitude_encode(self._time_boot_ms(now), roll, pitch, yaw, w0, w1, w2)
 
     def _attitude_quaternion(self, now: float) -> MAVLinkMessage:
-        q = rotmat_to_quat_wxyz(self.model.R)
-        w = self.model.omega
-        return self.mav.attitude_quaternion_encode(self._time_boot_ms(now), q[0], q[1], q[2], q[3], w[0], w[1], w[2])
+        q0, q1, q2, q3 = rotmat_to_quat_wxyz(self.model.R).tolist()
+        w0, w1, w2 = self.model.omega.tolist()
+        return self.mav.attitude_quaternion_encode(self._time_boot_ms(now), q0, q1, q2, q3, w0, w1, w2)
 
     def _local_position(self, now: float) -> MAVLinkMessage:
-        p, v = self.model.p, self.model.v
-        return self.mav.local_position_ned_encode(self._time_boot_ms(now), p[0], p[1], p[2], v[0], v[1], v[2])
+        p0, p1, p2 = self.model.p.tolist()
+        v0, v1, v2 = self.model.v.tolist()
+        return self.mav.local_position_ned_encode(self._time_boot_ms(now), p0, p1, p2, v0, v1, v2)
 
-    def _geodetic(self, p: FloatArray) -> tuple[int, int, int]:
+    def _geodetic(self, p: FloatArray | list[float]) -> tuple[int, int, int]:
         """(lat degE7, lon degE7, alt mm AMSL) of a local NED point (flat earth around the fixed origin)."""
         lat0 = self.params.origin_lat_deg
         lat = lat0 + math.degrees(p[0] / EARTH_RADIUS)
@@ -820,11 +880,11 @@ class MockAutopilot:
         return round(lat * 1e7), round(lon * 1e7), round((self.params.origin_alt_m - p[2]) * 1000.0)
 
     def _global_position(self, now: float) -> MAVLinkMessage:
-        p, v = self.model.p, self.model.v
+        p, v = self.model.p.tolist(), self.model.v.tolist()
         lat, lon, alt = self._geodetic(p)
         hdg = round(math.degrees(self._yaw()) * 100.0) % 36000
         return self.mav.global_position_int_encode(
-            self._time_boot_ms(now), lat, lon, alt, round((self.home[2] - p[2]) * 1000.0),
+            self._time_boot_ms(now), lat, lon, alt, round((float(self.home[2]) - p[2]) * 1000.0),
             round(v[0] * 100.0), round(v[1] * 100.0), round(v[2] * 100.0), hdg)
 
     def _landed_state(self) -> int:
@@ -894,6 +954,10 @@ class UdpAutopilotEndpoint:
             self._sock.close()
             raise LinkError(f"autopilot_port: cannot bind UDP {host}:{autopilot_port} ({exc})") from None
         self._sock.setblocking(False)
+
+    def fileno(self) -> int:
+        """The socket's file descriptor (to poll many endpoints with one system call)."""
+        return self._sock.fileno()
 
     @property
     def local_address(self) -> tuple[str, int]:
