@@ -28,10 +28,9 @@ from bpe_quadrotor_ros.flight.recorder import (
     FlightMonitor,
     FlightRecorder,
     McapSink,
-    PolledGroup,
     message_definition,
-    take_all,
 )
+from bpe_quadrotor_ros.nodes.polled import PolledGroup, take_all
 from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
 
 DOMAIN = 65

@@ -35,9 +35,9 @@ from typing import IO, Any, Self
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
-from rclpy.callback_groups import CallbackGroup
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.nodes.polled import PolledGroup, take_all
 
 # Poll period of the recorder's subscriptions [s]: ~10 Hz keeps the Python work per message small (one drain per
 # topic per poll) and the console status fresh.
@@ -218,45 +218,6 @@ class McapSink:
             self._closed = True
             self._writer.finish()
             self._file.close()
-
-
-class PolledGroup(CallbackGroup):
-    """Callback group that no executor ever runs: its entities are read by their owner (``take_message``).
-
-    Executors build their wait set only from entities whose group ``can_execute``, so a subscription in this
-    group never wakes an executor; DDS keeps its samples (up to the QoS history depth) until the owner drains
-    them, e.g. with ``take_all``. One instance may hold any number of entities.
-    """
-
-    def can_execute(self, entity: Any) -> bool:
-        return False
-
-    def beginning_execution(self, entity: Any) -> bool:
-        return False
-
-    def ending_execution(self, entity: Any) -> None:
-        # Never called: beginning_execution never grants an execution.
-        return None
-
-
-def take_all(sub: Any) -> list[tuple[Any, int | None, int | None]]:
-    """Every sample queued on a (polled) subscription, oldest first.
-
-    Args:
-        sub: rclpy subscription; with ``raw=True`` the messages come back as CDR ``bytes``.
-
-    Returns:
-        ``(message, received_ns, source_ns)`` per sample: when DDS received it and when it was published
-        [ns, UNIX, system clock]; None (or 0) where the middleware does not say.
-    """
-    out: list[tuple[Any, int | None, int | None]] = []
-    # Holding the handle keeps a concurrent destroy from freeing it mid-drain (as the executor does).
-    with sub.handle:
-        take = sub.handle.take_message
-        while (got := take(sub.msg_type, sub.raw)) is not None:
-            info = got[1]
-            out.append((got[0], info.get("received_timestamp"), info.get("source_timestamp")))
-    return out
 
 
 class FlightRecorder:

@@ -25,7 +25,12 @@ T = TypeVar("T")
 
 
 class PolledGroup(CallbackGroup):
-    """A callback group no executor ever waits on or runs: its subscriptions are read by ``take_message``."""
+    """Callback group that no executor ever runs: its entities are read by their owner (``take_message``).
+
+    Executors build their wait set only from entities whose group ``can_execute``, so a subscription in this
+    group never wakes an executor; DDS keeps its samples (up to the QoS history depth) until the owner drains
+    them with :func:`take_all`. One instance may hold any number of entities.
+    """
 
     def can_execute(self, entity: Any) -> bool:
         return False
@@ -34,7 +39,28 @@ class PolledGroup(CallbackGroup):
         return False
 
     def ending_execution(self, entity: Any) -> None:
+        # Never called: beginning_execution never grants an execution.
         return None
+
+
+def take_all(sub: Any) -> list[tuple[Any, int | None, int | None]]:
+    """Every sample queued on a (polled) subscription, oldest first.
+
+    Args:
+        sub: rclpy subscription; with ``raw=True`` the messages come back as CDR ``bytes``.
+
+    Returns:
+        ``(message, received_ns, source_ns)`` per sample: when DDS received it and when it was published
+        [ns, UNIX, system clock]; None (or 0) where the middleware does not say.
+    """
+    out: list[tuple[Any, int | None, int | None]] = []
+    # Holding the handle keeps a concurrent destroy from freeing it mid-drain (as the executor does).
+    with sub.handle:
+        take = sub.handle.take_message
+        while (got := take(sub.msg_type, sub.raw)) is not None:
+            info = got[1]
+            out.append((got[0], info.get("received_timestamp"), info.get("source_timestamp")))
+    return out
 
 
 def _ignore(msg: Any) -> None:  # never called: the group keeps the subscription out of every wait set
@@ -58,14 +84,13 @@ class PolledSubscription(Generic[T]):
         t_rx: arrival time [s, node clock] of the newest message, None before the first.
     """
 
-    __slots__ = ("_sub", "_msg_type", "_convert", "_raw", "_value", "_converted", "_system", "count", "t_rx")
+    __slots__ = ("_sub", "_convert", "_raw", "_value", "_converted", "_system", "count", "t_rx")
 
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
     ) -> None:
         self._sub = node.create_subscription(msg_type, topic, _ignore, qos, callback_group=group)
-        self._msg_type = msg_type
         self._convert = convert
         self._raw: Any = None
         self._value: Any = None
@@ -84,20 +109,11 @@ class PolledSubscription(Generic[T]):
         Does not change the newest sample kept by :meth:`poll`; for readers that want each message (state
         topics, recorders). A closed subscription (node destroyed) gives an empty list.
         """
-        out: list[tuple[Any, float | None]] = []
-        handle = self._sub.handle
         try:
-            with handle:
-                while True:
-                    taken = handle.take_message(self._msg_type, False)
-                    if taken is None:
-                        break
-                    msg, info = taken
-                    rts = int(info.get("received_timestamp", 0) or 0) if isinstance(info, dict) else 0
-                    out.append((msg, rts * 1e-9 if rts > 0 else None))
+            taken = take_all(self._sub)
         except Exception:  # noqa: BLE001 - InvalidHandle after destroy_node: nothing to take
-            return out
-        return out
+            return []
+        return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
 
     def poll(self, now: float) -> bool:
         """Take what has arrived; keep the newest. ``now`` [s, node clock] dates it when DDS gives no stamp.
