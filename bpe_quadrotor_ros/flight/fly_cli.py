@@ -102,6 +102,7 @@ def write_plan(path: Path, plan: LaunchPlan, python: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.flight.cpu import CpuSampler
     from bpe_quadrotor_ros.flight.report import format_summary, write_report
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
 
@@ -138,9 +139,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
                                       "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)})
     group = ProcessGroup(out / "logs")
+    cpu = CpuSampler()
     try:
         result = run_flight(plan, group, python=python, observer=monitor, timeout_s=args.timeout,
-                            env=child_environment())
+                            env=child_environment(), cpu=cpu)
     finally:
         group.close()
         monitor.close()
@@ -154,10 +156,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     try:
         summary = write_report(out, recording, config, duration_s=plan.duration_s, settle_s=args.settle,
-                               extra=extra, plots=not args.no_plots)
+                               extra=extra, plots=not args.no_plots, cpu=cpu.result())
         print(format_summary(summary))
     except (BpeError, OSError, ValueError) as exc:
-        (out / "summary.json").write_text(json.dumps({**extra, "report_error": str(exc)}, indent=2) + "\n")
+        (out / "summary.json").write_text(
+            json.dumps({**extra, "cpu": cpu.result().to_json(), "report_error": str(exc)}, indent=2) + "\n")
         print(f"[fly] report failed: {exc}", file=sys.stderr)
         return 1
     print(f"[fly] wrote {out / 'summary.json'}")

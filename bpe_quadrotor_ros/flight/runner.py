@@ -32,6 +32,7 @@ from types import FrameType
 from typing import IO, Any, Protocol, Self
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.flight.cpu import CpuSampler
 from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ProcessSpec
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
@@ -39,6 +40,7 @@ from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 AUTO_DOMAIN_IDS = tuple(range(90, 100))
 DOMAIN_ENV = "BPE_FLY_DOMAIN_ID"
 PORT_OFFSET_ENV = "BPE_FLY_PORT_OFFSET"
+RUNNER_PROCESS = "fly"  # the runner's own process in the CPU figures (it hosts the recorder)
 
 
 class Interrupted(BpeError, KeyboardInterrupt):
@@ -388,6 +390,8 @@ def run_flight(
     progress_period_s: float = 2.0,
     console: Callable[[str], None] = print,
     env: Mapping[str, str] | None = None,
+    cpu: CpuSampler | None = None,
+    cpu_period_s: float = 1.0,
 ) -> FlightResult:
     """Fly ``plan``: start its processes in ``group``, watch them, stop them all. Never leaves a child running.
 
@@ -403,6 +407,8 @@ def run_flight(
         progress_period_s: console progress period [s].
         console: where progress and the result go.
         env: base environment of the children (default ``os.environ``), plus the plan's isolation.
+        cpu: sampled every ``cpu_period_s`` [s] with every child and this process (``RUNNER_PROCESS``, which
+            hosts the recorder), from right after each start to right before the stop.
     """
     t_start = time.monotonic()
     timeout = plan.duration_s + 90.0 if timeout_s is None else timeout_s
@@ -411,13 +417,21 @@ def run_flight(
     interrupted = False
     message = ""
     controllers: list[Child] = []
+
+    def sample_cpu() -> None:
+        if cpu is not None:
+            cpu.sample({RUNNER_PROCESS: os.getpid(), **{c.name: c.pid for c in group.children}})
+
     try:
         mocks = []
         for spec in plan.mocks:
             child = group.start(spec.name, _command(spec, python, group.log_dir), child_env)
             mocks += [(child, sitl_ports(k, plan.port_offset)[0]) for k in spec.vehicle_ids]
+        sample_cpu()
         wait_for_ports(group, mocks, ready_timeout_s)
         controllers = [group.start(s.name, _command(s, python, group.log_dir), child_env) for s in plan.controllers]
+        sample_cpu()
+        next_cpu = time.monotonic() + cpu_period_s
         console(f"[fly] started {len(group.children)} processes (ROS_DOMAIN_ID={plan.domain_id}, "
                 f"port offset {plan.port_offset}, logs in {group.log_dir})")
         next_progress = time.monotonic()
@@ -440,6 +454,9 @@ def run_flight(
                 console(f"[fly] FAILED: {message}; landing")
                 _land_others(group, controllers, observer, land_timeout_s, console)
                 break
+            if time.monotonic() >= next_cpu:
+                sample_cpu()
+                next_cpu += cpu_period_s
             if time.monotonic() >= next_progress:
                 status = observer.status_line() if observer is not None else ""
                 console(f"[fly] t={elapsed:6.1f} s  {status}".rstrip())
@@ -456,6 +473,7 @@ def run_flight(
         failed.append(message.split(" ", 1)[0].rstrip(":"))
         console(f"[fly] FAILED: {message}")
     finally:
+        sample_cpu()  # before the stop: a child's last sample while it still runs
         codes = group.stop()
     ok = not failed and not interrupted and bool(controllers) and all(c.returncode == 0 for c in controllers)
     return FlightResult(ok, message, codes, tuple(failed), interrupted, time.monotonic() - t_start)
