@@ -4,13 +4,14 @@
 details in sections 1-8): HEARTBEAT contents and boot mode, arming rules and the pre-flight disarm timeout,
 offboard entry only with a live setpoint stream, COMMAND_ACKs with the results PX4 gives, takeoff / hold / land /
 RTL, the offboard-loss failsafe, telemetry at PX4's onboard-link default rates, SET_MESSAGE_INTERVAL,
-REQUEST_MESSAGE and AUTOPILOT_VERSION. It is pure: :meth:`MockAutopilot.handle` and :meth:`MockAutopilot.tick`
-take the time as an argument and return the messages to send; :meth:`MockAutopilot.setpoint` says what the
-physics (:class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`) flies now.
+REQUEST_MESSAGE and AUTOPILOT_VERSION. It does no I/O and reads no clock: :meth:`MockAutopilot.handle` and
+:meth:`MockAutopilot.tick` take the time as an argument and return the messages to send, :meth:`MockAutopilot.pack`
+frames them; :meth:`MockAutopilot.setpoint` says what the physics
+(:class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`) flies now.
 
-:class:`UdpAutopilotEndpoint` is the transport: a non-blocking socket bound to 127.0.0.1:autopilot_port that
-sends to 127.0.0.1:client_port until the first datagram arrives, then to that sender (PX4's partner latching).
-MAVLink 2 out; MAVLink 1 and 2 in.
+:class:`UdpAutopilotEndpoint` is the transport (this module's only I/O): a non-blocking socket bound to
+127.0.0.1:autopilot_port that sends to 127.0.0.1:client_port until the first datagram arrives, then to that sender
+(PX4's partner latching). MAVLink 2 out; MAVLink 1 and 2 in.
 """
 
 from __future__ import annotations
@@ -950,7 +951,7 @@ class UdpAutopilotEndpoint:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((host, int(autopilot_port)))
-        except OSError as exc:
+        except (OSError, OverflowError) as exc:  # in use; or a port past 65535
             self._sock.close()
             raise LinkError(f"autopilot_port: cannot bind UDP {host}:{autopilot_port} ({exc})") from None
         self._sock.setblocking(False)
