@@ -64,7 +64,7 @@ def heartbeats(port: int, seconds: float) -> list[mavlink2.MAVLink_message]:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     sock.settimeout(0.2)
-    out = []
+    out: list[mavlink2.MAVLink_message] = []
     deadline = time.monotonic() + seconds
     try:
         while time.monotonic() < deadline:
@@ -145,10 +145,11 @@ def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen
 def test_bad_parameters_fail_fast(mocks: list[subprocess.Popen[str]]) -> None:
     cases = {"offboard_loss_action": ("-p", "offboard_loss_action:=DANCE"),
              "no_such_parameter": ("-p", "no_such_parameter:=1.0"),
-             "initial_position": ("-p", "initial_position:=[1.0, 2.0, 3.0]")}
+             "initial_position": ("-p", "initial_position:=[1.0, 2.0, 3.0]"),
+             "mocap_hz": ("-p", "mocap_hz:=100")}  # an int for a double: rclpy's type error, one line too
     for _, args in cases.items():
         mocks.append(start(3, *args))
     for (name, _), p in zip(cases.items(), mocks, strict=True):
         p.wait(timeout=30.0)
         code, out = stop(p)
-        assert code == 2 and name in out, out[-2000:]
+        assert code == 2 and name in out and "Traceback" not in out, out[-2000:]

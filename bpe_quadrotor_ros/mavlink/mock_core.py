@@ -1,0 +1,233 @@
+"""One mock PX4 vehicle as a pure object: MAVLink in, autopilot tick, physics, MAVLink out, motion capture due.
+
+:class:`MockVehicleCore` is what one ``mock_vehicle`` process did per loop iteration, with the time passed in, so
+that ``mock_vehicle`` (one vehicle) and ``mock_fleet`` (every vehicle of an experiment, one process) run the
+same code and cannot drift apart. It owns a :class:`~bpe_quadrotor_ros.mavlink.autopilot.MockAutopilot` (PX4's
+MAVLink behaviour, PX4_MAVLINK.md section 11) and its :class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`
+(physics in fixed steps); it reads no clock, opens no socket and knows no ROS. The caller moves the datagrams
+(:class:`~bpe_quadrotor_ros.mavlink.autopilot.UdpAutopilotEndpoint`) and publishes the motion-capture samples
+(``ros_io`` turns them into ENU/FLU messages).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, MAVLinkMessage, MockAutopilot, Px4Params
+from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
+
+# Reported when the model had to jump its clock (the caller fell more than max_steps physics steps behind).
+PHYSICS_BEHIND = "physics fell behind real time; skipped time"
+# Tolerance [s] of the motion-capture schedule (sums of periods on a float clock): a sample due at t is taken at
+# now >= t - _TIME_TOL, a latency-queued one published once capture + latency <= now + _TIME_TOL.
+_TIME_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class MocapParams:
+    """The motion-capture system that sees one vehicle (names as the node parameters).
+
+    Attributes:
+        mocap_hz: publication rate [Hz], > 0.
+        mocap_pos_std: position noise, standard deviation [m], >= 0 (per axis, NED).
+        mocap_vel_std: velocity noise, standard deviation [m/s], >= 0 (per axis, NED).
+        mocap_latency_s: delay from capture to publication [s], >= 0 (stamps are capture times).
+        mocap_dropout: probability in [0, 1) that a sample is lost.
+    """
+
+    mocap_hz: float = 100.0
+    mocap_pos_std: float = 0.0
+    mocap_vel_std: float = 0.0
+    mocap_latency_s: float = 0.0
+    mocap_dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.mocap_hz) and self.mocap_hz > 0.0):
+            raise ConfigError(f"mocap_hz: must be a finite number > 0, got {self.mocap_hz!r}")
+        for name in ("mocap_pos_std", "mocap_vel_std", "mocap_latency_s", "mocap_dropout"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"{name}: must be a finite number >= 0, got {v!r}")
+        if not self.mocap_dropout < 1.0:
+            raise ConfigError(f"mocap_dropout: must be in [0, 1), got {self.mocap_dropout!r}")
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """Everything that defines one mock vehicle.
+
+    Attributes:
+        vehicle_id: vehicle id k >= 1: PX4 SITL instance k-1, MAVLink system id k (PX4_MAVLINK.md section 1).
+        model: physical parameters.
+        px4: PX4 parameters the autopilot honours.
+        initial_position: (3,) start position [m, NED] (z: the floor).
+        initial_yaw: start heading [rad, NED].
+        physics_hz: fixed physics rate [Hz] (> 0; the nodes require >= 50).
+        mocap: the motion-capture model.
+        seed: noise seed; the vehicle draws from ``numpy.random.default_rng([seed, vehicle_id])``, so vehicles
+            of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``.
+    """
+
+    vehicle_id: int
+    model: MockModelParams = field(default_factory=MockModelParams)
+    px4: Px4Params = field(default_factory=Px4Params)
+    initial_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_yaw: float = 0.0
+    physics_hz: float = 250.0
+    mocap: MocapParams = field(default_factory=MocapParams)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.vehicle_id <= 254:
+            raise ConfigError(f"id: must be in 1..254 (MAVLink system id), got {self.vehicle_id!r}")
+        if not (math.isfinite(self.physics_hz) and self.physics_hz > 0.0):
+            raise ConfigError(f"physics_hz: must be a finite number > 0, got {self.physics_hz!r}")
+        if self.seed < 0:
+            raise ConfigError(f"seed: must be >= 0, got {self.seed!r}")
+
+
+class MocapSample(NamedTuple):
+    """One motion-capture sample, in the core's frames (``ros_io.fill_pose`` / ``fill_twist`` convert to ENU/FLU).
+
+    Attributes:
+        capture_time: when the arena saw the vehicle [s], on the caller's clock (the stamp; earlier than the
+            publication by the latency).
+        p: (3,) position [m, NED], with noise.
+        R: (3, 3) attitude, body FRD -> world NED.
+        v: (3,) velocity [m/s, NED], with noise.
+        omega: (3,) body rates [rad/s, FRD].
+    """
+
+    capture_time: float
+    p: FloatArray
+    R: FloatArray
+    v: FloatArray
+    omega: FloatArray
+
+
+class StepOutput(NamedTuple):
+    """What one :meth:`MockVehicleCore.step` gives the caller to move.
+
+    Attributes:
+        frames: MAVLink 2 frames to send to the partner, one datagram each.
+        mocap: motion-capture samples due for publication now, oldest first (usually none or one).
+        events: autopilot state-machine events (mode changes, arming) for the info log.
+    """
+
+    frames: list[bytes]
+    mocap: list[MocapSample]
+    events: list[str]
+
+
+@dataclass
+class CoreStats:
+    """Counters of one vehicle since its start (for the exit summary and the bench)."""
+
+    steps: int = 0  # physics steps taken
+    skipped_s: float = 0.0  # physics time skipped because the caller fell behind [s]
+    mocap: int = 0  # samples handed out for publication
+    dropped: int = 0  # samples lost to mocap_dropout
+    rx_messages: int = 0  # MAVLink messages handled
+    tx_frames: int = 0  # MAVLink frames produced
+
+
+class MockVehicleCore:
+    """One mock PX4 vehicle, stepped by the caller: :meth:`step` does one loop iteration at time ``now``.
+
+    Args:
+        spec: the vehicle.
+        now: start time [s] on the caller's clock (boot time, model time, first motion-capture sample).
+        log: log-once sink shared by the autopilot and the core (bad input, clamps, real-time loss); one is made
+            if None.
+    """
+
+    def __init__(self, spec: VehicleSpec, now: float, log: LogOnce | None = None) -> None:
+        self.spec = spec
+        self.log = log if log is not None else LogOnce()
+        self.model = MockModel(spec.model, np.array(spec.initial_position, dtype=np.float64), spec.initial_yaw,
+                               dt=1.0 / spec.physics_hz, t0=now)
+        self.autopilot = MockAutopilot(px4.system_id_for(spec.vehicle_id), spec.px4, self.model, boot_time=now,
+                                       log=self.log)
+        self.stats = CoreStats()
+        self._rng = np.random.default_rng([spec.seed, spec.vehicle_id])
+        self._mocap_period = 1.0 / spec.mocap.mocap_hz
+        self._next_mocap = now
+        self._queue: deque[MocapSample] = deque()
+
+    @property
+    def vehicle_id(self) -> int:
+        """Vehicle id k."""
+        return self.spec.vehicle_id
+
+    def step(self, now: float, received: Iterable[MAVLinkMessage] = ()) -> StepOutput:
+        """One iteration at time ``now`` [s]: handle ``received`` messages, tick the autopilot, advance the physics
+        to ``now`` in fixed steps, and take a motion-capture sample if one is due.
+
+        The order is the one PX4 SITL's loop implies: commands act before the state machine runs, the physics flies
+        the setpoint of this instant, and the sample sees the state after the physics. If the caller fell behind by
+        more than the model's catch-up bound, the physics time jumps (counted in ``stats.skipped_s``, logged once);
+        a late motion-capture tick never bursts: the next one is a period after ``now``.
+
+        Never raises on peer input: the autopilot ignores and logs what it cannot use.
+        """
+        ap = self.autopilot
+        replies: list[MAVLinkMessage] = []
+        n_rx = 0
+        for msg in received:
+            replies.extend(ap.handle(msg, now))
+            n_rx += 1
+        replies.extend(ap.tick(now))
+        frames = ap.pack(replies)
+        events = ap.events
+        if events:
+            ap.events = []
+        steps, skipped, clamps = self.model.advance_to(now, ap.setpoint(now))
+        st = self.stats
+        st.steps += steps
+        st.rx_messages += n_rx
+        st.tx_frames += len(frames)
+        if skipped > 0.0:
+            st.skipped_s += skipped
+            self.log(PHYSICS_BEHIND, f"{skipped:.3f} s")
+        for c in clamps:
+            self.log(c, f"at {self.model.p.round(2).tolist()} m NED")
+        mocap: list[MocapSample] = []
+        if now >= self._next_mocap - _TIME_TOL:
+            self._next_mocap += self._mocap_period
+            if self._next_mocap < now:  # fell behind: no burst, keep the rate from here
+                self._next_mocap = now + self._mocap_period
+            mocap = self._capture(now)
+        return StepOutput(frames, mocap, events)
+
+    def _capture(self, now: float) -> list[MocapSample]:
+        """Sample the state at ``now`` (noise, dropout) and return the samples whose latency has elapsed."""
+        mp = self.spec.mocap
+        m = self.model
+        if mp.mocap_dropout > 0.0 and self._rng.random() < mp.mocap_dropout:
+            self.stats.dropped += 1
+        else:
+            p, v = m.p.copy(), m.v.copy()
+            if mp.mocap_pos_std > 0.0:
+                p += self._rng.normal(0.0, mp.mocap_pos_std, 3)
+            if mp.mocap_vel_std > 0.0:
+                v += self._rng.normal(0.0, mp.mocap_vel_std, 3)
+            sample = MocapSample(now, p, m.R.copy(), v, m.omega.copy())
+            if mp.mocap_latency_s <= 0.0:
+                self.stats.mocap += 1
+                return [sample]
+            self._queue.append(sample)
+        due: list[MocapSample] = []
+        q = self._queue
+        while q and q[0].capture_time <= now - mp.mocap_latency_s + _TIME_TOL:
+            due.append(q.popleft())
+        self.stats.mocap += len(due)
+        return due

@@ -1,0 +1,543 @@
+"""Mock PX4 fleet node: every mock vehicle of an experiment in one process, and the motion capture that sees them.
+
+Each vehicle k is still its own PX4 SITL-like MAVLink endpoint (system id k, binds UDP 127.0.0.1:14580+k-1+offset,
+sends to 14540+k-1+offset, then to whoever spoke first; PX4_MAVLINK.md section 11), with its own arming rules,
+modes and failsafes: one :class:`~bpe_quadrotor_ros.mavlink.mock_core.MockVehicleCore` and one UDP endpoint per
+vehicle. One node (``mock_fleet``) publishes every vehicle's motion capture, as a motion-capture bridge does
+(REP 103 ENU/FLU, frame "world"). ``mock_vehicle`` is this node with one vehicle.
+
+Topics out, per vehicle id k:
+    ``/vehicle{k}/mocap/pose``  geometry_msgs/PoseStamped   position ENU [m], orientation FLU->ENU, SENSOR_QOS
+    ``/vehicle{k}/mocap/twist`` geometry_msgs/TwistStamped  linear ENU [m/s], angular FLU body [rad/s], SENSOR_QOS
+
+The loop is a plain deadline loop at ``loop_hz``, no executor per iteration (an rclpy executor wake-up costs about
+a millisecond; seven rclpy processes saturated two cores): sleep to the next deadline, then for every vehicle read
+its socket (non-blocking), step it, send, publish from preallocated messages. ``executor.spin_once(timeout_sec=0)``
+serves the parameter services at :data:`SERVICE_HZ` only. A late loop skips the missed deadlines (no burst),
+counts and logs them once; the physics catches up in fixed steps within its bound, then jumps (logged once).
+
+Run: ``python -m bpe_quadrotor_ros.nodes.mock_fleet --ros-args -p config_file:=paper_flight [-p ids:=[1,2,3]]``
+(installed as ``mock_fleet``). SIGINT / SIGTERM end it cleanly with exit code 0, 2 on a bad parameter (one line).
+Parameters: see :data:`PARAMETERS`.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import struct
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.exceptions import NameValidationException, ParameterException, ParameterUninitializedException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.signals import SignalHandlerOptions
+
+from bpe_quadrotor_ros import ros_io
+from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
+from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, Px4Params, UdpAutopilotEndpoint
+from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.nodes.lifecycle import StopSignals
+from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
+
+EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+SERVICE_HZ = 5.0  # [Hz] parameter services are served this often (a wake-up of the executor costs ~1 ms)
+LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
+
+ParamTable = dict[str, tuple[Any, str]]
+
+# The parameters mock_fleet and mock_vehicle share: name -> (default, description with unit and range).
+COMMON_PARAMETERS: ParamTable = {
+    "config_file": ("", "experiment YAML (name of a shipped config or a path); '' = default quad at the origin"),
+    "mavlink_port_offset": (0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL layout"),
+    "physics_hz": (250.0, "physics integration rate [Hz], >= 50; fixed step, independent of the command rate"),
+    "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics catch-up in fixed steps, mocap), "
+                "> 0; raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step"),
+    "mocap_hz": (100.0, "motion-capture publication rate [Hz], > 0"),
+    "mocap_pos_std": (0.0, "motion-capture position noise, standard deviation [m], >= 0"),
+    "mocap_vel_std": (0.0, "motion-capture velocity noise, standard deviation [m/s], >= 0"),
+    "mocap_latency_s": (0.0, "motion-capture latency [s], >= 0 (stamps are capture times)"),
+    "mocap_dropout": (0.0, "probability that a motion-capture sample is lost, in [0, 1)"),
+    "seed": (0, "seed of the motion-capture noise and dropout, >= 0; vehicle k draws from "
+             "numpy default_rng([seed, k]) (independent per vehicle, the same in mock_vehicle and mock_fleet)"),
+    "pose_topic": (ros_io.POSE_TOPIC, "pose topic pattern, '{id}' is replaced by the vehicle id"),
+    "twist_topic": (ros_io.TWIST_TOPIC, "twist topic pattern, '{id}' is replaced by the vehicle id"),
+    "frame_id": (ros_io.WORLD_FRAME, "frame_id of the motion-capture messages (REP 103 ENU world)"),
+    "rate_tau": (0.02, "time constant of the body-rate loop [s], >= 0 (PX4's rate controller)"),
+    "thrust_tau": (0.0, "time constant of the thrust (motor) response [s], >= 0"),
+    "mass_scale": (1.0, "true mass / nominal mass (robustness tests), > 0"),
+    "thrust_scale": (1.0, "true thrust / thrust curve (robustness tests), > 0"),
+    "wind": ([0.0, 0.0, 0.0], "constant external force [N, NED] (3 values)"),
+    "COM_OF_LOSS_T": (1.0, "PX4 offboard-loss timeout [s], > 0"),
+    "offboard_loss_action": ("RTL", "fallback on offboard loss: RTL (headless PX4), HOLD or LAND"),
+    "MIS_TAKEOFF_ALT": (2.5, "PX4 takeoff altitude above home [m], > 0"),
+    "COM_DISARM_LAND": (2.0, "PX4 auto-disarm delay after landing [s], > 0"),
+    "COM_DISARM_PRFLT": (10.0, "PX4 auto-disarm delay if never taken off [s]; <= 0 disables"),
+    "RTL_RETURN_ALT": (2.5, "RTL return height above home [m], > 0 (PX4's 60 m default is for outdoors)"),
+    "MPC_LAND_SPEED": (0.7, "PX4 landing descent speed [m/s], > 0"),
+}
+
+# name -> (default, description). A default of None declares a typed, unset parameter (type in _UNSET_TYPES).
+PARAMETERS: ParamTable = {
+    "ids": (None, "vehicle ids k >= 1 (PX4 SITL instance k-1, MAVLink system id k, UDP ports 14580+k-1 / "
+            "14540+k-1 plus the offset); unset: every agent of config_file"),
+    **COMMON_PARAMETERS,
+    "config_file": ("", "experiment YAML (name of a shipped config or a path): the agents and, per vehicle, mass, "
+                    "thrust curve, start x, y (desired position at t = 0) and yaw; '' = default quads at the "
+                    "origin (ids required)"),
+}
+_UNSET_TYPES = {"ids": rclpy.Parameter.Type.INTEGER_ARRAY, "initial_position": rclpy.Parameter.Type.DOUBLE_ARRAY}
+_KINDS = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
+          list: ParameterType.PARAMETER_DOUBLE_ARRAY}
+_UNSET_KINDS = {rclpy.Parameter.Type.INTEGER_ARRAY: ParameterType.PARAMETER_INTEGER_ARRAY,
+                rclpy.Parameter.Type.DOUBLE_ARRAY: ParameterType.PARAMETER_DOUBLE_ARRAY}
+_RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+Getter = Callable[[str], Any]
+
+
+@dataclass(frozen=True)
+class MockFleetParams:
+    """The node's parameters, read once and validated (see :data:`PARAMETERS` for units).
+
+    Attributes:
+        config_file: the experiment YAML ('' = none).
+        mavlink_port_offset: added to every vehicle's SITL ports.
+        loop_hz: loop rate [Hz] (>= mocap_hz).
+        pose_topic: pose topic pattern ('{id}' = vehicle id).
+        twist_topic: twist topic pattern.
+        frame_id: frame_id of the motion-capture messages.
+        vehicles: one spec per vehicle, in id order.
+    """
+
+    config_file: str
+    mavlink_port_offset: int
+    loop_hz: float
+    pose_topic: str
+    twist_topic: str
+    frame_id: str
+    vehicles: tuple[VehicleSpec, ...]
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """Vehicle ids, in order."""
+        return tuple(v.vehicle_id for v in self.vehicles)
+
+
+@dataclass(frozen=True)
+class AgentEntry:
+    """What the mock takes from one agent of the experiment file."""
+
+    mass: float  # nominal mass [kg]
+    thrust_curve: ThrustCurve
+    xy: tuple[float, float]  # start x, y [m, NED]: the agent's desired position at t = 0
+    yaw_deg: float  # start heading [deg, NED]
+
+
+def declare_parameters(node: Node, table: ParamTable) -> Getter:
+    """Declare every parameter of ``table`` (read-only, with descriptors) and return a getter (None if unset).
+
+    Raises:
+        ConfigError: an unknown ``-p`` override, or an override of the wrong type (one line, names the parameter).
+    """
+    try:
+        for name, (default, text) in table.items():
+            if default is None:
+                unset = _UNSET_TYPES[name]
+                desc = ParameterDescriptor(description=text, type=_UNSET_KINDS[unset], read_only=True)
+                node.declare_parameter(name, unset, desc)
+            else:
+                desc = ParameterDescriptor(description=text, type=_KINDS[type(default)], read_only=True)
+                node.declare_parameter(name, default, desc)
+    except ParameterException as exc:  # e.g. InvalidParameterTypeException: '-p mocap_hz:=100' (an int)
+        raise ConfigError(f"parameter: {exc}") from None
+    overrides: dict[str, Any] = getattr(node, "_parameter_overrides", {})  # no public accessor in rclpy
+    unknown = sorted(n for n in overrides if n not in table and n not in _RCLPY_PARAMETERS
+                     and not n.startswith("qos_overrides."))
+    if unknown:
+        raise ConfigError(f"unknown parameter(s) {unknown}; known: {sorted(table)}")
+
+    def get(name: str) -> Any:
+        try:
+            return node.get_parameter(name).value
+        except ParameterUninitializedException:
+            return None
+
+    return get
+
+
+def config_entries(path: str, ids: Sequence[int] | None) -> dict[int, AgentEntry]:
+    """Per vehicle id (default: every agent), mass, thrust curve, start x, y and yaw from the experiment YAML.
+
+    Raises:
+        ConfigError: the file is bad, or has no usable entry for an id.
+    """
+    from bpe_quadrotor_ros.config import load_config, resolve_config  # only needed with a config file
+
+    cfg = load_config(resolve_config(path))
+    all_ids = [int(a.id) for a in cfg.agents]
+    wanted = list(all_ids if ids is None else ids)
+    try:
+        p0 = np.asarray(cfg.trajectory.sample(0.0)[0], dtype=np.float64)  # (n, 3) desired positions, rows by id
+        out = {}
+        for vid in wanted:
+            agent = cfg.agent(vid)
+            row = all_ids.index(vid)
+            out[vid] = AgentEntry(float(agent.vehicle.mass), agent.vehicle.thrust_curve,
+                                  (float(p0[row, 0]), float(p0[row, 1])), float(agent.yaw_deg))
+    except BpeError:
+        raise
+    except (KeyError, ValueError, AttributeError, IndexError) as exc:
+        raise ConfigError(f"config_file {path}: no usable entry for vehicle {vid} ({exc})") from None
+    return out
+
+
+@dataclass(frozen=True)
+class _Common:
+    """The fleet-wide settings, validated."""
+
+    config_file: str
+    mavlink_port_offset: int
+    physics_hz: float
+    loop_hz: float
+    mocap: MocapParams
+    seed: int
+    pose_topic: str
+    twist_topic: str
+    frame_id: str
+    model_kwargs: dict[str, Any]
+    px4: Px4Params
+
+
+def read_common(get: Getter) -> _Common:
+    """Validate the parameters shared by mock_fleet and mock_vehicle (messages name the parameter).
+
+    Raises:
+        ConfigError: a bad value.
+    """
+    wind = [float(v) for v in get("wind")]
+    if len(wind) != 3:
+        raise ConfigError(f"wind: expected 3 values [N, NED], got {wind}")
+    floats = {n: float(get(n)) for n in ("physics_hz", "loop_hz", "mocap_hz", "mocap_pos_std", "mocap_vel_std",
+                                          "mocap_latency_s", "mocap_dropout")}
+    if not floats["physics_hz"] >= 50.0 or not floats["mocap_hz"] > 0.0 or not floats["loop_hz"] > 0.0:
+        raise ConfigError(f"physics_hz >= 50, loop_hz > 0 and mocap_hz > 0 required, got {floats}")
+    if not all(math.isfinite(v) and v >= 0.0 for v in floats.values()) or not floats["mocap_dropout"] < 1.0:
+        raise ConfigError(f"mocap noise/latency must be finite and >= 0, dropout in [0, 1): {floats}")
+    seed = int(get("seed"))
+    if seed < 0:
+        raise ConfigError(f"seed: must be >= 0, got {seed}")
+    offset = int(get("mavlink_port_offset"))
+    if offset < 0:
+        raise ConfigError(f"mavlink_port_offset: must be >= 0, got {offset}")
+    try:
+        mocap = MocapParams(**{n: floats[n] for n in ("mocap_hz", "mocap_pos_std", "mocap_vel_std",
+                                                      "mocap_latency_s", "mocap_dropout")})
+        model_kwargs: dict[str, Any] = {
+            "mass_scale": float(get("mass_scale")), "thrust_scale": float(get("thrust_scale")),
+            "rate_tau": float(get("rate_tau")), "thrust_tau": float(get("thrust_tau")),
+            "wind": (wind[0], wind[1], wind[2])}
+        MockModelParams(**model_kwargs)  # validate once here (a thrust curve that cannot lift is checked per vehicle)
+        px4_params = Px4Params(**{n: get(n) for n in ("COM_OF_LOSS_T", "offboard_loss_action", "MIS_TAKEOFF_ALT",
+                                                       "COM_DISARM_LAND", "COM_DISARM_PRFLT", "RTL_RETURN_ALT",
+                                                       "MPC_LAND_SPEED")})
+    except ValueError as exc:  # InputError / ConfigError name the parameter
+        raise ConfigError(f"parameter: {exc}") from None
+    return _Common(
+        config_file=str(get("config_file")), mavlink_port_offset=offset, physics_hz=floats["physics_hz"],
+        loop_hz=max(floats["loop_hz"], floats["mocap_hz"]), mocap=mocap, seed=seed,
+        pose_topic=str(get("pose_topic")), twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")),
+        model_kwargs=model_kwargs, px4=px4_params)
+
+
+def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float, float] | None = None,
+                 yaw_deg: float = math.nan) -> VehicleSpec:
+    """The spec of vehicle ``vid``: the experiment's ``entry`` (None: the default quad at the origin), with
+    optional start ``xy`` [m, NED] and ``yaw_deg`` [deg, NED] overrides (NaN: the entry's, else 0)."""
+    mass, curve = (entry.mass, entry.thrust_curve) if entry is not None else (DEFAULT_MASS, ArctanThrustCurve())
+    x, y = xy if xy is not None else entry.xy if entry is not None else (0.0, 0.0)
+    yaw = yaw_deg if math.isfinite(yaw_deg) else entry.yaw_deg if entry is not None else 0.0
+    try:
+        model = MockModelParams(mass=mass, thrust_curve=curve, **c.model_kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"parameter: vehicle {vid}: {exc}") from None
+    return VehicleSpec(vehicle_id=vid, model=model, px4=c.px4, initial_position=(x, y, model.floor_z),
+                       initial_yaw=math.radians(yaw), physics_hz=c.physics_hz, mocap=c.mocap, seed=c.seed)
+
+
+def read_fleet_parameters(node: Node) -> MockFleetParams:
+    """Declare and read mock_fleet's parameters, merge the experiment YAML.
+
+    Raises:
+        ConfigError: a missing/bad value, an unknown ``-p`` override, or a bad config file.
+    """
+    get = declare_parameters(node, PARAMETERS)
+    c = read_common(get)
+    raw = get("ids")
+    ids = None if raw is None else [int(v) for v in raw]
+    if ids is not None:
+        if not ids or any(not 1 <= v <= 254 for v in ids):
+            raise ConfigError(f"ids: each must be in 1..254 (MAVLink system id), got {ids}")
+        if len(set(ids)) != len(ids):
+            raise ConfigError(f"ids: duplicates in {ids}")
+    if not c.config_file:
+        if ids is None:
+            raise ConfigError("ids: required without config_file (e.g. -p ids:=[1,2,3])")
+        entries: dict[int, AgentEntry | None] = dict.fromkeys(ids)
+    else:
+        entries = dict(config_entries(c.config_file, ids))
+    specs = tuple(vehicle_spec(c, vid, e) for vid, e in sorted(entries.items()))
+    return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
+                           pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs)
+
+
+def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
+    """``sink`` with ``tag`` in front of every line."""
+    return sink if not tag else (lambda text: sink(tag + text))
+
+
+_CDR_LE = b"\x00\x01\x00\x00"  # encapsulation header: plain CDR, little endian (what rmw_fastrtps writes)
+
+
+class MocapCdr:
+    """PoseStamped and TwistStamped of one ``frame_id`` serialised in one ``struct`` call each (CDR, little endian).
+
+    ``Publisher.publish(bytes)`` hands the buffer to the middleware as it is: no Python -> C message conversion
+    and no serialisation in rclpy, which cost more than the rest of a motion-capture sample. The layout is the
+    ROS 2 (XCDR1) one: header (stamp sec int32, nanosec uint32, frame_id as uint32 length with the NUL, bytes,
+    NUL), padding to 8 bytes from the start of the payload, then the float64 fields in message order.
+    The bytes equal ``rclpy.serialization.serialize_message`` of the same message but for the padding (which
+    that leaves uninitialised); tested.
+    """
+
+    def __init__(self, frame_id: str) -> None:
+        fid = frame_id.encode() + b"\x00"
+        pad = -(12 + len(fid)) % 8
+        head = f"<4siII{len(fid)}s{pad}x"
+        self._fid = fid
+        self._pose = struct.Struct(head + "7d")
+        self._twist = struct.Struct(head + "6d")
+
+    def pose(self, sec: int, nanosec: int, msg: PoseStamped) -> bytes:
+        """Serialised ``msg`` with this stamp (its pose fields; its header is ignored)."""
+        p, o = msg.pose.position, msg.pose.orientation
+        return self._pose.pack(_CDR_LE, sec, nanosec, len(self._fid), self._fid, p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+
+    def twist(self, sec: int, nanosec: int, msg: TwistStamped) -> bytes:
+        """Serialised ``msg`` with this stamp (its twist fields; its header is ignored)."""
+        v, w = msg.twist.linear, msg.twist.angular
+        return self._twist.pack(_CDR_LE, sec, nanosec, len(self._fid), self._fid, v.x, v.y, v.z, w.x, w.y, w.z)
+
+
+class _Vehicle:
+    """One vehicle's moving parts in the node: its core, socket, publishers and preallocated messages."""
+
+    __slots__ = ("core", "endpoint", "pose_pub", "twist_pub", "pose", "twist", "cdr", "tag")
+
+    def __init__(self, core: MockVehicleCore, endpoint: UdpAutopilotEndpoint, pose_pub: Publisher,
+                 twist_pub: Publisher, frame_id: str, tag: str) -> None:
+        self.core = core
+        self.endpoint = endpoint
+        self.pose_pub = pose_pub
+        self.twist_pub = twist_pub
+        # Scratch messages ros_io fills (frames converted there, the one boundary), then serialised by MocapCdr.
+        self.pose = PoseStamped()
+        self.twist = TwistStamped()
+        self.cdr = MocapCdr(frame_id)
+        self.tag = tag  # prefix of its log lines
+
+
+class MockFleetNode(Node):
+    """Thin node: one :class:`MockVehicleCore` + UDP endpoint + mocap publishers per vehicle, stepped by :func:`spin`.
+
+    Args:
+        node_name: ROS node name.
+        read: reads and validates the parameters of this node (mock_fleet's or mock_vehicle's table).
+        tag_logs: prefix every vehicle's log lines with ``vehicle k:`` (a fleet; a single vehicle's node name says it).
+    """
+
+    def __init__(self, node_name: str = "mock_fleet",
+                 read: Callable[[Node], MockFleetParams] = read_fleet_parameters, tag_logs: bool = True) -> None:
+        super().__init__(node_name)
+        self.params = prm = read(self)
+        logger = self.get_logger()
+        now = time.monotonic()
+        self.vehicles: list[_Vehicle] = []
+        self.stats = {"start": now, "iterations": 0, "skipped_periods": 0}
+        self._log = LogOnce(logger.warning)
+        try:
+            for spec in prm.vehicles:
+                k = spec.vehicle_id
+                tag = f"vehicle {k}: " if tag_logs else ""
+                log = LogOnce(_tagged(logger.warning, tag))
+                ap_port, cl_port = px4.sitl_ports(k, prm.mavlink_port_offset)
+                endpoint = UdpAutopilotEndpoint(ap_port, cl_port, log=log)
+                topics = (ros_io.topic_for(prm.pose_topic, k), ros_io.topic_for(prm.twist_topic, k))
+                try:
+                    pose_pub = self.create_publisher(PoseStamped, topics[0], ros_io.SENSOR_QOS)
+                    twist_pub = self.create_publisher(TwistStamped, topics[1], ros_io.SENSOR_QOS)
+                except NameValidationException as exc:
+                    endpoint.close()
+                    raise ConfigError(f"pose_topic/twist_topic: invalid topic name {topics} "
+                                      f"({str(exc).splitlines()[0]})") from None
+                core = MockVehicleCore(spec, now, log=log)
+                self.vehicles.append(_Vehicle(core, endpoint, pose_pub, twist_pub, prm.frame_id, tag))
+                m = spec.model
+                logger.info(
+                    f"mock PX4 vehicle {k}: sysid {core.autopilot.system_id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
+                    f"start {spec.initial_position} m NED, mass {m.mass:g} kg x{m.mass_scale:g}, "
+                    f"physics {spec.physics_hz:g} Hz (loop {prm.loop_hz:g} Hz), mocap {spec.mocap.mocap_hz:g} Hz on "
+                    f"{topics[0]}")
+        except BaseException:
+            self.close()
+            raise
+        # One poll() per iteration tells which sockets have data: cheaper than a failing recvfrom() per vehicle.
+        self._poll = select.poll()
+        self._by_fd: dict[int, _Vehicle] = {}
+        for veh in self.vehicles:
+            self._poll.register(veh.endpoint.fileno(), select.POLLIN)
+            self._by_fd[veh.endpoint.fileno()] = veh
+
+    def step(self, now: float) -> None:
+        """One loop iteration at ``now`` [s, monotonic]: every vehicle's MAVLink in, step, MAVLink out, mocap."""
+        ros_now_ns = 0
+        info = None
+        readable = {self._by_fd[fd] for fd, _ in self._poll.poll(0)}
+        for veh in self.vehicles:
+            out = veh.core.step(now, veh.endpoint.receive() if veh in readable else ())
+            veh.endpoint.send(out.frames)
+            if out.events:
+                info = info or self.get_logger().info
+                for text in out.events:
+                    info(veh.tag + text)
+            if not out.mocap:
+                continue
+            if not ros_now_ns:  # one clock read per iteration; stamps are capture times on the ROS clock
+                ros_now_ns = self.get_clock().now().nanoseconds
+            pose, twist, cdr, pose_pub, twist_pub = veh.pose, veh.twist, veh.cdr, veh.pose_pub, veh.twist_pub
+            for s in out.mocap:
+                sec, nsec = divmod(ros_now_ns - round((now - s.capture_time) * 1e9), 1_000_000_000)
+                # ros_io converts NED/FRD -> ENU/FLU into the scratch messages; publish(bytes) skips rclpy's
+                # message conversion and serialisation (2.4x cheaper per sample, measured; see MocapCdr).
+                pose_pub.publish(cdr.pose(sec, nsec, ros_io.fill_pose(pose, s.p, s.R)))
+                twist_pub.publish(cdr.twist(sec, nsec, ros_io.fill_twist(twist, s.v, s.omega)))
+        self.stats["iterations"] += 1
+
+    def fell_behind(self, periods: int, late_s: float) -> None:
+        """The loop missed ``periods`` deadlines (it was ``late_s`` [s] late): count, log once."""
+        self.stats["skipped_periods"] += periods
+        self._log(LOOP_BEHIND, f"{periods} period(s), {late_s * 1e3:.0f} ms late")
+
+    def summary(self) -> str:
+        """One line of run statistics (the bench parses it); physics figures are the slowest vehicle's."""
+        s = self.stats
+        elapsed = max(time.monotonic() - float(s["start"]), 1e-9)
+        cores = [v.core for v in self.vehicles]
+        steps = min(c.stats.steps for c in cores)
+        skipped = max(c.stats.skipped_s for c in cores)
+        hz = self.params.vehicles[0].physics_hz
+        return (f"physics: {steps} steps in {elapsed:.2f} s ({steps / elapsed:.1f} Hz, target {hz:g}), "
+                f"skipped {skipped:.3f} s (slowest of {len(cores)} vehicle(s)); "
+                f"loop: {s['iterations']} iterations ({s['iterations'] / elapsed:.1f} Hz, target "
+                f"{self.params.loop_hz:g}), {s['skipped_periods']} periods skipped; "
+                f"mocap: {sum(c.stats.mocap for c in cores)} published, {sum(c.stats.dropped for c in cores)} "
+                f"dropped; mavlink: {sum(v.endpoint.rx_datagrams for v in self.vehicles)} rx, "
+                f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams")
+
+    def close(self) -> None:
+        """Release the UDP sockets."""
+        for v in self.vehicles:
+            v.endpoint.close()
+
+
+def spin(node: MockFleetNode, stop: StopSignals, service_hz: float = SERVICE_HZ) -> None:
+    """Run ``node`` until ``stop``: a deadline loop at the node's ``loop_hz`` without executor work per iteration.
+
+    Deadlines sit on a fixed grid (as rcl timers do): after a stall the loop runs once at once and skips the
+    missed deadlines (no burst). It never sleeps longer than one period and checks ``stop`` on every pass, so a
+    signal ends it within a period even when the machine starves it. The executor only serves services
+    (``spin_once(timeout_sec=0)``) at ``service_hz``.
+    """
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    period = 1.0 / node.params.loop_hz
+    service_period = 1.0 / service_hz
+    deadline = time.monotonic()
+    next_service = deadline + service_period
+    try:
+        while not stop:
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)  # < one period: the deadline is never further ahead
+                continue
+            late = now - deadline
+            if late >= period:
+                missed = int(late / period)
+                deadline += missed * period
+                node.fell_behind(missed, late)
+            deadline += period
+            node.step(now)
+            if now >= next_service:
+                executor.spin_once(timeout_sec=0.0)
+                next_service = now + service_period
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0.0)
+
+
+def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[str]], MockFleetNode]) -> int:
+    """The process around a mock node: ROS up, node, :func:`spin` until SIGINT/SIGTERM, everything down.
+
+    Returns:
+        The exit code: 0 on a signal, 2 on a bad configuration (one line on stderr), 1 on a failure in flight.
+    """
+    argv = list(sys.argv if args is None else args)
+    try:
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+        print(f"{prog}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+        return EXIT_CONFIG
+    node: MockFleetNode | None = None
+    code = EXIT_OK
+    with StopSignals() as stop:
+        try:
+            node = make_node(argv)
+            spin(node, stop)
+            node.get_logger().info(f"stopped by signal {stop.name}; {node.summary()}")
+        except KeyboardInterrupt:
+            code = EXIT_OK
+        except BpeError as exc:
+            print(f"{prog}: error: {exc}".replace("\n", " "), file=sys.stderr)
+            code = EXIT_CONFIG if node is None else EXIT_FAILED
+        finally:
+            if node is not None:
+                node.close()
+                node.destroy_node()
+            rclpy.try_shutdown()
+    return code
+
+
+def run(args: Sequence[str] | None = None) -> int:
+    """Run the fleet until SIGINT/SIGTERM; returns the exit code (0 on a signal, 2 on a bad configuration)."""
+    return run_node(args, "mock_fleet", lambda argv: MockFleetNode("mock_fleet", read_fleet_parameters))
+
+
+def main(args: Sequence[str] | None = None) -> None:
+    """Console entry point (``mock_fleet``)."""
+    sys.exit(run(args))
+
+
+if __name__ == "__main__":
+    main()
