@@ -18,51 +18,77 @@ from __future__ import annotations
 
 import enum
 import math
-import re
-import select
-import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Self
+from typing import Self
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
-from bpe_quadrotor_ros.control.geometry import euler_zyx, quat_wxyz_to_rotmat, rotmat_to_quat_wxyz
+from bpe_quadrotor_ros.control.geometry import quat_wxyz_to_rotmat
 from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array
 from bpe_quadrotor_ros.errors import CommandTimeout, InputError, LinkError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.codec import (
+    MAV_ESTIMATOR_TYPE_MOCAP,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_NED,
+    MOCAP_MESSAGES,
+    STATUSTEXT_CHUNK_LEN,
+    MavlinkCodec,
+    MavMessage,
+    VehicleHeartbeat,
+    decode_heartbeat,
+    lookup_mode,
+    mode_matches,
+    rates_thrust_command,
+    reason_key,
+)
+from bpe_quadrotor_ros.mavlink.endpoint import (
+    DEFAULT_SERIAL_BAUD,
+    Endpoint,
+    Transport,
+    default_endpoint,
+    open_transport,
+    parse_endpoint,
+)
 
-MavMessage = Any  # pymavlink message objects are dynamically typed
+__all__ = [
+    "DEFAULT_SERIAL_BAUD",
+    "MAV_ESTIMATOR_TYPE_MOCAP",
+    "MAV_FRAME_BODY_FRD",
+    "MAV_FRAME_LOCAL_NED",
+    "MOCAP_MESSAGES",
+    "STATUSTEXT_CHUNK_LEN",
+    "CommandOutcome",
+    "CommandResult",
+    "Endpoint",
+    "LinkStatus",
+    "MavlinkCodec",
+    "PendingCommand",
+    "SetpointReport",
+    "Telemetry",
+    "Transport",
+    "VehicleHeartbeat",
+    "VehicleLink",
+    "decode_heartbeat",
+    "default_endpoint",
+    "lookup_mode",
+    "mode_matches",
+    "open_transport",
+    "parse_endpoint",
+    "rates_thrust_command",
+]
+
 Logger = Callable[[str], None]
-
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_FRD = 12
-MAV_ESTIMATOR_TYPE_MOCAP = 6
-MOCAP_MESSAGES = ("ODOMETRY", "VISION_POSITION_ESTIMATE")
 
 IN_PROGRESS_TIMEOUT_S = 3.0  # an IN_PROGRESS ack extends the wait without resending (MAVSDK does the same)
 STATUSTEXT_GRACE_S = 0.15  # a rejection's STATUSTEXT may travel just behind its COMMAND_ACK (separate streams)
 TICK_S = 0.02  # ticker period: heartbeat scheduling and command retries
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
-DEFAULT_SERIAL_BAUD = 57600
-STATUSTEXT_CHUNK_LEN = 50  # STATUSTEXT.text is char[50]
-
-_MODE_ALIASES = {
-    "AUTO.LOITER": "HOLD",
-    "LOITER": "HOLD",
-    "AUTO.LAND": "LAND",
-    "AUTO.TAKEOFF": "TAKEOFF",
-    "AUTO.RTL": "RTL",
-    "AUTO.MISSION": "MISSION",
-    "AUTO.PRECLAND": "PRECLAND",
-    "POSITION": "POSCTL",
-    "ALTITUDE": "ALTCTL",
-}
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -198,422 +224,6 @@ class SetpointReport:
     u: float
     clipped: bool
     sent: bool = True
-
-
-@dataclass(frozen=True)
-class VehicleHeartbeat:
-    """A vehicle HEARTBEAT decoded by PX4's rules (PX4_MAVLINK.md section 2)."""
-
-    armed: bool
-    main_mode: int
-    sub_mode: int
-    mode: str
-    system_status: int
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string.
-
-    Attributes:
-        scheme: ``udpin`` (bind and listen), ``udpout`` (send to), ``tcp`` (connect), ``tcpin`` (listen),
-            or ``serial``.
-        host: host name or address, or the serial device path.
-        port: UDP/TCP port, or the serial baud rate.
-        text: the string as given (used in every error message).
-    """
-
-    scheme: str
-    host: str
-    port: int
-    text: str
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Pure helpers (tested without sockets)
-
-
-def default_endpoint(vehicle_id: int, offset: int = 0) -> str:
-    """Endpoint of PX4 SITL's offboard/API link for vehicle id k (1-based), e.g. ``udpin:127.0.0.1:14540``.
-
-    The link listens on the port PX4 instance k-1 sends to (``px4.sitl_ports``) and answers to whoever speaks,
-    as PX4's partner latching expects (PX4_MAVLINK.md section 1). ``offset`` shifts all ports (tests).
-    """
-    _, client_port = px4.sitl_ports(vehicle_id, offset)
-    return f"udpin:127.0.0.1:{client_port}"
-
-
-def parse_endpoint(text: str) -> Endpoint:
-    """Parse a connection string (pymavlink and MAVSDK spellings).
-
-    Accepted: ``udpin:HOST:PORT``, ``udpin://HOST:PORT``, ``udp:HOST:PORT`` (= udpin, as in pymavlink and
-    MAVSDK), ``udpout:HOST:PORT``, ``tcp:HOST:PORT`` / ``tcpout://``, ``tcpin:HOST:PORT``,
-    ``serial:/dev/ttyX:BAUD``, ``serial:///dev/ttyX:BAUD``, ``/dev/ttyX[:BAUD|,BAUD]`` (baud default 57600).
-    An empty listening host means all interfaces.
-
-    Raises:
-        LinkError: the string cannot be parsed (the message names it).
-    """
-    if not isinstance(text, str) or not text.strip():
-        raise LinkError(f"endpoint {text!r}: empty or not a string")
-    s = text.strip()
-    if s.startswith("/"):
-        scheme, rest = "serial", s
-    else:
-        m = re.fullmatch(r"([a-z]+):(?://)?(.*)", s)
-        if m is None:
-            raise LinkError(f"endpoint {text!r}: expected SCHEME:HOST:PORT (e.g. udpin:127.0.0.1:14540) or /dev/...")
-        scheme, rest = m.group(1), m.group(2)
-    scheme = {"udp": "udpin", "tcpout": "tcp"}.get(scheme, scheme)
-    if scheme == "serial":
-        dev, baud_s = rest, str(DEFAULT_SERIAL_BAUD)
-        bm = re.fullmatch(r"(.+?)[:,@](\d+)", rest)
-        if bm is not None:
-            dev, baud_s = bm.group(1), bm.group(2)
-        if not dev:
-            raise LinkError(f"endpoint {text!r}: no serial device")
-        return Endpoint("serial", dev, int(baud_s), text)
-    if scheme not in ("udpin", "udpout", "tcp", "tcpin"):
-        raise LinkError(
-            f"endpoint {text!r}: unknown scheme {scheme!r} (use udpin:, udpout:, tcp:, tcpin:, serial: or /dev/...)"
-        )
-    hm = re.fullmatch(r"(.*):(\d+)", rest)
-    if hm is None:
-        raise LinkError(f"endpoint {text!r}: expected {scheme}:HOST:PORT")
-    host, port = hm.group(1), int(hm.group(2))
-    if not 0 < port < 65536:
-        raise LinkError(f"endpoint {text!r}: port {port} out of range 1..65535")
-    if not host:
-        if scheme in ("udpout", "tcp"):
-            raise LinkError(f"endpoint {text!r}: {scheme} needs a host to send to")
-        host = "0.0.0.0"
-    return Endpoint(scheme, host, port, text)
-
-
-def decode_heartbeat(base_mode: int, custom_mode: int, system_status: int) -> VehicleHeartbeat:
-    """Decode a PX4 HEARTBEAT: armed from base_mode bit 128, (main, sub) from custom_mode if base_mode bit 1."""
-    armed = bool(base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED)
-    if base_mode & px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        main, sub = px4.decode_custom_mode(custom_mode)
-    else:
-        main, sub = 0, 0
-    return VehicleHeartbeat(armed, main, sub, px4.mode_name(main, sub), system_status)
-
-
-def lookup_mode(name: str) -> px4.Px4Mode:
-    """PX4 mode by name (``px4.MODES`` key, case-insensitive, or an alias such as ``AUTO.LOITER``).
-
-    Raises:
-        InputError: unknown name (the message lists the known ones).
-    """
-    if not isinstance(name, str):
-        raise InputError(f"mode name: expected a string, got {name!r}")
-    key = name.strip().upper()
-    key = _MODE_ALIASES.get(key, key)
-    if key not in px4.MODES:
-        raise InputError(f"mode name: unknown PX4 mode {name!r}; known: {', '.join(sorted(px4.MODES))}")
-    return px4.MODES[key]
-
-
-def mode_matches(mode: px4.Px4Mode, main: int, sub: int) -> bool:
-    """True if a heartbeat's (main, sub) shows ``mode`` (the sub mode only counts for AUTO modes)."""
-    return main == mode.main and (mode.main != px4.MAIN_AUTO or sub == mode.sub)
-
-
-def rates_thrust_command(omega_frd: Any, thrust_n: Any, curve: ThrustCurve) -> tuple[FloatArray, float, bool]:
-    """Check a rate/thrust setpoint and map Newtons to PX4's normalised thrust.
-
-    Args:
-        omega_frd: (3,) body rates [rad/s, FRD].
-        thrust_n: collective thrust [N] (>= 0 expected; outside the curve's range it is clipped and reported).
-        curve: the vehicle's thrust curve.
-
-    Returns:
-        ``(omega, u, clipped)``: the checked rates, the command in [0, 1], whether it was clipped.
-
-    Raises:
-        InputError: wrong shape or a non-finite rate or thrust (never sent; the node picks the fallback).
-    """
-    omega = check_array("omega_frd", omega_frd, (3,))
-    try:
-        t = float(thrust_n)
-    except (TypeError, ValueError):
-        raise InputError(f"thrust_n: not a number ({thrust_n!r})") from None
-    if not math.isfinite(t):
-        raise InputError(f"thrust_n: non-finite thrust {t!r} N")
-    u, clipped = curve.command(t)
-    return omega, float(u), bool(clipped)
-
-
-def _reason_key(reason: str) -> str:
-    """Group malformed-frame reasons by cause (numbers stripped) so that each cause is logged once."""
-    return re.sub(r"0x[0-9a-fA-F]+|\d+", "#", reason)
-
-
-class MavlinkCodec:
-    """MAVLink 2 frames (pymavlink ``common`` dialect) from one source (sysid, compid), and a robust parser.
-
-    Not thread-safe: the link serialises sends with a lock and parses only in its reader thread.
-    """
-
-    def __init__(self, source_system: int, source_component: int) -> None:
-        self._tx = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
-        self._rx = self._new_parser()
-
-    @staticmethod
-    def _new_parser() -> Any:
-        rx = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
-        rx.robust_parsing = True  # malformed bytes become MAVLink_bad_data instead of raising
-        return rx
-
-    def _pack(self, msg: MavMessage) -> bytes:
-        buf = bytes(msg.pack(self._tx))
-        self._tx.seq = (self._tx.seq + 1) % 256
-        return buf
-
-    def heartbeat(self) -> bytes:
-        """Our HEARTBEAT: an onboard controller (type 18), no autopilot (8), active."""
-        return self._pack(
-            self._tx.heartbeat_encode(
-                px4.MAV_TYPE_ONBOARD_CONTROLLER, px4.MAV_AUTOPILOT_INVALID, 0, 0, px4.MAV_STATE_ACTIVE
-            )
-        )
-
-    def rates_thrust(
-        self, time_boot_ms: int, target_system: int, target_component: int, omega_frd: FloatArray, u: float
-    ) -> bytes:
-        """SET_ATTITUDE_TARGET with body rates [rad/s, FRD] and normalised thrust ``u``; attitude ignored (128).
-
-        q is sent as identity (ignored by PX4 under mask 128, PX4_MAVLINK.md section 3).
-        """
-        return self._pack(
-            self._tx.set_attitude_target_encode(
-                time_boot_ms & 0xFFFFFFFF,
-                target_system,
-                target_component,
-                px4.RATES_THRUST_TYPE_MASK,
-                [1.0, 0.0, 0.0, 0.0],
-                float(omega_frd[0]),
-                float(omega_frd[1]),
-                float(omega_frd[2]),
-                float(u),
-            )
-        )
-
-    def command_long(
-        self, target_system: int, target_component: int, command: int, confirmation: int, params: Sequence[float]
-    ) -> bytes:
-        """COMMAND_LONG with 7 params (unset ones NaN, as MAVSDK sends to PX4)."""
-        p = list(params) + [math.nan] * (7 - len(params))
-        return self._pack(
-            self._tx.command_long_encode(target_system, target_component, command, confirmation & 0xFF, *p[:7])
-        )
-
-    def odometry(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray, v_ned: FloatArray | None) -> bytes:
-        """ODOMETRY: pose in LOCAL_NED, velocity in BODY_FRD, estimator MOCAP (PX4_MAVLINK.md section 9).
-
-        Unknown velocity/rates are NaN; covariances unknown (first element NaN, as the MAVLink spec says).
-        """
-        q = rotmat_to_quat_wxyz(R_ned_frd)
-        v_body = R_ned_frd.T @ v_ned if v_ned is not None else np.full(3, math.nan)
-        unknown_cov = [math.nan] + [0.0] * 20
-        return self._pack(
-            self._tx.odometry_encode(
-                t_usec,
-                MAV_FRAME_LOCAL_NED,
-                MAV_FRAME_BODY_FRD,
-                float(p_ned[0]),
-                float(p_ned[1]),
-                float(p_ned[2]),
-                [float(x) for x in q],
-                float(v_body[0]),
-                float(v_body[1]),
-                float(v_body[2]),
-                math.nan,
-                math.nan,
-                math.nan,
-                unknown_cov,
-                unknown_cov,
-                0,
-                MAV_ESTIMATOR_TYPE_MOCAP,
-                0,
-            )
-        )
-
-    def vision_position_estimate(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray) -> bytes:
-        """VISION_POSITION_ESTIMATE: position [m, NED] and ZYX Euler angles of FRD in NED."""
-        roll, pitch, yaw = euler_zyx(R_ned_frd)
-        return self._pack(
-            self._tx.vision_position_estimate_encode(
-                t_usec, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), roll, pitch, yaw, [math.nan] + [0.0] * 20
-            )
-        )
-
-    def parse(self, data: bytes) -> list[MavMessage]:
-        """Messages in ``data`` (may include ``MAVLink_bad_data`` / ``MAVLink_unknown`` objects); never raises
-        on malformed input: an unexpected parser error resets the parser and yields one bad-data record."""
-        try:
-            out = self._rx.parse_buffer(data)
-        except Exception as exc:  # noqa: BLE001 - garbage must never kill the reader
-            self._rx = self._new_parser()
-            return [mavlink2.MAVLink_bad_data(bytearray(data[:16]), f"parser error {type(exc).__name__}: {exc}")]
-        return list(out) if out else []
-
-
-# ----------------------------------------------------------------------------------------------------------------
-# Transports
-
-
-class Transport(Protocol):
-    """Byte transport under the link (UDP, TCP, serial, or an in-memory fake in tests)."""
-
-    def recv(self, timeout_s: float) -> bytes:
-        """Bytes received within ``timeout_s`` [s]; b"" if none."""
-        ...
-
-    def send(self, data: bytes) -> bool:
-        """Send one frame; False if it could not go out (no peer yet)."""
-        ...
-
-    def close(self) -> None:
-        """Release the socket/port; idempotent."""
-        ...
-
-
-class _UdpTransport:
-    """``udpin``: bind and answer the latest sender (PX4 partner latching); ``udpout``: send to a fixed peer."""
-
-    def __init__(self, ep: Endpoint) -> None:
-        self._ep = ep
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.peer: tuple[str, int] | None = None
-        try:
-            if ep.scheme == "udpin":
-                # No SO_REUSEADDR: a second listener on the same port must fail loudly, not share the port.
-                self._sock.bind((ep.host, ep.port))
-            else:
-                self.peer = (socket.gethostbyname(ep.host), ep.port)
-                self._sock.bind(("0.0.0.0", 0))
-        except OSError as exc:
-            self._sock.close()
-            hint = " (port in use?)" if isinstance(exc, OSError) and exc.errno == 98 else ""
-            raise LinkError(f"endpoint {ep.text!r}: cannot open UDP socket: {exc}{hint}") from None
-        self._sock.setblocking(False)
-
-    def recv(self, timeout_s: float) -> bytes:
-        r, _, _ = select.select([self._sock], [], [], timeout_s)
-        if not r:
-            return b""
-        try:
-            data, addr = self._sock.recvfrom(65535)
-        except (BlockingIOError, ConnectionRefusedError):
-            return b""
-        if self._ep.scheme == "udpin":
-            self.peer = (addr[0], addr[1])
-        return data
-
-    def send(self, data: bytes) -> bool:
-        peer = self.peer
-        if peer is None:
-            return False
-        self._sock.sendto(data, peer)
-        return True
-
-    def close(self) -> None:
-        self._sock.close()
-
-
-class _TcpTransport:
-    """``tcp``: connect to HOST:PORT; ``tcpin``: listen and serve the first client that connects."""
-
-    def __init__(self, ep: Endpoint) -> None:
-        self._ep = ep
-        self._listen: socket.socket | None = None
-        self._conn: socket.socket | None = None
-        try:
-            if ep.scheme == "tcp":
-                self._conn = socket.create_connection((ep.host, ep.port), timeout=2.0)
-                self._conn.setblocking(False)
-            else:
-                self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-                self._listen.bind((ep.host, ep.port))
-                self._listen.listen(1)
-                self._listen.setblocking(False)
-        except OSError as exc:
-            self.close()
-            raise LinkError(f"endpoint {ep.text!r}: cannot open TCP socket: {exc}") from None
-
-    def recv(self, timeout_s: float) -> bytes:
-        if self._conn is None:
-            assert self._listen is not None
-            r, _, _ = select.select([self._listen], [], [], timeout_s)
-            if r:
-                self._conn, _ = self._listen.accept()
-                self._conn.setblocking(False)
-            return b""
-        r, _, _ = select.select([self._conn], [], [], timeout_s)
-        if not r:
-            return b""
-        try:
-            data = self._conn.recv(65536)
-        except BlockingIOError:
-            return b""
-        if not data:  # peer closed; a tcpin link waits for the next client
-            self._conn.close()
-            self._conn = None
-            if self._listen is None:
-                raise LinkError(f"endpoint {self._ep.text!r}: TCP peer closed the connection")
-        return data
-
-    def send(self, data: bytes) -> bool:
-        conn = self._conn
-        if conn is None:
-            return False
-        conn.sendall(data)
-        return True
-
-    def close(self) -> None:
-        for s in (self._conn, self._listen):
-            if s is not None:
-                s.close()
-        self._conn = self._listen = None
-
-
-class _SerialTransport:
-    """Serial port through pymavlink's ``mavserial`` (needs pyserial)."""
-
-    def __init__(self, ep: Endpoint) -> None:
-        from pymavlink import mavutil  # lazy: only serial links need it (and pyserial)
-
-        try:
-            self._port = mavutil.mavserial(ep.host, baud=ep.port)
-        except Exception as exc:  # noqa: BLE001 - pyserial missing, device absent, permission denied
-            raise LinkError(f"endpoint {ep.text!r}: cannot open serial port: {exc}") from None
-
-    def recv(self, timeout_s: float) -> bytes:
-        if not self._port.select(timeout_s):
-            return b""
-        return bytes(self._port.recv(512) or b"")
-
-    def send(self, data: bytes) -> bool:
-        self._port.write(data)
-        return True
-
-    def close(self) -> None:
-        self._port.close()
-
-
-def open_transport(ep: Endpoint) -> Transport:
-    """Open the transport an endpoint names.
-
-    Raises:
-        LinkError: the socket/port cannot be opened (port in use, no such device, ...), naming the endpoint.
-    """
-    if ep.scheme in ("udpin", "udpout"):
-        return _UdpTransport(ep)
-    if ep.scheme in ("tcp", "tcpin"):
-        return _TcpTransport(ep)
-    return _SerialTransport(ep)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -1210,7 +820,7 @@ class VehicleLink:
         if mtype == "BAD_DATA":
             self.malformed_count += 1
             reason = str(getattr(msg, "reason", "bad data"))
-            self._log_once(f"bad:{_reason_key(reason)}", f"link {self.endpoint!r}: malformed bytes: {reason}")
+            self._log_once(f"bad:{reason_key(reason)}", f"link {self.endpoint!r}: malformed bytes: {reason}")
             return
         if mtype.startswith("UNKNOWN_"):
             self.unknown_count += 1  # e.g. CURRENT_MODE, absent from pymavlink's common dialect (section 10)

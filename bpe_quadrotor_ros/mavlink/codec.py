@@ -1,0 +1,257 @@
+"""MAVLink 2 on the vehicle link: the frame codec (pymavlink ``common`` dialect) and pure decoding helpers.
+
+:class:`MavlinkCodec` encodes what the link sends (HEARTBEAT, SET_ATTITUDE_TARGET, COMMAND_LONG, ODOMETRY,
+VISION_POSITION_ESTIMATE) and parses what it receives, robustly (malformed bytes become ``BAD_DATA`` records,
+never exceptions). The helpers decode a PX4 HEARTBEAT, look PX4 modes up by name, check a rate/thrust setpoint
+and map message names to ids; they are pure and tested without sockets. pymavlink's PyPI definitions lag
+upstream MAVLink (PX4_MAVLINK.md section 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bpe_quadrotor_ros.control.geometry import euler_zyx, rotmat_to_quat_wxyz
+from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
+from bpe_quadrotor_ros.control.validate import FloatArray, check_array
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.mavlink import px4
+
+MavMessage = Any  # pymavlink message objects are dynamically typed
+
+MAV_FRAME_LOCAL_NED = 1
+MAV_FRAME_BODY_FRD = 12
+MAV_ESTIMATOR_TYPE_MOCAP = 6
+MOCAP_MESSAGES = ("ODOMETRY", "VISION_POSITION_ESTIMATE")
+STATUSTEXT_CHUNK_LEN = 50  # STATUSTEXT.text is char[50]
+
+_MODE_ALIASES = {
+    "AUTO.LOITER": "HOLD",
+    "LOITER": "HOLD",
+    "AUTO.LAND": "LAND",
+    "AUTO.TAKEOFF": "TAKEOFF",
+    "AUTO.RTL": "RTL",
+    "AUTO.MISSION": "MISSION",
+    "AUTO.PRECLAND": "PRECLAND",
+    "POSITION": "POSCTL",
+    "ALTITUDE": "ALTCTL",
+}
+
+
+@dataclass(frozen=True)
+class VehicleHeartbeat:
+    """A vehicle HEARTBEAT decoded by PX4's rules (PX4_MAVLINK.md section 2).
+
+    Attributes:
+        armed: base_mode has MAV_MODE_FLAG_SAFETY_ARMED.
+        main_mode, sub_mode: PX4 custom_mode fields (0, 0 without MAV_MODE_FLAG_CUSTOM_MODE_ENABLED).
+        mode: PX4 mode name (``px4.mode_name``).
+        system_status: MAV_STATE (3 standby, 4 active, 5 critical, ...).
+    """
+
+    armed: bool
+    main_mode: int
+    sub_mode: int
+    mode: str
+    system_status: int
+
+
+def decode_heartbeat(base_mode: int, custom_mode: int, system_status: int) -> VehicleHeartbeat:
+    """Decode a PX4 HEARTBEAT: armed from base_mode bit 128, (main, sub) from custom_mode if base_mode bit 1."""
+    armed = bool(base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED)
+    if base_mode & px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        main, sub = px4.decode_custom_mode(custom_mode)
+    else:
+        main, sub = 0, 0
+    return VehicleHeartbeat(armed, main, sub, px4.mode_name(main, sub), system_status)
+
+
+def lookup_mode(name: str) -> px4.Px4Mode:
+    """PX4 mode by name (``px4.MODES`` key, case-insensitive, or an alias such as ``AUTO.LOITER``).
+
+    Raises:
+        InputError: unknown name (the message lists the known ones).
+    """
+    if not isinstance(name, str):
+        raise InputError(f"mode name: expected a string, got {name!r}")
+    key = name.strip().upper()
+    key = _MODE_ALIASES.get(key, key)
+    if key not in px4.MODES:
+        raise InputError(f"mode name: unknown PX4 mode {name!r}; known: {', '.join(sorted(px4.MODES))}")
+    return px4.MODES[key]
+
+
+def mode_matches(mode: px4.Px4Mode, main: int, sub: int) -> bool:
+    """True if a heartbeat's (main, sub) shows ``mode`` (the sub mode only counts for AUTO modes)."""
+    return main == mode.main and (mode.main != px4.MAIN_AUTO or sub == mode.sub)
+
+
+def rates_thrust_command(omega_frd: Any, thrust_n: Any, curve: ThrustCurve) -> tuple[FloatArray, float, bool]:
+    """Check a rate/thrust setpoint and map Newtons to PX4's normalised thrust.
+
+    Args:
+        omega_frd: (3,) body rates [rad/s, FRD].
+        thrust_n: collective thrust [N] (>= 0 expected; outside the curve's range it is clipped and reported).
+        curve: the vehicle's thrust curve.
+
+    Returns:
+        ``(omega, u, clipped)``: the checked rates, the command in [0, 1], whether it was clipped.
+
+    Raises:
+        InputError: wrong shape or a non-finite rate or thrust (never sent; the node picks the fallback).
+    """
+    omega = check_array("omega_frd", omega_frd, (3,))
+    try:
+        t = float(thrust_n)
+    except (TypeError, ValueError):
+        raise InputError(f"thrust_n: not a number ({thrust_n!r})") from None
+    if not math.isfinite(t):
+        raise InputError(f"thrust_n: non-finite thrust {t!r} N")
+    u, clipped = curve.command(t)
+    return omega, float(u), bool(clipped)
+
+
+def reason_key(reason: str) -> str:
+    """Group malformed-frame reasons by cause (numbers stripped) so that each cause is logged once."""
+    return re.sub(r"0x[0-9a-fA-F]+|\d+", "#", reason)
+
+
+def message_id(name: str) -> int:
+    """MAVLink message id of a ``common`` message name (``"ATTITUDE"`` -> 30).
+
+    Raises:
+        InputError: not a message of pymavlink's ``common`` dialect (the message names it).
+    """
+    mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None) if isinstance(name, str) else None
+    if not isinstance(mid, int):
+        raise InputError(f"message name: {name!r} is not a MAVLink common message")
+    return mid
+
+
+def statustext_text(msg: MavMessage) -> str:
+    """The text of a STATUSTEXT (pymavlink gives bytes or str), NUL padding removed."""
+    text = msg.text
+    if isinstance(text, (bytes, bytearray)):
+        text = text.decode("utf-8", errors="replace")
+    return str(text).rstrip("\x00")
+
+
+class MavlinkCodec:
+    """MAVLink 2 frames (pymavlink ``common`` dialect) from one source (sysid, compid), and a robust parser.
+
+    Not thread-safe: the link serialises sends with a lock and parses only in its reader thread.
+    """
+
+    def __init__(self, source_system: int, source_component: int) -> None:
+        self._tx = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self._rx = self._new_parser()
+
+    @staticmethod
+    def _new_parser() -> Any:
+        rx = mavlink2.MAVLink(None, srcSystem=0, srcComponent=0)
+        rx.robust_parsing = True  # malformed bytes become MAVLink_bad_data instead of raising
+        return rx
+
+    def _pack(self, msg: MavMessage) -> bytes:
+        buf = bytes(msg.pack(self._tx))
+        self._tx.seq = (self._tx.seq + 1) % 256
+        return buf
+
+    def heartbeat(self) -> bytes:
+        """Our HEARTBEAT: an onboard controller (type 18), no autopilot (8), active."""
+        return self._pack(
+            self._tx.heartbeat_encode(
+                px4.MAV_TYPE_ONBOARD_CONTROLLER, px4.MAV_AUTOPILOT_INVALID, 0, 0, px4.MAV_STATE_ACTIVE
+            )
+        )
+
+    def rates_thrust(
+        self, time_boot_ms: int, target_system: int, target_component: int, omega_frd: FloatArray, u: float
+    ) -> bytes:
+        """SET_ATTITUDE_TARGET with body rates [rad/s, FRD] and normalised thrust ``u``; attitude ignored (128).
+
+        q is sent as identity (ignored by PX4 under mask 128, PX4_MAVLINK.md section 3).
+        """
+        return self._pack(
+            self._tx.set_attitude_target_encode(
+                time_boot_ms & 0xFFFFFFFF,
+                target_system,
+                target_component,
+                px4.RATES_THRUST_TYPE_MASK,
+                [1.0, 0.0, 0.0, 0.0],
+                float(omega_frd[0]),
+                float(omega_frd[1]),
+                float(omega_frd[2]),
+                float(u),
+            )
+        )
+
+    def command_long(
+        self, target_system: int, target_component: int, command: int, confirmation: int, params: Sequence[float]
+    ) -> bytes:
+        """COMMAND_LONG with 7 params (unset ones NaN, as MAVSDK sends to PX4)."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        return self._pack(
+            self._tx.command_long_encode(target_system, target_component, command, confirmation & 0xFF, *p[:7])
+        )
+
+    def odometry(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray, v_ned: FloatArray | None) -> bytes:
+        """ODOMETRY: pose in LOCAL_NED, velocity in BODY_FRD, estimator MOCAP (PX4_MAVLINK.md section 9).
+
+        Unknown velocity/rates are NaN; covariances unknown (first element NaN, as the MAVLink spec says).
+        """
+        q = rotmat_to_quat_wxyz(R_ned_frd)
+        v_body = R_ned_frd.T @ v_ned if v_ned is not None else np.full(3, math.nan)
+        unknown_cov = [math.nan] + [0.0] * 20
+        return self._pack(
+            self._tx.odometry_encode(
+                t_usec,
+                MAV_FRAME_LOCAL_NED,
+                MAV_FRAME_BODY_FRD,
+                float(p_ned[0]),
+                float(p_ned[1]),
+                float(p_ned[2]),
+                [float(x) for x in q],
+                float(v_body[0]),
+                float(v_body[1]),
+                float(v_body[2]),
+                math.nan,
+                math.nan,
+                math.nan,
+                unknown_cov,
+                unknown_cov,
+                0,
+                MAV_ESTIMATOR_TYPE_MOCAP,
+                0,
+            )
+        )
+
+    def vision_position_estimate(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray) -> bytes:
+        """VISION_POSITION_ESTIMATE: position [m, NED] and ZYX Euler angles of FRD in NED."""
+        roll, pitch, yaw = euler_zyx(R_ned_frd)
+        return self._pack(
+            self._tx.vision_position_estimate_encode(
+                t_usec, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), roll, pitch, yaw, [math.nan] + [0.0] * 20
+            )
+        )
+
+    def parse(self, data: bytes) -> list[MavMessage]:
+        """Messages in ``data`` (may include ``MAVLink_bad_data`` / ``MAVLink_unknown`` objects); never raises
+        on malformed input: an unexpected parser error resets the parser and yields one bad-data record."""
+        try:
+            out = self._rx.parse_buffer(data)
+        except Exception as exc:  # noqa: BLE001 - garbage must never kill the reader
+            self._rx = self._new_parser()
+            return [mavlink2.MAVLink_bad_data(bytearray(data[:16]), f"parser error {type(exc).__name__}: {exc}")]
+        return list(out) if out else []
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Transports
