@@ -1,5 +1,6 @@
 """Vehicle link against the real mock vehicle node (subprocess, real UDP): heartbeat, arm, takeoff, offboard with
-rate setpoints, land, auto-disarm. ROS_DOMAIN_ID 61 (range 60-69), MAVLink port offset 1050 (range 1000-1099).
+rate setpoints, land, auto-disarm. ROS_DOMAIN_ID 61 (range 60-69), MAVLink port offset 1050 (range 1000-1099;
+``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_
 MOCK_MODULE = "bpe_quadrotor_ros.nodes.mock_vehicle"
 REPO = Path(__file__).resolve().parents[1]
 VEHICLE_ID = 1
-OFFSET = 1050
+OFFSET = int(os.environ.get("BPE_LINK_TEST_PORT_OFFSET", "1000")) + 50
 DOMAIN_ID = 61
 # The mock's default quad (no config file): the paper's Kopis CineWhoop 3", arctan thrust curve, 0.410 kg.
 MOCK_MASS = 0.410

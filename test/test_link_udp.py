@@ -3,12 +3,14 @@
 The fake binds the autopilot port, sends its HEARTBEAT to the client port (PX4 partner latching: after the
 first datagram it answers the sender), and answers COMMAND_LONG by a per-command script. Covers command
 accept / reject-with-STATUSTEXT / retry / timeout, set_mode waiting for the heartbeat, the offboard
-precondition, dead endpoint, port in use, garbage datagrams and link loss. MAVLink port offsets 1000-1099.
+precondition, dead endpoint, port in use, garbage datagrams and link loss. MAVLink port offsets 1000-1099
+(``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import socket
 import threading
 import time
@@ -28,7 +30,8 @@ from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_
 VEHICLE_ID = 2
 SYSID = px4.system_id_for(VEHICLE_ID)
 CURVE = LinearThrustCurve(hover_throttle=0.5, mass=1.0)
-_offsets = iter(range(1000, 1100))
+PORT_BASE = int(os.environ.get("BPE_LINK_TEST_PORT_OFFSET", "1000"))
+_offsets = iter(range(PORT_BASE, PORT_BASE + 100))
 
 
 @pytest.fixture
