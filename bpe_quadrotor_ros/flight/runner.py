@@ -444,7 +444,9 @@ def run_flight(
                 _land_others(group, controllers, observer, land_timeout_s, console)
                 break
             if all(c.returncode == 0 for c in controllers):
-                message = f"all {len(controllers)} controllers finished their mission"
+                n_vehicles = len(plan.vehicle_ids)
+                message = (f"all {n_vehicles} vehicles finished their mission ({len(controllers)} controller "
+                           f"process{'es' if len(controllers) != 1 else ''})")
                 break
             elapsed = time.monotonic() - t_start
             if elapsed > timeout:
