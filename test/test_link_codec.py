@@ -89,6 +89,11 @@ class Px4Side:
         return self.pack(self.mav.command_ack_encode(command, result, 0, 0, target[0], target[1]))
 
 
+def vehicle_commands(transport: MemoryTransport) -> list:
+    """COMMAND_LONGs sent, without the stream-rate requests."""
+    return [m for m in transport.of_type("COMMAND_LONG") if m.command != px4.MAV_CMD_SET_MESSAGE_INTERVAL]
+
+
 def wait_for(pred, timeout_s: float = 2.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -319,8 +324,9 @@ def test_set_mode_encodes_do_set_mode(mem_link) -> None:
     transport.inbox.put(ap.heartbeat(px4.MODES["HOLD"], armed=True))
     assert wait_for(lambda: link.status.armed)
     pending = link.set_mode("LAND")
-    assert wait_for(lambda: transport.of_type("COMMAND_LONG"))
-    cmd = transport.of_type("COMMAND_LONG")[0]
+    # the first HEARTBEAT also started the stream-rate requests (SET_MESSAGE_INTERVAL), in a lane of their own
+    assert wait_for(lambda: vehicle_commands(transport))
+    cmd = vehicle_commands(transport)[0]
     assert cmd.command == px4.MAV_CMD_DO_SET_MODE
     assert (cmd.param1, cmd.param2, cmd.param3) == (1.0 + 128.0, 4.0, 6.0)  # custom | armed, AUTO, LAND
     transport.inbox.put(ap.ack(px4.MAV_CMD_DO_SET_MODE, px4.MAV_RESULT_ACCEPTED))

@@ -1,6 +1,6 @@
-"""Vehicle link against the real mock vehicle node (subprocess, real UDP): heartbeat, arm, takeoff, offboard with
-rate setpoints, land, auto-disarm. ROS_DOMAIN_ID 61 (range 60-69), MAVLink port offset 1050 (range 1000-1099;
-``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
+"""Vehicle link against the real mock vehicle node (subprocess, real UDP): heartbeat, stream rates, arm, takeoff,
+offboard with rate setpoints, land, auto-disarm. ROS_DOMAIN_ID 61 (range 60-69), MAVLink port offset 1050 (range
+1000-1099; ``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
 """
 
 from __future__ import annotations
@@ -117,6 +117,12 @@ def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes]) -> None:
         assert st.mode == "HOLD" and not st.armed and st.system_status == px4.MAV_STATE_STANDBY, st
         assert wait_for(lambda: link.status.landed_state == px4.MAV_LANDED_STATE_ON_GROUND, 3.0)
         assert wait_for(lambda: link.telemetry.p is not None and link.telemetry.R is not None, 3.0)
+        # the link asked for only what it reads (SET_MESSAGE_INTERVAL): ~27 instead of ~250 messages/s
+        assert wait_for(lambda: any("stream rates set: ATTITUDE off" in ln for ln in lines), 3.0), lines
+        n0, t0 = link.messages_received, time.monotonic()
+        time.sleep(1.0)
+        rate = (link.messages_received - n0) / (time.monotonic() - t0)
+        assert 15.0 < rate < 60.0, rate
 
         res = link.set_mode("OFFBOARD").result  # no stream yet: refused locally, nothing sent
         assert res is not None and res.outcome is CommandOutcome.FAILED

@@ -3,8 +3,9 @@
 The fake binds the autopilot port, sends its HEARTBEAT to the client port (PX4 partner latching: after the
 first datagram it answers the sender), and answers COMMAND_LONG by a per-command script. Covers command
 accept / reject-with-STATUSTEXT / retry / timeout, set_mode waiting for the heartbeat, the offboard
-precondition, dead endpoint, port in use, garbage datagrams and link loss. MAVLink port offsets 1000-1099
-(``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
+precondition, dead endpoint, port in use, garbage datagrams, link loss, a vehicle restart, the stream-rate
+requests (and their re-request after a loss or restart) and an idle ticker that does not wake at a fixed tick.
+MAVLink port offsets 1000-1099 (``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.thrust_curve import LinearThrustCurve
 from bpe_quadrotor_ros.errors import LinkError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_endpoint
+from bpe_quadrotor_ros.mavlink.link import DEFAULT_STREAM_RATES_HZ, CommandOutcome, VehicleLink, default_endpoint
 
 VEHICLE_ID = 2
 SYSID = px4.system_id_for(VEHICLE_ID)
@@ -299,6 +300,83 @@ def test_link_loss_detected(link: VehicleLink, fake: FakePx4) -> None:
     fake.heartbeats_on = True
     assert wait_for(lambda: link.status.alive, 2.0)
     assert link.link_losses == 1
+
+
+PLAN = {"ATTITUDE": 0.0, "LOCAL_POSITION_NED": 10.0}
+PLAN_PARAMS = [(30.0, -1.0), (32.0, 100000.0)]  # (message id, interval [us]; -1 = off)
+
+
+def rate_requests(fake: FakePx4) -> list[tuple[float, float]]:
+    return [(c.param1, c.param2) for c in fake.commands(px4.MAV_CMD_SET_MESSAGE_INTERVAL)]
+
+
+def test_stream_rates_requested_then_again_after_a_loss(offset: int, fake: FakePx4) -> None:
+    lines: list[str] = []
+    lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE, heartbeat_timeout_s=0.3,
+                      stream_rates_hz=PLAN, logger=lines.append)  # fmt: skip
+    lnk.start()
+    try:
+        lnk.wait_heartbeat(2.0)
+        assert wait_for(lambda: rate_requests(fake) == PLAN_PARAMS)
+        req = fake.commands(px4.MAV_CMD_SET_MESSAGE_INTERVAL)[0]
+        assert (req.target_system, req.target_component, req.confirmation) == (SYSID, 1, 0)
+        assert wait_for(lambda: any("stream rates set: ATTITUDE off, LOCAL_POSITION_NED 10 Hz" in ln for ln in lines))
+        time.sleep(0.3)
+        assert rate_requests(fake) == PLAN_PARAMS  # asked once while the vehicle stays up
+        fake.heartbeats_on = False
+        assert wait_for(lambda: not lnk.status.alive)
+        fake.heartbeats_on = True
+        assert wait_for(lambda: rate_requests(fake) == PLAN_PARAMS * 2)  # it may have rebooted: ask again
+        assert lnk.link_losses == 1 and lnk.stream_requests == 2
+    finally:
+        lnk.close()
+
+
+def test_stream_rates_left_alone_when_disabled(offset: int, fake: FakePx4) -> None:
+    lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE, stream_rates_hz=None)
+    lnk.start()
+    try:
+        lnk.wait_heartbeat(2.0)
+        assert lnk.arm().wait(2.0).ok
+        time.sleep(0.2)
+        assert rate_requests(fake) == [] and lnk.stream_requests == 0
+    finally:
+        lnk.close()
+
+
+def test_vehicle_restart_regained(offset: int, fake: FakePx4, link: VehicleLink) -> None:
+    assert wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ))
+    fake.stop()  # the vehicle goes away (reboot): link lost, commands fail with a reason
+    assert wait_for(lambda: not link.status.alive)
+    res = link.arm().wait(3.0)
+    assert res.outcome is CommandOutcome.TIMED_OUT and link.endpoint in res.reason
+    again = FakePx4(offset)  # ... and comes back with a fresh state on the same ports
+    again.thread.start()
+    try:
+        assert wait_for(lambda: link.status.alive)
+        assert link.status.mode == "HOLD" and link.link_losses == 1
+        assert wait_for(lambda: len(rate_requests(again)) == len(DEFAULT_STREAM_RATES_HZ))  # asked again
+        assert link.arm().wait(2.0).ok
+    finally:
+        again.stop()
+
+
+def test_idle_ticker_wakes_only_when_something_is_due(link: VehicleLink, fake: FakePx4) -> None:
+    assert wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ))
+    calls = []
+    service = link._session.service
+
+    def counting(now: float):
+        calls.append(now)
+        return service(now)
+
+    link._session.service = counting  # type: ignore[method-assign]
+    time.sleep(1.0)
+    # our 1 Hz heartbeat and the vehicle's heartbeat deadline (0.3 s here), not a fixed 50 Hz tick
+    assert 1 <= len(calls) <= 10, calls
+    t0 = time.monotonic()
+    assert link.arm().wait(2.0).ok  # a submitted command still goes out at once
+    assert time.monotonic() - t0 < 0.1
 
 
 def test_garbage_datagrams_survive(link: VehicleLink, fake: FakePx4, rng: np.random.Generator) -> None:

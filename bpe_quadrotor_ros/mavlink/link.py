@@ -4,25 +4,29 @@ The follower/leader nodes drive their vehicle through :class:`VehicleLink`. It f
 in PX4_MAVLINK.md: its own 1 Hz onboard-controller HEARTBEAT, SET_ATTITUDE_TARGET with body rates [rad/s, FRD]
 and normalised collective thrust (type_mask 128, section 3), COMMAND_LONG with COMMAND_ACK, retry and timeout
 like MAVSDK (section 8), a mode counted as entered only once a HEARTBEAT shows it, and the offboard switch asked
-for only after the setpoint stream has run (section 4).
+for only after the setpoint stream has run (section 4). Like a companion computer, it asks PX4 to stream only
+what it reads (MAV_CMD_SET_MESSAGE_INTERVAL, ``stream_rates_hz``).
 
-Threads: one reader thread parses incoming bytes and updates the state under a lock; one ticker thread sends
-the heartbeat and runs the command state machine (retries, timeouts). Every public method returns at once
-(commands return a :class:`PendingCommand` the node's timer polls), except the ``wait*`` helpers meant for
-scripts and tests. pymavlink is used only for its MAVLink 2 ``common`` dialect codec; the UDP/TCP transports
-are plain sockets so that a port in use is reported (pymavlink's ``udpin`` sets SO_REUSEADDR and would
-silently share the port).
+Layers: :mod:`~bpe_quadrotor_ros.mavlink.endpoint` (connection strings, UDP/TCP/serial transports),
+:mod:`~bpe_quadrotor_ros.mavlink.codec` (pymavlink frames, pure decoding helpers),
+:mod:`~bpe_quadrotor_ros.mavlink.session` (the pure protocol state machine: heartbeats, commands, retries, stream
+rates, with the time passed in). This module is the thread-safe shell around them; it re-exports their public
+names, so ``from bpe_quadrotor_ros.mavlink.link import ...`` keeps working.
+
+Threads: one reader thread parses incoming bytes and feeds the session under a lock; one ticker thread runs
+:meth:`LinkSession.service` when something is due (our next HEARTBEAT, a command deadline, the vehicle's heartbeat
+deadline), woken early when a command is submitted or an ACK moves a deadline, so an idle link wakes about once a
+second instead of at a fixed tick. Every public method returns at once (commands return a :class:`PendingCommand`
+the node's timer polls), except the ``wait*`` helpers meant for scripts and tests.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import threading
 import time
-from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from typing import Self
 
 import numpy as np
@@ -46,6 +50,7 @@ from bpe_quadrotor_ros.mavlink.codec import (
     mode_matches,
     rates_thrust_command,
     reason_key,
+    statustext_text,
 )
 from bpe_quadrotor_ros.mavlink.endpoint import (
     DEFAULT_SERIAL_BAUD,
@@ -55,18 +60,38 @@ from bpe_quadrotor_ros.mavlink.endpoint import (
     open_transport,
     parse_endpoint,
 )
+from bpe_quadrotor_ros.mavlink.session import (
+    DEFAULT_STREAM_RATES_HZ,
+    IN_PROGRESS_TIMEOUT_S,
+    NOTHING,
+    STATUSTEXT_GRACE_S,
+    CommandOutcome,
+    CommandResult,
+    HeartbeatOut,
+    LinkSession,
+    SessionSettings,
+    Update,
+    stream_plan,
+)
 
 __all__ = [
     "DEFAULT_SERIAL_BAUD",
+    "DEFAULT_STREAM_RATES_HZ",
+    "IN_PROGRESS_TIMEOUT_S",
     "MAV_ESTIMATOR_TYPE_MOCAP",
     "MAV_FRAME_BODY_FRD",
     "MAV_FRAME_LOCAL_NED",
+    "MAX_IDLE_S",
     "MOCAP_MESSAGES",
+    "READ_POLL_S",
     "STATUSTEXT_CHUNK_LEN",
+    "STATUSTEXT_GRACE_S",
     "CommandOutcome",
     "CommandResult",
     "Endpoint",
     "LinkStatus",
+    "Logger",
+    "MavMessage",
     "MavlinkCodec",
     "PendingCommand",
     "SetpointReport",
@@ -85,47 +110,13 @@ __all__ = [
 
 Logger = Callable[[str], None]
 
-IN_PROGRESS_TIMEOUT_S = 3.0  # an IN_PROGRESS ack extends the wait without resending (MAVSDK does the same)
-STATUSTEXT_GRACE_S = 0.15  # a rejection's STATUSTEXT may travel just behind its COMMAND_ACK (separate streams)
-TICK_S = 0.02  # ticker period: heartbeat scheduling and command retries
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
+MAX_IDLE_S = 1.0  # longest ticker sleep: a safety net only, every deadline wakes it on time
+TICK_ERROR_BACKOFF_S = 0.02  # after a ticker error, try again this soon (the old fixed tick)
 
 
 # ----------------------------------------------------------------------------------------------------------------
 # Records
-
-
-class CommandOutcome(enum.Enum):
-    """How a command ended."""
-
-    ACCEPTED = "ACCEPTED"  # ACK ACCEPTED (and, for set_mode, a HEARTBEAT shows the mode)
-    REJECTED = "REJECTED"  # ACK TEMPORARILY_REJECTED, DENIED or UNSUPPORTED
-    TIMED_OUT = "TIMED_OUT"  # no ACK after all retries, or the mode never showed in a HEARTBEAT
-    FAILED = "FAILED"  # ACK FAILED/CANCELLED, a local precondition failed, or the link closed
-
-
-@dataclass(frozen=True)
-class CommandResult:
-    """Result of one command.
-
-    Attributes:
-        outcome: how it ended.
-        command: what was asked, e.g. ``"arm"``, ``"set_mode(OFFBOARD)"``.
-        reason: readable detail: the MAV_RESULT name and any STATUSTEXT PX4 sent around it
-            (``"TEMPORARILY_REJECTED: Arming denied: ..."``), or why it timed out / failed locally.
-    """
-
-    outcome: CommandOutcome
-    command: str
-    reason: str
-
-    @property
-    def ok(self) -> bool:
-        """True when the command was accepted (and its mode confirmed)."""
-        return self.outcome is CommandOutcome.ACCEPTED
-
-    def __str__(self) -> str:
-        return f"{self.command}: {self.outcome.value} ({self.reason})"
 
 
 class PendingCommand:
@@ -192,7 +183,7 @@ class LinkStatus:
 
 @dataclass(frozen=True)
 class Telemetry:
-    """Latest vehicle state estimate as PX4 streams it.
+    """Latest vehicle state estimate as PX4 streams it (at ``stream_rates_hz``: 10 Hz by default).
 
     Attributes:
         t_attitude: local clock time [s] the last ATTITUDE_QUATERNION arrived; -inf before the first.
@@ -230,24 +221,6 @@ class SetpointReport:
 # The link
 
 
-@dataclass
-class _Job:
-    """One command's state machine (guarded by the link lock)."""
-
-    name: str
-    command: int
-    params: tuple[float, ...]
-    pending: PendingCommand
-    mode: px4.Px4Mode | None = None
-    attempts: int = 0
-    deadline: float = 0.0
-    t_first_sent: float = 0.0
-    texts: list[str] = field(default_factory=list)
-    ack_result: int = -1
-    final_at: float = 0.0  # end of the rejection grace window or of the mode-confirmation wait
-    hb_count_at_ack: int = 0
-
-
 class VehicleLink:
     """MAVLink link to one PX4 vehicle (see the module docstring for the rules it follows)."""
 
@@ -272,6 +245,7 @@ class VehicleLink:
         offboard_max_gap_s: float = 0.25,
         mocap_message: str = "ODOMETRY",
         transport: Transport | None = None,
+        stream_rates_hz: Mapping[str, float] | None = DEFAULT_STREAM_RATES_HZ,
     ) -> None:
         """Configure the link (nothing is opened until :meth:`start`).
 
@@ -284,7 +258,8 @@ class VehicleLink:
             source_component: our component id (MAV_COMP_ID_ONBOARD_COMPUTER 191 by default).
             command_timeout_s: wait per COMMAND_LONG attempt [s] (MAVSDK: 0.5).
             command_retries: resends after the first attempt (MAVSDK: 3, i.e. 4 sends in all).
-            logger: called with one line per notable event (link lost/regained, STATUSTEXT, rejections, ...).
+            logger: called with one line per notable event (link lost/regained, STATUSTEXT, rejections, ...);
+                never called with the link's lock held, so it may call back into the link.
             clock: monotonic time source [s] for ages and timeouts.
             target_component: vehicle autopilot component (1).
             heartbeat_period_s: our HEARTBEAT period [s] (1 Hz).
@@ -293,10 +268,17 @@ class VehicleLink:
                 this long [s], with this many setpoints and no gap longer than this [s], before OFFBOARD is asked.
             mocap_message: ``"ODOMETRY"`` or ``"VISION_POSITION_ESTIMATE"`` for :meth:`send_mocap`.
             transport: an already-open transport (tests, in-process use); ``endpoint`` then only names it.
+            stream_rates_hz: telemetry rates to ask the vehicle for, ``{MAVLink message name: rate [Hz]}``, 0 = off,
+                sent as MAV_CMD_SET_MESSAGE_INTERVAL after the first HEARTBEAT and again whenever the vehicle comes
+                back after a loss or reboots. The default (:data:`DEFAULT_STREAM_RATES_HZ`) keeps what the link reads
+                (ATTITUDE_QUATERNION and LOCAL_POSITION_NED at 10 Hz for :attr:`telemetry`, EXTENDED_SYS_STATE at
+                5 Hz for :attr:`status`) and switches off PX4's high-rate streams nobody reads (ATTITUDE 100 Hz,
+                GLOBAL_POSITION_INT 50 Hz, ...): about 30 instead of about 260 messages/s to parse per vehicle.
+                ``None`` (or ``{}``) leaves the vehicle's rates alone (e.g. when another program shares the link).
 
         Raises:
             LinkError: unparsable endpoint.
-            InputError: an id, timeout or count out of range.
+            InputError: an id, timeout, count or stream rate out of range.
         """
         self.endpoint = endpoint
         self._ep = parse_endpoint(endpoint) if transport is None else Endpoint("custom", "", 0, endpoint)
@@ -310,22 +292,19 @@ class VehicleLink:
         src_sys = target_system if source_system is None else source_system
         if not isinstance(src_sys, int) or not 0 < src_sys < 256:
             raise InputError(f"source_system: must be an int in 1..255, got {source_system!r}")
-        for name, fval in (
-            ("heartbeat_timeout_s", heartbeat_timeout_s),
-            ("command_timeout_s", command_timeout_s),
-            ("heartbeat_period_s", heartbeat_period_s),
-            ("mode_confirm_timeout_s", mode_confirm_timeout_s),
-            ("offboard_max_gap_s", offboard_max_gap_s),
-        ):
-            if not (isinstance(fval, (int, float)) and math.isfinite(fval) and fval > 0):
-                raise InputError(f"{name}: must be a finite number > 0, got {fval!r}")
-        if not (isinstance(offboard_min_stream_s, (int, float)) and offboard_min_stream_s >= 0):
-            raise InputError(f"offboard_min_stream_s: must be >= 0, got {offboard_min_stream_s!r}")
-        for name, ival in (("command_retries", command_retries), ("offboard_min_setpoints", offboard_min_setpoints)):
-            if not isinstance(ival, int) or ival < 0:
-                raise InputError(f"{name}: must be an int >= 0, got {ival!r}")
+        settings = SessionSettings(
+            heartbeat_timeout_s=heartbeat_timeout_s,
+            heartbeat_period_s=heartbeat_period_s,
+            command_timeout_s=command_timeout_s,
+            command_retries=command_retries,
+            mode_confirm_timeout_s=mode_confirm_timeout_s,
+            offboard_min_stream_s=offboard_min_stream_s,
+            offboard_min_setpoints=offboard_min_setpoints,
+            offboard_max_gap_s=offboard_max_gap_s,
+        )
         if mocap_message not in MOCAP_MESSAGES:
             raise InputError(f"mocap_message: must be one of {MOCAP_MESSAGES}, got {mocap_message!r}")
+        plan = stream_plan(stream_rates_hz)
 
         self.target_system = target_system
         self.target_component = target_component
@@ -333,53 +312,34 @@ class VehicleLink:
         self.source_component = source_component
         self._curve = thrust_curve
         self._hb_timeout = float(heartbeat_timeout_s)
-        self._hb_period = float(heartbeat_period_s)
-        self._cmd_timeout = float(command_timeout_s)
-        self._cmd_retries = command_retries
-        self._mode_timeout = float(mode_confirm_timeout_s)
-        self._of_min_s = float(offboard_min_stream_s)
-        self._of_min_n = offboard_min_setpoints
-        self._of_gap = float(offboard_max_gap_s)
         self._mocap_message = mocap_message
         self._log_fn = logger
         self._clock = clock
+        self._session = LinkSession(replace(settings, streams=plan), target_system, src_sys, source_component, endpoint)
 
         self._codec = MavlinkCodec(src_sys, source_component)
         self._transport: Transport | None = transport
-        self._lock = threading.Lock()  # vehicle state, jobs, counters
+        self._lock = threading.Lock()  # session, vehicle state, pending commands, counters
         self._tx_lock = threading.Lock()  # codec sequence + transport writes (taken after _lock, never before)
         self._stop = threading.Event()
+        self._wake = threading.Event()  # wakes the ticker before its planned time
+        self._ticker_due = -math.inf  # when the ticker plans to run next (guarded by _lock)
         self._threads: list[threading.Thread] = []
         self._started = False
         self._closed = False
         self._t0 = clock()
 
-        # vehicle state
-        self._hb_time: float | None = None
-        self._hb_count = 0
-        self._hb: VehicleHeartbeat | None = None
-        self._alive_reported = False
+        # vehicle state beyond the session's
         self._landed_state = 0
         self._tel = Telemetry(-math.inf, None, -math.inf, None, None, None)
-        self._statustexts: deque[tuple[float, int, str]] = deque(maxlen=100)
         self._heard: set[tuple[int, int]] = set()
-        # setpoint stream (for the offboard precondition)
-        self._sp_first = -math.inf
-        self._sp_last = -math.inf
-        self._sp_run = 0
-        # commands
-        self._queue: deque[_Job] = deque()
-        self._active: _Job | None = None
-        self._finishing: list[_Job] = []  # rejection grace windows and mode confirmations
-        self._next_hb = -math.inf
+        self._pending: dict[int, PendingCommand] = {}
         self._logged_causes: set[str] = set()
-        self._text_chunks: dict[int, list[str]] = {}
 
         # counters (diagnostics)
         self.setpoints_sent = 0
         self.clipped_count = 0
         self.heartbeats_sent = 0
-        self.heartbeats_received = 0
         self.messages_received = 0
         self.bytes_received = 0
         self.malformed_count = 0
@@ -389,7 +349,6 @@ class VehicleLink:
         self.tx_errors = 0
         self.commands_sent = 0
         self.mocap_sent = 0
-        self.link_losses = 0
 
     # ---------------------------------------------------------------------------------------------------- lifecycle
 
@@ -418,6 +377,7 @@ class VehicleLink:
             return
         self._closed = True
         self._stop.set()
+        self._wake.set()
         for th in self._threads:
             if th is not threading.current_thread():
                 th.join(timeout=2.0)
@@ -428,12 +388,13 @@ class VehicleLink:
                 except OSError:
                     pass
         with self._lock:
-            jobs = list(self._queue) + ([self._active] if self._active else []) + self._finishing
-            self._queue.clear()
-            self._active = None
-            self._finishing = []
-        for job in jobs:
-            job.pending._resolve(CommandResult(CommandOutcome.FAILED, job.name, "link closed"))
+            update = self._session.close("link closed")
+        self._apply(update)
+        with self._lock:
+            left = list(self._pending.values())
+            self._pending.clear()
+        for pending in left:  # submitted while closing
+            pending._resolve(CommandResult(CommandOutcome.FAILED, pending.command, "link closed"))
 
     def __enter__(self) -> Self:
         self.start()
@@ -472,7 +433,7 @@ class VehicleLink:
         """The vehicle's state from its last HEARTBEAT and EXTENDED_SYS_STATE."""
         now = self._clock()
         with self._lock:
-            hb, t_hb, landed = self._hb, self._hb_time, self._landed_state
+            hb, t_hb, landed = self._session.heartbeat, self._session.heartbeat_time, self._landed_state
         age = math.inf if t_hb is None else max(0.0, now - t_hb)
         if hb is None:
             return LinkStatus(False, age, False, "", 0, 0, 0, landed, False)
@@ -498,13 +459,28 @@ class VehicleLink:
     def statustexts(self) -> tuple[tuple[float, int, str], ...]:
         """Recent STATUSTEXT lines as (local time [s], MAV_SEVERITY, text), oldest first (last 100)."""
         with self._lock:
-            return tuple(self._statustexts)
+            return tuple(self._session.statustexts)
 
     def offboard_ready(self) -> tuple[bool, str]:
         """Whether the setpoint stream has run long enough for PX4 to accept OFFBOARD, and why not."""
         now = self._clock()
         with self._lock:
-            return self._offboard_ready_locked(now)
+            return self._session.offboard_ready(now)
+
+    @property
+    def heartbeats_received(self) -> int:
+        """Vehicle autopilot HEARTBEATs received."""
+        return self._session.heartbeats_received
+
+    @property
+    def link_losses(self) -> int:
+        """Times the vehicle was lost (no HEARTBEAT for ``heartbeat_timeout_s``)."""
+        return self._session.link_losses
+
+    @property
+    def stream_requests(self) -> int:
+        """Times the stream-rate plan was sent (first contact, each return after a loss, each reboot)."""
+        return self._session.stream_requests
 
     def counters(self) -> dict[str, int]:
         """Diagnostic counters by name."""
@@ -523,6 +499,7 @@ class VehicleLink:
             "commands_sent",
             "mocap_sent",
             "link_losses",
+            "stream_requests",
         )
         with self._lock:
             return {n: int(getattr(self, n)) for n in names}
@@ -552,10 +529,7 @@ class VehicleLink:
                 self.clipped_count += 1
             if sent:
                 self.setpoints_sent += 1
-                if now - self._sp_last > self._of_gap:
-                    self._sp_first, self._sp_run = now, 0  # a new uninterrupted stream starts
-                self._sp_run += 1
-                self._sp_last = now
+                self._session.on_setpoint(now)
         return SetpointReport(u, clipped, sent)
 
     def send_mocap(
@@ -624,17 +598,21 @@ class VehicleLink:
         """
         mode = lookup_mode(name)
         label = f"set_mode({mode.name})"
-        if mode.main == px4.MAIN_OFFBOARD:
-            ready, why = self.offboard_ready()
+        pending = PendingCommand(label)
+        now = self._clock()
+        if not self._started or self._closed:
+            ready, why = self.offboard_ready() if mode.main == px4.MAIN_OFFBOARD else (True, "")
             if not ready:
-                pending = PendingCommand(label)
                 pending._resolve(CommandResult(CommandOutcome.FAILED, label, why))
                 self._log(f"{label}: not sent: {why}")
                 return pending
+            return self._refuse_closed(pending)
         with self._lock:
-            armed = self._hb.armed if self._hb is not None else False
-        base = px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (px4.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-        return self._submit(label, px4.MAV_CMD_DO_SET_MODE, (float(base), float(mode.main), float(mode.sub)), mode)
+            ticket, update = self._session.set_mode(mode, now)
+            self._pending[ticket] = pending
+            self._wake_if_sooner()
+        self._apply(update)
+        return pending
 
     # ---------------------------------------------------------------------------------------------------- internals
 
@@ -645,142 +623,103 @@ class VehicleLink:
             except Exception:  # noqa: BLE001 - a broken logger must not kill the link threads
                 self.handler_errors += 1
 
-    def _log_once(self, cause: str, line: str) -> None:
-        if cause not in self._logged_causes:
-            self._logged_causes.add(cause)
-            self._log(line + " (logged once per cause)")
+    def _once(self, cause: str, line: str) -> Update:
+        """A log line for the first occurrence of ``cause`` only (a bad input may repeat hundreds of times)."""
+        if cause in self._logged_causes:
+            return NOTHING
+        self._logged_causes.add(cause)
+        return Update(log=(line + " (logged once per cause)",))
 
     def _require_open(self) -> None:
         if not self._started or self._closed:
             state = "closed" if self._closed else "not started"
             raise LinkError(f"link {self.endpoint!r}: {state}")
 
+    def _refuse_closed(self, pending: PendingCommand) -> PendingCommand:
+        state = "closed" if self._closed else "not started"
+        pending._resolve(CommandResult(CommandOutcome.FAILED, pending.command, f"link {self.endpoint!r} {state}"))
+        return pending
+
     def _send(self, data: bytes) -> bool:
-        """Write one frame (may be called with ``_lock`` held: lock order is _lock, then _tx_lock)."""
+        """Write one frame (never with ``_lock`` held by this thread; lock order is _lock, then _tx_lock)."""
         transport = self._transport
         if transport is None or self._closed:
             return False
         with self._tx_lock:
             try:
                 ok = transport.send(data)
+                error = None
             except (OSError, LinkError) as exc:
+                ok, error = False, exc
                 self.tx_errors += 1
-                self._log_once(f"tx:{type(exc).__name__}", f"link {self.endpoint!r}: send failed: {exc}")
-                return False
-        if not ok:
+        if error is not None:  # logged outside the lock: the logger may call back into the link
+            self._apply(self._once(f"tx:{type(error).__name__}", f"link {self.endpoint!r}: send failed: {error}"))
+        elif not ok:
             self.tx_dropped += 1
         return ok
 
-    def _offboard_ready_locked(self, now: float) -> tuple[bool, str]:
-        age = now - self._sp_last
-        run = self._sp_last - self._sp_first
-        if age <= self._of_gap and run >= self._of_min_s and self._sp_run >= self._of_min_n:
-            return True, "setpoint stream running"
-        if self._sp_run == 0 or age > self._of_gap:
-            state = "no setpoint stream" if self._sp_run == 0 else f"setpoint stream stopped {age:.2f} s ago"
-        else:
-            state = f"setpoint stream too young: {self._sp_run} setpoints over {run:.2f} s"
-        return False, (
-            f"offboard needs a running setpoint stream first (PX4_MAVLINK.md section 4): {state}; need >= "
-            f"{self._of_min_n} setpoints over >= {self._of_min_s} s with gaps <= {self._of_gap} s"
-        )
-
-    def _submit(
-        self, name: str, command: int, params: tuple[float, ...], mode: px4.Px4Mode | None = None
-    ) -> PendingCommand:
+    def _submit(self, name: str, command: int, params: tuple[float, ...]) -> PendingCommand:
         pending = PendingCommand(name)
         if not self._started or self._closed:
-            state = "closed" if self._closed else "not started"
-            pending._resolve(CommandResult(CommandOutcome.FAILED, name, f"link {self.endpoint!r} {state}"))
-            return pending
+            return self._refuse_closed(pending)
+        now = self._clock()
         with self._lock:
-            self._queue.append(_Job(name, command, params, pending, mode))
+            ticket, update = self._session.submit(name, command, params, now)
+            self._pending[ticket] = pending  # before any ACK can resolve it
+            self._wake_if_sooner()
+        self._apply(update)
         return pending
 
-    def _send_attempt(self, job: _Job, now: float) -> None:
-        """Send one COMMAND_LONG attempt (lock held). confirmation counts retries, as the MAVLink spec says."""
-        with self._tx_lock:
-            data = self._codec.command_long(
-                self.target_system, self.target_component, job.command, job.attempts, job.params
-            )
-        if job.attempts == 0:
-            job.t_first_sent = now
-        job.attempts += 1
-        job.deadline = now + self._cmd_timeout
-        self.commands_sent += 1
-        self._send(data)
+    def _wake_if_sooner(self) -> None:
+        """Wake the ticker if the session now has something due before the ticker planned to run (_lock held)."""
+        if self._session.next_due() < self._ticker_due:
+            self._wake.set()
 
-    def _finish(self, job: _Job, outcome: CommandOutcome, reason: str) -> None:
-        if job.texts and outcome is not CommandOutcome.ACCEPTED:
-            reason = f"{reason}: {'; '.join(job.texts)}"
-        result = CommandResult(outcome, job.name, reason)
-        if job.pending._resolve(result) and outcome is not CommandOutcome.ACCEPTED:
-            self._log(str(result))
-
-    def _service(self, now: float) -> None:
-        """Ticker step (lock held): our heartbeat, command attempts, retries, timeouts, grace windows."""
-        if now >= self._next_hb:
-            with self._tx_lock:
-                data = self._codec.heartbeat()
-            if self._send(data):
-                self.heartbeats_sent += 1
-                self._next_hb = now + self._hb_period
-            # not sent (udpin without a peer yet): try again next tick, so PX4 hears us as soon as it speaks
-        job = self._active
-        if job is not None and now >= job.deadline:
-            if job.ack_result == px4.MAV_RESULT_IN_PROGRESS or job.attempts > self._cmd_retries:
-                self._active = None
-                self._finish(
-                    job,
-                    CommandOutcome.TIMED_OUT,
-                    f"no final COMMAND_ACK after {job.attempts} sends over {now - job.t_first_sent:.2f} s "
-                    f"(endpoint {self.endpoint!r})",
-                )
+    def _apply(self, update: Update) -> None:
+        """Carry out a session update: send its frames, resolve its commands, log its lines (without _lock)."""
+        if update is NOTHING:
+            return
+        for out in update.send:
+            if isinstance(out, HeartbeatOut):
+                with self._tx_lock:
+                    data = self._codec.heartbeat()
+                sent = self._send(data)
+                with self._lock:
+                    if sent:
+                        self.heartbeats_sent += 1
+                    else:  # udpin without a peer yet: retried when PX4 first speaks (session)
+                        self._session.heartbeat_not_sent(self._clock())
             else:
-                self._send_attempt(job, now)
-        if self._active is None and self._queue:
-            self._active = self._queue.popleft()
-            self._send_attempt(self._active, now)
-        keep: list[_Job] = []
-        for job in self._finishing:
-            if now < job.final_at:
-                keep.append(job)
-            elif job.mode is not None and job.ack_result == px4.MAV_RESULT_ACCEPTED:
-                shown = self._hb.mode if self._hb is not None else "nothing"
-                self._finish(
-                    job,
-                    CommandOutcome.TIMED_OUT,
-                    f"ACCEPTED but no HEARTBEAT showed {job.mode.name} within {self._mode_timeout} s "
-                    f"(last shows {shown})",
-                )
-            else:
-                self._finish_rejected(job)
-        self._finishing = keep
-        alive = self._hb_time is not None and now - self._hb_time <= self._hb_timeout
-        if alive != self._alive_reported:
-            self._alive_reported = alive
-            if alive:
-                self._log(f"link {self.endpoint!r}: HEARTBEAT from system {self.target_system}")
-            else:
-                self.link_losses += 1
-                self._log(
-                    f"link {self.endpoint!r}: vehicle {self.target_system} lost (no HEARTBEAT for {self._hb_timeout} s)"
-                )
-
-    def _finish_rejected(self, job: _Job) -> None:
-        name = px4.MAV_RESULT_NAMES.get(job.ack_result, f"MAV_RESULT_{job.ack_result}")
-        failed = job.ack_result in (px4.MAV_RESULT_FAILED, px4.MAV_RESULT_CANCELLED)
-        self._finish(job, CommandOutcome.FAILED if failed else CommandOutcome.REJECTED, name)
+                with self._tx_lock:
+                    data = self._codec.command_long(
+                        self.target_system, self.target_component, out.command, out.confirmation, out.params
+                    )
+                with self._lock:
+                    self.commands_sent += 1
+                self._send(data)
+        if update.done:
+            with self._lock:
+                resolved = [(self._pending.pop(ticket, None), result) for ticket, result in update.done]
+            for pending, result in resolved:
+                if pending is not None:
+                    pending._resolve(result)
+        for line in update.log:
+            self._log(line)
 
     def _tick_loop(self) -> None:
         while not self._stop.is_set():
+            self._wake.clear()  # before servicing: a wake from now on means "look again"
             try:
                 with self._lock:
-                    self._service(self._clock())
+                    update = self._session.service(self._clock())
+                self._apply(update)
+                with self._lock:
+                    self._ticker_due = due = self._session.next_due()
             except Exception as exc:  # noqa: BLE001 - keep heartbeating whatever happens
                 self.handler_errors += 1
-                self._log_once(f"tick:{type(exc).__name__}", f"link {self.endpoint!r}: ticker error: {exc!r}")
-            self._stop.wait(TICK_S)
+                self._apply(self._once(f"tick:{type(exc).__name__}", f"link {self.endpoint!r}: ticker error: {exc!r}"))
+                due = self._clock() + TICK_ERROR_BACKOFF_S
+            self._wake.wait(min(max(due - self._clock(), 0.0), MAX_IDLE_S))
 
     def _read_loop(self) -> None:
         transport = self._transport
@@ -792,7 +731,7 @@ class VehicleLink:
                 if self._stop.is_set():
                     break
                 self.handler_errors += 1
-                self._log_once(f"rx:{type(exc).__name__}", f"link {self.endpoint!r}: receive failed: {exc!r}")
+                self._apply(self._once(f"rx:{type(exc).__name__}", f"link {self.endpoint!r}: receive failed: {exc!r}"))
                 self._stop.wait(READ_POLL_S)
                 continue
             if data:
@@ -802,124 +741,63 @@ class VehicleLink:
         """Parse received bytes and update the state (called by the reader thread; public for in-process use)."""
         msgs = self._codec.parse(data)
         now = self._clock()
+        updates: list[Update] = []
         with self._lock:
             self.bytes_received += len(data)
             for msg in msgs:
                 try:
-                    self._handle(msg, now)
+                    update = self._handle(msg, now)
                 except Exception as exc:  # noqa: BLE001 - a bad message must never kill the reader
                     self.handler_errors += 1
-                    self._log_once(
+                    update = self._once(
                         f"handler:{msg.get_type()}:{type(exc).__name__}",
                         f"link {self.endpoint!r}: error handling {msg.get_type()}: {exc!r}",
                     )
+                if update is not NOTHING:
+                    updates.append(update)
+            self._wake_if_sooner()  # an ACK or a HEARTBEAT may have moved a deadline closer
+        for update in updates:
+            self._apply(update)
 
-    def _handle(self, msg: MavMessage, now: float) -> None:
-        """Dispatch one parsed message (lock held)."""
+    def _handle(self, msg: MavMessage, now: float) -> Update:
+        """Dispatch one parsed message (lock held); returns what the session wants done."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.malformed_count += 1
             reason = str(getattr(msg, "reason", "bad data"))
-            self._log_once(f"bad:{reason_key(reason)}", f"link {self.endpoint!r}: malformed bytes: {reason}")
-            return
+            return self._once(f"bad:{reason_key(reason)}", f"link {self.endpoint!r}: malformed bytes: {reason}")
         if mtype.startswith("UNKNOWN_"):
             self.unknown_count += 1  # e.g. CURRENT_MODE, absent from pymavlink's common dialect (section 10)
-            return
+            return NOTHING
         self.messages_received += 1
         src, comp = msg.get_srcSystem(), msg.get_srcComponent()
         self._heard.add((src, comp))
         if src != self.target_system:
-            return
+            return NOTHING
+        session = self._session
         if mtype == "STATUSTEXT":
-            self._on_statustext(msg, now)
-            return
+            return session.on_statustext(int(msg.severity), statustext_text(msg), int(getattr(msg, "id", 0) or 0), now)
         if comp != self.target_component:
-            return
-        if mtype == "HEARTBEAT":
-            self._on_heartbeat(msg, now)
-        elif mtype == "COMMAND_ACK":
-            self._on_ack(msg, now)
-        elif mtype == "ATTITUDE_QUATERNION":
+            return NOTHING
+        if mtype == "ATTITUDE_QUATERNION":
             q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=np.float64)
             if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5:
                 R = quat_wxyz_to_rotmat(q)
                 omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=np.float64)
                 t = self._tel
                 self._tel = Telemetry(now, R, t.t_position, t.p, t.v, omega)
-        elif mtype == "LOCAL_POSITION_NED":
+            return session.on_boot_time(int(msg.time_boot_ms), now)
+        if mtype == "LOCAL_POSITION_NED":
             p = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
             v = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
             t = self._tel
             self._tel = Telemetry(t.t_attitude, t.R, now, p, v, t.omega)
+        elif mtype == "HEARTBEAT":
+            return session.on_heartbeat(decode_heartbeat(int(msg.base_mode), int(msg.custom_mode),
+                                                         int(msg.system_status)), now)  # fmt: skip
+        elif mtype == "COMMAND_ACK":
+            return session.on_ack(int(msg.command), int(msg.result), int(msg.target_system),
+                                  int(msg.target_component), now)  # fmt: skip
         elif mtype == "EXTENDED_SYS_STATE":
             self._landed_state = int(msg.landed_state)
-
-    def _on_heartbeat(self, msg: MavMessage, now: float) -> None:
-        hb = decode_heartbeat(int(msg.base_mode), int(msg.custom_mode), int(msg.system_status))
-        if self._hb_time is not None and now - self._hb_time > self._hb_timeout and self._alive_reported:
-            # the ticker missed the gap (loaded machine): count it here so that no loss goes unrecorded
-            self._alive_reported = False
-            self.link_losses += 1
-            self._log(
-                f"link {self.endpoint!r}: vehicle {self.target_system} was lost "
-                f"(no HEARTBEAT for {now - self._hb_time:.2f} s)"
-            )
-        prev = self._hb
-        self._hb, self._hb_time = hb, now
-        self._hb_count += 1
-        self.heartbeats_received += 1
-        if prev is not None and (prev.mode != hb.mode or prev.armed != hb.armed):
-            self._log(f"vehicle {self.target_system}: {'armed' if hb.armed else 'disarmed'}, mode {hb.mode}")
-        for job in self._finishing:
-            if (
-                job.mode is not None
-                and job.ack_result == px4.MAV_RESULT_ACCEPTED
-                and self._hb_count > job.hb_count_at_ack
-                and mode_matches(job.mode, hb.main_mode, hb.sub_mode)
-            ):
-                self._finish(job, CommandOutcome.ACCEPTED, f"ACCEPTED; HEARTBEAT shows {hb.mode}")
-                job.final_at = -math.inf
-        self._finishing = [j for j in self._finishing if not j.pending.done]
-
-    def _on_statustext(self, msg: MavMessage, now: float) -> None:
-        text = msg.text
-        if isinstance(text, (bytes, bytearray)):
-            text = text.decode("utf-8", errors="replace")
-        text = str(text).rstrip("\x00")
-        sev = int(msg.severity)
-        chunk_id = int(getattr(msg, "id", 0) or 0)
-        if chunk_id != 0:
-            # MAVLink 2 long texts come in 50-char chunks sharing an id; the last one is shorter than 50
-            parts = self._text_chunks.setdefault(chunk_id, [])
-            parts.append(text)
-            if len(text) >= STATUSTEXT_CHUNK_LEN and len(parts) < 32:
-                return
-            text = "".join(self._text_chunks.pop(chunk_id))
-        text = text.strip()
-        self._statustexts.append((now, sev, text))
-        self._log(f"vehicle {self.target_system} [sev {sev}]: {text}")
-        for job in ([self._active] if self._active else []) + self._finishing:
-            job.texts.append(text)
-
-    def _on_ack(self, msg: MavMessage, now: float) -> None:
-        job = self._active
-        if job is None or int(msg.command) != job.command:
-            return  # a late ACK of a finished command, or someone else's
-        tgt_sys, tgt_comp = int(msg.target_system), int(msg.target_component)
-        if tgt_sys not in (0, self.source_system) or tgt_comp not in (0, self.source_component):
-            return  # the ACK answers another client's command
-        result = int(msg.result)
-        job.ack_result = result
-        if result == px4.MAV_RESULT_IN_PROGRESS:
-            job.deadline = now + IN_PROGRESS_TIMEOUT_S
-            return
-        self._active = None
-        if result == px4.MAV_RESULT_ACCEPTED:
-            if job.mode is None:
-                self._finish(job, CommandOutcome.ACCEPTED, "ACCEPTED")
-                return
-            job.hb_count_at_ack = self._hb_count
-            job.final_at = now + self._mode_timeout
-        else:
-            job.final_at = now + STATUSTEXT_GRACE_S
-        self._finishing.append(job)
+        return NOTHING
