@@ -273,7 +273,7 @@ class VehicleLink:
                 back after a loss or reboots. The default (:data:`DEFAULT_STREAM_RATES_HZ`) keeps what the link reads
                 (ATTITUDE_QUATERNION and LOCAL_POSITION_NED at 10 Hz for :attr:`telemetry`, EXTENDED_SYS_STATE at
                 5 Hz for :attr:`status`) and switches off PX4's high-rate streams nobody reads (ATTITUDE 100 Hz,
-                GLOBAL_POSITION_INT 50 Hz, ...): about 30 instead of about 260 messages/s to parse per vehicle.
+                GLOBAL_POSITION_INT 50 Hz, ...): from the mock, 27 instead of 252 messages/s to parse per vehicle.
                 ``None`` (or ``{}``) leaves the vehicle's rates alone (e.g. when another program shares the link).
 
         Raises:

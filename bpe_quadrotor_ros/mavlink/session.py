@@ -50,10 +50,11 @@ STATUSTEXT_MAX_CHUNKS = 32
 STATUSTEXT_HISTORY = 100
 
 # What the link asks PX4 to stream [Hz] (0 = off), in this order (largest saving first). PX4's onboard link streams
-# about 300 messages/s by default (PX4_MAVLINK.md section 7, ``autopilot.DEFAULT_RATES`` of the mock), each parsed
-# in Python; the link reads only HEARTBEAT (constant 1 Hz, cannot be set), COMMAND_ACK and STATUSTEXT (event
-# driven), EXTENDED_SYS_STATE (LinkStatus.landed_state), ATTITUDE_QUATERNION and LOCAL_POSITION_NED (Telemetry).
-# The 0.5 Hz streams (HOME_POSITION, BATTERY_STATUS) are not worth a command each and are left alone.
+# hundreds of messages/s by default (PX4_MAVLINK.md section 7; the mock's ``autopilot.DEFAULT_RATES``: 252/s), each
+# parsed in Python, and each datagram costs a reader wake-up (measured 0.1-0.2 ms of CPU on the 2-core machine, far
+# more than the decoding itself); with this plan the mock sends 27/s. The link reads only HEARTBEAT (constant 1 Hz,
+# cannot be set), COMMAND_ACK and STATUSTEXT (event driven), EXTENDED_SYS_STATE (LinkStatus.landed_state),
+# ATTITUDE_QUATERNION and LOCAL_POSITION_NED (Telemetry). The 0.5 Hz streams (HOME_POSITION, BATTERY_STATUS) are not worth a command each and are left alone.
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
         "ATTITUDE": 0.0,  # 100 Hz by default; Telemetry reads ATTITUDE_QUATERNION
