@@ -54,7 +54,8 @@ STATUSTEXT_HISTORY = 100
 # parsed in Python, and each datagram costs a reader wake-up (measured 0.1-0.2 ms of CPU on the 2-core machine, far
 # more than the decoding itself); with this plan the mock sends 27/s. The link reads only HEARTBEAT (constant 1 Hz,
 # cannot be set), COMMAND_ACK and STATUSTEXT (event driven), EXTENDED_SYS_STATE (LinkStatus.landed_state),
-# ATTITUDE_QUATERNION and LOCAL_POSITION_NED (Telemetry). The 0.5 Hz streams (HOME_POSITION, BATTERY_STATUS) are not worth a command each and are left alone.
+# ATTITUDE_QUATERNION and LOCAL_POSITION_NED (Telemetry). The 0.5 Hz streams (HOME_POSITION, BATTERY_STATUS) are
+# not worth a command each and are left alone.
 DEFAULT_STREAM_RATES_HZ: Mapping[str, float] = MappingProxyType(
     {
         "ATTITUDE": 0.0,  # 100 Hz by default; Telemetry reads ATTITUDE_QUATERNION
