@@ -10,6 +10,7 @@ Dynamic imports with a literal name (``importlib.import_module("rclpy")``, ``__i
 from __future__ import annotations
 
 import ast
+import re
 import sys
 from pathlib import Path
 
@@ -146,3 +147,84 @@ def test_scanner_catches_forbidden_imports(source: str) -> None:
 )
 def test_scanner_accepts_allowed_imports(source: str) -> None:
     assert core_violations(source) == []
+
+
+# --- modules that say they are pure --------------------------------------------------------------------------
+# A module whose docstring calls it pure (``Mission.step(obs)``, ``MockAutopilot.tick(now)``, the launch plan, ...)
+# promises that its decisions are testable without ROS, threads, sockets or a clock: time is passed in. Checked
+# here: no ROS, no threads/processes/sockets/signals, and no call that reads the clock or sleeps.
+PURE_FORBIDDEN_IMPORTS = frozenset({
+    "rclpy", "geometry_msgs", "std_msgs", "nav_msgs", "diagnostic_msgs", "builtin_interfaces", "rcl_interfaces",
+    "std_srvs", "rosgraph_msgs", "threading", "_thread", "socket", "select", "selectors", "subprocess", "signal",
+    "asyncio", "multiprocessing", "matplotlib", "mcap",
+})
+CLOCK_READS = frozenset({"time", "time_ns", "monotonic", "monotonic_ns", "perf_counter", "perf_counter_ns", "sleep",
+                         "process_time", "now", "utcnow", "today"})
+_PURE = re.compile(r"\bpure\b", re.IGNORECASE)
+
+
+def pure_modules() -> list[Path]:
+    """Package modules (outside the core, which has its own stricter rule) whose docstring says ``pure``."""
+    out = []
+    for path in _py_files(PACKAGE):
+        if path.relative_to(PACKAGE).parts[0] in CORE_DIRS:
+            continue
+        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+        if _PURE.search(doc):
+            out.append(path)
+    return out
+
+
+def purity_violations(source: str, filename: str = "<string>") -> list[str]:
+    """Imports and calls of ``source`` that break the promise of a pure module."""
+    bad = [f"{filename}:{line}: imports {mod}" for line, mod in imported_modules(source, filename)
+           if top(mod) in PURE_FORBIDDEN_IMPORTS]
+    clock_names: set[str] = set()  # names bound by ``from time import monotonic`` and the like
+    for node in ast.walk(ast.parse(source, filename=filename)):
+        if isinstance(node, ast.ImportFrom) and node.module in ("time", "datetime"):
+            clock_names |= {a.asname or a.name for a in node.names if a.name in CLOCK_READS}
+    for node in ast.walk(ast.parse(source, filename=filename)):
+        if not isinstance(node, ast.Call):
+            continue
+        f = node.func
+        if isinstance(f, ast.Attribute) and f.attr in CLOCK_READS and isinstance(f.value, ast.Name | ast.Attribute):
+            base = f.value.id if isinstance(f.value, ast.Name) else f.value.attr
+            if base in ("time", "datetime", "date"):
+                bad.append(f"{filename}:{node.lineno}: calls {base}.{f.attr}() (reads the clock)")
+        elif isinstance(f, ast.Name) and f.id in clock_names:
+            bad.append(f"{filename}:{node.lineno}: calls {f.id}() (reads the clock)")
+    return bad
+
+
+def test_the_scan_sees_the_pure_modules() -> None:
+    names = {p.relative_to(PACKAGE).as_posix() for p in pure_modules()}
+    assert {"mission.py", "flight/launch_plan.py", "mavlink/px4.py"} <= names, names
+
+
+@pytest.mark.parametrize("path", pure_modules(), ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_pure_modules_use_no_ros_threads_sockets_or_clock(path: Path) -> None:
+    assert purity_violations(path.read_text(encoding="utf-8"), str(path)) == []
+
+
+@pytest.mark.parametrize(
+    "source",
+    [
+        "import threading", "import socket", "from rclpy.node import Node", "import subprocess",
+        "import time\nt = time.monotonic()", "import time\ntime.sleep(0.1)", "from time import monotonic\nmonotonic()",
+        "from time import perf_counter as pc\npc()", "import datetime\ndatetime.datetime.now()",
+    ],
+)
+def test_purity_scanner_catches(source: str) -> None:
+    assert purity_violations(source) != []
+
+
+@pytest.mark.parametrize(
+    "source",
+    [
+        "import math\nimport time\ndef f(clock=time.monotonic):\n    return clock()",  # a clock passed in is fine
+        "from pymavlink.dialects.v20 import common",
+        "from dataclasses import dataclass",
+    ],
+)
+def test_purity_scanner_accepts(source: str) -> None:
+    assert purity_violations(source) == []

@@ -176,6 +176,14 @@ def test_thrust_clipping_reported_and_nan_refused() -> None:
         rates_thrust_command([0.0, 0.0], 5.0, CURVE)
 
 
+def test_default_endpoint_follows_sitl_and_speaks_first_past_instance_9() -> None:
+    # PX4 instances 0-9 send to 14540+i; every later one sends to 14549, which one listener only can bind.
+    assert default_endpoint(10) == "udpin:127.0.0.1:14549"
+    assert default_endpoint(11) == "udpout:127.0.0.1:14590"  # PX4 instance 10 binds 14580+10 and latches on us
+    assert default_endpoint(12, offset=7000) == "udpout:127.0.0.1:21591"
+    assert len({default_endpoint(k) for k in range(1, 31)}) == 30
+
+
 def test_parse_endpoint_accepts_pymavlink_and_mavsdk_spellings() -> None:
     assert default_endpoint(1) == "udpin:127.0.0.1:14540"
     assert default_endpoint(3, offset=1000) == "udpin:127.0.0.1:15542"
