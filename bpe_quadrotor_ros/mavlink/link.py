@@ -9,7 +9,7 @@ what it reads (MAV_CMD_SET_MESSAGE_INTERVAL, ``stream_rates_hz``).
 
 Layers: :mod:`~bpe_quadrotor_ros.mavlink.endpoint` (connection strings, UDP/TCP/serial transports),
 :mod:`~bpe_quadrotor_ros.mavlink.codec` (pymavlink frames, decoding helpers without I/O),
-:mod:`~bpe_quadrotor_ros.mavlink.session` (the protocol state machine, thread-free: heartbeats, commands, retries, stream
+:mod:`~bpe_quadrotor_ros.mavlink.session` (the thread-free protocol state machine: heartbeats, commands, retries, stream
 rates, with the time passed in). This module is the thread-safe shell around them; it re-exports their public
 names, so ``from bpe_quadrotor_ros.mavlink.link import ...`` keeps working.
 
