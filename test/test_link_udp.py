@@ -10,6 +10,7 @@ MAVLink port offsets 1000-1099 (``BPE_LINK_TEST_PORT_OFFSET`` moves the range, f
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import socket
@@ -425,3 +426,27 @@ def test_udpout_endpoint_talks_first(offset: int, fake: FakePx4) -> None:
         assert lnk.arm().wait(2.0).ok
     finally:
         lnk.close()
+
+
+def test_only_the_vehicles_frames_choose_whom_the_link_answers(offset: int, link: VehicleLink, fake: FakePx4) -> None:
+    """PX4 instances past 9 share one client port, and anyone on the host can send to it: a foreign system's
+    heartbeat or a junk datagram from another port must not divert the setpoint stream (udpin link)."""
+    _, client_port = px4.sitl_ports(VEHICLE_ID, offset)
+    intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    intruder.bind(("127.0.0.1", 0))
+    intruder.settimeout(0.05)
+    other = mavlink2.MAVLink(None, srcSystem=SYSID + 7, srcComponent=1)
+    try:
+        for _ in range(20):
+            intruder.sendto(other.heartbeat_encode(2, 12, 0, 0, 3).pack(other), ("127.0.0.1", client_port))
+            intruder.sendto(b"\x00junk-not-mavlink\xff", ("127.0.0.1", client_port))
+            link.send_rates_thrust(np.zeros(3), 5.0)
+            time.sleep(0.01)
+        got: list[bytes] = []
+        with contextlib.suppress(TimeoutError):
+            while True:
+                got.append(intruder.recv(2048))
+        assert got == []  # nothing the link sent went to the intruder
+        assert wait_for(lambda: len(fake.of_type("SET_ATTITUDE_TARGET")) >= 20)  # all of it reached the vehicle
+    finally:
+        intruder.close()

@@ -119,13 +119,26 @@ class Transport(Protocol):
         ...
 
 
+def latch(transport: Transport) -> None:
+    """Tell ``transport`` that its last received bytes came from the vehicle (a no-op where there is one peer)."""
+    fn = getattr(transport, "latch", None)
+    if fn is not None:
+        fn()
+
+
 class _UdpTransport:
-    """``udpin``: bind and answer the latest sender (PX4 partner latching); ``udpout``: send to a fixed peer."""
+    """``udpin``: bind, and answer the sender the link accepted (:meth:`latch`); ``udpout``: a fixed peer.
+
+    The peer of a ``udpin`` link is chosen by the link, not by whoever sends: only a datagram that held a
+    MAVLink frame of the expected vehicle moves it (PX4 SITL instances past 9 all send to one port, and a stray or
+    hostile datagram must not divert the setpoint stream).
+    """
 
     def __init__(self, ep: Endpoint) -> None:
         self._ep = ep
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.peer: tuple[str, int] | None = None
+        self._last_sender: tuple[str, int] | None = None
         try:
             if ep.scheme == "udpin":
                 # No SO_REUSEADDR: a second listener on the same port must fail loudly, not share the port.
@@ -147,9 +160,13 @@ class _UdpTransport:
             data, addr = self._sock.recvfrom(65535)
         except (BlockingIOError, ConnectionRefusedError):
             return b""
-        if self._ep.scheme == "udpin":
-            self.peer = (addr[0], addr[1])
+        self._last_sender = (addr[0], addr[1])
         return data
+
+    def latch(self) -> None:
+        """The last datagram came from the vehicle: answer its sender from now on (``udpin`` only)."""
+        if self._ep.scheme == "udpin" and self._last_sender is not None:
+            self.peer = self._last_sender
 
     def send(self, data: bytes) -> bool:
         peer = self.peer

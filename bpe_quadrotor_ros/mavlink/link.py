@@ -57,6 +57,7 @@ from bpe_quadrotor_ros.mavlink.endpoint import (
     Endpoint,
     Transport,
     default_endpoint,
+    latch,
     open_transport,
     parse_endpoint,
 )
@@ -737,11 +738,20 @@ class VehicleLink:
             if data:
                 self.feed(data)
 
-    def feed(self, data: bytes) -> None:
-        """Parse received bytes and update the state (called by the reader thread; public for in-process use)."""
+    def feed(self, data: bytes) -> bool:
+        """Parse received bytes and update the state (called by the reader thread; public for in-process use).
+
+        Returns True if the bytes held a well-formed frame of the target system: the transport then answers
+        their sender (a udpin link's peer), before anything is sent in reply.
+        """
         msgs = self._codec.parse(data)
         now = self._clock()
         updates: list[Update] = []
+        from_vehicle = any(
+            not m.get_type().startswith(("BAD_DATA", "UNKNOWN_")) and m.get_srcSystem() == self.target_system
+            for m in msgs)
+        if from_vehicle and self._transport is not None:
+            latch(self._transport)  # only the vehicle's own frames choose whom we answer
         with self._lock:
             self.bytes_received += len(data)
             for msg in msgs:
@@ -758,6 +768,7 @@ class VehicleLink:
             self._wake_if_sooner()  # an ACK or a HEARTBEAT may have moved a deadline closer
         for update in updates:
             self._apply(update)
+        return from_vehicle
 
     def _handle(self, msg: MavMessage, now: float) -> Update:
         """Dispatch one parsed message (lock held); returns what the session wants done."""
