@@ -1,10 +1,17 @@
-"""Fakes shared by the tests: the part of an experiment config that the launch plan reads."""
+"""Fakes shared by the tests: the part of an experiment config that the launch plan reads; a vehicle link."""
 
 from __future__ import annotations
 
+import math
+import threading
+import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
+
+from bpe_quadrotor_ros.control.validate import check_array
+from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand, SetpointReport
 
 
 @dataclass(frozen=True)
@@ -45,3 +52,62 @@ def fake_config(n: int = 3, duration_s: float = 120.0) -> FakeConfig:
     agents = (FakeAgent(1, "leader"),) + tuple(FakeAgent(k, "follower") for k in range(2, n + 1))
     p0 = np.array([[float(k), -float(k), -1.0] for k in range(1, n + 1)])
     return FakeConfig(agents, FakeTrajectory(p0), FakeMission(duration_s))
+
+
+class FakeLink:
+    """The vehicle link's surface, answering like PX4 at once; records setpoints and commands."""
+
+    def __init__(self) -> None:
+        self.alive, self.armed, self.mode, self.landed_state = True, False, "HOLD", 1
+        self.setpoints: list[tuple[float, np.ndarray, float]] = []
+        self.commands: list[tuple[float, str]] = []
+        self.started = self.closed = False
+        self.lock = threading.Lock()
+
+    def start(self) -> None:
+        self.started = True
+
+    def close(self) -> None:
+        self.closed = True
+
+    @property
+    def status(self) -> SimpleNamespace:
+        return SimpleNamespace(alive=self.alive, armed=self.armed, mode=self.mode, landed_state=self.landed_state)
+
+    @property
+    def telemetry(self) -> None:
+        return None
+
+    def send_rates_thrust(self, omega_frd: np.ndarray, thrust_n: float) -> SetpointReport:
+        omega = check_array("omega_frd", omega_frd, (3,))
+        with self.lock:
+            self.setpoints.append((time.monotonic(), omega.copy(), float(thrust_n)))
+        return SetpointReport(0.5, False)
+
+    def _done(self, name: str, ok: bool = True) -> PendingCommand:
+        with self.lock:
+            self.commands.append((time.monotonic(), name))
+        pending = PendingCommand(name)
+        pending._resolve(CommandResult(CommandOutcome.ACCEPTED if ok else CommandOutcome.REJECTED, name, ""))
+        return pending
+
+    def arm(self) -> PendingCommand:
+        self.armed = True
+        return self._done("arm")
+
+    def takeoff(self, altitude_amsl_m: float = math.nan) -> PendingCommand:
+        self.takeoff_alt = altitude_amsl_m
+        self.mode, self.landed_state = "HOLD", 2  # climbed and holding (the fake mocap already shows p*(0))
+        return self._done("takeoff")
+
+    def land(self) -> PendingCommand:
+        self.mode, self.armed, self.landed_state = "LAND", False, 1
+        return self._done("land")
+
+    def set_mode(self, name: str) -> PendingCommand:
+        self.mode = name
+        return self._done(f"set_mode({name})")
+
+    def names(self) -> list[str]:
+        with self.lock:
+            return [c for _, c in self.commands]

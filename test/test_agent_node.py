@@ -9,17 +9,16 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
+from fakes import FakeLink
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -29,8 +28,6 @@ from std_msgs.msg import Float64MultiArray, String
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired
-from bpe_quadrotor_ros.control.validate import check_array
-from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand, SetpointReport
 from bpe_quadrotor_ros.mission import PHASE_CODES, Phase
 from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_agent
 from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
@@ -40,65 +37,6 @@ DOMAIN_ID = 73
 CONFIG = resolve_config("paper_flight")
 CFG = load_config(CONFIG)
 FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
-
-
-class FakeLink:
-    """The vehicle link's surface, answering like PX4 at once; records setpoints and commands."""
-
-    def __init__(self) -> None:
-        self.alive, self.armed, self.mode, self.landed_state = True, False, "HOLD", 1
-        self.setpoints: list[tuple[float, np.ndarray, float]] = []
-        self.commands: list[tuple[float, str]] = []
-        self.started = self.closed = False
-        self.lock = threading.Lock()
-
-    def start(self) -> None:
-        self.started = True
-
-    def close(self) -> None:
-        self.closed = True
-
-    @property
-    def status(self) -> SimpleNamespace:
-        return SimpleNamespace(alive=self.alive, armed=self.armed, mode=self.mode, landed_state=self.landed_state)
-
-    @property
-    def telemetry(self) -> None:
-        return None
-
-    def send_rates_thrust(self, omega_frd: np.ndarray, thrust_n: float) -> SetpointReport:
-        omega = check_array("omega_frd", omega_frd, (3,))
-        with self.lock:
-            self.setpoints.append((time.monotonic(), omega.copy(), float(thrust_n)))
-        return SetpointReport(0.5, False)
-
-    def _done(self, name: str, ok: bool = True) -> PendingCommand:
-        with self.lock:
-            self.commands.append((time.monotonic(), name))
-        pending = PendingCommand(name)
-        pending._resolve(CommandResult(CommandOutcome.ACCEPTED if ok else CommandOutcome.REJECTED, name, ""))
-        return pending
-
-    def arm(self) -> PendingCommand:
-        self.armed = True
-        return self._done("arm")
-
-    def takeoff(self, altitude_amsl_m: float = math.nan) -> PendingCommand:
-        self.takeoff_alt = altitude_amsl_m
-        self.mode, self.landed_state = "HOLD", 2  # climbed and holding (the fake mocap already shows p*(0))
-        return self._done("takeoff")
-
-    def land(self) -> PendingCommand:
-        self.mode, self.armed, self.landed_state = "LAND", False, 1
-        return self._done("land")
-
-    def set_mode(self, name: str) -> PendingCommand:
-        self.mode = name
-        return self._done(f"set_mode({name})")
-
-    def names(self) -> list[str]:
-        with self.lock:
-            return [c for _, c in self.commands]
 
 
 class World:

@@ -1,0 +1,157 @@
+"""The ``formation`` process: several agent nodes in one process, one control timer, ROS parameter rules.
+
+In-process with fake vehicle links (ROS_DOMAIN_ID 76), and as a subprocess for start-up errors and SIGTERM
+(ROS_DOMAIN_ID 77, MAVLink port offset 3300: nothing answers, the nodes wait for a heartbeat).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import rclpy
+from fakes import FakeLink
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.nodes.agent_node import FollowerNode, LeaderNode
+from bpe_quadrotor_ros.nodes.formation import FormationHost
+
+REPO = Path(__file__).resolve().parents[1]
+DOMAIN_ID = 76
+
+
+def _context(monkeypatch: pytest.MonkeyPatch, args: list[str]) -> Context:
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["formation", "--ros-args", *args])
+    return context
+
+
+@pytest.fixture
+def fakes() -> dict[int, FakeLink]:
+    return {}
+
+
+def _factory(fakes: dict[int, FakeLink]):  # type: ignore[no-untyped-def]
+    def make(params, agent, log):  # type: ignore[no-untyped-def]
+        fakes[params.vehicle_id] = FakeLink()
+        return fakes[params.vehicle_id]
+
+    return make
+
+
+@pytest.fixture
+def host(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink]) -> Iterator[FormationHost]:
+    per_node = tmp_path / "per_node.yaml"
+    per_node.write_text("follower_3:\n  ros__parameters:\n    kp: 0.5\n    staleness_s: 0.4\n")
+    ctx = _context(monkeypatch, ["-p", "config_file:=paper_flight", "-p", "duration_s:=7.0",
+                                 "-p", "mavlink_port_offset:=3300", "--params-file", str(per_node)])
+    h = FormationHost(ctx, _factory(fakes))
+    yield h
+    h.close_agents()
+    h.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def test_one_node_per_vehicle_with_global_and_per_node_parameters(host: FormationHost,
+                                                                  fakes: dict[int, FakeLink]) -> None:
+    names = [a.get_name() for a in host.agents]
+    assert names == ["leader_1", "follower_2", "follower_3"]
+    assert isinstance(host.agents[0], LeaderNode) and all(isinstance(a, FollowerNode) for a in host.agents[1:])
+    assert [a.vid for a in host.agents] == [1, 2, 3]  # the host sets each node's id
+    assert all(a.params.duration_s == 7.0 for a in host.agents)  # a global -p reaches every node
+    assert all(a.params.mavlink_port_offset == 3300 for a in host.agents)
+    f2, f3 = host.agents[1], host.agents[2]
+    assert (f3.gains.kp, f3.params.staleness_s) == (0.5, 0.4)  # its own params-file section
+    assert f2.gains.kp == 5.5 and f2.params.staleness_s == 0.3  # the file's values: the section is not global
+    assert sorted(fakes) == [1, 2, 3] and all(f.started for f in fakes.values())  # one link per vehicle
+
+
+def test_one_timer_ticks_every_vehicle(host: FormationHost) -> None:
+    executor = SingleThreadedExecutor(context=host.context)
+    for node in (host, *host.agents):
+        executor.add_node(node)
+    assert all(a._timer is None for a in host.agents)  # no per-node timer: the host ticks them
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and min(a.tick_clock.ticks for a in host.agents) < 10:
+        executor.spin_once(timeout_sec=0.05)
+    ticks = [a.tick_clock.ticks for a in host.agents]
+    assert min(ticks) >= 10, ticks
+    assert max(ticks) - min(ticks) <= 1, ticks  # ticked together, in id order
+    executor.shutdown()
+
+
+def test_bad_ids_and_unknown_parameters_are_refused(monkeypatch: pytest.MonkeyPatch,
+                                                    fakes: dict[int, FakeLink]) -> None:
+    for args, match in ((["-p", "ids:=[2, 9]"], "ids"), (["-p", "ids:=[2, 2]"], "ids"),
+                        (["-p", "kpp:=1.0"], "kpp")):
+        ctx = _context(monkeypatch, args)
+        try:
+            with pytest.raises(ConfigError, match=match):
+                FormationHost(ctx, _factory(fakes))
+        finally:
+            rclpy.try_shutdown(context=ctx)
+
+
+def test_ids_selects_the_vehicles(monkeypatch: pytest.MonkeyPatch, fakes: dict[int, FakeLink]) -> None:
+    ctx = _context(monkeypatch, ["-p", "ids:=[3, 2]"])
+    try:
+        h = FormationHost(ctx, _factory(fakes))
+        assert [a.get_name() for a in h.agents] == ["follower_2", "follower_3"]
+        h.close_agents()
+        h.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+# ---------------------------------------------------------------------------------------------- subprocesses
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID + 1), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _argv(*params: str) -> list[str]:
+    return [sys.executable, "-m", "bpe_quadrotor_ros.nodes.formation", "--ros-args",
+            "-p", "mavlink_port_offset:=3300", *params]
+
+
+def test_bad_parameter_exits_2_with_one_line() -> None:
+    r = subprocess.run(_argv("-p", "ids:=[7]"), capture_output=True, text=True, timeout=30, env=_env(), cwd=REPO)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1, r.stderr
+    assert "ids" in lines[0] and "paper_flight.yaml" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_sigterm_stops_every_node_cleanly() -> None:
+    proc = subprocess.Popen(_argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO)
+    try:
+        assert proc.stderr is not None
+        head: list[str] = []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:  # up once the host has built every node
+            line = proc.stderr.readline()
+            head.append(line)
+            if "formation:" in line or not line:
+                break
+        assert proc.poll() is None, "".join(head)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10.0)
+        assert proc.returncode == 0, "".join(head) + err
+        assert "stopped by signal SIGTERM" in err and "Traceback" not in err
+        # every vehicle's link was closed by its node (nothing was armed: no HOLD/LAND to wait for)
+        assert "leader_1" in "".join(head) and "follower_3" in "".join(head)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
