@@ -37,7 +37,14 @@ from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 
 HOST_NAME = "formation"
-HOST_PARAMETERS = ("ids",)  # the host's own names; config_file is shared with the agents
+# The host node's own parameters: name -> (default, description); None declares an unset int array.
+PARAMETERS: dict[str, tuple[Any, str]] = {
+    "config_file": (DEFAULT_CONFIG, "experiment YAML (path or shipped name); a global -p reaches every agent node "
+                    "too"),
+    "ids": (None, "agent ids this process flies, e.g. [2, 3] when the leader runs elsewhere; unset: every agent "
+            "of config_file"),
+}
+HOST_PARAMETERS = ("ids",)  # the host's names that are not agent parameters (config_file is both)
 
 
 class FormationHost(Node):
@@ -56,15 +63,13 @@ class FormationHost(Node):
     def __init__(self, context: Context, link_factory: LinkFactory | None = None, **node_kwargs: Any) -> None:
         super().__init__(HOST_NAME, context=context, **node_kwargs)
         self.agents: list[AgentNode] = []
-        config_file = self.declare_parameter(
-            "config_file", DEFAULT_CONFIG,
-            ParameterDescriptor(description="experiment YAML (path or shipped name), for every node", read_only=True),
-        ).value
-        self.declare_parameter(
-            "ids", Parameter.Type.INTEGER_ARRAY,
-            ParameterDescriptor(description="agent ids this process flies (default: every agent of the file)",
-                                read_only=True),
-        )
+        for name, (default, text) in PARAMETERS.items():
+            desc = ParameterDescriptor(description=text, read_only=True)
+            if default is None:
+                self.declare_parameter(name, Parameter.Type.INTEGER_ARRAY, desc)
+            else:
+                self.declare_parameter(name, default, desc)
+        config_file = self.get_parameter("config_file").value
         overrides: dict[str, Any] = getattr(self, "_parameter_overrides", {})  # no public accessor in rclpy
         unknown = sorted(n for n in overrides if n not in SPECS and n not in HOST_PARAMETERS
                          and n not in RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
