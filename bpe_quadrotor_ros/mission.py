@@ -419,14 +419,15 @@ class Mission:
             go(Phase.FAILED, why, failure=True)
 
 
-def shutdown_command(status: VehicleStatus) -> Command | None:
+def shutdown_command(status: VehicleStatus, offboard_requested: bool = False) -> Command | None:
     """Command to issue when the node leaves (Ctrl-C, SIGTERM, exception) before closing the link.
 
     Armed in OFFBOARD, the vehicle would lose its setpoint stream: HOLD it (PX4 holds without a stream; the
-    node waits for the acknowledgement with a bounded wait and falls back to LAND). In any other mode PX4 flies on
-    its own (HOLD, TAKEOFF, LAND, RTL) and nothing is sent.
+    node waits for the acknowledgement with a bounded wait and falls back to LAND). ``offboard_requested``: the
+    mission asked for OFFBOARD or flies it, and the vehicle may be there before a heartbeat (1 Hz) shows it: armed,
+    HOLD it too. In any other mode PX4 flies on its own (HOLD, TAKEOFF, LAND, RTL) and nothing is sent.
     """
-    if status.armed and status.mode == "OFFBOARD":
+    if status.armed and (status.mode == "OFFBOARD" or offboard_requested):
         return Command.HOLD
     return None
 

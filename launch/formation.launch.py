@@ -50,7 +50,7 @@ def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
                 f.write(p.params_file_text())
             params.append(path_)
         # A name remaps every node of the process (__node:=): only for a process of one node.
-        named = {"name": p.name} if len(p.vehicle_ids) == 1 else {}
+        named = {} if p.hosts_several_nodes else {"name": p.name}
         actions.append(Node(package=PACKAGE, executable=p.executable, parameters=params, output="screen", **named))
     return actions
 

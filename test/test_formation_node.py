@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,10 +20,16 @@ import rclpy
 from fakes import FakeLink
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand
+from bpe_quadrotor_ros.mission import Command, Phase
+from bpe_quadrotor_ros.nodes.agent_host import shutdown_all
 from bpe_quadrotor_ros.nodes.agent_node import FollowerNode, LeaderNode
 from bpe_quadrotor_ros.nodes.formation import FormationHost
+from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.ros_io import LATCHED_QOS
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 76
@@ -89,6 +96,65 @@ def test_one_timer_ticks_every_vehicle(host: FormationHost) -> None:
     executor.shutdown()
 
 
+def test_shutdown_holds_every_vehicle_that_may_be_in_offboard_and_closes_every_link(
+    host: FormationHost, fakes: dict[int, FakeLink]
+) -> None:
+    fakes[1].armed, fakes[1].mode = True, "OFFBOARD"  # the heartbeat shows OFFBOARD
+    fakes[2].armed, fakes[2].mode = True, "HOLD"  # OFFBOARD asked for: the 1 Hz heartbeat may not show it yet
+    host.agents[1]._pending = (Command.OFFBOARD, fakes[2].set_mode("OFFBOARD"))
+    slow_hold = PendingCommand("set_mode(HOLD)")
+
+    def hold_after_a_while(name: str) -> PendingCommand:  # vehicle 1 acknowledges HOLD only after 0.2 s
+        fakes[1].commands.append((time.monotonic(), f"set_mode({name})"))
+        threading.Timer(0.2, slow_hold._resolve, [CommandResult(CommandOutcome.ACCEPTED, name, "")]).start()
+        return slow_hold
+
+    fakes[1].set_mode = hold_after_a_while  # type: ignore[method-assign]
+    fakes[3].armed, fakes[3].mode = True, "LAND"  # PX4 flies on its own: nothing to send
+    for f in fakes.values():
+        f.commands.clear()
+    shutdown_all(host.agents)
+    assert fakes[1].names() == ["set_mode(HOLD)"] and fakes[2].names() == ["set_mode(HOLD)"] and fakes[3].names() == []
+    assert all(f.closed for f in fakes.values())
+    # while it waited for HOLD it streamed level hover setpoints: zero body rates
+    assert fakes[1].setpoints and all(not w.any() for _, w, _ in fakes[1].setpoints)
+
+
+def test_a_vehicle_that_fails_lands_the_others(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                              fakes: dict[int, FakeLink]) -> None:
+    """As the runner does for a failed process in the per-vehicle layout: follower 3's link never comes up, its
+    mission gives up (link_timeout_s) while the others still wait, and the host publishes land-all naming it."""
+    per_node = tmp_path / "per_node.yaml"
+    per_node.write_text("follower_3:\n  ros__parameters:\n    link_timeout_s: 0.3\n")
+    ctx = _context(monkeypatch, ["--params-file", str(per_node)])
+    try:
+        factory = _factory(fakes)
+
+        def dead_three(params, agent, log):  # type: ignore[no-untyped-def]
+            link = factory(params, agent, log)
+            link.alive = params.vehicle_id != 3
+            return link
+
+        h = FormationHost(ctx, dead_three)
+        listener = rclpy.create_node("listener", context=ctx)
+        land = PolledSubscription(listener, String, "/formation/land", LATCHED_QOS, PolledGroup())
+        executor = SingleThreadedExecutor(context=ctx)
+        for node in (h, *h.agents):
+            executor.add_node(node)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and not land.poll(time.time()):
+            executor.spin_once(timeout_sec=0.05)
+        assert land.message is not None, [a.mission.phase for a in h.agents]
+        assert "follower_3" in land.message.data
+        assert h.agents[2].mission.phase == Phase.FAILED and not h.agents[0].finished
+        executor.shutdown()
+        listener.destroy_node()
+        h.close_agents()
+        h.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 def test_bad_ids_and_unknown_parameters_are_refused(monkeypatch: pytest.MonkeyPatch,
                                                     fakes: dict[int, FakeLink]) -> None:
     for args, match in ((["-p", "ids:=[2, 9]"], "ids"), (["-p", "ids:=[2, 2]"], "ids"),
@@ -149,8 +215,6 @@ def test_sigterm_stops_every_node_cleanly() -> None:
         _, err = proc.communicate(timeout=10.0)
         assert proc.returncode == 0, "".join(head) + err
         assert "stopped by signal SIGTERM" in err and "Traceback" not in err
-        # every vehicle's link was closed by its node (nothing was armed: no HOLD/LAND to wait for)
-        assert "leader_1" in "".join(head) and "follower_3" in "".join(head)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -322,6 +322,9 @@ def test_land_is_resent_until_shown() -> None:
 
 def test_shutdown_in_offboard_commands_hold_only_there() -> None:
     assert shutdown_command(VehicleStatus(True, True, "OFFBOARD")) == Command.HOLD
+    # OFFBOARD accepted, the 1 Hz heartbeat still says HOLD: the stream would stop all the same
+    assert shutdown_command(VehicleStatus(True, True, "HOLD"), offboard_requested=True) == Command.HOLD
+    assert shutdown_command(VehicleStatus(True, False, "HOLD"), offboard_requested=True) is None
     assert shutdown_command(VehicleStatus(False, True, "OFFBOARD")) == Command.HOLD  # try even if heartbeat late
     assert shutdown_command(VehicleStatus(True, True, "HOLD")) is None
     assert shutdown_command(VehicleStatus(True, False, "OFFBOARD")) is None

@@ -43,6 +43,7 @@ ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequen
 LAYOUT_FLEET = "fleet"
 LAYOUT_PER_VEHICLE = "per-vehicle"
 LAYOUTS = (LAYOUT_FLEET, LAYOUT_PER_VEHICLE)
+MULTI_NODE_EXECUTABLES = frozenset({"formation"})  # mock_fleet is one node for every vehicle: it may be named
 
 
 class ConfigLike(Protocol):
@@ -116,6 +117,11 @@ class ProcessSpec:
     vehicle_ids: tuple[int, ...]
     parameters: tuple[tuple[str, ParamValue], ...]
     node_parameters: tuple[tuple[str, tuple[tuple[str, ParamValue], ...]], ...] = ()
+
+    @property
+    def hosts_several_nodes(self) -> bool:
+        """The process holds several nodes (``formation``): a node-name remap would rename every one of them."""
+        return self.executable in MULTI_NODE_EXECUTABLES
 
     @property
     def vehicle_id(self) -> int:

@@ -33,6 +33,11 @@ SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
 Builder = Callable[[Context], tuple[list[AgentNode], list[Node]]]
 
 
+def shutdown_bound_s(agent: AgentNode) -> float:
+    """Longest ``shutdown_vehicle`` can take [s]: HOLD, then LAND, each waited for ``shutdown_timeout_s``."""
+    return 2.0 * agent.params.shutdown_timeout_s + 1.0 if hasattr(agent, "params") else 5.0
+
+
 def shutdown_all(agents: Sequence[AgentNode]) -> None:
     """Leave every vehicle safe at once (each ``shutdown_vehicle`` streams while it waits); never raises."""
     if len(agents) == 1:
@@ -43,7 +48,7 @@ def shutdown_all(agents: Sequence[AgentNode]) -> None:
     for th in threads:
         th.start()
     for th, a in zip(threads, agents, strict=True):
-        th.join(timeout=2.0 * a.params.shutdown_timeout_s + 1.0 if hasattr(a, "params") else 5.0)
+        th.join(timeout=shutdown_bound_s(a))
 
 
 def exit_code(agents: Sequence[AgentNode]) -> int:
@@ -75,22 +80,26 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             started = True
             gc.freeze()  # start-up objects live for the whole flight: keep them out of every collection (tick p99)
             if stop:  # a signal during start-up
+                (agents or others)[0].get_logger().info(f"stopped by signal {stop.name} during start-up")
                 return EXIT_OK
             executor = SingleThreadedExecutor()
             for node in (*others, *agents):
                 executor.add_node(node)
-            closing: list[threading.Thread] = []
+            closing: list[tuple[threading.Thread, AgentNode]] = []
             closed: set[AgentNode] = set()
 
             def all_done() -> bool:
                 # A vehicle whose mission is over is left safe and its link closed at once, off the executor
-                # thread (the others keep flying); the process ends when every mission is over.
+                # thread (the others keep flying), unless it stays up (exit_when_done false); the process ends
+                # when every mission is over.
                 for a in agents:
                     if a.finished and a not in closed:
                         closed.add(a)
-                        th = threading.Thread(target=a.shutdown_vehicle, name=f"done-{a.get_name()}", daemon=True)
-                        th.start()
-                        closing.append(th)
+                        if a.params.exit_when_done:
+                            th = threading.Thread(target=a.shutdown_vehicle, name=f"done-{a.get_name()}",
+                                                  daemon=True)
+                            th.start()
+                            closing.append((th, a))
                 return len(closed) == len(agents)
 
             while not stop and not all_done():
@@ -98,8 +107,8 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             if all_done() and not all(a.params.exit_when_done for a in agents):
                 while not stop:
                     executor.spin_once(timeout_sec=0.1)
-            for th in closing:
-                th.join(timeout=5.0)
+            for th, a in closing:
+                th.join(timeout=shutdown_bound_s(a))
             code = exit_code(agents)
             if stop:
                 (agents or others)[0].get_logger().info(f"stopped by signal {stop.name}")

@@ -112,11 +112,12 @@ def hover_setpoint(mass: float) -> tuple[FloatArray, float]:
 
 class AgentNode(Node):
     """One vehicle of the formation: what followers and the leader share. Use :class:`FollowerNode` or
-    :class:`LeaderNode` (or :func:`make_agent`).
+    :class:`LeaderNode` (or :func:`make_agent`); ``nodes.agent_host`` runs them in a process.
 
     Args:
         link_factory: builds the vehicle link from the parameters (default: the real MAVLink link).
-        node_name: ROS node name (default ``<role>_<id>`` as given by :func:`run`, else ``<role>``).
+        node_name: ROS node name (``agent_host.run_agent`` and the formation host give ``<role>_<id>``;
+            default ``<role>``).
         own_timer: the node runs its own control timer; False when a host (the ``formation`` process) calls
             :meth:`tick` at ``params.control_hz``.
         extra_known: parameter names of the hosting process that may reach this node (not typos).
@@ -177,7 +178,6 @@ class AgentNode(Node):
         self._pending: tuple[Command, PendingLike] | None = None
         self._last_step: Step | None = None
         self._last_out: ControlOutput | None = None
-        self._last_setpoint: tuple[FloatArray, float] | None = None
         self._edge_fault: str | None = None
         self._throttle: dict[str, float] = {}
         self._next_diag = 0.0
@@ -388,7 +388,6 @@ class AgentNode(Node):
         else:
             omega, thrust = hover_setpoint(self.mass)
         report = self._require_link().send_rates_thrust(omega, thrust)
-        self._last_setpoint = (omega, thrust)
         return omega, thrust, bool(report.clipped)
 
     def _send_hover_if_streaming(self) -> None:
@@ -495,7 +494,7 @@ class AgentNode(Node):
     def shutdown_vehicle(self, timeout_s: float | None = None) -> None:
         """Leave the vehicle safe, then close the link: armed in OFFBOARD -> HOLD (bounded wait), else LAND.
 
-        While waiting for the acknowledgement the last setpoint keeps streaming, so PX4 never sees OFFBOARD
+        While waiting for the acknowledgement a level hover setpoint keeps streaming, so PX4 never sees OFFBOARD
         without a stream. Idempotent; never raises.
         """
         link, self._link = self._link, None
@@ -506,7 +505,11 @@ class AgentNode(Node):
         try:
             st = link.status
             status = VehicleStatus(alive=bool(st.alive), armed=bool(st.armed), mode=str(st.mode))
-            cmd = shutdown_command(status)
+            last = getattr(self, "_pending", None)
+            pending = last[0] if last is not None else None
+            phase = self.mission.phase if hasattr(self, "mission") else None
+            requested = phase in (Phase.OFFBOARD, Phase.FORMATION) or pending == Command.OFFBOARD
+            cmd = shutdown_command(status, offboard_requested=requested)
             if cmd is not None:
                 self.get_logger().warning(f"shutdown while armed in {status.mode}: commanding {cmd.value}")
                 ok = self._wait_streaming(link, link.set_mode(cmd.value), timeout)
@@ -522,7 +525,9 @@ class AgentNode(Node):
                 self.get_logger().error(f"closing the link: {exc}")
 
     def _wait_streaming(self, link: VehicleLinkLike, pending: PendingLike, timeout_s: float) -> bool:
-        setpoint = self._last_setpoint or hover_setpoint(getattr(self, "mass", 1.0))
+        # Level at hover thrust, not the last law command repeated open loop (its body rates would keep turning
+        # the vehicle until PX4 takes over).
+        setpoint = hover_setpoint(getattr(self, "mass", 1.0))
         deadline = time.monotonic() + timeout_s
         period = 1.0 / getattr(getattr(self, "params", None), "control_hz", 33.0)
         while time.monotonic() < deadline and not pending.done:

@@ -7,7 +7,9 @@ Still one node per quadrotor (``leader_1``, ``follower_2``, ...), each with its 
 link, topics and mission, exactly as the ``follower`` / ``leader`` executables run them one per computer. What the
 process shares is the executor and the control clock: one timer of the ``formation`` host node ticks every
 vehicle it hosts, in id order, at the control rate (vehicles with another ``control_hz`` get a timer of their
-own), so the process wakes up once per period instead of once per vehicle - rclpy's wake-up costs about 1 ms.
+own), so the process wakes up once per period instead of once per vehicle - rclpy's wake-up costs about 1 ms. A vehicle
+whose mission ends on the safe path lands the others (land-all), as the runner does for a failed process in the
+per-vehicle layout.
 
 Parameters:
 - ``-p name:=value`` reaches every node of the process (ROS's rule for a global ``-p``), so ``config_file``,
@@ -28,13 +30,15 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 from bpe_quadrotor_ros.nodes.agent_host import run_agents
-from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.agent_node import EXIT_OK, AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
+from bpe_quadrotor_ros.ros_io import LATCHED_QOS
 
 HOST_NAME = "formation"
 # The host node's own parameters: name -> (default, description); None declares an unset int array.
@@ -56,8 +60,8 @@ class FormationHost(Node):
         **node_kwargs: passed to ``rclpy.node.Node`` (cli_args, parameter_overrides, ...).
 
     Raises:
-        ConfigError: a bad ``ids``, ``config_file`` or unknown parameter (one line); an agent's own start-up error
-            names the agent. Agents already built are closed again.
+        ConfigError: a bad ``ids``, ``config_file`` or unknown parameter (one line); an agent's own start-up
+            error (a bad parameter, or a LinkError naming the endpoint). Agents already built are closed again.
     """
 
     def __init__(self, context: Context, link_factory: LinkFactory | None = None, **node_kwargs: Any) -> None:
@@ -88,6 +92,13 @@ class FormationHost(Node):
         except BaseException:
             self.close_agents()
             raise
+        self._land_sent = False
+        land_topics = {a.params.land_topic for a in self.agents}
+        if len(land_topics) != 1:
+            self.close_agents()
+            raise ConfigError(f"land_topic: the vehicles of one formation process must share it, got "
+                              f"{sorted(land_topics)}")
+        self._land_pub = self.create_publisher(String, land_topics.pop(), LATCHED_QOS)
         by_period: dict[float, list[AgentNode]] = {}
         for a in self.agents:
             by_period.setdefault(1.0 / a.params.control_hz, []).append(a)
@@ -116,6 +127,20 @@ class FormationHost(Node):
         for a in group:
             if not (a.finished and a.params.exit_when_done):
                 a.tick()  # never raises: a fault goes to that vehicle's safe path
+        self._land_all_on_failure()
+
+    def _land_all_on_failure(self) -> None:
+        """A vehicle whose mission ended on the safe path lands the others, as the runner does for a failed
+        controller process in the per-vehicle layout: they must not fly the formation around it."""
+        if self._land_sent:
+            return
+        failed = [a for a in self.agents if a.finished and a.exit_code != EXIT_OK]
+        if failed and any(not a.finished for a in self.agents):
+            names = ", ".join(a.get_name() for a in failed)
+            reason = f"formation: {names} ended on the safe path"
+            self.get_logger().error(f"{reason}: land-all")
+            self._land_pub.publish(String(data=reason))
+            self._land_sent = True
 
     def close_agents(self) -> None:
         """Close the links of the agents built so far and destroy them (start-up failure)."""

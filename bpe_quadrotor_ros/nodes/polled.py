@@ -8,8 +8,8 @@ arrived when it needs it (``take_message`` on the subscription handle, a C call)
 
 Time of arrival: DDS stamps each sample on reception (``received_timestamp``, system clock); for a node on the
 system clock that is the exact age of the data. Where the rmw gives no stamp, or the node runs on another clock
-(simulated time), the time of the poll that first saw the sample counts instead: never older than the truth by
-more than one poll period, so a staleness check built on it errs on the safe side by at most one tick.
+(simulated time), the sample is dated by the previous poll (it arrived after that one, so the age is never
+under-estimated; it may be over-estimated by one poll period, so a staleness check errs on the safe side).
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ class PolledSubscription(Generic[T]):
         t_rx: arrival time [s, node clock] of the newest message, None before the first.
     """
 
-    __slots__ = ("_sub", "_convert", "_raw", "_value", "_converted", "_system", "count", "t_rx")
+    __slots__ = ("_sub", "_convert", "_raw", "_value", "_converted", "_system", "_last_poll", "count", "t_rx")
 
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
@@ -96,12 +96,9 @@ class PolledSubscription(Generic[T]):
         self._value: Any = None
         self._converted = False
         self._system = on_system_clock
+        self._last_poll: float | None = None
         self.count = 0
         self.t_rx: float | None = None
-
-    @property
-    def topic(self) -> str:
-        return str(self._sub.topic_name)
 
     def take_all(self) -> list[tuple[Any, float | None]]:
         """Every message waiting (oldest first) with its DDS reception time [s, system clock] or None.
@@ -116,23 +113,23 @@ class PolledSubscription(Generic[T]):
         return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
 
     def poll(self, now: float) -> bool:
-        """Take what has arrived; keep the newest. ``now`` [s, node clock] dates it when DDS gives no stamp.
+        """Take what has arrived; keep the newest. Returns True if a new message arrived since the last poll.
 
-        Returns True if a new message arrived since the last poll.
+        ``now`` [s, node clock]: without a DDS stamp the sample is dated by the previous poll (``now`` at the
+        first), the latest time it cannot have arrived after.
         """
+        previous, self._last_poll = self._last_poll, now
         taken = self.take_all()
         if not taken:
             return False
         msg, rx = taken[-1]
         self.count += len(taken)
         self._raw, self._converted = msg, False
-        self.t_rx = min(now, rx) if (self._system and rx is not None) else now
+        if self._system and rx is not None:
+            self.t_rx = min(now, rx)
+        else:
+            self.t_rx = now if previous is None else previous
         return True
-
-    def put(self, msg: Any, t_rx: float) -> None:
-        """Store ``msg`` as if it had arrived at ``t_rx`` [s, node clock] (in-process use and tests)."""
-        self._raw, self._converted, self.t_rx = msg, False, t_rx
-        self.count += 1
 
     @property
     def message(self) -> Any:
