@@ -102,7 +102,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 STATE_PERIOD_S = 0.1  # [s] state topic period when nothing changes (changes are published at once)
 _STATE_VOLATILE = frozenset({"t", "ticks", "late_ticks"})  # fields that change every tick
 STREAM_CODES = {Stream.NONE: 0.0, Stream.HOVER: 1.0, Stream.LAW: 2.0}
-NAN3 = (math.nan, math.nan, math.nan)
 
 
 def hover_setpoint(mass: float) -> tuple[FloatArray, float]:
