@@ -233,7 +233,8 @@ _STREAM: dict[Phase, Stream] = {
     Phase.SAFE_HOLD: Stream.LAW,
     # Until PX4 shows LAND (a refused LAND leaves it in OFFBOARD) the law keeps flying; PX4 ignores it after.
     Phase.LANDING: Stream.LAW,
-    # Stop streaming: after an offboard-loss failsafe PX4 returns to OFFBOARD once a stream resumes (PX4_MAVLINK 4).
+    # Stop streaming: after an offboard-loss failsafe PX4 returns to OFFBOARD once a stream resumes
+    # (docs/px4.md section 4).
     Phase.EXTERNAL: Stream.NONE,
     Phase.DONE: Stream.NONE,
     Phase.FAILED: Stream.NONE,

@@ -65,7 +65,7 @@ def sec_to_stamp(t: float) -> TimeMsg:
 
 # The conversions below run several times per control tick (and per mock publication). They work on the message's
 # plain floats and build one array at the end: numpy's per-call cost is most of the work on 3-vectors and
-# quaternions. The maps are those of control.geometry (CONTROL_SPEC conventions): p_ned = [p_enu.y, p_enu.x,
+# quaternions. The maps are those of control.geometry (docs/control.md#frames): p_ned = [p_enu.y, p_enu.x,
 # -p_enu.z], R_ned_frd = A R_enu_flu B; results equal the numpy forms (enu_to_ned, quat_wxyz_to_rotmat,
 # rot_enu_flu_to_ned_frd) to rounding.
 

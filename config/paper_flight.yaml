@@ -3,7 +3,7 @@
 # Purpose:   fly (PX4 SITL or real vehicles, or mock vehicles) and simulate offline the experiment of the paper's
 #            Section "Experimental results" (Figs. exp13D and exp1err: 3D trajectories and errors).
 # Vehicles:  3 x Kopis CineWhoop 3", mass 0.410 kg, thrust T[N] = a atan(b x + c) + d, x in [0, 100] %
-#            (a, b, c, d) = (12.38808, 0.01430, -0.54490, 6.22994) (CONTROL_SPEC, flight experiment).
+#            (a, b, c, d) = (12.38808, 0.01430, -0.54490, 6.22994) (docs/control.md#scenarios, flight experiment).
 # Frames:    NED world (x north, y east, z down), FRD body, metres, seconds. Altitude h = -z.
 # Topology:  agent 1 leader (knows its position), N_2 = {1}, N_3 = {1, 2}.
 # Gains:     followers k_p 5.5, k_d 5.2, k_o 0.4, n 5.0, r 0.10 m, 33 Hz: the paper's text. (The published

@@ -6,7 +6,7 @@
 # Vehicles:  4 ideal quadrotors, mass 0.42 kg (the paper's MATLAB), linear thrust curve (hover at 30 %: thrust up to 3.3 m g).
 # Frames:    NED world (x north, y east, z down), FRD body, metres, seconds.
 # Topology:  agent 1 leader, N_2 = {1}, N_3 = {2}, N_4 = {2, 3} (the paper's text; its MATLAB uses {1, 3},
-#            which the loader accepts too: CONTROL_SPEC E5).
+#            which the loader accepts too: docs/control.md#e5).
 # Gains:     followers k_p 1.9, k_d 3, n 20 (the paper's), collision term off (k_o 0). The paper's leader follows
 #            its trajectory perfectly (its initial error is zero), so its gains do not matter there; kp 2.0,
 #            kd 3.0 is this project's choice for a leader that starts off its trajectory.

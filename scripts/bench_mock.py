@@ -169,7 +169,7 @@ def run_fleet(n: int, scene: str, seconds: float, offset: int) -> dict[str, floa
         deadline = time.monotonic() + 60.0
         streaming = scene == "stream"
         next_sp = next_cmd = time.monotonic()
-        cmd_after = time.monotonic() + 0.6  # a live stream first (PX4_MAVLINK.md section 4)
+        cmd_after = time.monotonic() + 0.6  # a live stream first (docs/px4.md section 4)
 
         def pump(until: float) -> None:
             nonlocal next_sp, next_cmd

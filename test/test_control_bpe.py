@@ -1,4 +1,4 @@
-"""Bearing persistent excitation (CONTROL_SPEC "Bearing persistent excitation"): the checker and what it predicts.
+"""Bearing persistent excitation (docs/control.md#bpe): the checker and what it predicts.
 
 Without BPE (one neighbour, constant desired bearing) a follower cannot recover its distance: mu = 0 and, in the
 simulator, the along-bearing part of its position error stays. With BPE (scenario S2) mu > 0 for every follower and

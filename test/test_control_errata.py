@@ -1,4 +1,4 @@
-"""Errata E1-E4 of the printed paper (CONTROL_SPEC "Errata"): each test tells the corrected law from the printed one.
+"""Errata E1-E4 of the printed paper (docs/control.md#errata): each test tells the corrected law from the printed one.
 
 Every erratum is shown both ways: the law as implemented passes, and the printed version (re-implemented here or
 monkeypatched into the simulator) fails the same check. So each test could fail if law.py regressed to the paper.
@@ -292,7 +292,7 @@ def test_e3_hover_with_the_printed_axis_falls_at_two_g() -> None:
 # ------------------------------------------------------------------------------------------------------------------
 def test_e4_feed_forward_makes_the_body_axis_follow_the_desired_axis(rng: np.random.Generator) -> None:
     # With R e3 = r3* the proportional term vanishes; then d(R e3)/dt = R (Omega x e3) must equal
-    # d r3*/dt = -(m/T) P(r3*) du (CONTROL_SPEC E4). The "+" of the paper's MATLAB gives the negative.
+    # d r3*/dt = -(m/T) P(r3*) du (docs/control.md#e4). The "+" of the paper's MATLAB gives the negative.
     for _ in range(20):
         u, du = rng.normal(size=(1, 3)), rng.normal(size=(1, 3))
         T, r3 = law.thrust_and_axis(u, np.array([MASS]))

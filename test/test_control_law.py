@@ -1,5 +1,5 @@
 """The control law (control/law.py): invariants, the validated one-agent commands against the vectorised primitives
-and an independent restatement of CONTROL_SPEC, saturation, validation at the edge, the follower's signature, gains.
+and an independent restatement of docs/control.md, saturation, validation at the edge, the follower's signature, gains.
 
 The errata E1-E4 have their own file (test_control_errata.py); the closed-loop runs are in test_sim_convergence.py.
 """
@@ -41,7 +41,7 @@ def small_rotation(rng: np.random.Generator, spread: float = 0.2) -> np.ndarray:
 
 
 def spec_body_rates(R: np.ndarray, r3: np.ndarray, T: float, du: np.ndarray, m: float, n: float) -> np.ndarray:
-    """CONTROL_SPEC written out literally (without yaw term): n [e3]x R^T r3* - (m/T) P(e3) R^T [r3*]x du."""
+    """docs/control.md#rates written out literally (without yaw term): n [e3]x R^T r3* - (m/T) P(e3) R^T [r3*]x du."""
     return n * skew(E3) @ R.T @ r3 - (m / T) * projector(E3) @ R.T @ skew(r3) @ du
 
 
@@ -83,7 +83,7 @@ def test_bearing_terms_match_the_spec_formula(rng: np.random.Generator) -> None:
     kp, kd = rng.uniform(0.5, 3, E), rng.uniform(0.5, 3, E)
     out = law.bearing_terms(g, ps, vt, kp, kd)
     for e in range(E):
-        # CONTROL_SPEC follower law: -k_p P(g_ij) p_ij* + k_d vt_ij
+        # docs/control.md#follower: -k_p P(g_ij) p_ij* + k_d vt_ij
         assert out[e] == pytest.approx(-kp[e] * projector(g[e]) @ ps[e] + kd[e] * vt[e], abs=1e-12)
 
 
@@ -396,7 +396,7 @@ def test_relative_desired_equals_row_differences_on_random_inputs(rng: np.random
     ],
 )
 def test_yaw_hold_term(psi: float, psi_ref: float, expected_error: float) -> None:
-    # CONTROL_SPEC: Omega_z = -k_yaw wrap(psi - psi*)
+    # docs/control.md#yaw: Omega_z = -k_yaw wrap(psi - psi*)
     z = np.zeros(3)
     gains = Gains(kp=1.0, kd=2.0, n=5.0, k_yaw=0.7)
     out = law.leader_command(z, z, rot_z(psi), z, z, z, z, gains, MASS, LIMITS, yaw_ref=psi_ref)
@@ -589,7 +589,7 @@ def absolute_position_parameters(fn: object) -> list[str]:
 
 
 def test_follower_signature_takes_no_absolute_position() -> None:
-    # Intent (CONTROL_SPEC, outer loop): a follower's law uses only bearings g_ij, relative velocities v_ij, its own
+    # Intent (docs/control.md#follower): a follower's law uses only bearings g_ij, relative velocities v_ij, its own
     # attitude and the desired trajectories; never its own or a neighbour's absolute position (that is what makes the
     # law bearing-based). Distances enter only the optional collision term. Desired *relative* positions are allowed.
     params = list(inspect.signature(law.follower_command).parameters)
@@ -609,7 +609,7 @@ def test_gain_condition_holds_for_the_simulation_gains() -> None:
 
 
 def test_gain_condition_fails_for_the_flight_gains_without_refusing() -> None:
-    # CONTROL_SPEC: sufficient, not necessary; the paper's flight gains violate it -> a warning, never an error
+    # docs/control.md#gains: sufficient, not necessary; the paper's flight gains violate it -> a warning, never an error
     holds, bound = law.gain_condition(5.5, 5.2, 1)
     assert not holds
     assert bound == pytest.approx(4.0 - 4.0 / 5.2**2)

@@ -1,4 +1,7 @@
-"""Geometry helpers: projector invariants, rotations, quaternions, the ENU/FLU <-> NED/FRD boundary (CONTROL_SPEC)."""
+"""Geometry helpers: projector invariants, rotations, quaternions, the ENU/FLU <-> NED/FRD boundary.
+
+Frames: docs/control.md#frames.
+"""
 
 from __future__ import annotations
 
@@ -91,7 +94,7 @@ def test_wrap_angle_crosses_pi() -> None:
 
 
 def test_enu_ned_vector_conversion() -> None:
-    # CONTROL_SPEC conventions: p_ned = [p_enu.y, p_enu.x, -p_enu.z]
+    # docs/control.md#frames: p_ned = [p_enu.y, p_enu.x, -p_enu.z]
     assert geo.enu_to_ned(np.array([1.0, 2.0, 3.0])) == pytest.approx([2.0, 1.0, -3.0])
     # one metre up in ENU is z = -1 in NED; east (ENU x) is NED y
     assert geo.enu_to_ned(np.array([0.0, 0.0, 1.0])) == pytest.approx([0.0, 0.0, -1.0])

@@ -155,7 +155,7 @@ def test_set_attitude_target_bytes_through_each_curve(curve, rng: np.random.Gene
         assert msg.get_type() == "SET_ATTITUDE_TARGET"
         assert (msg.get_srcSystem(), msg.get_srcComponent()) == (SYSID, 191)
         assert (msg.target_system, msg.target_component) == (SYSID, 1)
-        assert msg.type_mask == 128  # attitude ignored, rates and thrust used (PX4_MAVLINK.md section 3)
+        assert msg.type_mask == 128  # attitude ignored, rates and thrust used (docs/px4.md section 3)
         assert msg.time_boot_ms == 1234
         np.testing.assert_allclose([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], omega, rtol=1e-6)
         assert 0.0 <= msg.thrust <= 1.0

@@ -136,7 +136,7 @@ def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes]) -> None:
         )
 
         with Streamer(link) as streamer:
-            time.sleep(0.7)  # the stream must run before OFFBOARD is asked (PX4_MAVLINK.md section 4)
+            time.sleep(0.7)  # the stream must run before OFFBOARD is asked (docs/px4.md section 4)
             res = link.set_mode("OFFBOARD").wait(4.0)
             assert res.ok, res
             yaw0 = yaw_of(link.telemetry.R)

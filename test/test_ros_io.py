@@ -1,5 +1,5 @@
 """The ROS boundary's conversions (ros_io): REP 103 ENU/FLU messages <-> NED/FRD, against the numpy forms of
-control.geometry (CONTROL_SPEC conventions) on random inputs, and round trips."""
+control.geometry (docs/control.md#frames) on random inputs, and round trips."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def test_pose_to_ned_equals_the_numpy_reference(rng: np.random.Generator) -> Non
 
 
 def test_pose_to_ned_level_north_facing(rng: np.random.Generator) -> None:
-    # CONTROL_SPEC check: R_ned_frd = I is ENU yaw +90 deg, q_enu = (cos 45, 0, 0, sin 45)
+    # docs/control.md#frames check: R_ned_frd = I is ENU yaw +90 deg, q_enu = (cos 45, 0, 0, sin 45)
     c = math.cos(math.pi / 4)
     p, R = ros_io.pose_to_ned(_pose_msg(np.array([1.0, 2.0, 3.0]), np.array([c, 0.0, 0.0, c])))
     np.testing.assert_allclose(R, np.eye(3), atol=1e-15)

@@ -1,4 +1,4 @@
-"""Closed-loop convergence of the paper's scenarios in the offline simulator (CONTROL_SPEC "What the paper claims").
+"""Closed-loop convergence of the paper's scenarios in the offline simulator (docs/control.md#claims).
 
 Each scenario runs once per module (module-scoped fixtures): S2 with continuous control (dt = 0.1 s, 80 s), S2 with a
 33 Hz held command, S1 for 82 s. Simulation gains k_p 1.9, k_d 3, n 20, mass 0.42 kg; seeded initial offsets.
@@ -19,7 +19,7 @@ from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, sim
 
 MASS = 0.42
 GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
-S1_NEIGHBOURS = {2: (1,), 3: (2,), 4: (2, 3)}  # CONTROL_SPEC E5: the paper text's N_4 = {2, 3}
+S1_NEIGHBOURS = {2: (1,), 3: (2,), 4: (2, 3)}  # docs/control.md#e5: the paper text's N_4 = {2, 3}
 S2_NEIGHBOURS = {2: (1,), 3: (2,), 4: (3,)}
 FOLLOWERS = slice(1, 4)
 

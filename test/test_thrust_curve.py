@@ -59,7 +59,7 @@ def test_linear_curve_hovers_at_its_hover_throttle() -> None:
 
 def test_arctan_curve_is_the_papers_fit_and_hovers_0410_kg_near_25_percent() -> None:
     c = ArctanThrustCurve()
-    # T[N] = a atan(b x + c) + d with x in percent (CONTROL_SPEC, flight experiment)
+    # T[N] = a atan(b x + c) + d with x in percent (docs/control.md#scenarios, flight experiment)
     x = 60.0
     assert c.thrust(0.6) == pytest.approx(12.38808 * math.atan(0.01430 * x - 0.54490) + 6.22994)
     u_hover, clipped = c.command(0.410 * GRAVITY)

@@ -1,4 +1,4 @@
-"""Bearing persistent excitation (BPE) checker (CONTROL_SPEC, "Bearing persistent excitation").
+"""Bearing persistent excitation (BPE) checker (docs/control.md#bpe).
 
 A formation is BPE if for every follower ``(1/T) int_t^{t+T} sum_{j in N_i} P(g_ij*(tau)) dtau >= mu I``. This evaluates
 the smallest eigenvalue of that windowed mean along a desired trajectory and reports, per follower, the worst window.

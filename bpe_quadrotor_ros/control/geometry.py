@@ -19,9 +19,9 @@ Rows3 = tuple[Vec3, Vec3, Vec3]
 dominates on 3-vectors and 3x3 matrices, so the ROS boundary converts in floats and builds one array at the end)."""
 
 E3: FloatArray = np.array([0.0, 0.0, 1.0])
-GRAVITY = 9.81  # [m/s^2], along +e3 in NED (CONTROL_SPEC conventions)
+GRAVITY = 9.81  # [m/s^2], along +e3 in NED (docs/control.md#frames)
 
-# ENU/FLU <-> NED/FRD (CONTROL_SPEC conventions): p_ned = A p_enu, R_ned_frd = A R_enu_flu B.
+# ENU/FLU <-> NED/FRD (docs/control.md#frames): p_ned = A p_enu, R_ned_frd = A R_enu_flu B.
 ENU_TO_NED: FloatArray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FLU_TO_FRD: FloatArray = np.diag([1.0, -1.0, -1.0])
 

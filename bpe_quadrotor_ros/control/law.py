@@ -1,4 +1,4 @@
-"""The bearing-based leader-follower control law (CONTROL_SPEC.md), NED/FRD, SI units.
+"""The bearing-based leader-follower control law (docs/control.md), NED/FRD, SI units.
 
 Two layers:
 
@@ -73,7 +73,7 @@ def projector_apply(g: FloatArray, x: FloatArray) -> FloatArray:
 def bearing_terms(
     g: FloatArray, p_ij_star: FloatArray, vt_ij: FloatArray, kp: FloatArray, kd: FloatArray
 ) -> FloatArray:
-    """Per-edge bearing term ``-k_p P(g_ij) p_ij* + k_d vt_ij`` (CONTROL_SPEC, follower law; sign of k_d: erratum E1).
+    """Per-edge bearing term ``-k_p P(g_ij) p_ij* + k_d vt_ij`` (docs/control.md#follower; sign of k_d: erratum E1).
 
     Args:
         g: (E, 3) measured unit bearings i -> j [NED].
@@ -89,7 +89,7 @@ def bearing_terms(
         g.tolist(), p_ij_star.tolist(), vt_ij.tolist(), kp.tolist(), kd.tolist(), strict=True
     ):
         gs = g0 * s0 + g1 * s1 + g2 * s2
-        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
+        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (docs/control.md#e1).
         out.append((
             kd_e * w0 - kp_e * (s0 - g0 * gs), kd_e * w1 - kp_e * (s1 - g1 * gs), kd_e * w2 - kp_e * (s2 - g2 * gs),
         ))
@@ -97,7 +97,7 @@ def bearing_terms(
 
 
 def gamma(z: FloatArray, eps1: float, eps2: float) -> FloatArray:
-    """The collision weight gamma(z) (CONTROL_SPEC, with the eps ordering of erratum E2: 0 < eps2 < eps1).
+    """The collision weight gamma(z) (docs/control.md#collision, with the eps ordering of erratum E2: 0 < eps2 < eps1).
 
     ``0`` for z > eps1, ``phi(z)/z`` on [eps2, eps1], ``1/z`` on (0, eps2); C^1 on (0, inf). Callers clamp z > 0.
     """
@@ -166,10 +166,10 @@ def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, Bool
 
 
 def thrust_and_axis(u: FloatArray, mass: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Thrust and desired body z axis from the virtual acceleration (CONTROL_SPEC, erratum E3).
+    """Thrust and desired body z axis from the virtual acceleration (docs/control.md#thrust, erratum E3).
 
     ``f = g e3 - u``, ``T = m |f|``, ``r3* = f / |f|`` (at hover r3* = +e3: FRD z points down, rotors push up).
-    The paper prints ``r3* = (u - g e3)/|u - g e3|``, which at hover is -e3 (CONTROL_SPEC E3).
+    The paper prints ``r3* = (u - g e3)/|u - g e3|``, which at hover is -e3 (docs/control.md#e3).
 
     Args:
         u: (n, 3) [m/s^2, NED] (saturated, so f never vanishes); mass: (n,) [kg].
@@ -196,7 +196,7 @@ def body_rates(
     k_yaw: FloatArray,
     yaw_error: FloatArray,
 ) -> FloatArray:
-    """Angular-rate command (CONTROL_SPEC; feed-forward sign of erratum E4) plus the yaw-hold term.
+    """Angular-rate command (docs/control.md#rates; feed-forward sign of erratum E4) plus the yaw-hold term.
 
     ``Omega = n [e3]x R^T r3* - (m/T) P(e3) R^T [r3*]x du``, then ``Omega_z = -k_yaw wrap(psi - psi*)``.
 
@@ -219,7 +219,7 @@ def body_rates(
         b0, b1, b2 = a0 * r0 + c0 * r1 + e0 * r2, a1 * r0 + c1 * r1 + e1 * r2, a2 * r0 + c2 * r1 + e2 * r2
         q0, q1, q2 = a0 * d0 + c0 * d1 + e0 * d2, a1 * d0 + c1 * d1 + e1 * d2, a2 * d0 + c2 * d1 + e2 * d2
         s = m / T
-        # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
+        # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (docs/control.md#e4).
         out.append((-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -ky * ye))
     return np.array(out, dtype=np.float64).reshape(-1, 3)
 
@@ -321,7 +321,7 @@ def _finish(
     min_distance: float,
 ) -> ControlOutput:
     """Saturation, thrust, desired axis and body rates of one agent: one row of :func:`saturate`,
-    :func:`thrust_and_axis`, :func:`yaw_errors` and :func:`body_rates` (CONTROL_SPEC; errata E3, E4).
+    :func:`thrust_and_axis`, :func:`yaw_errors` and :func:`body_rates` (docs/control.md#thrust, #rates; E3, E4).
 
     Args:
         u_b, u_c: bearing (or leader PD) and collision terms [m/s^2, NED]; R: rows of the attitude FRD -> NED;
@@ -341,7 +341,7 @@ def _finish(
     s = mass / T
     n = gains.n
     yaw_error = (math.atan2(c0, a0) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi  # yaw_errors: atan2(R10, R00)
-    # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (CONTROL_SPEC E4).
+    # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (docs/control.md#e4).
     omega = (-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -gains.k_yaw * yaw_error)
     return ControlOutput(
         omega=np.array(omega, dtype=np.float64),
@@ -390,7 +390,7 @@ def follower_command(
     limits: Limits,
     yaw_ref: float = 0.0,
 ) -> ControlOutput:
-    """A follower's full command from bearings and relative velocities to its k neighbours (CONTROL_SPEC).
+    """A follower's full command from bearings and relative velocities to its k neighbours (docs/control.md#follower).
 
     ``u = u* + sum_j (-k_p P(g_ij) p_ij* + k_d vt_ij) + sum_j k_o gamma(d_ij) g_ij g_ij^T v_ij``, saturated, then
     thrust, desired axis and body rates. No absolute position enters.
@@ -434,7 +434,7 @@ def follower_command(
     for e, ((g0, g1, g2), (s0, s1, s2), (w0, w1, w2), (z0, z1, z2)) in enumerate(zip(g, p_s, v_ij, v_s, strict=True)):
         w0, w1, w2 = w0 - z0, w1 - z1, w2 - z2  # vt_ij = v_ij - v_ij*
         gs = g0 * s0 + g1 * s1 + g2 * s2
-        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (CONTROL_SPEC E1).
+        # The paper prints "- k_d vt_ij": with vt_ij = v_ij - v_ij* that is positive feedback (docs/control.md#e1).
         t0, t1, t2 = kd * w0 - kp * (s0 - g0 * gs), kd * w1 - kp * (s1 - g1 * gs), kd * w2 - kp * (s2 - g2 * gs)
         bx, by, bz = (t0, t1, t2) if e == 0 else (bx + t0, by + t1, bz + t2)
     u_b = (u_s[0] + bx, u_s[1] + by, u_s[2] + bz)

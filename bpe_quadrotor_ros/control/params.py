@@ -22,7 +22,7 @@ class Gains:
         kd: follower: relative-velocity gain k_d [1/s]; leader: PD velocity gain [1/s]. > 0.
         n: attitude gain n_i of the angular-rate law [1/s]. > 0.
         ko: collision-avoidance gain k_o (0 switches the term off). >= 0.
-        k_yaw: yaw-hold gain [1/s] (CONTROL_SPEC: the law leaves yaw unobserved). >= 0.
+        k_yaw: yaw-hold gain [1/s] (docs/control.md#yaw: the law leaves yaw unobserved). >= 0.
     """
 
     kp: float
@@ -44,7 +44,7 @@ class Gains:
 
 @dataclass(frozen=True)
 class CollisionParams:
-    """Collision-avoidance term parameters (CONTROL_SPEC, collision term; erratum E2: 0 < eps2 < eps1).
+    """Collision-avoidance term parameters (docs/control.md#collision; erratum E2: 0 < eps2 < eps1).
 
     Attributes:
         r: safety radius [m]; d_ij = |p_ij| - r.
@@ -65,7 +65,7 @@ class CollisionParams:
             raise InputError(f"r: must be >= 0, got {self.r!r}")
         if not 0.0 < self.eps2 < self.eps1:
             raise InputError(
-                "eps1, eps2: need 0 < eps2 < eps1 (CONTROL_SPEC erratum E2), "
+                "eps1, eps2: need 0 < eps2 < eps1 (erratum E2, docs/control.md#e2), "
                 f"got eps1={self.eps1!r}, eps2={self.eps2!r}"
             )
         if not 0.0 < self.z_floor < self.eps2:

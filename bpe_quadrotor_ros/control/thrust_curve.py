@@ -91,7 +91,7 @@ class QuadraticThrustCurve:
 class ArctanThrustCurve:
     """``T[N] = a atan(b x + c) + d`` with ``x = 100 u`` in percent (the paper's Kopis CineWhoop 3'' fit).
 
-    Defaults are the paper's fit (CONTROL_SPEC, flight experiment): 0.05 N at 0 %, 15.2 N at 100 %.
+    Defaults are the paper's fit (docs/control.md#scenarios, flight experiment): 0.05 N at 0 %, 15.2 N at 100 %.
     """
 
     a: float = 12.38808

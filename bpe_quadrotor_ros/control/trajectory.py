@@ -12,7 +12,7 @@ scenario S2). At a breakpoint every sampler returns the right-hand limit, so an 
 breakpoint starts from the correct values. Breakpoints may lie outside a mission window (e.g. a piecewise-linear
 function that holds its first value before its first knot has a breakpoint there): callers filter to their window.
 
-The paper's scenarios (CONTROL_SPEC "Scenarios of the paper") are :func:`paper_s1`, :func:`paper_s2` and
+The paper's scenarios (docs/control.md#scenarios) are :func:`paper_s1`, :func:`paper_s2` and
 :func:`paper_flight`; they are built from the same building blocks a user can compose in YAML.
 
 YAML schema (the experiment file's ``trajectory`` block, parsed by :func:`build_formation_trajectory`)
@@ -229,7 +229,7 @@ class TrajectorySample:
         p: (3,) position [m, NED].
         v: (3,) velocity [m/s, NED].
         a: (3,) acceleration [m/s^2, NED] (the paper's feed-forward ``u_i*``).
-        j: (3,) jerk [m/s^3, NED] (used for ``du_i``, CONTROL_SPEC thrust and attitude).
+        j: (3,) jerk [m/s^3, NED] (used for ``du_i``, docs/control.md#rates).
     """
 
     p: FloatArray
@@ -703,7 +703,7 @@ class FormationTrajectory:
 
 
 # --------------------------------------------------------------------------------------------------------------
-# The paper's scenarios (CONTROL_SPEC "Scenarios of the paper")
+# The paper's scenarios (docs/control.md#scenarios)
 # --------------------------------------------------------------------------------------------------------------
 _NORTH_STEP = (0.0, 0.2, 0.0)  # S1: every agent translates along y at 1/5 m/s
 

@@ -1,6 +1,6 @@
 """The mock vehicle's MAVLink side: a PX4-like autopilot state machine and its UDP transport.
 
-:class:`MockAutopilot` imitates PX4 SITL instance ``k-1`` on its offboard/API link (PX4_MAVLINK.md section 11,
+:class:`MockAutopilot` imitates PX4 SITL instance ``k-1`` on its offboard/API link (docs/px4.md section 11,
 details in sections 1-8): HEARTBEAT contents and boot mode, arming rules and the pre-flight disarm timeout,
 offboard entry only with a live setpoint stream, COMMAND_ACKs with the results PX4 gives, takeoff / hold / land /
 RTL, the offboard-loss failsafe, telemetry at PX4's onboard-link default rates, SET_MESSAGE_INTERVAL,
@@ -58,7 +58,7 @@ _PREARM = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 _CAPABILITIES = 8192 | 8 | 2 | 128 | 256 | 2048
 _SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # "v1.15.0 release", the PX4 generation the spec describes
 
-# Default stream rates of PX4's onboard (API) link [Hz] (PX4_MAVLINK.md section 7).
+# Default stream rates of PX4's onboard (API) link [Hz] (docs/px4.md section 7).
 DEFAULT_RATES: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
@@ -109,7 +109,7 @@ class LogOnce:
 
 @dataclass(frozen=True)
 class Px4Params:
-    """The PX4 parameters the mock honours, with PX4's defaults (PX4_MAVLINK.md sections 4-6).
+    """The PX4 parameters the mock honours, with PX4's defaults (docs/px4.md sections 4-6).
 
     Attributes:
         COM_OF_LOSS_T: offboard-signal timeout [s].
@@ -186,7 +186,7 @@ def _auto_mode(sub: int) -> Px4Mode:
 
 
 def decode_set_mode(base_mode: float, main: float, sub: float) -> tuple[Px4Mode | None, bool]:
-    """Commander's reading of DO_SET_MODE / SET_MODE (PX4_MAVLINK.md section 4).
+    """Commander's reading of DO_SET_MODE / SET_MODE (docs/px4.md section 4).
 
     Returns:
         ``(mode, supported)``: ``mode`` None means "no change" (unknown main mode: PX4 ACKs ACCEPTED);
@@ -275,7 +275,7 @@ class MockAutopilot:
     """PX4-like autopilot of one mock vehicle (pure: the caller passes the time).
 
     Args:
-        system_id: MAVLink system id (vehicle id k -> k; PX4_MAVLINK.md section 1).
+        system_id: MAVLink system id (vehicle id k -> k; docs/px4.md section 1).
         params: PX4 parameters.
         model: the physics this autopilot flies (read for telemetry and the land detector).
         boot_time: time [s] of boot, on the caller's clock (time_boot_ms counts from here).
@@ -299,7 +299,7 @@ class MockAutopilot:
         self.log = log if log is not None else LogOnce()
         self.mav = mavlink2.MAVLink(None, srcSystem=self.system_id, srcComponent=px4.MAV_COMP_ID_AUTOPILOT1)
         self.events: list[str] = []  # state-machine events since the caller last cleared it (for info logs)
-        # Arming and modes (boot: disarmed, Hold; PX4_MAVLINK.md section 2 "Boot mode").
+        # Arming and modes (boot: disarmed, Hold; docs/px4.md section 2 "Boot mode").
         self.armed = False
         self.intention: Px4Mode = MODES["HOLD"]
         self.nav: Px4Mode = MODES["HOLD"]
@@ -501,7 +501,7 @@ class MockAutopilot:
         self.armed = False
         self.failsafe = False
         if self.intention.name in ("LAND", "RTL", "TAKEOFF"):
-            self.intention = MODES["HOLD"]  # intention after disarm (PX4_MAVLINK.md section 5)
+            self.intention = MODES["HOLD"]  # intention after disarm (docs/px4.md section 5)
         self._enter(self.intention, now)
         self._hold_ground = True
         self._event(f"disarmed ({reason})")
@@ -592,7 +592,7 @@ class MockAutopilot:
         broadcast_ok = cmd in (px4.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 519)
         if not (msg.target_system == self.system_id or (msg.target_system == 0 and broadcast_ok)) or \
                 msg.target_component not in (0, px4.MAV_COMP_ID_AUTOPILOT1):
-            # v1.14+: wrong target -> ignored, no ACK (PX4_MAVLINK.md section 6).
+            # v1.14+: wrong target -> ignored, no ACK (docs/px4.md section 6).
             self.log("command for another system/component ignored",
                      f"command {cmd} target {msg.target_system}/{msg.target_component}")
             return []
@@ -929,7 +929,7 @@ class MockAutopilot:
 
 class UdpAutopilotEndpoint:
     """PX4's UDP link for one mock: bound to ``host:autopilot_port``, sends to ``host:client_port`` until the first
-    datagram arrives, then to that datagram's sender (partner latching, PX4_MAVLINK.md section 1).
+    datagram arrives, then to that datagram's sender (partner latching, docs/px4.md section 1).
 
     Args:
         autopilot_port: local UDP port (PX4: 14580 + instance).

@@ -4,7 +4,7 @@
 VISION_POSITION_ESTIMATE) and parses what it receives, robustly (malformed bytes become ``BAD_DATA`` records,
 never exceptions). The helpers decode a PX4 HEARTBEAT, look PX4 modes up by name, check a rate/thrust setpoint
 and map message names to ids; they are pure and tested without sockets. pymavlink's PyPI definitions lag
-upstream MAVLink (PX4_MAVLINK.md section 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
+upstream MAVLink (docs/px4.md section 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ _MODE_ALIASES = {
 
 @dataclass(frozen=True)
 class VehicleHeartbeat:
-    """A vehicle HEARTBEAT decoded by PX4's rules (PX4_MAVLINK.md section 2).
+    """A vehicle HEARTBEAT decoded by PX4's rules (docs/px4.md section 2).
 
     Attributes:
         armed: base_mode has MAV_MODE_FLAG_SAFETY_ARMED.
@@ -177,7 +177,7 @@ class MavlinkCodec:
     ) -> bytes:
         """SET_ATTITUDE_TARGET with body rates [rad/s, FRD] and normalised thrust ``u``; attitude ignored (128).
 
-        q is sent as identity (ignored by PX4 under mask 128, PX4_MAVLINK.md section 3).
+        q is sent as identity (ignored by PX4 under mask 128, docs/px4.md section 3).
         """
         return self._pack(
             self._tx.set_attitude_target_encode(
@@ -203,7 +203,7 @@ class MavlinkCodec:
         )
 
     def odometry(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray, v_ned: FloatArray | None) -> bytes:
-        """ODOMETRY: pose in LOCAL_NED, velocity in BODY_FRD, estimator MOCAP (PX4_MAVLINK.md section 9).
+        """ODOMETRY: pose in LOCAL_NED, velocity in BODY_FRD, estimator MOCAP (docs/px4.md section 9).
 
         Unknown velocity/rates are NaN; covariances unknown (first element NaN, as the MAVLink spec says).
         """

@@ -42,7 +42,7 @@ def default_endpoint(vehicle_id: int, offset: int = 0) -> str:
     """Endpoint of PX4 SITL's offboard/API link for vehicle id k (1-based), e.g. ``udpin:127.0.0.1:14540``.
 
     Vehicles 1-10: the link listens on the port PX4 instance k-1 sends to (``px4.sitl_ports``) and answers to
-    whoever speaks, as PX4's partner latching expects (PX4_MAVLINK.md section 1). Past instance 9 every PX4 sends
+    whoever speaks, as PX4's partner latching expects (docs/px4.md section 1). Past instance 9 every PX4 sends
     to the same port (14549), which only one listener can bind, so for vehicles 11 and up the link speaks first to
     the port PX4 binds (``udpout:127.0.0.1:14580+k-1``) and PX4 latches onto it. ``offset`` shifts all ports.
     """

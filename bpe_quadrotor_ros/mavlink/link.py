@@ -1,7 +1,7 @@
 """MAVLink link to one PX4 vehicle (real PX4, PX4 SITL or the mock): heartbeat, setpoints, commands, telemetry.
 
 The follower/leader nodes drive their vehicle through :class:`VehicleLink`. It follows PX4's rules as written
-in PX4_MAVLINK.md: its own 1 Hz onboard-controller HEARTBEAT, SET_ATTITUDE_TARGET with body rates [rad/s, FRD]
+in docs/px4.md: its own 1 Hz onboard-controller HEARTBEAT, SET_ATTITUDE_TARGET with body rates [rad/s, FRD]
 and normalised collective thrust (type_mask 128, section 3), COMMAND_LONG with COMMAND_ACK, retry and timeout
 like MAVSDK (section 8), a mode counted as entered only once a HEARTBEAT shows it, and the offboard switch asked
 for only after the setpoint stream has run (section 4). Like a companion computer, it asks PX4 to stream only
@@ -591,7 +591,7 @@ class VehicleLink:
     def set_mode(self, name: str) -> PendingCommand:
         """MAV_CMD_DO_SET_MODE to a PX4 mode; done when ACCEPTED **and** a later HEARTBEAT shows the mode.
 
-        OFFBOARD is only asked for once the setpoint stream has run (PX4_MAVLINK.md section 4); otherwise the
+        OFFBOARD is only asked for once the setpoint stream has run (docs/px4.md section 4); otherwise the
         returned command has already FAILED with the reason.
 
         Raises:

@@ -3,7 +3,7 @@
 :class:`MockVehicleCore` is what one ``mock_vehicle`` process did per loop iteration, with the time passed in, so
 that ``mock_vehicle`` (one vehicle) and ``mock_fleet`` (every vehicle of an experiment, one process) run the
 same code and cannot drift apart. It owns a :class:`~bpe_quadrotor_ros.mavlink.autopilot.MockAutopilot` (PX4's
-MAVLink behaviour, PX4_MAVLINK.md section 11) and its :class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`
+MAVLink behaviour, docs/px4.md section 11) and its :class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`
 (physics in fixed steps); it reads no clock, opens no socket and knows no ROS. The caller moves the datagrams
 (:class:`~bpe_quadrotor_ros.mavlink.autopilot.UdpAutopilotEndpoint`) and publishes the motion-capture samples
 (``ros_io`` turns them into ENU/FLU messages).
@@ -66,7 +66,7 @@ class VehicleSpec:
     """Everything that defines one mock vehicle.
 
     Attributes:
-        vehicle_id: vehicle id k >= 1: PX4 SITL instance k-1, MAVLink system id k (PX4_MAVLINK.md section 1).
+        vehicle_id: vehicle id k >= 1: PX4 SITL instance k-1, MAVLink system id k (docs/px4.md section 1).
         model: physical parameters.
         px4: PX4 parameters the autopilot honours.
         initial_position: (3,) start position [m, NED] (z: the floor).

@@ -1,4 +1,4 @@
-"""PX4 facts shared by the vehicle link and the mock autopilot (PX4_MAVLINK.md sections 1, 2, 4, 6).
+"""PX4 facts shared by the vehicle link and the mock autopilot (docs/px4.md sections 1, 2, 4, 6).
 
 Pure Python: numeric constants, the custom_mode codec, mode names and the SITL port rule.
 """
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-# MAVLink numeric constants (pymavlink 2.4.50 lacks some; PX4_MAVLINK.md section 10).
+# MAVLink numeric constants (pymavlink 2.4.50 lacks some; docs/px4.md section 10).
 MAV_TYPE_QUADROTOR = 2
 MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
@@ -130,7 +130,7 @@ def mode_name(main: int, sub: int) -> str:
 
 
 def base_mode_for(mode: Px4Mode, armed: bool, rates_only_offboard: bool = True) -> int:
-    """HEARTBEAT base_mode PX4 sends for a nav state (PX4_MAVLINK.md section 2 table)."""
+    """HEARTBEAT base_mode PX4 sends for a nav state (docs/px4.md section 2 table)."""
     flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if mode.main == MAIN_AUTO:
         flags |= MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED

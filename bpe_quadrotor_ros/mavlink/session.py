@@ -8,7 +8,7 @@ caller carries out, in the style of ``Mission.step(obs)`` and ``MockAutopilot.ti
 it from a reader thread (``on_*``) and a ticker thread (:meth:`LinkSession.service` at
 :meth:`LinkSession.next_due`); unit tests drive it with explicit times.
 
-Rules (PX4_MAVLINK.md sections 2, 4, 6, 8):
+Rules (docs/px4.md sections 2, 4, 6, 8):
 
 - Our HEARTBEAT goes out every ``heartbeat_period_s``; one that could not go out (a ``udpin`` link that has not
   heard its vehicle yet) is retried as soon as the vehicle's HEARTBEAT arrives, else a period later.
@@ -50,7 +50,7 @@ STATUSTEXT_MAX_CHUNKS = 32
 STATUSTEXT_HISTORY = 100
 
 # What the link asks PX4 to stream [Hz] (0 = off), in this order (largest saving first). PX4's onboard link streams
-# hundreds of messages/s by default (PX4_MAVLINK.md section 7; the mock's ``autopilot.DEFAULT_RATES``: 252/s), each
+# hundreds of messages/s by default (docs/px4.md section 7; the mock's ``autopilot.DEFAULT_RATES``: 252/s), each
 # parsed in Python, and each datagram costs a reader wake-up (measured 0.1-0.2 ms of CPU on the 2-core machine, far
 # more than the decoding itself); with this plan the mock sends 27/s. The link reads only HEARTBEAT (constant 1 Hz,
 # cannot be set), COMMAND_ACK and STATUSTEXT (event driven), EXTENDED_SYS_STATE (LinkStatus.landed_state),
@@ -169,7 +169,7 @@ class StreamRate:
 
     @property
     def interval_us(self) -> float:
-        """MAV_CMD_SET_MESSAGE_INTERVAL param2 [us]: -1 stops the stream (PX4_MAVLINK.md section 6)."""
+        """MAV_CMD_SET_MESSAGE_INTERVAL param2 [us]: -1 stops the stream (docs/px4.md section 6)."""
         return -1.0 if self.rate_hz == 0.0 else 1e6 / self.rate_hz
 
     def __str__(self) -> str:
@@ -362,7 +362,7 @@ class LinkSession:
         else:
             state = f"setpoint stream too young: {self._sp_run} setpoints over {run:.2f} s"
         return False, (
-            f"offboard needs a running setpoint stream first (PX4_MAVLINK.md section 4): {state}; need >= "
+            f"offboard needs a running setpoint stream first (docs/px4.md section 4): {state}; need >= "
             f"{s.offboard_min_setpoints} setpoints over >= {s.offboard_min_stream_s} s with gaps <= "
             f"{s.offboard_max_gap_s} s"
         )
@@ -405,7 +405,7 @@ class LinkSession:
 
         param1 carries MAV_MODE_FLAG_SAFETY_ARMED when the last HEARTBEAT showed the vehicle armed (as MAVSDK
         sends). OFFBOARD without a running setpoint stream is not sent: the returned update holds its FAILED
-        result (PX4_MAVLINK.md section 4).
+        result (docs/px4.md section 4).
         """
         label = f"set_mode({mode.name})"
         ticket = self._new_ticket()

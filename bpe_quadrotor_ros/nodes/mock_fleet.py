@@ -1,7 +1,7 @@
 """Mock PX4 fleet node: every mock vehicle of an experiment in one process, and the motion capture that sees them.
 
 Each vehicle k is still its own PX4 SITL-like MAVLink endpoint (system id k, binds UDP 127.0.0.1:14580+k-1+offset,
-sends to 14540+k-1+offset, then to whoever spoke first; PX4_MAVLINK.md section 11), with its own arming rules,
+sends to 14540+k-1+offset, then to whoever spoke first; docs/px4.md section 11), with its own arming rules,
 modes and failsafes: one :class:`~bpe_quadrotor_ros.mavlink.mock_core.MockVehicleCore` and one UDP endpoint per
 vehicle. One node (``mock_fleet``) publishes every vehicle's motion capture, as a motion-capture bridge does
 (REP 103 ENU/FLU, frame "world"). ``mock_vehicle`` is this node with one vehicle.

@@ -1,7 +1,7 @@
 """Mock PX4 vehicle node: a SITL-like quadrotor on MAVLink, plus the motion-capture system that sees it.
 
 One process per vehicle id k. It behaves like PX4 SITL instance k-1 on the offboard/API link (system id k, binds UDP
-127.0.0.1:14580+k-1+offset, sends to 14540+k-1+offset, then to whoever spoke first; PX4_MAVLINK.md section 11)
+127.0.0.1:14580+k-1+offset, sends to 14540+k-1+offset, then to whoever spoke first; docs/px4.md section 11)
 and publishes the vehicle's pose and twist as a motion-capture arena would (REP 103 ENU/FLU, frame "world").
 It is :mod:`~bpe_quadrotor_ros.nodes.mock_fleet` with one vehicle: the same per-vehicle core
 (:class:`~bpe_quadrotor_ros.mavlink.mock_core.MockVehicleCore`) and the same executor-less deadline loop; only the

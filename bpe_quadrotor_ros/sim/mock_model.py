@@ -4,7 +4,7 @@ The mock autopilot hands this model a setpoint; the model turns it into body rat
 collective thrust [N] and integrates ``sim/vehicle.py`` at a fixed step, whatever the command rate:
 
 - :class:`RateSetpoint` (OFFBOARD, SET_ATTITUDE_TARGET with attitude ignored): rates pass to the first-order
-  rate loop; a NaN rate means "hold the current rate on that axis" (PX4_MAVLINK.md section 3, [S15]).
+  rate loop; a NaN rate means "hold the current rate on that axis" (docs/px4.md section 3, [S15]).
 - :class:`AttitudeSetpoint` (OFFBOARD with a quaternion): a proportional attitude loop gives the rates.
 - :class:`PositionSetpoint` (HOLD, TAKEOFF, LAND, RTL): a cascaded P position / PI velocity controller, the
   mock's stand-in for PX4's multicopter position controller, with velocity limits and a tilt limit.
@@ -30,7 +30,7 @@ from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_po
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState, hover_state, step
 
-DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (CONTROL_SPEC, flight experiment)
+DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (docs/control.md#scenarios, flight experiment)
 MAX_RATE = math.radians(1000.0)  # [rad/s] commanded body rates are clipped here (PX4 MC_*RATE_MAX order)
 
 # Names of the clamps step() may report (the node logs each once).
@@ -280,7 +280,7 @@ class MockModel:
         e_v = v_sp - v
         self._integral = np.clip(self._integral + g.ki_vel * e_v * dt, -g.i_max, g.i_max)
         a = g.kp_vel * e_v + self._integral
-        f = GRAVITY * E3 - a  # specific force the rotors must give, NED (CONTROL_SPEC E3)
+        f = GRAVITY * E3 - a  # specific force the rotors must give, NED (docs/control.md#e3)
         f[2] = max(f[2], 0.3 * GRAVITY)  # never command rotors to push down
         f_xy = math.hypot(f[0], f[1])
         max_xy = f[2] * math.tan(g.max_tilt)
@@ -288,7 +288,7 @@ class MockModel:
             f[:2] *= max_xy / f_xy
         thrust_n = self.params.mass * float(np.linalg.norm(f))
         b = R.T @ (f / np.linalg.norm(f))  # desired body z axis in body coordinates
-        rates = g.k_att * np.array([-b[1], b[0], 0.0])  # n [e3]x R^T r3* (CONTROL_SPEC, attitude law)
+        rates = g.k_att * np.array([-b[1], b[0], 0.0])  # n [e3]x R^T r3* (docs/control.md#rates)
         yaw = math.atan2(R[1, 0], R[0, 0])
         rates[2] = -g.k_yaw * wrap_angle(yaw - sp.yaw)
         u, _ = self.params.thrust_curve.command(thrust_n)
