@@ -4,9 +4,16 @@
 Every problem is a :class:`~bpe_quadrotor_ros.errors.ConfigError` of the form ``"<file>: <key path>: <reason>"``
 (graph problems a :class:`~bpe_quadrotor_ros.errors.TopologyError`): malformed YAML, unknown keys (with the
 closest known key), missing keys, wrong types (a bool is not a number), non-finite numbers, bad gains, a sensing
-graph that is not a leader-follower tree numbered as CONTROL_SPEC requires (with the renumbering that fixes it),
-eps ordering (CONTROL_SPEC E2), trajectory ids that do not match the agents, a desired trajectory that leaves
-the geofence.
+graph that is not a leader-follower tree numbered as docs/control.md requires (with the renumbering that fixes
+it), eps ordering (docs/control.md E2), trajectory ids that do not match the agents, a desired trajectory that
+leaves the geofence, numbers outside their sane range (every rate, duration, step and count has one, given in the
+error), duplicate keys at any level (with both lines).
+
+Hostile input is refused cheaply, before any work that grows with it: files over :data:`MAX_FILE_BYTES`, text that
+is not UTF-8, documents whose alias expansion exceeds :data:`MAX_NODES` nodes or :data:`MAX_EXPANDED_CHARS`
+characters ("billion laughs"), nesting deeper than :data:`MAX_DEPTH`, scalars longer than
+:data:`MAX_SCALAR_CHARS`, integers longer than :data:`MAX_INT_DIGITS` digits. No message formats an unbounded
+value: reprs are cut to about 80 characters.
 
 Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` optional)::
 
@@ -40,6 +47,8 @@ import difflib
 import heapq
 import math
 import os
+import re
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -89,6 +98,27 @@ __all__ = [
 PACKAGE = "bpe_quadrotor_ros"
 ROLES = ("leader", "follower")
 GEOFENCE_CHECK_DT_S = 0.05  # desired trajectories are sampled this finely to check they stay in the geofence
+_GEOFENCE_CHUNK = 20_000  # samples per block of the geofence check (bounded memory for long missions)
+
+# Bounds on a document, checked before any work that grows with it (an experiment file is a few kB).
+MAX_FILE_BYTES = 256 * 1024  # [bytes] larger files are refused unread (libyaml parses this in ~0.3 s)
+MAX_NODES = 100_000  # YAML nodes after alias expansion
+MAX_EXPANDED_CHARS = 2_000_000  # scalar characters after alias expansion (bounds any repr of any value)
+MAX_DEPTH = 64  # nesting of mappings and sequences
+MAX_SCALAR_CHARS = 10_000  # one scalar (a description included)
+MAX_INT_DIGITS = 30  # one integer literal (int() of thousands of digits is slow, then refused by Python)
+MAX_AGENTS = 254  # MAVLink system ids 1..254
+
+# Sane ranges of the numbers a loop, a buffer or a timer is sized from (each error gives the range).
+MAX_RATE_HZ = 1000.0  # rates.control_hz, rates.mocap_hz in (0, 1000] Hz
+MAX_DURATION_S = 86_400.0  # mission.duration_s in (0, one day]
+MAX_WAIT_S = 3_600.0  # mission.settle_s, safety.hold_before_land_s in [0, 1 h]
+MAX_STALENESS_S = 60.0  # safety.staleness_s in (0, 60] s
+MAX_DISTANCE_M = 1_000.0  # take-off altitude, start tolerance, initial offsets [m] (or [m/s])
+MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
+MAX_TAU_S = 10.0  # sim.rate_tau, sim.thrust_tau in [0, 10] s
+MAX_SEED = 2**63 - 1
+_MSG_CHARS = 80  # values quoted in messages are cut to this
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -228,7 +258,7 @@ class FormationConfig:
         for a in self.agents:
             if a.id == agent_id and not isinstance(agent_id, bool):
                 return a
-        raise ConfigError(f"{self.source}: no agent with id {agent_id!r}; known ids {[a.id for a in self.agents]}")
+        raise ConfigError(f"{self.source}: no agent with id {short(agent_id)}; known ids {[a.id for a in self.agents]}")
 
     @property
     def leader(self) -> AgentConfig:
@@ -249,6 +279,23 @@ class FormationConfig:
 # ----------------------------------------------------------------------------------------------------------------
 # Field helpers
 # ----------------------------------------------------------------------------------------------------------------
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxdict, _REPR.maxlist, _REPR.maxtuple, _REPR.maxset = 2, 4, 4, 4, 4
+_REPR.maxstring, _REPR.maxlong, _REPR.maxother = _MSG_CHARS, 40, _MSG_CHARS
+
+
+def short(value: Any) -> str:
+    """A repr of ``value`` for an error message: at most ~80 characters, and cheap however large the value."""
+    text = _REPR.repr(value)
+    return text if len(text) <= _MSG_CHARS else text[: _MSG_CHARS - 3] + "..."
+
+
+def _interval(lo: float | None, lo_strict: bool, hi: float | None) -> str:
+    left = "(-inf" if lo is None else f"{'(' if lo_strict else '['}{lo:g}"
+    right = "inf)" if hi is None else f"{hi:g}]"
+    return f"{left}, {right}"
+
+
 def _section(
     data: Mapping[str, Any], key: str, where: str, required: Sequence[str], optional: Sequence[str]
 ) -> Mapping[str, Any]:
@@ -267,22 +314,24 @@ def _num(
     lo: float | None = None,
     lo_strict: bool = True,
     hi: float | None = None,
+    unit: str = "",
 ) -> float:
     if key not in spec:
         if default is None:
             raise ConfigError(f"{where}.{key}: required key is missing")
         return default
     v = spec_number(spec[key], f"{where}.{key}")
+    unit_range = f" (range {_interval(lo, lo_strict, hi)}{' ' + unit if unit else ''})" if hi is not None else ""
     if lo is not None and (v <= lo if lo_strict else v < lo):
-        raise ConfigError(f"{where}.{key}: must be {'>' if lo_strict else '>='} {lo:g}, got {v:g}")
+        raise ConfigError(f"{where}.{key}: must be {'>' if lo_strict else '>='} {lo:g}{unit_range}, got {v:g}")
     if hi is not None and v > hi:
-        raise ConfigError(f"{where}.{key}: must be <= {hi:g}, got {v:g}")
+        raise ConfigError(f"{where}.{key}: must be <= {hi:g}{unit_range}, got {v:g}")
     return v
 
 
 def _int(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} ({value!r})")
+        raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} ({short(value)})")
     return value
 
 
@@ -327,7 +376,7 @@ def _gain_bound(kd: float, n_i: int) -> float:
 
 def gain_condition_warnings(cfg: FormationConfig) -> list[str]:
     """One warning per follower that violates the paper's gain condition ``k_d > 1``,
-    ``0 < k_p < 4/N_i - 4/(k_d^2 N_i^3)`` (CONTROL_SPEC: sufficient, not necessary; never a refusal)."""
+    ``0 < k_p < 4/N_i - 4/(k_d^2 N_i^3)`` (docs/control.md: sufficient, not necessary; never a refusal)."""
     out: list[str] = []
     for a in cfg.followers:
         n_i = len(a.neighbours)
@@ -355,7 +404,9 @@ _THRUST_TYPES = ("linear", "quadratic", "arctan")
 
 def _thrust_curve(spec: Any, mass: float, where: str) -> ThrustCurve:
     if not isinstance(spec, Mapping) or "type" not in spec:
-        raise ConfigError(f"{where}: expected a mapping with 'type' (one of {', '.join(_THRUST_TYPES)}), got {spec!r}")
+        raise ConfigError(
+            f"{where}: expected a mapping with 'type' (one of {', '.join(_THRUST_TYPES)}), got {short(spec)}"
+        )
     kind = spec_str(spec["type"], f"{where}.type", _THRUST_TYPES)
     curve: ThrustCurve
     if kind == "linear":
@@ -454,7 +505,7 @@ def _mapping_text(mapping: Mapping[int, int]) -> str:
 
 
 def _check_topology(agents: Sequence[AgentConfig], index: Mapping[int, int], where: str) -> None:
-    """CONTROL_SPEC conventions: agent 1 the leader, N_i a non-empty subset of {1..i-1}, acyclic."""
+    """docs/control.md conventions: agent 1 the leader, N_i a non-empty subset of {1..i-1}, acyclic."""
     ids = {a.id for a in agents}
     leaders = [a for a in agents if a.role == "leader"]
     if not leaders:
@@ -493,7 +544,7 @@ def _check_topology(agents: Sequence[AgentConfig], index: Mapping[int, int], whe
     if leader.id != 1:
         mapping = _renumbering(graph, leader.id)
         raise TopologyError(
-            f"{where}agents[{index[leader.id]}]: the leader must be agent 1 (CONTROL_SPEC conventions), "
+            f"{where}agents[{index[leader.id]}]: the leader must be agent 1 (docs/control.md conventions), "
             f"it is agent {leader.id}; renumber old->new: {_mapping_text(mapping)} "
             "(and rename the neighbours and trajectory keys accordingly)"
         )
@@ -503,7 +554,7 @@ def _check_topology(agents: Sequence[AgentConfig], index: Mapping[int, int], whe
             mapping = _renumbering(graph, leader.id)
             raise TopologyError(
                 f"{where}agents[{index[a.id]}].neighbours: agent {a.id} senses {higher}, a higher number "
-                f"(CONTROL_SPEC: N_i must be a subset of 1..i-1); renumber old->new: {_mapping_text(mapping)} "
+                f"(docs/control.md: N_i must be a subset of 1..i-1); renumber old->new: {_mapping_text(mapping)} "
                 "(and rename the neighbours and trajectory keys accordingly)"
             )
 
@@ -525,7 +576,9 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
 
     raw_agents = data["agents"]
     if not isinstance(raw_agents, list) or not raw_agents:
-        raise ConfigError(f"{where}agents: expected a non-empty list of agents, got {raw_agents!r}")
+        raise ConfigError(f"{where}agents: expected a non-empty list of agents, got {short(raw_agents)}")
+    if len(raw_agents) > MAX_AGENTS:
+        raise ConfigError(f"{where}agents: at most {MAX_AGENTS} agents (MAVLink system ids), got {len(raw_agents)}")
     agents: list[AgentConfig] = []
     index: dict[int, int] = {}
     for k, spec in enumerate(raw_agents):
@@ -540,7 +593,7 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
         if nbrs_raw is None:
             nbrs_raw = []
         if not isinstance(nbrs_raw, list):
-            raise ConfigError(f"{w}.neighbours: expected a list of agent ids, got {nbrs_raw!r}")
+            raise ConfigError(f"{w}.neighbours: expected a list of agent ids, got {short(nbrs_raw)}")
         nbrs = tuple(_int(j, f"{w}.neighbours[{m}]") for m, j in enumerate(nbrs_raw))
         own_gains = spec.get("gains") or {}
         check_keys(own_gains, f"{w}.gains", (), _GAIN_KEYS)
@@ -572,17 +625,25 @@ def _vec3(
 def _check_geofence(traj: FormationTrajectory, safety: SafetyConfig, duration_s: float, where: str) -> None:
     """The desired trajectories over [0, duration] must stay inside the geofence (else the mission would abort)."""
     k = max(2, math.ceil(duration_s / GEOFENCE_CHECK_DT_S) + 1)
-    t = np.linspace(0.0, duration_s, k)
-    p = traj.sample_many(t)[0]  # (k, n, 3)
+    t_all = np.linspace(0.0, duration_s, k)
     lo, hi = np.array(safety.geofence_min), np.array(safety.geofence_max)
-    outside = np.any((p < lo) | (p > hi), axis=2)  # (k, n)
-    if np.any(outside):
-        ti, ai = np.argwhere(outside)[0]
+    p_min, p_max = np.full(3, np.inf), np.full(3, -np.inf)
+    first: tuple[float, int, list[float]] | None = None
+    for start in range(0, k, _GEOFENCE_CHUNK):  # blocks: memory stays bounded on a day-long mission
+        t = t_all[start : start + _GEOFENCE_CHUNK]
+        p = traj.sample_many(t)[0]  # (k, n, 3)
+        p_min, p_max = np.minimum(p_min, p.min(axis=(0, 1))), np.maximum(p_max, p.max(axis=(0, 1)))
+        outside = np.any((p < lo) | (p > hi), axis=2)  # (k, n)
+        if first is None and np.any(outside):
+            ti, ai = np.argwhere(outside)[0]
+            first = (float(t[ti]), int(ai), np.round(p[ti, ai], 3).tolist())
+    if first is not None:
+        t_out, ai, p_out = first
         raise ConfigError(
             f"{where}safety: the desired trajectory of agent {traj.ids[ai]} leaves the geofence "
-            f"{list(safety.geofence_min)}..{list(safety.geofence_max)} at t = {t[ti]:.2f} s "
-            f"(p* = {np.round(p[ti, ai], 3).tolist()} m NED); desired extent over the mission: "
-            f"min {np.round(p.min(axis=(0, 1)), 3).tolist()}, max {np.round(p.max(axis=(0, 1)), 3).tolist()}"
+            f"{list(safety.geofence_min)}..{list(safety.geofence_max)} at t = {t_out:.2f} s "
+            f"(p* = {p_out} m NED); desired extent over the mission: "
+            f"min {np.round(p_min, 3).tolist()}, max {np.round(p_max, 3).tolist()}"
         )
 
 
@@ -601,11 +662,12 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         raise ConfigError(f"{source}: the document must be a mapping, got {type(data).__name__}")
     # Top-level keys without the "<key path>." prefix of check_keys, which would read "<source>: .key".
     for key in data:
-        if key not in _TOP_REQUIRED + _TOP_OPTIONAL:
+        if not isinstance(key, str) or key not in _TOP_REQUIRED + _TOP_OPTIONAL:
             known = list(_TOP_REQUIRED + _TOP_OPTIONAL)
-            close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+            label = key if isinstance(key, str) and len(key) <= _MSG_CHARS else short(key)
+            close = difflib.get_close_matches(label, known, n=1, cutoff=0.6)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise ConfigError(f"{where}{key}: unknown key{hint}; known keys: {', '.join(known)}")
+            raise ConfigError(f"{where}{label}: unknown key{hint}; known keys: {', '.join(known)}")
     for key in _TOP_REQUIRED:
         if key not in data:
             raise ConfigError(f"{where}{key}: required key is missing")
@@ -640,18 +702,20 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     r = _section(data, "rates", where, (), ("control_hz", "mocap_hz"))
     rw = f"{where}rates"
     rates = RatesConfig(
-        control_hz=_num(r, "control_hz", rw, RatesConfig.control_hz, lo=0.0),
-        mocap_hz=_num(r, "mocap_hz", rw, RatesConfig.mocap_hz, lo=0.0),
+        control_hz=_num(r, "control_hz", rw, RatesConfig.control_hz, lo=0.0, hi=MAX_RATE_HZ, unit="Hz"),
+        mocap_hz=_num(r, "mocap_hz", rw, RatesConfig.mocap_hz, lo=0.0, hi=MAX_RATE_HZ, unit="Hz"),
     )
 
     s = _section(data, "safety", where, (), ("staleness_s", "geofence_min", "geofence_max", "hold_before_land_s"))
     sw = f"{where}safety"
     ds = SafetyConfig()
     safety = SafetyConfig(
-        staleness_s=_num(s, "staleness_s", sw, ds.staleness_s, lo=0.0),
+        staleness_s=_num(s, "staleness_s", sw, ds.staleness_s, lo=0.0, hi=MAX_STALENESS_S, unit="s"),
         geofence_min=_vec3(s, "geofence_min", sw, ds.geofence_min),
         geofence_max=_vec3(s, "geofence_max", sw, ds.geofence_max),
-        hold_before_land_s=_num(s, "hold_before_land_s", sw, ds.hold_before_land_s, lo=0.0, lo_strict=False),
+        hold_before_land_s=_num(
+            s, "hold_before_land_s", sw, ds.hold_before_land_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S, unit="s"
+        ),
     )
     for axis, lo, hi in zip("xyz", safety.geofence_min, safety.geofence_max, strict=False):
         if not lo < hi:
@@ -660,10 +724,14 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     m = _section(data, "mission", where, ("duration_s",), ("takeoff_altitude_m", "start_tolerance_m", "settle_s"))
     mw = f"{where}mission"
     mission = MissionConfig(
-        duration_s=_num(m, "duration_s", mw, lo=0.0),
-        takeoff_altitude_m=_num(m, "takeoff_altitude_m", mw, MissionConfig.takeoff_altitude_m, lo=0.0),
-        start_tolerance_m=_num(m, "start_tolerance_m", mw, MissionConfig.start_tolerance_m, lo=0.0),
-        settle_s=_num(m, "settle_s", mw, MissionConfig.settle_s, lo=0.0, lo_strict=False),
+        duration_s=_num(m, "duration_s", mw, lo=0.0, hi=MAX_DURATION_S, unit="s"),
+        takeoff_altitude_m=_num(
+            m, "takeoff_altitude_m", mw, MissionConfig.takeoff_altitude_m, lo=0.0, hi=MAX_DISTANCE_M, unit="m"
+        ),
+        start_tolerance_m=_num(
+            m, "start_tolerance_m", mw, MissionConfig.start_tolerance_m, lo=0.0, hi=MAX_DISTANCE_M, unit="m"
+        ),
+        settle_s=_num(m, "settle_s", mw, MissionConfig.settle_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S, unit="s"),
     )
 
     sm = _section(
@@ -675,25 +743,39 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     )
     smw = f"{where}sim"
     sim = SimConfig(
-        dt=_num(sm, "dt", smw, SimConfig.dt, lo=0.0),
+        dt=_num(sm, "dt", smw, SimConfig.dt, lo=0.0, hi=MAX_DT_S, unit="s"),
         initial_position_offset_m=_num(
-            sm, "initial_position_offset_m", smw, SimConfig.initial_position_offset_m, lo=0.0, lo_strict=False
+            sm,
+            "initial_position_offset_m",
+            smw,
+            SimConfig.initial_position_offset_m,
+            lo=0.0,
+            lo_strict=False,
+            hi=MAX_DISTANCE_M,
         ),
         initial_velocity_offset_mps=_num(
-            sm, "initial_velocity_offset_mps", smw, SimConfig.initial_velocity_offset_mps, lo=0.0, lo_strict=False
+            sm,
+            "initial_velocity_offset_mps",
+            smw,
+            SimConfig.initial_velocity_offset_mps,
+            lo=0.0,
+            lo_strict=False,
+            hi=MAX_DISTANCE_M,
         ),
         seed=_int(sm.get("seed", SimConfig.seed), f"{smw}.seed"),
-        rate_tau=_num(sm, "rate_tau", smw, SimConfig.rate_tau, lo=0.0, lo_strict=False),
-        thrust_tau=_num(sm, "thrust_tau", smw, SimConfig.thrust_tau, lo=0.0, lo_strict=False),
+        rate_tau=_num(sm, "rate_tau", smw, SimConfig.rate_tau, lo=0.0, lo_strict=False, hi=MAX_TAU_S, unit="s"),
+        thrust_tau=_num(sm, "thrust_tau", smw, SimConfig.thrust_tau, lo=0.0, lo_strict=False, hi=MAX_TAU_S, unit="s"),
     )
-    if sim.seed < 0:
-        raise ConfigError(f"{smw}.seed: must be >= 0, got {sim.seed}")
+    if sim.dt < MIN_DT_S:
+        raise ConfigError(f"{smw}.dt: must be >= {MIN_DT_S:g} (range [{MIN_DT_S:g}, {MAX_DT_S:g}] s), got {sim.dt:g}")
+    if not 0 <= sim.seed <= MAX_SEED:
+        raise ConfigError(f"{smw}.seed: must be >= 0 and <= 2**63 - 1 (range [0, {MAX_SEED}]), got {sim.seed}")
 
     tw = f"{where}trajectory"
     trajectory = build_formation_trajectory(data["trajectory"], tw)
     want = tuple(a.id for a in agents)
     if trajectory.ids != want:
-        what = f"scenario {data['trajectory'].get('scenario')!r}" if "scenario" in data["trajectory"] else "agents"
+        what = f"scenario {short(data['trajectory'].get('scenario'))}" if "scenario" in data["trajectory"] else "agents"
         raise ConfigError(
             f"{tw}: {what} defines agents {list(trajectory.ids)} but the formation has agents {list(want)}"
         )
@@ -714,6 +796,145 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     )
 
 
+# ----------------------------------------------------------------------------------------------------------------
+# Reading: a bounded YAML loader
+# ----------------------------------------------------------------------------------------------------------------
+_BaseLoader: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: a 1 MB file in ~0.1 s
+_INT_TAG = "tag:yaml.org,2002:int"
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+class _Loader(_BaseLoader):
+    """SafeLoader that refuses duplicate keys (the second one silently replaced the first) and reads ``1e7`` and
+    ``1.0e7`` as floats (YAML 1.2; YAML 1.1 wants ``1.0e+7`` and made them strings: "expected a number, got str")."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        # A backstop of _check_tree's (tag, text) comparison: keys written differently but equal (1 and 0x1).
+        counts: dict[Any, list[int]] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == _MERGE_TAG:
+                continue
+            try:
+                counts.setdefault(self.construct_object(key_node, deep=deep), []).append(key_node.start_mark.line)
+            except TypeError:
+                continue
+        for key, lines in counts.items():
+            if len(lines) > 1:
+                raise yaml.constructor.ConstructorError(
+                    None,
+                    None,
+                    f"duplicate key {short(key)} (line {lines[1] + 1}, first at line {lines[0] + 1})",
+                    node.start_mark,
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _check_tree(root: yaml.Node, source: str) -> None:
+    """Refuse a composed document that is too big once its aliases are expanded, too deep, recursive, has an
+    over-long scalar or integer, or a duplicate key; O(distinct nodes), so a billion-laughs bomb fails fast."""
+    size: dict[int, tuple[int, int]] = {}  # id(node) -> (nodes, scalar chars) after expansion
+    on_path: set[int] = set()
+
+    def where(path: list[str]) -> str:
+        return ".".join(path) if path else "(document)"
+
+    def too_big(path: list[str]) -> ConfigError:
+        return ConfigError(
+            f"{source}: {where(path)}: the document is too large once its aliases are expanded (more than "
+            f"{MAX_NODES} nodes or {MAX_EXPANDED_CHARS} characters); refused"
+        )
+
+    def walk(node: yaml.Node, path: list[str]) -> tuple[int, int]:
+        nid = id(node)
+        if nid in size:
+            return size[nid]
+        if nid in on_path:
+            raise ConfigError(f"{source}: {where(path)}: recursive alias (a value contains itself)")
+        if len(path) > MAX_DEPTH:
+            raise ConfigError(f"{source}: {where(path)}: nested deeper than {MAX_DEPTH} levels")
+        line = node.start_mark.line + 1
+        if isinstance(node, yaml.ScalarNode):
+            n_chars = len(node.value)
+            if n_chars > MAX_SCALAR_CHARS:
+                raise ConfigError(
+                    f"{source}: {where(path)}: value at line {line} is {n_chars} characters long "
+                    f"(at most {MAX_SCALAR_CHARS})"
+                )
+            if node.tag == _INT_TAG and n_chars > MAX_INT_DIGITS:
+                raise ConfigError(
+                    f"{source}: {where(path)}: integer at line {line} has {n_chars} digits (at most {MAX_INT_DIGITS})"
+                )
+            size[nid] = (1, n_chars + 1)
+            return size[nid]
+        on_path.add(nid)
+        nodes, chars = 1, 0
+        if isinstance(node, yaml.SequenceNode):
+            children = [(item, f"[{k}]") for k, item in enumerate(node.value)]
+        else:
+            children = []
+            first_line: dict[tuple[str, str], str] = {}
+            for key_node, value_node in node.value:
+                if isinstance(key_node, yaml.ScalarNode) and key_node.tag != _MERGE_TAG:
+                    k = (key_node.tag, key_node.value)
+                    mark = key_node.start_mark
+                    at = f"line {mark.line + 1}, column {mark.column + 1}"
+                    if k in first_line:
+                        name = key_node.value[:_MSG_CHARS]
+                        raise ConfigError(
+                            f"{source}: {where(path + [name])}: duplicate key at {at} (first at {first_line[k]}); "
+                            "the second would silently replace the first"
+                        )
+                    first_line[k] = at
+                label = key_node.value[:_MSG_CHARS] if isinstance(key_node, yaml.ScalarNode) else "<key>"
+                children.append((key_node, label))
+                children.append((value_node, label))
+        for child, label in children:
+            if label.startswith("[") and path:
+                child_path = path[:-1] + [path[-1] + label]
+            else:
+                child_path = path + [label]
+            c_nodes, c_chars = walk(child, child_path)
+            nodes, chars = nodes + c_nodes, chars + c_chars
+            if nodes > MAX_NODES or chars > MAX_EXPANDED_CHARS:
+                raise too_big(path)
+        on_path.discard(nid)
+        size[nid] = (nodes, chars)
+        return size[nid]
+
+    walk(root, [])
+
+
+def _read_yaml(text: str, source: str) -> Any:
+    """Parse one YAML document under the bounds above; ConfigError on anything wrong with it."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_tree(node, source)
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(f"{source}: malformed YAML: {at}{problem[:200]}") from None
+    except ConfigError:
+        raise
+    except (ValueError, OverflowError) as exc:  # a constructor's int()/datetime() on a bad scalar
+        raise ConfigError(f"{source}: malformed YAML: bad value ({str(exc)[:200]})") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: malformed YAML: nested too deeply") from None
+    finally:
+        loader.dispose()
+
+
 def load_config(path: str | os.PathLike[str]) -> FormationConfig:
     """Read and validate an experiment YAML.
 
@@ -721,21 +942,25 @@ def load_config(path: str | os.PathLike[str]) -> FormationConfig:
         path: the file (a shipped name such as ``"paper_flight"`` goes through :func:`resolve_config` first).
 
     Raises:
-        ConfigError: ``"<file>: <key path>: <reason>"`` (unreadable file, malformed YAML with its line, ...).
+        ConfigError: ``"<file>: <key path>: <reason>"`` (unreadable, too large or not UTF-8 file, malformed YAML
+            with its line, duplicate keys, an alias bomb, ...).
     """
     p = Path(path)
     source = str(p)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)  # never more: a huge file is refused unread
     except OSError as exc:
         raise ConfigError(f"{source}: cannot read the file ({exc.strerror or exc})") from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(f"{source}: the file is larger than {MAX_FILE_BYTES} bytes; not an experiment config")
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{source}: malformed YAML: {at}{problem}") from None
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{source}: not a UTF-8 text file (byte 0x{raw[exc.start]:02x} at offset {exc.start})"
+        ) from None
+    data = _read_yaml(text, source)
     if data is None:
         raise ConfigError(f"{source}: the file is empty")
     return parse_config(data, source)

@@ -17,13 +17,24 @@ from typing import Any
 
 import numpy as np
 
-from bpe_quadrotor_ros.config import FormationConfig, gain_condition_warnings, load_config, resolve_config
+from bpe_quadrotor_ros.config import (
+    MAX_DURATION_S,
+    MAX_RATE_HZ,
+    MAX_SEED,
+    MAX_TAU_S,
+    MIN_DT_S,
+    FormationConfig,
+    gain_condition_warnings,
+    load_config,
+    resolve_config,
+)
 from bpe_quadrotor_ros.control.bpe import bpe_mu
-from bpe_quadrotor_ros.errors import BpeError
+from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
 REPORT_TIMES_S = (20.0, 40.0, 60.0)
 BPE_WINDOW_S = 10.0
+MAX_SIM_STEPS = 2_000_000  # duration / dt: the simulator keeps arrays of this length (the paper's runs: 13 000)
 
 
 def sim_agents(cfg: FormationConfig) -> list[SimAgent]:
@@ -165,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
 def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
     """Simulation options from the config's sim section and the command line."""
     s = cfg.sim
+    _check_cli(cfg, args)
     return SimOptions(
         duration=args.duration if args.duration is not None else cfg.mission.duration_s,
         dt=args.dt if args.dt is not None else s.dt,
@@ -175,6 +187,37 @@ def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
         velocity_offset=s.initial_velocity_offset_mps,
         seed=args.seed if args.seed is not None else s.seed,
     )
+
+
+def _check_cli(cfg: FormationConfig, args: argparse.Namespace) -> None:
+    """Bound the command-line overrides as the config bounds its own values, and the number of steps."""
+    where = f"{cfg.source}: command line"
+    checks = (
+        ("--duration", args.duration, 0.0, MAX_DURATION_S),
+        ("--dt", args.dt, MIN_DT_S, 1.0),
+        ("--control-hz", args.control_hz, 0.0, MAX_RATE_HZ),
+        ("--rate-tau", args.rate_tau, 0.0, MAX_TAU_S),
+    )
+    for flag, value, lo, hi in checks:
+        if value is None:
+            continue
+        ok = (
+            math.isfinite(value)
+            and (lo < value if flag in ("--duration", "--control-hz") else lo <= value)
+            and value <= hi
+        )
+        if not ok:
+            raise ConfigError(f"{where}: {flag} must be in [{lo:g}, {hi:g}] (> 0 for duration and rate), got {value:g}")
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise ConfigError(f"{where}: --seed must be in [0, 2**63 - 1], got {args.seed}")
+    duration = args.duration if args.duration is not None else cfg.mission.duration_s
+    dt = args.dt if args.dt is not None else cfg.sim.dt
+    steps = duration / dt
+    if steps > MAX_SIM_STEPS:
+        raise ConfigError(
+            f"{cfg.source}: sim.dt: {duration:g} s of simulation at dt = {dt:g} s is {steps:.3g} steps, more than "
+            f"{MAX_SIM_STEPS}; use a larger sim.dt (--dt) or a shorter mission.duration_s (--duration)"
+        )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

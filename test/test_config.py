@@ -133,9 +133,7 @@ def test_load_config_from_a_file_names_the_file_in_errors(tmp_path: Path) -> Non
     data = cfg()
     data["collision"]["eps1"] = 0.05
     p.write_text(yaml.safe_dump(data))
-    with pytest.raises(
-        ConfigError, match=r"mine\.yaml: collision\.eps1, eps2: need 0 < eps2 < eps1 \(CONTROL_SPEC erratum E2\)"
-    ):
+    with pytest.raises(ConfigError, match=r"mine\.yaml: collision\.eps1, eps2: need 0 < eps2 < eps1 \(.*E2"):
         load_config(p)
     p.write_text(yaml.safe_dump(cfg()))
     assert load_config(p).source == str(p)
@@ -276,9 +274,9 @@ def test_zero_ko_and_k_yaw_are_allowed() -> None:
 def test_eps_ordering_cites_e2() -> None:
     rejects(
         cfg(collision={"eps1": 0.1, "eps2": 0.5}),
-        r"collision\.eps1, eps2: need 0 < eps2 < eps1 \(CONTROL_SPEC erratum E2\)",
+        r"collision\.eps1, eps2: need 0 < eps2 < eps1 \(.*E2",
     )
-    rejects(cfg(collision={"eps1": 0.5, "eps2": 0.0}), r"CONTROL_SPEC erratum E2")
+    rejects(cfg(collision={"eps1": 0.5, "eps2": 0.0}), r"erratum E2")
 
 
 def test_validate_gains_for_in_flight_changes() -> None:

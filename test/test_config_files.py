@@ -64,7 +64,7 @@ def _topology(c: FormationConfig) -> dict[int, tuple[int, ...]]:
 def test_paper_s1() -> None:
     c = _load("paper_s1")
     assert c.n == 4 and c.leader.id == 1
-    assert _topology(c) == {1: (), 2: (1,), 3: (2,), 4: (2, 3)}  # the paper's text (CONTROL_SPEC E5)
+    assert _topology(c) == {1: (), 2: (1,), 3: (2,), 4: (2, 3)}  # the paper's text (docs/control.md E5)
     for a in c.followers:
         assert (a.gains.kp, a.gains.kd, a.gains.n, a.gains.ko) == (1.9, 3.0, 20.0, 0.0)
     assert all(a.vehicle.mass == 0.42 for a in c.agents)
