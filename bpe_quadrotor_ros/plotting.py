@@ -1,7 +1,13 @@
 """Figures like the paper's (Figs. 4-9): 3D paths with the sensing graph, error curves, collision term vs distance.
 
-matplotlib with the Agg backend (files only, no screen). Inputs are NED; 3D plots show "up" as -z so the picture
+matplotlib with the Agg backend (files only, no screen): figures are ``matplotlib.figure.Figure`` objects drawn on
+an explicit Agg canvas (no pyplot state, nothing to close). Inputs are NED; 3D plots show "up" as -z so the picture
 reads naturally.
+
+Speed (issue 8): the margins are fixed in inches, widened only when a y axis's tick labels need it (no
+``tight_layout``, which lays out every tick of the figure and draws it twice), and long time series are decimated
+to the first, last, smallest and largest sample of each pixel column (M4), which draws the same line as all
+samples (every extreme is kept).
 """
 
 from __future__ import annotations
@@ -12,14 +18,91 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
+
+DPI = 110
+# Fixed margins [in] of the 2D time plots: room for log tick labels (10^-12), the axis labels and the title.
+_LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN = 0.85, 0.15, 0.55, 0.4
+_TWIN_RIGHT_IN = 0.85  # right axis of the collision plot: tick labels and its label
 
 
 def _color(k: int) -> str:
     return f"C{k % 10}"
+
+
+def _figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _margins(fig: Figure, left: float, right: float, bottom: float, top: float) -> None:
+    """Subplot margins given in inches (stable whatever the figure size)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=1.0 - top / h)
+
+
+def _fit_y(fig: Figure, left: Axes, right: Axes | None = None) -> None:
+    """Widen the fixed side margins when a y axis has wide tick labels (0.00015, 104000, 2x10^-3 on a log axis).
+
+    Only the y axes are measured (cheap, unlike ``tight_layout``, which lays out the whole figure, tick by tick,
+    and draws it once more): their tick labels depend on the axes height, not its width, so one measure is exact.
+    """
+    canvas = fig.canvas
+    assert isinstance(canvas, FigureCanvasAgg)  # set by _figure
+    renderer = canvas.get_renderer()
+    width_px = fig.get_size_inches()[0] * fig.dpi
+    pad = 0.08 * fig.dpi  # [px] between an axis label and the figure edge
+    box = left.get_position()
+    x0, x1 = box.x0, box.x1
+    need = left.yaxis.get_tightbbox(renderer)
+    if need is not None:
+        x0 = max(x0, box.x0 + (pad - need.x0) / width_px)
+    if right is not None and (need := right.yaxis.get_tightbbox(renderer)) is not None:
+        x1 = min(x1, box.x1 - (need.x1 - (width_px - pad)) / width_px)
+    if (x0, x1) != (box.x0, box.x1):
+        fig.subplots_adjust(left=x0, right=x1)
+
+
+def _columns(fig: Figure, ax: Axes) -> int:
+    """Width of the axes in pixels at the saving resolution."""
+    return max(1, int(np.ceil(ax.get_position().width * fig.get_size_inches()[0] * DPI)))
+
+
+def decimate_minmax(t: FloatArray, y: FloatArray, columns: int) -> tuple[FloatArray, FloatArray]:
+    """Keep, of each of ``columns`` equal spans of t, the first, last, smallest and largest sample (M4 decimation).
+
+    A line through the kept samples (in time order) covers the same pixels as one through all of them: every
+    minimum and maximum survives, so no spike or dip is lost. Short series (at most 4 samples per column) and series
+    with non-finite values (gaps must stay gaps) are returned unchanged.
+
+    Args:
+        t: (k,) non-decreasing times; y: (k,) values; columns: number of pixel columns of the plot.
+    Returns:
+        (t, y) of the kept samples, in time order.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    n = t.size
+    if n <= 4 * columns or columns < 1 or not (np.all(np.isfinite(y)) and np.all(np.isfinite(t))):
+        return t, y
+    span = t[-1] - t[0]
+    if span <= 0.0 or np.any(np.diff(t) < 0.0):
+        return t, y
+    col = np.minimum(((t - t[0]) / span * columns).astype(np.int64), columns - 1)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    group = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))  # column rank of each sample
+    keep = [starts, np.r_[starts[1:], n] - 1]  # first and last of each column
+    for reduce in (np.minimum, np.maximum):
+        hit = np.flatnonzero(y == reduce.reduceat(y, starts)[group])  # samples at their column's extreme ...
+        keep.append(hit[np.r_[True, group[hit][1:] != group[hit][:-1]]])  # ... the first of each column
+    kept = np.unique(np.concatenate(keep))  # sorted: time order
+    return t[kept], y[kept]
 
 
 def plot_paths_3d(
@@ -41,7 +124,8 @@ def plot_paths_3d(
         snapshots: number of instants (first, ..., last) where agents and graph edges are drawn.
     """
     row = {a: r for r, a in enumerate(ids)}
-    fig = plt.figure(figsize=(8, 6.5))
+    fig = _figure(8, 6.5)
+    fig.subplots_adjust(left=0.02, right=0.96, bottom=0.03, top=0.9)
     ax = fig.add_subplot(projection="3d")
 
     def xyz(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -68,9 +152,7 @@ def plot_paths_3d(
         title + f"\n(dashed: desired; black: sensing graph at t = {', '.join(f'{t[k]:.0f}' for k in k_snap)} s)"
     )
     ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.savefig(path, dpi=DPI)
 
 
 def plot_errors(
@@ -87,9 +169,13 @@ def plot_errors(
         path: output PNG; t: (k,) times [s]; series: agent id -> (k,) values; ylabel, title: labels.
         log: logarithmic y axis (values are floored at 1e-12 so zeros stay visible).
     """
-    fig, ax = plt.subplots(figsize=(8, 4))
+    fig = _figure(8, 4)
+    _margins(fig, _LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN)
+    ax = fig.add_subplot()
+    cols = _columns(fig, ax)
     for k, (a, y) in enumerate(series.items()):
-        ax.plot(t, np.maximum(y, 1e-12) if log else y, color=_color(k + 1), lw=1.2, label=f"agent {a}")
+        td, yd = decimate_minmax(t, np.maximum(y, 1e-12) if log else y, cols)
+        ax.plot(td, yd, color=_color(k + 1), lw=1.2, label=f"agent {a}")
     if log:
         ax.set_yscale("log")
     ax.set_xlabel("t [s]")
@@ -97,9 +183,8 @@ def plot_errors(
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _fit_y(fig, ax)
+    fig.savefig(path, dpi=DPI)
 
 
 def plot_collision(
@@ -115,11 +200,15 @@ def plot_collision(
         path: output PNG; t: (k,) [s]; term: follower id -> (k,) repulsive term |u_c| (or -u_c . g) [m/s^2];
         distance: follower id -> (k,) smallest neighbour distance [m]; title: figure title.
     """
-    fig, ax1 = plt.subplots(figsize=(8, 4))
+    fig = _figure(8, 4)
+    _margins(fig, _LEFT_IN, _TWIN_RIGHT_IN, _BOTTOM_IN, _TOP_IN)
+    ax1 = fig.add_subplot()
     ax2 = ax1.twinx()
+    cols = _columns(fig, ax1)
     for k, a in enumerate(term):
-        ax1.plot(t, term[a], color=_color(k + 1), lw=1.2, label=f"agent {a}: collision term")
-        ax2.plot(t, distance[a], color=_color(k + 1), lw=0.9, ls="--", label=f"agent {a}: distance")
+        ax1.plot(*decimate_minmax(t, term[a], cols), color=_color(k + 1), lw=1.2, label=f"agent {a}: collision term")
+        ax2.plot(*decimate_minmax(t, distance[a], cols), color=_color(k + 1), lw=0.9, ls="--",
+                 label=f"agent {a}: distance")
     ax1.set_xlabel("t [s]")
     ax1.set_ylabel("collision term [m/s^2] (solid)")
     ax2.set_ylabel("smallest neighbour distance [m] (dashed)")
@@ -128,6 +217,5 @@ def plot_collision(
     h1, l1 = ax1.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax1.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _fit_y(fig, ax1, ax2)
+    fig.savefig(path, dpi=DPI)
