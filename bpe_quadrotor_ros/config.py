@@ -119,6 +119,7 @@ MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
 MAX_TAU_S = 10.0  # sim.rate_tau, sim.thrust_tau in [0, 10] s
 MAX_SEED = 2**63 - 1
 _MSG_CHARS = 80  # values quoted in messages are cut to this
+MAX_MESSAGE_CHARS = 400  # a whole error message (the geofence one, the longest, is about 250)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -332,6 +333,12 @@ def _num(
 def _int(value: Any, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} ({short(value)})")
+    return value
+
+
+def _str(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {type(value).__name__} ({short(value)})")
     return value
 
 
@@ -655,8 +662,21 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         source: file name (or any label) used as the prefix of every error message.
 
     Raises:
-        ConfigError: ``"<source>: <key path>: <reason>"``; TopologyError for graph problems.
+        ConfigError: ``"<source>: <key path>: <reason>"`` on one line of at most :data:`MAX_MESSAGE_CHARS`
+            characters; TopologyError for graph problems.
     """
+    try:
+        return _parse_config(data, source)
+    except ConfigError as exc:
+        # A backstop for helpers that quote a whole value (control.trajectory's): the file, key and reason come
+        # first, so cutting the tail keeps them. The value itself is bounded by the loader's expansion limits.
+        msg = " ".join(str(exc).split())
+        if len(msg) <= MAX_MESSAGE_CHARS:
+            raise
+        raise type(exc)(msg[: MAX_MESSAGE_CHARS - 5] + " ...)") from None
+
+
+def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     where = f"{source}: "
     if not isinstance(data, Mapping):
         raise ConfigError(f"{source}: the document must be a mapping, got {type(data).__name__}")
@@ -664,16 +684,18 @@ def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     for key in data:
         if not isinstance(key, str) or key not in _TOP_REQUIRED + _TOP_OPTIONAL:
             known = list(_TOP_REQUIRED + _TOP_OPTIONAL)
-            label = key if isinstance(key, str) and len(key) <= _MSG_CHARS else short(key)
+            label = (
+                (key if len(key) <= _MSG_CHARS else key[:_MSG_CHARS] + "...") if isinstance(key, str) else short(key)
+            )
             close = difflib.get_close_matches(label, known, n=1, cutoff=0.6)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
             raise ConfigError(f"{where}{label}: unknown key{hint}; known keys: {', '.join(known)}")
     for key in _TOP_REQUIRED:
         if key not in data:
             raise ConfigError(f"{where}{key}: required key is missing")
-    name = spec_str(data["name"], f"{where}name")
+    name = _str(data["name"], f"{where}name")
     if "description" in data:
-        spec_str(data["description"], f"{where}description")
+        _str(data["description"], f"{where}description")
 
     agents, _ = _agents(data, where)
 
@@ -851,13 +873,13 @@ def _check_tree(root: yaml.Node, source: str) -> None:
             f"{MAX_NODES} nodes or {MAX_EXPANDED_CHARS} characters); refused"
         )
 
-    def walk(node: yaml.Node, path: list[str]) -> tuple[int, int]:
+    def walk(node: yaml.Node, path: list[str], depth: int) -> tuple[int, int]:
         nid = id(node)
         if nid in size:
             return size[nid]
         if nid in on_path:
             raise ConfigError(f"{source}: {where(path)}: recursive alias (a value contains itself)")
-        if len(path) > MAX_DEPTH:
+        if depth > MAX_DEPTH:
             raise ConfigError(f"{source}: {where(path)}: nested deeper than {MAX_DEPTH} levels")
         line = node.start_mark.line + 1
         if isinstance(node, yaml.ScalarNode):
@@ -900,7 +922,7 @@ def _check_tree(root: yaml.Node, source: str) -> None:
                 child_path = path[:-1] + [path[-1] + label]
             else:
                 child_path = path + [label]
-            c_nodes, c_chars = walk(child, child_path)
+            c_nodes, c_chars = walk(child, child_path, depth + 1)
             nodes, chars = nodes + c_nodes, chars + c_chars
             if nodes > MAX_NODES or chars > MAX_EXPANDED_CHARS:
                 raise too_big(path)
@@ -908,7 +930,7 @@ def _check_tree(root: yaml.Node, source: str) -> None:
         size[nid] = (nodes, chars)
         return size[nid]
 
-    walk(root, [])
+    walk(root, [], 0)
 
 
 def _read_yaml(text: str, source: str) -> Any:
@@ -923,12 +945,12 @@ def _read_yaml(text: str, source: str) -> Any:
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
+        problem = " ".join((getattr(exc, "problem", None) or str(exc)).split())  # one line
         raise ConfigError(f"{source}: malformed YAML: {at}{problem[:200]}") from None
     except ConfigError:
         raise
     except (ValueError, OverflowError) as exc:  # a constructor's int()/datetime() on a bad scalar
-        raise ConfigError(f"{source}: malformed YAML: bad value ({str(exc)[:200]})") from None
+        raise ConfigError(f"{source}: malformed YAML: bad value ({' '.join(str(exc)[:200].split())})") from None
     except RecursionError:
         raise ConfigError(f"{source}: malformed YAML: nested too deeply") from None
     finally:

@@ -52,6 +52,7 @@ from bpe_quadrotor_ros.nodes.lifecycle import StopSignals
 from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
+MAX_PORT_OFFSET = 65535 - 14580 - 253  # vehicle 254's SITL port 14580+253+offset must stay a UDP port
 SERVICE_HZ = 5.0  # [Hz] parameter services are served this often (a wake-up of the executor costs ~1 ms)
 LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
 
@@ -240,8 +241,8 @@ def read_common(get: Getter) -> _Common:
     if seed < 0:
         raise ConfigError(f"seed: must be >= 0, got {seed}")
     offset = int(get("mavlink_port_offset"))
-    if offset < 0:
-        raise ConfigError(f"mavlink_port_offset: must be >= 0, got {offset}")
+    if not 0 <= offset <= MAX_PORT_OFFSET:
+        raise ConfigError(f"mavlink_port_offset: must be >= 0 and <= {MAX_PORT_OFFSET} (UDP ports), got {offset}")
     try:
         mocap = MocapParams(**{n: floats[n] for n in ("mocap_hz", "mocap_pos_std", "mocap_vel_std",
                                                       "mocap_latency_s", "mocap_dropout")})

@@ -69,8 +69,8 @@ def read_parameters(node: Node) -> MockFleetParams:
     """
     get = declare_parameters(node, PARAMETERS)
     vid = int(get("id"))
-    if vid < 1:
-        raise ConfigError(f"id: required, must be >= 1, got {vid}")
+    if not 1 <= vid <= 254:
+        raise ConfigError(f"id: required, must be in 1..254 (MAVLink system id), got {vid}")
     c = read_common(get)
     entry = config_entries(c.config_file, [vid])[vid] if c.config_file else None
     ip: Any = get("initial_position")
