@@ -30,7 +30,7 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     limits: {max_accel: 19.62, max_tilt_deg: 45.0}                  # [m/s^2], [deg]
     rates: {control_hz: 33.0, mocap_hz: 100.0}
     safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0}
-    mission: {duration_s: 130.0, takeoff_altitude_m: 1.0, start_tolerance_m: 0.3, settle_s: 10.0}
+    mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
           rate_tau: 0.0, thrust_tau: 0.0}
     trajectory: {scenario: paper_flight}      # or {agents: {1: <block>, ...}}, see control.trajectory
@@ -112,9 +112,9 @@ MAX_AGENTS = 254  # MAVLink system ids 1..254
 # Sane ranges of the numbers a loop, a buffer or a timer is sized from (each error gives the range).
 MAX_RATE_HZ = 1000.0  # rates.control_hz, rates.mocap_hz in (0, 1000] Hz
 MAX_DURATION_S = 86_400.0  # mission.duration_s in (0, one day]
-MAX_WAIT_S = 3_600.0  # mission.settle_s, safety.hold_before_land_s in [0, 1 h]
+MAX_WAIT_S = 3_600.0  # mission.rms_window_start_s, safety.hold_before_land_s in [0, 1 h]
 MAX_STALENESS_S = 60.0  # safety.staleness_s in (0, 60] s
-MAX_DISTANCE_M = 1_000.0  # take-off altitude, start tolerance, initial offsets [m] (or [m/s])
+MAX_DISTANCE_M = 1_000.0  # start tolerance, initial offsets [m] (or [m/s])
 MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
 MAX_TAU_S = 10.0  # sim.rate_tau, sim.thrust_tau in [0, 10] s
 MAX_SEED = 2**63 - 1
@@ -197,15 +197,13 @@ class MissionConfig:
 
     Attributes:
         duration_s: length [s] of the formation phase (trajectory time 0..duration_s).
-        takeoff_altitude_m: take-off height [m] above the start point.
         start_tolerance_m: largest distance [m] from the trajectory's start point before the formation starts.
-        settle_s: time [s] given to reach the start points.
+        rms_window_start_s: the flight report's RMS position error window starts this long [s] after t0.
     """
 
     duration_s: float
-    takeoff_altitude_m: float = 1.0
     start_tolerance_m: float = 0.3
-    settle_s: float = 10.0
+    rms_window_start_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -743,17 +741,17 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         if not lo < hi:
             raise ConfigError(f"{sw}.geofence_min: {axis} = {lo:g} must be below geofence_max {axis} = {hi:g}")
 
-    m = _section(data, "mission", where, ("duration_s",), ("takeoff_altitude_m", "start_tolerance_m", "settle_s"))
+    m = _section(data, "mission", where, ("duration_s",), ("start_tolerance_m", "rms_window_start_s"))
     mw = f"{where}mission"
     mission = MissionConfig(
         duration_s=_num(m, "duration_s", mw, lo=0.0, hi=MAX_DURATION_S, unit="s"),
-        takeoff_altitude_m=_num(
-            m, "takeoff_altitude_m", mw, MissionConfig.takeoff_altitude_m, lo=0.0, hi=MAX_DISTANCE_M, unit="m"
-        ),
         start_tolerance_m=_num(
             m, "start_tolerance_m", mw, MissionConfig.start_tolerance_m, lo=0.0, hi=MAX_DISTANCE_M, unit="m"
         ),
-        settle_s=_num(m, "settle_s", mw, MissionConfig.settle_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S, unit="s"),
+        rms_window_start_s=_num(
+            m, "rms_window_start_s", mw, MissionConfig.rms_window_start_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S,
+            unit="s",
+        ),
     )
 
     sm = _section(

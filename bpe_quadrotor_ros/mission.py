@@ -16,7 +16,7 @@ Sequence (happy path)::
 - PRESTREAM arms only while the data is fresh (a short gap on the ground just delays arming).
 - TAKEOFF: PX4 TAKEOFF to the formation start altitude; done once PX4 holds (HOLD) in the air within
   ``start_tolerance_m`` of the start altitude, after a heartbeat showed TAKEOFF (or ``TAKEOFF_CONFIRM_S`` later).
-- READY: airborne and holding for ``settle_s`` with fresh data, then ``ready`` (the leader announces t0 once every
+- READY: airborne and holding for ``ready_hold_s`` with fresh data, then ``ready`` (the leader announces t0 once every
   vehicle is ready). PX4 already holds here, so a fault only withholds readiness; one lasting
   ``hold_before_land_s`` lands the vehicle.
 - OFFBOARD: at t >= t0, OFFBOARD requested; done once the heartbeat shows it. The law's stream is already on.
@@ -92,7 +92,7 @@ class MissionSettings:
         duration_s: length of the formation phase (> 0).
         hold_before_land_s: a fault lasting this long in SAFE_HOLD lands the vehicle (>= 0).
         start_tolerance_m: largest |z - z*(0)| [m] at which the take-off counts as done (> 0).
-        settle_s: time holding after take-off before the vehicle reports ready (>= 0).
+        ready_hold_s: time holding after take-off before the vehicle reports ready (>= 0).
         prestream_s: setpoint stream before arming (PX4 wants > 1 s of signal) (>= 0).
         link_timeout_s: WAIT_LINK limit (heartbeat + fresh data) (> 0).
         arm_timeout_s, takeoff_timeout_s, mode_timeout_s, land_timeout_s: per-step acknowledgement limits (> 0).
@@ -104,7 +104,7 @@ class MissionSettings:
     duration_s: float
     hold_before_land_s: float = 2.0
     start_tolerance_m: float = 0.3
-    settle_s: float = 1.0
+    ready_hold_s: float = 1.0
     prestream_s: float = 1.5
     link_timeout_s: float = 60.0
     arm_timeout_s: float = 5.0
@@ -116,7 +116,7 @@ class MissionSettings:
     land_retry_s: float = 3.0
 
     def __post_init__(self) -> None:
-        for name in ("hold_before_land_s", "settle_s", "prestream_s"):
+        for name in ("hold_before_land_s", "ready_hold_s", "prestream_s"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0.0:
                 raise ConfigError(f"mission: {name}: must be a finite number >= 0, got {value!r}")
@@ -193,7 +193,7 @@ class Step:
         phase: phase after the step.
         stream: setpoints to send this tick.
         command: command to issue now (issued exactly once; its feedback comes back in ``Observation.ack``).
-        ready: airborne, holding and settled: the vehicle may start the formation.
+        ready: airborne and held for ``ready_hold_s``: the vehicle may start the formation.
         faults: current fault reasons (empty when healthy).
         events: human-readable transitions and failures of this step (for the log).
         finished: the mission is over (DONE or FAILED); ``success``: it completed as planned (or on a land-all).
@@ -340,7 +340,7 @@ class Mission:
             elif obs.link.mode != "HOLD":
                 go(Phase.EXTERNAL, f"mode changed to {obs.link.mode or '?'} while holding", failure=True)
             elif obs.t0 is not None and obs.t >= obs.t0:
-                if elapsed >= self.settings.settle_s:
+                if elapsed >= self.settings.ready_hold_s:
                     go(Phase.OFFBOARD, "formation start", Command.OFFBOARD)
                 elif obs.t >= obs.t0 + self.settings.mode_timeout_s:
                     go(Phase.LANDING, "missed the formation start", Command.LAND, failure=True)
@@ -389,7 +389,7 @@ class Mission:
         if s.phase not in (Phase.SAFE_HOLD, Phase.READY):
             s.fault_since = None
         ready = (
-            s.phase == Phase.READY and not faults and obs.t - (s.entered or obs.t) >= self.settings.settle_s
+            s.phase == Phase.READY and not faults and obs.t - (s.entered or obs.t) >= self.settings.ready_hold_s
         )
         finished = s.phase in FINAL_PHASES
         success = s.phase == Phase.DONE

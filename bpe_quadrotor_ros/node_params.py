@@ -108,7 +108,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("takeoff_timeout_s", float, "take-off must reach the start altitude within this [s] (> 0)", 30.0),
     ParamSpec("start_timeout_s", float, "ready vehicles land if no start is announced within this [s] (> 0)",
               120.0),
-    ParamSpec("ready_settle_s", float, "hold after the take-off before reporting ready [s] (>= 0)", 1.0),
+    ParamSpec("ready_hold_s", float, "hold after the take-off before reporting ready [s] (>= 0)", 1.0),
     ParamSpec("shutdown_timeout_s", float, "bounded wait for HOLD/LAND acknowledgement on shutdown [s] (> 0)", 2.0),
     ParamSpec("exit_when_done", bool, "exit (code 0 on success) once the mission is over; False: stay idle", True),
     ParamSpec("kp", float, "bearing gain k_p [1/s^2] (> 0); leader: PD position gain. Default: the file's",
@@ -133,7 +133,7 @@ class NodeParams:
         start_topic, land_topic, land_service: formation-wide names.
         bearing_source: "mocap" or "topic".
         duration_s [s], staleness_s [s], control_hz [Hz], start_delay_s [s], home_amsl_m [m, AMSL],
-        link_timeout_s, takeoff_timeout_s, start_timeout_s, ready_settle_s, shutdown_timeout_s [s]: see
+        link_timeout_s, takeoff_timeout_s, start_timeout_s, ready_hold_s, shutdown_timeout_s [s]: see
         :data:`PARAMETERS`.
         exit_when_done: leave the process when the mission is over.
         gains: the gains at start-up (later updates live in the node).
@@ -160,7 +160,7 @@ class NodeParams:
     link_timeout_s: float
     takeoff_timeout_s: float
     start_timeout_s: float
-    ready_settle_s: float
+    ready_hold_s: float
     shutdown_timeout_s: float
     exit_when_done: bool
     gains: Gains
@@ -294,8 +294,8 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
     gains = make_gains(values, f"{source}: agent {vehicle_id} gains")
     _check_positive(values, "duration_s", "staleness_s", "control_hz", "start_delay_s", "link_timeout_s",
                     "takeoff_timeout_s", "start_timeout_s", "shutdown_timeout_s")
-    if not math.isfinite(values["ready_settle_s"]) or values["ready_settle_s"] < 0.0:
-        raise ConfigError(f"parameter ready_settle_s: must be a finite number >= 0, got {values['ready_settle_s']!r}")
+    if not math.isfinite(values["ready_hold_s"]) or values["ready_hold_s"] < 0.0:
+        raise ConfigError(f"parameter ready_hold_s: must be a finite number >= 0, got {values['ready_hold_s']!r}")
     if not math.isfinite(values["home_amsl_m"]):
         raise ConfigError(f"parameter home_amsl_m: must be finite, got {values['home_amsl_m']!r}")
     if values["bearing_source"] not in BEARING_SOURCES:
@@ -314,7 +314,7 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
         control_hz=float(values["control_hz"]), start_delay_s=float(values["start_delay_s"]),
         home_amsl_m=float(values["home_amsl_m"]), link_timeout_s=float(values["link_timeout_s"]),
         takeoff_timeout_s=float(values["takeoff_timeout_s"]), start_timeout_s=float(values["start_timeout_s"]),
-        ready_settle_s=float(values["ready_settle_s"]),
+        ready_hold_s=float(values["ready_hold_s"]),
         shutdown_timeout_s=float(values["shutdown_timeout_s"]), exit_when_done=bool(values["exit_when_done"]),
         gains=gains,
     )

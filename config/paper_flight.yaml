@@ -38,6 +38,6 @@ safety:
   geofence_min: [-2.0, -3.0, -2.6]
   geofence_max: [2.0, 3.0, 0.5]
   hold_before_land_s: 2.0
-mission: {duration_s: 130.0, takeoff_altitude_m: 1.0, start_tolerance_m: 0.3, settle_s: 10.0}
+mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
 sim: {dt: 0.01, initial_position_offset_m: 0.3, initial_velocity_offset_mps: 0.0, seed: 0, rate_tau: 0.0, thrust_tau: 0.0}
 trajectory: {scenario: paper_flight}

@@ -33,7 +33,7 @@ safety:
   geofence_min: [-5.0, -5.0, -5.0]
   geofence_max: [5.0, 25.0, 5.0]
   hold_before_land_s: 2.0
-mission: {duration_s: 82.0, takeoff_altitude_m: 1.0, start_tolerance_m: 0.3, settle_s: 10.0}
+mission: {duration_s: 82.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
 # sim.dt: RK4 step of the continuous closed loop; stable for dt * n < 2.5 (n = 20), 0.1 s keeps the
 # integration error near 1e-5 m (scripts/bench_sim.py).
 sim: {dt: 0.1, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0, rate_tau: 0.0, thrust_tau: 0.0}

@@ -57,8 +57,8 @@ def formation_config(n: int, duration_s: float, mocap_hz: float = 100.0) -> dict
         "rates": {"control_hz": 33.0, "mocap_hz": float(mocap_hz)},
         "safety": {"staleness_s": 0.3, "geofence_min": [-box, -box, -3.0], "geofence_max": [box, box, 0.5],
                    "hold_before_land_s": 2.0},
-        "mission": {"duration_s": float(duration_s), "takeoff_altitude_m": 1.5, "start_tolerance_m": 0.3,
-                    "settle_s": 3.0},
+        "mission": {"duration_s": float(duration_s), "start_tolerance_m": 0.3,
+                    "rms_window_start_s": 3.0},
         "trajectory": {"agents": traj},
     }
 

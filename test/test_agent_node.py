@@ -79,7 +79,7 @@ def p_star0() -> np.ndarray:
 
 
 def make_node(ctx: Context, role: str, vid: int, fake: FakeLink, **params: Any) -> AgentNode:
-    overrides = [Parameter("id", value=vid), Parameter("ready_settle_s", value=0.0), *(
+    overrides = [Parameter("id", value=vid), Parameter("ready_hold_s", value=0.0), *(
         Parameter(k, value=v) for k, v in params.items())]
     return make_agent(role, link_factory=lambda p, a, log: fake, node_name=f"{role}_{vid}_test", context=ctx,
                      parameter_overrides=overrides)

@@ -169,6 +169,13 @@ def test_unknown_keys_are_errors_with_the_closest_known_key(
         assert "did you mean" not in msg
 
 
+@pytest.mark.parametrize("old_key", ["takeoff_altitude_m", "settle_s"])
+def test_removed_mission_keys_are_unknown(old_key: str) -> None:
+    data = cfg()
+    data["mission"][old_key] = 1.0
+    rejects(data, rf"test\.yaml: mission\.{old_key}: unknown key")
+
+
 def test_unknown_keys_in_agents_and_thrust_curve() -> None:
     data = cfg()
     data["agents"][2]["neighbors"] = [1]
@@ -189,7 +196,7 @@ def test_missing_required_top_level_keys(key: str) -> None:
 
 
 def test_missing_required_nested_keys() -> None:
-    data = cfg(mission={"settle_s": 1.0})
+    data = cfg(mission={"rms_window_start_s": 1.0})
     rejects(data, r"mission\.duration_s: required key is missing")
     data = cfg()
     del data["defaults"]["gains"]["kd"]

@@ -195,8 +195,8 @@ RANGES = [
     ("control_hz: 100.0", "control_hz: 1.0e9", r"rates\.control_hz: must be <= 1000 \(range \(0, 1000\] Hz\)"),
     ("mocap_hz: 100.0", "mocap_hz: 5000.0", r"rates\.mocap_hz: must be <= 1000 \(range \(0, 1000\] Hz\)"),
     ("duration_s: 82.0", "duration_s: 1.0e9", r"mission\.duration_s: must be <= 86400"),
-    ("settle_s: 10.0", "settle_s: 1.0e9", r"mission\.settle_s: must be <= 3600"),
-    ("takeoff_altitude_m: 1.0", "takeoff_altitude_m: 1.0e6", r"mission\.takeoff_altitude_m: must be <= 1000"),
+    ("rms_window_start_s: 10.0", "rms_window_start_s: 1.0e9", r"mission\.rms_window_start_s: must be <= 3600"),
+    ("start_tolerance_m: 0.3", "start_tolerance_m: 1.0e6", r"mission\.start_tolerance_m: must be <= 1000"),
     ("dt: 0.1", "dt: 5.0", r"sim\.dt: must be <= 1 \(range \(0, 1\] s\)"),
     ("rate_tau: 0.0", "rate_tau: 100.0", r"sim\.rate_tau: must be <= 10"),
     ("initial_position_offset_m: 1.5", "initial_position_offset_m: 1.0e9", r"sim\.initial_position_offset_m"),
@@ -245,7 +245,7 @@ def test_duplicate_key_in_an_agent(tmp_path: Path) -> None:
 
 
 def test_duplicate_key_in_block_style(tmp_path: Path) -> None:
-    text = "name: a\nmission:\n  duration_s: 10.0\n  settle_s: 1.0\n  duration_s: 20.0\n"
+    text = "name: a\nmission:\n  duration_s: 10.0\n  rms_window_start_s: 1.0\n  duration_s: 20.0\n"
     refused(write(tmp_path, text), r"mission\.duration_s: duplicate key at line 5, column 3 \(first at line 3")
 
 

@@ -113,20 +113,20 @@ def test_recording_reads_back_every_sample_in_time_order(flight: tuple[Path, For
 
 def test_position_errors_and_windows(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
-    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, settle_s=4.0)
+    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, rms_window_start_s=4.0)
     f3 = s["followers"]["3"]
     assert f3["final_position_error_m"] == pytest.approx(0.02 + 0.38 * math.exp(-7.5), abs=2e-3)
     expected_rms = math.sqrt(np.mean([(0.02 + 0.38 * math.exp(-t)) ** 2 for t in np.arange(4.0, 8.0001, 0.01)]))
     assert f3["rms_position_error_m"] == pytest.approx(expected_rms, rel=0.02)
     assert f3["max_position_error_m"] == pytest.approx(0.40, abs=2e-3)
     assert s["followers"]["2"]["final_position_error_m"] == pytest.approx(0.01, abs=1e-6)
-    assert s["settle_s"] == 4.0 and s["t0_unix_s"] == pytest.approx(T0)
+    assert s["rms_window_start_s"] == 4.0 and s["t0_unix_s"] == pytest.approx(T0)
 
 
 def test_collision_distance_ticks_events_timing(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
     s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION)
-    assert s["settle_s"] == min(cfg.mission.settle_s, DURATION / 2)
+    assert s["rms_window_start_s"] == min(cfg.mission.rms_window_start_s, DURATION / 2)
     f2, f3 = s["followers"]["2"], s["followers"]["3"]
     assert f3["max_collision_term_mps2"] == pytest.approx(0.5)
     assert f2["max_collision_term_mps2"] == pytest.approx(0.2)

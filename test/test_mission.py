@@ -26,7 +26,7 @@ from bpe_quadrotor_ros.mission import (
 )
 
 DT = 1.0 / 33.0
-SETTINGS = MissionSettings(duration_s=5.0, hold_before_land_s=1.0, settle_s=0.5, prestream_s=1.0)
+SETTINGS = MissionSettings(duration_s=5.0, hold_before_land_s=1.0, ready_hold_s=0.5, prestream_s=1.0)
 
 
 class Sim:

@@ -53,8 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="output folder (created)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: a free one in 90-99)")
     p.add_argument("--port-offset", type=int, default=None, help="MAVLink UDP port offset (default: from domain)")
-    p.add_argument("--settle", type=float, default=None,
-                   help="RMS error window starts this long after t0 [s] (default: min(mission.settle_s, duration/2))")
+    p.add_argument("--rms-window-start", type=float, default=None,
+                   help="RMS error window starts this long after t0 [s] "
+                   "(default: min(mission.rms_window_start_s, duration/2))")
     p.add_argument("--timeout", type=float, default=None, help="fail if not done after this [s] (default duration+90)")
     p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra mock vehicle parameter (repeatable), e.g. all:mocap_pos_std=0.002 (the fleet "
@@ -155,8 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "processes": child_summary(result, plan.processes),
     }
     try:
-        summary = write_report(out, recording, config, duration_s=plan.duration_s, settle_s=args.settle,
-                               extra=extra, plots=not args.no_plots, cpu=cpu.result())
+        summary = write_report(out, recording, config, duration_s=plan.duration_s,
+                               rms_window_start_s=args.rms_window_start, extra=extra, plots=not args.no_plots,
+                               cpu=cpu.result())
         print(format_summary(summary))
     except (BpeError, OSError, ValueError) as exc:
         (out / "summary.json").write_text(

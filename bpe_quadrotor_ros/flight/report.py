@@ -7,8 +7,8 @@ Metrics per follower (``summary["followers"][str(id)]``), over the formation pha
 
 - ``final_position_error_m``: median error over the last ``FINAL_WINDOW_S`` of the phase (a median, so one
   noisy mocap sample does not decide it);
-- ``rms_position_error_m``: RMS error over ``[t0 + settle_s, t0 + duration]``; ``settle_s`` is
-  ``min(mission.settle_s, duration / 2)`` unless given (the report states the value it used);
+- ``rms_position_error_m``: RMS error over ``[t0 + rms_window_start_s, t0 + duration]``; ``rms_window_start_s``
+  is ``min(mission.rms_window_start_s, duration / 2)`` unless given (the report states the value it used);
 - ``max_collision_term_mps2`` (largest |u_c| the follower sent), ``min_neighbour_distance_m`` (mocap, over its
   neighbours N_i), ``ticks`` and ``late_ticks`` (a tick starting more than half a period after it was due), and
   the health events (state changes) with their times relative to t0.
@@ -238,7 +238,7 @@ def compute_summary(
     config: Any,
     *,
     duration_s: float,
-    settle_s: float | None = None,
+    rms_window_start_s: float | None = None,
     cpu: CpuResult | Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``summary.json`` content for one flight.
@@ -247,12 +247,17 @@ def compute_summary(
         rec: from ``read_recording``.
         config: the flight's ``FormationConfig``.
         duration_s: formation phase length [s] the controllers were given.
-        settle_s: start of the RMS window after t0 [s]; None: ``min(mission.settle_s, duration_s / 2)``.
+        rms_window_start_s: start of the RMS window after t0 [s]; None:
+            ``min(mission.rms_window_start_s, duration_s / 2)``.
         cpu: ``CpuSampler.result()`` of the flight (or its ``to_json()``); becomes the ``cpu`` section.
     """
-    settle = min(float(config.mission.settle_s), 0.5 * duration_s) if settle_s is None else float(settle_s)
+    window_start = (
+        min(float(config.mission.rms_window_start_s), 0.5 * duration_s)
+        if rms_window_start_s is None else float(rms_window_start_s)
+    )
     out: dict[str, Any] = {
-        "config": str(config.source), "name": config.name, "duration_s": duration_s, "settle_s": settle,
+        "config": str(config.source), "name": config.name, "duration_s": duration_s,
+        "rms_window_start_s": window_start,
         "final_window_s": FINAL_WINDOW_S, "t0_unix_s": rec.t0, "followers": {}, "leader": {},
         "land_all": [], "timing": {},
     }
@@ -296,7 +301,7 @@ def compute_summary(
                 p_star = config.trajectory.sample_many(t - t0)[0][:, k - 1, :]
                 err = np.linalg.norm(track.p[in_phase] - p_star, axis=1)
                 final = err[t >= t0 + duration_s - FINAL_WINDOW_S]
-                rms = err[t >= t0 + settle]
+                rms = err[t >= t0 + window_start]
                 entry["final_position_error_m"] = float(np.median(final)) if final.size else float(err[-1])
                 entry["rms_position_error_m"] = float(np.sqrt(np.mean(rms**2))) if rms.size else None
                 entry["max_position_error_m"] = float(err.max())
@@ -422,7 +427,8 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
     return written
 
 
-def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float, settle_s: float | None = None,
+def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float,
+                 rms_window_start_s: float | None = None,
                  extra: Mapping[str, Any] | None = None, plots: bool = True,
                  cpu: CpuResult | Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary.
@@ -435,7 +441,7 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
     extra_cpu = extra.pop("cpu", None)  # a CpuResult is not JSON: it goes through compute_summary
     cpu = extra_cpu if cpu is None else cpu
     rec = read_recording(recording)
-    summary = compute_summary(rec, config, duration_s=duration_s, settle_s=settle_s, cpu=cpu)
+    summary = compute_summary(rec, config, duration_s=duration_s, rms_window_start_s=rms_window_start_s, cpu=cpu)
     summary["recording"] = str(recording)
     summary["topics"] = dict(sorted(rec.counts.items()))
     summary.update(extra)
@@ -451,7 +457,7 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
 
 def format_summary(summary: Mapping[str, Any]) -> str:
     """A few console lines: per follower final/RMS error, min distance, late ticks; CPU per process if measured."""
-    lines = [f"settle {summary['settle_s']:.1f} s, formation {summary['duration_s']:.1f} s"]
+    lines = [f"RMS window from t0 + {summary['rms_window_start_s']:.1f} s, formation {summary['duration_s']:.1f} s"]
     for k, e in summary.get("followers", {}).items():
         def f(x: Any, fmt: str = "{:.3f}") -> str:
             return "n/a" if x is None else fmt.format(x)

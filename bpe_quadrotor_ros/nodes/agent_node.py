@@ -167,7 +167,7 @@ class AgentNode(Node):
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
         self.mission = Mission(MissionSettings(
             duration_s=p.duration_s, hold_before_land_s=float(safety.hold_before_land_s),
-            start_tolerance_m=float(self.config.mission.start_tolerance_m), settle_s=p.ready_settle_s,
+            start_tolerance_m=float(self.config.mission.start_tolerance_m), ready_hold_s=p.ready_hold_s,
             link_timeout_s=p.link_timeout_s, takeoff_timeout_s=p.takeoff_timeout_s,
             start_timeout_s=p.start_timeout_s,
         ))
