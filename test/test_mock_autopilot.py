@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import socket
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -15,6 +17,7 @@ from bpe_quadrotor_ros.mavlink.autopilot import (
     LogOnce,
     MockAutopilot,
     Px4Params,
+    UdpAutopilotEndpoint,
     decode_set_mode,
     frame_v2,
     parse_datagram,
@@ -383,3 +386,67 @@ def test_unpackable_replies_and_builders_never_end_the_vehicle() -> None:
     assert any(m.get_type() == "ATTITUDE_QUATERNION" for m in rig.rx)
     assert not any(m.get_type() == "ATTITUDE" for m in rig.rx)
     assert sum("cannot build message 30" in m for m in rig.ap.log.messages) == 1
+
+
+def test_endpoint_latches_only_onto_well_formed_frames() -> None:
+    """Issue 9: junk (garbage, a bad CRC, a truncated frame) before or after the controller's first frame never
+    chooses the partner; the real peer gets every datagram, junk senders none; the junk is counted, logged once."""
+
+    def sock() -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(1.0)
+        return s
+
+    def drain(s: socket.socket) -> int:
+        s.setblocking(False)
+        n = 0
+        try:
+            while True:
+                s.recv(65535)
+                n += 1
+        except BlockingIOError:
+            pass
+        s.settimeout(1.0)
+        return n
+
+    client, peer, other, junk = sock(), sock(), sock(), sock()
+    ep = UdpAutopilotEndpoint(0, client.getsockname()[1])
+    cli = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    hb = cli.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4).pack(cli)
+    bad_crc = bytearray(hb)
+    bad_crc[-1] ^= 0xFF
+    junks = [b"\x00junk-datagram!!\xfd", hb[:-4], bytes(bad_crc), b"\xfd\xff" + bytes(40)]
+    assert len(junks[0]) == 17
+
+    def exchange(sends: list[tuple[socket.socket, bytes]], n_tx: int = 5) -> None:
+        for s, data in sends:
+            s.sendto(data, ep.local_address)
+        time.sleep(0.05)
+        ep.receive()
+        ep.send([hb] * n_tx)
+        time.sleep(0.05)
+
+    try:
+        # Junk first: telemetry still goes to the client port.
+        exchange([(junk, j) for j in junks])
+        assert not ep.latched and ep.rx_junk == 4
+        assert drain(client) == 5 and drain(junk) == 0
+        # The controller's first frame latches; junk after it changes nothing.
+        exchange([(peer, hb)])
+        assert ep.latched and ep.partner == peer.getsockname()
+        assert drain(peer) == 5
+        exchange([(junk, j) for j in junks] + [(peer, hb)] + [(junk, j) for j in junks])
+        assert ep.partner == peer.getsockname() and ep.rx_junk == 12
+        assert drain(peer) == 5 and drain(junk) == 0 and drain(client) == 0
+        # A later well-formed sender takes over (PX4's behaviour); junk prefixing a real frame still counts as real.
+        exchange([(other, b"junk" + hb)])
+        assert ep.partner == other.getsockname() and ep.rx_junk == 12
+        assert drain(other) == 5 and drain(peer) == 0 and drain(junk) == 0
+        assert ep.rx_datagrams == 15
+        assert ep.log.counts["datagram without a well-formed MAVLink frame ignored (no latching, no reply)"] == 12
+        assert sum("without a well-formed" in m for m in ep.log.messages) == 1  # logged once
+    finally:
+        ep.close()
+        for s in (client, peer, other, junk):
+            s.close()

@@ -1,7 +1,8 @@
 """The mock fleet as a process: every vehicle's mocap over DDS at the rate (ENU, start from the config), each vehicle
-its own MAVLink endpoint (ports, system id, latching), two vehicles of one fleet flown independently, a peer's bad
-command cannot end it, a stalled loop skips (no burst) and logs once, SIGTERM/SIGINT exit 0 (also while stopped),
-bad parameters exit 2 with one line. ROS_DOMAIN_ID 62, MAVLink port offset 31100 (ranges 62-64, 31000-31900)."""
+its own MAVLink endpoint (ports, system id, latching; junk never latches), two vehicles of one fleet flown
+independently, a peer's bad command cannot end it, a stalled loop skips (no burst) and logs once, SIGTERM/SIGINT exit 0
+(also while stopped), bad parameters exit 2 with one line. ROS_DOMAIN_ID 62, MAVLink port offset 31100 (ranges 62-64,
+31000-31900)."""
 
 from __future__ import annotations
 
@@ -219,6 +220,44 @@ def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[
     code, out = stop(fleets[0], signal.SIGINT)
     assert code == 0 and "stopped by signal SIGINT" in out and "Traceback" not in out, out[-3000:]
     assert "GET_MESSAGE_INTERVAL of a message id above 65535 denied" in out
+
+
+def test_junk_datagrams_never_divert_telemetry(fleets: list[subprocess.Popen[str]]) -> None:
+    """Issue 9: a 17-byte junk datagram (or a truncated frame, a bad CRC) sent before or after the controller's first
+    frame never chooses the partner: the listener on the client port, then the controller, get all the telemetry,
+    the junk's port gets none, and the exit summary counts the junk."""
+    fleets.append(start("-p", "ids:=[3]"))
+    listener = Gcs(3)  # on the SITL client port: gets the telemetry until a well-formed frame latches
+    ctl = Gcs(3, bind_client_port=False)  # the controller, speaking first from an ephemeral port
+    junk = Gcs(3, bind_client_port=False)
+    hb = ctl.mav.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4).pack(ctl.mav)
+    bad_crc = bytes(hb[:-1]) + bytes((hb[-1] ^ 0xFF,))
+    junks = [b"\x00junk-datagram!!\xfd", hb[:-4], bad_crc]
+    pump = pump_all([listener, ctl, junk])
+    try:
+        assert wait_for(lambda: "HEARTBEAT" in listener.last, 30.0, pump), stop(fleets[0])[1][-3000:]
+        for j in junks:  # before the controller's first frame
+            junk.sock.sendto(j, junk.autopilot)
+        listener.last.clear()
+        assert wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(listener.last), 3.0, pump)
+        assert not junk.last and not ctl.last
+        ctl.send(ctl.mav.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+        assert wait_for(lambda: "HEARTBEAT" in ctl.last, 3.0, pump)
+        for j in junks:  # after it
+            junk.sock.sendto(j, junk.autopilot)
+        pump(0.3)
+        listener.last.clear()
+        ctl.last.clear()
+        assert wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(ctl.last), 3.0, pump)
+        pump(0.2)
+        assert not junk.last and not junk.sources and not listener.last
+    finally:
+        for g in (listener, ctl, junk):
+            g.close()
+    code, out = stop(fleets[0], signal.SIGTERM)
+    assert code == 0 and "Traceback" not in out, out[-3000:]
+    assert re.search(r"tx datagrams, 6 junk rx", out), out[-3000:]
+    assert out.count("datagram without a well-formed MAVLink frame ignored") == 1
 
 
 def test_two_vehicles_of_one_fleet_fly_independently(fleets: list[subprocess.Popen[str]]) -> None:

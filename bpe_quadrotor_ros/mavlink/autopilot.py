@@ -10,8 +10,10 @@ frames them; :meth:`MockAutopilot.setpoint` says what the physics
 (:class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`) flies now.
 
 :class:`UdpAutopilotEndpoint` is the transport (this module's only I/O): a non-blocking socket bound to
-127.0.0.1:autopilot_port that sends to 127.0.0.1:client_port until the first datagram arrives, then to that sender
-(PX4's partner latching). MAVLink 2 out; MAVLink 1 and 2 in.
+127.0.0.1:autopilot_port that sends to 127.0.0.1:client_port until the first well-formed MAVLink frame arrives,
+then to that frame's sender (PX4's partner latching; a later well-formed sender takes over). Datagrams without a
+well-formed frame are junk: counted, logged once, never answered, and they never choose the partner. MAVLink 2
+out; MAVLink 1 and 2 in.
 """
 
 from __future__ import annotations
@@ -269,6 +271,17 @@ def parse_datagram(data: bytes) -> list[MAVLinkMessage]:
     garbage prefix (e.g. a stray 0xFD with a long length) must not swallow the next datagram's frames."""
     out = new_parser().parse_buffer(data)
     return list(out) if out else []
+
+
+def well_formed(msgs: list[MAVLinkMessage]) -> bool:
+    """True if ``msgs`` (one datagram's) hold a real message: a known type whose CRC checked. BAD_DATA (bad CRC,
+    bad bytes) and UNKNOWN_<id> (no CRC_EXTRA known, so the CRC was never checked) do not count; a truncated frame
+    gives no message at all."""
+    for m in msgs:
+        kind = m.get_type()
+        if kind != "BAD_DATA" and not kind.startswith("UNKNOWN"):
+            return True
+    return False
 
 
 class MockAutopilot:
@@ -929,7 +942,12 @@ class MockAutopilot:
 
 class UdpAutopilotEndpoint:
     """PX4's UDP link for one mock: bound to ``host:autopilot_port``, sends to ``host:client_port`` until the first
-    datagram arrives, then to that datagram's sender (partner latching, docs/px4.md section 1).
+    well-formed MAVLink frame arrives, then to that frame's sender (partner latching, docs/px4.md section 1); a
+    well-formed frame from another address later takes over, as in PX4.
+
+    Only a datagram holding at least one well-formed frame (:func:`well_formed`) may choose or change the partner.
+    Any other datagram (garbage, a bad CRC, a truncated frame) is junk: counted in ``rx_junk``, logged once, and its
+    sender is never answered.
 
     Args:
         autopilot_port: local UDP port (PX4: 14580 + instance).
@@ -947,6 +965,7 @@ class UdpAutopilotEndpoint:
         self.partner: tuple[str, int] = (host, int(client_port))
         self.latched = False
         self.rx_datagrams = 0
+        self.rx_junk = 0  # datagrams without a well-formed MAVLink frame
         self.tx_datagrams = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -978,17 +997,33 @@ class UdpAutopilotEndpoint:
                 self.log("UDP receive error", repr(exc))
                 break
             self.rx_datagrams += 1
-            if not self.latched:
-                self.partner = (str(addr[0]), int(addr[1]))
-                self.latched = True
-                self.log("partner latched", f"{addr[0]}:{addr[1]}")
-            elif (str(addr[0]), int(addr[1])) != self.partner:
-                self.log("datagram from a second sender (replies still go to the first)", f"{addr[0]}:{addr[1]}")
+            sender = (str(addr[0]), int(addr[1]))
             try:
-                out.extend(parse_datagram(data))
+                msgs = parse_datagram(data)
             except Exception as exc:  # noqa: BLE001 - pymavlink must never take the vehicle down
                 self.log("MAVLink parser error", repr(exc))
+                msgs = []
+            if well_formed(msgs):
+                self.latch(sender)
+            else:
+                self.rx_junk += 1
+                self.log("datagram without a well-formed MAVLink frame ignored (no latching, no reply)",
+                         f"{len(data)} bytes from {sender[0]}:{sender[1]}")
+            out.extend(msgs)  # BAD_DATA goes on to the autopilot, which logs and never answers it
         return out
+
+    def latch(self, sender: tuple[str, int]) -> None:
+        """Make ``sender`` the partner (the sender of a well-formed frame): the first one latches, a later one from
+        another address takes over (PX4's behaviour)."""
+        if self.latched and sender == self.partner:
+            return
+        if self.latched:
+            self.log("partner re-latched to a new sender", f"{self.partner[0]}:{self.partner[1]} -> "
+                                                            f"{sender[0]}:{sender[1]}")
+        else:
+            self.log("partner latched", f"{sender[0]}:{sender[1]}")
+        self.partner = sender
+        self.latched = True
 
     def send(self, frames: list[bytes]) -> None:
         """Send packed frames to the partner, one datagram each (errors logged once, never raised)."""

@@ -455,7 +455,8 @@ class MockFleetNode(Node):
                 f"{self.params.loop_hz:g}), {s['skipped_periods']} periods skipped; "
                 f"mocap: {sum(c.stats.mocap for c in cores)} published, {sum(c.stats.dropped for c in cores)} "
                 f"dropped; mavlink: {sum(v.endpoint.rx_datagrams for v in self.vehicles)} rx, "
-                f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams")
+                f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams, "
+                f"{sum(v.endpoint.rx_junk for v in self.vehicles)} junk rx")
 
     def close(self) -> None:
         """Release the UDP sockets."""
