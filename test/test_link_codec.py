@@ -386,3 +386,17 @@ def test_closed_link_refuses_and_fails_pending() -> None:
     assert transport.closed
     with pytest.raises(LinkError, match="closed"):
         link.send_rates_thrust(np.zeros(3), 1.0)
+
+
+def test_a_junk_datagram_cannot_swallow_the_next_frame() -> None:
+    """On UDP each read is a whole datagram: a junk one that looks like the start of a long frame must not eat the
+    vehicle's next HEARTBEAT (on a byte stream the parser keeps its state, as a frame may span reads)."""
+    vehicle = mavlink2.MAVLink(None, srcSystem=SYSID, srcComponent=1)
+    heartbeat = vehicle.heartbeat_encode(2, 12, 0, 0, 3).pack(vehicle)
+    junk = bytes([0xFD, 0xFF, 0, 0, 0, 1, 1, 0, 0, 0])  # a MAVLink 2 header announcing a 255-byte payload
+    link = VehicleLink("udpin:127.0.0.1:1", SYSID, CURVE)  # never started: fed by hand
+    assert link.feed(junk) is False
+    assert link.feed(heartbeat) is True and link.heartbeats_received == 1
+    stream = MavlinkCodec(255, 190)  # what a byte-stream parser does with the same bytes: waits for 255 bytes
+    stream.parse(junk)
+    assert "HEARTBEAT" not in [m.get_type() for m in stream.parse(heartbeat)]

@@ -242,9 +242,17 @@ class MavlinkCodec:
             )
         )
 
-    def parse(self, data: bytes) -> list[MavMessage]:
+    def parse(self, data: bytes, *, datagram: bool = False) -> list[MavMessage]:
         """Messages in ``data`` (may include ``MAVLink_bad_data`` / ``MAVLink_unknown`` objects); never raises
-        on malformed input: an unexpected parser error resets the parser and yields one bad-data record."""
+        on malformed input: an unexpected parser error resets the parser and yields one bad-data record.
+
+        ``datagram``: ``data`` is one UDP datagram, whose boundaries are frame boundaries. The parser starts clean
+        and keeps nothing for the next one, so a junk datagram that looks like the start of a long frame cannot
+        swallow the next good frame (on a byte stream, TCP or serial, a frame may span reads: the parser keeps
+        its state).
+        """
+        if datagram:
+            self._rx = self._new_parser()
         try:
             out = self._rx.parse_buffer(data)
         except Exception as exc:  # noqa: BLE001 - garbage must never kill the reader

@@ -283,6 +283,7 @@ class VehicleLink:
         """
         self.endpoint = endpoint
         self._ep = parse_endpoint(endpoint) if transport is None else Endpoint("custom", "", 0, endpoint)
+        self._datagrams = self._ep.scheme in ("udpin", "udpout")  # each read is one whole datagram
         for name, val in (
             ("target_system", target_system),
             ("target_component", target_component),
@@ -744,7 +745,7 @@ class VehicleLink:
         Returns True if the bytes held a well-formed frame of the target system: the transport then answers
         their sender (a udpin link's peer), before anything is sent in reply.
         """
-        msgs = self._codec.parse(data)
+        msgs = self._codec.parse(data, datagram=self._datagrams)
         now = self._clock()
         updates: list[Update] = []
         from_vehicle = any(
