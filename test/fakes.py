@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import signal
+import subprocess
 import threading
 import time
 from dataclasses import dataclass, field
@@ -111,3 +113,27 @@ class FakeLink:
     def names(self) -> list[str]:
         with self.lock:
             return [c for _, c in self.commands]
+
+
+def sigterm_once_up(proc: subprocess.Popen[str], marker: str, pause_s: float = 0.0) -> tuple[int, str, str]:
+    """Wait (20 s at most) for ``marker`` on a node process's stderr, SIGTERM it, and return (exit code, the
+    stderr up to the marker, the rest). Kills the process if it is still running at the end."""
+    try:
+        assert proc.stderr is not None
+        head: list[str] = []
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            head.append(line)
+            if marker in line or not line:
+                break
+        assert proc.poll() is None, "".join(head)
+        if pause_s > 0.0:
+            time.sleep(pause_s)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10.0)
+        return int(proc.returncode), "".join(head), err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

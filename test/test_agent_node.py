@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -18,7 +17,7 @@ import numpy as np
 import pytest
 import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
-from fakes import FakeLink
+from fakes import FakeLink, sigterm_once_up
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -306,22 +305,6 @@ def test_sigterm_stops_a_waiting_follower_cleanly() -> None:
          "-p", "mavlink_port_offset:=3100"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO,
     )
-    try:
-        assert proc.stderr is not None
-        head: list[str] = []
-        deadline = time.monotonic() + 20.0
-        while time.monotonic() < deadline:  # wait until it is up and waiting for a heartbeat that never comes
-            line = proc.stderr.readline()
-            head.append(line)
-            if "follower 2:" in line or not line:
-                break
-        assert proc.poll() is None, "".join(head)
-        time.sleep(0.3)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10.0)
-        assert proc.returncode == 0, "".join(head) + err
-        assert "stopped by signal SIGTERM" in err and "Traceback" not in err
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    code, head, err = sigterm_once_up(proc, "follower 2:", pause_s=0.3)
+    assert code == 0, head + err
+    assert "stopped by signal SIGTERM" in err and "Traceback" not in err

@@ -7,7 +7,6 @@ In-process with fake vehicle links (ROS_DOMAIN_ID 76), and as a subprocess for s
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -17,7 +16,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
-from fakes import FakeLink
+from fakes import FakeLink, sigterm_once_up
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
@@ -201,21 +200,6 @@ def test_bad_parameter_exits_2_with_one_line() -> None:
 
 def test_sigterm_stops_every_node_cleanly() -> None:
     proc = subprocess.Popen(_argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO)
-    try:
-        assert proc.stderr is not None
-        head: list[str] = []
-        deadline = time.monotonic() + 20.0
-        while time.monotonic() < deadline:  # up once the host has built every node
-            line = proc.stderr.readline()
-            head.append(line)
-            if "formation:" in line or not line:
-                break
-        assert proc.poll() is None, "".join(head)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10.0)
-        assert proc.returncode == 0, "".join(head) + err
-        assert "stopped by signal SIGTERM" in err and "Traceback" not in err
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    code, head, err = sigterm_once_up(proc, "formation:")
+    assert code == 0, head + err
+    assert "stopped by signal SIGTERM" in err and "Traceback" not in err
