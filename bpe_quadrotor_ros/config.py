@@ -29,7 +29,8 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     collision: {r: 0.10, eps1: 0.5, eps2: 0.1, z_floor: 0.001}       # [m]
     limits: {max_accel: 19.62, max_tilt_deg: 45.0}                  # [m/s^2], [deg]
     rates: {control_hz: 33.0, mocap_hz: 100.0}
-    safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0}
+    safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0,
+             on_failure: dependents}                  # or all
     mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
           rate_tau: 0.0, thrust_tau: 0.0}
@@ -113,6 +114,7 @@ MAX_AGENTS = 254  # MAVLink system ids 1..254
 MAX_RATE_HZ = 1000.0  # rates.control_hz, rates.mocap_hz in (0, 1000] Hz
 MAX_DURATION_S = 86_400.0  # mission.duration_s in (0, one day]
 MAX_WAIT_S = 3_600.0  # mission.rms_window_start_s, safety.hold_before_land_s in [0, 1 h]
+ON_FAILURE_CHOICES = ("dependents", "all")  # safety.on_failure
 MAX_STALENESS_S = 60.0  # safety.staleness_s in (0, 60] s
 MAX_DISTANCE_M = 1_000.0  # start tolerance, initial offsets [m] (or [m/s])
 MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
@@ -183,12 +185,16 @@ class SafetyConfig:
         geofence_min: NED lower corner [m] of the allowed box.
         geofence_max: NED upper corner [m] of the allowed box.
         hold_before_land_s: time [s] in HOLD before LAND after a fault.
+        on_failure: how the formation answers a failed vehicle (docs/safety.md, failure propagation):
+            "dependents" (default): every vehicle that senses it, directly or through a chain, leaves the
+            formation; a failed leader lands everyone. "all": any failed vehicle lands everyone.
     """
 
     staleness_s: float = 0.3
     geofence_min: tuple[float, float, float] = (-50.0, -50.0, -30.0)
     geofence_max: tuple[float, float, float] = (50.0, 50.0, 1.0)
     hold_before_land_s: float = 2.0
+    on_failure: str = "dependents"
 
 
 @dataclass(frozen=True)
@@ -337,6 +343,15 @@ def _int(value: Any, where: str) -> int:
 def _str(value: Any, where: str) -> str:
     if not isinstance(value, str):
         raise ConfigError(f"{where}: expected a string, got {type(value).__name__} ({short(value)})")
+    return value
+
+
+def _choice(section: Mapping[str, Any], key: str, where: str, default: str, choices: tuple[str, ...]) -> str:
+    if key not in section:
+        return default
+    value = _str(section[key], f"{where}.{key}")
+    if value not in choices:
+        raise ConfigError(f"{where}.{key}: must be one of {', '.join(choices)}, got {short(value)}")
     return value
 
 
@@ -726,7 +741,8 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         mocap_hz=_num(r, "mocap_hz", rw, RatesConfig.mocap_hz, lo=0.0, hi=MAX_RATE_HZ, unit="Hz"),
     )
 
-    s = _section(data, "safety", where, (), ("staleness_s", "geofence_min", "geofence_max", "hold_before_land_s"))
+    s = _section(data, "safety", where, (),
+                 ("staleness_s", "geofence_min", "geofence_max", "hold_before_land_s", "on_failure"))
     sw = f"{where}safety"
     ds = SafetyConfig()
     safety = SafetyConfig(
@@ -736,6 +752,7 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         hold_before_land_s=_num(
             s, "hold_before_land_s", sw, ds.hold_before_land_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S, unit="s"
         ),
+        on_failure=_choice(s, "on_failure", sw, ds.on_failure, ON_FAILURE_CHOICES),
     )
     for axis, lo, hi in zip("xyz", safety.geofence_min, safety.geofence_max, strict=False):
         if not lo < hi:
