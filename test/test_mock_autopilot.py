@@ -18,6 +18,7 @@ from bpe_quadrotor_ros.mavlink.autopilot import (
     MockAutopilot,
     Px4Params,
     UdpAutopilotEndpoint,
+    as_uint8,
     decode_set_mode,
     frame_v2,
     parse_datagram,
@@ -156,6 +157,65 @@ def test_decode_set_mode() -> None:
     assert decode_set_mode(1, 4, 7) == (None, False)
     assert decode_set_mode(1, NAN, 0) == (None, True)
     assert decode_set_mode(4, 0, 0)[0].name == "MISSION"  # type: ignore[union-attr]
+
+
+def test_set_mode_fields_are_cast_like_commander() -> None:
+    """docs/px4.md section 4: PX4 casts each DO_SET_MODE field to uint8 (NaN -> 0) and needs MANUAL_INPUT for
+    MANUAL; a base mode without a flag it knows changes nothing."""
+    assert [as_uint8(v) for v in (NAN, math.inf, -math.inf, 3e9, 256.0, 1.9, -1.0)] == [0, 0, 0, 0, 0, 1, 255]
+    assert decode_set_mode(NAN, NAN, NAN) == (None, True)
+    assert decode_set_mode(0, 0, 0) == (None, True)
+    assert decode_set_mode(px4.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED, 0, 0)[0] == px4.MODES["MANUAL"]
+    assert decode_set_mode(1, 4 + 256, 3)[0] == px4.MODES["HOLD"]  # the low byte counts
+    rig = Rig()
+    for params in ((NAN, NAN, NAN), (NAN,), (0.0, 0.0, 0.0), (NAN, px4.MAIN_MANUAL, 0.0)):
+        assert rig.command(px4.MAV_CMD_DO_SET_MODE, *params) == [OK]
+        assert (rig.ap.intention.name, rig.ap.nav.name) == ("HOLD", "HOLD")  # was MANUAL before this fix
+    rig.send(rig.cli.set_mode_encode(SYSID, 0, 0))  # SET_MODE with base mode 0: no change either
+    assert rig.ap.nav.name == "HOLD"
+    assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == [OK]
+    assert rig.command(px4.MAV_CMD_DO_SET_MODE, NAN, NAN, NAN) == [OK] and rig.ap.nav.name == "HOLD"
+
+
+def test_nan_only_stream_is_an_offboard_signal_as_in_px4() -> None:
+    """docs/px4.md section 3: PX4 refreshes the offboard signal from the type mask alone, so a NaN-only stream
+    lets OFFBOARD and ARM through, as on PX4; what is flown is 'hold the current rates' at zero thrust."""
+    rig = Rig()
+    nan_stream = lambda: rig.rates(NAN, NAN, NAN, thrust=NAN)  # noqa: E731
+    rig.run(0.3, nan_stream)
+    assert rig.ap.offboard_ok(rig.t)
+    assert rig.command(px4.MAV_CMD_DO_SET_MODE, *OFFBOARD) == [OK]
+    assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == [OK]
+    rig.run(1.0, nan_stream)
+    assert rig.ap.armed and rig.ap.nav.name == "OFFBOARD" and not rig.ap.failsafe
+    assert rig.model.last_thrust_u == 0.0 and rig.model.height < 0.02  # NaN thrust: motors at zero, stays down
+
+
+def test_invalid_quaternion_holds_current_rates_not_the_old_setpoint() -> None:
+    """docs/px4.md section 3: after a zero or NaN quaternion PX4's attitude loop gives NaN rates, replaced by the
+    measured ones: the previous setpoint is not flown on, the signal stays alive, and no failsafe trips."""
+    rig = Rig()
+    rig.run(0.3, rig.hover_stream)
+    rig.command(px4.MAV_CMD_DO_SET_MODE, *OFFBOARD)
+    rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    tilted = [math.cos(0.1), math.sin(0.1), 0.0, 0.0]  # 11.5 deg roll
+    hover = rig.model.hover_throttle
+
+    def attitude(q: list[float]) -> None:
+        rig.send(rig.cli.set_attitude_target_encode(0, SYSID, 1, 7, q, 0.0, 0.0, 0.0, hover))
+
+    rig.run(0.5, lambda: attitude(tilted))
+    assert type(rig.ap.setpoint(rig.t)).__name__ == "AttitudeSetpoint"
+    attitude([2.0 * v for v in tilted])  # not unit length: normalised, as PX4 does
+    assert type(rig.ap.setpoint(rig.t)).__name__ == "AttitudeSetpoint"
+    for bad in ([0.0, 0.0, 0.0, 0.0], [NAN, 0.0, 0.0, 1.0]):
+        attitude(bad)
+        sp = rig.ap.setpoint(rig.t)
+        assert type(sp).__name__ == "RateSetpoint" and np.all(np.isnan(sp.rates))  # type: ignore[union-attr]
+        assert sp.thrust == pytest.approx(hover)  # type: ignore[union-attr]
+    rig.run(0.5, lambda: attitude([0.0, 0.0, 0.0, 0.0]))
+    assert rig.ap.offboard_ok(rig.t) and not rig.ap.failsafe and rig.ap.nav.name == "OFFBOARD"
+    assert any("invalid quaternion" in m for m in rig.ap.log.messages)
 
 
 def test_commands_for_other_targets_are_ignored_without_ack() -> None:

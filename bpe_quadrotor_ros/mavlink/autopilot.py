@@ -50,6 +50,7 @@ INT32_MAX = 2147483647
 OFFBOARD_LOSS_ACTIONS = ("RTL", "HOLD", "LAND")
 TAKEOFF_ACCEPT = 0.15  # [m] altitude error at which TAKEOFF counts as done (PX4: NAV_ACC_RAD-like acceptance)
 RTL_ACCEPT = 0.2  # [m] acceptance of the RTL climb / return legs
+QUAT_MIN_NORM = 1e-6  # a quaternion shorter than this normalises to NaN in PX4's float32 arithmetic
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR): gyro, accel, mag, baro, GPS, motor outputs, AHRS, pre-arm.
 _SENSORS = 1 | 2 | 4 | 8 | 32 | 0x8000 | 0x200000
@@ -187,24 +188,42 @@ def _auto_mode(sub: int) -> Px4Mode:
     return Px4Mode(px4.mode_name(px4.MAIN_AUTO, sub), px4.MAIN_AUTO, sub)
 
 
+def as_uint8(x: float) -> int:
+    """Commander's ``(uint8_t)param`` cast of a float command parameter, as it comes out on PX4's targets.
+
+    C leaves NaN and out-of-range float-to-int conversions undefined; on x86-64 SITL (cvttss2si, then truncation) and
+    on ARM (saturating, NaN -> 0) NaN gives 0, and so does any value beyond int32; in range the value is truncated
+    toward zero and keeps its low byte (256 -> 0, -1 -> 255).
+    """
+    if not _finite(x) or abs(x) >= 2.0**31:
+        return 0
+    return int(x) & 0xFF
+
+
 def decode_set_mode(base_mode: float, main: float, sub: float) -> tuple[Px4Mode | None, bool]:
     """Commander's reading of DO_SET_MODE / SET_MODE (docs/px4.md section 4).
 
+    The three parameters are cast to uint8 (:func:`as_uint8`: NaN -> 0). Without CUSTOM_MODE_ENABLED the base mode
+    alone chooses: AUTO -> MISSION; MANUAL_INPUT with GUIDED -> POSCTL, with STABILIZE -> STABILIZED, else MANUAL;
+    no flag PX4 knows -> no change (so a NaN base mode changes nothing; Commander.cpp, VEHICLE_CMD_DO_SET_MODE).
+
     Returns:
-        ``(mode, supported)``: ``mode`` None means "no change" (unknown main mode: PX4 ACKs ACCEPTED);
+        ``(mode, supported)``: ``mode`` None means "no change" (unknown main mode or base mode: PX4 ACKs ACCEPTED);
         ``supported`` False means an unsupported AUTO sub-mode (PX4 ACKs TEMPORARILY_REJECTED).
     """
-    b = int(base_mode) if _finite(base_mode) else 0
+    b = as_uint8(base_mode)
     if not b & px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         if b & px4.MAV_MODE_FLAG_AUTO_ENABLED:
             return MODES["MISSION"], True
-        if b & px4.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED and b & px4.MAV_MODE_FLAG_GUIDED_ENABLED:
+        if not b & px4.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+            return None, True
+        if b & px4.MAV_MODE_FLAG_GUIDED_ENABLED:
             return MODES["POSCTL"], True
-        if b & px4.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED and b & px4.MAV_MODE_FLAG_STABILIZE_ENABLED:
+        if b & px4.MAV_MODE_FLAG_STABILIZE_ENABLED:
             return MODES["STABILIZED"], True
         return MODES["MANUAL"], True
-    m = int(main) if _finite(main) else -1
-    s = int(sub) if _finite(sub) else 0
+    m = as_uint8(main)
+    s = as_uint8(sub)
     simple = {px4.MAIN_MANUAL: "MANUAL", px4.MAIN_ALTCTL: "ALTCTL", px4.MAIN_POSCTL: "POSCTL",
               px4.MAIN_ACRO: "ACRO", px4.MAIN_OFFBOARD: "OFFBOARD", px4.MAIN_STABILIZED: "STABILIZED"}
     if m in simple:
@@ -759,7 +778,10 @@ class MockAutopilot:
         if not (attitude or body_rates):
             self.log("SET_ATTITUDE_TARGET with no usable field ignored (no offboard signal)", f"type_mask {m}")
             return
-        self._last_ocm = now  # proof of life, in any mode and arming state (section 3)
+        # Proof of life in any mode and arming state, whatever the values: PX4's receiver publishes the offboard
+        # control mode from the type mask alone, and Commander's offboard check reads only its flags and age
+        # (docs/px4.md section 3).
+        self._last_ocm = now
         self._ocm_rates_only = not attitude
         if self.nav.name != "OFFBOARD":
             return  # setpoints are dropped outside OFFBOARD
@@ -767,8 +789,14 @@ class MockAutopilot:
         if attitude:
             q = np.array([float(v) for v in msg.q])
             n = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
-            if not n > 0.5:
-                self.log("SET_ATTITUDE_TARGET with an invalid quaternion ignored", repr(list(q)))
+            if not n > QUAT_MIN_NORM:
+                # PX4 normalises the quaternion in its attitude controller: zero or NaN gives NaN rate setpoints,
+                # which the rate controller replaces by the measured rates. The previous setpoint is gone and no
+                # failsafe trips (the signal is alive): the vehicle keeps its current body rates, uncorrected.
+                self.log("SET_ATTITUDE_TARGET with an invalid quaternion: no attitude control, current rates held "
+                         "(as PX4)", repr(list(q)))
+                self._offboard_sp = RateSetpoint(np.full(3, math.nan), thrust)
+                self._att_target = (m, [math.nan] * 4, [0.0, 0.0, 0.0], thrust)
                 return
             R_d = quat_wxyz_to_rotmat(q / n)
             self._offboard_sp = AttitudeSetpoint(R_d, thrust)
