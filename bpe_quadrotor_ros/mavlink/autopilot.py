@@ -676,7 +676,9 @@ class MockAutopilot:
                 self.log("GET_MESSAGE_INTERVAL of a message id above 65535 denied", f"param1 {p[0]}")
                 return px4.MAV_RESULT_DENIED
             iv = self._interval.get(mid)
-            us = 0 if mid not in self._builders else (-1 if iv is None else round(iv * 1e6))
+            # interval_us is an int32: a (valid) interval beyond it is reported as the longest one, a sub-microsecond
+            # one as 1 us; 0 would mean "not available" (MESSAGE_INTERVAL).
+            us = 0 if mid not in self._builders else (-1 if iv is None else min(max(round(iv * 1e6), 1), INT32_MAX))
             replies.append(self.mav.message_interval_encode(max(mid, 0), us))
             return px4.MAV_RESULT_ACCEPTED
         if cmd in (px4.MAV_CMD_REQUEST_MESSAGE, px4.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 410):
@@ -839,7 +841,11 @@ class MockAutopilot:
         self._offboard_sp = PositionSetpoint(target, yaw)
 
     def _on_param(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
-        if getattr(msg, "target_system", self.system_id) not in (0, self.system_id):
+        # PX4's parameter manager answers only its own system and component, or MAV_COMP_ID_ALL (0)
+        # (mavlink_parameters.cpp): a PARAM_SET for a camera or another vehicle must not change this one.
+        if msg.target_system != self.system_id or msg.target_component not in (0, px4.MAV_COMP_ID_AUTOPILOT1):
+            self.log(f"{msg.get_type()} for another system/component ignored",
+                     f"target {msg.target_system}/{msg.target_component}")
             return []
         names = list(_PARAM_TABLE)
         kind = msg.get_type()
