@@ -1,0 +1,212 @@
+"""Fuzz test of every ROS input of the controllers, on real processes: a fleet-layout flight (one mock_fleet, one
+formation process hosting every vehicle's node) of ``config/paper_flight.yaml``, shortened, while this test
+publishes hostile messages on the topics the nodes read.
+
+Inputs: ``/vehicle{j}/mocap/pose`` (NaN, inf, huge, zero and unnormalised quaternions, extreme stamps),
+``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (non-JSON, JSON of the wrong shape, huge strings,
+unknown phases), motion capture of vehicles nobody flies, and at the end a junk ``/formation/land`` text (any text
+lands the formation, by design). Seeded (``BPE_FUZZ_SEED``), bounded (about 4 s of fuzz at ~400 messages/s).
+
+Passes only if: every process stays alive through the fuzz; every vehicle's node keeps answering (its state
+message, valid JSON, keeps coming during and after the fuzz); no log holds a traceback or an "unexpected error";
+the mock never received a non-finite setpoint; and every vehicle ends safe: landed and disarmed after the land
+request, every controller exiting 0 or 1 (1: the safe path, which hostile motion capture may rightly cause).
+
+ROS_DOMAIN_ID 97, MAVLink port offset 6100 (this harness's ranges).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fuzzgen import FLOAT_EXTREMES, SEED, case_rng, pick
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.flight.fly_cli import child_environment
+from bpe_quadrotor_ros.flight.launch_plan import plan_formation
+from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+pytest.importorskip("bpe_quadrotor_ros.nodes.mock_fleet")
+
+DOMAIN_ID = 97
+PORT_OFFSET = 6100
+DURATION_S = 8.0  # formation phase [s]
+FUZZ_S = 2.0  # per phase (on the ground, then in the formation) [s]
+IDS = (1, 2, 3)
+DOUBLES = tuple(FLOAT_EXTREMES) + (1e300, -1e300, 5e-324)
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str, group: ProcessGroup) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        dead = [f"{c.name} ({c.returncode})" for c in group.exited()]
+        if dead:
+            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
+        time.sleep(0.02)
+
+
+class Hostile:
+    """A node of this test in its own context: publishes hostile inputs and counts the vehicles' state messages."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from geometry_msgs.msg import PoseStamped, TwistStamped
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import String
+
+        from bpe_quadrotor_ros import ros_io
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=DOMAIN_ID, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("fuzz_hostile", context=self.ctx, start_parameter_services=False)
+        self.PoseStamped, self.TwistStamped, self.String = PoseStamped, TwistStamped, String
+        ids = (*IDS, 9)  # 9: a vehicle nobody flies
+        self.pose = {k: self.node.create_publisher(PoseStamped, f"/vehicle{k}/mocap/pose", ros_io.SENSOR_QOS)
+                     for k in ids}
+        self.twist = {k: self.node.create_publisher(TwistStamped, f"/vehicle{k}/mocap/twist", ros_io.SENSOR_QOS)
+                      for k in ids}
+        self.state = {k: self.node.create_publisher(String, f"/vehicle{k}/state", ros_io.STATUS_QOS) for k in IDS}
+        self.land = self.node.create_publisher(String, "/formation/land", ros_io.LATCHED_QOS)
+        self.states: dict[int, list[tuple[float, dict[str, Any]]]] = {k: [] for k in IDS}
+        self.bad_states: list[str] = []
+        for k in IDS:
+            self.node.create_subscription(String, f"/vehicle{k}/state", self._on_state(k), ros_io.STATUS_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def _on_state(self, k: int) -> Callable[[Any], None]:
+        def cb(msg: Any) -> None:
+            try:
+                s = json.loads(msg.data)
+            except ValueError:
+                return  # our own junk (the state topic is shared)
+            if isinstance(s, dict) and s.get("id") == k and "role" in s:  # the node's, not our junk
+                self.states[k].append((time.monotonic(), s))
+        return cb
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def phase(self, k: int) -> str:
+        return str(self.states[k][-1][1].get("phase")) if self.states[k] else ""
+
+    def burst(self, rng: np.random.Generator, n: int) -> None:
+        """``n`` hostile messages on random inputs."""
+        for _ in range(n):
+            k = int(pick(rng, (*IDS, 9)))
+            kind = int(rng.integers(3))
+            if kind == 0:
+                msg = self.PoseStamped()
+                msg.header.frame_id = "fuzz"
+                msg.header.stamp.sec = int(pick(rng, (0, 1, -1, 2**31 - 1, -(2**31), int(time.time()))))
+                msg.header.stamp.nanosec = int(pick(rng, (0, 999_999_999, 2**32 - 1)))
+                p, q = msg.pose.position, msg.pose.orientation
+                p.x, p.y, p.z = (float(pick(rng, DOUBLES)) if rng.random() < 0.6 else float(rng.normal(0, 3))
+                                 for _ in range(3))
+                q.w, q.x, q.y, q.z = pick(rng, ((0.0, 0.0, 0.0, 0.0), (math.nan,) * 4, (1e300, 0.0, 0.0, 0.0),
+                                                (1e-300, 0.0, 0.0, 0.0), (math.inf, 1.0, 0.0, 0.0),
+                                                (2.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)))
+                self.pose[k].publish(msg)
+            elif kind == 1:
+                msg = self.TwistStamped()
+                msg.header.frame_id = "fuzz"
+                lin, ang = msg.twist.linear, msg.twist.angular
+                lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(pick(rng, DOUBLES)) for _ in range(6))
+                self.twist[k].publish(msg)
+            elif k in self.state:
+                text = pick(rng, (
+                    "", "null", "[]", "{}", "{\"phase\": 1}", "not json", "{" * 10_000, "\x00\xff",
+                    json.dumps({"fuzz": 1, "phase": "READY", "id": 9999}), json.dumps({"phase": None, "fuzz": 1}),
+                    "x" * 200_000, json.dumps([1, 2, 3]), "1e999", "NaN", json.dumps({"fuzz": 1, "ready": "yes"}),
+                ))
+                self.state[k].publish(self.String(data=text))
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=0.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
+    path = resolve_config("paper_flight").resolve()
+    cfg = load_config(path)
+    iso = reserve_isolation(cfg.n, DOMAIN_ID, PORT_OFFSET)
+    iso.release()
+    plan = plan_formation(cfg, str(path), domain_id=DOMAIN_ID, port_offset=PORT_OFFSET, duration_s=DURATION_S)
+    env = plan.environment(child_environment())
+    rng = case_rng("ros", 0)
+    hostile = Hostile()
+    codes: dict[str, int | None] = {}
+    try:
+        with ProcessGroup(tmp_path / "logs") as group:
+            mocks = []
+            for s in plan.mocks:
+                child = group.start(s.name, s.command(sys.executable), env)
+                mocks += [(child, sitl_ports(k, PORT_OFFSET)[0]) for k in s.vehicle_ids]
+            wait_for_ports(group, mocks, 20.0)
+            for s in plan.controllers:
+                group.start(s.name, s.command(sys.executable), env)
+
+            def answering(since: float) -> bool:
+                hostile.spin(0.05)
+                return all(any(t > since for t, _ in hostile.states[k]) for k in IDS)
+
+            _wait(lambda: answering(0.0), 30.0, "the nodes' first state", group)
+            # 1. On the ground and through take-off: every input at ~400 messages/s.
+            end = time.monotonic() + FUZZ_S
+            while time.monotonic() < end:
+                hostile.burst(rng, 8)
+                hostile.spin(0.02)
+                assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
+            t1 = time.monotonic()
+            _wait(lambda: answering(t1), 5.0, "state after the ground fuzz", group)
+            # 2. In the formation (or on the safe path, if the fuzz rightly sent a vehicle there).
+            _wait(lambda: (hostile.spin(0.05), all(hostile.phase(k) in ("FORMATION", "SAFE_HOLD", "LANDING", "DONE",
+                                                                         "FAILED") for k in IDS))[1],
+                  45.0, "FORMATION", group)
+            end = time.monotonic() + FUZZ_S
+            while time.monotonic() < end:
+                hostile.burst(rng, 8)
+                hostile.spin(0.02)
+                assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
+            t2 = time.monotonic()
+            _wait(lambda: answering(t2), 5.0, "state after the flight fuzz", group)
+            # 3. A junk land request lands everyone; every controller ends.
+            hostile.land.publish(hostile.String(data="\x00" * 3 + "fuzz " * 1000))
+            controllers = [s.name for s in plan.controllers]
+            _wait(lambda: (hostile.spin(0.05), all(group.child(n).returncode is not None for n in controllers))[1],
+                  40.0, "the controllers to land and exit", group)
+            codes = group.stop()
+        logs = {p.name: p.read_text(errors="replace") for p in (tmp_path / "logs").glob("*.log")}
+    finally:
+        hostile.close()
+    where = f"BPE_FUZZ_SEED={SEED}; logs in {tmp_path / 'logs'}"
+    for name, text in logs.items():
+        assert "Traceback" not in text and "unexpected error" not in text, f"{name}: {where}"
+    mock_log = "\n".join(t for n, t in logs.items() if n.startswith("mock"))
+    assert "non-finite" not in mock_log, where
+    for s in plan.controllers:
+        assert codes[s.name] in (0, 1), (s.name, codes, where)
+    for k in IDS:
+        assert re.search(rf"vehicle {k}: disarmed", mock_log), (k, where)
+        final = hostile.states[k][-1][1]
+        assert final.get("phase") in ("DONE", "FAILED"), (k, final, where)
+        assert not final.get("armed", False), (k, final, where)
