@@ -20,10 +20,12 @@ Sequence (happy path)::
   vehicle is ready). PX4 already holds here, so a fault only withholds readiness; one lasting
   ``hold_before_land_s`` lands the vehicle.
 - OFFBOARD: at t >= t0, OFFBOARD requested; done once the heartbeat shows it. The law's stream is already on.
-- FORMATION: the law, until ``t - t0 >= duration_s``.
+- FORMATION: the law, until ``t - t0 >= duration_s`` (or until a watched vehicle lands as planned: its formation
+  time is over, so this vehicle's is too).
 - LANDING: LAND issued; done once disarmed (PX4 auto-disarms after landing).
 
-Safe path: a fault (stale own or neighbour data, dead link, non-finite command, outside the geofence) or a failed
+Safe path: a fault (stale own or neighbour data, dead link, non-finite command, outside the geofence, a watched
+vehicle that failed: ``health``, "failure propagation") or a failed
 step (rejected or unacknowledged command, timeout) once airborne goes to SAFE_HOLD (PX4 HOLD), then LANDING if the
 fault persists ``hold_before_land_s``. A HOLD that clears is *not* resumed: the vehicle stays in HOLD until the
 formation's end time (or ``max_hold_s``) and then lands, because a neighbour that came back may be anywhere and the
@@ -171,6 +173,8 @@ class Observation:
         land_requested: a land-all request arrived.
         command_fault: why the law's command could not be computed this tick (e.g. non-finite input), or None.
         ack: feedback on the last issued command, or None.
+        peer_faults: why watched vehicles count as failed (``health.peer_verdict``): faults like any other.
+        peers_ended: watched vehicles that landed as planned: the formation is over for this vehicle too.
     """
 
     t: float
@@ -183,6 +187,8 @@ class Observation:
     land_requested: bool = False
     command_fault: str | None = None
     ack: CommandFeedback | None = None
+    peer_faults: tuple[str, ...] = ()
+    peers_ended: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -351,6 +357,8 @@ class Mission:
                 go(Phase.SAFE_HOLD, f"OFFBOARD refused: {ack.reason if ack else ''}", Command.HOLD, failure=True)
             elif faults:
                 go(Phase.SAFE_HOLD, ", ".join(faults), Command.HOLD, failure=True)
+            elif obs.peers_ended:
+                go(Phase.LANDING, _ended(obs.peers_ended), Command.LAND)
             elif obs.link.mode == "OFFBOARD":
                 go(Phase.FORMATION, "OFFBOARD active")
             elif elapsed >= self.settings.mode_timeout_s:
@@ -362,6 +370,8 @@ class Mission:
                 go(Phase.EXTERNAL, f"autopilot left OFFBOARD (now {obs.link.mode or '?'})", failure=True)
             elif obs.t0 is not None and obs.t - obs.t0 >= self.settings.duration_s:
                 go(Phase.LANDING, "formation duration flown", Command.LAND)
+            elif obs.peers_ended:
+                go(Phase.LANDING, _ended(obs.peers_ended), Command.LAND)
         elif s.phase == Phase.SAFE_HOLD:
             s.fault_since = (s.fault_since if s.fault_since is not None else obs.t) if faults else None
             end = obs.t0 + self.settings.duration_s if obs.t0 is not None else s.entered + self.settings.max_hold_s
@@ -410,6 +420,7 @@ class Mission:
             faults.append(f"bad command: {obs.command_fault}")
         if not obs.in_geofence and self._s.phase in AIRBORNE_PHASES:
             faults.append("outside the geofence")
+        faults.extend(obs.peer_faults)
         return faults
 
     def _abort_on_ground(self, go: Callable[..., None], obs: Observation, why: str) -> None:
@@ -418,6 +429,10 @@ class Mission:
             go(Phase.LANDING, why, Command.LAND, failure=True)
         else:
             go(Phase.FAILED, why, failure=True)
+
+
+def _ended(ids: tuple[int, ...]) -> str:
+    return "vehicle " + ", ".join(str(k) for k in ids) + " landed as planned: formation over"
 
 
 def shutdown_command(status: VehicleStatus, offboard_requested: bool = False) -> Command | None:

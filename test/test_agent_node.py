@@ -39,18 +39,33 @@ FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
 
 
 class World:
-    """Fake motion capture: static vehicles at given NED positions, level and facing north, at 100 Hz."""
+    """Fake motion capture: static vehicles at given NED positions, level and facing north, at 100 Hz; and the
+    other vehicles' state topics at 10 Hz (``states[k]``: the JSON object, healthy in FORMATION by default;
+    ``silent_states``: not published)."""
 
-    def __init__(self, node: Node, positions: dict[int, np.ndarray]) -> None:
+    def __init__(self, node: Node, positions: dict[int, np.ndarray], own: int) -> None:
         self.node = node
         self.positions = positions
         self.silent: set[int] = set()
+        self.silent_states: set[int] = set()
         self.pubs = {
             k: (node.create_publisher(PoseStamped, f"/vehicle{k}/mocap/pose", SENSOR_QOS),
                 node.create_publisher(TwistStamped, f"/vehicle{k}/mocap/twist", SENSOR_QOS))
             for k in positions
         }
+        self.states: dict[int, Any] = {
+            k: {"id": k, "phase": "FORMATION", "ready": True, "healthy": True, "faults": [], "failures": []}
+            for k in positions if k != own
+        }
+        self.state_pubs = {k: node.create_publisher(String, f"/vehicle{k}/state", STATUS_QOS) for k in self.states}
         node.create_timer(0.01, self.publish)
+        node.create_timer(0.1, self.publish_states)
+
+    def publish_states(self) -> None:
+        for k, pub in self.state_pubs.items():
+            if k not in self.silent_states:
+                state = self.states[k]
+                pub.publish(String(data=state if isinstance(state, str) else json.dumps(state)))
 
     def publish(self) -> None:
         for k, (pose_pub, twist_pub) in self.pubs.items():
@@ -101,7 +116,7 @@ class Harness:
         p0 = p_star0()
         self.positions = {k: p0[k - 1].copy() for k in (1, 2, 3)}
         self.positions[2] = self.positions[2] + np.array([0.2, -0.1, 0.05])  # off the formation: a non-trivial law
-        self.world = World(self.aux, self.positions)
+        self.world = World(self.aux, self.positions, vid)
         self.terms: list[Float64MultiArray] = []
         self.states: list[dict[str, Any]] = []
         self.aux.create_subscription(Float64MultiArray, f"/vehicle{vid}/control/terms", self.terms.append, STATUS_QOS)
@@ -255,6 +270,7 @@ def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> Non
             for k, pub in pubs.items():
                 pub.publish(String(data=json.dumps({"id": k, "phase": "READY", "ready": ready[k]})))
 
+        h.world.silent_states = {2, 3}  # this test publishes them itself
         h.aux.create_timer(0.05, publish_states)
         assert h.until(lambda: h.phase() == "READY", 5.0)
         h.until(lambda: False, 0.5)
@@ -263,6 +279,105 @@ def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> Non
         assert h.until(lambda: bool(starts), 2.0)
         assert starts[0] == pytest.approx(h.now() + 1.0, abs=0.3)  # t0 = now + start_delay_s
         assert h.until(lambda: h.phase() == "FORMATION", 3.0)
+    finally:
+        h.close()
+
+
+# ---------------------------------------------------------------------------------------------- failure propagation
+
+
+def test_follower_leaves_when_the_leader_reports_safe_hold(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.world.states[1] = {**h.world.states[1], "phase": "SAFE_HOLD", "healthy": False, "failures": ["x"]}
+    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.0)
+    assert h.phase() == "SAFE_HOLD"
+    assert h.until(lambda: any("vehicle 1 SAFE_HOLD" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]
+    assert h.until(lambda: h.node.finished, 3.5)  # the leader does not come back: LAND after hold_before_land_s
+    assert h.fake.names()[-1] == "land" and h.node.exit_code == 1
+
+
+def test_follower_leaves_when_the_leader_state_stops(follower: Harness) -> None:
+    """The leader's controller dies: its motion capture keeps coming (the mocap system is not the controller),
+    only its state stops. Stale after staleness_s (0.3 s in paper_flight) + one tick."""
+    h = follower
+    h.fly_to_formation()
+    h.until(lambda: False, 0.3)
+    t_stop = time.monotonic()
+    h.world.silent_states.add(1)
+    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.5)
+    t_hold = next(t for t, c in h.fake.commands if c == "set_mode(HOLD)")
+    assert t_hold - t_stop < 0.3 + 0.1 + 0.15, t_hold - t_stop  # staleness + one state period + ticks
+    assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5)
+
+
+def test_follower_lands_with_a_leader_that_lands_as_planned(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.world.states[1] = {**h.world.states[1], "phase": "LANDING"}  # no failure: its formation time is over
+    assert h.until(lambda: "land" in h.fake.names(), 1.0)
+    assert "set_mode(HOLD)" not in h.fake.names()
+    h.fake.armed, h.fake.landed_state = False, 1
+    assert h.until(lambda: h.node.finished, 2.0)
+    assert h.node.exit_code == 0 and h.node.mission.failures == ()
+
+
+def test_a_malformed_neighbour_state_is_ignored_then_goes_stale(follower: Harness) -> None:
+    h = follower
+    h.fly_to_formation()
+    h.world.states[1] = "{not json"
+    h.until(lambda: False, 0.2)
+    assert h.phase() == "FORMATION"  # one bad message is no fault (the previous good state is still fresh) ...
+    assert h.until(lambda: h.phase() == "SAFE_HOLD", 1.0)  # ... but only junk means the state is stale
+    assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]
+
+
+def _land_listener(h: Harness) -> list[str]:
+    got: list[str] = []
+    h.aux.create_subscription(String, "/formation/land", lambda m: got.append(m.data), LATCHED_QOS)
+    return got
+
+
+def _leader_to_formation(h: Harness) -> None:
+    assert h.until(lambda: h.phase() == "READY", 5.0), h.phase()
+    assert h.until(lambda: h.phase() == "FORMATION", 4.0), h.phase()  # it announces t0 itself (start_delay_s)
+
+
+def test_leader_that_falls_back_to_safe_hold_announces_land_all(ctx: Context) -> None:
+    h = Harness(ctx, role="leader", vid=1)
+    try:
+        land = _land_listener(h)
+        _leader_to_formation(h)
+        h.world.silent.add(1)  # its own motion capture stops
+        assert h.until(lambda: bool(land), 1.5), h.phase()
+        assert land[0].startswith("leader failed") and "own motion capture stale" in land[0], land
+    finally:
+        h.close()
+
+
+def test_leader_flies_on_when_a_follower_fails_under_dependents(ctx: Context) -> None:
+    h = Harness(ctx, role="leader", vid=1)
+    try:
+        land = _land_listener(h)
+        _leader_to_formation(h)
+        h.world.states[2] = {**h.world.states[2], "phase": "SAFE_HOLD", "failures": ["x"]}
+        h.until(lambda: False, 0.8)
+        assert h.phase() == "FORMATION" and land == []
+    finally:
+        h.close()
+
+
+def test_leader_lands_everyone_when_a_follower_fails_under_all(ctx: Context, tmp_path: Path) -> None:
+    cfg = tmp_path / "all.yaml"
+    cfg.write_text(CONFIG.read_text().replace("safety:\n", "safety:\n  on_failure: all\n", 1))
+    h = Harness(ctx, role="leader", vid=1, config_file=str(cfg))
+    try:
+        land = _land_listener(h)
+        _leader_to_formation(h)
+        h.world.states[3] = {**h.world.states[3], "phase": "FAILED", "failures": ["x"]}
+        assert h.until(lambda: bool(land), 1.0), h.phase()
+        assert "vehicle 3 FAILED" in land[0], land
+        assert h.until(lambda: "land" in h.fake.names(), 1.0)  # the leader obeys its own land-all
     finally:
         h.close()
 

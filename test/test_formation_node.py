@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 import rclpy
@@ -119,38 +120,67 @@ def test_shutdown_holds_every_vehicle_that_may_be_in_offboard_and_closes_every_l
     assert fakes[1].setpoints and all(not w.any() for _, w, _ in fakes[1].setpoints)
 
 
-def test_a_vehicle_that_fails_lands_the_others(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                              fakes: dict[int, FakeLink]) -> None:
-    """As the runner does for a failed process in the per-vehicle layout: follower 3's link never comes up, its
-    mission gives up (link_timeout_s) while the others still wait, and the host publishes land-all naming it."""
+def _host_with_a_dead_link(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink],
+                           dead: int) -> tuple[FormationHost, Any, PolledSubscription[Any], SingleThreadedExecutor]:
+    """A host whose vehicle ``dead`` never gets a heartbeat: its mission gives up (link_timeout_s 0.3 s)."""
     per_node = tmp_path / "per_node.yaml"
-    per_node.write_text("follower_3:\n  ros__parameters:\n    link_timeout_s: 0.3\n")
+    role = "leader" if dead == 1 else "follower"
+    per_node.write_text(f"{role}_{dead}:\n  ros__parameters:\n    link_timeout_s: 0.3\n")
     ctx = _context(monkeypatch, ["--params-file", str(per_node)])
+    factory = _factory(fakes)
+
+    def with_dead(params, agent, log):  # type: ignore[no-untyped-def]
+        link = factory(params, agent, log)
+        link.alive = params.vehicle_id != dead
+        return link
+
+    h = FormationHost(ctx, with_dead)
+    listener = rclpy.create_node("listener", context=ctx)
+    land = PolledSubscription(listener, String, "/formation/land", LATCHED_QOS, PolledGroup())
+    executor = SingleThreadedExecutor(context=ctx)
+    for node in (h, *h.agents, listener):
+        executor.add_node(node)
+    return h, ctx, land, executor
+
+
+def _spin(executor: SingleThreadedExecutor, seconds: float, cond: Any = lambda: False) -> None:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not cond():
+        executor.spin_once(timeout_sec=0.05)
+
+
+def test_a_failed_follower_that_nobody_senses_disturbs_nobody(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                                              fakes: dict[int, FakeLink]) -> None:
+    """Follower 3 fails (N2 = {1}, N3 = {1, 2}: nobody senses 3): as across processes, the others go on and no
+    land-all is published (safety.on_failure: dependents)."""
+    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=3)
     try:
-        factory = _factory(fakes)
-
-        def dead_three(params, agent, log):  # type: ignore[no-untyped-def]
-            link = factory(params, agent, log)
-            link.alive = params.vehicle_id != 3
-            return link
-
-        h = FormationHost(ctx, dead_three)
-        listener = rclpy.create_node("listener", context=ctx)
-        land = PolledSubscription(listener, String, "/formation/land", LATCHED_QOS, PolledGroup())
-        executor = SingleThreadedExecutor(context=ctx)
-        for node in (h, *h.agents):
-            executor.add_node(node)
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and not land.poll(time.time()):
-            executor.spin_once(timeout_sec=0.05)
-        assert land.message is not None, [a.mission.phase for a in h.agents]
-        assert "follower_3" in land.message.data
-        assert h.agents[2].mission.phase == Phase.FAILED and not h.agents[0].finished
+        _spin(executor, 10.0, lambda: h.agents[2].finished)
+        assert h.agents[2].mission.phase == Phase.FAILED
+        _spin(executor, 1.0)
+        assert not land.poll(time.time()) and land.message is None
+        assert not h.agents[0].finished and not h.agents[1].finished
+        assert h.agents[1].mission.phase == Phase.WAIT_LINK  # still waiting for its data (none in this test)
+    finally:
         executor.shutdown()
-        listener.destroy_node()
         h.close_agents()
         h.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_failed_leader_lands_everyone(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                        fakes: dict[int, FakeLink]) -> None:
+    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=1)
+    try:
+        _spin(executor, 10.0, lambda: land.poll(time.time()))
+        assert land.message is not None and land.message.data.startswith("leader failed"), land.message
+        _spin(executor, 3.0, lambda: all(a.finished for a in h.agents))
+        assert all(a.finished for a in h.agents), [a.mission.phase for a in h.agents]
+        assert Command.OFFBOARD.value not in " ".join(fakes[2].names() + fakes[3].names())
     finally:
+        executor.shutdown()
+        h.close_agents()
+        h.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
 

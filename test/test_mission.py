@@ -413,3 +413,35 @@ def test_takeoff_done_without_seeing_takeoff_after_the_confirmation_time() -> No
     assert sim.m.phase == Phase.TAKEOFF
     sim.run(1.5, altitude_error=0.0)
     assert sim.m.phase == Phase.READY
+
+
+# ---------------------------------------------------------------------------------------------- failure propagation
+
+
+def test_a_failed_watched_vehicle_in_formation_holds_then_lands() -> None:
+    sim = Sim(Mission(SETTINGS))
+    fly_to_ready(sim)
+    sim.run(1.0, t0=sim.t + 0.1)
+    step = sim.run(DT, peer_faults=("vehicle 1 SAFE_HOLD",))
+    assert step.phase == Phase.SAFE_HOLD and step.command == Command.HOLD
+    assert "vehicle 1 SAFE_HOLD" in step.faults
+    step = sim.run(SETTINGS.hold_before_land_s + 0.5)
+    assert step.finished and not step.success and sim.commands[-1] == Command.LAND
+
+
+def test_a_failed_watched_vehicle_before_the_start_withholds_readiness_then_lands() -> None:
+    sim = Sim(Mission(SETTINGS))
+    fly_to_ready(sim)
+    step = sim.run(DT, peer_faults=("vehicle 1 FAILED",))
+    assert step.phase == Phase.READY and not step.ready  # not ready: the leader cannot start the formation
+    step = sim.run(SETTINGS.hold_before_land_s + 0.5)
+    assert step.phase in (Phase.LANDING, Phase.FAILED) and Command.OFFBOARD not in sim.commands
+
+
+def test_a_watched_vehicle_landing_as_planned_ends_the_formation_with_success() -> None:
+    sim = Sim(Mission(SETTINGS))
+    fly_to_ready(sim)
+    sim.run(1.0, t0=sim.t + 0.1)
+    step = sim.run(0.5, peers_ended=(1,))
+    assert Command.HOLD not in sim.commands and sim.commands[-1] == Command.LAND
+    assert step.phase == Phase.DONE and step.success and sim.m.failures == ()

@@ -133,18 +133,17 @@ def test_fleet_layout_flight_waits_for_every_port_and_per_node_parameters(tmp_pa
     assert all(udp_port_free(14580 + i + 4020) for i in range(3))
 
 
-def test_failing_child_is_named_and_others_land(tmp_path: Path, fake_python: str) -> None:
+def test_failing_controller_is_named_and_the_others_fly_on(tmp_path: Path, fake_python: str) -> None:
+    """The formation answers a failed controller itself (health, safety.on_failure); the runner only reports it."""
     obs = _Observer()
-    t0 = time.monotonic()
-    env = {"FAKE_follower_3": "exit3@0.2", "FAKE_leader_1": "forever"}
+    env = {"FAKE_follower_3": "exit3@0.2"}
     result, lines = _fly(_plan(4010), tmp_path, fake_python, env, observer=obs, land_timeout_s=0.5)
     assert not result.ok and result.failed == ("follower_3",)
     assert "follower_3 failed (exit code 3" in result.message
     assert any("FAILED" in line and "follower_3" in line for line in lines)
-    assert obs.land_calls == 1
+    assert obs.land_calls == 0  # no land-all from the runner
     assert result.returncodes["follower_3"] == 3
-    assert result.returncodes["leader_1"] == -signal.SIGINT  # stopped by the runner after land-all timed out
-    assert time.monotonic() - t0 < 10.0
+    assert result.returncodes["leader_1"] == 0 and result.returncodes["follower_2"] == 0  # finished their missions
 
 
 def test_killed_mock_ends_the_flight(tmp_path: Path, fake_python: str) -> None:

@@ -8,8 +8,10 @@ main thread, so the flight loop can land the vehicles first). The one case left 
 itself: its children then keep running until their own mission ends (they exit after landing).
 
 ``run_flight`` is the flight loop ``scripts/fly`` uses: mocks first (waits until their autopilot UDP port is
-bound), then the controllers; it ends when every controller has exited 0, when a child fails (the message names
-it; the others are told to land through the observer's land-all), on timeout, or on Ctrl-C.
+bound), then the controllers; it ends when every controller has exited, when a mock fails (the others are told to
+land through the observer's land-all), on timeout, or on Ctrl-C. A controller that fails does not end the flight:
+the formation answers it itself (``health``, ``safety.on_failure``: whoever depends on it leaves the formation), as
+it must on hardware where no runner watches; the flight's result names it.
 """
 
 from __future__ import annotations
@@ -435,18 +437,30 @@ def run_flight(
         console(f"[fly] started {len(group.children)} processes (ROS_DOMAIN_ID={plan.domain_id}, "
                 f"port offset {plan.port_offset}, logs in {group.log_dir})")
         next_progress = time.monotonic()
+        controller_failures: list[str] = []
         while True:
             bad = _failures(group.children, controllers)
-            if bad:
-                failed += [c.name for c in bad]
-                message = "; ".join(f"{c.name} failed ({describe_exit(c.returncode)}, log {c.log_path})" for c in bad)
+            for c in (c for c in bad if c in controllers and c.name not in failed):
+                failed.append(c.name)
+                controller_failures.append(f"{c.name} failed ({describe_exit(c.returncode)}, log {c.log_path})")
+                console(f"[fly] {controller_failures[-1]}; the formation answers it (safety.on_failure)")
+            bad_mocks = [c for c in bad if c not in controllers]
+            if bad_mocks:
+                failed += [c.name for c in bad_mocks]
+                message = "; ".join(
+                    f"{c.name} failed ({describe_exit(c.returncode)}, log {c.log_path})" for c in bad_mocks)
                 console(f"[fly] FAILED: {message}; landing the others")
                 _land_others(group, controllers, observer, land_timeout_s, console)
+                message = "; ".join([*controller_failures, message])
                 break
-            if all(c.returncode == 0 for c in controllers):
-                n_vehicles = len(plan.vehicle_ids)
-                message = (f"all {n_vehicles} vehicles finished their mission ({len(controllers)} controller "
-                           f"process{'es' if len(controllers) != 1 else ''})")
+            if all(c.returncode is not None for c in controllers):
+                if controller_failures:
+                    message = "; ".join(controller_failures)
+                    console(f"[fly] FAILED: {message}")
+                else:
+                    n_vehicles = len(plan.vehicle_ids)
+                    message = (f"all {n_vehicles} vehicles finished their mission ({len(controllers)} controller "
+                               f"process{'es' if len(controllers) != 1 else ''})")
                 break
             elapsed = time.monotonic() - t_start
             if elapsed > timeout:

@@ -19,11 +19,14 @@ Topics (all per vehicle k unless formation-wide; names are parameters, see ``nod
 - in  ``/vehicle{k}/bearing/vehicle{j}`` geometry_msgs/Vector3Stamped unit ENU (``bearing_source: topic``)
 - in  ``/formation/start``         builtin_interfaces/Time, t0 on the node clock, LATCHED_QOS
 - in  ``/formation/land``          std_msgs/String (reason), LATCHED_QOS: every node lands
+- in  ``/vehicle{j}/state``        of the vehicles it watches (``health.watched_ids``: a follower its neighbours and
+  the leader): a failed one is a fault, so the failure follows the sensing graph (``health``, docs/safety.md)
 - out ``/vehicle{k}/state``        std_msgs/String JSON (see ``state_json``), STATUS_QOS, at once on a change
 - out ``/vehicle{k}/control/terms`` std_msgs/Float64MultiArray, layout ``nodes.terms.TERMS_FIELDS`` (+ bearings),
   control rate, STATUS_QOS; ``layout.dim[0].label`` carries the field names
 - out ``/diagnostics``             diagnostic_msgs/DiagnosticArray, 1 Hz
-- leader only: out ``/formation/start`` (once every vehicle is ready), out ``/formation/land``, service
+- leader only: out ``/formation/start`` (once every vehicle is ready), out ``/formation/land`` (on the service,
+  when the leader's own mission fails, or with ``safety.on_failure: all`` when any vehicle fails), service
   ``/formation/land_all`` std_srvs/Trigger, in ``/vehicle{j}/state`` of every vehicle.
 """
 
@@ -57,6 +60,15 @@ from bpe_quadrotor_ros.control.law import (
 from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.health import (
+    STATE_PERIOD_S,
+    PeerState,
+    Verdict,
+    leader_land_all,
+    parse_state,
+    peer_verdict,
+    watched_ids,
+)
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mission import (
     PHASE_CODES,
@@ -99,7 +111,6 @@ EXIT_CONFIG = 2  # bad parameters / experiment file / endpoint at start-up
 STATE_READY_MAX_AGE_S = 1.0  # leader: a vehicle's ready flag counts only if its state is this fresh [s]
 LOG_THROTTLE_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
-STATE_PERIOD_S = 0.1  # [s] state topic period when nothing changes (changes are published at once)
 _STATE_VOLATILE = frozenset({"t", "ticks", "late_ticks"})  # fields that change every tick
 STREAM_CODES = {Stream.NONE: 0.0, Stream.HOVER: 1.0, Stream.LAW: 2.0}
 
@@ -155,6 +166,13 @@ class AgentNode(Node):
         self.vid = p.vehicle_id
         self.ids: tuple[int, ...] = tuple(int(a.id) for a in self.config.agents)
         self.neighbours: tuple[int, ...] = self._neighbour_ids()
+        self.leader_id = next(int(a.id) for a in self.config.agents if a.role == "leader")
+        self.on_failure = str(self.config.safety.on_failure)
+        # Whose health counts for this vehicle (health.watched_ids); the leader also reads every state for readiness.
+        self.watched: tuple[int, ...] = watched_ids(self.vid, self.role, self.neighbours, self.leader_id, self.ids,
+                                                    self.on_failure)
+        self.peer_states: dict[int, PeerState] = {}
+        self.verdict = Verdict()
         # The desired trajectory is sampled for these agents only, this vehicle first (row 0).
         self.sampled: tuple[int, ...] = (self.vid, *self.neighbours)
         self.gains: Gains = p.gains
@@ -196,6 +214,11 @@ class AgentNode(Node):
             self, TimeMsg, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
             self, String, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
+        self._state_subs: dict[int, PolledSubscription[Any]] = {
+            k: PolledSubscription(self, String, expand(p.state_topic, k), STATUS_QOS, self._polled,
+                                  on_system_clock=on_system_clock)
+            for k in self._state_ids()
+        }
         self._state_pub = self.create_publisher(String, expand(p.state_topic, self.vid), STATUS_QOS)
         self._terms_pub = self.create_publisher(Float64MultiArray, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
@@ -210,6 +233,10 @@ class AgentNode(Node):
 
     def _setup_role(self, on_system_clock: bool) -> None:
         """Role-specific topics and services (after the shared ones)."""
+
+    def _state_ids(self) -> tuple[int, ...]:
+        """Vehicles whose state topic this node reads (the watched ones; the leader: every other vehicle)."""
+        return self.watched
 
     # ------------------------------------------------------------------------------------------------ inputs
 
@@ -229,6 +256,17 @@ class AgentNode(Node):
             if self._land_reason is None:
                 self.get_logger().warning(f"land-all: {reason}")
             self._land_reason = reason
+        for k, sub in self._state_subs.items():
+            if sub.poll(now):
+                try:
+                    state = parse_state(str(sub.message.data), float(sub.t_rx if sub.t_rx is not None else now))
+                except BpeError as exc:  # a malformed state is ignored (counted by the log): it goes stale if alone
+                    self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: {exc}")
+                    continue
+                if state.id != k:
+                    self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: it says id {state.id}")
+                    continue
+                self.peer_states[k] = state
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         try:
@@ -267,6 +305,9 @@ class AgentNode(Node):
         in_fence = True if p_own is None else inside_box(p_own.tolist(), *self.geofence)
         if p_own is not None and not in_fence:
             self._log_throttled("geofence", f"outside the geofence {self.geofence} at p = {np.round(p_own, 3)} m NED")
+        started = self._t0 is not None and now >= self._t0
+        self.verdict = peer_verdict(now, self.watched, self.peer_states, self.params.staleness_s, started)
+        own_verdict = self.verdict if self.role != "leader" else Verdict()  # the leader answers by land-all
         obs = Observation(
             t=now,
             link=status,
@@ -278,6 +319,8 @@ class AgentNode(Node):
             land_requested=self._land_reason is not None,
             command_fault=fault or self._edge_fault,
             ack=self._ack(),
+            peer_faults=own_verdict.faults,
+            peers_ended=own_verdict.ended,
         )
         self._edge_fault = None
         step = self.mission.step(obs)
@@ -285,6 +328,7 @@ class AgentNode(Node):
             self._issue(step.command)  # first: nothing below may keep a safety command from leaving
         for event in step.events:
             self._log_event(event)
+        self._after_step(step)
         omega, thrust, clipped = self._stream(step.stream, out)
         self._last_step = step
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
@@ -302,6 +346,9 @@ class AgentNode(Node):
 
     def _before_step(self, now: float) -> None:
         """Role hook, after the law and before the mission step (the leader announces the start here)."""
+
+    def _after_step(self, step: Step) -> None:
+        """Role hook, after the mission step and its command (the leader announces land-all here)."""
 
     def _require_link(self) -> VehicleLinkLike:
         if self._link is None:
@@ -588,23 +635,23 @@ class LeaderNode(AgentNode):
         self._start_pub = self.create_publisher(TimeMsg, p.start_topic, LATCHED_QOS)
         self._land_pub = self.create_publisher(String, p.land_topic, LATCHED_QOS)
         self.create_service(Trigger, p.land_service, self._on_land_all)
-        self._ready: dict[int, tuple[bool, float]] = {}  # id -> (ready flag, time of the state [s, node clock])
-        self._states: dict[int, PolledSubscription[Any]] = {
-            k: PolledSubscription(self, String, expand(p.state_topic, k), STATUS_QOS, self._polled,
-                                  on_system_clock=on_system_clock)
-            for k in self.ids
-        }
+        self._land_announced = False
 
-    def _poll_inputs(self, now: float) -> None:
-        super()._poll_inputs(now)
-        for k, sub in self._states.items():
-            if sub.poll(now):
-                state = json.loads(sub.message.data)
-                self._ready[k] = (bool(state.get("ready", False)), float(sub.t_rx or now))
+    def _state_ids(self) -> tuple[int, ...]:
+        return tuple(k for k in self.ids if k != self.vid)  # readiness of every vehicle; watched ones among them
 
     def _before_step(self, now: float) -> None:
         if self._t0 is None and self._last_step is not None:
             self._maybe_announce_start(now)
+
+    def _after_step(self, step: Step) -> None:
+        if self._land_announced or step.finished and not self.mission.failures:
+            return
+        reason = leader_land_all(self.role, self.mission.failures, self.verdict, self.on_failure)
+        if reason is not None:
+            self._land_announced = True
+            self.get_logger().error(f"land-all: {reason}")
+            self.land_all(reason)
 
     def _law(self, desired: tuple[FloatArray, FloatArray, FloatArray, FloatArray]) -> ControlOutput:
         p_star, v_star, a_star, j_star = desired
@@ -615,7 +662,7 @@ class LeaderNode(AgentNode):
         )
 
     def _maybe_announce_start(self, now: float) -> None:
-        ready = {k: flag and now - t <= STATE_READY_MAX_AGE_S for k, (flag, t) in self._ready.items()}
+        ready = {k: s.ready and now - s.t <= STATE_READY_MAX_AGE_S for k, s in self.peer_states.items()}
         ready[self.vid] = bool(self._last_step and self._last_step.ready)
         t0 = formation_start(now, ready, self.ids, self.params.start_delay_s)
         if t0 is not None:

@@ -7,9 +7,9 @@ Still one node per quadrotor (``leader_1``, ``follower_2``, ...), each with its 
 link, topics and mission, exactly as the ``follower`` / ``leader`` executables run them one per computer. What the
 process shares is the executor and the control clock: one timer of the ``formation`` host node ticks every
 vehicle it hosts, in id order, at the control rate (vehicles with another ``control_hz`` get a timer of their
-own), so the process wakes up once per period instead of once per vehicle - rclpy's wake-up costs about 1 ms. A vehicle
-whose mission ends on the safe path lands the others (land-all), as the runner does for a failed process in the
-per-vehicle layout.
+own), so the process wakes up once per period instead of once per vehicle - rclpy's wake-up costs about 1 ms. A failed
+vehicle affects the others exactly as across processes: through its state topic (``health``, docs/safety.md), so
+the same failure gives the same reaction in both layouts.
 
 Parameters:
 - ``-p name:=value`` reaches every node of the process (ROS's rule for a global ``-p``), so ``config_file``,
@@ -30,15 +30,13 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import String
 
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 from bpe_quadrotor_ros.nodes.agent_host import run_agents
-from bpe_quadrotor_ros.nodes.agent_node import EXIT_OK, AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
-from bpe_quadrotor_ros.ros_io import LATCHED_QOS
 
 HOST_NAME = "formation"
 # The host node's own parameters: name -> (default, description); None declares an unset int array.
@@ -92,13 +90,6 @@ class FormationHost(Node):
         except BaseException:
             self.close_agents()
             raise
-        self._land_sent = False
-        land_topics = {a.params.land_topic for a in self.agents}
-        if len(land_topics) != 1:
-            self.close_agents()
-            raise ConfigError(f"land_topic: the vehicles of one formation process must share it, got "
-                              f"{sorted(land_topics)}")
-        self._land_pub = self.create_publisher(String, land_topics.pop(), LATCHED_QOS)
         by_period: dict[float, list[AgentNode]] = {}
         for a in self.agents:
             by_period.setdefault(1.0 / a.params.control_hz, []).append(a)
@@ -127,20 +118,6 @@ class FormationHost(Node):
         for a in group:
             if not (a.finished and a.params.exit_when_done):
                 a.tick()  # never raises: a fault goes to that vehicle's safe path
-        self._land_all_on_failure()
-
-    def _land_all_on_failure(self) -> None:
-        """A vehicle whose mission ended on the safe path lands the others, as the runner does for a failed
-        controller process in the per-vehicle layout: they must not fly the formation around it."""
-        if self._land_sent:
-            return
-        failed = [a for a in self.agents if a.finished and a.exit_code != EXIT_OK]
-        if failed and any(not a.finished for a in self.agents):
-            names = ", ".join(a.get_name() for a in failed)
-            reason = f"formation: {names} ended on the safe path"
-            self.get_logger().error(f"{reason}: land-all")
-            self._land_pub.publish(String(data=reason))
-            self._land_sent = True
 
     def close_agents(self) -> None:
         """Close the links of the agents built so far and destroy them (start-up failure)."""

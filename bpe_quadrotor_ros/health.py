@@ -1,0 +1,177 @@
+"""How a failed vehicle propagates through the formation (pure: no rclpy, no clock; times are passed in).
+
+Every vehicle publishes its state (``/vehicle{k}/state``, JSON, see ``AgentNode.state_json``) at once on a change and
+at least every ``STATE_PERIOD_S``. Each vehicle *watches* some others' states (:func:`watched_ids`) and turns them into
+faults for its own mission (:func:`peer_verdict`); the mission then leaves the formation as for any fault (HOLD, then
+LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation"):
+
+- ``dependents`` (default): a follower watches its neighbours and the leader. A watched vehicle counts as failed
+  when its state is stale (older than the staleness bound), when it is in SAFE_HOLD, EXTERNAL or FAILED, when it is
+  LANDING or DONE after a failure, or when it reports itself unhealthy while airborne. A follower that leaves the
+  formation shows SAFE_HOLD, so whoever senses *it* leaves in turn: the failure follows the sensing graph, one
+  state message per hop, and a vehicle whose chain to the leader is intact flies on. The leader watches nobody (it
+  senses no one); every follower watches it, so a failed leader takes every follower out of the formation.
+- ``all``: the same, and the leader watches every follower; any failed vehicle makes it announce land-all.
+
+Two further rules: a leader that itself leaves the formation on a failure announces land-all (``leader_land_all``);
+and a watched vehicle that lands *as planned* (LANDING or DONE, no failure: its formation time is over, or a
+land-all reached it) is not a failure - the watcher's formation is over too, and it lands (``Verdict.ended``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from bpe_quadrotor_ros.errors import InputError
+
+__all__ = [
+    "ON_FAILURE_ALL", "ON_FAILURE_DEPENDENTS", "STATE_PERIOD_S", "PeerState", "Verdict", "dependents",
+    "leader_land_all", "parse_state", "peer_verdict", "state_staleness_s", "watched_ids",
+]
+
+ON_FAILURE_DEPENDENTS = "dependents"
+ON_FAILURE_ALL = "all"
+STATE_PERIOD_S = 0.1  # [s] a vehicle's state is published at least this often (and at once on a change)
+MIN_STATE_PERIODS = 2.5  # a state counts as stale only after this many publication periods, whatever staleness_s
+MAX_STATE_BYTES = 16_384  # a longer state message is not parsed (a real one is about 400 bytes)
+
+FAILED_PHASES = frozenset({"SAFE_HOLD", "EXTERNAL", "FAILED"})
+LANDING_PHASES = frozenset({"LANDING", "DONE"})  # a failure when the vehicle's mission recorded one
+AIRBORNE_PHASES = frozenset({"READY", "OFFBOARD", "FORMATION"})  # where "unhealthy" counts (on the ground: its own)
+
+
+@dataclass(frozen=True)
+class PeerState:
+    """What one vehicle's state message says, as far as its watchers care.
+
+    Attributes:
+        id: the vehicle's id; phase: its mission phase (``mission.Phase`` value); healthy: no current fault;
+        failed: its mission recorded a failure (it is on the safe path); faults: its current fault reasons;
+        ready: its ready flag (the leader's start); t: reception time [s, the watcher's clock].
+    """
+
+    id: int
+    phase: str
+    healthy: bool
+    failed: bool
+    faults: tuple[str, ...]
+    ready: bool
+    t: float
+
+
+def parse_state(data: str, t: float) -> PeerState:
+    """Parse a state message (JSON object) received at ``t`` [s].
+
+    Raises:
+        InputError: not a JSON object, or ``id``/``phase`` missing or of the wrong type (the message says which).
+    """
+    if len(data) > MAX_STATE_BYTES:
+        raise InputError(f"state message of {len(data)} characters (at most {MAX_STATE_BYTES})")
+    try:
+        obj = json.loads(data)
+    except ValueError as exc:
+        raise InputError(f"state message is not JSON: {exc}") from None
+    if not isinstance(obj, dict):
+        raise InputError(f"state message is a JSON {type(obj).__name__}, not an object")
+    vid, phase = obj.get("id"), obj.get("phase")
+    if isinstance(vid, bool) or not isinstance(vid, int) or not isinstance(phase, str):
+        raise InputError("state message: 'id' (integer) and 'phase' (string) are required")
+    faults = obj.get("faults", [])
+    failures = obj.get("failures", [])
+    return PeerState(
+        id=vid, phase=phase[:32], healthy=obj.get("healthy") is True,
+        failed=bool(failures) if isinstance(failures, list) else True,
+        faults=tuple(str(f)[:200] for f in faults[:8]) if isinstance(faults, list) else (),
+        ready=obj.get("ready") is True, t=float(t),
+    )
+
+
+def state_staleness_s(staleness_s: float) -> float:
+    """The age [s] past which a state counts as stale: ``staleness_s``, but never under 2.5 publication periods."""
+    return max(float(staleness_s), MIN_STATE_PERIODS * STATE_PERIOD_S)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What a vehicle's watched states mean for it.
+
+    Attributes:
+        faults: one reason per failed watched vehicle (e.g. "vehicle 1 state stale (0.42 s)"), sorted by id.
+        ended: watched vehicles that landed as planned (their formation is over).
+    """
+
+    faults: tuple[str, ...] = ()
+    ended: tuple[int, ...] = ()
+
+
+def peer_verdict(
+    now: float, watched: Sequence[int], states: Mapping[int, PeerState], staleness_s: float, started: bool
+) -> Verdict:
+    """Judge the watched vehicles at ``now`` [s] from their newest ``states``.
+
+    Args:
+        watched: ids to judge (from :func:`watched_ids`).
+        states: newest state per id (missing: none received yet).
+        staleness_s: the experiment's ``safety.staleness_s`` (floored by :func:`state_staleness_s`).
+        started: the formation has started (t0 reached): from then on a vehicle never heard from is failed too;
+            before, its process may still be starting.
+    """
+    limit = state_staleness_s(staleness_s)
+    faults: list[str] = []
+    ended: list[int] = []
+    for k in sorted(watched):
+        s = states.get(k)
+        if s is None:
+            if started:
+                faults.append(f"vehicle {k} state never received")
+            continue
+        age = now - s.t
+        if not math.isfinite(age) or age > limit:
+            faults.append(f"vehicle {k} state stale ({age:.2f} s)")
+        elif s.phase in FAILED_PHASES or (s.phase in LANDING_PHASES and s.failed):
+            faults.append(f"vehicle {k} {s.phase}")
+        elif s.phase in LANDING_PHASES:
+            ended.append(k)
+        elif not s.healthy and s.phase in AIRBORNE_PHASES:
+            faults.append(f"vehicle {k} unhealthy" + (f" ({s.faults[0]})" if s.faults else ""))
+    return Verdict(tuple(faults), tuple(ended))
+
+
+def watched_ids(
+    vid: int, role: str, neighbours: Sequence[int], leader: int, ids: Sequence[int], on_failure: str
+) -> tuple[int, ...]:
+    """Whose state vehicle ``vid`` watches: a follower its ``neighbours`` and the ``leader``; the leader nobody
+    (``dependents``) or every other vehicle of ``ids`` (``all``)."""
+    if role == "leader":
+        return tuple(sorted(k for k in ids if k != vid)) if on_failure == ON_FAILURE_ALL else ()
+    return tuple(sorted({*neighbours, leader} - {vid}))
+
+
+def dependents(graph: Mapping[int, Sequence[int]], failed: Sequence[int]) -> frozenset[int]:
+    """Every vehicle that senses one of ``failed``, directly or through a chain (``graph``: id -> neighbour ids).
+
+    What the ``dependents`` policy makes leave the formation; the failed vehicles themselves are not included
+    unless they sense another failed one.
+    """
+    out: set[int] = set()
+    frontier = set(failed)
+    while frontier:
+        nxt = {k for k, ns in graph.items() if k not in out and frontier.intersection(ns)}
+        out |= nxt
+        frontier = nxt
+    return frozenset(out)
+
+
+def leader_land_all(role: str, failures: Sequence[str], verdict: Verdict, on_failure: str) -> str | None:
+    """Why the leader announces land-all now, or None: its own mission failed (any policy), or, with ``all``,
+    a watched vehicle failed."""
+    if role != "leader":
+        return None
+    if failures:
+        return f"leader failed: {failures[0]}"
+    if on_failure == ON_FAILURE_ALL and verdict.faults:
+        return f"safety.on_failure all: {verdict.faults[0]}"
+    return None

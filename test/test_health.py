@@ -1,0 +1,111 @@
+"""Pure tests of failure propagation (``health``): parsing states, judging watched vehicles, who watches whom."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.health import (
+    MAX_STATE_BYTES,
+    PeerState,
+    Verdict,
+    dependents,
+    leader_land_all,
+    parse_state,
+    peer_verdict,
+    state_staleness_s,
+    watched_ids,
+)
+
+
+def state(k: int, phase: str = "FORMATION", t: float = 10.0, healthy: bool = True, failed: bool = False,
+          faults: tuple[str, ...] = ()) -> PeerState:
+    return PeerState(id=k, phase=phase, healthy=healthy, failed=failed, faults=faults, ready=True, t=t)
+
+
+def test_parse_state_reads_what_watchers_need() -> None:
+    text = json.dumps({"id": 2, "phase": "SAFE_HOLD", "ready": False, "healthy": False,
+                       "faults": ["vehicle 1 state stale (0.40 s)"], "failures": ["FORMATION: x"], "armed": True})
+    s = parse_state(text, 12.5)
+    assert s == PeerState(2, "SAFE_HOLD", False, True, ("vehicle 1 state stale (0.40 s)",), False, 12.5)
+    minimal = parse_state('{"id": 3, "phase": "READY"}', 1.0)
+    assert not minimal.healthy and not minimal.failed and not minimal.ready  # absent = not claimed
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("{not json", "not JSON"),
+    ("[1, 2]", "JSON list"),
+    ('{"phase": "READY"}', "'id'"),
+    ('{"id": true, "phase": "READY"}', "'id'"),
+    ('{"id": 2, "phase": 7}', "'phase'"),
+    ('{"id": 2, "phase": "' + "x" * MAX_STATE_BYTES + '"}', "characters"),
+])
+def test_parse_state_refuses_junk_with_a_reason(text: str, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        parse_state(text, 0.0)
+
+
+def test_parse_state_bounds_what_it_keeps() -> None:
+    s = parse_state(json.dumps({"id": 2, "phase": "F" * 100, "faults": ["y" * 300] * 10, "failures": "yes"}), 0.0)
+    assert len(s.phase) == 32 and len(s.faults) == 8 and all(len(f) == 200 for f in s.faults)
+    assert s.failed  # a failures field of the wrong type is not a clean record
+
+
+def test_verdict_per_watched_vehicle() -> None:
+    now = 10.1
+    states = {
+        1: state(1),  # healthy, fresh
+        2: state(2, t=9.0),  # stale
+        3: state(3, "SAFE_HOLD"),
+        4: state(4, "LANDING", failed=True),
+        5: state(5, "LANDING"),  # planned landing
+        6: state(6, "FORMATION", healthy=False, faults=("own motion capture stale",)),
+        7: state(7, "PRESTREAM", healthy=False),  # unhealthy on the ground: its own business
+        8: state(8, "EXTERNAL"),
+        9: state(9, "DONE"),
+    }
+    v = peer_verdict(now, range(1, 11), states, staleness_s=0.3, started=True)
+    assert v.faults == (
+        "vehicle 2 state stale (1.10 s)", "vehicle 3 SAFE_HOLD", "vehicle 4 LANDING",
+        "vehicle 6 unhealthy (own motion capture stale)", "vehicle 8 EXTERNAL", "vehicle 10 state never received",
+    )
+    assert v.ended == (5, 9)
+    assert peer_verdict(now, [1, 10], states, 0.3, started=False) == Verdict()  # 10 may still be starting
+    assert peer_verdict(now, [], states, 0.3, True) == Verdict()
+
+
+def test_state_staleness_is_never_shorter_than_the_publication_allows() -> None:
+    assert state_staleness_s(0.3) == 0.3
+    assert state_staleness_s(0.05) == pytest.approx(0.25)
+    v = peer_verdict(10.2, [1], {1: state(1, t=10.0)}, staleness_s=0.05, started=True)
+    assert v == Verdict()  # 0.2 s old: two publication periods, not stale
+    assert peer_verdict(math.nan, [1], {1: state(1)}, 0.3, True).faults == ("vehicle 1 state stale (nan s)",)
+
+
+def test_who_watches_whom() -> None:
+    ids = (1, 2, 3, 4)
+    assert watched_ids(3, "follower", (1, 2), 1, ids, "dependents") == (1, 2)
+    assert watched_ids(4, "follower", (3,), 1, ids, "dependents") == (1, 3)  # the leader, always
+    assert watched_ids(1, "leader", (), 1, ids, "dependents") == ()
+    assert watched_ids(1, "leader", (), 1, ids, "all") == (2, 3, 4)
+
+
+def test_dependents_follow_the_sensing_graph() -> None:
+    graph = {1: (), 2: (1,), 3: (1, 2), 4: (3,), 5: (1,)}
+    assert dependents(graph, [2]) == {3, 4}
+    assert dependents(graph, [1]) == {2, 3, 4, 5}
+    assert dependents(graph, [5]) == frozenset()
+    assert dependents(graph, [4]) == frozenset()
+
+
+def test_the_leader_announces_land_all() -> None:
+    none = Verdict()
+    bad = Verdict(faults=("vehicle 3 FAILED",))
+    assert leader_land_all("leader", ("FORMATION: own motion capture stale",), none, "dependents") == (
+        "leader failed: FORMATION: own motion capture stale")
+    assert leader_land_all("leader", (), bad, "dependents") is None
+    assert leader_land_all("leader", (), bad, "all") == "safety.on_failure all: vehicle 3 FAILED"
+    assert leader_land_all("follower", ("x",), bad, "all") is None
