@@ -135,6 +135,17 @@ def test_offboard_arm_rules_and_ack_targets() -> None:
     assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 0.5 + 2.0) == [UNSUP]
 
 
+def test_a_refused_mode_is_temporarily_rejected_with_a_live_stream() -> None:
+    """Fault injection for the formation tests (``refused_modes``): OFFBOARD refused although the stream is live."""
+    rig = Rig()
+    rig.ap.refused_modes = frozenset({"OFFBOARD"})
+    assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == [OK]
+    rig.rates(thrust=0.2)
+    assert rig.command(px4.MAV_CMD_DO_SET_MODE, 1 | 128, px4.MAIN_OFFBOARD, 0) == [TEMP]
+    assert rig.ap.nav.name == "HOLD"
+    assert rig.command(px4.MAV_CMD_DO_SET_MODE, 1, px4.MAIN_AUTO, px4.SUB_AUTO_LAND) == [OK]  # the others still run
+
+
 def test_mode_switch_ack_rules_when_armed() -> None:
     rig = Rig()
     assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == [OK]  # arming in Hold is fine

@@ -327,6 +327,8 @@ class MockAutopilot:
         self.system_id = int(system_id)
         self.params = params
         self.model = model
+        # Fault injection (tests): modes this vehicle refuses as if it could not run them (never PX4's own rule).
+        self.refused_modes: frozenset[str] = frozenset()
         self.boot_time = float(boot_time)
         self.log = log if log is not None else LogOnce()
         self.mav = mavlink2.MAVLink(None, srcSystem=self.system_id, srcComponent=px4.MAV_COMP_ID_AUTOPILOT1)
@@ -506,7 +508,9 @@ class MockAutopilot:
 
     def _can_run(self, mode: Px4Mode, now: float) -> bool:
         """PX4's canRun for an armed vehicle: auto modes need a position estimate (always there); OFFBOARD a fresh
-        signal; manual modes RC (headless: none); MISSION a mission (none)."""
+        signal; manual modes RC (headless: none); MISSION a mission (none). A mode in ``refused_modes`` cannot run."""
+        if mode.name in self.refused_modes:
+            return False
         if mode.name in ("HOLD", "TAKEOFF", "LAND", "RTL", "PRECLAND"):
             return True
         if mode.name == "OFFBOARD":

@@ -75,6 +75,7 @@ class VehicleSpec:
         mocap: the motion-capture model.
         seed: noise seed; the vehicle draws from ``numpy.random.default_rng([seed, vehicle_id])``, so vehicles
             of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``.
+        refuse_modes: fault injection for tests: PX4 mode names this vehicle refuses (``MockAutopilot.refused_modes``).
     """
 
     vehicle_id: int
@@ -85,6 +86,7 @@ class VehicleSpec:
     physics_hz: float = 250.0
     mocap: MocapParams = field(default_factory=MocapParams)
     seed: int = 0
+    refuse_modes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicle_id <= 254:
@@ -157,6 +159,7 @@ class MockVehicleCore:
                                dt=1.0 / spec.physics_hz, t0=now)
         self.autopilot = MockAutopilot(px4.system_id_for(spec.vehicle_id), spec.px4, self.model, boot_time=now,
                                        log=self.log)
+        self.autopilot.refused_modes = frozenset(spec.refuse_modes)
         self.stats = CoreStats()
         self._rng = np.random.default_rng([spec.seed, spec.vehicle_id])
         self._mocap_period = 1.0 / spec.mocap.mocap_hz

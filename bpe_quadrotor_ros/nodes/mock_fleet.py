@@ -57,6 +57,7 @@ SERVICE_HZ = 5.0  # [Hz] parameter services are served this often (a wake-up of 
 LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
 
 ParamTable = dict[str, tuple[Any, str]]
+MODE_NAMES = frozenset(px4.MODES)  # PX4 mode names the mock knows (fault_refuse_modes)
 
 # The parameters mock_fleet and mock_vehicle share: name -> (default, description with unit and range).
 COMMON_PARAMETERS: ParamTable = {
@@ -87,6 +88,8 @@ COMMON_PARAMETERS: ParamTable = {
     "COM_DISARM_PRFLT": (10.0, "PX4 auto-disarm delay if never taken off [s]; <= 0 disables"),
     "RTL_RETURN_ALT": (2.5, "RTL return height above home [m], > 0 (PX4's 60 m default is for outdoors)"),
     "MPC_LAND_SPEED": (0.7, "PX4 landing descent speed [m/s], > 0"),
+    "fault_refuse_modes": ("", "fault injection for tests: 'ID:MODE,...' - vehicle ID refuses MODE (e.g. "
+                           "'1:OFFBOARD') as PX4 refuses a mode it cannot run; '' = none"),
 }
 
 # name -> (default, description). A default of None declares a typed, unset parameter (type in _UNSET_TYPES).
@@ -220,6 +223,23 @@ class _Common:
     frame_id: str
     model_kwargs: dict[str, Any]
     px4: Px4Params
+    refuse_modes: tuple[tuple[int, tuple[str, ...]], ...] = ()  # fault injection: (id, modes) pairs
+
+
+def parse_refuse_modes(text: str) -> tuple[tuple[int, tuple[str, ...]], ...]:
+    """``fault_refuse_modes`` ('1:OFFBOARD,2:HOLD') as (id, modes) pairs.
+
+    Raises:
+        ConfigError: an item that is not ID:MODE with a vehicle id and a mode name the mock knows.
+    """
+    out: dict[int, list[str]] = {}
+    for item in (s.strip() for s in text.split(",") if s.strip()):
+        vid, sep, mode = item.partition(":")
+        if not sep or not vid.strip().isdigit() or mode.strip().upper() not in MODE_NAMES:
+            raise ConfigError(f"fault_refuse_modes: expected ID:MODE items (modes {', '.join(sorted(MODE_NAMES))}), "
+                              f"got {item[:40]!r}")
+        out.setdefault(int(vid), []).append(mode.strip().upper())
+    return tuple((k, tuple(v)) for k, v in sorted(out.items()))
 
 
 def read_common(get: Getter) -> _Common:
@@ -243,6 +263,7 @@ def read_common(get: Getter) -> _Common:
     offset = int(get("mavlink_port_offset"))
     if not 0 <= offset <= MAX_PORT_OFFSET:
         raise ConfigError(f"mavlink_port_offset: must be >= 0 and <= {MAX_PORT_OFFSET} (UDP ports), got {offset}")
+    refuse_modes = parse_refuse_modes(str(get("fault_refuse_modes")))
     try:
         mocap = MocapParams(**{n: floats[n] for n in ("mocap_hz", "mocap_pos_std", "mocap_vel_std",
                                                       "mocap_latency_s", "mocap_dropout")})
@@ -260,6 +281,7 @@ def read_common(get: Getter) -> _Common:
         config_file=str(get("config_file")), mavlink_port_offset=offset, physics_hz=floats["physics_hz"],
         loop_hz=max(floats["loop_hz"], floats["mocap_hz"]), mocap=mocap, seed=seed,
         pose_topic=str(get("pose_topic")), twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")),
+        refuse_modes=refuse_modes,
         model_kwargs=model_kwargs, px4=px4_params)
 
 
@@ -275,7 +297,8 @@ def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float
     except ValueError as exc:
         raise ConfigError(f"parameter: vehicle {vid}: {exc}") from None
     return VehicleSpec(vehicle_id=vid, model=model, px4=c.px4, initial_position=(x, y, model.floor_z),
-                       initial_yaw=math.radians(yaw), physics_hz=c.physics_hz, mocap=c.mocap, seed=c.seed)
+                       initial_yaw=math.radians(yaw), physics_hz=c.physics_hz, mocap=c.mocap, seed=c.seed,
+                       refuse_modes=dict(c.refuse_modes).get(vid, ()))
 
 
 def read_fleet_parameters(node: Node) -> MockFleetParams:

@@ -1,0 +1,26 @@
+"""The mocks' fault injection for tests (``fault_refuse_modes``): parsed strictly, handed to the right vehicle."""
+
+from __future__ import annotations
+
+import pytest
+
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.nodes.mock_fleet import parse_refuse_modes
+
+
+def test_refuse_modes_are_parsed_per_vehicle() -> None:
+    assert parse_refuse_modes("") == ()
+    assert parse_refuse_modes("1:OFFBOARD, 3:hold,1:LAND") == ((1, ("OFFBOARD", "LAND")), (3, ("HOLD",)))
+
+
+@pytest.mark.parametrize("text", ["OFFBOARD", "x:OFFBOARD", "1:WARP", "1:", ":OFFBOARD"])
+def test_bad_refuse_modes_name_the_parameter(text: str) -> None:
+    with pytest.raises(ConfigError, match="fault_refuse_modes"):
+        parse_refuse_modes(text)
+
+
+def test_the_vehicle_core_hands_them_to_its_autopilot() -> None:
+    core = MockVehicleCore(VehicleSpec(vehicle_id=2, refuse_modes=("OFFBOARD",)), now=0.0)
+    assert core.autopilot.refused_modes == frozenset({"OFFBOARD"})
+    assert MockVehicleCore(VehicleSpec(vehicle_id=2), now=0.0).autopilot.refused_modes == frozenset()
