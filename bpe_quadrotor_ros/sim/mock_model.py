@@ -56,8 +56,10 @@ class MockModelParams:
         ceiling: height [m] above the floor past which the state is clamped (never crash on thrust 1.0 forever).
         max_speed: speed [m/s] past which the velocity is clamped.
         max_range: horizontal distance [m] from the origin past which the position is clamped.
-        integrator: ``"euler"`` (semi-implicit, one model evaluation per step: cheap enough for real time at
-            250 Hz, where dt = 4 ms is small against every time constant) or ``"rk4"``.
+        integrator: ``"midpoint"`` (second order with one model evaluation per step, cheap enough for real time
+            at 250 Hz: ``sim/vehicle.midpoint_step``), ``"rk4"``, or ``"euler"`` (semi-implicit, first order: it
+            delays the thrust axis by about half a step, which cost the main job's followers 3-6 mm of tracking on
+            their 1.2-2.4 m/s circles, a numerical error no real vehicle has; README, error budget).
     """
 
     mass: float = DEFAULT_MASS
@@ -71,7 +73,7 @@ class MockModelParams:
     ceiling: float = 100.0
     max_speed: float = 30.0
     max_range: float = 1000.0
-    integrator: str = "euler"
+    integrator: str = "midpoint"
 
     def __post_init__(self) -> None:
         for name in ("mass", "mass_scale", "thrust_scale", "ceiling", "max_speed", "max_range"):
@@ -82,8 +84,8 @@ class MockModelParams:
                 raise InputError(f"{name}: must be a finite number >= 0, got {v!r}")
         check_array("wind", self.wind, (3,))
         check_array("floor_z", [self.floor_z], (1,))
-        if self.integrator not in ("euler", "rk4"):
-            raise InputError(f"integrator: 'euler' or 'rk4', got {self.integrator!r}")
+        if self.integrator not in ("midpoint", "rk4", "euler"):
+            raise InputError(f"integrator: 'midpoint', 'rk4' or 'euler', got {self.integrator!r}")
         if self.thrust_curve.thrust(1.0) * self.thrust_scale <= self.mass * self.mass_scale * GRAVITY:
             raise InputError("thrust_curve: full thrust cannot lift the (scaled) mass")
 

@@ -23,6 +23,7 @@ import numpy as np
 from bpe_quadrotor_ros.control import law
 from bpe_quadrotor_ros.control.law import BoolArray
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
+from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim import vehicle
@@ -72,6 +73,32 @@ class SimOptions:
         record_every: keep every k-th step in the result.
         mass_scale: true mass / controller mass (robustness tests).
         initial_p, initial_v: optional (n, 3) initial positions/velocities overriding the seeded offsets.
+
+    Sampled-data effects of a flight (README, error budget). Each is off by default; with all of them off the run is
+    exactly the one above. Any of them needs ``control_hz`` (a held command) and selects the event-driven path: the
+    control ticks, motion-capture samples and command arrivals are events on the time line, the plant is integrated
+    between them in steps of at most ``dt`` (``integrator="euler"``: a fixed grid of ``dt``, every event taking
+    effect at the nearest step boundary, as the mock's physics does; ``"midpoint"`` alike). Random draws come from
+    ``default_rng([seed, 1])`` (clock phase) and ``default_rng([seed, 2])`` (tick jitter).
+
+    Attributes:
+        mocap_hz: motion-capture rate [Hz]: the law sees the newest sample, held (None: the state at the tick).
+        mocap_latency: capture -> available to the controller [s] (a latency L delays every measurement by L).
+        control_jitter: scale [s] of the control tick's lateness, |N(0, control_jitter)| per tick (< a period/2).
+        command_latency: tick -> the command reaches the vehicle [s] (the law's compute time + MAVLink transport).
+        autopilot_hz: the vehicle's loop rate [Hz]: a command that arrived takes effect at its next loop time
+            (None: on arrival). Motion capture is taken on the same clock.
+        autopilot_early: the command taken at a loop time flies from the previous loop time (the mock's loop
+            handles the received setpoint first, then integrates the physics up to now with it).
+        vehicle_clock_phase: offset [s] of the vehicle's clock (motion-capture and loop times are
+            ``phase + k / rate``); None: seeded, uniform over one period.
+        integrator: plant integration (``sim/vehicle.step``): ``"rk4"``, or the mock's fixed step at 1/dt,
+            ``"midpoint"`` (its physics) or ``"euler"`` (its physics before the error budget).
+        thrust_curve: the controller's thrust curve: the law's thrust [N] becomes a command in [0, 1] (clipped)
+            and back through ``vehicle_thrust_curve`` (None: no conversion).
+        vehicle_thrust_curve: the vehicle's curve (None: the controller's; another one is a thrust-curve mismatch).
+        mavlink_float32: the rates and normalised thrust travel as float32 (SET_ATTITUDE_TARGET).
+        max_rate: body-rate commands are clipped to +-max_rate [rad/s] by the vehicle (None: no clip).
     """
 
     duration: float
@@ -86,6 +113,35 @@ class SimOptions:
     mass_scale: float = 1.0
     initial_p: FloatArray | None = None
     initial_v: FloatArray | None = None
+    mocap_hz: float | None = None
+    mocap_latency: float = 0.0
+    control_jitter: float = 0.0
+    command_latency: float = 0.0
+    autopilot_hz: float | None = None
+    autopilot_early: bool = False
+    vehicle_clock_phase: float | None = None
+    integrator: str = "rk4"
+    thrust_curve: ThrustCurve | None = None
+    vehicle_thrust_curve: ThrustCurve | None = None
+    mavlink_float32: bool = False
+    max_rate: float | None = None
+
+    @property
+    def sampled(self) -> bool:
+        """Whether any sampled-data effect is on (the event-driven path)."""
+        return (
+            self.mocap_hz is not None
+            or self.mocap_latency != 0.0
+            or self.control_jitter != 0.0
+            or self.command_latency != 0.0
+            or self.autopilot_hz is not None
+            or self.autopilot_early
+            or self.integrator != "rk4"
+            or self.thrust_curve is not None
+            or self.vehicle_thrust_curve is not None
+            or self.mavlink_float32
+            or self.max_rate is not None
+        )
 
 
 @dataclass(frozen=True)
@@ -329,6 +385,8 @@ def simulate(
     if np.ptp(ctrl.mass) > 0.0:
         raise InputError("simulate: agents with different masses are not supported by the offline simulator")
     control_dt = None if options.control_hz is None else 1.0 / options.control_hz
+    if options.sampled:
+        return _simulate_sampled(agents, trajectory, ctrl, params, options, true_mass, progress, wall0)
     grid = _time_grid(options.duration, options.dt, trajectory.breakpoints, control_dt)
     # Desired states at every step start, midpoint and end, evaluated once, vectorised over time.
     mids = 0.5 * (grid[:-1] + grid[1:])
@@ -436,3 +494,206 @@ def _rk4_closed_loop(
     if params.thrust_tau <= 0.0:
         Xn[:, 18] = c4.thrust
     return Xn
+
+
+def _check_sampled(options: SimOptions) -> None:
+    """The sampled-data options are usable (InputError naming the option otherwise)."""
+    if options.control_hz is None or not (math.isfinite(options.control_hz) and options.control_hz > 0.0):
+        raise InputError("options: the sampled-data effects need a held command (control_hz > 0)")
+    for name in ("mocap_hz", "autopilot_hz", "max_rate"):
+        v = getattr(options, name)
+        if v is not None and not (math.isfinite(v) and v > 0.0):
+            raise InputError(f"options.{name}: must be a finite number > 0 or None, got {v!r}")
+    for name in ("mocap_latency", "control_jitter", "command_latency"):
+        v = getattr(options, name)
+        if not (math.isfinite(v) and v >= 0.0):
+            raise InputError(f"options.{name}: must be a finite number >= 0, got {v!r}")
+    if options.vehicle_clock_phase is not None and not math.isfinite(options.vehicle_clock_phase):
+        raise InputError("options.vehicle_clock_phase: must be finite or None")
+    if options.integrator not in ("rk4", "midpoint", "euler"):
+        raise InputError(f"options.integrator: 'rk4', 'midpoint' or 'euler', got {options.integrator!r}")
+    if options.autopilot_early and options.autopilot_hz is None:
+        raise InputError("options.autopilot_early: needs autopilot_hz")
+    if options.vehicle_thrust_curve is not None and options.thrust_curve is None:
+        raise InputError("options.vehicle_thrust_curve: needs thrust_curve (the controller's)")
+
+
+class _Events(NamedTuple):
+    """The sampled-data time line: per control tick k, its time, the time of the state it measures and the time from
+    which its command flies [s]."""
+
+    tick: FloatArray
+    measured: FloatArray
+    applied: FloatArray
+
+
+def sampled_events(options: SimOptions) -> _Events:
+    """Control ticks, the measurement each uses and when its command takes effect (pure; seeded by ``options``).
+
+    Ticks at ``k / control_hz`` plus a lateness ``|N(0, control_jitter)|`` (below half a period); the measurement is
+    the newest motion-capture sample captured at least ``mocap_latency`` before the tick (continuous measurement:
+    the state ``mocap_latency`` before it); the command reaches the vehicle ``command_latency`` after the tick and
+    takes effect then, or at the vehicle's next loop time (``autopilot_hz``), or at the loop time before that
+    (``autopilot_early``). No time is before 0 or before the measurement it was computed from.
+    """
+    assert options.control_hz is not None
+    period = 1.0 / options.control_hz
+    n_ticks = int(math.ceil(options.duration / period - 1e-9))
+    tick = np.arange(n_ticks) * period
+    if options.control_jitter > 0.0:
+        late = np.abs(np.random.default_rng([options.seed, 2]).normal(0.0, options.control_jitter, n_ticks))
+        tick = tick + np.minimum(late, 0.49 * period)
+    vehicle_period = 1.0 / (options.mocap_hz or options.autopilot_hz or 1.0)
+    phase = options.vehicle_clock_phase
+    if phase is None:
+        phase = float(np.random.default_rng([options.seed, 1]).uniform(0.0, vehicle_period))
+    tol = 1e-9
+    if options.mocap_hz is not None:
+        tm = 1.0 / options.mocap_hz
+        m = np.floor((tick - options.mocap_latency - phase) / tm + tol)
+        measured = np.where(m >= 0.0, phase + m * tm, 0.0)
+    else:
+        measured = tick - options.mocap_latency
+    measured = np.maximum(measured, 0.0)
+    arrival = tick + options.command_latency
+    if options.autopilot_hz is not None:
+        ta = 1.0 / options.autopilot_hz
+        j = np.ceil((arrival - phase) / ta - tol)
+        applied = phase + (j - 1.0 if options.autopilot_early else j) * ta
+    else:
+        applied = arrival
+    applied = np.maximum(applied, measured)
+    return _Events(np.asarray(tick, dtype=np.float64), measured, applied)
+
+
+def _simulate_sampled(
+    agents: Sequence[SimAgent],
+    trajectory: TrajectoryLike,
+    ctrl: FormationController,
+    params: vehicle.VehicleParams,
+    options: SimOptions,
+    true_mass: float,
+    progress: Callable[[float], None] | None,
+    wall0: float,
+) -> SimResult:
+    """The event-driven run of ``simulate`` (sampled-data effects on; see ``SimOptions``)."""
+    _check_sampled(options)
+    ev = sampled_events(options)
+    dur, dt = options.duration, options.dt
+    n_steps = int(math.ceil(dur / dt - 1e-9))
+    base = np.linspace(0.0, n_steps * dt, n_steps + 1)
+    base = base[base <= dur + 1e-12]
+    if base[-1] < dur - 1e-12:
+        base = np.append(base, dur)
+    if options.integrator != "rk4":
+        # the mock's physics: a fixed step; an event acts at the step boundary nearest to it (MockModel.advance_to
+        # steps while t + dt/2 <= now)
+        grid = base
+
+        def index(t: FloatArray) -> FloatArray:
+            return np.minimum(np.floor(t / dt + 0.5 + 1e-9), len(grid) - 1).astype(int)
+    else:
+        events = np.concatenate([ev.measured, ev.applied])
+        grid = np.unique(np.round(np.concatenate([base, events[events < dur]]), 12))
+
+        def index(t: FloatArray) -> FloatArray:
+            return np.minimum(np.searchsorted(grid, np.round(t, 12)), len(grid) - 1).astype(int)
+
+    meas_idx = index(ev.measured)
+    app_idx = np.maximum(index(ev.applied), meas_idx)
+    P, V, A, J = trajectory.sample_many(ev.tick)
+    Pij, Vij = ctrl.relative(P, V)
+    Ps, Vs, _, _ = trajectory.sample_many(grid)
+
+    x = initial_state(agents, Ps[0], Vs[0], options, true_mass)
+    n, k_total = len(agents), len(grid)
+    rec_idx = np.arange(0, k_total, max(1, options.record_every))
+    if rec_idx[-1] != k_total - 1:
+        rec_idx = np.append(rec_idx, k_total - 1)
+    rec_set = np.zeros(k_total, dtype=bool)
+    rec_set[rec_idx] = True
+    nrec = len(rec_idx)
+    out_p, out_v = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
+    out_R = np.zeros((nrec, n, 3, 3))
+    out_uc, out_r3 = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
+    out_T, out_d = np.zeros((nrec, n)), np.zeros((nrec, n))
+    out_as, out_ts, out_in = (np.zeros((nrec, n), dtype=bool) for _ in range(3))
+
+    # Until the first command takes effect the vehicles hover as they started (rates 0, thrust m g).
+    hover = _Command(
+        x.omega.copy(),
+        x.thrust.copy(),
+        np.zeros((n, 3)),
+        np.tile(np.array([0.0, 0.0, 1.0]), (n, 1)),
+        np.full(len(ctrl.I), math.inf),
+        np.zeros(n, dtype=bool),
+        np.zeros(n, dtype=bool),
+        np.zeros(n, dtype=bool),
+    )
+    current, current_u = hover, (hover.omega, hover.thrust)
+    pending: list[tuple[int, _Command, tuple[FloatArray, FloatArray]]] = []
+    k_next, n_ticks = 0, len(ev.tick)
+    method = options.integrator
+    ri = 0
+    next_progress = 1.0
+    for i in range(k_total):
+        t = grid[i]
+        p, v, R = x.p, x.v, x.R
+        while k_next < n_ticks and meas_idx[k_next] == i:
+            d = Desired(P[k_next], V[k_next], A[k_next], J[k_next], Pij[k_next], Vij[k_next])
+            c = ctrl.command(p, v, R, d)
+            pending.append((int(app_idx[k_next]), c, _actuate(c, options)))
+            k_next += 1
+        while pending and pending[0][0] <= i:
+            _, current, current_u = pending.pop(0)
+        if rec_set[i]:
+            c = current
+            out_p[ri], out_v[ri], out_R[ri] = p, v, R
+            out_uc[ri], out_r3[ri], out_T[ri], out_d[ri] = c.u_c, c.r3, c.thrust, ctrl.min_distances(c.edge_dist)
+            out_as[ri], out_ts[ri], out_in[ri] = c.acc_sat, c.tilt_sat, c.inside
+            ri += 1
+        if i == k_total - 1:
+            break
+        x = vehicle.step(x, current_u[0], current_u[1], grid[i + 1] - t, params, method=method)
+        if progress is not None and t >= next_progress:
+            progress(float(t))
+            next_progress += 1.0
+        if not math.isfinite(float(x.p.sum() + x.v.sum())):
+            raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
+    return SimResult(
+        t=grid[rec_idx],
+        ids=ctrl.ids,
+        p=out_p,
+        v=out_v,
+        R=out_R,
+        p_star=Ps[rec_idx],
+        v_star=Vs[rec_idx],
+        u_c=out_uc,
+        min_distance=out_d,
+        accel_saturated=out_as,
+        tilt_saturated=out_ts,
+        inside_safety_radius=out_in,
+        r3_star=out_r3,
+        thrust=out_T,
+        wall_time_s=time.perf_counter() - wall0,
+        edges=ctrl.edges,
+    )
+
+
+def _actuate(c: _Command, options: SimOptions) -> tuple[FloatArray, FloatArray]:
+    """What the vehicle flies for a command: (n, 3) rates [rad/s, FRD] and (n,) thrust [N] after the MAVLink edge
+    (thrust curves, float32) and the vehicle's rate clip."""
+    omega, thrust = c.omega, c.thrust
+    if options.mavlink_float32:
+        omega = omega.astype(np.float32).astype(np.float64)
+    if options.thrust_curve is not None:
+        ctrl_curve = options.thrust_curve
+        veh_curve = options.vehicle_thrust_curve or ctrl_curve
+        u = [ctrl_curve.command(T)[0] for T in thrust.tolist()]
+        if options.mavlink_float32:
+            u = np.array(u, dtype=np.float32).astype(np.float64).tolist()
+        # the mock flies no thrust at u = 0 (MockModel.step)
+        thrust = np.array([veh_curve.thrust(x) if x > 0.0 else 0.0 for x in u], dtype=np.float64)
+    if options.max_rate is not None:
+        omega = np.clip(omega, -options.max_rate, options.max_rate)
+    return omega, thrust

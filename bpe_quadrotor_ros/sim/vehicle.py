@@ -221,10 +221,14 @@ def step(
         dt: step [s].
         params: vehicle parameters.
         force: optional (n, 3) external force [N, NED].
-        method: ``"rk4"`` (classical Runge-Kutta, the offline simulator's) or ``"euler"`` (semi-implicit Euler:
-            one model evaluation per step, for the real-time mock at >= 250 Hz where steps are small).
+        method: ``"rk4"`` (classical Runge-Kutta, the offline simulator's), ``"midpoint"`` (second order at the
+            cost of one model evaluation: the mock's, see ``midpoint_step``) or ``"euler"`` (semi-implicit Euler,
+            first order: at 250 Hz its error costs a formation on 1 m/s circles millimetres of tracking, README
+            error budget).
     """
     X = pack(x)
+    if method == "midpoint":
+        return finish_step(midpoint_step(X, omega_cmd, thrust_cmd, dt, params, force), omega_cmd, thrust_cmd, params)
     k1 = packed_derivative(X, omega_cmd, thrust_cmd, params, force)
     if method == "euler":
         Xn = X + dt * k1
@@ -236,11 +240,96 @@ def step(
             Xn[:, 18] = thrust_cmd + (X[:, 18] - thrust_cmd) * math.exp(-dt / params.thrust_tau)
         return finish_step(Xn, omega_cmd, thrust_cmd, params)
     if method != "rk4":
-        raise ValueError(f"method: 'rk4' or 'euler', got {method!r}")
+        raise ValueError(f"method: 'rk4', 'midpoint' or 'euler', got {method!r}")
     k2 = packed_derivative(X + (0.5 * dt) * k1, omega_cmd, thrust_cmd, params, force)
     k3 = packed_derivative(X + (0.5 * dt) * k2, omega_cmd, thrust_cmd, params, force)
     k4 = packed_derivative(X + dt * k3, omega_cmd, thrust_cmd, params, force)
     return finish_step(X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), omega_cmd, thrust_cmd, params)
+
+
+def midpoint_step(
+    X: FloatArray,
+    omega_cmd: FloatArray,
+    thrust_cmd: FloatArray,
+    h: float,
+    params: VehicleParams,
+    force: FloatArray | None = None,
+) -> FloatArray:
+    """One step of ``h`` [s] of a packed (n, 19) state under held commands, second order with one model evaluation.
+
+    The first-order loops are solved exactly (``omega``, ``T`` after the step) and their means over the step taken;
+    the attitude turns by the mean rate, ``R+ = R Exp(h omega_mean)``; velocity and position use the acceleration at
+    the middle of the step, ``a = -(T_mean/m) R Exp(h omega_mean / 2) e3 + g e3 + f/m``:
+    ``v+ = v + h a``, ``p+ = p + h v + h^2/2 a``. Semi-implicit Euler (``step(method="euler")``) evaluates the
+    acceleration and the rotation at the start of the step, which delays the thrust axis by about half a step.
+    Returns the packed state after the step (R not yet re-orthonormalised: ``finish_step`` does it).
+    """
+    inv_m = 1.0 / params.mass
+    lag_w, lag_t = params.rate_tau > 0.0, params.thrust_tau > 0.0
+    ew = math.exp(-h / params.rate_tau) if lag_w else 0.0
+    et = math.exp(-h / params.thrust_tau) if lag_t else 0.0
+    mw = params.rate_tau / h * (1.0 - ew) if lag_w else 0.0  # mean of the exponential over the step
+    mt = params.thrust_tau / h * (1.0 - et) if lag_t else 0.0
+    forces = force.tolist() if force is not None else None
+    rows = []
+    for k, (x, wc, tc) in enumerate(zip(X.tolist(), omega_cmd.tolist(), thrust_cmd.tolist(), strict=True)):
+        w0, w1, w2 = x[15:18]
+        T = x[18]
+        if lag_w:
+            m0, m1, m2 = wc[0] + (w0 - wc[0]) * mw, wc[1] + (w1 - wc[1]) * mw, wc[2] + (w2 - wc[2]) * mw
+            n0, n1, n2 = wc[0] + (w0 - wc[0]) * ew, wc[1] + (w1 - wc[1]) * ew, wc[2] + (w2 - wc[2]) * ew
+        else:
+            m0, m1, m2 = n0, n1, n2 = wc
+        T_mean, T_new = (tc + (T - tc) * mt, tc + (T - tc) * et) if lag_t else (tc, tc)
+        r = x[6:15]
+        # Exp(theta) with theta = h * mean rate (Rodrigues), and Exp(theta / 2) e3 for the mid-step thrust axis
+        t0, t1, t2 = h * m0, h * m1, h * m2
+        ang = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+        if ang > 1e-12:
+            k0, k1, k2 = t0 / ang, t1 / ang, t2 / ang
+            s, c = math.sin(ang), 1.0 - math.cos(ang)
+            sh, ch = math.sin(0.5 * ang), 1.0 - math.cos(0.5 * ang)
+        else:
+            k0 = k1 = k2 = s = c = sh = ch = 0.0
+        E = (
+            1.0 - c * (k1 * k1 + k2 * k2),
+            c * k0 * k1 - s * k2,
+            c * k0 * k2 + s * k1,
+            c * k0 * k1 + s * k2,
+            1.0 - c * (k0 * k0 + k2 * k2),
+            c * k1 * k2 - s * k0,
+            c * k0 * k2 - s * k1,
+            c * k1 * k2 + s * k0,
+            1.0 - c * (k0 * k0 + k1 * k1),
+        )
+        # Exp(phi) e3 = e3 + sin(a) k x e3 + (1 - cos(a)) k x (k x e3), k x e3 = (k1, -k0, 0)
+        b0, b1, b2 = sh * k1 + ch * k0 * k2, -sh * k0 + ch * k1 * k2, 1.0 + ch * (k2 * k2 - 1.0)
+        a = -T_mean * inv_m
+        ax = a * (r[0] * b0 + r[1] * b1 + r[2] * b2)
+        ay = a * (r[3] * b0 + r[4] * b1 + r[5] * b2)
+        az = a * (r[6] * b0 + r[7] * b1 + r[8] * b2) + GRAVITY
+        if forces is not None:
+            ax, ay, az = ax + forces[k][0] * inv_m, ay + forces[k][1] * inv_m, az + forces[k][2] * inv_m
+        hh = 0.5 * h * h
+        row = [
+            x[0] + h * x[3] + hh * ax,
+            x[1] + h * x[4] + hh * ay,
+            x[2] + h * x[5] + hh * az,
+            x[3] + h * ax,
+            x[4] + h * ay,
+            x[5] + h * az,
+        ]
+        for i in (0, 3, 6):  # R+ = R Exp(theta), row by row
+            ra, rb, rc = r[i], r[i + 1], r[i + 2]
+            row += (
+                ra * E[0] + rb * E[3] + rc * E[6],
+                ra * E[1] + rb * E[4] + rc * E[7],
+                ra * E[2] + rb * E[5] + rc * E[8],
+            )
+        row += (n0, n1, n2, T_new)
+        rows.append(row)
+    out: FloatArray = np.array(rows, dtype=np.float64).reshape(-1, PACKED_SIZE)
+    return out
 
 
 def finish_step(X: FloatArray, omega_cmd: FloatArray, thrust_cmd: FloatArray, params: VehicleParams) -> VehicleState:

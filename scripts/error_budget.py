@@ -1,0 +1,236 @@
+#!/usr/bin/env python3
+"""Error budget: what each effect of a flight on mock vehicles costs the followers' tracking, offline.
+
+    .venv/bin/python scripts/error_budget.py [--config paper_flight] [--duration 30] [--rms-window-start 10]
+        [--mock runs/f1 --mock runs/f2 ...]
+
+Starts from the offline figure (the law's command held at the control rate, a first-order body-rate lag, RK4) and adds
+the effects of ``scripts/fly`` on ``mock_fleet`` one at a time, cumulatively, with the mock's own parameters: the
+motion-capture rate (sample and hold), its latency, the control timer's jitter, the command's latency (the law and
+MAVLink over UDP), the mock's 100 Hz loop (a command acts at its next iteration) and the order of that loop (the
+received setpoint flies from the previous iteration on), the mock's fixed-step physics (semi-implicit Euler before
+the fix, the midpoint step now), and the thrust round trip (thrust curve to [0, 1] and back, float32 on the wire,
+rate clip). Each row prints the RMS position error per follower over ``[rms_window_start, duration]`` (the window
+``scripts/fly`` reports in summary.json) and what the row added. ``--mock DIR`` reads the summary.json of mock flights
+of the same config, duration and window, prints their median and the ratio of the last offline row to it.
+
+The main job adds no noise (mocap_pos_std = mocap_vel_std = 0, no dropout), so no row for it. Latencies and jitter
+that the mock does not set are estimates for this machine (the flight's summary.json timing: timer period error
+p50 0.15 ms, p99 3 ms); their rows show what they are worth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams  # noqa: E402
+from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
+from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
+
+# The mock fleet's defaults (nodes/mock_fleet.py COMMON_PARAMETERS: physics_hz, loop_hz; scripts/fly passes no
+# others). Kept here as numbers so the budget runs without ROS; test_error_budget.py holds them equal.
+MOCK_PHYSICS_HZ = 250.0
+MOCK_LOOP_HZ = 100.0
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the budget: its label, the options it ran with, RMS per follower [m] and the wall time [s]."""
+
+    label: str
+    options: SimOptions
+    rms: dict[int, float]
+    wall_s: float
+
+
+def rms_after(res: SimResult, start_s: float) -> dict[int, float]:
+    """RMS position error [m] per follower id over ``t >= start_s``."""
+    m = res.t >= start_s - 1e-9
+    e = res.position_error[m]
+    return {a: float(np.sqrt(np.mean(e[:, r] ** 2))) for r, a in enumerate(res.ids) if r > 0}
+
+
+def ladder(
+    cfg: FormationConfig,
+    duration: float,
+    *,
+    seed: int = 0,
+    mocap_latency: float = 0.0003,
+    control_jitter: float = 0.001,
+    command_latency: float = 0.001,
+) -> list[tuple[str, SimOptions]]:
+    """The cumulative rows (label, options); the first is today's offline figure, the last the mock as it flies now
+    (the Euler row swapped for its fixed physics: that row's increment is against the row before Euler)."""
+    mock = MockModelParams()
+    mocap_hz = float(cfg.rates.mocap_hz)
+    loop_hz = max(MOCK_LOOP_HZ, mocap_hz)  # mock_fleet raises loop_hz to mocap_hz
+    curve = cfg.agents[0].vehicle.thrust_curve
+    dt = 1.0 / MOCK_PHYSICS_HZ
+    o = SimOptions(
+        duration=duration,
+        dt=dt,
+        control_hz=float(cfg.rates.control_hz),
+        rate_tau=mock.rate_tau,
+        thrust_tau=mock.thrust_tau,
+        position_offset=cfg.sim.initial_position_offset_m,
+        velocity_offset=cfg.sim.initial_velocity_offset_mps,
+        seed=seed,
+    )
+    hz = f"{cfg.rates.control_hz:g} Hz"
+    steps: list[tuple[str, dict[str, Any]]] = [
+        (f"offline: command held at {hz}, rate lag {mock.rate_tau * 1e3:g} ms, RK4 dt {dt * 1e3:g} ms", {}),
+        (f"+ motion capture at {mocap_hz:g} Hz, sample and hold", {"mocap_hz": mocap_hz}),
+        (f"+ motion-capture latency {mocap_latency * 1e3:g} ms (DDS)", {"mocap_latency": mocap_latency}),
+        (
+            f"+ control timer jitter (half-normal, scale {control_jitter * 1e3:g} ms)",
+            {"control_jitter": control_jitter},
+        ),
+        (f"+ command latency {command_latency * 1e3:g} ms (law, MAVLink UDP)", {"command_latency": command_latency}),
+        (f"+ mock loop {loop_hz:g} Hz: a command acts at its next iteration", {"autopilot_hz": loop_hz}),
+        ("+ mock loop order: the command flies from the iteration before", {"autopilot_early": True}),
+        (f"+ mock physics before the fix: semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
+        (
+            "+ thrust curve round trip, float32 on the wire, rate clip",
+            {"thrust_curve": curve, "mavlink_float32": True, "max_rate": MAX_RATE},
+        ),
+        (f"= the mock now: its physics fixed (midpoint step {MOCK_PHYSICS_HZ:g} Hz)", {"integrator": "midpoint"}),
+    ]
+    rows = []
+    for label, change in steps:
+        o = replace(o, **change)
+        rows.append((label, o))
+    return rows
+
+
+def run_rows(cfg: FormationConfig, rows: list[tuple[str, SimOptions]], window_start: float) -> list[Row]:
+    """Simulate every row of the ladder."""
+    out = []
+    agents = sim_agents(cfg)
+    for label, opts in rows:
+        t0 = time.perf_counter()
+        res = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, opts)
+        out.append(Row(label, opts, rms_after(res, window_start), time.perf_counter() - t0))
+    return out
+
+
+def read_mock(
+    folders: list[Path], cfg: FormationConfig, duration: float, window_start: float
+) -> dict[int, list[float]]:
+    """RMS per follower [m] from the summary.json of mock flights; refuses flights of another duration or window."""
+    out: dict[int, list[float]] = {}
+    for f in folders:
+        s = json.loads((f / "summary.json").read_text())
+        if not s.get("ok", True) or "followers" not in s:
+            raise SystemExit(f"error_budget: {f}: no report of a successful flight ({s.get('message')})")
+        flown, window = float(s["duration_s"]), float(s["rms_window_start_s"])
+        if abs(flown - duration) > 1e-6 or abs(window - window_start) > 1e-6:
+            raise SystemExit(
+                f"error_budget: {f}: flown for {flown:g} s with the RMS window from {window:g} s; this budget is for"
+                f" {duration:g} s from {window_start:g} s: compare like with like"
+            )
+        if s.get("name") != cfg.name:
+            raise SystemExit(f"error_budget: {f}: a flight of {s.get('name')!r}, not {cfg.name!r}")
+        for k, v in s["followers"].items():
+            out.setdefault(int(k), []).append(float(v["rms_position_error_m"]))
+    return out
+
+
+def format_table(rows: list[Row], mock: dict[int, list[float]] | None = None) -> str:
+    """The budget as a Markdown table: RMS per follower [mm] and the increment over the previous row."""
+    ids = sorted(rows[0].rms)
+    head = "| effect (cumulative) | " + " | ".join(f"follower {a} RMS [mm] (+ added)" for a in ids) + " |"
+    lines = [head, "|---|" + "---|" * len(ids)]
+    prev: dict[int, float] | None = None
+    for i, r in enumerate(rows):
+        # the last row replaces the Euler row's physics: its increment is against the row before Euler
+        base = rows[-4].rms if i == len(rows) - 1 and len(rows) >= 4 else prev
+        cells = []
+        for a in ids:
+            v = r.rms[a] * 1e3
+            cells.append(f"{v:.1f}" if base is None else f"{v:.1f} ({(r.rms[a] - base[a]) * 1e3:+.1f})")
+        lines.append(f"| {r.label} | " + " | ".join(cells) + " |")
+        prev = r.rms
+    if mock:
+        cells = []
+        for a in ids:
+            vals = mock.get(a, [])
+            cells.append(
+                f"{statistics.median(vals) * 1e3:.1f} (median of {len(vals)}: "
+                f"{', '.join(f'{v * 1e3:.1f}' for v in vals)})"
+                if vals
+                else "-"
+            )
+        lines.append("| mock flights (`scripts/fly`, summary.json) | " + " | ".join(cells) + " |")
+        cells = [f"{rows[-1].rms[a] / statistics.median(mock[a]):.2f}" if mock.get(a) else "-" for a in ids]
+        lines.append("| last offline row / mock median | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--config", default="paper_flight", help="experiment YAML (path or shipped name)")
+    ap.add_argument("--duration", type=float, default=30.0, help="formation phase [s] (scripts/fly --duration)")
+    ap.add_argument(
+        "--rms-window-start",
+        type=float,
+        default=None,
+        help="RMS from this time [s] (default: the config's mission.rms_window_start_s, at most duration/2,"
+        " as scripts/fly)",
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the initial offsets, clock phase and jitter")
+    ap.add_argument("--mocap-latency", type=float, default=0.0003, help="capture -> controller [s] (estimate)")
+    ap.add_argument("--control-jitter", type=float, default=0.001, help="timer lateness scale [s] (estimate)")
+    ap.add_argument("--command-latency", type=float, default=0.001, help="tick -> mock [s] (estimate)")
+    ap.add_argument(
+        "--mock",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a scripts/fly output folder of the same config, duration and window (repeat)",
+    )
+    args = ap.parse_args(argv)
+    cfg = load_config(resolve_config(args.config))
+    if not (math.isfinite(args.duration) and args.duration > 0.0):
+        ap.error("--duration must be > 0")
+    window = (
+        min(float(cfg.mission.rms_window_start_s), 0.5 * args.duration)
+        if args.rms_window_start is None
+        else float(args.rms_window_start)
+    )
+    mock = read_mock(args.mock, cfg, args.duration, window) if args.mock else None
+    rows = run_rows(
+        cfg,
+        ladder(
+            cfg,
+            args.duration,
+            seed=args.seed,
+            mocap_latency=args.mocap_latency,
+            control_jitter=args.control_jitter,
+            command_latency=args.command_latency,
+        ),
+        window,
+    )
+    print(
+        f"error budget: {cfg.source}, {args.duration:g} s, RMS over [{window:g}, {args.duration:g}] s, "
+        f"seed {args.seed} ({sum(r.wall_s for r in rows):.1f} s of simulation)"
+    )
+    print(format_table(rows, mock))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

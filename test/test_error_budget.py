@@ -1,0 +1,93 @@
+"""scripts/error_budget.py: the ladder of effects, its table, and the like-with-like check of mock flights."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.sim.mock_model import MockModelParams
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def eb() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("error_budget", ROOT / "scripts" / "error_budget.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["error_budget"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def cfg():  # type: ignore[no-untyped-def]
+    return load_config(resolve_config("paper_flight"))
+
+
+def test_the_budget_uses_the_mocks_own_defaults(eb: ModuleType) -> None:
+    from bpe_quadrotor_ros.nodes.mock_fleet import COMMON_PARAMETERS
+
+    assert eb.MOCK_PHYSICS_HZ == COMMON_PARAMETERS["physics_hz"][0]
+    assert eb.MOCK_LOOP_HZ == COMMON_PARAMETERS["loop_hz"][0]
+    assert COMMON_PARAMETERS["rate_tau"][0] == MockModelParams().rate_tau
+    assert COMMON_PARAMETERS["thrust_tau"][0] == MockModelParams().thrust_tau
+    # the main job adds no noise: no row for it
+    for name in ("mocap_pos_std", "mocap_vel_std", "mocap_latency_s", "mocap_dropout"):
+        assert COMMON_PARAMETERS[name][0] == 0.0
+
+
+def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
+    rows = eb.ladder(cfg, 30.0)
+    first = rows[0][1]
+    assert not first.sampled
+    assert (first.control_hz, first.rate_tau, first.dt, first.duration) == (33.0, 0.02, 0.004, 30.0)
+    assert rows[1][1].mocap_hz == cfg.rates.mocap_hz
+    last = rows[-1][1]
+    assert last.integrator == "midpoint" and last.autopilot_early and last.autopilot_hz == 100.0
+    assert last.thrust_curve is not None and last.mavlink_float32
+    assert rows[-2][1].integrator == "euler"  # the mock before its physics was fixed
+    fields = ("mocap_hz", "mocap_latency", "control_jitter", "command_latency", "autopilot_hz", "autopilot_early")
+    for (_, a), (_, b) in zip(rows[:7], rows[1:7], strict=False):
+        changed = [f for f in fields if getattr(a, f) != getattr(b, f)]
+        assert len(changed) == 1  # one effect at a time, cumulatively
+
+
+def test_table_of_a_short_budget(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
+    rows = eb.run_rows(cfg, eb.ladder(cfg, 8.0), 4.0)
+    assert len(rows) == 10 and all(set(r.rms) == {2, 3} for r in rows)
+    assert rows[1].rms[2] > rows[0].rms[2]  # holding 100 Hz samples costs tracking
+    table = eb.format_table(rows, {2: [0.01, 0.012, 0.011], 3: [0.02, 0.02, 0.03]})
+    lines = table.splitlines()
+    assert len(lines) == 2 + 10 + 2
+    assert "median of 3: 10.0, 12.0, 11.0" in lines[-2]
+    assert lines[-1].startswith("| last offline row / mock median |")
+
+
+def test_mock_flights_must_match_duration_and_window(eb: ModuleType, cfg, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    good = tmp_path / "good"
+    good.mkdir()
+    summary = {
+        "ok": True,
+        "name": cfg.name,
+        "duration_s": 30.0,
+        "rms_window_start_s": 10.0,
+        "followers": {"2": {"rms_position_error_m": 0.011}, "3": {"rms_position_error_m": 0.019}},
+    }
+    (good / "summary.json").write_text(json.dumps(summary))
+    assert eb.read_mock([good], cfg, 30.0, 10.0) == {2: [0.011], 3: [0.019]}
+    with pytest.raises(SystemExit, match="like with like"):
+        eb.read_mock([good], cfg, 130.0, 10.0)
+    with pytest.raises(SystemExit, match="like with like"):
+        eb.read_mock([good], cfg, 30.0, 5.0)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "summary.json").write_text(json.dumps({"ok": True, "report_error": "x"}))
+    with pytest.raises(SystemExit, match="no report"):
+        eb.read_mock([bad], cfg, 30.0, 10.0)
