@@ -1,9 +1,14 @@
 """Running agent nodes in a process: one (``follower`` / ``leader``) or several (``formation``).
 
 :func:`run_agents` is the Jazzy ``main()`` body both shapes share: ``rclpy.init`` with our own SIGINT/SIGTERM
-handlers (so the vehicles are made safe before the context goes down), build the nodes, spin one
+handlers (so the vehicles are made safe before the context goes down), build the nodes (a signal during this
+start-up abandons it at once: no vehicle is commanded yet), spin one
 SingleThreadedExecutor until every mission is over or a signal arrives, then leave every vehicle safe - all of
 them at once, each streaming its last setpoint while it waits for PX4's acknowledgement - and destroy the nodes.
+
+A stop signal always ends the process: if the main thread is stuck (a blocked or starved tick) and has not begun its
+shutdown within ``lifecycle.STOP_GRACE_S`` of the signal, a watchdog thread leaves the vehicles safe itself, the same
+way, and ends the process (:class:`~bpe_quadrotor_ros.nodes.lifecycle.StopWatchdog`).
 
 Exit codes: 0 every mission completed (or stopped by a signal with the vehicles left safe), 1 a mission ended on
 the safe path or an unexpected error, 2 bad parameters, experiment file or endpoint at start-up (one line).
@@ -24,7 +29,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from bpe_quadrotor_ros.errors import BpeError
 from bpe_quadrotor_ros.nodes.agent_node import EXIT_CONFIG, EXIT_FAILED, EXIT_OK, AgentNode, make_agent
-from bpe_quadrotor_ros.nodes.lifecycle import StopSignals, peek_id
+from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
@@ -40,6 +45,8 @@ def shutdown_bound_s(agent: AgentNode) -> float:
 
 def shutdown_all(agents: Sequence[AgentNode]) -> None:
     """Leave every vehicle safe at once (each ``shutdown_vehicle`` streams while it waits); never raises."""
+    if not agents:
+        return
     if len(agents) == 1:
         agents[0].shutdown_vehicle()
         return
@@ -66,17 +73,41 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
     """
     argv = list(sys.argv if args is None else args)
     with StopSignals() as stop:
-        try:
-            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
-            print(f"{label}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
-            return EXIT_CONFIG
         agents: list[AgentNode] = []
         others: list[Node] = []
+        safe_lock = threading.Lock()
+        made_safe: list[bool] = []
+
+        def make_safe() -> None:
+            # Once, from whichever thread gets here first (the main thread's finally, or the watchdog when the main
+            # thread is stuck); the other waits until the vehicles are safe.
+            with safe_lock:
+                if not made_safe:
+                    made_safe.append(True)
+                    shutdown_all(agents)
+
+        def rescue() -> int:
+            make_safe()
+            return exit_code(agents)
+
+        watchdog = StopWatchdog(stop, label, rescue, lambda: max((shutdown_bound_s(a) for a in agents), default=0.0)
+                                + 5.0).start()
+        try:
+            with stop.starting():
+                rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except StartupInterrupted:
+            print(f"{label}: stopped by signal {stop.name} during start-up", file=sys.stderr)
+            watchdog.done()
+            return EXIT_OK
+        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+            print(f"{label}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+            watchdog.done()
+            return EXIT_CONFIG
         code = EXIT_OK
         started = False
         try:
-            agents, others = build(rclpy.get_default_context())
+            with stop.starting():  # a signal abandons a slow start-up at once (no vehicle is commanded yet)
+                agents[:], others[:] = build(rclpy.get_default_context())
             started = True
             gc.freeze()  # start-up objects live for the whole flight: keep them out of every collection (tick p99)
             if stop:  # a signal during start-up
@@ -107,11 +138,15 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             if all_done() and not all(a.params.exit_when_done for a in agents):
                 while not stop:
                     executor.spin_once(timeout_sec=0.1)
+            watchdog.shutting_down()
             for th, a in closing:
                 th.join(timeout=shutdown_bound_s(a))
             code = exit_code(agents)
             if stop:
                 (agents or others)[0].get_logger().info(f"stopped by signal {stop.name}")
+        except StartupInterrupted:
+            print(f"{label}: stopped by signal {stop.name} during start-up", file=sys.stderr)
+            code = EXIT_OK
         except KeyboardInterrupt:
             code = EXIT_OK
         except BpeError as exc:
@@ -121,10 +156,12 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             print(f"{label}: unexpected error: {type(exc).__name__}: {exc}".replace("\n", " "), file=sys.stderr)
             code = EXIT_FAILED
         finally:
-            shutdown_all(agents)
+            watchdog.shutting_down()
+            make_safe()
             for node in (*agents, *others):
                 node.destroy_node()
             rclpy.try_shutdown()
+            watchdog.done()
     return code
 
 

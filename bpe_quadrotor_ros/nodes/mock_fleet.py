@@ -48,7 +48,7 @@ from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, Px4Params, UdpAutopilotEndpoint
 from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec
-from bpe_quadrotor_ros.nodes.lifecycle import StopSignals
+from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
 from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -529,28 +529,42 @@ def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[st
         The exit code: 0 on a signal, 2 on a bad configuration (one line on stderr), 1 on a failure in flight.
     """
     argv = list(sys.argv if args is None else args)
-    try:
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
-        print(f"{prog}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
-        return EXIT_CONFIG
     node: MockFleetNode | None = None
     code = EXIT_OK
     with StopSignals() as stop:
+        # The mock is the vehicle: nothing to make safe, so a loop stuck past the grace just ends the process.
+        watchdog = StopWatchdog(stop, prog, lambda: EXIT_OK, lambda: 5.0).start()
         try:
-            node = make_node(argv)
+            with stop.starting():  # a signal abandons a slow start-up (config load, sockets) at once
+                rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except StartupInterrupted:
+            watchdog.done()
+            return EXIT_OK
+        except Exception as exc:  # noqa: BLE001 - bad --ros-args: one line, no traceback
+            print(f"{prog}: error: cannot initialise ROS: {exc}".replace("\n", " "), file=sys.stderr)
+            watchdog.done()
+            return EXIT_CONFIG
+        try:
+            with stop.starting():
+                node = make_node(argv)
             spin(node, stop)
+            watchdog.shutting_down()
             node.get_logger().info(f"stopped by signal {stop.name}; {node.summary()}")
+        except StartupInterrupted:
+            print(f"{prog}: stopped by signal {stop.name} during start-up", file=sys.stderr)
+            code = EXIT_OK
         except KeyboardInterrupt:
             code = EXIT_OK
         except BpeError as exc:
             print(f"{prog}: error: {exc}".replace("\n", " "), file=sys.stderr)
             code = EXIT_CONFIG if node is None else EXIT_FAILED
         finally:
+            watchdog.shutting_down()
             if node is not None:
                 node.close()
                 node.destroy_node()
             rclpy.try_shutdown()
+            watchdog.done()
     return code
 
 

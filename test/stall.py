@@ -1,0 +1,68 @@
+"""Run a node executable with a stall patched in, for the SIGTERM tests (test_sigterm.py).
+
+    python test/stall.py MODE MODULE [--ros-args ...]
+
+MODE ``load``: every experiment-file load blocks forever (a config that never finishes loading).
+MODE ``tick``: once the file named by ``$STALL_TRIGGER`` exists, the controllers' control tick (formation host, or a
+single follower/leader node) and the mocks' loop step block forever (a starved loop).
+Each stall writes ``STALL: <what>`` to stderr once when it begins.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+import time
+from typing import Any
+
+
+def _block(what: str) -> None:
+    print(f"STALL: {what}", file=sys.stderr, flush=True)
+    while True:
+        time.sleep(0.2)  # a Python-level wait: signals are delivered, nothing else happens
+
+
+def _patch_load() -> None:
+    import bpe_quadrotor_ros.config as config
+    import bpe_quadrotor_ros.node_params as node_params
+
+    def stuck_load(*args: Any, **kwargs: Any) -> Any:
+        _block("loading")
+
+    config.load_config = stuck_load  # type: ignore[assignment]
+    node_params.load_config = stuck_load  # type: ignore[assignment]
+    try:
+        import bpe_quadrotor_ros.nodes.formation as formation
+        formation.load_config = stuck_load  # type: ignore[assignment]
+    except ImportError:
+        pass
+
+
+def _patch_tick() -> None:
+    trigger = os.environ["STALL_TRIGGER"]
+    import bpe_quadrotor_ros.nodes.agent_node as agent_node
+    import bpe_quadrotor_ros.nodes.formation as formation
+    import bpe_quadrotor_ros.nodes.mock_fleet as mock_fleet
+
+    def stalling(original: Any, what: str) -> Any:
+        def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:
+            if os.path.exists(trigger):
+                _block(what)
+            return original(self, *args, **kwargs)
+        return wrapper
+
+    agent_node.AgentNode.tick = stalling(agent_node.AgentNode.tick, "tick")  # type: ignore[method-assign]
+    formation.FormationHost._tick = stalling(formation.FormationHost._tick, "tick")  # type: ignore[method-assign]
+    mock_fleet.MockFleetNode.step = stalling(mock_fleet.MockFleetNode.step, "step")  # type: ignore[method-assign]
+
+
+def main() -> None:
+    mode, module, *rest = sys.argv[1:]
+    {"load": _patch_load, "tick": _patch_tick}[mode]()
+    sys.argv = [module, *rest]
+    importlib.import_module(module).main()  # the patched module's own main (runpy would load a second copy)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,227 @@
+"""The formation's answer to a failed vehicle, with real processes (mocks, DDS, MAVLink UDP), in both layouts.
+
+``config/paper_flight.yaml``: leader 1, N2 = {1}, N3 = {1, 2}. Policy ``safety.on_failure: dependents`` (the
+default; docs/safety.md, "Failure propagation"). Each scenario is one flight, flown in the fleet layout (one
+mock_fleet; the formation process hosts every controller but the one the scenario needs on its own, as a leader
+on another computer would be) and in the per-vehicle layout (a process per node):
+
+- ``leader_killed``: 2 s into the formation the leader's controller is SIGKILLed. Its motion capture keeps
+  coming (the mock is alive), only its state stops: every follower leaves FORMATION within 1.5 s (state staleness
+  0.3 s + a tick), every vehicle ends on the ground disarmed (the leader's through PX4's offboard-loss failsafe),
+  and nobody leaves the geofence.
+- ``follower2_killed``: follower 2's controller is SIGKILLed. Follower 3, which senses 2, leaves FORMATION within
+  1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned (exit 0).
+- ``leader_offboard_refused``: the leader's vehicle refuses OFFBOARD (the mock's ``fault_refuse_modes``, as PX4
+  refuses a mode it cannot run): the leader falls back to SAFE_HOLD and announces land-all; no follower flies the
+  formation for more than a moment (its own OFFBOARD was accepted in the same instant), everyone lands.
+
+ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-5000 (this suite's ranges).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.flight.fly_cli import child_environment
+from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LaunchPlan, ProcessSpec, plan_formation
+from bpe_quadrotor_ros.flight.recorder import FlightMonitor
+from bpe_quadrotor_ros.flight.report import Recording, read_recording
+from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
+
+DURATION_S = 10.0  # formation length: the scenario's fault comes 2 s in, the survivors' end is 8 s later
+LEAVE_WITHIN_S = 1.5  # the issue's bound: state staleness 0.3 s + one state period + ticks, with margin for load
+_LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
+
+# scenario -> (the process that must run alone in the fleet layout, mock parameters)
+SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
+    "leader_killed": (1, {}),
+    "follower2_killed": (2, {}),
+    "leader_offboard_refused": (1, {"fault_refuse_modes": "1:OFFBOARD"}),
+}
+# (scenario, layout) -> (ROS_DOMAIN_ID, port offset)
+ISOLATION = {
+    ("leader_killed", "fleet"): (85, 4500), ("follower2_killed", "fleet"): (86, 4600),
+    ("leader_offboard_refused", "fleet"): (87, 4700), ("leader_killed", "per-vehicle"): (88, 4800),
+    ("follower2_killed", "per-vehicle"): (89, 4900), ("leader_offboard_refused", "per-vehicle"): (78, 5000),
+}
+
+
+def split_out(plan: LaunchPlan, vid: int, role: str) -> LaunchPlan:
+    """The fleet plan with vehicle ``vid``'s controller in a process of its own (the formation flies the rest)."""
+    formation = plan.process("formation")
+    rest = [k for k in formation.vehicle_ids if k != vid]
+    alone_params = [("id", vid), *formation.parameters]
+    alone = ProcessSpec(f"{role}_{vid}", role, "controller", (vid,), tuple(alone_params))
+    formation = replace(formation, vehicle_ids=tuple(rest), parameters=(*formation.parameters, ("ids", rest)))
+    return replace(plan, processes=(*plan.mocks, formation, alone))
+
+
+@dataclass
+class Flight:
+    scenario: str
+    layout: str
+    out: Path
+    plan: LaunchPlan
+    config: Any
+    t_fault: float = float("nan")
+    codes: dict[str, int | None] = field(default_factory=dict)
+    rec: Recording | None = None
+
+    def mock_log(self, k: int) -> list[tuple[float, str]]:
+        """(ROS time [s], event) of vehicle k's mock (fleet lines carry a ``vehicle k:`` tag)."""
+        name = "mock_fleet" if self.layout == LAYOUT_FLEET else f"mock_vehicle_{k}"
+        tag = f"vehicle {k}: " if self.layout == LAYOUT_FLEET else ""
+        out = []
+        for line in (self.out / "logs" / f"{name}.log").read_text(errors="replace").splitlines():
+            m = _LOG_LINE.match(line)
+            if m and m.group(3).startswith(tag):
+                out.append((float(m.group(2)), m.group(3)[len(tag):]))
+        return out
+
+    def disarmed(self, k: int) -> bool:
+        """The mock's last arming event of vehicle k is a disarm."""
+        events = [e for _, e in self.mock_log(k) if e == "armed" or e.startswith("disarmed")]
+        return bool(events) and events[-1].startswith("disarmed")
+
+    def phases(self, k: int) -> list[tuple[float, str]]:
+        assert self.rec is not None
+        return [(t, str(s.get("phase"))) for t, s in self.rec.states.get(k, [])]
+
+
+def _wait(cond: Callable[[], bool], timeout_s: float, what: str, group: ProcessGroup,
+          allowed_exits: tuple[str, ...] = ()) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        dead = [f"{c.name} ({c.returncode})" for c in group.exited() if c.name not in allowed_exits]
+        if dead:
+            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
+        time.sleep(0.05)
+
+
+def _fly(scenario: str, layout: str, out: Path) -> Flight:
+    domain, offset = ISOLATION[(scenario, layout)]
+    alone, mock_params = SCENARIOS[scenario]
+    path = resolve_config("paper_flight").resolve()
+    cfg = load_config(path)
+    reserve_isolation(cfg.n, domain, offset).release()  # only the port check: the ids are this suite's own
+    plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=DURATION_S,
+                          mock_parameters={k: mock_params for k in (1, 2, 3)} if layout == LAYOUT_FLEET
+                          else ({1: mock_params} if mock_params else None), layout=layout)
+    role = str(cfg.agent(alone).role)
+    if layout == LAYOUT_FLEET:
+        plan = split_out(plan, alone, role)
+    flight = Flight(scenario, layout, out, plan, cfg)
+    victim = f"{role}_{alone}"
+    env = plan.environment(child_environment())
+    monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
+    try:
+        with ProcessGroup(out / "logs") as group:
+            mocks = []
+            for spec in plan.mocks:
+                child = group.start(spec.name, spec.command(sys.executable), env)
+                mocks += [(child, sitl_ports(k, offset)[0]) for k in spec.vehicle_ids]
+            wait_for_ports(group, mocks, 20.0)
+            controllers = [group.start(s.name, s.command(sys.executable), env) for s in plan.controllers]
+            if scenario == "leader_offboard_refused":
+                _wait(lambda: all(c.returncode is not None for c in controllers), 90.0, "every controller's end",
+                      group, allowed_exits=tuple(c.name for c in controllers))
+            else:
+                _wait(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0, "FORMATION",
+                      group)
+                time.sleep(2.0)  # into the formation (the fault's time is what the assertions measure from)
+                flight.t_fault = time.time()
+                os.kill(group.child(victim).pid, signal.SIGKILL)
+                survivors = [c for c in controllers if c.name != victim]
+                _wait(lambda: all(c.returncode is not None for c in survivors), 60.0, "the survivors' end", group,
+                      allowed_exits=tuple(c.name for c in controllers))
+            # every vehicle on the ground (the killed controller's through its failsafe: RTL, land, disarm)
+            deadline = time.monotonic() + 40.0
+            while time.monotonic() < deadline and not all(flight.disarmed(k) for k in (1, 2, 3)):
+                time.sleep(0.2)
+            flight.codes = group.stop()
+    finally:
+        monitor.close()
+    flight.rec = read_recording(out / "flight.mcap")
+    return flight
+
+
+@pytest.fixture(scope="module", params=[(s, lay) for lay in ("fleet", "per-vehicle") for s in SCENARIOS],
+                ids=lambda p: f"{p[0]}-{p[1]}")
+def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    scenario, layout = request.param
+    yield _fly(scenario, layout, tmp_path_factory.mktemp(f"{scenario}_{layout}"))
+
+
+def _left_formation_at(f: Flight, k: int) -> float:
+    """Recorded time of vehicle k's first state out of FORMATION after the fault."""
+    after = [t for t, ph in f.phases(k) if t > f.t_fault and ph != "FORMATION"]
+    assert after, f"vehicle {k} never left FORMATION after the fault: {f.phases(k)[-3:]}"
+    return after[0]
+
+
+def test_every_vehicle_ends_on_the_ground_disarmed(flight: Flight) -> None:
+    assert all(flight.disarmed(k) for k in (1, 2, 3)), {k: flight.mock_log(k)[-3:] for k in (1, 2, 3)}
+
+
+def test_nobody_leaves_the_geofence(flight: Flight) -> None:
+    assert flight.rec is not None
+    lo, hi = np.array(flight.config.safety.geofence_min), np.array(flight.config.safety.geofence_max)
+    for k in (1, 2, 3):
+        p = np.asarray(flight.rec.tracks[k].p)
+        assert len(p) > 100, k
+        assert ((p >= lo) & (p <= hi)).all(), (k, p.min(axis=0), p.max(axis=0))
+
+
+def test_nothing_crashed(flight: Flight) -> None:
+    for log in (flight.out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(errors="replace"), log
+    for name, code in flight.codes.items():
+        if not name.startswith(("leader", "follower", "formation")):
+            assert code == 0, (name, flight.codes)  # the mocks stop cleanly
+
+
+def test_the_formation_answers_the_failure(flight: Flight) -> None:
+    f = flight
+    if f.scenario == "leader_killed":
+        for k in (2, 3):
+            dt = _left_formation_at(f, k) - f.t_fault
+            assert 0.0 < dt < LEAVE_WITHIN_S, (k, dt)
+            assert any("vehicle 1 state stale" in str(s.get("faults")) for _, s in f.rec.states[k]), k  # type: ignore[union-attr]
+        assert any(e.startswith("failsafe: offboard signal lost") for _, e in f.mock_log(1))
+    elif f.scenario == "follower2_killed":
+        dt = _left_formation_at(f, 3) - f.t_fault
+        assert 0.0 < dt < LEAVE_WITHIN_S, dt
+        assert any("vehicle 2 state stale" in str(s.get("faults")) for _, s in f.rec.states[3])  # type: ignore[union-attr]
+        # the leader, which senses nobody, flew its formation to the end and landed as planned
+        leader = f.phases(1)
+        end = next(t for t, ph in leader if ph == "LANDING")
+        assert f.rec.t0 is not None and end >= f.rec.t0 + DURATION_S - 0.1, (end, f.rec.t0)  # type: ignore[union-attr]
+        assert all(s.get("failures") == [] for _, s in f.rec.states[1])  # type: ignore[union-attr]
+        assert f.rec.land == []  # type: ignore[union-attr]  # no land-all
+        assert any(e.startswith("failsafe: offboard signal lost") for _, e in f.mock_log(2))
+    else:
+        assert f.rec is not None
+        assert all(ph != "FORMATION" for _, ph in f.phases(1)), "the leader flew the formation"
+        assert f.rec.land and f.rec.land[0][1].startswith("leader failed"), f.rec.land
+        t_land = f.rec.land[0][0]
+        for k in (2, 3):
+            flying = [t for t, ph in f.phases(k) if ph in ("OFFBOARD", "FORMATION")]
+            assert not flying or flying[-1] - t_land < 0.5, (k, flying[-1] - t_land)  # only until the land-all
+            assert any(ph == "LANDING" for _, ph in f.phases(k)), k
