@@ -25,7 +25,7 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     agents:                                   # ids exactly 1..n, agent 1 the leader
       - {id: 1, role: leader, gains: {kp: 2.0, kd: 3.0}}
       - {id: 2, role: follower, neighbours: [1]}
-      - {id: 3, role: follower, neighbours: [1, 2], yaw_deg: 0.0, vehicle: {mass: 0.42}}
+      - {id: 3, role: follower, neighbours: [1, 2], yaw_deg: 0.0, vehicle: {mass: 0.42}, spawn: [0.5, 2.0]}
     collision: {r: 0.10, eps1: 0.5, eps2: 0.1, z_floor: 0.001}       # [m]
     limits: {max_accel: 19.62, max_tilt_deg: 45.0}                  # [m/s^2], [deg]
     rates: {control_hz: 33.0, mocap_hz: 100.0}
@@ -39,6 +39,13 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
 Thrust curves: ``{type: linear, hover_throttle: u}`` (hover thrust = mass g), ``{type: quadratic,
 max_thrust_n: T}``, ``{type: arctan, a, b, c, d}`` (``T = a atan(b x + c) + d``, x in %; missing coefficients
 take the paper's Kopis fit). An agent's ``vehicle.thrust_curve`` replaces the default one as a whole.
+
+Spawn points: an agent's optional ``spawn: [x, y]`` [m, NED] is where its vehicle stands on the floor before the
+flight (an arena start). The vehicle takes off vertically there to its start altitude ``-z_i*(0)``, holds, and flies
+to its slot ``p_i*(t)`` under the formation law once the formation starts, so the initial convergence is flown (and
+the collision term can act). Without ``spawn`` the vehicle starts under its slot, ``(x_i*(0), y_i*(0))``. Spawn
+points must be finite, inside the geofence's x-y box, and every vehicle that has one at least
+:data:`MIN_SPAWN_SEPARATION_M` (and more than ``collision.r``) from every other vehicle's start on the floor.
 """
 
 from __future__ import annotations
@@ -117,6 +124,9 @@ MAX_WAIT_S = 3_600.0  # mission.rms_window_start_s, safety.hold_before_land_s in
 ON_FAILURE_CHOICES = ("dependents", "all")  # safety.on_failure
 MAX_STALENESS_S = 60.0  # safety.staleness_s in (0, 60] s
 MAX_DISTANCE_M = 1_000.0  # start tolerance, initial offsets [m] (or [m/s])
+# Closest two vehicles may stand on the floor before the flight [m]: a 3" quadrotor spans about 0.15 m, so 0.3 m
+# leaves a vehicle's width between the propellers of two neighbours (a larger collision.r raises it).
+MIN_SPAWN_SEPARATION_M = 0.3
 MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
 MAX_TAU_S = 10.0  # sim.rate_tau, sim.thrust_tau in [0, 10] s
 MAX_SEED = 2**63 - 1
@@ -153,6 +163,8 @@ class AgentConfig:
         gains: the agent's gains (the leader's kp/kd are its PD gains).
         vehicle: the agent's vehicle.
         yaw_deg: desired yaw psi* [deg], NED (0 = north, positive towards east).
+        spawn: (x, y) [m, NED] where the vehicle stands on the floor before the flight; None: under its slot
+            at t = 0, ``(x_i*(0), y_i*(0))`` (see :meth:`FormationConfig.start_xy`).
     """
 
     id: int
@@ -161,6 +173,7 @@ class AgentConfig:
     gains: Gains
     vehicle: VehicleConfig
     yaw_deg: float = 0.0
+    spawn: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -257,6 +270,16 @@ class FormationConfig:
     mission: MissionConfig
     sim: SimConfig
     raw: Mapping[str, Any]
+
+    def start_xy(self, agent_id: int) -> tuple[float, float]:
+        """Where vehicle ``agent_id`` stands before the flight, (x, y) [m, NED]: its spawn point, else its slot
+        at t = 0 (the desired position's x, y)."""
+        agent = self.agent(agent_id)
+        if agent.spawn is not None:
+            return agent.spawn
+        row = [a.id for a in self.agents].index(agent.id)
+        p0 = self.trajectory.sample(0.0)[0]
+        return (float(p0[row][0]), float(p0[row][1]))
 
     def agent(self, agent_id: int) -> AgentConfig:
         """The agent with id ``agent_id``; ConfigError naming the known ids and the file if there is none."""
@@ -584,7 +607,7 @@ def _check_topology(agents: Sequence[AgentConfig], index: Mapping[int, int], whe
 # ----------------------------------------------------------------------------------------------------------------
 _TOP_REQUIRED = ("name", "agents", "mission", "trajectory")
 _TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim")
-_AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg")
+_AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn")
 
 
 def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...], dict[int, int]]:
@@ -603,7 +626,7 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
     index: dict[int, int] = {}
     for k, spec in enumerate(raw_agents):
         w = f"{where}agents[{k}]"
-        check_keys(spec, w, ("id", "role"), ("neighbours", "gains", "vehicle", "yaw_deg"))
+        check_keys(spec, w, ("id", "role"), _AGENT_KEYS[2:])
         agent_id = _int(spec["id"], f"{w}.id")
         if agent_id in index:
             raise ConfigError(f"{w}.id: duplicate id {agent_id} (also agents[{index[agent_id]}])")
@@ -624,7 +647,12 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
         gains = validate_gains(merged, f"{w}.gains")
         vehicle = _vehicle(dvehicle, spec.get("vehicle") or {}, f"{w}.vehicle", where)
         yaw = _num(spec, "yaw_deg", w, 0.0)
-        agents.append(AgentConfig(id=agent_id, role=role, neighbours=nbrs, gains=gains, vehicle=vehicle, yaw_deg=yaw))
+        spawn = None
+        if "spawn" in spec:
+            xy = spec_vector(spec["spawn"], f"{w}.spawn", 2)  # finite numbers, [x, y]
+            spawn = (float(xy[0]), float(xy[1]))
+        agents.append(AgentConfig(id=agent_id, role=role, neighbours=nbrs, gains=gains, vehicle=vehicle, yaw_deg=yaw,
+                                  spawn=spawn))
     ids = sorted(index)
     if ids != list(range(1, len(ids) + 1)):
         raise ConfigError(f"{where}agents: ids must be exactly 1..{len(ids)}, got {ids}")
@@ -640,6 +668,40 @@ def _vec3(
         return default
     v = spec_vector(spec[key], f"{where}.{key}", 3)
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def _check_spawns(agents: Sequence[AgentConfig], index: Mapping[int, int], traj: FormationTrajectory,
+                  safety: SafetyConfig, collision: CollisionParams, where: str) -> None:
+    """Spawn points inside the geofence's x-y box, and no vehicle with one too close to another's floor start.
+
+    Pairs of two vehicles without a spawn point are not checked: they start under their slots, as before spawn
+    points existed (a stacked formation may put two slots above one another).
+    """
+    p0 = traj.sample(0.0)[0]
+    start = {a.id: a.spawn if a.spawn is not None else (float(p0[r][0]), float(p0[r][1]))
+             for r, a in enumerate(agents)}
+    for a in agents:
+        if a.spawn is None:
+            continue
+        for axis, v, lo, hi in zip("xy", a.spawn, safety.geofence_min, safety.geofence_max, strict=False):
+            if not lo <= v <= hi:
+                raise ConfigError(
+                    f"{where}agents[{index[a.id]}].spawn: {axis} = {v:g} m is outside the geofence "
+                    f"({axis} in [{lo:g}, {hi:g}] m, safety.geofence_min/max)"
+                )
+    need = max(MIN_SPAWN_SEPARATION_M, collision.r)
+    for m, a in enumerate(agents):
+        for b in agents[m + 1:]:
+            if a.spawn is None and b.spawn is None:
+                continue
+            d = math.dist(start[a.id], start[b.id])
+            if d < need or d <= collision.r:
+                first, other = (a, b) if a.spawn is not None else (b, a)
+                what = "its spawn" if other.spawn is not None else "its slot at t = 0 (no spawn)"
+                raise ConfigError(
+                    f"{where}agents[{index[first.id]}].spawn: {list(first.spawn or ())} is {d:.3f} m from agent "
+                    f"{other.id} ({what} {list(start[other.id])}); vehicles must stand at least {need:g} m apart"
+                )
 
 
 def _check_geofence(traj: FormationTrajectory, safety: SafetyConfig, duration_s: float, where: str) -> None:
@@ -710,7 +772,7 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     if "description" in data:
         _str(data["description"], f"{where}description")
 
-    agents, _ = _agents(data, where)
+    agents, agent_index = _agents(data, where)
 
     c = _section(data, "collision", where, (), ("r", "eps1", "eps2", "z_floor"))
     cw = f"{where}collision"
@@ -817,6 +879,7 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
             f"{tw}: {what} defines agents {list(trajectory.ids)} but the formation has agents {list(want)}"
         )
     _check_geofence(trajectory, safety, mission.duration_s, where)
+    _check_spawns(agents, agent_index, trajectory, safety, collision, where)
 
     return FormationConfig(
         name=name,

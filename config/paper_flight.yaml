@@ -17,6 +17,12 @@
 #            2.1 m, so a box of the arena's size cannot contain it with margin. The box below is the desired
 #            extent plus 0.5 m (x: 4 m, y: the arena's 6 m, z: from 0.5 m below the floor to 2.6 m altitude):
 #            shrink it to your real arena and check the trajectory still fits (the loader refuses if not).
+# Spawn:     an arena start, away from the formation slots: the three vehicles stand in a row along the east side
+#            (y = 2.0 m, 1 m inside the geofence), 1 m apart, the leader in the middle, follower 2 south, follower 3
+#            north. Each takes off vertically to its start altitude (leader 1.0 m, followers 0.5 m), holds, and flies
+#            to its slot when the formation starts. On the way, follower 3 crosses follower 2's path and comes within
+#            r + eps1 = 0.6 m of it, so the collision term acts during the initial convergence (the paper's Fig. 9).
+#            Remove the spawn keys to start every vehicle under its slot (x_i*(0), y_i*(0)) instead.
 name: paper_flight
 description: "Paper flight experiment: 3 Kopis CineWhoop 3in, N2={1}, N3={1,2}, 130 s."
 defaults:
@@ -25,9 +31,9 @@ defaults:
     mass: 0.410
     thrust_curve: {type: arctan, a: 12.38808, b: 0.01430, c: -0.54490, d: 6.22994}
 agents:
-  - {id: 1, role: leader, gains: {kp: 2.0, kd: 3.0, ko: 0.0}}
-  - {id: 2, role: follower, neighbours: [1]}
-  - {id: 3, role: follower, neighbours: [1, 2]}
+  - {id: 1, role: leader, gains: {kp: 2.0, kd: 3.0, ko: 0.0}, spawn: [0.0, 2.0]}
+  - {id: 2, role: follower, neighbours: [1], spawn: [-1.0, 2.0]}
+  - {id: 3, role: follower, neighbours: [1, 2], spawn: [1.0, 2.0]}
 collision: {r: 0.10, eps1: 0.5, eps2: 0.1}
 limits: {max_accel: 19.62, max_tilt_deg: 45.0}
 # control at the paper's 33 Hz. mocap_hz is the motion-capture rate the mock vehicles publish (scripts/fly passes it):

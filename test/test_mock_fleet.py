@@ -19,7 +19,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -170,10 +169,9 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
             assert 25.0 <= len(new) / window <= 55.0, (key, len(new) / window)
             assert new[-1].header.frame_id == "world"
         cfg = load_config(resolve_config("paper_flight"))
-        p0 = np.asarray(cfg.trajectory.sample(0.0)[0])
         for k in (1, 2, 3):
             p = got[("pose", k)][-1].pose.position
-            x_ned, y_ned = p0[k - 1, 0], p0[k - 1, 1]
+            x_ned, y_ned = cfg.start_xy(k)  # the agent's spawn point (test_spawn.py), else its slot at t = 0
             assert (p.x, p.y, p.z) == pytest.approx((y_ned, x_ned, 0.0), abs=1e-6)  # ENU of the NED start, floor
             v = got[("twist", k)][-1].twist.linear
             assert (v.x, v.y, v.z) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)

@@ -48,7 +48,7 @@ MULTI_NODE_EXECUTABLES = frozenset({"formation"})  # mock_fleet is one node for 
 
 class ConfigLike(Protocol):
     """The part of ``config.FormationConfig`` the plan reads: ``agents`` (sorted by id 1..n, each with ``id`` and
-    ``role``), ``trajectory.sample(t)``, ``mission.duration_s`` and ``rates.mocap_hz``."""
+    ``role``, optionally ``spawn``), ``trajectory.sample(t)``, ``mission.duration_s`` and ``rates.mocap_hz``."""
 
     @property
     def agents(self) -> Sequence[Any]: ...
@@ -308,8 +308,9 @@ def plan_formation(
     else:
         if mock_vehicles:
             for row, k in enumerate(ids):
-                params = dict([("id", k), *common, ("initial_position", [float(p0[row][0]), float(p0[row][1])]),
-                               *mocap])
+                spawn = getattr(agents[row], "spawn", None)  # the experiment's spawn point, else under the slot
+                xy = spawn if spawn is not None else (p0[row][0], p0[row][1])
+                params = dict([("id", k), *common, ("initial_position", [float(xy[0]), float(xy[1])]), *mocap])
                 params.update(extra_mock.get(k, {}))
                 processes.append(ProcessSpec(f"mock_vehicle_{k}", "mock_vehicle", "mock", (k,), tuple(params.items())))
         for a in agents:

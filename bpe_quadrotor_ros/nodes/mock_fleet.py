@@ -32,7 +32,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -98,8 +97,8 @@ PARAMETERS: ParamTable = {
             "14540+k-1 plus the offset); unset: every agent of config_file"),
     **COMMON_PARAMETERS,
     "config_file": ("", "experiment YAML (name of a shipped config or a path): the agents and, per vehicle, mass, "
-                    "thrust curve, start x, y (desired position at t = 0) and yaw; '' = default quads at the "
-                    "origin (ids required)"),
+                    "thrust curve, start x, y (the agent's spawn, else its desired position at t = 0) and yaw; "
+                    "'' = default quads at the origin (ids required)"),
 }
 _UNSET_TYPES = {"ids": rclpy.Parameter.Type.INTEGER_ARRAY, "initial_position": rclpy.Parameter.Type.DOUBLE_ARRAY}
 _KINDS = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -146,7 +145,7 @@ class AgentEntry:
 
     mass: float  # nominal mass [kg]
     thrust_curve: ThrustCurve
-    xy: tuple[float, float]  # start x, y [m, NED]: the agent's desired position at t = 0
+    xy: tuple[float, float]  # start x, y [m, NED] on the floor: the agent's spawn, else its desired x, y at t = 0
     yaw_deg: float  # start heading [deg, NED]
 
 
@@ -185,6 +184,9 @@ def declare_parameters(node: Node, table: ParamTable) -> Getter:
 def config_entries(path: str, ids: Sequence[int] | None) -> dict[int, AgentEntry]:
     """Per vehicle id (default: every agent), mass, thrust curve, start x, y and yaw from the experiment YAML.
 
+    The start x, y is the agent's ``spawn`` point when it has one, else its desired position at t = 0
+    (``FormationConfig.start_xy``).
+
     Raises:
         ConfigError: the file is bad, or has no usable entry for an id.
     """
@@ -194,13 +196,11 @@ def config_entries(path: str, ids: Sequence[int] | None) -> dict[int, AgentEntry
     all_ids = [int(a.id) for a in cfg.agents]
     wanted = list(all_ids if ids is None else ids)
     try:
-        p0 = np.asarray(cfg.trajectory.sample(0.0)[0], dtype=np.float64)  # (n, 3) desired positions, rows by id
         out = {}
         for vid in wanted:
             agent = cfg.agent(vid)
-            row = all_ids.index(vid)
-            out[vid] = AgentEntry(float(agent.vehicle.mass), agent.vehicle.thrust_curve,
-                                  (float(p0[row, 0]), float(p0[row, 1])), float(agent.yaw_deg))
+            out[vid] = AgentEntry(float(agent.vehicle.mass), agent.vehicle.thrust_curve, cfg.start_xy(vid),
+                                  float(agent.yaw_deg))
     except BpeError:
         raise
     except (KeyError, ValueError, AttributeError, IndexError) as exc:

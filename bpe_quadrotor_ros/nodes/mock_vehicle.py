@@ -39,7 +39,8 @@ from bpe_quadrotor_ros.nodes.mock_fleet import (
 )
 
 _PER_VEHICLE: ParamTable = {
-    "initial_position": (None, "start position [x, y] [m, NED] on the floor; unset: from config_file, else [0, 0]"),
+    "initial_position": (None, "start position [x, y] [m, NED] on the floor; unset: from config_file (the "
+                         "agent's spawn, else its desired x, y at t = 0), else [0, 0]"),
     "initial_yaw_deg": (math.nan, "start heading [deg, NED]; NaN: the agent's yaw_deg from config_file, else 0"),
 }
 
