@@ -16,8 +16,9 @@ assertions on it (module-scoped fixtures):
     a few centimetres. 0.15 m leaves room for a loaded CI machine (late ticks) without passing a diverging run.
 (b)+(c) ``faults``: one flight, driven step by step. During the formation the test SIGSTOPs the leader's mock
     vehicle (its mocap stops) and SIGKILLs follower 3's controller at the same instant:
-    (b) follower 2, whose only neighbour is the leader, goes to SAFE_HOLD and its vehicle to HOLD within 0.5 s of
-        the leader's last pose (staleness 0.3 s + one tick + the command), and nothing crashes;
+    (b) follower 2, whose only neighbour is the leader, leaves the formation within 0.5 s of the leader's last pose
+        (staleness 0.3 s + one tick + the command): SAFE_HOLD/HOLD on its stale neighbour, or LANDING/LAND on the
+        land-all the leader announces when its own data goes stale, whichever comes first; nothing crashes;
     (c) vehicle 3, no longer commanded, ends in RTL (the mock's PX4 default), HOLD or LAND through the offboard-loss
         failsafe (COM_OF_LOSS_T 1 s).
 ROS_DOMAIN_ID 81-84, MAVLink port offsets 4100-4400 (this suite's ranges).
@@ -194,13 +195,18 @@ def test_b_neighbour_silent_follower_holds_fast(faults: Flight) -> None:
     t_fault = faults.extra["t_fault"]  # type: ignore[index]
     # Last leader pose before the stop (recorded log time), then follower 2's first SAFE_HOLD state.
     last_pose = max(t for t in rec.tracks[1].t if t <= t_fault + 0.05)
-    hold_states = [t for t, s in rec.states[2] if s.get("phase") == "SAFE_HOLD" and t > last_pose]
-    assert hold_states, "follower 2 never reached SAFE_HOLD"
-    assert hold_states[0] - last_pose < HOLD_WITHIN_S, hold_states[0] - last_pose
-    faults_text = [s.get("faults") for t, s in rec.states[2] if t == hold_states[0]][0]
-    assert any("1" in f for f in faults_text), faults_text  # the fault names the silent neighbour
-    # The vehicle itself switched to HOLD (mock's log, ROS time) within the same bound.
-    modes = _log_events(faults.out / "logs" / "mock_vehicle_2.log", r"^mode HOLD")
+    # Two answers race, both correct: follower 2's own stale neighbour (SAFE_HOLD, HOLD) and the leader's land-all
+    # (the leader's own data went stale too: LANDING, LAND). Whichever comes first, within the bound.
+    left = [(t, s) for t, s in rec.states[2] if s.get("phase") in ("SAFE_HOLD", "LANDING") and t > last_pose]
+    assert left, "follower 2 never left the formation"
+    t_left, first = left[0]
+    assert t_left - last_pose < HOLD_WITHIN_S, t_left - last_pose
+    if first.get("phase") == "SAFE_HOLD":
+        assert any("1" in f for f in first.get("faults", [])), first  # the fault names the silent neighbour
+    else:
+        assert rec.land and rec.land[0][1].startswith("leader failed"), rec.land
+    # The vehicle itself switched to HOLD or LAND (mock's log, ROS time) within the same bound.
+    modes = _log_events(faults.out / "logs" / "mock_vehicle_2.log", r"^mode (HOLD|LAND)")
     assert any(0 < t - last_pose < HOLD_WITHIN_S for t, _ in modes), (last_pose, modes)
 
 

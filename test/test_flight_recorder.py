@@ -173,6 +173,13 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
         while not got_land and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
         assert got_land, "land-all did not arrive"
+        # A land-all from another node (the leader on a failure) is recorded too.
+        leader_land = node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
+        leader_land.publish(String(data="leader failed: x"))
+        deadline = time.monotonic() + 5.0
+        while len(got_land) < 2 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        time.sleep(0.3)  # the monitor polls at 10 Hz; close() drains what is queued
     finally:
         t = time.monotonic()
         monitor.close()
@@ -187,7 +194,7 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
     assert "FORMATION" in data["/vehicle1/state"][-1][0].data  # type: ignore[attr-defined]
     assert len(data["/vehicle1/extra"]) >= 1  # discovered after the start
     assert [(m.sec, m.nanosec) for m, _, _ in data["/formation/start"]] == [(1234, 5)]  # type: ignore[attr-defined]
-    assert [m.data for m, _, _ in data[LAND_ALL_TOPIC]] == ["fly: land-all"]  # type: ignore[attr-defined]
+    assert [m.data for m, _, _ in data[LAND_ALL_TOPIC]] == ["fly: land-all", "leader failed: x"]  # type: ignore[attr-defined]
     with open(out, "rb") as f:
         meta = list(make_reader(f).iter_metadata())
     assert meta[0].metadata == {"config": "x.yaml"}

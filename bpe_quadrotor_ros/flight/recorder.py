@@ -400,7 +400,6 @@ class FlightMonitor:
         self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
         self.sink = McapSink(out, metadata)
         self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids), poll_period_s=None)
-        self.recorder.ignore(LAND_ALL_TOPIC)
         # Vehicle states from the start, reliable like the controllers' STATUS_QOS, so no phase change is lost
         # before discovery would have found the topic.
         state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
@@ -409,8 +408,12 @@ class FlightMonitor:
             topic = topic_for(STATE_TOPIC, k)
             self.recorder.subscribe(topic, "std_msgs/msg/String", state_qos)
             self.recorder.watch(topic, self._on_state(k))
+        # Every land-all, whoever sends it (the leader on a failure, this monitor, a user): recorded from the topic,
+        # this monitor's own included (DDS hands a process its own samples).
+        land_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,  # several between two polls
+                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.recorder.subscribe(LAND_ALL_TOPIC, "std_msgs/msg/String", land_qos)
         self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
-        self.sink.add_channel(LAND_ALL_TOPIC, "std_msgs/msg/String")
         self._stop = threading.Event()
         self._close_lock = threading.Lock()
         self._closed = False
@@ -451,13 +454,10 @@ class FlightMonitor:
         return f"{line}  [recorder error: {self.error}]" if self.error else line
 
     def land_all(self, reason: str = "fly: land-all") -> None:
-        """Publish land-all (latched) with ``reason`` and record it. Not after ``close()``."""
-        from rclpy.serialization import serialize_message
+        """Publish land-all (latched) with ``reason`` (recorded from the topic). Not after ``close()``."""
         from std_msgs.msg import String
 
-        msg = String(data=reason)
-        self._land_pub.publish(msg)
-        self.sink.write(LAND_ALL_TOPIC, serialize_message(msg))
+        self._land_pub.publish(String(data=reason))
 
     def close(self) -> None:
         """Stop polling, record what is still queued, finish the MCAP file, shut the context down. Idempotent.
