@@ -65,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=LAYOUTS, default=LAYOUT_FLEET,
                    help="fleet: one mock_fleet + one formation process (default); per-vehicle: a process per node")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
+    p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
+                   help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
+                        "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
+                        "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01")
+    p.add_argument("--mavlink-fault-seed", type=int, default=0, help="seed of the fault relay (default 0)")
     return p
 
 
@@ -118,11 +123,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     python = sys.executable
     ids = [int(a.id) for a in config.agents]
     try:
-        plan = plan_formation(
-            config, str(path), domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
+        kwargs: dict[str, Any] = dict(
+            domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
             mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
-            layout=args.layout,
-        )
+            layout=args.layout)
+        if args.mavlink_fault:
+            from bpe_quadrotor_ros.flight.relay import parse_faults, plan_with_relay
+
+            faults = parse_faults(args.mavlink_fault)
+            plan = plan_with_relay(config, str(path), faults, seed=args.mavlink_fault_seed, **kwargs)
+            print(f"[fly] MAVLink faults: up [{faults['up'].text() or 'none'}], down "
+                  f"[{faults['down'].text() or 'none'}], seed {args.mavlink_fault_seed}")
+        else:
+            plan = plan_formation(config, str(path), **kwargs)
     except ConfigError as exc:
         iso.release()
         print(f"fly: {exc}", file=sys.stderr)
