@@ -1,5 +1,9 @@
 """Figures like the paper's (Figs. 4-9): 3D paths with the sensing graph, error curves, collision term vs distance.
 
+The flight report (:mod:`~bpe_quadrotor_ros.flight.report`) draws the experiment's three: :func:`plot_paths_3d` with
+the formation at chosen instants, :func:`plot_error_panels` (position and velocity error norms) and
+:func:`plot_collision_pairs` (Fig. 9: ``-u_i^c . g_ij`` and ``d_ij`` per sensing edge).
+
 matplotlib with the Agg backend (files only, no screen): figures are ``matplotlib.figure.Figure`` objects drawn on
 an explicit Agg canvas (no pyplot state, nothing to close). Inputs are NED; 3D plots show "up" as -z so the picture
 reads naturally.
@@ -114,43 +118,75 @@ def plot_paths_3d(
     edges: Sequence[tuple[int, int]],
     title: str,
     snapshots: int = 3,
+    snapshot_times: Sequence[float] | None = None,
+    lw: float = 1.2,
+    elev: float = 30.0,
+    azim: float = -60.0,
 ) -> None:
-    """3D paths (solid), desired paths (dashed), and the sensing graph drawn between agents at a few instants.
+    """3D paths (solid), desired paths (dashed), and the formation with its sensing graph at a few instants.
+
+    At each instant every agent is a marker (open at the first instant, filled after, as in the paper's figures)
+    joined to its neighbours by black lines, and the instant's time is written beside the leader. Where the
+    positions start before the first instant (a take-off from the floor), the first sample is marked with an x.
 
     Args:
         path: output PNG.
-        t: (k,) times [s]; p: (k, n, 3) positions [m, NED]; p_star: (k, n, 3) desired positions or None.
+        t: (k,) times [s]; p: (k, n, 3) positions [m, NED]; p_star: (k, n, 3) desired positions or None (NaN rows
+            are not drawn).
         ids: agent ids of the n rows; edges: (follower, neighbour) id pairs; title: figure title.
-        snapshots: number of instants (first, ..., last) where agents and graph edges are drawn.
+        snapshots: number of instants (first, ..., last) where the formation is drawn, if ``snapshot_times`` is None.
+        snapshot_times: the instants [s] (each drawn at the nearest sample).
+        lw: width of the flown paths (thinner for long flights that loop many times).
+        elev, azim: the viewing angles [deg] (matplotlib's; the defaults are its own).
     """
     row = {a: r for r, a in enumerate(ids)}
     fig = _figure(8, 6.5)
     fig.subplots_adjust(left=0.02, right=0.96, bottom=0.03, top=0.9)
-    ax = fig.add_subplot(projection="3d")
+    # Drawn in call order (no depth sorting), so the formation instants stay on top of the paths that loop round.
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
 
     def xyz(q: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         return q[..., 0], q[..., 1], -q[..., 2]  # north, east, up
 
     for r, a in enumerate(ids):
         x, y, z = xyz(p[:, r])
-        ax.plot(x, y, z, color=_color(r), lw=1.2, label=f"agent {a}" + (" (leader)" if r == 0 else ""))
+        ax.plot(x, y, z, color=_color(r), lw=lw, alpha=0.85, label=f"agent {a}" + (" (leader)" if r == 0 else ""))
         if p_star is not None:
             xs, ys, zs = xyz(p_star[:, r])
-            ax.plot(xs, ys, zs, color=_color(r), lw=0.8, ls="--", alpha=0.8)
-    k_snap = np.unique(np.linspace(0, len(t) - 1, max(2, snapshots)).astype(int))
-    for ks in k_snap:
+            ax.plot(xs, ys, zs, color=_color(r), lw=0.7, ls="--", alpha=0.6)
+    if snapshot_times is None:
+        k_snap = np.unique(np.linspace(0, len(t) - 1, max(2, snapshots)).astype(int))
+    else:
+        k_snap = np.unique([int(np.argmin(np.abs(t - ts))) for ts in snapshot_times])
+    if k_snap.size and k_snap[0] > 0:  # the path starts before the first instant: where it starts (the spawn)
         for r in range(len(ids)):
-            x, y, z = xyz(p[ks, r])
-            ax.scatter([x], [y], [z], color=_color(r), s=25, marker="o" if ks else "^")
+            x, y, z = xyz(p[0, r])
+            ax.scatter([x], [y], [z], color=_color(r), s=40, marker="x", linewidths=1.5, zorder=5)
+    for n_snap, ks in enumerate(k_snap):
         for i, j in edges:
             a, b = p[ks, row[i]], p[ks, row[j]]
-            ax.plot([a[0], b[0]], [a[1], b[1]], [-a[2], -b[2]], color="k", lw=0.7, alpha=0.6)
+            ax.plot([a[0], b[0]], [a[1], b[1]], [-a[2], -b[2]], color="k", lw=1.0, alpha=0.9, zorder=5)
+        for r in range(len(ids)):
+            x, y, z = xyz(p[ks, r])
+            face = "none" if n_snap == 0 else _color(r)
+            ax.scatter([x], [y], [z], s=45, marker="o", facecolors=face, edgecolors=_color(r), linewidths=1.5,
+                       depthshade=False, zorder=6)
+        x, y, z = xyz(p[ks, 0])
+        ax.text(float(x), float(y), float(z) + 0.15, f"t = {t[ks]:.0f} s", fontsize=8, ha="center", zorder=10,
+                bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
+    finite = p[np.all(np.isfinite(p), axis=-1)]
+    if finite.size:  # metres the same length on every axis, so circles look round
+        span = np.maximum(np.ptp(finite, axis=0), 0.5)
+        ax.set_box_aspect((float(span[0]), float(span[1]), float(span[2])))
     ax.set_xlabel("north x [m]")
     ax.set_ylabel("east y [m]")
-    ax.set_zlabel("up -z [m]")
+    ax.zaxis.set_rotate_label(False)  # else it reads mirrored from some viewing angles
+    ax.set_zlabel("up -z [m]", rotation=90)
     ax.set_title(
-        title + f"\n(dashed: desired; black: sensing graph at t = {', '.join(f'{t[k]:.0f}' for k in k_snap)} s)"
+        title + f"\n(solid: flown; dashed: desired; x: start on the floor; circles and black lines: the formation "
+        f"and its sensing graph\nat t = {', '.join(f'{t[k]:.0f}' for k in k_snap)} s, open at the first)", fontsize=10
     )
+    ax.view_init(elev=elev, azim=azim)
     ax.legend(loc="upper left", fontsize=8)
     fig.savefig(path, dpi=DPI)
 
@@ -218,4 +254,92 @@ def plot_collision(
     h2, l2 = ax2.get_legend_handles_labels()
     ax1.legend(h1 + h2, l1 + l2, fontsize=7, loc="upper right")
     _fit_y(fig, ax1, ax2)
+    fig.savefig(path, dpi=DPI)
+
+
+def plot_error_panels(
+    path: str | Path,
+    t: FloatArray,
+    panels: Sequence[tuple[str, Mapping[int, FloatArray]]],
+    title: str,
+    log: bool = True,
+) -> None:
+    """Stacked error plots over a shared time axis, one curve per agent id (the paper's error figure).
+
+    Args:
+        path: output PNG; t: (k,) times [s].
+        panels: (y label with unit, agent id -> (k,) values) per panel, top to bottom; e.g. position and velocity
+            error norms.
+        title: figure title; log: logarithmic y axes (values floored at 1e-12 so zeros stay visible).
+    """
+    fig = _figure(8, 2.0 + 2.2 * len(panels))
+    _margins(fig, _LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN)
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    fig.subplots_adjust(hspace=0.12)
+    cols = _columns(fig, axes[0])
+    for ax, (ylabel, series) in zip(axes, panels, strict=True):
+        for a, y in series.items():
+            yy = np.maximum(y, 1e-12) if log else y
+            ax.plot(*decimate_minmax(t, yy, cols), color=_color(a - 1), lw=1.0, label=f"agent {a}")
+        if log:
+            ax.set_yscale("log")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("t - t0 [s] (formation time)")
+    axes[0].set_title(title)
+    _fit_y(fig, axes[0])
+    fig.savefig(path, dpi=DPI)
+
+
+def plot_collision_pairs(
+    path: str | Path,
+    pairs: Sequence[tuple[int, int, FloatArray, FloatArray, FloatArray]],
+    eps1: float,
+    title: str,
+    window_s: float | None = None,
+) -> None:
+    """The paper's Fig. 9: per sensing edge, the collision term along the bearing and the gap over time.
+
+    One panel per edge: ``-u_i^c . g_ij`` [m/s^2] (solid, left axis) and ``d_ij = |p_ij| - r`` [m] (dashed, right
+    axis), the threshold ``d_ij = eps1`` below which the term acts (dotted), and the spans inside it shaded.
+
+    Args:
+        path: output PNG.
+        pairs: (follower i, neighbour j, t (k,) [s], projection (k,) [m/s^2], gap (k,) [m]) per edge i -> j; the
+            curve has follower i's colour (agent a is colour a - 1, as in the other figures).
+        eps1: the collision threshold [m] on the gap; title: figure title.
+        window_s: draw only t <= window_s [s] (the initial convergence); None: everything.
+    """
+    n = max(1, len(pairs))
+    fig = _figure(8, 1.3 + 1.9 * n)
+    _margins(fig, _LEFT_IN, _TWIN_RIGHT_IN, _BOTTOM_IN, _TOP_IN)
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
+    fig.subplots_adjust(hspace=0.15)
+    cols = _columns(fig, axes[0])
+    twins = []
+    for ax, (i, j, t, proj, gap) in zip(axes, pairs, strict=False):
+        m = np.ones(t.shape, dtype=bool) if window_s is None else t <= window_s
+        t, proj, gap = t[m], proj[m], gap[m]
+        ax.plot(*decimate_minmax(t, proj, cols), color=_color(i - 1), lw=1.2,
+                label=f"{i} -> {j}: -u_{i}^c . g_{i}{j} (+: away from {j})")
+        ax.axhline(0.0, color="0.6", lw=0.6)
+        ax2 = ax.twinx()
+        twins.append(ax2)
+        ax2.plot(*decimate_minmax(t, gap, cols), color="k", lw=0.9, ls="--", label=f"d_{i}{j} = |p_{i}{j}| - r")
+        ax2.axhline(eps1, color="tab:red", lw=0.9, ls=":", label=f"eps1 = {eps1:g} m (term acts below)")
+        inside = gap < eps1
+        if inside.any():
+            ax.fill_between(t, 0.0, 1.0, where=inside, color="tab:red", alpha=0.08, lw=0.0,
+                            transform=ax.get_xaxis_transform())
+        ax2.set_ylim(bottom=min(0.0, float(np.nanmin(gap)) if gap.size else 0.0))
+        ax.set_ylabel(f"-u_{i}^c . g_{i}{j} [m/s^2]")
+        ax2.set_ylabel(f"d_{i}{j} [m]")
+        ax.grid(True, alpha=0.3)
+        h1, l1 = ax.get_legend_handles_labels()
+        h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower right")
+    axes[-1].set_xlabel("t - t0 [s] (formation time)")
+    axes[0].set_title(title)
+    _fit_y(fig, axes[0], twins[0] if twins else None)
     fig.savefig(path, dpi=DPI)

@@ -157,7 +157,7 @@ def test_write_report_files(flight: tuple[Path, FormationConfig]) -> None:
     for key in ("final_position_error_m", "rms_position_error_m", "max_collision_term_mps2",
                 "min_neighbour_distance_m", "late_ticks", "ticks", "health_events"):
         assert key in on_disk["followers"]["3"]
-    for name in ("paths_3d.png", "position_errors.png", "collision_vs_distance.png"):
+    for name in ("paths_3d.png", "errors.png", "collision_vs_distance.png"):
         assert (out / name).stat().st_size > 1000
     assert "follower 3: final error" in format_summary(summary)
 

@@ -9,9 +9,15 @@ Metrics per follower (``summary["followers"][str(id)]``), over the formation pha
   noisy mocap sample does not decide it);
 - ``rms_position_error_m``: RMS error over ``[t0 + rms_window_start_s, t0 + duration]``; ``rms_window_start_s``
   is ``min(mission.rms_window_start_s, duration / 2)`` unless given (the report states the value it used);
+- ``rms_velocity_error_mps``: the same window's RMS of ``|v_i(t) - v_i*(t - t0)|`` (mocap twist), when recorded;
 - ``max_collision_term_mps2`` (largest |u_c| the follower sent), ``min_neighbour_distance_m`` (mocap, over its
   neighbours N_i), ``ticks`` and ``late_ticks`` (a tick starting more than half a period after it was due), and
   the health events (state changes) with their times relative to t0.
+
+Per sensing edge i -> j (``summary["pairs"]["i-j"]``, follower i senses j), the paper's Fig. 9 in numbers over the
+formation phase: the largest projection of the collision term on the bearing, ``-u_i^c . g_ij`` [m/s^2] (positive:
+pushing i away from j) and when, the smallest distance ``|p_ij|`` [m] and when, and how long the pair spent inside
+``r + eps1`` (where the term is on). See :func:`collision_pairs`.
 
 Timing figures (for the benchmark report): control-timer period error (p50/p99) and the age of the newest
 neighbour pose when a setpoint leaves (median/p99), from the controllers' per-tick terms.
@@ -19,6 +25,12 @@ neighbour pose when a setpoint leaves (median/p99), from the controllers' per-ti
 CPU (``summary["cpu"]``, when the runner passes ``cpu=CpuSampler.result()``): per process CPU [% of one core],
 the total, the machine's idle share [%] and ``saturated``. Timing figures of a saturated flight measure the
 machine, not the code; ``format_summary`` says so.
+
+Plots (:func:`write_plots`): ``paths_3d.png`` (flown and desired 3D paths from the spawn points, the formation and
+its sensing graph drawn at a few instants: the paper's 3D figure), ``errors.png`` (per follower, the norms of the
+position and velocity errors over time: the paper's error figure) and ``collision_vs_distance.png`` (per sensing
+edge, ``-u_i^c . g_ij`` against the gap ``d_ij = |p_ij| - r`` over time, with the threshold ``eps1`` where the term
+starts acting: the paper's Fig. 9).
 
 Times: message stamps for the mocap tracks; for states, terms and land-all the MCAP log time, which the recorder
 sets to the DDS receive time (not the time it polled), so a sample written up to a poll period late keeps its
@@ -38,10 +50,12 @@ import numpy as np
 
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
-from bpe_quadrotor_ros.ros_io import pose_to_ned, stamp_to_sec, topic_for
+from bpe_quadrotor_ros.ros_io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
 
 FINAL_WINDOW_S = 1.0
+CONVERGENCE_PLOT_S = 6.0  # Fig. 9 is drawn over the first this many seconds of the formation [s] (the convergence)
 POSE_TOPIC = "/vehicle{id}/mocap/pose"
+TWIST_TOPIC = "/vehicle{id}/mocap/twist"
 STATE_TOPIC = "/vehicle{id}/state"
 TERMS_TOPIC = "/vehicle{id}/control/terms"
 START_TOPIC = "/formation/start"
@@ -55,10 +69,13 @@ class Track:
     Attributes:
         t: (k,) sample times [s, UNIX, from the message stamps].
         p: (k, 3) positions [m, NED].
+        vt: (m,) twist sample times [s, UNIX]; v: (m, 3) velocities [m/s, NED]; empty when no twist was recorded.
     """
 
     t: FloatArray
     p: FloatArray
+    vt: FloatArray = field(default_factory=lambda: np.zeros(0))
+    v: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 @dataclass(frozen=True)
@@ -122,11 +139,12 @@ def parse_terms(msg: Any) -> dict[str, float]:
 
 
 def read_recording(path: Path) -> Recording:
-    """Read the flight topics of an MCAP recording (poses, states, terms, start, land-all)."""
+    """Read the flight topics of an MCAP recording (poses, twists, states, terms, start, land-all)."""
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
     poses: dict[int, tuple[list[float], list[FloatArray]]] = {}
+    twists: dict[int, tuple[list[float], list[FloatArray]]] = {}
     states: dict[int, list[tuple[float, dict[str, Any]]]] = {}
     terms_rows: dict[int, tuple[list[float], list[dict[str, float]]]] = {}
     land: list[tuple[float, str]] = []
@@ -140,7 +158,8 @@ def read_recording(path: Path) -> Recording:
                 counts[summary.channels[cid].topic] = int(n)
         wanted = [c.topic for c in (summary.channels.values() if summary else [])
                   if c.topic in (START_TOPIC, LAND_TOPIC) or any(
-                      _vehicle_of(c.topic, pat) is not None for pat in (POSE_TOPIC, STATE_TOPIC, TERMS_TOPIC))]
+                      _vehicle_of(c.topic, pat) is not None
+                      for pat in (POSE_TOPIC, TWIST_TOPIC, STATE_TOPIC, TERMS_TOPIC))]
         for _schema, channel, message, msg in reader.iter_decoded_messages(topics=wanted):
             topic = channel.topic
             t_log = message.log_time * 1e-9
@@ -153,6 +172,10 @@ def read_recording(path: Path) -> Recording:
                 ts, ps = poses.setdefault(k, ([], []))
                 ts.append(stamp_to_sec(msg.header.stamp))
                 ps.append(p)
+            elif (k := _vehicle_of(topic, TWIST_TOPIC)) is not None:
+                ts, vs = twists.setdefault(k, ([], []))
+                ts.append(stamp_to_sec(msg.header.stamp))
+                vs.append(twist_to_ned(msg))
             elif (k := _vehicle_of(topic, STATE_TOPIC)) is not None:
                 try:
                     state = json.loads(msg.data)
@@ -166,7 +189,10 @@ def read_recording(path: Path) -> Recording:
     tracks = {}
     for k, (ts, ps) in poses.items():
         order = np.argsort(ts, kind="stable")
-        tracks[k] = Track(np.asarray(ts)[order], np.asarray(ps).reshape(-1, 3)[order])
+        vts, vs = twists.get(k, ([], []))
+        vorder = np.argsort(vts, kind="stable")
+        tracks[k] = Track(np.asarray(ts)[order], np.asarray(ps).reshape(-1, 3)[order],
+                          np.asarray(vts, dtype=float)[vorder], np.asarray(vs, dtype=float).reshape(-1, 3)[vorder])
     terms = {}
     for k, (ts, rows) in terms_rows.items():
         names = sorted({n for r in rows for n in r})
@@ -177,6 +203,97 @@ def read_recording(path: Path) -> Recording:
 def _interp(track: Track, t: FloatArray) -> FloatArray:
     """(k, 3) positions of ``track`` at times ``t`` (linear interpolation)."""
     return np.stack([np.interp(t, track.t, track.p[:, c]) for c in range(3)], axis=1)
+
+
+def _interp_v(track: Track, t: FloatArray) -> FloatArray | None:
+    """(k, 3) velocities of ``track`` at times ``t`` [m/s, NED]; None without twist samples."""
+    if track.vt.size == 0:
+        return None
+    return np.stack([np.interp(t, track.vt, track.v[:, c]) for c in range(3)], axis=1)
+
+
+@dataclass(frozen=True)
+class PairCollision:
+    """The paper's Fig. 9 for one sensing edge: follower ``i`` senses ``j``.
+
+    Attributes:
+        i, j: follower id and neighbour id.
+        t: (k,) follower i's control ticks [s] relative to t0.
+        projection: (k,) ``-u_i^c . g_ij`` [m/s^2]: the collision term i sent, projected on the bearing to j with the
+            sign flipped, so positive pushes i away from j. ``u_i^c`` sums over every neighbour, so another
+            neighbour's term shows here through its component along ``g_ij`` (as in the paper).
+        gap: (k,) ``d_ij = |p_j - p_i| - r`` [m] from motion capture; the term acts for ``d_ij < eps1``.
+        bearing_source: ``"terms"`` (the bearings the controller used, ``g_<j>_x/y/z`` of its terms) or
+            ``"mocap"`` (computed from the recorded poses, when the terms carry no bearing).
+    """
+
+    i: int
+    j: int
+    t: FloatArray
+    projection: FloatArray
+    gap: FloatArray
+    bearing_source: str
+
+
+def collision_pairs(rec: Recording, config: Any) -> list[PairCollision]:
+    """Fig. 9 data for every sensing edge i -> j whose follower published terms with ``u_c`` and both tracks exist.
+
+    At each of follower i's ticks that streamed the law (``stream`` 2, when the terms carry it) with a finite
+    collision term: ``-u_c . g_ij`` with the bearing
+    the controller published (else from the mocap positions at the tick), and the gap ``d_ij`` from the mocap
+    positions interpolated at the tick. Times are relative to t0 (or to the first tick without a start).
+    """
+    out: list[PairCollision] = []
+    r = float(config.collision.r)
+    for a in config.followers:
+        i = int(a.id)
+        terms = rec.terms.get(i)
+        comps = None if terms is None else [_first(terms.values, f"u_c_{c}", f"uc_{c}") for c in "xyz"]
+        if terms is None or comps is None or any(c is None for c in comps) or i not in rec.tracks:
+            continue
+        uc = np.stack(comps, axis=1)  # type: ignore[arg-type]
+        ref = rec.t0 if rec.t0 is not None else float(terms.t[0]) if terms.t.size else 0.0
+        for j in a.neighbours:
+            j = int(j)
+            if j not in rec.tracks:
+                continue
+            p_ij = _interp(rec.tracks[j], terms.t) - _interp(rec.tracks[i], terms.t)
+            dist = np.linalg.norm(p_ij, axis=1)
+            g_cols = [terms.values.get(f"g_{j}_{c}") for c in "xyz"]
+            if all(g is not None for g in g_cols):
+                g = np.stack(g_cols, axis=1)  # type: ignore[arg-type]
+                source = "terms"
+            else:
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    g = p_ij / dist[:, None]
+                source = "mocap"
+            proj = -np.sum(uc * g, axis=1)
+            keep = np.isfinite(proj)
+            stream = terms.values.get("stream")
+            if stream is not None:  # only what the law sent (2); before t0 the node computes but streams hover
+                keep &= stream == 2.0
+            out.append(PairCollision(i, j, terms.t[keep] - ref, proj[keep], dist[keep] - r, source))
+    return out
+
+
+def _pair_section(pairs: Sequence[PairCollision], config: Any, duration_s: float) -> dict[str, Any]:
+    """``summary["pairs"]``: per edge, over the formation phase, the Fig. 9 extremes (see the module docstring)."""
+    out: dict[str, Any] = {}
+    r, eps1 = float(config.collision.r), float(config.collision.eps1)
+    for pc in pairs:
+        m = (pc.t >= 0.0) & (pc.t <= duration_s)
+        entry: dict[str, Any] = {"bearing_source": pc.bearing_source, "threshold_distance_m": r + eps1}
+        if m.any():
+            t, proj, gap = pc.t[m], pc.projection[m], pc.gap[m]
+            kp, kd = int(np.argmax(proj)), int(np.argmin(gap))
+            dt = np.diff(t, append=t[-1])
+            entry.update({
+                "max_projection_mps2": float(proj[kp]), "t_max_projection_s": round(float(t[kp]), 3),
+                "min_distance_m": float(gap[kd] + r), "t_min_distance_s": round(float(t[kd]), 3),
+                "inside_threshold_s": round(float(dt[gap < eps1].sum()), 3),
+            })
+        out[f"{pc.i}-{pc.j}"] = entry
+    return out
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -305,6 +422,11 @@ def compute_summary(
                 entry["final_position_error_m"] = float(np.median(final)) if final.size else float(err[-1])
                 entry["rms_position_error_m"] = float(np.sqrt(np.mean(rms**2))) if rms.size else None
                 entry["max_position_error_m"] = float(err.max())
+                v = _interp_v(track, t)
+                if v is not None:
+                    v_star = config.trajectory.sample_many(t - t0)[1][:, k - 1, :]
+                    ev = np.linalg.norm(v - v_star, axis=1)[t >= t0 + window_start]
+                    entry["rms_velocity_error_mps"] = float(np.sqrt(np.mean(ev**2))) if ev.size else None
                 dists = [np.linalg.norm(_interp(rec.tracks[j], t) - track.p[in_phase], axis=1)
                          for j in agent.neighbours if j in rec.tracks]
                 entry["min_neighbour_distance_m"] = float(min(d.min() for d in dists)) if dists else None
@@ -320,6 +442,7 @@ def compute_summary(
             out["followers"][str(k)] = entry
         else:
             out["leader"] = {"id": k, **entry}
+    out["pairs"] = _pair_section(collision_pairs(rec, config), config, duration_s) if t0 is not None else {}
     if periods:
         p = np.concatenate(periods)
         nominal = 1.0 / float(config.rates.control_hz)
@@ -391,8 +514,22 @@ def _collision_norm(terms: Terms) -> FloatArray | None:
     return None
 
 
+def snapshot_times(config: Any, duration_s: float, most: int = 5) -> list[float]:
+    """Instants [s] at which the 3D figure draws the formation: the start, the trajectory's knots inside the
+    formation phase, and the end; at most ``most`` of them (evenly thinned), at least start, middle and end."""
+    knots = [float(b) for b in getattr(config.trajectory, "breakpoints", ()) if 0.0 < float(b) < duration_s - 1.0]
+    times = sorted({0.0, *knots, float(duration_s)})
+    if len(times) < 3:
+        times = [0.0, 0.5 * duration_s, float(duration_s)]
+    if len(times) > most:
+        keep = np.unique(np.linspace(0, len(times) - 1, most).round().astype(int))
+        times = [times[k] for k in keep]
+    return times
+
+
 def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -> list[Path]:
-    """3D paths (actual vs desired), position error per follower, and |u_c| against distance (paper Fig. 9)."""
+    """The paper's experiment figures from the recording (see the module docstring): ``paths_3d.png``,
+    ``errors.png`` and ``collision_vs_distance.png``."""
     from bpe_quadrotor_ros import plotting
 
     written: list[Path] = []
@@ -400,29 +537,45 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
     if rec.t0 is None or not all(k in rec.tracks for k in ids):
         return written
     t0 = rec.t0
-    t = np.arange(0.0, duration_s, 0.05)
+    dt = 0.05
+    t = np.arange(0.0, duration_s + 0.5 * dt, dt)
     p = np.stack([_interp(rec.tracks[k], t + t0) for k in ids], axis=1)
     p_star = config.trajectory.sample_many(t)[0]
     edges = [(int(a.id), int(j)) for a in config.agents for j in a.neighbours]
+
+    # 3D: from the first mocap sample (on the floor at the spawn point), so the take-off and the flight to the
+    # slots show; the desired paths exist from t0 on.
+    first = max(float(rec.tracks[k].t[0]) for k in ids) - t0
+    t_pre = np.arange(min(first, 0.0), 0.0, dt)
+    t_all = np.concatenate([t_pre, t])
+    p_all = np.concatenate([np.stack([_interp(rec.tracks[k], t_pre + t0) for k in ids], axis=1), p])
+    p_star_all = np.concatenate([np.full((t_pre.size, len(ids), 3), np.nan), p_star])
     path = out_dir / "paths_3d.png"
-    plotting.plot_paths_3d(path, t, p, p_star, ids, edges, f"{config.name}: flown (mocap) and desired paths")
+    plotting.plot_paths_3d(path, t_all, p_all, p_star_all, ids, edges,
+                           f"{config.name}: 3D paths (motion capture), times t - t0",
+                           snapshot_times=snapshot_times(config, duration_s), lw=0.6 if duration_s > 40 else 1.2,
+                           elev=25.0, azim=60.0)  # seen from the north-east: the paper_flight spawn row in front
     written.append(path)
-    errors = {int(a.id): np.linalg.norm(p[:, a.id - 1] - p_star[:, a.id - 1], axis=1) for a in config.followers}
-    path = out_dir / "position_errors.png"
-    plotting.plot_errors(path, t, errors, "|p_i - p_i*| [m]", f"{config.name}: follower position errors")
+
+    followers = [int(a.id) for a in config.followers]
+    panels: list[tuple[str, Mapping[int, FloatArray]]] = [
+        ("|p_i - p_i*| [m]", {k: np.linalg.norm(p[:, k - 1] - p_star[:, k - 1], axis=1) for k in followers})]
+    v_star = config.trajectory.sample_many(t)[1]
+    vel = {k: v for k in followers if (v := _interp_v(rec.tracks[k], t + t0)) is not None}
+    if vel:
+        panels.append(("|v_i - v_i*| [m/s]", {k: np.linalg.norm(v - v_star[:, k - 1], axis=1) for k, v in vel.items()}))
+    path = out_dir / "errors.png"
+    plotting.plot_error_panels(path, t, panels, f"{config.name}: follower position and velocity errors (mocap)")
     written.append(path)
-    term, dist = {}, {}
-    for a in config.followers:
-        terms = rec.terms.get(int(a.id))
-        uc = None if terms is None else _collision_norm(terms)
-        nbrs = [j for j in a.neighbours if j in rec.tracks]
-        if uc is None or terms is None or terms.t.size < 2 or not nbrs:
-            continue
-        term[int(a.id)] = np.interp(t + t0, terms.t, uc)
-        dist[int(a.id)] = np.min([np.linalg.norm(p[:, j - 1] - p[:, a.id - 1], axis=1) for j in nbrs], axis=0)
-    if term:
+
+    pairs = collision_pairs(rec, config)
+    if pairs:
         path = out_dir / "collision_vs_distance.png"
-        plotting.plot_collision(path, t, term, dist, f"{config.name}: collision term and neighbour distance")
+        window = min(duration_s, CONVERGENCE_PLOT_S)
+        plotting.plot_collision_pairs(
+            path, [(pc.i, pc.j, pc.t, pc.projection, pc.gap) for pc in pairs], float(config.collision.eps1),
+            f"{config.name}: collision term along the bearing and gap per edge i -> j, first {window:.0f} s "
+            f"(r = {config.collision.r:g} m)", window_s=window)
         written.append(path)
     return written
 
@@ -464,9 +617,18 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 
         lines.append(
             f"  follower {k}: final error {f(e.get('final_position_error_m'))} m, "
-            f"RMS {f(e.get('rms_position_error_m'))} m, "
+            f"RMS {f(e.get('rms_position_error_m'))} m ({f(e.get('rms_velocity_error_mps'))} m/s), "
             f"min neighbour distance {f(e.get('min_neighbour_distance_m'))} m, |u_c| max "
             f"{f(e.get('max_collision_term_mps2'))} m/s^2, late ticks {e.get('late_ticks')}/{e.get('ticks')}"
+        )
+    for edge, e in summary.get("pairs", {}).items():
+        if e.get("min_distance_m") is None:
+            continue
+        lines.append(
+            f"  edge {edge.replace('-', ' -> ')}: closest {e['min_distance_m']:.3f} m at t0 + "
+            f"{e['t_min_distance_s']:.1f} s, {e['inside_threshold_s']:.1f} s inside r + eps1 = "
+            f"{e['threshold_distance_m']:.2f} m, -u_c . g max "
+            f"{e['max_projection_mps2']:.3f} m/s^2 at t0 + {e['t_max_projection_s']:.1f} s"
         )
     if summary.get("error"):
         lines.append(f"  {summary['error']}")
@@ -494,6 +656,6 @@ def _cpu_lines(cpu: Mapping[str, Any] | None) -> list[str]:
 
 
 __all__ = [
-    "Recording", "Terms", "Track", "compute_summary", "format_summary", "parse_terms", "read_recording",
-    "topic_for", "write_plots", "write_report",
+    "PairCollision", "Recording", "Terms", "Track", "collision_pairs", "compute_summary", "format_summary",
+    "parse_terms", "read_recording", "snapshot_times", "topic_for", "write_plots", "write_report",
 ]
