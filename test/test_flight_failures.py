@@ -15,7 +15,7 @@ on another computer would be) and in the per-vehicle layout (a process per node)
   refuses a mode it cannot run): the leader falls back to SAFE_HOLD and announces land-all; no follower flies the
   formation for more than a moment (its own OFFBOARD was accepted in the same instant), everyone lands.
 
-ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-5000 (this suite's ranges).
+ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-4900 (this suite's ranges).
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
 ISOLATION = {
     ("leader_killed", "fleet"): (85, 4500), ("follower2_killed", "fleet"): (86, 4600),
     ("leader_offboard_refused", "fleet"): (87, 4700), ("leader_killed", "per-vehicle"): (88, 4800),
-    ("follower2_killed", "per-vehicle"): (89, 4900), ("leader_offboard_refused", "per-vehicle"): (78, 5000),
+    ("follower2_killed", "per-vehicle"): (89, 4900), ("leader_offboard_refused", "per-vehicle"): (78, 4550),
 }
 
 
@@ -173,6 +173,7 @@ def _left_formation_at(f: Flight, k: int) -> float:
     """Recorded time of vehicle k's first state out of FORMATION after the fault."""
     after = [t for t, ph in f.phases(k) if t > f.t_fault and ph != "FORMATION"]
     assert after, f"vehicle {k} never left FORMATION after the fault: {f.phases(k)[-3:]}"
+    print(f"[{f.scenario}-{f.layout}] vehicle {k} left FORMATION {after[0] - f.t_fault:.2f} s after the fault")
     return after[0]
 
 
