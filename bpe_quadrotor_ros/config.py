@@ -216,7 +216,8 @@ class MissionConfig:
 
     Attributes:
         duration_s: length [s] of the formation phase (trajectory time 0..duration_s).
-        start_tolerance_m: largest distance [m] from the trajectory's start point before the formation starts.
+        start_tolerance_m: largest altitude error |z - z*(0)| [m] at which the take-off counts as done (the
+            horizontal start is the spawn point or the slot: the formation's initial convergence closes that gap).
         rms_window_start_s: the flight report's RMS position error window starts this long [s] after t0.
     """
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The main job, N times in a row: does it succeed every time, and at what cost?
 
-Runs ``fly config/paper_flight.yaml --duration 30`` (the README's main job) ``--runs`` times, optionally while
+Runs ``fly config/paper_flight.yaml --duration 30`` (the README's main job shortened to 30 s of formation; give
+``--duration 130`` for the whole experiment) ``--runs`` times, optionally while
 ``--busy`` other processes each keep a core busy (a plain Python loop), and prints per run: success, the whole
 flight's CPU (all processes and the recording, in % of one core, averaged over the flight, from summary.json's
 ``cpu`` section), the machine's idle share, the late control ticks of the formation phase and the followers' RMS

@@ -8,8 +8,9 @@ assertions on it (module-scoped fixtures):
     layout (a process per node), and in the fleet layout while another process keeps one core busy (the load
     test: a flight must not need an idle machine). Bound asserted
     per follower: median position error over the last second of the formation < ``FINAL_BOUND_M`` (0.15 m) and
-    every controller finished its mission. Why it holds: the start points are reached within the mission's
-    start tolerance (0.3 m) before t0; the law is exponentially stable (paper Theorem 1; the paper's flight
+    every controller finished its mission. Why it holds: the vehicles take off at the experiment's spawn points,
+    2-3.5 m from their slots, and the law brings them to the slots in about 7 s (the report's errors.png of the
+    full flight), well inside the 12 s formation; the law is exponentially stable (paper Theorem 1; the paper's flight
     gains k_p 5.5, k_d 5.2 give closed-loop rates of a few rad/s), far below the 33 Hz hold's Nyquist rate
     (~100 rad/s), so sampling costs little; 2 mm mocap noise enters the bearings at |p_ij| ~ 0.75-1.5 m as ~2 mrad,
     i.e. millimetres of steady error; what remains is the lag of the mock's inner loops on the 0.25 Hz circle,

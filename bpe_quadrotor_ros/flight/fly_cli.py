@@ -1,6 +1,7 @@
 """``fly``: fly a whole formation from one experiment YAML on mock vehicles, record it, report it.
 
-    scripts/fly config/paper_flight.yaml --duration 30 --out runs/paper
+    scripts/fly config/paper_flight.yaml --out runs/paper_flight        (the paper's 130 s experiment)
+    scripts/fly config/paper_flight.yaml --duration 30 --out runs/short  (a shorter formation)
 
 Starts the mock vehicles and the controllers (``launch_plan``; ``--layout fleet``: one ``mock_fleet`` and one
 ``formation`` process, the default; ``--layout per-vehicle``: a process per vehicle and per controller), waits
