@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -26,6 +26,7 @@ from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_confi
 from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import default_endpoint
+from bpe_quadrotor_ros.mavlink.signing import read_key_file
 
 GAIN_NAMES = ("kp", "kd", "n", "ko", "k_yaw")
 BEARING_SOURCES = ("mocap", "topic")
@@ -79,6 +80,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "SITL, tests use their own)", 0, stage=1),
     ParamSpec("mavlink_endpoint", str, "MAVLink endpoint (udpin:HOST:PORT, udpout:, tcp:, serial:DEV:BAUD); "
               "empty: PX4 SITL convention for this id, default_endpoint(id, mavlink_port_offset)", ""),
+    ParamSpec("signing_key_file", str, "MAVLink 2 signing (PX4's rules, docs/px4.md section 12): a file holding the "
+              "32-byte secret key shared with the vehicle, as 64 hex characters; everything sent is signed and "
+              "unsigned, badly signed or replayed frames are dropped; '' = no signing", ""),
     ParamSpec("pose_topic", str, "motion-capture pose topic pattern, {id} = vehicle id "
               "(geometry_msgs/PoseStamped, ENU/FLU, REP 103)", "/vehicle{id}/mocap/pose"),
     ParamSpec("twist_topic", str, "motion-capture twist topic pattern (geometry_msgs/TwistStamped, linear ENU "
@@ -137,6 +141,7 @@ class NodeParams:
         :data:`PARAMETERS`.
         exit_when_done: leave the process when the mission is over.
         gains: the gains at start-up (later updates live in the node).
+        signing_key_file: the key file ('' = no signing); signing_key: its 32-byte key, or None (not in the repr).
     """
 
     vehicle_id: int
@@ -164,6 +169,8 @@ class NodeParams:
     shutdown_timeout_s: float
     exit_when_done: bool
     gains: Gains
+    signing_key_file: str = ""
+    signing_key: bytes | None = field(default=None, repr=False)  # never printed
 
 
 def config_defaults(config: FormationConfig, vehicle_id: int) -> dict[str, Any]:
@@ -305,6 +312,8 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
         _check_pattern(name, values[name], "{id}")
     _check_pattern("bearing_topic", values["bearing_topic"], "{id}", "{j}")
     endpoint = values["mavlink_endpoint"] or default_endpoint(vehicle_id, offset)
+    key_file = str(values["signing_key_file"])
+    signing_key = read_key_file(key_file) if key_file else None  # ConfigError names the file, never the key
     params = NodeParams(
         vehicle_id=vehicle_id, config_file=str(path), mavlink_port_offset=offset, mavlink_endpoint=endpoint,
         pose_topic=values["pose_topic"], twist_topic=values["twist_topic"], bearing_source=values["bearing_source"],
@@ -316,7 +325,7 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
         takeoff_timeout_s=float(values["takeoff_timeout_s"]), start_timeout_s=float(values["start_timeout_s"]),
         ready_hold_s=float(values["ready_hold_s"]),
         shutdown_timeout_s=float(values["shutdown_timeout_s"]), exit_when_done=bool(values["exit_when_done"]),
-        gains=gains,
+        gains=gains, signing_key_file=key_file, signing_key=signing_key,
     )
     return params, config
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import socket
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Any, TypeAlias
@@ -33,6 +34,7 @@ from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError, LinkError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.px4 import MODES, Px4Mode
+from bpe_quadrotor_ros.mavlink.signing import IFLAG_SIGNED, Signer, Throttle, Verdict
 from bpe_quadrotor_ros.sim.mock_model import (
     MAX_RATE,
     AttitudeSetpoint,
@@ -50,6 +52,7 @@ INT32_MAX = 2147483647
 OFFBOARD_LOSS_ACTIONS = ("RTL", "HOLD", "LAND")
 TAKEOFF_ACCEPT = 0.15  # [m] altitude error at which TAKEOFF counts as done (PX4: NAV_ACC_RAD-like acceptance)
 RTL_ACCEPT = 0.2  # [m] acceptance of the RTL climb / return legs
+REJECT_LOG_PERIOD_S = 10.0  # [s] at most one log line per rejection cause in this period (signing)
 QUAT_MIN_NORM = 1e-6  # a quaternion shorter than this normalises to NaN in PX4's float32 arithmetic
 
 # SYS_STATUS sensor bits (MAV_SYS_STATUS_SENSOR): gyro, accel, mag, baro, GPS, motor outputs, AHRS, pre-arm.
@@ -96,6 +99,15 @@ class LogOnce:
         self.sink = sink
         self.counts: dict[str, int] = {}
         self.messages: list[str] = []
+
+    def sink_throttled(self, cause: str, detail: str = "") -> None:
+        """Log one line now, whatever came before (the caller throttles); counted under ``cause``."""
+        self.counts[cause] = self.counts.get(cause, 0) + 1
+        text = f"{cause}: {detail}" if detail else cause
+        if len(self.messages) < 1000:
+            self.messages.append(text)
+        if self.sink is not None:
+            self.sink(text)
 
     def __call__(self, cause: str, detail: str = "") -> bool:
         """Log ``cause`` (plus ``detail`` the first time); return True if this was the first occurrence."""
@@ -248,8 +260,8 @@ def _payload_only(mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool
     return payload
 
 
-def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int) -> bytes:
-    """Unsigned MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
+def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int, signer: Signer | None = None) -> bytes:
+    """MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
 
     pymavlink's generated ``pack()`` of each message builds the payload and hands it to ``_pack``, which then
     spends most of the time on header objects and copies; here the payload comes from the generated code (the field
@@ -261,6 +273,7 @@ def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int) -
         seq: sequence number 0..255.
         system_id: source system id.
         component_id: source component id.
+        signer: sign the frame (incompat flag 0x01 under the CRC, 13 signature bytes after it); None: unsigned.
 
     Raises:
         struct.error: a field does not fit its wire type (the caller guards).
@@ -272,10 +285,13 @@ def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int) -
         del msg._pack
     payload = payload.rstrip(b"\x00") or payload[:1]
     mid = msg.get_msgId()  # not msg.id: BATTERY_STATUS has a field called id
-    frame = _V2_HEADER.pack(0xFD, len(payload), 0, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16) + payload
+    flags = IFLAG_SIGNED if signer is not None else 0
+    frame = (_V2_HEADER.pack(0xFD, len(payload), flags, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16)
+             + payload)
     checked = frame[1:] + bytes((type(msg).crc_extra,))
     crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
-    return frame + _CRC.pack(crc)
+    frame += _CRC.pack(crc)
+    return frame if signer is None else frame + signer.signature(frame)
 
 
 def new_parser() -> mavlink2.MAVLink:
@@ -312,6 +328,8 @@ class MockAutopilot:
         model: the physics this autopilot flies (read for telemetry and the land detector).
         boot_time: time [s] of boot, on the caller's clock (time_boot_ms counts from here).
         log: log-once sink for bad input and events (a :class:`LogOnce`); one is made if None.
+        signer: MAVLink 2 signing of everything :meth:`pack` frames (docs/px4.md section 12); None: unsigned.
+            Incoming frames are checked by the transport (:class:`UdpAutopilotEndpoint`) with the same signer.
     """
 
     def __init__(
@@ -321,6 +339,7 @@ class MockAutopilot:
         model: MockModel,
         boot_time: float = 0.0,
         log: LogOnce | None = None,
+        signer: Signer | None = None,
     ) -> None:
         if not 1 <= int(system_id) <= 254:
             raise ConfigError(f"system_id: must be in 1..254, got {system_id!r}")
@@ -331,6 +350,7 @@ class MockAutopilot:
         self.refused_modes: frozenset[str] = frozenset()
         self.boot_time = float(boot_time)
         self.log = log if log is not None else LogOnce()
+        self.signer = signer
         self.mav = mavlink2.MAVLink(None, srcSystem=self.system_id, srcComponent=px4.MAV_COMP_ID_AUTOPILOT1)
         self.events: list[str] = []  # state-machine events since the caller last cleared it (for info logs)
         # Arming and modes (boot: disarmed, Hold; docs/px4.md section 2 "Boot mode").
@@ -446,16 +466,18 @@ class MockAutopilot:
         return PositionSetpoint(self._hold_p.copy(), self._hold_yaw)
 
     def pack(self, msgs: list[MAVLinkMessage]) -> list[bytes]:
-        """MAVLink 2 frames of ``msgs`` from this system (sysid, compid 1), with the sequence counter.
+        """MAVLink 2 frames of ``msgs`` from this system (sysid, compid 1), with the sequence counter; signed when the
+        autopilot has a signer.
 
         Never raises: a message whose fields do not fit the wire (a value a peer asked for, say) is dropped, its
         cause logged once, and takes no sequence number (the receiver sees nothing missing).
         """
         out = []
         mav = self.mav
+        signer = self.signer
         for m in msgs:
             try:
-                out.append(frame_v2(m, mav.seq, self.system_id, px4.MAV_COMP_ID_AUTOPILOT1))
+                out.append(frame_v2(m, mav.seq, self.system_id, px4.MAV_COMP_ID_AUTOPILOT1, signer))
             except Exception as exc:  # noqa: BLE001 - e.g. struct.error; nothing a peer sends may end the process
                 self.log(f"cannot pack {m.get_type()}; not sent", repr(exc))
                 continue
@@ -987,19 +1009,30 @@ class UdpAutopilotEndpoint:
     Any other datagram (garbage, a bad CRC, a truncated frame) is junk: counted in ``rx_junk``, logged once, and its
     sender is never answered.
 
+    With a ``signer`` (MAVLink 2 signing, docs/px4.md section 12) every message is checked: unsigned, badly signed
+    and replayed ones are dropped before the autopilot sees them (counted in ``rx_rejected`` and per cause in
+    ``signer.counts``, logged at most every ``REJECT_LOG_PERIOD_S`` per cause), except PX4's accept-unsigned list
+    (HEARTBEAT, RADIO_STATUS), which passes on as in PX4. Only a validly signed frame may choose the partner.
+
     Args:
         autopilot_port: local UDP port (PX4: 14580 + instance).
         client_port: initial remote port (PX4: 14540 + instance).
         host: address to bind and send to (localhost only).
         log: log-once sink for transport trouble.
+        signer: check incoming signatures with this signer (the autopilot's); None: no signing.
+        clock: monotonic clock [s] of the throttled rejection log.
 
     Raises:
         LinkError: the port cannot be bound (e.g. another mock uses it).
     """
 
     def __init__(self, autopilot_port: int, client_port: int, host: str = "127.0.0.1",
-                 log: LogOnce | None = None) -> None:
+                 log: LogOnce | None = None, signer: Signer | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.log = log if log is not None else LogOnce()
+        self.signer = signer
+        self.rx_rejected = 0  # messages dropped by the signing check
+        self._throttle = Throttle(REJECT_LOG_PERIOD_S, clock)
         self.partner: tuple[str, int] = (host, int(client_port))
         self.latched = False
         self.rx_datagrams = 0
@@ -1041,14 +1074,44 @@ class UdpAutopilotEndpoint:
             except Exception as exc:  # noqa: BLE001 - pymavlink must never take the vehicle down
                 self.log("MAVLink parser error", repr(exc))
                 msgs = []
-            if well_formed(msgs):
-                self.latch(sender)
-            else:
+            if not well_formed(msgs):
                 self.rx_junk += 1
                 self.log("datagram without a well-formed MAVLink frame ignored (no latching, no reply)",
                          f"{len(data)} bytes from {sender[0]}:{sender[1]}")
+            elif self.signer is not None:
+                msgs, signed = self._check_signatures(msgs, sender)
+                if signed:  # only a validly signed frame chooses whom the vehicle answers
+                    self.latch(sender)
+            else:
+                self.latch(sender)
             out.extend(msgs)  # BAD_DATA goes on to the autopilot, which logs and never answers it
         return out
+
+    def _check_signatures(self, msgs: list[MAVLinkMessage],
+                          sender: tuple[str, int]) -> tuple[list[MAVLinkMessage], bool]:
+        """The messages of one datagram that pass the signing check, and whether one of them was validly signed."""
+        signer = self.signer
+        assert signer is not None
+        kept: list[MAVLinkMessage] = []
+        signed = False
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+                kept.append(m)  # the autopilot logs and ignores these
+                continue
+            verdict = signer.check(m)
+            if verdict is Verdict.SIGNED:
+                signed = True
+                kept.append(m)
+            elif verdict is Verdict.UNSIGNED_ALLOWED:
+                kept.append(m)  # PX4's accept-unsigned list (HEARTBEAT, RADIO_STATUS)
+            else:
+                self.rx_rejected += 1
+                if self._throttle(verdict.value):
+                    self.log.sink_throttled(f"MAVLink signing: dropped {kind} ({verdict.value})",
+                                            f"from {m.get_srcSystem()}/{m.get_srcComponent()} at {sender[0]}:"
+                                            f"{sender[1]}; {signer.counts[verdict]} so far")
+        return kept, signed
 
     def latch(self, sender: tuple[str, int]) -> None:
         """Make ``sender`` the partner (the sender of a well-formed frame): the first one latches, a later one from

@@ -23,6 +23,7 @@ from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.signing import Signer
 
 MavMessage = Any  # pymavlink message objects are dynamically typed
 
@@ -147,10 +148,19 @@ class MavlinkCodec:
     """MAVLink 2 frames (pymavlink ``common`` dialect) from one source (sysid, compid), and a robust parser.
 
     Not thread-safe: the link serialises sends with a lock and parses only in its reader thread.
+
+    Args:
+        source_system, source_component: our ids.
+        signer: sign every frame with this MAVLink 2 signer (pymavlink's signing, with the signer's timestamps, so
+            that they never go backwards); None: unsigned. Incoming frames are checked by the caller
+            (:meth:`Signer.check`): the parser keeps no signing state, so a fresh parser per datagram loses nothing.
     """
 
-    def __init__(self, source_system: int, source_component: int) -> None:
+    def __init__(self, source_system: int, source_component: int, signer: Signer | None = None) -> None:
         self._tx = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self._signer = signer
+        if signer is not None:
+            signer.setup_pymavlink(self._tx)
         self._rx = self._new_parser()
 
     @staticmethod
@@ -160,6 +170,8 @@ class MavlinkCodec:
         return rx
 
     def _pack(self, msg: MavMessage) -> bytes:
+        if self._signer is not None:
+            self._tx.signing.timestamp = self._signer.next_timestamp()
         buf = bytes(msg.pack(self._tx))
         self._tx.seq = (self._tx.seq + 1) % 256
         return buf

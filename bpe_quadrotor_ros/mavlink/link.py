@@ -74,6 +74,7 @@ from bpe_quadrotor_ros.mavlink.session import (
     Update,
     stream_plan,
 )
+from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict
 
 __all__ = [
     "DEFAULT_SERIAL_BAUD",
@@ -114,6 +115,7 @@ Logger = Callable[[str], None]
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
 MAX_IDLE_S = 1.0  # longest ticker sleep: a safety net only, every deadline wakes it on time
 TICK_ERROR_BACKOFF_S = 0.02  # after a ticker error, try again this soon (the old fixed tick)
+SIGNING_LOG_PERIOD_S = 10.0  # at most one log line per signing-rejection cause in this period [s]
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -247,6 +249,8 @@ class VehicleLink:
         mocap_message: str = "ODOMETRY",
         transport: Transport | None = None,
         stream_rates_hz: Mapping[str, float] | None = DEFAULT_STREAM_RATES_HZ,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
     ) -> None:
         """Configure the link (nothing is opened until :meth:`start`).
 
@@ -276,6 +280,13 @@ class VehicleLink:
                 5 Hz for :attr:`status`) and switches off PX4's high-rate streams nobody reads (ATTITUDE 100 Hz,
                 GLOBAL_POSITION_INT 50 Hz, ...): from the mock, 27 instead of 252 messages/s to parse per vehicle.
                 ``None`` (or ``{}``) leaves the vehicle's rates alone (e.g. when another program shares the link).
+            signing_key: MAVLink 2 signing (docs/px4.md section 12): the 32-byte secret shared with the vehicle.
+                Everything sent is signed; unsigned, badly signed and replayed frames are dropped (counted in
+                ``signing_rejected``, logged at most every ``SIGNING_LOG_PERIOD_S`` per cause). PX4's
+                accept-unsigned list (HEARTBEAT, RADIO_STATUS) passes the check, but a vehicle with the key signs
+                everything, so an unsigned frame claiming to be the vehicle is ignored too (it would otherwise let
+                anyone fake the vehicle's heartbeat and mode). None: no signing.
+            signing_link_id: our link id in the signatures (0..255).
 
         Raises:
             LinkError: unparsable endpoint.
@@ -319,7 +330,9 @@ class VehicleLink:
         self._clock = clock
         self._session = LinkSession(replace(settings, streams=plan), target_system, src_sys, source_component, endpoint)
 
-        self._codec = MavlinkCodec(src_sys, source_component)
+        self._signer = Signer(signing_key, signing_link_id) if signing_key is not None else None
+        self._codec = MavlinkCodec(src_sys, source_component, self._signer)
+        self._sign_throttle = Throttle(SIGNING_LOG_PERIOD_S, clock)
         self._transport: Transport | None = transport
         self._lock = threading.Lock()  # session, vehicle state, pending commands, counters
         self._tx_lock = threading.Lock()  # codec sequence + transport writes (taken after _lock, never before)
@@ -351,6 +364,7 @@ class VehicleLink:
         self.tx_errors = 0
         self.commands_sent = 0
         self.mocap_sent = 0
+        self.signing_rejected = 0
 
     # ---------------------------------------------------------------------------------------------------- lifecycle
 
@@ -502,6 +516,7 @@ class VehicleLink:
             "mocap_sent",
             "link_losses",
             "stream_requests",
+            "signing_rejected",
         )
         with self._lock:
             return {n: int(getattr(self, n)) for n in names}
@@ -748,6 +763,9 @@ class VehicleLink:
         msgs = self._codec.parse(data, datagram=self._datagrams)
         now = self._clock()
         updates: list[Update] = []
+        if self._signer is not None:
+            msgs, rejected = self._check_signatures(msgs, now)
+            updates.extend(rejected)
         from_vehicle = any(
             not m.get_type().startswith(("BAD_DATA", "UNKNOWN_")) and m.get_srcSystem() == self.target_system
             for m in msgs)
@@ -770,6 +788,36 @@ class VehicleLink:
         for update in updates:
             self._apply(update)
         return from_vehicle
+
+    def _check_signatures(self, msgs: list[MavMessage], now: float) -> tuple[list[MavMessage], list[Update]]:
+        """The messages that pass the signing check (docs/px4.md section 12), and the throttled log lines of the rest.
+
+        Malformed and unknown frames are kept (counted as such by :meth:`_handle`, never used).
+        """
+        signer = self._signer
+        assert signer is not None
+        kept: list[MavMessage] = []
+        logs: list[Update] = []
+        for m in msgs:
+            kind = m.get_type()
+            if kind.startswith(("BAD_DATA", "UNKNOWN_")):
+                kept.append(m)
+                continue
+            verdict = signer.check(m)
+            if verdict is Verdict.SIGNED or (verdict is Verdict.UNSIGNED_ALLOWED
+                                             and m.get_srcSystem() != self.target_system):
+                kept.append(m)
+                continue
+            cause = verdict.value if verdict is not Verdict.UNSIGNED_ALLOWED else "unsigned, claims to be the vehicle"
+            with self._lock:
+                self.signing_rejected += 1
+                total = self.signing_rejected
+            if self._sign_throttle(cause):
+                logs.append(Update(log=(
+                    f"link {self.endpoint!r}: MAVLink signing: dropped {kind} from {m.get_srcSystem()}/"
+                    f"{m.get_srcComponent()} ({cause}); {total} dropped so far (logged at most every "
+                    f"{SIGNING_LOG_PERIOD_S:g} s per cause)",)))
+        return kept, logs
 
     def _handle(self, msg: MavMessage, now: float) -> Update:
         """Dispatch one parsed message (lock held); returns what the session wants done."""

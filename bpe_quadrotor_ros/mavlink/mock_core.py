@@ -23,6 +23,7 @@ from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, MAVLinkMessage, MockAutopilot, Px4Params
+from bpe_quadrotor_ros.mavlink.signing import Signer
 from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
 
 # Reported when the model had to jump its clock (the caller fell more than max_steps physics steps behind).
@@ -150,15 +151,18 @@ class MockVehicleCore:
         now: start time [s] on the caller's clock (boot time, model time, first motion-capture sample).
         log: log-once sink shared by the autopilot and the core (bad input, clamps, real-time loss); one is made
             if None.
+        signer: MAVLink 2 signing of the frames :meth:`step` returns (docs/px4.md section 12); the caller's transport
+            checks incoming frames with the same signer. None: unsigned.
     """
 
-    def __init__(self, spec: VehicleSpec, now: float, log: LogOnce | None = None) -> None:
+    def __init__(self, spec: VehicleSpec, now: float, log: LogOnce | None = None,
+                 signer: Signer | None = None) -> None:
         self.spec = spec
         self.log = log if log is not None else LogOnce()
         self.model = MockModel(spec.model, np.array(spec.initial_position, dtype=np.float64), spec.initial_yaw,
                                dt=1.0 / spec.physics_hz, t0=now)
         self.autopilot = MockAutopilot(px4.system_id_for(spec.vehicle_id), spec.px4, self.model, boot_time=now,
-                                       log=self.log)
+                                       log=self.log, signer=signer)
         self.autopilot.refused_modes = frozenset(spec.refuse_modes)
         self.stats = CoreStats()
         self._rng = np.random.default_rng([spec.seed, spec.vehicle_id])

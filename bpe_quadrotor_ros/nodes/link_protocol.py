@@ -70,11 +70,12 @@ LinkFactory = Callable[[NodeParams, AgentConfig, Callable[[str], None]], Vehicle
 
 
 def default_link_factory(params: NodeParams, agent: AgentConfig, log: Callable[[str], None]) -> VehicleLinkLike:
-    """The real MAVLink link to this vehicle (PX4, PX4 SITL or the mock)."""
+    """The real MAVLink link to this vehicle (PX4, PX4 SITL or the mock), signed when the node has a key."""
     from bpe_quadrotor_ros.mavlink.link import VehicleLink
 
     return VehicleLink(
         params.mavlink_endpoint, px4.system_id_for(params.vehicle_id), agent.vehicle.thrust_curve, logger=log,
+        signing_key=params.signing_key,
     )
 
 

@@ -29,7 +29,7 @@ import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
@@ -47,6 +47,7 @@ from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, Px4Params, UdpAutopilotEndpoint
 from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
 from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
 
@@ -62,6 +63,10 @@ MODE_NAMES = frozenset(px4.MODES)  # PX4 mode names the mock knows (fault_refuse
 COMMON_PARAMETERS: ParamTable = {
     "config_file": ("", "experiment YAML (name of a shipped config or a path); '' = default quad at the origin"),
     "mavlink_port_offset": (0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL layout"),
+    "signing_key_file": ("", "MAVLink 2 signing (PX4's rules, docs/px4.md section 12): a file holding the 32-byte "
+                         "secret key as 64 hex characters; every frame is then signed, and unsigned, badly signed "
+                         "or replayed ones are dropped (PX4 lets HEARTBEAT and RADIO_STATUS through unsigned); "
+                         "'' = no signing, everything accepted (PX4 without a key)"),
     "physics_hz": (250.0, "physics integration rate [Hz], >= 50; fixed step, independent of the command rate"),
     "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics catch-up in fixed steps, mocap), "
                 "> 0; raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step"),
@@ -123,6 +128,7 @@ class MockFleetParams:
         twist_topic: twist topic pattern.
         frame_id: frame_id of the motion-capture messages.
         vehicles: one spec per vehicle, in id order.
+        signing_key: MAVLink 2 signing key (32 bytes) of every vehicle, or None (no signing); never printed.
     """
 
     config_file: str
@@ -132,6 +138,7 @@ class MockFleetParams:
     twist_topic: str
     frame_id: str
     vehicles: tuple[VehicleSpec, ...]
+    signing_key: bytes | None = field(default=None, repr=False)
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -224,6 +231,7 @@ class _Common:
     model_kwargs: dict[str, Any]
     px4: Px4Params
     refuse_modes: tuple[tuple[int, tuple[str, ...]], ...] = ()  # fault injection: (id, modes) pairs
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 def parse_refuse_modes(text: str) -> tuple[tuple[int, tuple[str, ...]], ...]:
@@ -263,6 +271,8 @@ def read_common(get: Getter) -> _Common:
     offset = int(get("mavlink_port_offset"))
     if not 0 <= offset <= MAX_PORT_OFFSET:
         raise ConfigError(f"mavlink_port_offset: must be >= 0 and <= {MAX_PORT_OFFSET} (UDP ports), got {offset}")
+    key_file = str(get("signing_key_file"))
+    signing_key = read_key_file(key_file) if key_file else None  # ConfigError names the file, never the key
     refuse_modes = parse_refuse_modes(str(get("fault_refuse_modes")))
     try:
         mocap = MocapParams(**{n: floats[n] for n in ("mocap_hz", "mocap_pos_std", "mocap_vel_std",
@@ -282,7 +292,7 @@ def read_common(get: Getter) -> _Common:
         loop_hz=max(floats["loop_hz"], floats["mocap_hz"]), mocap=mocap, seed=seed,
         pose_topic=str(get("pose_topic")), twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")),
         refuse_modes=refuse_modes,
-        model_kwargs=model_kwargs, px4=px4_params)
+        model_kwargs=model_kwargs, px4=px4_params, signing_key=signing_key)
 
 
 def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float, float] | None = None,
@@ -324,7 +334,8 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
         entries = dict(config_entries(c.config_file, ids))
     specs = tuple(vehicle_spec(c, vid, e) for vid, e in sorted(entries.items()))
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
-                           pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs)
+                           pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs,
+                           signing_key=c.signing_key)
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -407,7 +418,9 @@ class MockFleetNode(Node):
                 tag = f"vehicle {k}: " if tag_logs else ""
                 log = LogOnce(_tagged(logger.warning, tag))
                 ap_port, cl_port = px4.sitl_ports(k, prm.mavlink_port_offset)
-                endpoint = UdpAutopilotEndpoint(ap_port, cl_port, log=log)
+                # One signer per vehicle, as each PX4 has its own signing state (docs/px4.md section 12).
+                signer = Signer(prm.signing_key) if prm.signing_key is not None else None
+                endpoint = UdpAutopilotEndpoint(ap_port, cl_port, log=log, signer=signer)
                 topics = (ros_io.topic_for(prm.pose_topic, k), ros_io.topic_for(prm.twist_topic, k))
                 try:
                     pose_pub = self.create_publisher(PoseStamped, topics[0], ros_io.SENSOR_QOS)
@@ -416,14 +429,14 @@ class MockFleetNode(Node):
                     endpoint.close()
                     raise ConfigError(f"pose_topic/twist_topic: invalid topic name {topics} "
                                       f"({str(exc).splitlines()[0]})") from None
-                core = MockVehicleCore(spec, now, log=log)
+                core = MockVehicleCore(spec, now, log=log, signer=signer)
                 self.vehicles.append(_Vehicle(core, endpoint, pose_pub, twist_pub, prm.frame_id, tag))
                 m = spec.model
                 logger.info(
                     f"mock PX4 vehicle {k}: sysid {core.autopilot.system_id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
                     f"start {spec.initial_position} m NED, mass {m.mass:g} kg x{m.mass_scale:g}, "
                     f"physics {spec.physics_hz:g} Hz (loop {prm.loop_hz:g} Hz), mocap {spec.mocap.mocap_hz:g} Hz on "
-                    f"{topics[0]}")
+                    f"{topics[0]}, MAVLink signing {'on' if signer is not None else 'off'}")
         except BaseException:
             self.close()
             raise
@@ -479,7 +492,8 @@ class MockFleetNode(Node):
                 f"mocap: {sum(c.stats.mocap for c in cores)} published, {sum(c.stats.dropped for c in cores)} "
                 f"dropped; mavlink: {sum(v.endpoint.rx_datagrams for v in self.vehicles)} rx, "
                 f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams, "
-                f"{sum(v.endpoint.rx_junk for v in self.vehicles)} junk rx")
+                f"{sum(v.endpoint.rx_junk for v in self.vehicles)} junk rx, "
+                f"{sum(v.endpoint.rx_rejected for v in self.vehicles)} rejected by signing")
 
     def close(self) -> None:
         """Release the UDP sockets."""

@@ -83,7 +83,7 @@ def read_parameters(node: Node) -> MockFleetParams:
     spec = vehicle_spec(c, vid, entry, xy, float(get("initial_yaw_deg")))
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
                            pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id,
-                           vehicles=(spec,))
+                           vehicles=(spec,), signing_key=c.signing_key)
 
 
 class MockVehicleNode(MockFleetNode):

@@ -1,0 +1,399 @@
+"""MAVLink 2 signing (docs/px4.md section 12): the key file, the signer's rules, the signed mock autopilot over real
+UDP (unsigned, wrong-key and replayed commands never take effect), the vehicle link against a signed mock, and
+pymavlink clients with the key. In process, no ROS; MAVLink port offsets 5600-5699.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import stat
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
+from bpe_quadrotor_ros.errors import ConfigError, LinkError
+from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.autopilot import UdpAutopilotEndpoint, frame_v2, parse_datagram
+from bpe_quadrotor_ros.mavlink.codec import MavlinkCodec
+from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_endpoint
+from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.mavlink.signing import (
+    MAX_STREAMS,
+    NEW_STREAM_WINDOW,
+    UNSIGNED_ALLOWED,
+    Signer,
+    Verdict,
+    read_key_file,
+    sign_v2_frame,
+    unix_to_timestamp,
+    write_key_file,
+)
+
+KEY = bytes(range(32))
+OTHER_KEY = bytes(range(1, 33))
+VEHICLE = 1
+_offsets = iter(range(5600, 5700))
+T0 = 1_765_000_000.0  # [s] a Unix time in 2025
+
+
+class Clock:
+    """A settable wall clock."""
+
+    def __init__(self, t: float = T0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def wait_for(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return bool(pred())
+
+
+def client(key: bytes | None, sysid: int = 245, compid: int = 190, link_id: int = 0) -> mavlink2.MAVLink:
+    """A pymavlink sender, signing with ``key`` the way ``mavutil``'s ``setup_signing`` sets it up."""
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = unix_to_timestamp(time.time())
+    return mav
+
+
+# --- the key file ------------------------------------------------------------------------------------------------
+def test_key_file_reading_and_writing(tmp_path) -> None:
+    path = str(tmp_path / "key")
+    key = write_key_file(path)
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o600 and len(key) == 32
+    assert read_key_file(path) == key
+    with pytest.raises(OSError):
+        write_key_file(path)  # never overwrites
+    secret = "ab" * 31 + "zz"
+    for text, why in ((secret, "non-hex"), ("ab" * 31, "62 characters"), ("", "0 characters")):
+        bad = tmp_path / f"bad{len(text)}"
+        bad.write_text(text)
+        with pytest.raises(ConfigError, match=why) as exc:
+            read_key_file(str(bad))
+        assert secret not in str(exc.value) and "abab" not in str(exc.value)  # the key is never printed
+    with pytest.raises(ConfigError, match="cannot read"):
+        read_key_file(str(tmp_path / "missing"))
+    assert "key" not in repr(Signer(key)).replace("Signer", "")  # no key in the repr either
+
+
+# --- the signer's rules ------------------------------------------------------------------------------------------
+def _hb(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_message:
+    return mav.heartbeat_encode(6, 8, 0, 0, 4)
+
+
+def _arm(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_message:
+    return mav.command_long_encode(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+
+
+def _one(data: bytes) -> mavlink2.MAVLink_message:
+    (m,) = parse_datagram(data)
+    return m
+
+
+def test_signer_accepts_own_and_pymavlink_signatures_and_rejects_the_rest() -> None:
+    clock = Clock()
+    rx = Signer(KEY, clock=clock)
+    tx = Signer(KEY, link_id=7, clock=clock)
+    mav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    ours = sign_v2_frame(_arm(mav).pack(mav), tx)
+    assert rx.check(_one(ours)) is Verdict.SIGNED
+    pm = client(KEY)  # pymavlink signs (timestamp: now)
+    rx_now = Signer(KEY)
+    assert rx_now.check(_one(_arm(pm).pack(pm))) is Verdict.SIGNED
+    assert rx.check(_one(_arm(mav).pack(mav))) is Verdict.UNSIGNED
+    wrong = sign_v2_frame(_arm(mav).pack(mav), Signer(OTHER_KEY, clock=clock))
+    assert rx.check(_one(wrong)) is Verdict.BAD_SIGNATURE
+    assert rx.check(_one(ours)) is Verdict.REPLAY  # the same frame again
+    # PX4's accept-unsigned list: HEARTBEAT and RADIO_STATUS, unsigned or badly signed; MAVLink 1 is unsigned.
+    assert UNSIGNED_ALLOWED == {mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS}
+    assert rx.check(_one(_hb(mav).pack(mav))) is Verdict.UNSIGNED_ALLOWED
+    assert rx.check(_one(sign_v2_frame(_hb(mav).pack(mav), Signer(OTHER_KEY)))) is Verdict.UNSIGNED_ALLOWED
+    v1 = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    assert rx.check(_one(_arm(v1).pack(v1, force_mavlink1=True))) is Verdict.UNSIGNED
+    assert rx.counts[Verdict.SIGNED] == 1 and rx.dropped() == 4
+
+
+def test_signer_timestamps_replay_window_and_streams() -> None:
+    clock = Clock()
+    rx = Signer(KEY, clock=clock)
+    mav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+
+    def frame(ts: int, link_id: int = 0, key: bytes = KEY) -> mavlink2.MAVLink_message:
+        body = bytearray(_arm(mav).pack(mav))
+        body[2] |= 1
+        crc = mavlink2.x25crc(bytes(body[1:-2]))
+        crc.accumulate(bytes((mavlink2.MAVLink_command_long_message.crc_extra,)))
+        signed = bytes(body[:-2]) + struct.pack("<H", crc.crc)
+        return _one(signed + Signer(key, link_id).signature(signed, ts))
+
+    now = unix_to_timestamp(T0)
+    # A forged frame (wrong key) with the largest timestamp does not lock the real stream out: the signature is
+    # checked first (pymavlink 2.4.50 would record the timestamp first).
+    assert rx.check(frame((1 << 48) - 1, key=OTHER_KEY)) is Verdict.BAD_SIGNATURE
+    assert rx.check(frame(now)) is Verdict.SIGNED
+    assert rx.check(frame(now)) is Verdict.REPLAY and rx.check(frame(now - 1)) is Verdict.REPLAY
+    assert rx.check(frame(now + 1)) is Verdict.SIGNED
+    # A new stream may lag our timestamp by one minute, not more.
+    assert rx.check(frame(now - NEW_STREAM_WINDOW + 10, link_id=1)) is Verdict.SIGNED
+    assert rx.check(frame(now - NEW_STREAM_WINDOW - 10, link_id=2)) is Verdict.REPLAY
+    for link_id in range(3, 3 + MAX_STREAMS - 2):
+        assert rx.check(frame(now + 5, link_id=link_id)) is Verdict.SIGNED
+    assert rx.check(frame(now + 5, link_id=200)) is Verdict.TOO_MANY_STREAMS
+    # Outgoing timestamps never go backwards, follow the newest accepted one, and track the wall clock.
+    t1 = rx.next_timestamp()
+    assert t1 > now + 5
+    clock.t -= 3600.0  # the wall clock jumps back an hour
+    assert rx.next_timestamp() == t1 + 1
+    clock.t += 7200.0
+    assert rx.next_timestamp() == unix_to_timestamp(clock.t)
+
+
+def test_mock_frames_signed_like_pymavlink() -> None:
+    """The mock's fast framing with a signer gives frames pymavlink (with the key) accepts as signed."""
+    signer = Signer(KEY)
+    mav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
+    frame = frame_v2(mav.heartbeat_encode(2, 12, 29, 0x3040000, 3, 3), 5, VEHICLE, 1, signer)
+    parser = mavlink2.MAVLink(None)
+    parser.signing.secret_key = KEY  # pymavlink's own check: raises on a bad signature
+    (m,) = parser.parse_buffer(frame)
+    assert m.get_type() == "HEARTBEAT" and m._signed and m.get_seq() == 5
+    codec = MavlinkCodec(245, 190, Signer(KEY))
+    (m2,) = mavlink2.MAVLink(None).parse_buffer(codec.heartbeat())
+    assert Signer(KEY).check(m2) is Verdict.SIGNED
+
+
+# --- a signed mock vehicle over real UDP ---------------------------------------------------------------------------
+class SignedMock:
+    """One mock vehicle (autopilot + physics) with ``KEY``, stepped by a thread every 5 ms, on real UDP."""
+
+    def __init__(self, offset: int, key: bytes | None = KEY) -> None:
+        self.signer = Signer(key) if key is not None else None
+        self.ap_port, self.client_port = px4.sitl_ports(VEHICLE, offset)
+        self.endpoint = UdpAutopilotEndpoint(self.ap_port, self.client_port, signer=self.signer)
+        self.core = MockVehicleCore(VehicleSpec(vehicle_id=VEHICLE), time.monotonic(), signer=self.signer)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.005):
+            with self._lock:
+                out = self.core.step(time.monotonic(), self.endpoint.receive())
+                self.endpoint.send(out.frames)
+
+    @property
+    def ap(self):  # noqa: ANN201 - the autopilot, read under the loop's lock by the callers' predicates
+        return self.core.autopilot
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.endpoint.close()
+
+
+class Client:
+    """A GCS-like pymavlink client (245/190) bound to the port the mock sends to; optional key."""
+
+    def __init__(self, mock: SignedMock, key: bytes | None, compid: int = 190) -> None:
+        self.mav = client(key, compid=compid)
+        self.key = key
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", mock.client_port))
+        self.sock.setblocking(False)
+        self.dest = ("127.0.0.1", mock.ap_port)
+        self.rx: list[mavlink2.MAVLink_message] = []
+        self.sent: list[bytes] = []
+
+    def send(self, msg: mavlink2.MAVLink_message) -> bytes:
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.send_raw(data)
+        return data
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.dest)
+        self.sent.append(data)
+
+    def pump(self) -> None:
+        """Take what has arrived (a bounded number of datagrams: the mock streams telemetry all the time)."""
+        for _ in range(1000):
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                return
+            self.rx.extend(parse_datagram(data))
+
+    def acks(self, command: int) -> list[int]:
+        return [m.result for m in self.rx if m.get_type() == "COMMAND_ACK" and m.command == command]
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def mock() -> Iterator[SignedMock]:
+    m = SignedMock(next(_offsets))
+    yield m
+    m.close()
+
+
+def _synced(good: Client, mock: SignedMock) -> None:
+    """Wait until the mock has handled everything sent before: a signed TIMESYNC request's answer comes back after
+    the earlier datagrams were processed (one socket, in order)."""
+    ts1 = time.monotonic_ns()
+    good.send(good.mav.timesync_encode(0, ts1))
+    assert wait_for(lambda: (good.pump(), any(m.get_type() == "TIMESYNC" and m.ts1 == ts1 for m in good.rx))[1])
+
+
+def test_signed_mock_ignores_unsigned_wrong_key_and_replayed_commands(mock: SignedMock) -> None:
+    good = Client(mock, KEY)
+    try:
+        # Unsigned and wrong-key clients (from other ports): ARM and a PARAM_SET of COM_OF_LOSS_T = 3e38.
+        for key in (None, OTHER_KEY):
+            bad = Client.__new__(Client)
+            bad.mav, bad.key, bad.sent, bad.rx = client(key, compid=191), key, [], []
+            bad.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            bad.dest = ("127.0.0.1", mock.ap_port)
+            bad.send(_arm(bad.mav))
+            bad.send(bad.mav.param_set_encode(VEHICLE, 1, b"COM_OF_LOSS_T", 3e38, 9))
+            bad.sock.close()
+        _synced(good, mock)
+        with mock._lock:
+            assert not mock.ap.armed and mock.ap.params.COM_OF_LOSS_T == 1.0
+        assert good.acks(px4.MAV_CMD_COMPONENT_ARM_DISARM) == []  # no ACK either: nothing was heard
+        assert mock.endpoint.rx_rejected == 4
+        assert mock.signer.counts[Verdict.UNSIGNED] == 2 and mock.signer.counts[Verdict.BAD_SIGNATURE] == 2
+        # Replays of a signed ARM and a signed PARAM_SET, after the vehicle moved on, change nothing.
+        arm = good.send(_arm(good.mav))
+        assert wait_for(lambda: (good.pump(), good.acks(px4.MAV_CMD_COMPONENT_ARM_DISARM) == [0])[1])
+        good.send(good.mav.command_long_encode(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
+        param = good.send(good.mav.param_set_encode(VEHICLE, 1, b"COM_OF_LOSS_T", 3.0, 9))
+        good.send(good.mav.param_set_encode(VEHICLE, 1, b"COM_OF_LOSS_T", 1.0, 9))
+        _synced(good, mock)
+        with mock._lock:
+            assert not mock.ap.armed and mock.ap.params.COM_OF_LOSS_T == 1.0
+        good.send_raw(arm)
+        good.send_raw(param)
+        _synced(good, mock)
+        with mock._lock:
+            assert not mock.ap.armed and mock.ap.params.COM_OF_LOSS_T == 1.0
+        assert mock.signer.counts[Verdict.REPLAY] == 2
+        # Everything the mock sent is signed with the key, with timestamps that only go up.
+        checker = Signer(KEY)
+        assert len(good.rx) > 10 and all(checker.check(m) is Verdict.SIGNED for m in good.rx)
+    finally:
+        good.close()
+
+
+def test_unsigned_sender_cannot_take_the_partner(mock: SignedMock) -> None:
+    good = Client(mock, KEY)
+    try:
+        _synced(good, mock)
+        partner = mock.endpoint.partner
+        spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        mav = client(None, compid=191)
+        spoof.sendto(_hb(mav).pack(mav), good.dest)  # HEARTBEAT: on PX4's unsigned list, but it does not latch
+        spoof.sendto(_arm(mav).pack(mav), good.dest)
+        spoof.close()
+        _synced(good, mock)
+        assert mock.endpoint.partner == partner and mock.signer.counts[Verdict.UNSIGNED_ALLOWED] == 1
+    finally:
+        good.close()
+
+
+# --- the vehicle link against the signed mock ----------------------------------------------------------------------
+def _link(offset: int, key: bytes | None, logs: list[str] | None = None) -> VehicleLink:
+    return VehicleLink(default_endpoint(VEHICLE, offset), VEHICLE, ArctanThrustCurve(), signing_key=key,
+                       logger=(logs.append if logs is not None else None))
+
+
+def test_signed_link_and_signed_mock_talk() -> None:
+    offset = next(_offsets)
+    mock = SignedMock(offset)
+    link = _link(offset, KEY)
+    try:
+        link.start()
+        link.wait_heartbeat(5.0)
+        assert link.arm().wait(5.0).outcome is CommandOutcome.ACCEPTED
+        with mock._lock:
+            assert mock.ap.armed
+        assert link.counters()["signing_rejected"] == 0 and mock.endpoint.rx_rejected == 0
+        assert mock.signer.counts[Verdict.SIGNED] > 0
+    finally:
+        link.close()
+        mock.close()
+
+
+def test_wrong_key_link_never_sees_the_vehicle() -> None:
+    offset = next(_offsets)
+    mock = SignedMock(offset)
+    logs: list[str] = []
+    link = _link(offset, OTHER_KEY, logs)
+    try:
+        link.start()
+        assert wait_for(lambda: link.counters()["signing_rejected"] >= 5)
+        with pytest.raises(LinkError):
+            link.wait_heartbeat(0.5)
+        assert not link.status.alive
+        dropped = [line for line in logs if "MAVLink signing: dropped" in line]
+        assert dropped and len(dropped) <= 2  # throttled: one line per cause per 10 s
+        assert all(KEY.hex() not in line and OTHER_KEY.hex() not in line for line in logs)
+    finally:
+        link.close()
+        mock.close()
+
+
+def test_unsigned_link_gets_nothing_from_a_signed_mock() -> None:
+    """An unsigned link hears the mock's signed frames (a key-less parser does not check), but the mock drops every
+    command it sends: arming times out."""
+    offset = next(_offsets)
+    mock = SignedMock(offset)
+    link = VehicleLink(default_endpoint(VEHICLE, offset), VEHICLE, ArctanThrustCurve(), command_timeout_s=0.2,
+                       command_retries=1)
+    try:
+        link.start()
+        link.wait_heartbeat(5.0)
+        assert link.arm().wait(5.0).outcome is CommandOutcome.TIMED_OUT
+        with mock._lock:
+            assert not mock.ap.armed
+        assert mock.endpoint.rx_rejected > 0
+    finally:
+        link.close()
+        mock.close()
+
+
+def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle() -> None:
+    offset = next(_offsets)
+    link = _link(offset, KEY)
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        link.start()
+        mav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
+        port = px4.sitl_ports(VEHICLE, offset)[1]
+
+        def spoofed() -> bool:
+            spoof.sendto(mav.heartbeat_encode(2, 12, 157, 0x60000, 4).pack(mav), ("127.0.0.1", port))
+            return link.counters()["signing_rejected"] >= 3
+
+        assert wait_for(spoofed)
+        assert not link.status.alive and link.heartbeats_received == 0
+    finally:
+        spoof.close()
+        link.close()
