@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
@@ -191,6 +192,24 @@ def plot_paths_3d(
     fig.savefig(path, dpi=DPI)
 
 
+# More curves than this in one time plot (a large formation, issue 10): they are drawn as one LineCollection (one
+# artist, where 47 lines and their 47-entry legend took most of a second per figure), in cycled colours, without a
+# per-agent legend (it would cover the plot); the agent largest at the end is drawn on top in black and named.
+MANY_SERIES = 12
+
+
+def _line_collection(
+    ax: Axes, t: FloatArray, series: Mapping[int, FloatArray], cols: int, lw: float, ls: str = "-"
+) -> int:
+    """Draw every series as one collection (decimated); return the id of the one largest over the last tenth."""
+    segs = [np.column_stack(decimate_minmax(t, y, cols)) for y in series.values()]
+    ax.add_collection(LineCollection(segs, colors=[_color(k + 1) for k in range(len(segs))], linewidths=lw,
+                                     linestyles=ls, alpha=0.8))
+    ax.autoscale_view()
+    tail = max(1, len(t) // 10)
+    return max(series, key=lambda a: float(np.nanmax(series[a][-tail:])))
+
+
 def plot_errors(
     path: str | Path,
     t: FloatArray,
@@ -209,7 +228,12 @@ def plot_errors(
     _margins(fig, _LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN)
     ax = fig.add_subplot()
     cols = _columns(fig, ax)
-    for k, (a, y) in enumerate(series.items()):
+    if len(series) > MANY_SERIES:
+        ys = {a: np.maximum(y, 1e-12) if log else y for a, y in series.items()}
+        worst = _line_collection(ax, t, ys, cols, lw=0.8)
+        ax.plot(*decimate_minmax(t, ys[worst], cols), color="k", lw=1.2,
+                label=f"agent {worst}, the largest at the end ({len(series)} agents, colours cycle)")
+    for k, (a, y) in enumerate(series.items() if len(series) <= MANY_SERIES else ()):
         td, yd = decimate_minmax(t, np.maximum(y, 1e-12) if log else y, cols)
         ax.plot(td, yd, color=_color(k + 1), lw=1.2, label=f"agent {a}")
     if log:
@@ -241,7 +265,12 @@ def plot_collision(
     ax1 = fig.add_subplot()
     ax2 = ax1.twinx()
     cols = _columns(fig, ax1)
-    for k, a in enumerate(term):
+    if len(term) > MANY_SERIES:
+        worst = _line_collection(ax1, t, term, cols, lw=0.8)
+        _line_collection(ax2, t, distance, cols, lw=0.6, ls="--")
+        ax1.plot(*decimate_minmax(t, term[worst], cols), color="k", lw=1.2,
+                 label=f"agent {worst}: collision term, the largest at the end ({len(term)} agents, colours cycle)")
+    for k, a in enumerate(term if len(term) <= MANY_SERIES else ()):
         ax1.plot(*decimate_minmax(t, term[a], cols), color=_color(k + 1), lw=1.2, label=f"agent {a}: collision term")
         ax2.plot(*decimate_minmax(t, distance[a], cols), color=_color(k + 1), lw=0.9, ls="--",
                  label=f"agent {a}: distance")

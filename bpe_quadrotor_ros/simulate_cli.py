@@ -11,6 +11,7 @@ import json
 import math
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -103,7 +104,7 @@ def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any],
     """summary.json, timeseries.npz and the PNG figures."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    np.savez_compressed(
+    save_npz(
         out / "timeseries.npz",
         t=res.t,
         ids=np.array(res.ids),
@@ -123,36 +124,54 @@ def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any],
 
     fol = {a: r for r, a in enumerate(res.ids) if r > 0}
     label = f"{cfg.name}: "
+    # each error property computes the norms of the whole record: once per figure, not once per follower
+    e_p, e_v, e_att = res.position_error, res.velocity_error, res.attitude_error
     plotting.plot_paths_3d(out / "paths_3d.png", res.t, res.p, res.p_star, res.ids, res.edges, label + "3D paths")
     plotting.plot_errors(
         out / "position_error.png",
         res.t,
-        {a: res.position_error[:, r] for a, r in fol.items()},
+        {a: e_p[:, r] for a, r in fol.items()},
         "|p_i - p_i*| [m]",
         label + "position error per follower",
     )
     plotting.plot_errors(
         out / "velocity_error.png",
         res.t,
-        {a: res.velocity_error[:, r] for a, r in fol.items()},
+        {a: e_v[:, r] for a, r in fol.items()},
         "|v_i - v_i*| [m/s]",
         label + "velocity error per follower",
     )
     plotting.plot_errors(
         out / "attitude_error.png",
         res.t,
-        {a: res.attitude_error[:, r] for a, r in fol.items()},
+        {a: e_att[:, r] for a, r in fol.items()},
         "|R_i e3 - r3*|",
         label + "thrust-axis tracking error per follower",
     )
     if any(a.gains.ko > 0.0 for a in cfg.followers):
+        u_c = np.linalg.norm(res.u_c, axis=-1)
         plotting.plot_collision(
             out / "collision.png",
             res.t,
-            {a: np.linalg.norm(res.u_c[:, r], axis=-1) for a, r in fol.items()},
+            {a: u_c[:, r] for a, r in fol.items()},
             {a: res.min_distance[:, r] for a, r in fol.items()},
             label + "collision term and neighbour distance",
         )
+
+
+NPZ_COMPRESS_MAX_BYTES = 4_000_000  # larger time series are stored, not deflated
+
+
+def save_npz(path: Path, **arrays: np.ndarray) -> None:
+    """An .npz of ``arrays`` (``np.load`` reads it): deflated (zlib level 1) up to ``NPZ_COMPRESS_MAX_BYTES`` of data,
+    stored above. Floating-point states deflate by a third only, and slowly: a 48-agent run's 33 MB took a second
+    (numpy's ``savez_compressed``) where storing takes 0.1 s."""
+    small = sum(np.asanyarray(v).nbytes for v in arrays.values()) <= NPZ_COMPRESS_MAX_BYTES
+    mode = zipfile.ZIP_DEFLATED if small else zipfile.ZIP_STORED
+    with zipfile.ZipFile(path, "w", compression=mode, compresslevel=1 if small else None) as zf:
+        for name, value in arrays.items():
+            with zf.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(value), allow_pickle=False)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -233,6 +233,102 @@ def yaw_errors(R: FloatArray, yaw_ref: FloatArray) -> FloatArray:
     return np.array(out, dtype=np.float64)
 
 
+# --------------------------------------------------------------------------------------------------------------------
+# Batched primitives: the same rows as whole-array numpy operations, for large formations
+# --------------------------------------------------------------------------------------------------------------------
+# The row loops above cost about a microsecond per row and nothing per call; numpy costs about a microsecond per call
+# and little per row. The simulator takes these from a formation size on (``sim/vehicle.VECTORISE_FROM``). Each computes
+# what the function above computes, with as few numpy calls as it can; the two agree to rounding (test_sim_batched.py).
+
+
+def _dot3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise dot products of (m, 3) arrays."""
+    out: FloatArray = np.einsum("ij,ij->i", a, b)
+    return out
+
+
+def bearing_terms_batched(
+    g: FloatArray, p_ij_star: FloatArray, vt_ij: FloatArray, kp: FloatArray, kd: FloatArray
+) -> FloatArray:
+    """:func:`bearing_terms` on whole arrays: (E, 3) ``-k_p P(g_ij) p_ij* + k_d vt_ij`` [m/s^2, NED] (erratum E1)."""
+    out: FloatArray = kd[:, None] * vt_ij - kp[:, None] * (p_ij_star - g * _dot3(g, p_ij_star)[:, None])
+    return out
+
+
+def collision_terms_batched(
+    g: FloatArray, v_ij: FloatArray, distance: FloatArray, ko: FloatArray, params: CollisionParams
+) -> tuple[FloatArray, BoolArray]:
+    """:func:`collision_terms` on whole arrays, evaluating gamma only on the edges within ``eps1`` of contact (the
+    term is zero on every other edge, which in a large formation is most of them)."""
+    d = distance - params.r
+    inside = d <= 0.0
+    near = d <= params.eps1
+    out = np.zeros_like(g)
+    if near.any():
+        z = np.maximum(d[near], params.z_floor)
+        w = ko[near] * gamma(z, params.eps1, params.eps2) * _dot3(g[near], v_ij[near])
+        out[near] = w[:, None] * g[near]
+    return out, inside
+
+
+def saturate_batched(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, BoolArray]:
+    """:func:`saturate` on whole arrays: ``(u_sat (n, 3), accel_saturated (n,), tilt_saturated (n,))``."""
+    a_max = limits.max_accel
+    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    n2 = _dot3(u, u)
+    acc = n2 > a_max * a_max
+    if acc.any():
+        u = u.copy()
+        u[acc] *= (a_max / np.sqrt(n2[acc]))[:, None]
+    fz = GRAVITY - u[:, 2]  # f = g e3 - u; the rotors can only produce f with f_z > 0
+    fz_new = np.maximum(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * tan_max
+    fxy = np.hypot(u[:, 0], u[:, 1])
+    over = fxy > max_xy
+    tilt = (fz < MIN_VERTICAL_SPECIFIC_FORCE) | over
+    if tilt.any():
+        u = u.copy()
+        u[over, 0:2] *= (max_xy[over] / fxy[over])[:, None]
+        u[tilt, 2] = GRAVITY - fz_new[tilt]
+    return u, acc, tilt
+
+
+def thrust_and_axis_batched(u: FloatArray, mass: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`thrust_and_axis` on whole arrays: ``T = m |f|``, ``r3* = f / |f|``, ``f = g e3 - u`` (erratum E3)."""
+    f = -u
+    f[:, 2] += GRAVITY
+    fn = np.sqrt(_dot3(f, f))
+    return mass * fn, f / fn[:, None]
+
+
+def body_rates_batched(
+    R: FloatArray,
+    r3_star: FloatArray,
+    thrust: FloatArray,
+    du: FloatArray,
+    mass: FloatArray,
+    n_gain: FloatArray,
+    k_yaw: FloatArray,
+    yaw_error: FloatArray,
+) -> FloatArray:
+    """:func:`body_rates` on whole arrays: (n, 3) ``n [e3]x R^T r3* - (m/T) P(e3) R^T [r3*]x du`` plus the yaw hold
+    [rad/s, FRD] (feed-forward sign: erratum E4)."""
+    bq = np.stack([r3_star, du], axis=1) @ R  # (n, 2, 3): rows b = R^T r3*, q = R^T du (body frame)
+    b, q = bq[:, 0, :], bq[:, 1, :]
+    s = mass / thrust
+    out = np.empty_like(r3_star)
+    out[:, 0] = -n_gain * b[:, 1] - s * (b[:, 1] * q[:, 2] - b[:, 2] * q[:, 1])
+    out[:, 1] = n_gain * b[:, 0] - s * (b[:, 2] * q[:, 0] - b[:, 0] * q[:, 2])
+    out[:, 2] = -k_yaw * yaw_error
+    return out
+
+
+def yaw_errors_batched(R: FloatArray, yaw_ref: FloatArray) -> FloatArray:
+    """:func:`yaw_errors` on whole arrays: wrapped psi - psi* [rad]."""
+    out: FloatArray = (np.arctan2(R[:, 1, 0], R[:, 0, 0]) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
 def gain_condition(kp: float, kd: float, n_neighbours: int) -> tuple[bool, float]:
     """The paper's sufficient gain condition ``k_d > 1`` and ``0 < k_p < 4/N - 4/(k_d^2 N^3)``.
 

@@ -73,6 +73,8 @@ class SimOptions:
         record_every: keep every k-th step in the result.
         mass_scale: true mass / controller mass (robustness tests).
         initial_p, initial_v: optional (n, 3) initial positions/velocities overriding the seeded offsets.
+        vectorise: the law and the vehicle model on whole arrays (True) or row by row (False); None: by formation
+            size, from ``VECTORISE_FROM`` agents on. Both give the same result to rounding.
 
     Sampled-data effects of a flight (README, error budget). Each is off by default; with all of them off the run is
     exactly the one above. Any of them needs ``control_hz`` (a held command) and selects the event-driven path: the
@@ -113,6 +115,7 @@ class SimOptions:
     mass_scale: float = 1.0
     initial_p: FloatArray | None = None
     initial_v: FloatArray | None = None
+    vectorise: bool | None = None
     mocap_hz: float | None = None
     mocap_latency: float = 0.0
     control_jitter: float = 0.0
@@ -212,8 +215,11 @@ class FormationController:
     trajectories.
     """
 
-    def __init__(self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits) -> None:
+    def __init__(
+        self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits, vectorise: bool | None = None
+    ) -> None:
         self.ids = tuple(a.id for a in agents)
+        self.vectorise = len(agents) >= VECTORISE_FROM if vectorise is None else bool(vectorise)
         row = {a.id: r for r, a in enumerate(agents)}
         self.n = len(agents)
         leaders = [r for r, a in enumerate(agents) if a.role == "leader"]
@@ -257,6 +263,8 @@ class FormationController:
 
     def command(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
         """Commands of all agents from (n, 3) p, v, (n, 3, 3) R and the desired values at this time."""
+        if self.vectorise:
+            return self._command_batched(p, v, R, d)
         p_ij = self.D @ p  # p_j - p_i per edge, as one product with the signed incidence matrix
         dist = np.sqrt((p_ij * p_ij) @ _ONES3)
         g = p_ij / dist[:, None]
@@ -276,13 +284,44 @@ class FormationController:
         omega = law.body_rates(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, law.yaw_errors(R, self.yaw_ref))
         return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
 
+    def _command_batched(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
+        """:meth:`command` with the law's batched primitives (large formations): the same operations on whole
+        arrays, the same result to rounding."""
+        I, J = self.I, self.J
+        p_ij = p[J] - p[I]  # the rows D @ p gives: 1 p_j - 1 p_i plus exact zeros
+        dist = np.sqrt(np.einsum("ij,ij->i", p_ij, p_ij))
+        g = p_ij / dist[:, None]
+        v_ij = v[J] - v[I]
+        terms = law.bearing_terms_batched(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
+        u = d.u + self.M @ terms - self.kp_rows * (p - d.p) - self.kd_rows * (v - d.v)
+        u_c: FloatArray = _ZEROS3
+        inside: BoolArray = _FALSE
+        if self.use_collision:
+            cterms, cin = law.collision_terms_batched(g, v_ij, dist, self.ko_e, self.collision)
+            u_c = self.M @ cterms
+            inside = (self.M @ cin.astype(float)) > 0.0
+            u = u + u_c
+        u, acc_sat, tilt_sat = law.saturate_batched(u, self.limits)
+        T, r3 = law.thrust_and_axis_batched(u, self.mass)
+        yaw_err = law.yaw_errors_batched(R, self.yaw_ref)
+        omega = law.body_rates_batched(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, yaw_err)
+        return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
+
     def min_distances(self, edge_dist: FloatArray) -> FloatArray:
         """(n,) smallest neighbour distance per agent from (E,) edge distances (inf for the leader)."""
+        if self.vectorise:
+            out_v = np.full(self.n, math.inf)
+            np.minimum.at(out_v, self.I, edge_dist)
+            return out_v
         out = [math.inf] * self.n
         for i, d in zip(self.I.tolist(), edge_dist.tolist(), strict=True):
             out[i] = min(out[i], d)
         return np.array(out)
 
+
+# From this many agents on, the controller and the vehicle model take their batched numpy paths (fewer: the row loops,
+# tuned for a few vehicles); sim/vehicle.py holds the measured break-even.
+VECTORISE_FROM = vehicle.VECTORISE_FROM
 
 _ZEROS3 = np.zeros(3)
 _ONES3 = np.ones(3)
@@ -379,9 +418,11 @@ def simulate(
     if options.duration <= 0.0 or options.dt <= 0.0:
         raise InputError("options: duration and dt must be > 0")
     wall0 = time.perf_counter()
-    ctrl = FormationController(agents, collision, limits)
+    ctrl = FormationController(agents, collision, limits, options.vectorise)
     true_mass = float(np.mean(ctrl.mass)) * options.mass_scale
-    params = vehicle.VehicleParams(mass=true_mass, rate_tau=options.rate_tau, thrust_tau=options.thrust_tau)
+    params = vehicle.VehicleParams(
+        mass=true_mass, rate_tau=options.rate_tau, thrust_tau=options.thrust_tau, vectorise=ctrl.vectorise
+    )
     if np.ptp(ctrl.mass) > 0.0:
         raise InputError("simulate: agents with different masses are not supported by the offline simulator")
     control_dt = None if options.control_hz is None else 1.0 / options.control_hz
@@ -488,7 +529,7 @@ def _rk4_closed_loop(
     c4 = ctrl.command(X4[:, 0:3], X4[:, 3:6], X4[:, 6:15].reshape(-1, 3, 3), end)
     k4 = vehicle.packed_derivative(X4, c4.omega, c4.thrust, params)
     Xn = X + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-    Xn[:, 6:15] = vehicle.orthonormalize_rows9(Xn[:, 6:15])
+    Xn[:, 6:15] = vehicle.orthonormalize_rows9(Xn[:, 6:15], params.vectorise)
     if params.rate_tau <= 0.0:
         Xn[:, 15:18] = c4.omega
     if params.thrust_tau <= 0.0:

@@ -26,12 +26,15 @@ class VehicleParams:
             exactly (the paper's model).
         thrust_tau: time constant [s] of the first-order thrust response; 0 = ideal.
         floor_z: NED z [m] of the floor (the vehicle rests on it); ``None`` = no ground (free flight).
+        vectorise: how the model is evaluated, not what it is: on whole arrays (True) or row by row (False, cheaper
+            for a few vehicles); None: by the number of vehicles (``VECTORISE_FROM``). Same result to rounding.
     """
 
     mass: float
     rate_tau: float = 0.0
     thrust_tau: float = 0.0
     floor_z: float | None = None
+    vectorise: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,17 @@ def translational_accel(R: FloatArray, thrust: FloatArray, mass: float, force: F
     return acc
 
 
+# From this many vehicles on, packed_derivative and orthonormalize_rows9 (and the simulator's law) run on whole numpy
+# arrays; below it, row loops on plain floats, which cost ~1 us per row and nothing per call where numpy costs
+# microseconds per call. Measured on the project's 2-core machine (scripts/bench_sim.py): the two break even between
+# 6 and 10 vehicles; S2 (4 agents) stays on the rows, the 48-agent tree runs several times faster on arrays.
+VECTORISE_FROM = 8
+
+
+def _batched(n: int, vectorise: bool | None) -> bool:
+    return n >= VECTORISE_FROM if vectorise is None else vectorise
+
+
 # Packed state layout (n, 19): [p (3), v (3), R row-major (9), omega (3), thrust (1)]; RK sums become one operation.
 PACKED_SIZE = 19
 
@@ -116,6 +130,8 @@ def packed_derivative(
         params: vehicle parameters.
         force: optional (n, 3) external force [N, NED] (wind, disturbance).
     """
+    if _batched(X.shape[0], params.vectorise):
+        return _packed_derivative_batched(X, omega_cmd, thrust_cmd, params, force)
     inv_m = 1.0 / params.mass
     lag_w, lag_t = params.rate_tau > 0.0, params.thrust_tau > 0.0
     inv_tw = 1.0 / params.rate_tau if lag_w else 0.0
@@ -143,6 +159,36 @@ def packed_derivative(
     return K
 
 
+def _packed_derivative_batched(
+    X: FloatArray,
+    omega_cmd: FloatArray,
+    thrust_cmd: FloatArray,
+    params: VehicleParams,
+    force: FloatArray | None = None,
+) -> FloatArray:
+    """:func:`packed_derivative` on whole arrays (the same model; equal to rounding)."""
+    inv_m = 1.0 / params.mass
+    lag_w, lag_t = params.rate_tau > 0.0, params.thrust_tau > 0.0
+    w = X[:, 15:18] if lag_w else omega_cmd
+    T = X[:, 18] if lag_t else thrust_cmd
+    K = np.empty_like(X)
+    K[:, 0:3] = X[:, 3:6]
+    K[:, 3:6] = (-T * inv_m)[:, None] * X[:, 8:15:3]  # -(T/m) R e3 + g e3
+    K[:, 5] += GRAVITY
+    if force is not None:
+        K[:, 3:6] += force * inv_m
+    Rr = X[:, 6:15].reshape(-1, 3, 3)  # R' = R [w]x: row i of it is (row i of R) x w
+    Kr = K[:, 6:15].reshape(-1, 3, 3)
+    w0, w1, w2 = w[:, 0:1], w[:, 1:2], w[:, 2:3]
+    Kr[:, :, 0] = Rr[:, :, 1] * w2 - Rr[:, :, 2] * w1
+    Kr[:, :, 1] = Rr[:, :, 2] * w0 - Rr[:, :, 0] * w2
+    Kr[:, :, 2] = Rr[:, :, 0] * w1 - Rr[:, :, 1] * w0
+    K[:, 6:15] = Kr.reshape(-1, 9)
+    K[:, 15:18] = (omega_cmd - w) * (1.0 / params.rate_tau) if lag_w else 0.0
+    K[:, 18] = (thrust_cmd - T) * (1.0 / params.thrust_tau) if lag_t else 0.0
+    return K
+
+
 def derivative(
     x: VehicleState,
     omega_cmd: FloatArray,
@@ -154,12 +200,15 @@ def derivative(
     return unpack(packed_derivative(pack(x), omega_cmd, thrust_cmd, params, force))
 
 
-def orthonormalize_rows9(R9: FloatArray) -> FloatArray:
+def orthonormalize_rows9(R9: FloatArray, vectorise: bool | None = None) -> FloatArray:
     """Flat (n, 9) row-major matrices put back on SO(3): Gram-Schmidt on the rows (x, then y, z = x cross y).
 
     Exact to rounding in one pass whatever the drift (a big rotation per RK4 step drifts more); after an RK4 step
     the drift is ~1e-9, so the bias of Gram-Schmidt towards the first row is far below the integration error.
+    ``vectorise``: on whole arrays or row by row (None: by the number of rows, ``VECTORISE_FROM``).
     """
+    if _batched(R9.shape[0], vectorise):
+        return _orthonormalize_batched(R9)
     out = []
     for x0, x1, x2, y0, y1, y2, _, _, _ in R9.tolist():
         k = 1.0 / math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
@@ -172,9 +221,22 @@ def orthonormalize_rows9(R9: FloatArray) -> FloatArray:
     return np.array(out, dtype=np.float64).reshape(-1, 9)
 
 
-def orthonormalize_batch(R: FloatArray) -> FloatArray:
+def _orthonormalize_batched(R9: FloatArray) -> FloatArray:
+    """:func:`orthonormalize_rows9` on whole arrays (the same Gram-Schmidt; equal to rounding)."""
+    x = R9[:, 0:3] / np.sqrt(np.einsum("ij,ij->i", R9[:, 0:3], R9[:, 0:3]))[:, None]
+    y = R9[:, 3:6] - np.einsum("ij,ij->i", x, R9[:, 3:6])[:, None] * x
+    y = y / np.sqrt(np.einsum("ij,ij->i", y, y))[:, None]
+    out = np.empty_like(R9)
+    out[:, 0:3], out[:, 3:6] = x, y
+    out[:, 6] = x[:, 1] * y[:, 2] - x[:, 2] * y[:, 1]
+    out[:, 7] = x[:, 2] * y[:, 0] - x[:, 0] * y[:, 2]
+    out[:, 8] = x[:, 0] * y[:, 1] - x[:, 1] * y[:, 0]
+    return out
+
+
+def orthonormalize_batch(R: FloatArray, vectorise: bool | None = None) -> FloatArray:
     """Put (n, 3, 3) matrices back on SO(3) (see ``orthonormalize_rows9``)."""
-    return orthonormalize_rows9(R.reshape(-1, 9)).reshape(-1, 3, 3)
+    return orthonormalize_rows9(R.reshape(-1, 9), vectorise).reshape(-1, 3, 3)
 
 
 def apply_ground(x: VehicleState, params: VehicleParams) -> VehicleState:
@@ -337,5 +399,5 @@ def finish_step(X: FloatArray, omega_cmd: FloatArray, thrust_cmd: FloatArray, pa
     out = unpack(X)
     omega = np.array(omega_cmd, dtype=np.float64) if params.rate_tau <= 0.0 else out.omega.copy()
     thrust = np.array(thrust_cmd, dtype=np.float64) if params.thrust_tau <= 0.0 else out.thrust.copy()
-    x = VehicleState(out.p.copy(), out.v.copy(), orthonormalize_batch(out.R), omega, thrust)
+    x = VehicleState(out.p.copy(), out.v.copy(), orthonormalize_batch(out.R, params.vectorise), omega, thrust)
     return apply_ground(x, params)
