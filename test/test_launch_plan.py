@@ -220,3 +220,15 @@ def test_fleet_layout_parameters_fleet_wide_and_per_node() -> None:
         plan_formation(_config(3), "c.yaml", domain_id=84, layout="one-big-process")
     real = plan_formation(_config(3), "c.yaml", domain_id=84, mock_vehicles=False)
     assert [p.name for p in real.processes] == ["formation"]
+
+
+def test_signing_key_file_reaches_every_mock_and_controller() -> None:
+    """fly --signing: one key file for every process (docs/px4.md section 12); the plan holds the path only."""
+    for layout in ("fleet", "per-vehicle"):
+        plan = plan_formation(_config(3), "c.yaml", domain_id=94, port_offset=5500, layout=layout,
+                              signing_key_file="/run/x/mavlink_signing.key")
+        for p in plan.processes:
+            assert p.parameter_dict()["signing_key_file"] == "/run/x/mavlink_signing.key", (layout, p.name)
+    assert "signing_key_file" not in plan_formation(_config(2), "c.yaml", domain_id=94).processes[0].parameter_dict()
+    with pytest.raises(ConfigError, match="signing_key_file"):
+        plan_formation(_config(2), "c.yaml", domain_id=94, signing_key_file="")

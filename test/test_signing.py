@@ -397,3 +397,115 @@ def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle() 
     finally:
         spoof.close()
         link.close()
+
+
+# --- real processes: a signed mock_vehicle and pymavlink's mavutil; a signed flight ---------------------------------
+REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+               PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+    return env
+
+
+def _stop(proc) -> None:  # noqa: ANN001 - a subprocess.Popen
+    """End ``proc`` by its PID: SIGINT (its shutdown), then SIGKILL."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
+
+
+def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A pymavlink ``mavutil`` client with the key (``setup_signing``) arms the signed mock_vehicle; one without the
+    key gets no ACK and arms nothing. ROS_DOMAIN_ID 95, port offset 5520.
+
+    mavutil speaks MAVLink 1 (and checks no signature) unless ``MAVLINK20`` is set before it picks its dialect.
+    """
+    import subprocess
+    import sys
+
+    from pymavlink import mavutil
+
+    monkeypatch.setenv("MAVLINK20", "1")
+    mavutil.set_dialect("common")
+
+    key_file = str(tmp_path / "key")
+    write_key_file(key_file, KEY)
+    offset = 5520
+    ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
+    log = open(tmp_path / "mock.log", "wb")  # noqa: SIM115 - closed in finally
+    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p",
+                             f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
+                             f"signing_key_file:={key_file}"], cwd=REPO, env=_env(95), stdout=log,
+                            stderr=subprocess.STDOUT)
+    conns = []
+    try:
+        # The unsigned client speaks first, from its own port (udpout): the mock must not latch onto it.
+        plain = mavutil.mavlink_connection(f"udpout:127.0.0.1:{ap_port}", source_system=245, source_component=191)
+        conns.append(plain)
+        signed = mavutil.mavlink_connection(f"udpin:127.0.0.1:{client_port}", source_system=245,
+                                            source_component=190)
+        conns.append(signed)
+        signed.setup_signing(KEY, sign_outgoing=True)
+        assert signed.wait_heartbeat(timeout=20) is not None
+        hb = signed.messages["HEARTBEAT"]
+        assert hb._signed  # checked by pymavlink with the key
+        for _ in range(3):
+            plain.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert plain.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0) is None
+        signed.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = signed.recv_match(type="COMMAND_ACK", blocking=True, timeout=5.0)
+        assert ack is not None and ack.result == 0 and ack._signed
+        assert wait_for(lambda: (signed.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5) or hb).base_mode
+                        & 128 != 0, 5.0)
+    finally:
+        for c in conns:
+            c.close()
+        _stop(proc)
+        log.close()
+        monkeypatch.delenv("MAVLINK20")
+        mavutil.set_dialect("all")  # mavutil's default again, for whoever imports it next in this process
+    out = (tmp_path / "mock.log").read_text(errors="replace")
+    assert "MAVLink signing on" in out and "dropped COMMAND_LONG (unsigned)" in out, out[-2000:]
+    assert KEY.hex() not in out
+
+
+def test_a_signed_flight_completes(tmp_path) -> None:
+    """``fly --signing``: three vehicles, 10 s of formation, every mock and controller signed, nothing rejected.
+    ROS_DOMAIN_ID 94, port offset 5500."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration",
+                             "10", "--out", str(out), "--domain-id", "94", "--port-offset", "5500", "--signing",
+                             "--no-plots"], cwd=REPO, env=_env(94), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    try:
+        text, _ = proc.communicate(timeout=180.0)
+    finally:
+        _stop(proc)
+    console = text.decode(errors="replace")
+    assert proc.returncode == 0, console[-3000:]
+    key_file = out / "mavlink_signing.key"
+    assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
+    key = read_key_file(str(key_file))
+    assert json.loads((out / "summary.json").read_text())["ok"] is True
+    plan = json.loads((out / "plan.json").read_text())
+    assert [p["parameters"]["signing_key_file"] for p in plan["processes"]] == [str(key_file.resolve())] * 2
+    logs = {p.name: p.read_text(errors="replace") for p in (out / "logs").iterdir()}
+    assert logs["mock_fleet.log"].count("MAVLink signing on") == 3
+    assert "0 rejected by signing" in logs["mock_fleet.log"]
+    assert logs["formation.log"].count("MAVLink 2 signing on") == 3
+    assert "MAVLink signing: dropped" not in logs["formation.log"]
+    assert all(key.hex() not in t for t in [console, *logs.values()])

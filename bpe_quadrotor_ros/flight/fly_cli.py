@@ -10,6 +10,9 @@ for the mission (take-off, formation for ``--duration`` s, landing) to end, stop
 ``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
 (the message names the process), 2 on a bad command line or config.
 
+Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavlink_signing.key``, mode 0600) and
+passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
+
 Isolation: ``--domain-id`` / ``BPE_FLY_DOMAIN_ID`` (default: a free id in 90-99, locked for the flight),
 ``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
 """
@@ -34,6 +37,7 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 ALL_VEHICLES = 0  # the ID of ``all:NAME=VALUE``
+SIGNING_KEY_NAME = "mavlink_signing.key"  # fly --signing writes the key here, in the output folder
 
 
 def _param(text: str) -> tuple[int, str, ParamValue]:
@@ -71,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
                         "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01")
     p.add_argument("--mavlink-fault-seed", type=int, default=0, help="seed of the fault relay (default 0)")
+    p.add_argument("--signing", action="store_true",
+                   help="MAVLink 2 signing: a new random key in OUT/" + SIGNING_KEY_NAME + " (mode 0600) for every "
+                        "mock and controller (docs/px4.md section 12)")
     return p
 
 
@@ -128,6 +135,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
             mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
             layout=args.layout)
+        key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
+        if key_path is not None:
+            kwargs["signing_key_file"] = str(key_path)
         if args.mavlink_fault:
             from bpe_quadrotor_ros.flight.relay import parse_faults, plan_with_relay
 
@@ -143,6 +153,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if key_path is not None:
+        from bpe_quadrotor_ros.mavlink.signing import write_key_file
+
+        key_path.unlink(missing_ok=True)  # a new key for every flight
+        write_key_file(str(key_path))
+        print(f"[fly] MAVLink signing on: key file {key_path} (mode 0600)")
     write_plan(out / "plan.json", plan, python)
     recording = out / "flight.mcap"
     print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, layout {plan.layout}, "

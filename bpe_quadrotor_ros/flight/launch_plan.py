@@ -241,6 +241,7 @@ def plan_formation(
     mock_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
     controller_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
     layout: str = LAYOUT_FLEET,
+    signing_key_file: str | None = None,
 ) -> LaunchPlan:
     """The processes of one formation flight.
 
@@ -256,6 +257,8 @@ def plan_formation(
         controller_parameters: extra leader/follower parameters per vehicle id (the formation process gets them
             as per-node sections of a params file).
         layout: ``"fleet"`` (mock_fleet + formation, the default) or ``"per-vehicle"`` (a process per node).
+        signing_key_file: MAVLink 2 signing: the key file every mock and every controller gets as
+            ``signing_key_file`` (docs/px4.md section 12); None: unsigned. The plan holds the path, never the key.
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
@@ -289,6 +292,10 @@ def plan_formation(
 
     p0 = config.trajectory.sample(0.0)[0]  # (n, 3) desired positions at t = 0 [m, NED], rows by id
     common: list[tuple[str, ParamValue]] = [("config_file", str(config_file)), ("mavlink_port_offset", port_offset)]
+    if signing_key_file is not None:
+        if not signing_key_file:
+            raise ConfigError("signing_key_file: empty path")
+        common.append(("signing_key_file", str(signing_key_file)))
     ctrl_common: list[tuple[str, ParamValue]] = [*common, ("duration_s", duration)]
     if mock_vehicles:
         ctrl_common.append(("home_amsl_m", MOCK_HOME_AMSL_M))

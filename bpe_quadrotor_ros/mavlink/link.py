@@ -382,6 +382,9 @@ class VehicleLink:
             self._transport = open_transport(self._ep)
         self._started = True
         self._t0 = self._clock()
+        if self._signer is not None:
+            self._log(f"link {self.endpoint!r}: MAVLink 2 signing on (link id {self._signer.link_id}): everything sent "
+                      "is signed, unsigned/badly signed/replayed frames are dropped")
         for target, name in ((self._read_loop, "reader"), (self._tick_loop, "ticker")):
             th = threading.Thread(target=target, name=f"mavlink-{name}-{self.target_system}", daemon=True)
             th.start()
