@@ -13,6 +13,7 @@ import sys
 import time
 import zipfile
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from bpe_quadrotor_ros.config import (
 )
 from bpe_quadrotor_ros.control.bpe import bpe_mu
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
 REPORT_TIMES_S = (20.0, 40.0, 60.0)
@@ -84,7 +86,26 @@ def summarize(cfg: FormationConfig, res: SimResult, options: SimOptions) -> dict
             "tilt_saturated_fraction": float(res.tilt_saturated[:, r].mean()),
             "inside_safety_radius_samples": int(res.inside_safety_radius[:, r].sum()),
         }
+    effects: dict[str, Any] = {}
+    if options.sampled:  # the sampled-data effects of a flight (--like-mock)
+        effects = {
+            k: getattr(options, k)
+            for k in (
+                "mocap_hz",
+                "mocap_latency",
+                "control_jitter",
+                "command_latency",
+                "autopilot_hz",
+                "autopilot_early",
+                "integrator",
+                "mavlink_float32",
+                "max_rate",
+                "rate_tau",
+            )
+        }
+        effects["thrust_curve"] = None if options.thrust_curve is None else type(options.thrust_curve).__name__
     return {
+        **({"flight_effects": effects} if effects else {}),
         "config": cfg.source,
         "name": cfg.name,
         "duration_s": float(res.t[-1]),
@@ -187,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, help="seed of the initial errors (default: the config's sim.seed)")
     p.add_argument("--rate-tau", type=float, help="body-rate lag time constant [s] (default: the config's)")
+    p.add_argument(
+        "--like-mock",
+        action="store_true",
+        help="fly the effects of a scripts/fly flight on mock_fleet (README, error budget): the config's control and "
+        "motion-capture rates, sample and hold, the mock's 100 Hz loop and 250 Hz physics, latencies, thrust curve; "
+        "--dt, --control-hz and --rate-tau still override",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress or result lines")
     return p
@@ -196,7 +224,7 @@ def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
     """Simulation options from the config's sim section and the command line."""
     s = cfg.sim
     _check_cli(cfg, args)
-    return SimOptions(
+    opts = SimOptions(
         duration=args.duration if args.duration is not None else cfg.mission.duration_s,
         dt=args.dt if args.dt is not None else s.dt,
         control_hz=args.control_hz,
@@ -205,6 +233,44 @@ def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
         position_offset=s.initial_position_offset_m,
         velocity_offset=s.initial_velocity_offset_mps,
         seed=args.seed if args.seed is not None else s.seed,
+    )
+    if getattr(args, "like_mock", False):
+        opts = like_mock(cfg, opts)
+        overrides = {"dt": args.dt, "control_hz": args.control_hz, "rate_tau": args.rate_tau}
+        opts = replace(opts, **{k: v for k, v in overrides.items() if v is not None})
+    return opts
+
+
+# Timing of a mock flight that the mock does not set: estimates for this machine (README, error budget).
+MOCK_MOCAP_LATENCY_S = 0.0003  # capture -> the controller's tick (DDS on loopback)
+MOCK_CONTROL_JITTER_S = 0.001  # scale of the control timer's lateness
+MOCK_COMMAND_LATENCY_S = 0.001  # tick -> the mock (the law of every node of the formation process, MAVLink UDP)
+MOCK_PHYSICS_HZ = 250.0  # nodes/mock_fleet.py physics_hz and loop_hz defaults (test_error_budget holds them equal)
+MOCK_LOOP_HZ = 100.0
+
+
+def like_mock(cfg: FormationConfig, base: SimOptions) -> SimOptions:
+    """``base`` with every effect of a ``scripts/fly`` flight on ``mock_fleet`` (the error budget's last row): the
+    config's control rate and motion-capture rate (sample and hold), the mock's loop (and its order), its physics
+    (midpoint step at 250 Hz, 20 ms rate lag), the thrust round trip through the vehicle's curve, float32 on the wire,
+    the rate clip, and the estimated latencies and jitter above."""
+    mock = MockModelParams()
+    return replace(
+        base,
+        dt=1.0 / MOCK_PHYSICS_HZ,
+        control_hz=float(cfg.rates.control_hz),
+        rate_tau=mock.rate_tau,
+        thrust_tau=mock.thrust_tau,
+        mocap_hz=float(cfg.rates.mocap_hz),
+        mocap_latency=MOCK_MOCAP_LATENCY_S,
+        control_jitter=MOCK_CONTROL_JITTER_S,
+        command_latency=MOCK_COMMAND_LATENCY_S,
+        autopilot_hz=max(MOCK_LOOP_HZ, float(cfg.rates.mocap_hz)),  # mock_fleet raises loop_hz to mocap_hz
+        autopilot_early=True,
+        integrator=mock.integrator,
+        thrust_curve=cfg.agents[0].vehicle.thrust_curve,
+        mavlink_float32=True,
+        max_rate=MAX_RATE,
     )
 
 

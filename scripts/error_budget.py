@@ -38,12 +38,14 @@ import numpy as np  # noqa: E402
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
 from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
-from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
-
-# The mock fleet's defaults (nodes/mock_fleet.py COMMON_PARAMETERS: physics_hz, loop_hz; scripts/fly passes no
-# others). Kept here as numbers so the budget runs without ROS; test_error_budget.py holds them equal.
-MOCK_PHYSICS_HZ = 250.0
-MOCK_LOOP_HZ = 100.0
+from bpe_quadrotor_ros.simulate_cli import (  # noqa: E402
+    MOCK_COMMAND_LATENCY_S,
+    MOCK_CONTROL_JITTER_S,
+    MOCK_LOOP_HZ,
+    MOCK_MOCAP_LATENCY_S,
+    MOCK_PHYSICS_HZ,
+    sim_agents,
+)
 
 
 @dataclass(frozen=True)
@@ -68,9 +70,9 @@ def ladder(
     duration: float,
     *,
     seed: int = 0,
-    mocap_latency: float = 0.0003,
-    control_jitter: float = 0.001,
-    command_latency: float = 0.001,
+    mocap_latency: float = MOCK_MOCAP_LATENCY_S,
+    control_jitter: float = MOCK_CONTROL_JITTER_S,
+    command_latency: float = MOCK_COMMAND_LATENCY_S,
 ) -> list[tuple[str, SimOptions]]:
     """The cumulative rows (label, options); the first is today's offline figure, the last the mock as it flies now
     (the Euler row swapped for its fixed physics: that row's increment is against the row before Euler)."""
@@ -191,9 +193,9 @@ def main(argv: list[str] | None = None) -> int:
         " as scripts/fly)",
     )
     ap.add_argument("--seed", type=int, default=0, help="seed of the initial offsets, clock phase and jitter")
-    ap.add_argument("--mocap-latency", type=float, default=0.0003, help="capture -> controller [s] (estimate)")
-    ap.add_argument("--control-jitter", type=float, default=0.001, help="timer lateness scale [s] (estimate)")
-    ap.add_argument("--command-latency", type=float, default=0.001, help="tick -> mock [s] (estimate)")
+    ap.add_argument("--mocap-latency", type=float, default=MOCK_MOCAP_LATENCY_S, help="capture -> tick [s] (estimate)")
+    ap.add_argument("--control-jitter", type=float, default=MOCK_CONTROL_JITTER_S, help="tick lateness scale [s]")
+    ap.add_argument("--command-latency", type=float, default=MOCK_COMMAND_LATENCY_S, help="tick -> mock [s]")
     ap.add_argument(
         "--mock",
         type=Path,

@@ -59,6 +59,18 @@ def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: Mod
         assert len(changed) == 1  # one effect at a time, cumulatively
 
 
+def test_the_last_row_is_simulate_like_mock(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
+    from bpe_quadrotor_ros.simulate_cli import build_parser, like_mock, options_for
+
+    rows = eb.ladder(cfg, 30.0)
+    assert like_mock(cfg, rows[0][1]) == rows[-1][1]
+    args = build_parser().parse_args(["paper_flight", "--out", "x", "--duration", "30", "--like-mock", "--seed", "0"])
+    opts = options_for(cfg, args)
+    assert opts.sampled and opts.integrator == "midpoint" and opts.dt == 0.004 and opts.control_hz == 33.0
+    args = build_parser().parse_args(["paper_flight", "--out", "x", "--like-mock", "--dt", "0.002"])
+    assert options_for(cfg, args).dt == 0.002  # an explicit option still wins
+
+
 def test_table_of_a_short_budget(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
     rows = eb.run_rows(cfg, eb.ladder(cfg, 8.0), 4.0)
     assert len(rows) == 10 and all(set(r.rms) == {2, 3} for r in rows)
