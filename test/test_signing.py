@@ -360,6 +360,23 @@ def test_wrong_key_link_never_sees_the_vehicle() -> None:
         mock.close()
 
 
+def test_signed_link_refuses_an_unsigned_mock() -> None:
+    """A mock without a key sends unsigned frames: a signed link takes none of them as its vehicle's, and says why."""
+    offset = next(_offsets)
+    mock = SignedMock(offset, key=None)
+    link = _link(offset, KEY)
+    try:
+        link.start()
+        assert wait_for(lambda: link.counters()["signing_rejected"] >= 5)
+        with pytest.raises(LinkError, match="dropped by MAVLink signing"):
+            link.wait_heartbeat(0.3)
+        with mock._lock:
+            assert not mock.endpoint.latched  # the link never answered: it has no peer
+    finally:
+        link.close()
+        mock.close()
+
+
 def test_unsigned_link_gets_nothing_from_a_signed_mock() -> None:
     """An unsigned link hears the mock's signed frames (a key-less parser does not check), but the mock drops every
     command it sends: arming times out."""

@@ -439,7 +439,11 @@ class VehicleLink:
         with self._lock:
             heard = sorted(self._heard)
             nbytes = self.bytes_received
+            rejected = self.signing_rejected
         others = f"; heard (sysid, compid) {heard}" if heard else ""
+        if rejected:
+            others += (f"; {rejected} frames dropped by MAVLink signing: does the vehicle sign, with the same key? "
+                       "(docs/px4.md section 12)")
         raise LinkError(
             f"endpoint {self.endpoint!r}: no HEARTBEAT from system {self.target_system} component "
             f"{self.target_component} within {timeout_s} s ({nbytes} bytes received{others})"
