@@ -526,3 +526,58 @@ def test_a_signed_flight_completes(tmp_path) -> None:
     assert logs["formation.log"].count("MAVLink 2 signing on") == 3
     assert "MAVLink signing: dropped" not in logs["formation.log"]
     assert all(key.hex() not in t for t in [console, *logs.values()])
+
+
+def _mavsdk_cannot_arm(client_port: int) -> None:
+    """MAVSDK straight on the signed mock's port: it sees the vehicle (it does not check signatures), but its ARM
+    is dropped, unsigned, and times out."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+
+    sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        sdk.add_any_connection(f"udpin://127.0.0.1:{client_port}")
+        system = sdk.first_autopilot(20.0)
+        assert system is not None and system.get_system_id() == VEHICLE
+        with pytest.raises(Exception, match="(?i)timeout|time out|timed out"):
+            Action(system).arm()
+    finally:
+        sdk.destroy()
+
+
+def test_mavsdk_flies_a_signed_mock_through_the_signing_gateway(tmp_path) -> None:
+    """MAVSDK cannot sign (docs/px4.md section 12): directly it cannot arm a signed mock_vehicle; through
+    ``mavlink.signing_gateway`` with the key it flies it (connect, arm, take off, offboard, land).
+    ROS_DOMAIN_ID 96, port offset 5540 (MAVSDK listens on the vehicle's client port + 100)."""
+    pytest.importorskip("mavsdk", reason="mavsdk (PyPI, requirements-dev.txt) is not installed")
+    import subprocess
+    import sys
+
+    from mavsdk_flight import fly_px4_quad
+
+    key_file = str(tmp_path / "key")
+    write_key_file(key_file, KEY)
+    offset = 5540
+    ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
+    mavsdk_port = client_port + 100
+    logs = {n: open(tmp_path / f"{n}.log", "wb") for n in ("mock", "gateway")}  # noqa: SIM115 - closed below
+    procs = [subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p",
+                               f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
+                               "MIS_TAKEOFF_ALT:=1.5", "-p", f"signing_key_file:={key_file}"], cwd=REPO,
+                              env=_env(96), stdout=logs["mock"], stderr=subprocess.STDOUT)]
+    try:
+        _mavsdk_cannot_arm(client_port)
+        procs.append(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mavlink.signing_gateway",
+                                       "--key-file", key_file, "--vehicle-port", str(ap_port), "--listen-port",
+                                       str(client_port), "--client-port", str(mavsdk_port)], cwd=REPO,
+                                      env=_env(96), stdout=logs["gateway"], stderr=subprocess.STDOUT))
+        fly_px4_quad(mavsdk_port, VEHICLE)
+        assert all(p.poll() is None for p in procs)
+    finally:
+        for p in reversed(procs):
+            _stop(p)
+        for f in logs.values():
+            f.close()
+    gateway = (tmp_path / "gateway.log").read_text(errors="replace")
+    assert "frames signed to the vehicle" in gateway, gateway
+    assert KEY.hex() not in gateway + (tmp_path / "mock.log").read_text(errors="replace")
