@@ -4,8 +4,11 @@ publishes hostile messages on the topics the nodes read.
 
 Inputs: ``/vehicle{j}/mocap/pose`` (NaN, inf, huge, zero and unnormalised quaternions, extreme stamps),
 ``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (non-JSON, JSON of the wrong shape, huge strings,
-unknown phases), motion capture of vehicles nobody flies, and at the end a junk ``/formation/land`` text (any text
-lands the formation, by design). Seeded (``BPE_FUZZ_SEED``), bounded (about 4 s of fuzz at ~400 messages/s).
+unknown phases), motion capture of vehicles nobody flies, ``/formation/start`` times from 1901 to 2038 while the
+formation flies (after the leader's own start: a t0 far ahead announced before it would keep READY vehicles
+holding with no timeout, as mission.py applies start_timeout_s only while no t0 is known), and at the end a junk
+``/formation/land`` text (any text lands the formation, by design). Seeded (``BPE_FUZZ_SEED``), bounded (about
+4 s of fuzz at ~400 messages/s).
 
 Passes only if: every process stays alive through the fuzz; every vehicle's node keeps answering (its state
 message, valid JSON, keeps coming during and after the fuzz); no log holds a traceback or an "unexpected error";
@@ -81,6 +84,10 @@ class Hostile:
                       for k in ids}
         self.state = {k: self.node.create_publisher(String, f"/vehicle{k}/state", ros_io.STATUS_QOS) for k in IDS}
         self.land = self.node.create_publisher(String, "/formation/land", ros_io.LATCHED_QOS)
+        from builtin_interfaces.msg import Time
+
+        self.Time = Time
+        self.start = self.node.create_publisher(Time, "/formation/start", ros_io.LATCHED_QOS)
         self.states: dict[int, list[tuple[float, dict[str, Any]]]] = {k: [] for k in IDS}
         self.bad_states: list[str] = []
         for k in IDS:
@@ -106,9 +113,13 @@ class Hostile:
     def phase(self, k: int) -> str:
         return str(self.states[k][-1][1].get("phase")) if self.states[k] else ""
 
-    def burst(self, rng: np.random.Generator, n: int) -> None:
-        """``n`` hostile messages on random inputs."""
+    def burst(self, rng: np.random.Generator, n: int, start: bool = False) -> None:
+        """``n`` hostile messages on random inputs (``start``: the formation start too, one message in 20)."""
         for _ in range(n):
+            if start and rng.random() < 0.05:
+                sec = int(pick(rng, (0, -1, -(2**31), 2**31 - 1, int(time.time()) - 10**6, int(time.time()) + 10**6)))
+                self.start.publish(self.Time(sec=sec, nanosec=int(pick(rng, (0, 999_999_999, 2**32 - 1)))))
+                continue
             k = int(pick(rng, (*IDS, 9)))
             kind = int(rng.integers(3))
             if kind == 0:
@@ -184,7 +195,7 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
                   45.0, "FORMATION", group)
             end = time.monotonic() + FUZZ_S
             while time.monotonic() < end:
-                hostile.burst(rng, 8)
+                hostile.burst(rng, 8, start=True)
                 hostile.spin(0.02)
                 assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
             t2 = time.monotonic()

@@ -1,5 +1,6 @@
-"""The UDP fault-injection relay: the pure FaultModel (seeded, exact), fault parsing, the plan with a relay, and
-real relays: plain sockets through UdpRelay, and a vehicle link flying a real mock vehicle through the relay process.
+"""The UDP fault-injection relay: the pure FaultModel (flight/fault_model.py; seeded, exact), fault parsing, the
+plan with a relay, and real relays: plain sockets through UdpRelay, and a vehicle link flying a real mock vehicle
+through the relay process.
 
 MAVLink port offsets 6300-6390, ROS_DOMAIN_ID 97 (the mock publishes motion capture nobody reads).
 """
@@ -23,15 +24,8 @@ import pytest
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.relay import (
-    FaultModel,
-    FaultSpec,
-    UdpRelay,
-    link_endpoint,
-    link_port,
-    parse_faults,
-    plan_with_relay,
-)
+from bpe_quadrotor_ros.flight.fault_model import FaultModel, FaultSpec, parse_faults
+from bpe_quadrotor_ros.flight.relay import UdpRelay, link_endpoint, link_port, plan_with_relay
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
 

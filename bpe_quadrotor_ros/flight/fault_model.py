@@ -1,0 +1,168 @@
+"""The fault model of the UDP fault-injection relay, pure: what happens to each datagram in one direction (loss, delay,
+jitter, duplication, reordering), decided by a seeded generator for the time the caller passes in. No clock, no
+socket, no thread: the relay (:mod:`bpe_quadrotor_ros.flight.relay`) moves the datagrams.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from bpe_quadrotor_ros.errors import ConfigError
+
+DIRECTIONS = ("up", "down")  # up: vehicle -> link (HEARTBEAT, telemetry, ACKs); down: link -> vehicle
+MAX_QUEUE = 10_000  # datagrams held per direction; beyond it new ones are dropped (counted as overflow)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """What one direction of the relay does to each datagram.
+
+    Attributes:
+        loss: probability in [0, 1] that a datagram is lost.
+        delay_s: added delay [s], >= 0.
+        jitter_s: extra delay drawn uniformly in [0, jitter_s] per copy [s], >= 0; copies overtake each other when
+            it exceeds the gap between datagrams (as netem's jitter does).
+        duplicate: probability in [0, 1] that a datagram is delivered twice (each copy its own jitter).
+        reorder: probability in [0, 1] that a datagram is held back ``reorder_s`` more, so later ones overtake it.
+        reorder_s: the hold of a reordered datagram [s], >= 0.
+    """
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    reorder_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+                raise ConfigError(f"fault {f.name}: must be a finite number >= 0, got {v!r}")
+        for name in ("loss", "duplicate", "reorder"):
+            if getattr(self, name) > 1.0:
+                raise ConfigError(f"fault {name}: a probability in [0, 1], got {getattr(self, name)!r}")
+
+    @property
+    def active(self) -> bool:
+        """True if the direction changes anything."""
+        return self != FaultSpec()
+
+    def text(self) -> str:
+        """``loss=0.1,delay_s=0.05`` (only what differs from no fault); '' for none."""
+        base = FaultSpec()
+        return ",".join(f"{f.name}={getattr(self, f.name):g}" for f in fields(self)
+                        if getattr(self, f.name) != getattr(base, f.name))
+
+
+_ALIASES = {"delay": "delay_s", "jitter": "jitter_s", "dup": "duplicate", "duplication": "duplicate"}
+
+
+def parse_faults(items: Sequence[str]) -> dict[str, FaultSpec]:
+    """Per direction, from ``[up:|down:]name=value,name=value`` items (no prefix: both directions).
+
+    Names: ``loss``, ``delay_s`` (``delay``), ``jitter_s`` (``jitter``), ``duplicate`` (``dup``), ``reorder``,
+    ``reorder_s``; later items override earlier ones. Example: ``loss=0.1`` ``down:delay=0.05,jitter=0.01``.
+
+    Raises:
+        ConfigError: an unknown direction or name, or a bad value.
+    """
+    values: dict[str, dict[str, float]] = {d: {} for d in DIRECTIONS}
+    known = {f.name for f in fields(FaultSpec)}
+    for item in items:
+        m = re.fullmatch(r"(?:(\w+):)?(.*)", item.strip())
+        assert m is not None
+        where = m.group(1)
+        if where is not None and where not in DIRECTIONS:
+            raise ConfigError(f"fault {item!r}: direction must be up or down, got {where!r}")
+        for part in filter(None, (p.strip() for p in m.group(2).split(","))):
+            name, sep, raw = part.partition("=")
+            name = _ALIASES.get(name.strip(), name.strip())
+            if not sep or name not in known:
+                raise ConfigError(f"fault {part!r}: expected NAME=VALUE with NAME one of {', '.join(sorted(known))}")
+            try:
+                value = float(raw)
+            except ValueError:
+                raise ConfigError(f"fault {part!r}: {raw!r} is not a number") from None
+            for d in (where,) if where else DIRECTIONS:
+                values[d][name] = value
+    return {d: FaultSpec(**values[d]) for d in DIRECTIONS}
+
+
+@dataclass
+class FaultStats:
+    """Counters of one direction."""
+
+    received: int = 0
+    lost: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    overflow: int = 0
+    delivered: int = 0
+
+
+@dataclass
+class FaultModel:
+    """One direction of the relay, pure: :meth:`push` a datagram at ``now``, :meth:`due` takes what is due.
+
+    Args:
+        spec: what happens to each datagram.
+        rng: the generator every random decision draws from (seed it for a reproducible run).
+    """
+
+    spec: FaultSpec
+    rng: np.random.Generator
+    stats: FaultStats = field(default_factory=FaultStats)
+    _heap: list[tuple[float, int, bytes]] = field(default_factory=list)
+    _seq: int = 0
+
+    def push(self, now: float, data: bytes) -> None:
+        """A datagram arrives at ``now`` [s]: lose it, or schedule its copy (copies)."""
+        s, st = self.spec, self.stats
+        st.received += 1
+        if s.loss > 0.0 and self.rng.random() < s.loss:
+            st.lost += 1
+            return
+        copies = 1
+        if s.duplicate > 0.0 and self.rng.random() < s.duplicate:
+            copies = 2
+            st.duplicated += 1
+        held = 0.0
+        if s.reorder > 0.0 and self.rng.random() < s.reorder:
+            held = s.reorder_s
+            st.reordered += 1
+        for _ in range(copies):
+            if len(self._heap) >= MAX_QUEUE:
+                st.overflow += 1
+                continue
+            jitter = float(self.rng.uniform(0.0, s.jitter_s)) if s.jitter_s > 0.0 else 0.0
+            heapq.heappush(self._heap, (now + s.delay_s + jitter + held, self._seq, data))
+            self._seq += 1
+
+    def due(self, now: float) -> list[bytes]:
+        """The datagrams due at ``now`` [s], in the order they are due (ties: the order they came)."""
+        out: list[bytes] = []
+        heap = self._heap
+        while heap and heap[0][0] <= now:
+            out.append(heapq.heappop(heap)[2])
+        self.stats.delivered += len(out)
+        return out
+
+    def next_due(self) -> float:
+        """When the next datagram is due [s]; inf if none is held."""
+        return self._heap[0][0] if self._heap else math.inf
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+
+def models_for(specs: Mapping[str, FaultSpec], seed: int, vehicle_id: int) -> dict[str, FaultModel]:
+    """The up and down models of one vehicle; each draws from ``default_rng([seed, vehicle_id, direction])``."""
+    return {d: FaultModel(specs.get(d, FaultSpec()), np.random.default_rng([seed, vehicle_id, i]))
+            for i, d in enumerate(DIRECTIONS)}
