@@ -479,8 +479,11 @@ def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeyp
         for _ in range(3):
             plain.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         assert plain.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0) is None
-        signed.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        ack = signed.recv_match(type="COMMAND_ACK", blocking=True, timeout=5.0)
+        ack = None
+        deadline = time.monotonic() + 15.0
+        while ack is None and time.monotonic() < deadline:  # resent every 0.5 s, as MAVSDK retries a command
+            signed.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            ack = signed.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
         assert ack is not None and ack.result == 0 and ack._signed
         assert wait_for(lambda: (signed.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5) or hb).base_mode
                         & 128 != 0, 5.0)
