@@ -87,6 +87,9 @@ def test_key_file_reading_and_writing(tmp_path) -> None:
         with pytest.raises(ConfigError, match=why) as exc:
             read_key_file(str(bad))
         assert secret not in str(exc.value) and "abab" not in str(exc.value)  # the key is never printed
+    (tmp_path / "zero").write_text("0" * 64)
+    with pytest.raises(ConfigError, match="all-zero"):
+        read_key_file(str(tmp_path / "zero"))
     with pytest.raises(ConfigError, match="cannot read"):
         read_key_file(str(tmp_path / "missing"))
     assert "key" not in repr(Signer(key)).replace("Signer", "")  # no key in the repr either

@@ -70,8 +70,8 @@ def read_key_file(path: str) -> bytes:
     """The 32-byte secret key from ``path``: 64 hexadecimal characters (surrounding white space allowed).
 
     Raises:
-        ConfigError: unreadable file, or not exactly 64 hex characters. The message names the file and the problem,
-            never the file's content.
+        ConfigError: unreadable file, not exactly 64 hex characters, or an all-zero key (PX4 reads a blank key as
+            "signing off"). The message names the file and the problem, never the file's content.
     """
     if not isinstance(path, str) or not path:
         raise ConfigError("signing_key_file: expected a path")
@@ -88,7 +88,11 @@ def read_key_file(path: str) -> bytes:
             f"signing_key_file {path!r}: expected the 32-byte key as 64 hex characters, got "
             f"{len(text)} characters" + ("" if re.fullmatch(rb"[0-9a-fA-F]*", text) else " with non-hex ones")
         )
-    return bytes.fromhex(text.decode("ascii"))
+    key = bytes.fromhex(text.decode("ascii"))
+    if not any(key):
+        raise ConfigError(f"signing_key_file {path!r}: an all-zero key means 'signing off' to PX4 (a blank key); "
+                          "use a random key, or no signing_key_file for no signing")
+    return key
 
 
 def write_key_file(path: str, key: bytes | None = None) -> bytes:
