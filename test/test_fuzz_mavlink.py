@@ -220,6 +220,13 @@ def fuzz_autopilot(rig: Rig, test: str, n: int, streaming: bool) -> dict[str, in
     return seen
 
 
+def bounded_log(rig: Rig) -> None:
+    """Log causes stay few whatever arrives (one per kind of problem, never one per message id or value)."""
+    causes = list(rig.ap.log.counts)
+    assert not [c for c in causes if "UNKNOWN_" in c], [c for c in causes if "UNKNOWN_" in c][:5]
+    assert len(causes) < len(ALL_TYPES) + 60, len(causes)
+
+
 def answering(rig: Rig) -> None:
     """The mock still answers: telemetry flows and a command is acknowledged."""
     n = len(rig.rx)
@@ -235,6 +242,7 @@ def test_fuzz_autopilot_on_the_ground() -> None:
     rig = Rig()
     seen = fuzz_autopilot(rig, "ground", 1500, streaming=False)
     assert min(seen.values()) > 50, seen  # every class of input was exercised
+    bounded_log(rig)
     answering(rig)
 
 
@@ -243,6 +251,7 @@ def test_fuzz_autopilot_in_offboard() -> None:
     rig.fly_offboard()
     seen = fuzz_autopilot(rig, "offboard", 1500, streaming=True)
     assert min(seen.values()) > 50, seen
+    bounded_log(rig)
     answering(rig)
 
 

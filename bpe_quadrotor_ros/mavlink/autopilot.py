@@ -642,6 +642,9 @@ class MockAutopilot:
             return self._on_param(msg)
         if kind in _VISION_INPUTS or kind in _SILENT:
             return []
+        if kind.startswith("UNKNOWN"):  # one cause for all of them: 2^24 ids must not make 2^24 log lines
+            self.log("messages of unknown ids ignored (no CRC_EXTRA known)", kind)
+            return []
         self.log(f"{kind} ignored (not handled by the mock)")
         return []
 
