@@ -229,6 +229,29 @@ def test_invalid_quaternion_holds_current_rates_not_the_old_setpoint() -> None:
     assert any("invalid quaternion" in m for m in rig.ap.log.messages)
 
 
+def test_position_target_signal_follows_px4s_receiver() -> None:
+    """docs/px4.md section 3: a SET_POSITION_TARGET_LOCAL_NED is a signal only if some used axis is not NaN, in
+    LOCAL_NED or BODY_NED, and not with FORCE_SET; the mask alone is not enough."""
+
+    def signal(mask: int, frame: int = 1, xyz: tuple[float, float, float] = (0.0, 0.0, -1.0),
+               vel: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> bool:
+        rig = Rig()
+        rig.send(rig.cli.set_position_target_local_ned_encode(0, SYSID, 1, frame, mask, *xyz, *vel, 0.0, 0.0, 0.0,
+                                                              0.0, 0.0))
+        return rig.ap.offboard_ok(rig.t)
+
+    pos_only = 0b110111111000  # velocity, acceleration, yaw, yaw rate ignored
+    assert signal(pos_only)
+    assert not signal(pos_only, xyz=(NAN, NAN, NAN))  # every used axis NaN: PX4 says "invalid"
+    assert signal(pos_only, xyz=(NAN, 1.0, -1.0))  # one finite axis is enough
+    assert not signal(pos_only, frame=7)  # LOCAL_OFFSET_NED: unsupported frame
+    vel_only = 0b110111000111
+    assert signal(vel_only, frame=8)  # BODY_NED velocity
+    assert not signal(vel_only, frame=8, vel=(NAN, NAN, NAN))
+    assert not signal(0b110000111111 | 512)  # acceleration with FORCE_SET: not supported
+    assert not signal(0b111111111111)  # everything ignored
+
+
 def test_commands_for_other_targets_are_ignored_without_ack() -> None:
     rig = Rig()
     assert rig.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=(SYSID + 1, 1)) == []

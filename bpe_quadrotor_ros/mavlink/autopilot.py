@@ -850,18 +850,41 @@ class MockAutopilot:
             self.log("SET_POSITION_TARGET_LOCAL_NED for another system ignored", f"target {msg.target_system}")
             return
         m = int(msg.type_mask)
-        pos = not (m & 7)
-        vel = not (m & 56)
-        acc = not (m & 448)
+        # PX4's receiver (docs/px4.md section 3): each axis is NaN where its ignore bit is set, else the value sent;
+        # position / velocity / acceleration count when not all three axes are NaN. Only LOCAL_NED and BODY_NED are
+        # read (BODY_NED: velocity and acceleration, rotated; a partial vector has zeros for the ignored axes).
+        frame = int(msg.coordinate_frame)
+        raw = [float(v) for v in (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz)]
+        axes = [math.nan if m & (1 << i) else v for i, v in enumerate(raw)]
+        if frame == mavlink2.MAV_FRAME_LOCAL_NED:
+            pos_v, vel_v, acc_v = axes[0:3], axes[3:6], axes[6:9]
+        elif frame == mavlink2.MAV_FRAME_BODY_NED:
+            c, s_ = math.cos(self._yaw()), math.sin(self._yaw())
+            body = [0.0 if m & (1 << i) else v for i, v in enumerate(raw)]
+            vel_v = ([c * body[3] - s_ * body[4], s_ * body[3] + c * body[4], body[5]] if not m & 56
+                     else [math.nan] * 3)
+            acc_v = list(self.model.R @ np.array(body[6:9])) if not m & 448 else [math.nan] * 3
+            pos_v = [math.nan] * 3
+        else:
+            self.log("SET_POSITION_TARGET_LOCAL_NED coordinate frame unsupported (no offboard signal)", f"{frame}")
+            return
+        pos, vel, acc = (not all(math.isnan(v) for v in vec) for vec in (pos_v, vel_v, acc_v))
+        if acc and m & 512:  # FORCE_SET
+            self.log("SET_POSITION_TARGET_LOCAL_NED force not supported (no offboard signal)", f"type_mask {m}")
+            return
         if not (pos or vel or acc):
+            self.log("SET_POSITION_TARGET_LOCAL_NED invalid: no position, velocity or acceleration (no offboard "
+                     "signal)", f"type_mask {m}")
             return
         self._last_ocm = now
         self._ocm_rates_only = False
         if self.nav.name != "OFFBOARD":
             return
-        if msg.coordinate_frame != mavlink2.MAV_FRAME_LOCAL_NED:
-            self.log("SET_POSITION_TARGET_LOCAL_NED frame other than LOCAL_NED ignored", f"{msg.coordinate_frame}")
+        if frame != mavlink2.MAV_FRAME_LOCAL_NED:
+            self.log("SET_POSITION_TARGET_LOCAL_NED in BODY_NED (velocity/acceleration): mock holds position")
+            self._offboard_sp = PositionSetpoint(self._entry_p.copy(), self._hold_yaw)
             return
+        pos = not (m & 7)
         target = np.array([float(msg.x), float(msg.y), float(msg.z)])
         yaw = float(msg.yaw) if not m & 1024 and _finite(float(msg.yaw)) else self._hold_yaw
         if not pos or not np.all(np.isfinite(target)):
