@@ -251,7 +251,8 @@ MOCK_LOOP_HZ = 100.0
 
 def like_mock(cfg: FormationConfig, base: SimOptions) -> SimOptions:
     """``base`` with every effect of a ``scripts/fly`` flight on ``mock_fleet`` (the error budget's last row): the
-    config's control rate and motion-capture rate (sample and hold), the mock's loop (and its order), its physics
+    config's control rate and motion-capture rate (sample and hold), the mock's loop (a command acts at its next
+    iteration), its physics
     (midpoint step at 250 Hz, 20 ms rate lag), the thrust round trip through the vehicle's curve, float32 on the wire,
     the rate clip, and the estimated latencies and jitter above."""
     mock = MockModelParams()
@@ -266,7 +267,6 @@ def like_mock(cfg: FormationConfig, base: SimOptions) -> SimOptions:
         control_jitter=MOCK_CONTROL_JITTER_S,
         command_latency=MOCK_COMMAND_LATENCY_S,
         autopilot_hz=max(MOCK_LOOP_HZ, float(cfg.rates.mocap_hz)),  # mock_fleet raises loop_hz to mocap_hz
-        autopilot_early=True,
         integrator=mock.integrator,
         thrust_curve=cfg.agents[0].vehicle.thrust_curve,
         mavlink_float32=True,

@@ -7,12 +7,13 @@
 Starts from the offline figure (the law's command held at the control rate, a first-order body-rate lag, RK4) and adds
 the effects of ``scripts/fly`` on ``mock_fleet`` one at a time, cumulatively, with the mock's own parameters: the
 motion-capture rate (sample and hold), its latency, the control timer's jitter, the command's latency (the law and
-MAVLink over UDP), the mock's 100 Hz loop (a command acts at its next iteration) and the order of that loop (the
-received setpoint flies from the previous iteration on), the mock's fixed-step physics (semi-implicit Euler before
-the fix, the midpoint step now), and the thrust round trip (thrust curve to [0, 1] and back, float32 on the wire,
-rate clip). Each row prints the RMS position error per follower over ``[rms_window_start, duration]`` (the window
-``scripts/fly`` reports in summary.json) and what the row added. ``--mock DIR`` reads the summary.json of mock flights
-of the same config, duration and window, prints their median and the ratio of the last offline row to it.
+MAVLink over UDP), the mock's 100 Hz loop (a command acts at its next iteration), the thrust round trip (thrust
+curve to [0, 1] and back, float32 on the wire, rate clip) and the mock's fixed-step physics (the midpoint step). Two
+last rows show the mock before its two fixes: its loop let a received setpoint fly from the previous iteration on,
+before it arrived, and its physics was a semi-implicit Euler step. Each row prints the RMS position error per
+follower over ``[rms_window_start, duration]`` (the window ``scripts/fly`` reports in summary.json) and what the row
+added. ``--mock DIR`` reads the summary.json of mock flights of the same config, duration and window, prints their
+median and the ratio of the "mock now" row to it.
 
 The main job adds no noise (mocap_pos_std = mocap_vel_std = 0, no dropout), so no row for it. Latencies and jitter
 that the mock does not set are estimates for this machine (the flight's summary.json timing: timer period error
@@ -102,13 +103,14 @@ def ladder(
         ),
         (f"+ command latency {command_latency * 1e3:g} ms (law, MAVLink UDP)", {"command_latency": command_latency}),
         (f"+ mock loop {loop_hz:g} Hz: a command acts at its next iteration", {"autopilot_hz": loop_hz}),
-        ("+ mock loop order: the command flies from the iteration before", {"autopilot_early": True}),
-        (f"+ mock physics before the fix: semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
         (
             "+ thrust curve round trip, float32 on the wire, rate clip",
             {"thrust_curve": curve, "mavlink_float32": True, "max_rate": MAX_RATE},
         ),
-        (f"= the mock now: its physics fixed (midpoint step {MOCK_PHYSICS_HZ:g} Hz)", {"integrator": "midpoint"}),
+        (f"= the mock now: fixed-step physics (midpoint step {MOCK_PHYSICS_HZ:g} Hz)", {"integrator": "midpoint"}),
+        # What the mock did before its two fixes (both flattered or hurt the tracking in ways no vehicle does):
+        ("  mock before its fixes: + the command flew from the iteration before it arrived", {"autopilot_early": True}),
+        (f"  mock before its fixes: + semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
     ]
     rows = []
     for label, change in steps:
@@ -150,15 +152,19 @@ def read_mock(
     return out
 
 
+def mock_now(rows: list[Row]) -> Row:
+    """The row that models the mock as it is (its label starts with "="); the rows after it are its history."""
+    return next(r for r in rows if r.label.startswith("="))
+
+
 def format_table(rows: list[Row], mock: dict[int, list[float]] | None = None) -> str:
     """The budget as a Markdown table: RMS per follower [mm] and the increment over the previous row."""
     ids = sorted(rows[0].rms)
     head = "| effect (cumulative) | " + " | ".join(f"follower {a} RMS [mm] (+ added)" for a in ids) + " |"
     lines = [head, "|---|" + "---|" * len(ids)]
     prev: dict[int, float] | None = None
-    for i, r in enumerate(rows):
-        # the last row replaces the Euler row's physics: its increment is against the row before Euler
-        base = rows[-4].rms if i == len(rows) - 1 and len(rows) >= 4 else prev
+    for r in rows:
+        base = prev  # cumulative: each row adds its effect to the row above
         cells = []
         for a in ids:
             v = r.rms[a] * 1e3
@@ -176,8 +182,9 @@ def format_table(rows: list[Row], mock: dict[int, list[float]] | None = None) ->
                 else "-"
             )
         lines.append("| mock flights (`scripts/fly`, summary.json) | " + " | ".join(cells) + " |")
-        cells = [f"{rows[-1].rms[a] / statistics.median(mock[a]):.2f}" if mock.get(a) else "-" for a in ids]
-        lines.append("| last offline row / mock median | " + " | ".join(cells) + " |")
+        now = mock_now(rows)
+        cells = [f"{now.rms[a] / statistics.median(mock[a]):.2f}" if mock.get(a) else "-" for a in ids]
+        lines.append("| offline like the mock now / mock median | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

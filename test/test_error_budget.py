@@ -49,12 +49,15 @@ def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: Mod
     assert not first.sampled
     assert (first.control_hz, first.rate_tau, first.dt, first.duration) == (33.0, 0.02, 0.004, 30.0)
     assert rows[1][1].mocap_hz == cfg.rates.mocap_hz
-    last = rows[-1][1]
-    assert last.integrator == "midpoint" and last.autopilot_early and last.autopilot_hz == 100.0
-    assert last.thrust_curve is not None and last.mavlink_float32
-    assert rows[-2][1].integrator == "euler"  # the mock before its physics was fixed
-    fields = ("mocap_hz", "mocap_latency", "control_jitter", "command_latency", "autopilot_hz", "autopilot_early")
-    for (_, a), (_, b) in zip(rows[:7], rows[1:7], strict=False):
+    now = next(o for label, o in rows if label.startswith("="))
+    assert now.integrator == "midpoint" and not now.autopilot_early and now.autopilot_hz == 100.0
+    assert now.thrust_curve is not None and now.mavlink_float32
+    # after it, the mock's history: the command flying before it arrived, then the Euler physics
+    assert rows[-2][1].autopilot_early and rows[-2][1].integrator == "midpoint"
+    assert rows[-1][1].autopilot_early and rows[-1][1].integrator == "euler"
+    fields = ("mocap_hz", "mocap_latency", "control_jitter", "command_latency", "autopilot_hz", "autopilot_early",
+              "integrator", "thrust_curve")
+    for (_, a), (_, b) in zip(rows, rows[1:], strict=False):
         changed = [f for f in fields if getattr(a, f) != getattr(b, f)]
         assert len(changed) == 1  # one effect at a time, cumulatively
 
@@ -63,7 +66,7 @@ def test_the_last_row_is_simulate_like_mock(eb: ModuleType, cfg) -> None:  # typ
     from bpe_quadrotor_ros.simulate_cli import build_parser, like_mock, options_for
 
     rows = eb.ladder(cfg, 30.0)
-    assert like_mock(cfg, rows[0][1]) == rows[-1][1]
+    assert like_mock(cfg, rows[0][1]) == next(o for label, o in rows if label.startswith("="))
     args = build_parser().parse_args(["paper_flight", "--out", "x", "--duration", "30", "--like-mock", "--seed", "0"])
     opts = options_for(cfg, args)
     assert opts.sampled and opts.integrator == "midpoint" and opts.dt == 0.004 and opts.control_hz == 33.0
@@ -79,7 +82,7 @@ def test_table_of_a_short_budget(eb: ModuleType, cfg) -> None:  # type: ignore[n
     lines = table.splitlines()
     assert len(lines) == 2 + 10 + 2
     assert "median of 3: 10.0, 12.0, 11.0" in lines[-2]
-    assert lines[-1].startswith("| last offline row / mock median |")
+    assert lines[-1].startswith("| offline like the mock now / mock median |")
 
 
 def test_mock_flights_must_match_duration_and_window(eb: ModuleType, cfg, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

@@ -176,17 +176,21 @@ class MockVehicleCore:
         return self.spec.vehicle_id
 
     def step(self, now: float, received: Iterable[MAVLinkMessage] = ()) -> StepOutput:
-        """One iteration at time ``now`` [s]: handle ``received`` messages, tick the autopilot, advance the physics
-        to ``now`` in fixed steps, and take a motion-capture sample if one is due.
+        """One iteration at time ``now`` [s]: advance the physics to ``now`` in fixed steps, handle ``received``
+        messages, tick the autopilot, and take a motion-capture sample if one is due.
 
-        The order is the one PX4 SITL's loop implies: commands act before the state machine runs, the physics flies
-        the setpoint of this instant, and the sample sees the state after the physics. If the caller fell behind by
-        more than the model's catch-up bound, the physics time jumps (counted in ``stats.skipped_s``, logged once);
-        a late motion-capture tick never bursts: the next one is a period after ``now``.
+        The order is causal: ``received`` arrived at some time since the previous iteration, so the physics up to
+        ``now`` flies the setpoint that was in force before it, and what arrived acts from ``now`` on (up to one
+        loop period late, never early; the other order let a setpoint fly the interval before it arrived, which
+        flattered the tracking by 1-2 mm: README, error budget). Commands act before the state machine runs, and
+        the sample sees the state at ``now``. If the caller fell behind by more than the model's catch-up bound, the
+        physics time jumps (counted in ``stats.skipped_s``, logged once); a late motion-capture tick never bursts:
+        the next one is a period after ``now``.
 
         Never raises on peer input: the autopilot ignores and logs what it cannot use.
         """
         ap = self.autopilot
+        steps, skipped, clamps = self.model.advance_to(now, ap.setpoint(now))
         replies: list[MAVLinkMessage] = []
         n_rx = 0
         for msg in received:
@@ -197,7 +201,6 @@ class MockVehicleCore:
         events = ap.events
         if events:
             ap.events = []
-        steps, skipped, clamps = self.model.advance_to(now, ap.setpoint(now))
         st = self.stats
         st.steps += steps
         st.rx_messages += n_rx
