@@ -72,7 +72,7 @@ def parse_state(data: str, t: float) -> PeerState:
         raise InputError(f"state message of {len(data)} characters (at most {MAX_STATE_BYTES})")
     try:
         obj = json.loads(data)
-    except ValueError as exc:
+    except (ValueError, RecursionError) as exc:  # RecursionError: nested deeper than the interpreter's stack
         raise InputError(f"state message is not JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise InputError(f"state message is a JSON {type(obj).__name__}, not an object")

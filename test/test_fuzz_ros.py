@@ -10,7 +10,8 @@ holding with no timeout, as mission.py applies start_timeout_s only while no t0 
 ``/formation/land`` text (any text lands the formation, by design). Seeded (``BPE_FUZZ_SEED``), bounded (about
 4 s of fuzz at ~400 messages/s).
 
-Passes only if: every process stays alive through the fuzz; every vehicle's node keeps answering (its state
+Passes only if: every process stays alive through the fuzz; no exception, raised or caught by a node's edge guard
+(``tick: ...Error``, ``input: ...Error`` lines); every vehicle's node keeps answering (its state
 message, valid JSON, keeps coming during and after the fuzz); no log holds a traceback or an "unexpected error";
 the mock never received a non-finite setpoint; and every vehicle ends safe: landed and disarmed after the land
 request, every controller exiting 0 or 1 (1: the safe path, which hostile motion capture may rightly cause).
@@ -99,7 +100,7 @@ class Hostile:
         def cb(msg: Any) -> None:
             try:
                 s = json.loads(msg.data)
-            except ValueError:
+            except (ValueError, RecursionError):
                 return  # our own junk (the state topic is shared)
             if isinstance(s, dict) and s.get("id") == k and "role" in s:  # the node's, not our junk
                 self.states[k].append((time.monotonic(), s))
@@ -145,6 +146,7 @@ class Hostile:
                     "", "null", "[]", "{}", "{\"phase\": 1}", "not json", "{" * 10_000, "\x00\xff",
                     json.dumps({"fuzz": 1, "phase": "READY", "id": 9999}), json.dumps({"phase": None, "fuzz": 1}),
                     "x" * 200_000, json.dumps([1, 2, 3]), "1e999", "NaN", json.dumps({"fuzz": 1, "ready": "yes"}),
+                    "[" * 5000, '{"id": 2, "phase": "READY", "faults": ' + "[" * 3000 + "]" * 3000 + "}",
                 ))
                 self.state[k].publish(self.String(data=text))
 
@@ -154,6 +156,85 @@ class Hostile:
         self.executor.shutdown(timeout_sec=0.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+
+
+def _random_json(rng: np.random.Generator, depth: int = 0) -> Any:
+    """A random JSON value: nested lists and objects, extreme numbers, odd strings."""
+    kind = int(rng.integers(7 if depth < 6 else 4))
+    if kind == 0:
+        return pick(rng, (None, True, False))
+    if kind == 1:
+        return pick(rng, (0, -1, 2**63, -(2**64), 10**400, 1e308, -0.0, 2, 3))
+    if kind == 2:
+        return float(pick(rng, DOUBLES)) if rng.random() < 0.5 else float(rng.normal())
+    if kind == 3:
+        return pick(rng, ("", "READY", "FORMATION", "\x00", "\u2603" * 50, "x" * 300))
+    if kind in (4, 5):
+        return [_random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 5)))]
+    keys = ("id", "phase", "healthy", "faults", "failures", "ready", "t0", "x")
+    return {pick(rng, keys): _random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 6)))}
+
+
+def test_fuzz_state_parser() -> None:
+    """health.parse_state (every node's reading of /vehicle{j}/state): random JSON documents, random text, deep
+    nesting, extreme numbers. Only InputError or a well-typed PeerState may come out."""
+    from bpe_quadrotor_ros.errors import InputError
+    from bpe_quadrotor_ros.health import MAX_STATE_BYTES, parse_state
+
+    fixed = ["[" * 5000, '{"id": 2, "phase": "X", "faults": ' + "[" * 3000 + "]" * 3000 + "}", "1e999", "NaN",
+             '{"id": 1e400, "phase": "X"}', '{"id": true, "phase": "X"}', '{"id": 2, "phase": "X", "faults": "ab"}',
+             "\ud800", "x" * (MAX_STATE_BYTES + 1), '{"id": 2, "phase": "X", "faults": [' + "1," * 5000 + "1]}"]
+    for case in range(1500):
+        rng = case_rng("state", case)
+        if case < len(fixed):
+            text = fixed[case]
+        elif case % 3 == 0:
+            text = bytes(rng.integers(0, 256, int(rng.integers(0, 200))).astype(np.uint8)).decode("latin-1")
+        else:
+            doc = _random_json(rng)
+            if rng.random() < 0.7:
+                doc = {"id": pick(rng, (1, 2, -5, 2**70)), "phase": pick(rng, ("READY", "", "Z" * 100)),
+                       **(doc if isinstance(doc, dict) else {"faults": doc})}
+            text = json.dumps(doc)
+        try:
+            st = parse_state(text, 1.0)
+        except InputError:
+            continue
+        except Exception as exc:  # noqa: BLE001 - the finding itself
+            pytest.fail(f"case state#{case} (BPE_FUZZ_SEED={SEED}): {type(exc).__name__}: {exc} from {text[:80]!r}")
+        assert isinstance(st.id, int) and isinstance(st.phase, str) and len(st.phase) <= 32
+        assert all(isinstance(f, str) and len(f) <= 200 for f in st.faults) and len(st.faults) <= 8
+
+
+def test_fuzz_mocap_conversions() -> None:
+    """ros_io's pose, twist and bearing conversions (every motion-capture sample goes through them) with every
+    extreme a float64 field can hold: they never raise, keep their shapes, and a quaternion that cannot be normalised
+    gives a NaN attitude (which the core rejects) rather than a wrong finite one."""
+    from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
+
+    from bpe_quadrotor_ros import ros_io
+
+    for case in range(2000):
+        rng = case_rng("mocap", case)
+        pose = PoseStamped()
+        p, q = pose.pose.position, pose.pose.orientation
+        p.x, p.y, p.z = (float(pick(rng, DOUBLES)) for _ in range(3))
+        w, x, y, z = (float(pick(rng, DOUBLES)) if rng.random() < 0.5 else float(rng.normal()) for _ in range(4))
+        q.w, q.x, q.y, q.z = w, x, y, z
+        p_ned, R = ros_io.pose_to_ned(pose)
+        assert p_ned.shape == (3,) and R.shape == (3, 3)
+        with np.errstate(over="ignore", invalid="ignore"):
+            n = math.sqrt(sum(v * v for v in (w, x, y, z))) if all(math.isfinite(v) for v in (w, x, y, z)) else 0.0
+        if np.all(np.isfinite(R)):
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-6), (case, (w, x, y, z), R)
+        else:
+            assert not (1e-100 < n < 1e100), (case, (w, x, y, z))  # only a degenerate quaternion fails
+        tw = TwistStamped()
+        tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = (float(pick(rng, DOUBLES)) for _ in range(3))
+        assert ros_io.twist_to_ned(tw).shape == (3,)
+        b = Vector3Stamped()
+        b.vector.x, b.vector.y, b.vector.z = (float(pick(rng, DOUBLES)) for _ in range(3))
+        assert ros_io.bearing_to_ned(b).shape == (3,)
 
 
 def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
@@ -212,6 +293,9 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
     where = f"BPE_FUZZ_SEED={SEED}; logs in {tmp_path / 'logs'}"
     for name, text in logs.items():
         assert "Traceback" not in text and "unexpected error" not in text, f"{name}: {where}"
+        # the nodes' edge guards turn an exception of a tick or of an input into a fault and log it: none may occur
+        guarded = re.findall(r"\]: ((?:tick|input): \w+(?:Error|Exception)\b.*)", text)
+        assert not guarded, f"{name}: exceptions caught by the node's guards: {guarded[:3]}; {where}"
     mock_log = "\n".join(t for n, t in logs.items() if n.startswith("mock"))
     assert "non-finite" not in mock_log, where
     for s in plan.controllers:
