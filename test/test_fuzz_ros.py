@@ -206,6 +206,25 @@ def test_fuzz_state_parser() -> None:
         assert all(isinstance(f, str) and len(f) <= 200 for f in st.faults) and len(st.faults) <= 8
 
 
+def test_a_recording_with_junk_states_still_reads(tmp_path: Path) -> None:
+    """The flight report reads every state message of a recording: junk and deeply nested JSON (published by anyone
+    on the domain during the flight) are kept as raw text, never an exception that loses the report."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from bpe_quadrotor_ros.flight.recorder import McapSink
+    from bpe_quadrotor_ros.flight.report import read_recording
+
+    sink = McapSink(tmp_path / "junk.mcap")
+    sink.add_channel("/vehicle2/state", "std_msgs/msg/String")
+    texts = ["[" * 5000, "not json", json.dumps({"id": 2, "phase": "READY"}), "1e999", "[1, 2]"]
+    for i, text in enumerate(texts):
+        sink.write("/vehicle2/state", serialize_message(String(data=text)), log_time_ns=10**9 * (i + 1))
+    sink.close()
+    rec = read_recording(tmp_path / "junk.mcap")
+    assert [s.get("phase") for _, s in rec.states[2]] == [None, None, "READY", None, None]
+
+
 def test_fuzz_mocap_conversions() -> None:
     """ros_io's pose, twist and bearing conversions (every motion-capture sample goes through them) with every
     extreme a float64 field can hold: they never raise, keep their shapes, and a quaternion that cannot be normalised

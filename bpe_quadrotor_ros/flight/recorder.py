@@ -429,7 +429,7 @@ class FlightMonitor:
             try:
                 state = json.loads(text)
                 phase = str(state.get("phase", "?")) if isinstance(state, dict) else str(state)
-            except ValueError:
+            except (ValueError, RecursionError):  # junk, or nested deeper than the interpreter's stack
                 phase = text[:20]
             self.phases[k] = phase
 

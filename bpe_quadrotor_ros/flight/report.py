@@ -179,7 +179,7 @@ def read_recording(path: Path) -> Recording:
             elif (k := _vehicle_of(topic, STATE_TOPIC)) is not None:
                 try:
                     state = json.loads(msg.data)
-                except ValueError:
+                except (ValueError, RecursionError):  # junk, or nested deeper than the interpreter's stack
                     state = {"raw": str(msg.data)}
                 states.setdefault(k, []).append((t_log, state if isinstance(state, dict) else {"value": state}))
             elif (k := _vehicle_of(topic, TERMS_TOPIC)) is not None:
