@@ -21,6 +21,7 @@ from bpe_quadrotor_ros.mavlink.mock_core import (
     MockVehicleCore,
     VehicleSpec,
 )
+from bpe_quadrotor_ros.sim.mock_model import MAX_CATCH_UP_S
 
 NAN = math.nan
 LOOP_DT = 0.01  # the nodes' default 100 Hz loop
@@ -63,11 +64,14 @@ def test_mocap_rate_latency_and_no_burst_after_a_stall() -> None:
     t = np.array([s.capture_time for s in samples])
     assert 97 <= len(t) <= 100  # 50 Hz for 2 s, the last 50 ms still in the latency queue
     assert t[0] == pytest.approx(0.01) and np.diff(t[1:]) == pytest.approx(0.02, abs=1e-9)  # first: at once
-    # The caller stalls 1 s: the physics catches up 50 steps and skips the rest (logged once), mocap does not burst.
+    # The caller stalls 1 s: the physics flies MAX_CATCH_UP_S of it and skips the rest (logged once), mocap does not
+    # burst.
     seen: list[str] = []
     core.log = core.autopilot.log = LogOnce(seen.append)
+    steps0 = core.stats.steps
     out = core.step(3.0)
-    assert core.stats.skipped_s == pytest.approx(1.0 - 50 / 250, abs=0.011)
+    assert core.stats.steps - steps0 == round(MAX_CATCH_UP_S * 250)
+    assert core.stats.skipped_s == pytest.approx(1.0 - MAX_CATCH_UP_S, abs=0.011)
     assert sum(PHYSICS_BEHIND in s for s in seen) == 1
     assert len(out.mocap) <= 3  # only what was queued for the latency, plus nothing new until capture + latency
     _, later = run(core, 3.0, 0.2)
@@ -128,3 +132,13 @@ def test_cdr_bytes_match_rclpy(frame_id: str) -> None:
         pad = slice(4 + string_end, 4 + -(-string_end // 8) * 8)
         assert ours[: pad.start] == ref[: pad.start] and ours[pad.stop :] == ref[pad.stop :]
         assert set(ours[pad]) <= {0}
+
+
+def test_a_stall_shorter_than_the_catch_up_bound_is_flown_not_skipped() -> None:
+    """A vehicle flies on through a link stall: the physics integrates it with the setpoint in force."""
+    core = MockVehicleCore(VehicleSpec(vehicle_id=1), 0.0)
+    run(core, 0.0, 0.5)
+    steps0 = core.stats.steps
+    core.step(0.5 + 0.3)
+    assert core.stats.skipped_s == 0.0 and core.stats.steps - steps0 == 75  # 0.3 s at 250 Hz
+    assert core.model.t == pytest.approx(0.8, abs=0.002)

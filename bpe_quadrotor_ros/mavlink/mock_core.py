@@ -26,7 +26,7 @@ from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, MAVLinkMessage, MockAut
 from bpe_quadrotor_ros.mavlink.signing import Signer
 from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
 
-# Reported when the model had to jump its clock (the caller fell more than max_steps physics steps behind).
+# Reported when the model had to jump its clock (the caller fell more than MAX_CATCH_UP_S behind).
 PHYSICS_BEHIND = "physics fell behind real time; skipped time"
 # Tolerance [s] of the motion-capture schedule (sums of periods on a float clock): a sample due at t is taken at
 # now >= t - _TIME_TOL, a latency-queued one published once capture + latency <= now + _TIME_TOL.

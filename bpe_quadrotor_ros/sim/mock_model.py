@@ -31,6 +31,7 @@ from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState, hover_state, step
 
 DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (docs/control.md#scenarios, flight experiment)
+MAX_CATCH_UP_S = 0.5  # [s] a stall of the caller up to this long is integrated (250 Hz: 125 steps, ~5 ms of CPU)
 MAX_RATE = math.radians(1000.0)  # [rad/s] commanded body rates are clipped here (PX4 MC_*RATE_MAX order)
 
 # Names of the clamps step() may report (the node logs each once).
@@ -345,18 +346,21 @@ class MockModel:
         self.state, events = self._clamp(x)
         return events
 
-    def advance_to(self, t: float, sp: Setpoint, max_steps: int = 50) -> tuple[int, float, list[str]]:
+    def advance_to(self, t: float, sp: Setpoint, max_steps: int | None = None) -> tuple[int, float, list[str]]:
         """Integrate in fixed steps until the model time reaches ``t`` [s] (within half a step).
 
-        At most ``max_steps`` steps are taken; if the caller fell further behind, the model time jumps to
-        ``t`` (real-time catch-up is bounded) and the skipped time is returned.
+        At most ``max_steps`` steps are taken (default: ``MAX_CATCH_UP_S`` of them); if the caller fell further
+        behind, the model time jumps to ``t`` (real-time catch-up is bounded) and the skipped time is returned.
+        A stall shorter than the bound is flown, with the setpoint in force, as a vehicle flies through a link
+        stall; a jump freezes the vehicle while the formation's time goes on, which no vehicle does.
 
         Returns:
             ``(steps taken, skipped time [s], clamp names)``.
         """
         n = 0
         events: list[str] = []
-        while self.t + 0.5 * self.dt <= t and n < max_steps:
+        limit = max_steps if max_steps is not None else math.ceil(MAX_CATCH_UP_S / self.dt)
+        while self.t + 0.5 * self.dt <= t and n < limit:
             events.extend(self.step(sp))
             n += 1
         skipped = 0.0
