@@ -2,13 +2,16 @@
 formation process hosting every vehicle's node) of ``config/paper_flight.yaml``, shortened, while this test
 publishes hostile messages on the topics the nodes read.
 
-Inputs: ``/vehicle{j}/mocap/pose`` (NaN, inf, huge, zero and unnormalised quaternions, extreme stamps),
-``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (non-JSON, JSON of the wrong shape, huge strings,
-unknown phases), motion capture of vehicles nobody flies, ``/formation/start`` times from 1901 to 2038 while the
-formation flies (after the leader's own start: a t0 far ahead announced before it would keep READY vehicles
-holding with no timeout, as mission.py applies start_timeout_s only while no t0 is known), and at the end a junk
-``/formation/land`` text (any text lands the formation, by design). Seeded (``BPE_FUZZ_SEED``), bounded (about
-4 s of fuzz at ~400 messages/s).
+On the ground: hostile datagrams at every vehicle link's UDP port from another port (junk, corrupted frames, frames
+of other systems) and junk on the state topics; every vehicle must still arm, take off and fly the formation. In
+the formation, every ROS input: ``/vehicle{j}/mocap/pose`` (NaN, inf, huge, zero and unnormalised quaternions,
+extreme stamps), ``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (non-JSON, JSON of the
+wrong shape, deeply nested, huge strings, unknown phases), motion capture of vehicles nobody flies,
+``/formation/start`` times from 1901 to 2038 (only once the leader's own start is out: a t0 far ahead announced
+before it would keep READY vehicles holding with no timeout, as mission.py applies start_timeout_s only while no
+t0 is known), and at the end a junk ``/formation/land`` text (any text lands the formation, by design). Seeded
+(``BPE_FUZZ_SEED``), bounded (about 4 s of fuzz at ~400 messages/s). Pure tests of the state parser, the
+motion-capture conversions and the report's reading of junk states come first.
 
 Passes only if: every process stays alive through the fuzz; no exception, raised or caught by a node's edge guard
 (``tick: ...Error``, ``input: ...Error`` lines); every vehicle's node keeps answering (its state
@@ -24,6 +27,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -32,12 +36,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fuzzgen import FLOAT_EXTREMES, SEED, case_rng, pick
+from fuzzgen import FLOAT_EXTREMES, SEED, case_rng, corrupt, frame, pick, random_bytes
+from test_fuzz_mavlink import link_hostile
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.mavlink.autopilot import parse_datagram
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
 pytest.importorskip("bpe_quadrotor_ros.nodes.mock_fleet")
@@ -95,6 +101,7 @@ class Hostile:
             self.node.create_subscription(String, f"/vehicle{k}/state", self._on_state(k), ros_io.STATUS_QOS)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
+        self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
     def _on_state(self, k: int) -> Callable[[Any], None]:
         def cb(msg: Any) -> None:
@@ -114,15 +121,16 @@ class Hostile:
     def phase(self, k: int) -> str:
         return str(self.states[k][-1][1].get("phase")) if self.states[k] else ""
 
-    def burst(self, rng: np.random.Generator, n: int, start: bool = False) -> None:
-        """``n`` hostile messages on random inputs (``start``: the formation start too, one message in 20)."""
+    def burst(self, rng: np.random.Generator, n: int, start: bool = False, mocap: bool = True) -> None:
+        """``n`` hostile messages on random inputs (``start``: the formation start too, one message in 20;
+        ``mocap`` False: the state topics only)."""
         for _ in range(n):
             if start and rng.random() < 0.05:
                 sec = int(pick(rng, (0, -1, -(2**31), 2**31 - 1, int(time.time()) - 10**6, int(time.time()) + 10**6)))
                 self.start.publish(self.Time(sec=sec, nanosec=int(pick(rng, (0, 999_999_999, 2**32 - 1)))))
                 continue
             k = int(pick(rng, (*IDS, 9)))
-            kind = int(rng.integers(3))
+            kind = int(rng.integers(3)) if mocap else 2
             if kind == 0:
                 msg = self.PoseStamped()
                 msg.header.frame_id = "fuzz"
@@ -150,8 +158,27 @@ class Hostile:
                 ))
                 self.state[k].publish(self.String(data=text))
 
+    def mavlink_burst(self, rng: np.random.Generator, n: int) -> None:
+        """``n`` hostile datagrams at the vehicle links' UDP ports, from another port: junk, corrupted frames, and
+        well-formed frames of other systems (never of the link's own vehicle: that would be spoofing, which only
+        MAVLink signing can refuse)."""
+        for _ in range(n):
+            k = int(pick(rng, IDS))
+            kind = int(rng.integers(3))
+            if kind == 0:
+                data = random_bytes(rng)
+            elif kind == 1:
+                data = corrupt(rng, frame(link_hostile(rng), (k, 1)))
+                if any(m.get_srcSystem() == k for m in parse_datagram(data) if m.get_type() != "BAD_DATA"):
+                    continue  # the corruption left the vehicle's own frame whole
+            else:
+                data = frame(link_hostile(rng), (int(pick(rng, [j for j in (*IDS, 0, 200, 255) if j != k])), 1))
+            self.udp.sendto(data, ("127.0.0.1", sitl_ports(k, PORT_OFFSET)[1]))
+
     def close(self) -> None:
         import rclpy
+
+        self.udp.close()
 
         self.executor.shutdown(timeout_sec=0.0)
         self.node.destroy_node()
@@ -281,18 +308,20 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
                 return all(any(t > since for t, _ in hostile.states[k]) for k in IDS)
 
             _wait(lambda: answering(0.0), 30.0, "the nodes' first state", group)
-            # 1. On the ground and through take-off: every input at ~400 messages/s.
+            # 1. On the ground and through take-off: the vehicle links' UDP ports and the state topics at ~400
+            # messages/s each. Everything here must be ignored: every vehicle still arms, takes off and flies.
             end = time.monotonic() + FUZZ_S
             while time.monotonic() < end:
-                hostile.burst(rng, 8)
+                hostile.burst(rng, 8, mocap=False)
+                hostile.mavlink_burst(rng, 8)
                 hostile.spin(0.02)
                 assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
             t1 = time.monotonic()
             _wait(lambda: answering(t1), 5.0, "state after the ground fuzz", group)
-            # 2. In the formation (or on the safe path, if the fuzz rightly sent a vehicle there).
-            _wait(lambda: (hostile.spin(0.05), all(hostile.phase(k) in ("FORMATION", "SAFE_HOLD", "LANDING", "DONE",
-                                                                         "FAILED") for k in IDS))[1],
-                  45.0, "FORMATION", group)
+            _wait(lambda: (hostile.spin(0.05), all(hostile.phase(k) == "FORMATION" for k in IDS))[1], 45.0,
+                  "every vehicle in FORMATION after the ground fuzz", group)
+            # 2. In the formation: every input, motion capture and the formation start included (the safe path is
+            # then a right answer).
             end = time.monotonic() + FUZZ_S
             while time.monotonic() < end:
                 hostile.burst(rng, 8, start=True)
