@@ -7,7 +7,10 @@ LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation")
 
 - ``dependents`` (default): a follower watches its neighbours and the leader. A watched vehicle counts as failed
   when its state is stale (older than the staleness bound), when it is in SAFE_HOLD, EXTERNAL or FAILED, when it is
-  LANDING or DONE after a failure, or when it reports itself unhealthy while airborne. A follower that leaves the
+  LANDING or DONE after a failure, when it reports itself unhealthy while flying the law (OFFBOARD, FORMATION), when
+  it is back on the ground phases after the start (a restarted controller) or reports a phase this package does
+  not know. A watched vehicle never heard from is a failure once the formation has started; before, it only
+  withholds the watcher's readiness (``Verdict.missing``), so a formation never starts blind. A follower that leaves the
   formation shows SAFE_HOLD, so whoever senses *it* leaves in turn: the failure follows the sensing graph, one
   state message per hop, and a vehicle whose chain to the leader is intact flies on. The leader watches nobody (it
   senses no one); every follower watches it, so a failed leader takes every follower out of the formation.
@@ -26,6 +29,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.mission import Phase
 
 __all__ = [
     "ON_FAILURE_ALL", "ON_FAILURE_DEPENDENTS", "STATE_PERIOD_S", "PeerState", "Verdict", "dependents",
@@ -35,12 +39,18 @@ __all__ = [
 ON_FAILURE_DEPENDENTS = "dependents"
 ON_FAILURE_ALL = "all"
 STATE_PERIOD_S = 0.1  # [s] a vehicle's state is published at least this often (and at once on a change)
-MIN_STATE_PERIODS = 2.5  # a state counts as stale only after this many publication periods, whatever staleness_s
+# A state counts as stale only after this many publication periods, whatever staleness_s: the topic runs at 10 Hz, so
+# 5 periods tolerate 0.4 s of silence (a GC pause, a starved slice, one repaired reliable sample over a radio) and a
+# dead controller is still found within 0.5-0.6 s, well inside the link's 1.5 s dead-heartbeat bound.
+MIN_STATE_PERIODS = 5.0
 MAX_STATE_BYTES = 16_384  # a longer state message is not parsed (a real one is about 400 bytes)
 
+KNOWN_PHASES = frozenset(p.value for p in Phase)
 FAILED_PHASES = frozenset({"SAFE_HOLD", "EXTERNAL", "FAILED"})
 LANDING_PHASES = frozenset({"LANDING", "DONE"})  # a failure when the vehicle's mission recorded one
-AIRBORNE_PHASES = frozenset({"READY", "OFFBOARD", "FORMATION"})  # where "unhealthy" counts (on the ground: its own)
+FINAL_PHASES = frozenset({"DONE", "FAILED"})  # the vehicle's process stops publishing: judged by phase, never stale
+FLYING_PHASES = frozenset({"OFFBOARD", "FORMATION"})  # where "unhealthy" counts (before: the vehicle's own business)
+GROUND_PHASES = frozenset({"WAIT_LINK", "PRESTREAM", "ARMING", "TAKEOFF"})  # a failure once the formation started
 
 
 @dataclass(frozen=True)
@@ -90,7 +100,8 @@ def parse_state(data: str, t: float) -> PeerState:
 
 
 def state_staleness_s(staleness_s: float) -> float:
-    """The age [s] past which a state counts as stale: ``staleness_s``, but never under 2.5 publication periods."""
+    """The age [s] past which a state counts as stale: ``staleness_s``, but never under ``MIN_STATE_PERIODS``
+    publication periods."""
     return max(float(staleness_s), MIN_STATE_PERIODS * STATE_PERIOD_S)
 
 
@@ -99,12 +110,14 @@ class Verdict:
     """What a vehicle's watched states mean for it.
 
     Attributes:
-        faults: one reason per failed watched vehicle (e.g. "vehicle 1 state stale (0.42 s)"), sorted by id.
+        faults: one reason per failed watched vehicle (e.g. "vehicle 1 state stale (0.62 s)"), sorted by id.
         ended: watched vehicles that landed as planned (their formation is over).
+        missing: watched vehicles never heard from, before the start (the watcher must not report ready).
     """
 
     faults: tuple[str, ...] = ()
     ended: tuple[int, ...] = ()
+    missing: tuple[int, ...] = ()
 
 
 def peer_verdict(
@@ -117,27 +130,40 @@ def peer_verdict(
         states: newest state per id (missing: none received yet).
         staleness_s: the experiment's ``safety.staleness_s`` (floored by :func:`state_staleness_s`).
         started: the formation has started (t0 reached): from then on a vehicle never heard from is failed too;
-            before, its process may still be starting.
+            before, its process may still be starting (it is ``missing``).
     """
     limit = state_staleness_s(staleness_s)
     faults: list[str] = []
     ended: list[int] = []
+    missing: list[int] = []
     for k in sorted(watched):
         s = states.get(k)
         if s is None:
             if started:
                 faults.append(f"vehicle {k} state never received")
+            else:
+                missing.append(k)
             continue
         age = now - s.t
-        if not math.isfinite(age) or age > limit:
+        if s.phase not in KNOWN_PHASES:
+            faults.append(f"vehicle {k} reports an unknown phase {s.phase!r}")
+        elif s.phase in FINAL_PHASES or s.phase in LANDING_PHASES:
+            # A finished vehicle's process stops publishing: its last word stands, stale or not.
+            if s.failed or s.phase == "FAILED":
+                faults.append(f"vehicle {k} {s.phase}")
+            elif s.phase in FINAL_PHASES or age <= limit:
+                ended.append(k)
+            else:
+                faults.append(f"vehicle {k} state stale ({age:.2f} s)")
+        elif not math.isfinite(age) or age > limit:
             faults.append(f"vehicle {k} state stale ({age:.2f} s)")
-        elif s.phase in FAILED_PHASES or (s.phase in LANDING_PHASES and s.failed):
+        elif s.phase in FAILED_PHASES:
             faults.append(f"vehicle {k} {s.phase}")
-        elif s.phase in LANDING_PHASES:
-            ended.append(k)
-        elif not s.healthy and s.phase in AIRBORNE_PHASES:
+        elif started and s.phase in GROUND_PHASES:
+            faults.append(f"vehicle {k} in {s.phase} after the start")
+        elif not s.healthy and s.phase in FLYING_PHASES:
             faults.append(f"vehicle {k} unhealthy" + (f" ({s.faults[0]})" if s.faults else ""))
-    return Verdict(tuple(faults), tuple(ended))
+    return Verdict(tuple(faults), tuple(ended), tuple(missing))
 
 
 def watched_ids(

@@ -32,7 +32,7 @@ formation's end time (or ``max_hold_s``) and then lands, because a neighbour tha
 formation's other vehicles may already be on their own safe path. Failures before take-off end in FAILED (after a
 LAND if the vehicle got armed, which lands/disarms it on the ground). A land-all request lands from any phase.
 If the autopilot leaves OFFBOARD on its own (failsafe, pilot), the machine stops commanding (EXTERNAL) and waits
-for the disarm: it never fights the autopilot or a pilot.
+for the disarm: it never fights the autopilot or a pilot, not even on a land-all.
 """
 
 from __future__ import annotations
@@ -175,6 +175,7 @@ class Observation:
         ack: feedback on the last issued command, or None.
         peer_faults: why watched vehicles count as failed (``health.peer_verdict``): faults like any other.
         peers_ended: watched vehicles that landed as planned: the formation is over for this vehicle too.
+        peers_missing: a watched vehicle was never heard from: the vehicle must not report ready (not a fault).
     """
 
     t: float
@@ -189,6 +190,7 @@ class Observation:
     ack: CommandFeedback | None = None
     peer_faults: tuple[str, ...] = ()
     peers_ended: tuple[int, ...] = ()
+    peers_missing: bool = False
 
 
 @dataclass(frozen=True)
@@ -290,7 +292,9 @@ class Mission:
         accepted = ack is not None and ack.done and ack.ok
         elapsed = obs.t - s.entered
 
-        if obs.land_requested and s.phase not in FINAL_PHASES and s.phase != Phase.LANDING:
+        # EXTERNAL is left alone: PX4 or a pilot flies the vehicle; a LAND (and the stream that comes with LANDING)
+        # would fight them and pull PX4 back into OFFBOARD.
+        if obs.land_requested and s.phase not in FINAL_PHASES and s.phase not in (Phase.LANDING, Phase.EXTERNAL):
             s.landing_requested_by_user = True
             if obs.link.armed or s.phase in AIRBORNE_PHASES:
                 go(Phase.LANDING, "land-all requested", Command.LAND)
@@ -399,7 +403,8 @@ class Mission:
         if s.phase not in (Phase.SAFE_HOLD, Phase.READY):
             s.fault_since = None
         ready = (
-            s.phase == Phase.READY and not faults and obs.t - (s.entered or obs.t) >= self.settings.ready_hold_s
+            s.phase == Phase.READY and not faults and not obs.peers_missing
+            and obs.t - (s.entered or obs.t) >= self.settings.ready_hold_s
         )
         finished = s.phase in FINAL_PHASES
         success = s.phase == Phase.DONE

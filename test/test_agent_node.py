@@ -299,7 +299,8 @@ def test_follower_leaves_when_the_leader_reports_safe_hold(follower: Harness) ->
 
 def test_follower_leaves_when_the_leader_state_stops(follower: Harness) -> None:
     """The leader's controller dies: its motion capture keeps coming (the mocap system is not the controller),
-    only its state stops. Stale after staleness_s (0.3 s in paper_flight) + one tick."""
+    only its state stops. Stale after 0.5 s (staleness_s 0.3 s in paper_flight, floored at 5 periods of the 10 Hz
+    state topic: health.state_staleness_s) + one tick."""
     h = follower
     h.fly_to_formation()
     h.until(lambda: False, 0.3)
@@ -307,7 +308,7 @@ def test_follower_leaves_when_the_leader_state_stops(follower: Harness) -> None:
     h.world.silent_states.add(1)
     assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.5)
     t_hold = next(t for t, c in h.fake.commands if c == "set_mode(HOLD)")
-    assert t_hold - t_stop < 0.3 + 0.1 + 0.15, t_hold - t_stop  # staleness + one state period + ticks
+    assert 0.4 < t_hold - t_stop < 0.5 + 0.1 + 0.15, t_hold - t_stop  # bound - one state period .. + ticks
     assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5)
 
 
@@ -330,6 +331,17 @@ def test_a_malformed_neighbour_state_is_ignored_then_goes_stale(follower: Harnes
     assert h.phase() == "FORMATION"  # one bad message is no fault (the previous good state is still fresh) ...
     assert h.until(lambda: h.phase() == "SAFE_HOLD", 1.0)  # ... but only junk means the state is stale
     assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]
+
+
+def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
+    """Junk on a neighbour's state topic, faster than the control rate, between its good states: each tick keeps
+    the newest valid state, so the follower flies on."""
+    h = follower
+    h.fly_to_formation()
+    junk = h.aux.create_publisher(String, "/vehicle1/state", STATUS_QOS)
+    h.aux.create_timer(0.005, lambda: junk.publish(String(data='{"id": 1, "phase": 7}')))
+    h.until(lambda: False, 1.5)
+    assert h.phase() == "FORMATION", h.states[-1]
 
 
 def _land_listener(h: Harness) -> list[str]:

@@ -63,26 +63,37 @@ def test_verdict_per_watched_vehicle() -> None:
         4: state(4, "LANDING", failed=True),
         5: state(5, "LANDING"),  # planned landing
         6: state(6, "FORMATION", healthy=False, faults=("own motion capture stale",)),
-        7: state(7, "PRESTREAM", healthy=False),  # unhealthy on the ground: its own business
+        7: state(7, "READY", healthy=False),  # a fault while holding before the start: its own business
         8: state(8, "EXTERNAL"),
-        9: state(9, "DONE"),
+        9: state(9, "DONE", t=2.0),  # finished long ago: its process stopped publishing, its last word stands
+        11: state(11, "FAILED", t=2.0, failed=True),
+        12: state(12, "TAKEOFF"),  # a controller restarted after the start
+        13: state(13, "WARP"),
     }
-    v = peer_verdict(now, range(1, 11), states, staleness_s=0.3, started=True)
+    v = peer_verdict(now, (*range(1, 14),), states, staleness_s=0.3, started=True)
     assert v.faults == (
         "vehicle 2 state stale (1.10 s)", "vehicle 3 SAFE_HOLD", "vehicle 4 LANDING",
         "vehicle 6 unhealthy (own motion capture stale)", "vehicle 8 EXTERNAL", "vehicle 10 state never received",
+        "vehicle 11 FAILED", "vehicle 12 in TAKEOFF after the start", "vehicle 13 reports an unknown phase 'WARP'",
     )
-    assert v.ended == (5, 9)
-    assert peer_verdict(now, [1, 10], states, 0.3, started=False) == Verdict()  # 10 may still be starting
+    assert v.ended == (5, 9) and v.missing == ()
+    # before the start: a vehicle never heard from withholds readiness only; ground phases are normal
+    before = peer_verdict(now, [1, 10, 12], states, 0.3, started=False)
+    assert before == Verdict(missing=(10,))
     assert peer_verdict(now, [], states, 0.3, True) == Verdict()
 
 
 def test_state_staleness_is_never_shorter_than_the_publication_allows() -> None:
-    assert state_staleness_s(0.3) == 0.3
-    assert state_staleness_s(0.05) == pytest.approx(0.25)
-    v = peer_verdict(10.2, [1], {1: state(1, t=10.0)}, staleness_s=0.05, started=True)
-    assert v == Verdict()  # 0.2 s old: two publication periods, not stale
+    assert state_staleness_s(0.8) == 0.8
+    assert state_staleness_s(0.3) == pytest.approx(0.5)  # 5 periods of the 10 Hz state topic
+    v = peer_verdict(10.45, [1], {1: state(1, t=10.0)}, staleness_s=0.3, started=True)
+    assert v == Verdict()  # 0.45 s of silence (a GC pause, a repaired sample): not yet a failure
+    v = peer_verdict(10.55, [1], {1: state(1, t=10.0)}, staleness_s=0.3, started=True)
+    assert v.faults == ("vehicle 1 state stale (0.55 s)",)
     assert peer_verdict(math.nan, [1], {1: state(1)}, 0.3, True).faults == ("vehicle 1 state stale (nan s)",)
+    # a planned landing whose state then stops (the controller died while landing) is a failure again
+    assert peer_verdict(11.0, [1], {1: state(1, "LANDING", t=10.0)}, 0.3, True).faults == (
+        "vehicle 1 state stale (1.00 s)",)
 
 
 def test_who_watches_whom() -> None:

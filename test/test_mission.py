@@ -445,3 +445,24 @@ def test_a_watched_vehicle_landing_as_planned_ends_the_formation_with_success() 
     step = sim.run(0.5, peers_ended=(1,))
     assert Command.HOLD not in sim.commands and sim.commands[-1] == Command.LAND
     assert step.phase == Phase.DONE and step.success and sim.m.failures == ()
+
+
+def test_a_land_all_does_not_fight_the_autopilot_or_a_pilot() -> None:
+    """EXTERNAL (PX4 or a pilot took over): a land-all changes nothing; no LAND, no stream."""
+    sim = Sim(Mission(SETTINGS))
+    fly_to_ready(sim)
+    sim.run(1.0, t0=sim.t + 0.1)
+    sim.status = replace(sim.status, mode="POSCTL")
+    step = sim.run(DT)
+    assert step.phase == Phase.EXTERNAL
+    n = len(sim.commands)
+    step = sim.run(4.0, land_requested=True)
+    assert step.phase == Phase.EXTERNAL and step.stream == Stream.NONE and len(sim.commands) == n
+
+
+def test_a_watched_vehicle_never_heard_from_withholds_readiness() -> None:
+    sim = Sim(Mission(SETTINGS))
+    sim.run(3.5, peers_missing=True)
+    assert sim.m.phase == Phase.READY and not sim.log[-1].ready and sim.log[-1].faults == ()
+    step = sim.run(DT, peers_missing=False)
+    assert step.ready

@@ -307,8 +307,8 @@ def test_a_stalled_loop_skips_without_burst_and_a_signal_ends_it_while_starved(
     finally:
         g.close()
     for _ in range(2):
-        proc.send_signal(signal.SIGSTOP)  # starved: not scheduled at all
-        time.sleep(0.5)
+        proc.send_signal(signal.SIGSTOP)  # starved: not scheduled at all, longer than the physics flies (0.5 s)
+        time.sleep(0.8)
         proc.send_signal(signal.SIGCONT)
         time.sleep(0.5)
     proc.send_signal(signal.SIGSTOP)
@@ -323,9 +323,9 @@ def test_a_stalled_loop_skips_without_burst_and_a_signal_ends_it_while_starved(
     m = SUMMARY.search(out)
     assert m is not None, out[-2000:]
     elapsed, iterations, skipped = float(m.group(1)), int(m.group(2)), int(m.group(5))
-    assert skipped >= 80, m.group(0)  # ... and counted: two 0.5 s stalls of 10 ms periods (the loop ends in the third)
+    assert skipped >= 140, m.group(0)  # ... and counted: two 0.8 s stalls of 10 ms periods (the loop ends in the third)
     # No burst: the stalled periods were skipped, not caught up (a burst would run about elapsed x 100 iterations).
-    assert iterations <= (elapsed - 1.0) * 100.0, m.group(0)
+    assert iterations <= (elapsed - 1.6) * 100.0, m.group(0)
     assert out.count("physics fell behind real time") == 2  # one line per vehicle, once
 
 

@@ -257,16 +257,21 @@ class AgentNode(Node):
                 self.get_logger().warning(f"land-all: {reason}")
             self._land_reason = reason
         for k, sub in self._state_subs.items():
-            if sub.poll(now):
-                try:
-                    state = parse_state(str(sub.message.data), float(sub.t_rx if sub.t_rx is not None else now))
-                except BpeError as exc:  # a malformed state is ignored (counted by the log): it goes stale if alone
-                    self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: {exc}")
-                    continue
-                if state.id != k:
-                    self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: it says id {state.id}")
-                    continue
-                self.peer_states[k] = state
+            self._take_states(k, sub, now)
+
+    def _take_states(self, k: int, sub: PolledSubscription[Any], now: float) -> None:
+        """Keep vehicle k's newest *valid* state of those that arrived: junk (malformed, another id) is skipped and
+        logged, and cannot hide a good state that came just before it; only junk means the state goes stale."""
+        for msg, t_rx in sub.take_dated(now):
+            try:
+                state = parse_state(str(msg.data), t_rx)
+            except BpeError as exc:
+                self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: {exc}")
+                continue
+            if state.id != k:
+                self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: it says id {state.id}")
+                continue
+            self.peer_states[k] = state
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         try:
@@ -321,6 +326,7 @@ class AgentNode(Node):
             ack=self._ack(),
             peer_faults=own_verdict.faults,
             peers_ended=own_verdict.ended,
+            peers_missing=bool(own_verdict.missing),
         )
         self._edge_fault = None
         step = self.mission.step(obs)

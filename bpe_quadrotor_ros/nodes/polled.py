@@ -112,6 +112,15 @@ class PolledSubscription(Generic[T]):
             return []
         return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
 
+    def take_dated(self, now: float) -> list[tuple[Any, float]]:
+        """Every message waiting (oldest first), each dated on the node clock as :meth:`poll` dates the newest.
+
+        Does not change what :meth:`poll` keeps; for readers that judge each message (state topics).
+        """
+        previous, self._last_poll = self._last_poll, now
+        fallback = now if previous is None else previous
+        return [(msg, min(now, rx) if self._system and rx is not None else fallback) for msg, rx in self.take_all()]
+
     def poll(self, now: float) -> bool:
         """Take what has arrived; keep the newest. Returns True if a new message arrived since the last poll.
 
