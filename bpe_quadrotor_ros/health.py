@@ -16,7 +16,8 @@ LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation")
   senses no one); every follower watches it, so a failed leader takes every follower out of the formation.
 - ``all``: the same, and the leader watches every follower; any failed vehicle makes it announce land-all.
 
-Two further rules: a leader that itself leaves the formation on a failure announces land-all (``leader_land_all``);
+Two further rules: a leader that itself leaves the formation on a failure, or that sees any vehicle fail before the
+start (the formation needs every vehicle ready), announces land-all (``leader_land_all``);
 and a watched vehicle that lands *as planned* (LANDING or DONE, no failure: its formation time is over, or a
 land-all reached it) is not a failure - the watcher's formation is over too, and it lands (``Verdict.ended``).
 """
@@ -191,13 +192,18 @@ def dependents(graph: Mapping[int, Sequence[int]], failed: Sequence[int]) -> fro
     return frozenset(out)
 
 
-def leader_land_all(role: str, failures: Sequence[str], verdict: Verdict, on_failure: str) -> str | None:
-    """Why the leader announces land-all now, or None: its own mission failed (any policy), or, with ``all``,
-    a watched vehicle failed."""
+def leader_land_all(role: str, failures: Sequence[str], verdict: Verdict, on_failure: str,
+                    prestart: Verdict | None = None) -> str | None:
+    """Why the leader announces land-all now, or None: its own mission failed (any policy); before the start, any
+    vehicle failed (``prestart``: every other vehicle judged with ``started=False``; the formation needs them all
+    ready, so it cannot start, and the others must not hover until the start timeout); or, with ``all``, a watched
+    vehicle failed."""
     if role != "leader":
         return None
     if failures:
         return f"leader failed: {failures[0]}"
+    if prestart is not None and prestart.faults:
+        return f"the formation cannot start: {prestart.faults[0]}"
     if on_failure == ON_FAILURE_ALL and verdict.faults:
         return f"safety.on_failure all: {verdict.faults[0]}"
     return None

@@ -458,6 +458,28 @@ def stale_ids(now: float, last_rx: Mapping[int, float | None], staleness_s: floa
     return tuple(sorted(k for k, t in last_rx.items() if t is None or now - t > staleness_s))
 
 
+START_PAST_S = 2.0  # [s] a start time further in the past is stale (a late latched sample, a replay): ignored
+START_AHEAD_S = 60.0  # [s] a start time further ahead would keep the vehicles hovering: ignored
+
+
+def accept_start(t0: float, current: float | None, now: float) -> str | None:
+    """Why a start time ``t0`` [s] received at ``now`` [s] must be ignored, or None to take it.
+
+    The first plausible t0 is the formation's; another one later cannot move it (anyone on the ROS graph can
+    publish on the start topic), nor can one far in the past (it would end the formation at once) or far ahead
+    (the vehicles would hover with no timeout).
+    """
+    if not math.isfinite(t0):
+        return f"start time {t0!r} is not a finite time"
+    if current is not None:
+        return None if t0 == current else f"a second start time {t0:.3f} s after t0 = {current:.3f} s"
+    if t0 < now - START_PAST_S:
+        return f"start time {t0:.3f} s is {now - t0:.1f} s in the past"
+    if t0 > now + START_AHEAD_S:
+        return f"start time {t0:.3f} s is {t0 - now:.1f} s ahead (more than {START_AHEAD_S:g} s)"
+    return None
+
+
 def inside_box(p: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> bool:
     """Whether position ``p`` (3,) [m, NED] lies in the axis-aligned box ``lo``..``hi`` (3,) [m, NED]."""
     return all(a <= x <= b for x, a, b in zip(p, lo, hi, strict=True))

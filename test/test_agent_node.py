@@ -344,6 +344,31 @@ def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
     assert h.phase() == "FORMATION", h.states[-1]
 
 
+def test_a_follower_takes_only_the_first_plausible_start(follower: Harness) -> None:
+    h = follower
+    assert h.until(lambda: h.phase() == "READY", 5.0), h.phase()
+    h.start_pub.publish(sec_to_stamp(h.now() + 3600.0))  # an hour ahead: ignored (would hover without a timeout)
+    h.until(lambda: False, 0.3)
+    assert h.node._t0 is None
+    t0 = h.now() + 0.2
+    h.start_pub.publish(sec_to_stamp(t0))
+    assert h.until(lambda: h.phase() == "FORMATION", 3.0), h.phase()
+    h.start_pub.publish(sec_to_stamp(h.now() - 100.0))  # a second start cannot end the formation
+    h.until(lambda: False, 0.5)
+    assert h.phase() == "FORMATION" and h.node._t0 == pytest.approx(t0, abs=1e-6)
+
+
+def test_leader_lands_everyone_when_a_follower_fails_before_the_start(ctx: Context) -> None:
+    h = Harness(ctx, role="leader", vid=1)
+    try:
+        land = _land_listener(h)
+        h.world.states[3] = {**h.world.states[3], "phase": "FAILED", "ready": False, "failures": ["arming refused"]}
+        assert h.until(lambda: bool(land), 5.0), h.phase()
+        assert land[0] == "the formation cannot start: vehicle 3 FAILED", land
+    finally:
+        h.close()
+
+
 def _land_listener(h: Harness) -> list[str]:
     got: list[str] = []
     h.aux.create_subscription(String, "/formation/land", lambda m: got.append(m.data), LATCHED_QOS)

@@ -24,3 +24,14 @@ def test_the_vehicle_core_hands_them_to_its_autopilot() -> None:
     core = MockVehicleCore(VehicleSpec(vehicle_id=2, refuse_modes=("OFFBOARD",)), now=0.0)
     assert core.autopilot.refused_modes == frozenset({"OFFBOARD"})
     assert MockVehicleCore(VehicleSpec(vehicle_id=2), now=0.0).autopilot.refused_modes == frozenset()
+
+
+def test_a_fault_for_a_vehicle_not_simulated_is_refused() -> None:
+    from types import SimpleNamespace
+
+    from bpe_quadrotor_ros.nodes.mock_fleet import check_fault_ids
+
+    c = SimpleNamespace(refuse_modes=((1, ("OFFBOARD",)), (9, ("HOLD",))))
+    with pytest.raises(ConfigError, match=r"vehicle\(s\) \[9\] are not simulated here"):
+        check_fault_ids(c, [1, 2, 3])  # type: ignore[arg-type]
+    check_fault_ids(c, [1, 9])  # type: ignore[arg-type]

@@ -120,3 +120,13 @@ def test_the_leader_announces_land_all() -> None:
     assert leader_land_all("leader", (), bad, "dependents") is None
     assert leader_land_all("leader", (), bad, "all") == "safety.on_failure all: vehicle 3 FAILED"
     assert leader_land_all("follower", ("x",), bad, "all") is None
+
+
+def test_the_leader_lands_everyone_when_a_vehicle_fails_before_the_start() -> None:
+    """Whatever the policy: the formation needs every vehicle ready, so it cannot start without the failed one."""
+    states = {2: state(2, "READY"), 3: state(3, "FAILED", failed=True)}
+    prestart = peer_verdict(10.0, [2, 3], states, 0.3, started=False)
+    assert leader_land_all("leader", (), Verdict(), "dependents", prestart) == (
+        "the formation cannot start: vehicle 3 FAILED")
+    fine = peer_verdict(10.0, [2], states, 0.3, started=False)
+    assert leader_land_all("leader", (), Verdict(), "dependents", fine) is None

@@ -19,6 +19,7 @@ from bpe_quadrotor_ros.mission import (
     Stream,
     TickClock,
     VehicleStatus,
+    accept_start,
     formation_start,
     inside_box,
     shutdown_command,
@@ -466,3 +467,13 @@ def test_a_watched_vehicle_never_heard_from_withholds_readiness() -> None:
     assert sim.m.phase == Phase.READY and not sim.log[-1].ready and sim.log[-1].faults == ()
     step = sim.run(DT, peers_missing=False)
     assert step.ready
+
+
+def test_only_the_first_plausible_start_time_is_taken() -> None:
+    now = 100.0
+    assert accept_start(101.0, None, now) is None
+    assert accept_start(101.0, 101.0, now) is None  # the same one again (latched, re-sent)
+    assert "second start" in str(accept_start(150.0, 101.0, now))  # cannot move the formation's start
+    assert "in the past" in str(accept_start(90.0, None, now))  # would end the formation at once
+    assert "ahead" in str(accept_start(2.0**31, None, now))  # would keep the vehicles hovering
+    assert "finite" in str(accept_start(math.nan, None, now))

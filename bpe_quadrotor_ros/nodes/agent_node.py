@@ -83,6 +83,7 @@ from bpe_quadrotor_ros.mission import (
     TickClock,
     TickTiming,
     VehicleStatus,
+    accept_start,
     formation_start,
     inside_box,
     shutdown_command,
@@ -246,11 +247,14 @@ class AgentNode(Node):
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""
         self.measurements.poll(now)
-        if self._start_sub.poll(now):
+        if self._start_sub.poll(now) and self.role != "leader":  # the leader is the start's only source
             t0 = stamp_to_sec(self._start_sub.message)
-            if self._t0 is None:
+            why = accept_start(t0, self._t0, now)
+            if why is not None:
+                self._log_throttled("start", f"{why}: ignored")
+            elif self._t0 is None:
                 self.get_logger().info(f"formation start t0 = {t0:.3f} s (now {now:.3f} s)")
-            self._t0 = t0
+                self._t0 = t0
         if self._land_sub.poll(now):
             reason = str(self._land_sub.message.data) or "land-all"
             if self._land_reason is None:
@@ -642,18 +646,24 @@ class LeaderNode(AgentNode):
         self._land_pub = self.create_publisher(String, p.land_topic, LATCHED_QOS)
         self.create_service(Trigger, p.land_service, self._on_land_all)
         self._land_announced = False
+        self._prestart = Verdict()
 
     def _state_ids(self) -> tuple[int, ...]:
         return tuple(k for k in self.ids if k != self.vid)  # readiness of every vehicle; watched ones among them
 
     def _before_step(self, now: float) -> None:
+        if self._t0 is None:
+            # Before the start every vehicle counts, whatever the policy: the formation needs them all.
+            self._prestart = peer_verdict(now, self._state_ids(), self.peer_states, self.params.staleness_s, False)
+        else:
+            self._prestart = Verdict()
         if self._t0 is None and self._last_step is not None:
             self._maybe_announce_start(now)
 
     def _after_step(self, step: Step) -> None:
         if self._land_announced or step.finished and not self.mission.failures:
             return
-        reason = leader_land_all(self.role, self.mission.failures, self.verdict, self.on_failure)
+        reason = leader_land_all(self.role, self.mission.failures, self.verdict, self.on_failure, self._prestart)
         if reason is not None:
             self._land_announced = True
             self.get_logger().error(f"land-all: {reason}")

@@ -250,6 +250,18 @@ def parse_refuse_modes(text: str) -> tuple[tuple[int, tuple[str, ...]], ...]:
     return tuple((k, tuple(v)) for k, v in sorted(out.items()))
 
 
+def check_fault_ids(c: _Common, ids: Sequence[int]) -> None:
+    """A ``fault_refuse_modes`` item for a vehicle this process does not simulate is a mistake, not a no-op: a test
+    would pass with no fault injected.
+
+    Raises:
+        ConfigError: naming the ids.
+    """
+    unknown = sorted(k for k, _ in c.refuse_modes if k not in ids)
+    if unknown:
+        raise ConfigError(f"fault_refuse_modes: vehicle(s) {unknown} are not simulated here (ids {sorted(ids)})")
+
+
 def read_common(get: Getter) -> _Common:
     """Validate the parameters shared by mock_fleet and mock_vehicle (messages name the parameter).
 
@@ -333,6 +345,7 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
     else:
         entries = dict(config_entries(c.config_file, ids))
     specs = tuple(vehicle_spec(c, vid, e) for vid, e in sorted(entries.items()))
+    check_fault_ids(c, [s.vehicle_id for s in specs])
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
                            pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs,
                            signing_key=c.signing_key)

@@ -31,6 +31,7 @@ from bpe_quadrotor_ros.nodes.mock_fleet import (
     MockFleetNode,
     MockFleetParams,
     ParamTable,
+    check_fault_ids,
     config_entries,
     declare_parameters,
     read_common,
@@ -81,6 +82,7 @@ def read_parameters(node: Node) -> MockFleetParams:
             raise ConfigError(f"initial_position: expected 2 finite values [x, y] (NED metres), got {list(ip)}")
         xy = (float(ip[0]), float(ip[1]))
     spec = vehicle_spec(c, vid, entry, xy, float(get("initial_yaw_deg")))
+    check_fault_ids(c, [vid])
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
                            pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id,
                            vehicles=(spec,), signing_key=c.signing_key)
