@@ -38,6 +38,13 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+# Lockstep answers (nodes/lockstep.py): every one counts, a late-joining clock owner still gets the last ones.
+LOCKSTEP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 # Diagnostics and status streams.
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,

@@ -32,6 +32,7 @@ import yaml
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
+from bpe_quadrotor_ros.nodes.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -69,6 +70,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="extra leader/follower parameter (repeatable), e.g. 3:kp=0.5 or all:staleness_s=0.5")
     p.add_argument("--layout", choices=LAYOUTS, default=LAYOUT_FLEET,
                    help="fleet: one mock_fleet + one formation process (default); per-vehicle: a process per node")
+    p.add_argument("--clock", choices=CLOCKS, default=CLOCK_REAL,
+                   help="real: every process on the wall clock (default; what real hardware sees); lockstep: the "
+                        "mock fleet owns simulated time and waits for every controller at each control period, so "
+                        "the flight runs as fast as the machine allows and does not depend on its load (fleet "
+                        "layout only); the report gives the real-time factor reached")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
@@ -113,6 +119,38 @@ def write_plan(path: Path, plan: LaunchPlan, python: str) -> None:
     path.write_text(json.dumps(doc, indent=2) + "\n")
 
 
+def lockstep_result(log_path: Path) -> dict[str, Any]:
+    """The fleet's lockstep figures (its ``lockstep summary:`` log line) and every lockstep fault it logged."""
+    summary: dict[str, Any] = {}
+    faults: list[str] = []
+    try:
+        lines = log_path.read_text(errors="replace").splitlines()
+    except OSError as exc:
+        return {"error": f"no fleet log: {exc}"}
+    for line in lines:
+        if SUMMARY_TAG in line:
+            try:
+                summary = json.loads(line.split(SUMMARY_TAG, 1)[1])
+            except ValueError:
+                summary = {"error": f"unreadable summary line {line[:120]!r}"}
+        elif LOCKSTEP_FAULT in line:
+            faults.append(line.split(LOCKSTEP_FAULT, 1)[1].lstrip(": ").strip())
+    if not summary:
+        summary = {"error": "the fleet wrote no lockstep summary (killed?)"}
+    summary["fault_messages"] = faults
+    return summary
+
+
+def format_lockstep(ls: dict[str, Any]) -> str:
+    """One console line of the lockstep figures."""
+    if "real_time_factor" not in ls:
+        return f"[fly] lockstep: {ls.get('error', 'no figures')}"
+    faults = ls.get("fault_messages") or []
+    return (f"[fly] lockstep: {ls['sim_s']:.1f} s simulated in {ls['wall_s']:.1f} s wall: real-time factor "
+            f"{ls['real_time_factor']:.2f}x ({ls['control_ticks']} control ticks, {ls['wait_wall_s']:.1f} s waiting "
+            f"for controllers); " + (f"FAULTS: {'; '.join(faults)}" if faults else "no lockstep fault"))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config import load_config, resolve_config
@@ -134,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         kwargs: dict[str, Any] = dict(
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
             mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
-            layout=args.layout)
+            layout=args.layout, clock=args.clock)
         key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
         if key_path is not None:
             kwargs["signing_key_file"] = str(key_path)
@@ -162,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_plan(out / "plan.json", plan, python)
     recording = out / "flight.mcap"
     print(f"[fly] {config.name}: {config.n} vehicles, formation {plan.duration_s:.1f} s, layout {plan.layout}, "
-          f"recording {recording}")
+          f"clock {plan.clock}, recording {recording}")
     started = time.time()
     from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 
@@ -172,7 +210,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:
-        result = run_flight(plan, group, python=python, observer=monitor, timeout_s=args.timeout,
+        timeout = args.timeout
+        if timeout is None and plan.clock == CLOCK_LOCKSTEP:  # a big formation may run slower than real time
+            timeout = 4.0 * (plan.duration_s + 90.0)
+        result = run_flight(plan, group, python=python, observer=monitor, timeout_s=timeout,
                             env=child_environment(), cpu=cpu)
     finally:
         group.close()
@@ -183,8 +224,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "ok": result.ok, "message": result.message, "failed": list(result.failed),
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
         "domain_id": plan.domain_id, "port_offset": plan.port_offset,
-        "processes": child_summary(result, plan.processes),
+        "processes": child_summary(result, plan.processes), "clock": plan.clock,
     }
+    lockstep: dict[str, Any] = {}
+    if plan.clock == CLOCK_LOCKSTEP:
+        extra["lockstep"] = lockstep = lockstep_result(out / "logs" / "mock_fleet.log")
+        print(format_lockstep(lockstep))
     try:
         summary = write_report(out, recording, config, duration_s=plan.duration_s,
                                rms_window_start_s=args.rms_window_start, extra=extra, plots=not args.no_plots,
@@ -196,7 +241,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[fly] report failed: {exc}", file=sys.stderr)
         return 1
     print(f"[fly] wrote {out / 'summary.json'}")
-    return 0 if result.ok else 1
+    lockstep_faults = bool(lockstep.get("fault_messages"))
+    return 0 if result.ok and not lockstep_faults else 1
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.nodes.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS
 
 PACKAGE = "bpe_quadrotor_ros"
 NODES_PACKAGE = f"{PACKAGE}.nodes"
@@ -179,6 +180,7 @@ class LaunchPlan:
         processes: mocks first (id order), then the controllers (leader first, followers in id order).
         env: environment variables to set in every child.
         layout: ``"fleet"`` or ``"per-vehicle"`` (see the module docstring).
+        clock: ``"real"`` (wall clock) or ``"lockstep"`` (the fleet owns simulated time, nodes/lockstep.py).
     """
 
     config_file: str
@@ -188,6 +190,7 @@ class LaunchPlan:
     processes: tuple[ProcessSpec, ...]
     env: tuple[tuple[str, str], ...] = field(default=())
     layout: str = LAYOUT_FLEET
+    clock: str = CLOCK_REAL
 
     @property
     def mocks(self) -> tuple[ProcessSpec, ...]:
@@ -242,6 +245,7 @@ def plan_formation(
     controller_parameters: Mapping[int, Mapping[str, ParamValue]] | None = None,
     layout: str = LAYOUT_FLEET,
     signing_key_file: str | None = None,
+    clock: str = CLOCK_REAL,
 ) -> LaunchPlan:
     """The processes of one formation flight.
 
@@ -259,6 +263,9 @@ def plan_formation(
         layout: ``"fleet"`` (mock_fleet + formation, the default) or ``"per-vehicle"`` (a process per node).
         signing_key_file: MAVLink 2 signing: the key file every mock and every controller gets as
             ``signing_key_file`` (docs/px4.md section 12); None: unsigned. The plan holds the path, never the key.
+        clock: ``"real"`` (default) or ``"lockstep"``: the mock fleet owns simulated time (``clock:=lockstep``)
+            and every controller runs on it (``use_sim_time:=true``); the fleet layout with mock vehicles only
+            (one clock owner, and the ``formation`` host answers it for every vehicle).
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
@@ -272,6 +279,12 @@ def plan_formation(
     """
     if layout not in LAYOUTS:
         raise ConfigError(f"layout: must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    if clock not in CLOCKS:
+        raise ConfigError(f"clock: must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    if clock == CLOCK_LOCKSTEP and (layout != LAYOUT_FLEET or not mock_vehicles):
+        raise ConfigError("clock lockstep: needs the fleet layout with mock vehicles (one mock_fleet owns the "
+                          "simulated time and one formation process answers it for every vehicle); per-vehicle "
+                          "processes and real vehicles fly on the wall clock (--clock real)")
     _check_int("domain_id", domain_id, 0, DOMAIN_ID_MAX)
     _check_int("port_offset", port_offset, 0, PORT_OFFSET_MAX)
     duration = float(config.mission.duration_s if duration_s is None else duration_s)
@@ -306,12 +319,14 @@ def plan_formation(
             shared = _fleet_wide(extra_mock, ids)
             params = dict([*common, ("ids", list(ids)), *mocap])
             params.update(shared)
+            if clock == CLOCK_LOCKSTEP:
+                params["clock"] = CLOCK_LOCKSTEP
             processes.append(ProcessSpec("mock_fleet", "mock_fleet", "mock", tuple(ids), tuple(params.items())))
         sections = tuple(
             (f"{a.role}_{int(a.id)}", tuple(extra_ctrl[int(a.id)].items()))
             for a in agents if extra_ctrl.get(int(a.id)))
-        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl_common),
-                                     sections))
+        ctrl = [*ctrl_common, ("use_sim_time", True)] if clock == CLOCK_LOCKSTEP else ctrl_common
+        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl), sections))
     else:
         if mock_vehicles:
             for row, k in enumerate(ids):
@@ -333,6 +348,7 @@ def plan_formation(
         processes=tuple(processes),
         env=isolation_env(domain_id),
         layout=layout,
+        clock=clock,
     )
 
 

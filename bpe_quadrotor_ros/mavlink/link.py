@@ -113,6 +113,7 @@ __all__ = [
 Logger = Callable[[str], None]
 
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
+MAX_DRAIN = 1000  # most datagrams one service() of a driven link reads
 MAX_IDLE_S = 1.0  # longest ticker sleep: a safety net only, every deadline wakes it on time
 TICK_ERROR_BACKOFF_S = 0.02  # after a ticker error, try again this soon (the old fixed tick)
 SIGNING_LOG_PERIOD_S = 10.0  # at most one log line per signing-rejection cause in this period [s]
@@ -251,6 +252,7 @@ class VehicleLink:
         stream_rates_hz: Mapping[str, float] | None = DEFAULT_STREAM_RATES_HZ,
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
+        driven: bool = False,
     ) -> None:
         """Configure the link (nothing is opened until :meth:`start`).
 
@@ -287,6 +289,9 @@ class VehicleLink:
                 everything, so an unsigned frame claiming to be the vehicle is ignored too (it would otherwise let
                 anyone fake the vehicle's heartbeat and mode). None: no signing.
             signing_link_id: our link id in the signatures (0..255).
+            driven: no reader and ticker threads: the caller runs the link with :meth:`service` (reads what has
+                arrived, then the session's deadlines at ``clock()``). Lockstep simulated time drives the link
+                from the control tick, so what a tick sees of the vehicle does not depend on thread timing.
 
         Raises:
             LinkError: unparsable endpoint.
@@ -328,6 +333,7 @@ class VehicleLink:
         self._mocap_message = mocap_message
         self._log_fn = logger
         self._clock = clock
+        self.driven = bool(driven)
         self._session = LinkSession(replace(settings, streams=plan), target_system, src_sys, source_component, endpoint)
 
         self._signer = Signer(signing_key, signing_link_id) if signing_key is not None else None
@@ -385,7 +391,7 @@ class VehicleLink:
         if self._signer is not None:
             self._log(f"link {self.endpoint!r}: MAVLink 2 signing on (link id {self._signer.link_id}): everything sent "
                       "is signed, unsigned/badly signed/replayed frames are dropped")
-        for target, name in ((self._read_loop, "reader"), (self._tick_loop, "ticker")):
+        for target, name in () if self.driven else ((self._read_loop, "reader"), (self._tick_loop, "ticker")):
             th = threading.Thread(target=target, name=f"mavlink-{name}-{self.target_system}", daemon=True)
             th.start()
             self._threads.append(th)
@@ -744,6 +750,27 @@ class VehicleLink:
                 self._apply(self._once(f"tick:{type(exc).__name__}", f"link {self.endpoint!r}: ticker error: {exc!r}"))
                 due = self._clock() + TICK_ERROR_BACKOFF_S
             self._wake.wait(min(max(due - self._clock(), 0.0), MAX_IDLE_S))
+
+    def service(self) -> None:
+        """A driven link's step: feed every datagram already received (non-blocking), then run the session's
+        deadlines (heartbeat, command retries and timeouts, mode confirmation) at ``clock()``. Never raises on
+        peer input or a broken socket (logged once, counted in ``handler_errors``)."""
+        transport = self._transport
+        if transport is None or self._closed:
+            return
+        for _ in range(MAX_DRAIN):  # bounded: a flood cannot keep the caller here
+            try:
+                data = transport.recv(0.0)
+            except Exception as exc:  # noqa: BLE001 - as the reader thread: log once, carry on
+                self.handler_errors += 1
+                self._apply(self._once(f"rx:{type(exc).__name__}", f"link {self.endpoint!r}: receive failed: {exc!r}"))
+                break
+            if not data:
+                break
+            self.feed(data)
+        with self._lock:
+            update = self._session.service(self._clock())
+        self._apply(update)
 
     def _read_loop(self) -> None:
         transport = self._transport

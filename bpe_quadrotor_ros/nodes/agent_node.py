@@ -36,7 +36,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -197,12 +197,19 @@ class AgentNode(Node):
         self._last_step: Step | None = None
         self._last_out: ControlOutput | None = None
         self._edge_fault: str | None = None
+        self._rejected: dict[str, str] = {}  # topic -> why its last refused motion-capture sample was refused
         self._throttle: dict[str, float] = {}
         self._next_diag = 0.0
         self.finished = False
         self.exit_code = EXIT_OK
 
-        self._link = link_factory(p, self.agent, lambda line: self.get_logger().info(f"link: {line}"))
+        self._time_fn: Callable[[], float] | None = None  # use_time_of: another node's clock (formation lockstep)
+        log_line: Callable[[str], None] = lambda line: self.get_logger().info(f"link: {line}")  # noqa: E731
+        if bool(self.get_parameter("use_sim_time").value):
+            # Simulated time: the link's heartbeat-alive, command and offboard-stream timeouts run on ROS time too.
+            self._link = link_factory(p, self.agent, log_line, clock=self._now)  # type: ignore[call-arg]
+        else:
+            self._link = link_factory(p, self.agent, log_line)
         self._link.start()
 
         # Inputs are polled at the tick: a callback per motion-capture message would wake the executor hundreds
@@ -242,11 +249,28 @@ class AgentNode(Node):
     # ------------------------------------------------------------------------------------------------ inputs
 
     def _now(self) -> float:
+        """The node's time [s, ROS time: simulated with use_sim_time], or the clock given to :meth:`use_time_of`."""
+        if self._time_fn is not None:
+            return self._time_fn()
         return self.get_clock().now().nanoseconds * 1e-9
+
+    def use_time_of(self, clock: Callable[[], float]) -> None:
+        """Read time from ``clock`` [s] instead of this node's own ROS clock.
+
+        The ``formation`` host hands its clock to every agent in lockstep: each node has its own ``/clock``
+        subscription, and the host's timer may fire before an agent's subscription took the newest ``/clock``; one
+        clock for the whole tick makes every vehicle of the tick see the same time.
+        """
+        self._time_fn = clock
 
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""
         self.measurements.poll(now)
+        rejected = self.measurements.rejected()
+        if rejected != self._rejected:
+            self._rejected = rejected
+            self._log_throttled("rejected", "motion capture refused (the last good sample is kept): " + "; ".join(
+                f"{topic}: {why}" for topic, why in sorted(rejected.items())))
         if self._start_sub.poll(now) and self.role != "leader":  # the leader is the start's only source
             t0 = stamp_to_sec(self._start_sub.message)
             why = accept_start(t0, self._t0, now)
@@ -292,6 +316,7 @@ class AgentNode(Node):
     def tick(self) -> None:
         """One control tick; never raises (a fault goes to the safe path at the next tick)."""
         try:
+            self._service_link()  # a driven link (simulated time) reads the vehicle here, in the tick's thread
             self._tick()
         except Exception as exc:  # noqa: BLE001 - node edge: never a traceback in flight; the next tick sees the fault
             self._edge_fault = f"tick: {type(exc).__name__}: {exc}"
@@ -501,7 +526,7 @@ class AgentNode(Node):
             "healthy": not step.faults, "faults": list(step.faults), "failures": list(self.mission.failures),
             "link_alive": status.alive, "armed": status.armed, "mode": status.mode, "t0": self._t0,
             "finished": step.finished, "success": step.success, "ticks": self.tick_clock.ticks,
-            "late_ticks": self.tick_clock.late_ticks,
+            "late_ticks": self.tick_clock.late_ticks, "rejected_samples": self._rejected,
         }
 
     def _publish_state(self, now: float, step: Step, status: VehicleStatus) -> None:
@@ -538,6 +563,12 @@ class AgentNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]
         self._diag_pub.publish(arr)
+
+    def _service_link(self, link: Any = None) -> None:
+        """Run a driven link's step (``VehicleLink.service``): nothing for a link with its own threads."""
+        link = self._link if link is None else link
+        if link is not None and getattr(link, "driven", False):
+            link.service()
 
     def _log_throttled(self, key: str, text: str) -> None:
         now = time.monotonic()
@@ -588,6 +619,7 @@ class AgentNode(Node):
         period = 1.0 / getattr(getattr(self, "params", None), "control_hz", 33.0)
         while time.monotonic() < deadline and not pending.done:
             try:
+                self._service_link(link)
                 link.send_rates_thrust(*setpoint)
             except Exception as exc:  # noqa: BLE001 - the link may be failing; keep waiting for the answer
                 self._log_throttled("shutdown-stream", f"setpoint on shutdown: {exc}")

@@ -69,13 +69,24 @@ class VehicleLinkLike(Protocol):
 LinkFactory = Callable[[NodeParams, AgentConfig, Callable[[str], None]], VehicleLinkLike]
 
 
-def default_link_factory(params: NodeParams, agent: AgentConfig, log: Callable[[str], None]) -> VehicleLinkLike:
-    """The real MAVLink link to this vehicle (PX4, PX4 SITL or the mock), signed when the node has a key."""
+def default_link_factory(params: NodeParams, agent: AgentConfig, log: Callable[[str], None],
+                         clock: Callable[[], float] | None = None) -> VehicleLinkLike:
+    """The real MAVLink link to this vehicle (PX4, PX4 SITL or the mock), signed when the node has a key.
+
+    ``clock``: the time source [s] of the link's decisions (heartbeat-alive, command and stream timeouts); the
+    node's ROS clock under simulated time, and the link is then driven by the node's tick (``service()``, no
+    threads: what a tick sees does not depend on thread timing). None: the monotonic clock and the link's threads.
+    """
     from bpe_quadrotor_ros.mavlink.link import VehicleLink
 
+    if clock is None:
+        return VehicleLink(
+            params.mavlink_endpoint, px4.system_id_for(params.vehicle_id), agent.vehicle.thrust_curve, logger=log,
+            signing_key=params.signing_key,
+        )
     return VehicleLink(
         params.mavlink_endpoint, px4.system_id_for(params.vehicle_id), agent.vehicle.thrust_curve, logger=log,
-        signing_key=params.signing_key,
+        signing_key=params.signing_key, clock=clock, driven=True,
     )
 
 

@@ -23,6 +23,7 @@ Parameters: see :data:`PARAMETERS`.
 
 from __future__ import annotations
 
+import json
 import math
 import select
 import struct
@@ -40,6 +41,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Int64MultiArray
 
 from bpe_quadrotor_ros import ros_io
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
@@ -49,11 +52,26 @@ from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, Px4Params, UdpAutopilot
 from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
+from bpe_quadrotor_ros.nodes.lockstep import (
+    ACK_TOPIC,
+    CLOCK_LOCKSTEP,
+    CLOCK_REAL,
+    CLOCK_TOPIC,
+    CLOCKS,
+    LOCKSTEP_FAULT,
+    SUMMARY_TAG,
+    AckTracker,
+    TickSchedule,
+    timer_period_ns,
+)
+from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
 from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 MAX_PORT_OFFSET = 65535 - 14580 - 253  # vehicle 254's SITL port 14580+253+offset must stay a UDP port
 SERVICE_HZ = 5.0  # [Hz] parameter services are served this often (a wake-up of the executor costs ~1 ms)
+CLOCK_REPEAT_S = 0.5  # [s, wall] lockstep: /clock is published again this often while the fleet waits
+WAIT_POLL_MIN_S, WAIT_POLL_MAX_S = 0.0001, 0.002  # [s, wall] lockstep: poll period for answers (grows while waiting)
 LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
 
 ParamTable = dict[str, tuple[Any, str]]
@@ -104,6 +122,16 @@ PARAMETERS: ParamTable = {
     "config_file": ("", "experiment YAML (name of a shipped config or a path): the agents and, per vehicle, mass, "
                     "thrust curve, start x, y (the agent's spawn, else its desired position at t = 0) and yaw; "
                     "'' = default quads at the origin (ids required)"),
+    "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time "
+              "(issue 10): it publishes /clock, steps every vehicle in loop_hz steps as fast as the controllers "
+              "answer, and at each control period waits for every controller's answer on /lockstep/ack "
+              "(controllers need use_sim_time:=true; nodes/lockstep.py)"),
+    "control_hz": (0.0, "lockstep: the controllers' control rate [Hz] (their timer's period is where the fleet "
+                   "waits); <= 0: the experiment's rates.control_hz"),
+    "lockstep_timeout_s": (10.0, "lockstep: a controller that has not answered a control tick after this long "
+                           "[s, wall clock] is a fault, logged and no longer waited for, > 0"),
+    "lockstep_start_timeout_s": (120.0, "lockstep: the clock stays at 0 until every controller is ready, at most "
+                                 "this long [s, wall clock]; then the missing ones are faults, > 0"),
 }
 _UNSET_TYPES = {"ids": rclpy.Parameter.Type.INTEGER_ARRAY, "initial_position": rclpy.Parameter.Type.DOUBLE_ARRAY}
 _KINDS = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -139,6 +167,10 @@ class MockFleetParams:
     frame_id: str
     vehicles: tuple[VehicleSpec, ...]
     signing_key: bytes | None = field(default=None, repr=False)
+    clock: str = CLOCK_REAL  # 'real' or 'lockstep' (mock_fleet only)
+    control_hz: float = 33.0  # lockstep: the controllers' timer rate [Hz]
+    lockstep_timeout_s: float = 10.0  # lockstep: wall-time bound of one controller answer [s]
+    lockstep_start_timeout_s: float = 120.0  # lockstep: wall-time bound of the start [s]
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -346,9 +378,27 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
         entries = dict(config_entries(c.config_file, ids))
     specs = tuple(vehicle_spec(c, vid, e) for vid, e in sorted(entries.items()))
     check_fault_ids(c, [s.vehicle_id for s in specs])
+    clock = str(get("clock"))
+    if clock not in CLOCKS:
+        raise ConfigError(f"clock: must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    control_hz = float(get("control_hz"))
+    if not control_hz > 0.0:
+        if c.config_file:
+            from bpe_quadrotor_ros.config import load_config, resolve_config
+
+            control_hz = float(load_config(resolve_config(c.config_file)).rates.control_hz)
+        else:
+            control_hz = 33.0
+    bounds = {n: float(get(n)) for n in ("lockstep_timeout_s", "lockstep_start_timeout_s")}
+    if not all(math.isfinite(v) and v > 0.0 for v in (control_hz, *bounds.values())):
+        raise ConfigError(f"control_hz, lockstep_timeout_s and lockstep_start_timeout_s must be finite and > 0, "
+                          f"got {control_hz}, {bounds}")
+    if clock == CLOCK_LOCKSTEP and control_hz > c.loop_hz:
+        raise ConfigError(f"clock lockstep: control_hz {control_hz:g} must not exceed loop_hz {c.loop_hz:g} (the "
+                          f"clock moves in loop steps, one tick at most per step)")
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
                            pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs,
-                           signing_key=c.signing_key)
+                           signing_key=c.signing_key, clock=clock, control_hz=control_hz, **bounds)
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -421,9 +471,11 @@ class MockFleetNode(Node):
         super().__init__(node_name)
         self.params = prm = read(self)
         logger = self.get_logger()
-        now = time.monotonic()
+        self.lockstep = prm.clock == CLOCK_LOCKSTEP
+        # Lockstep: simulated time starts at 0 (the controllers' timers are created at 0, nodes/lockstep.py).
+        now = 0.0 if self.lockstep else time.monotonic()
         self.vehicles: list[_Vehicle] = []
-        self.stats = {"start": now, "iterations": 0, "skipped_periods": 0}
+        self.stats = {"start": time.monotonic(), "iterations": 0, "skipped_periods": 0}
         self._log = LogOnce(logger.warning)
         try:
             for spec in prm.vehicles:
@@ -453,6 +505,14 @@ class MockFleetNode(Node):
         except BaseException:
             self.close()
             raise
+        self.acks = AckTracker(prm.ids)
+        if self.lockstep:
+            self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, ros_io.LATCHED_QOS)
+            self._clock_msg = Clock()
+            self._ack_sub: PolledSubscription[Int64MultiArray] = PolledSubscription(
+                self, Int64MultiArray, ACK_TOPIC, ros_io.LOCKSTEP_QOS, PolledGroup())
+            logger.info(f"clock lockstep: /clock from 0 in {1e3 / prm.loop_hz:g} ms steps, waiting for every "
+                        f"controller at each {prm.control_hz:g} Hz tick (bound {prm.lockstep_timeout_s:g} s wall)")
         # One poll() per iteration tells which sockets have data: cheaper than a failing recvfrom() per vehicle.
         self._poll = select.poll()
         self._by_fd: dict[int, _Vehicle] = {}
@@ -460,9 +520,21 @@ class MockFleetNode(Node):
             self._poll.register(veh.endpoint.fileno(), select.POLLIN)
             self._by_fd[veh.endpoint.fileno()] = veh
 
-    def step(self, now: float) -> None:
-        """One loop iteration at ``now`` [s, monotonic]: every vehicle's MAVLink in, step, MAVLink out, mocap."""
-        ros_now_ns = 0
+    def publish_clock(self, t_ns: int) -> None:
+        """Lockstep: publish ``/clock`` = ``t_ns`` [ns, simulated]."""
+        sec, nsec = divmod(t_ns, 1_000_000_000)
+        self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nsec
+        self._clock_pub.publish(self._clock_msg)
+
+    def take_acks(self) -> None:
+        """Lockstep: account for every controller answer that arrived."""
+        for msg, _rx in self._ack_sub.take_all():
+            self.acks.take(msg.data)
+
+    def step(self, now: float, ros_now_ns: int | None = None) -> None:
+        """One loop iteration at ``now`` [s, monotonic or simulated]: every vehicle's MAVLink in, step, MAVLink out,
+        mocap. ``ros_now_ns``: the ROS time [ns] of ``now`` for the stamps (lockstep: simulated); None = read the
+        node's clock."""
         info = None
         readable = {self._by_fd[fd] for fd, _ in self._poll.poll(0)}
         for veh in self.vehicles:
@@ -474,7 +546,7 @@ class MockFleetNode(Node):
                     info(veh.tag + text)
             if not out.mocap:
                 continue
-            if not ros_now_ns:  # one clock read per iteration; stamps are capture times on the ROS clock
+            if ros_now_ns is None:  # one clock read per iteration; stamps are capture times on the ROS clock
                 ros_now_ns = self.get_clock().now().nanoseconds
             pose, twist, cdr, pose_pub, twist_pub = veh.pose, veh.twist, veh.cdr, veh.pose_pub, veh.twist_pub
             for s in out.mocap:
@@ -489,6 +561,14 @@ class MockFleetNode(Node):
         """The loop missed ``periods`` deadlines (it was ``late_s`` [s] late): count, log once."""
         self.stats["skipped_periods"] += periods
         self._log(LOOP_BEHIND, f"{periods} period(s), {late_s * 1e3:.0f} ms late")
+
+    def lockstep_summary(self, sim_s: float, wall_s: float, wait_s: float, ticks: int) -> dict[str, Any]:
+        """Lockstep figures (fly's report reads them from the log line :data:`SUMMARY_TAG`)."""
+        return {"sim_s": round(sim_s, 3), "wall_s": round(wall_s, 3),
+                "real_time_factor": round(sim_s / max(wall_s, 1e-9), 3), "control_ticks": ticks,
+                "wait_wall_s": round(wait_s, 3), "vehicles": len(self.vehicles),
+                "faults": [{"vehicle": k, "t_s": t * 1e-9} for k, t in self.acks.faulted],
+                "released": sorted(self.acks.released)}
 
     def summary(self) -> str:
         """One line of run statistics (the bench parses it); physics figures are the slowest vehicle's."""
@@ -549,6 +629,86 @@ def spin(node: MockFleetNode, stop: StopSignals, service_hz: float = SERVICE_HZ)
         executor.shutdown(timeout_sec=0.0)
 
 
+def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float, what: str) -> float:
+    """Lockstep: wait (wall clock, bounded by ``bound_s``) until every waited-for controller answered ``t_ns``.
+
+    While it waits, MAVLink is served at the same simulated time (handshakes before the clock starts; at a tick
+    the answers act at once, as PX4's lockstep applies the actuator outputs before the next physics step) and
+    ``/clock`` is published again every :data:`CLOCK_REPEAT_S` (it is best effort for rclpy's subscribers).
+    Controllers still missing at the bound are lockstep faults (logged, never waited for again). Returns the
+    wall time waited [s].
+    """
+    start = time.monotonic()
+    repeat = start + CLOCK_REPEAT_S
+    pause = WAIT_POLL_MIN_S
+    while not stop:
+        node.take_acks()
+        missing = node.acks.missing(t_ns)
+        if not missing:
+            break
+        wall = time.monotonic()
+        if wall - start >= bound_s:
+            node.acks.fault(missing, t_ns)
+            node.get_logger().error(
+                f"{LOCKSTEP_FAULT}: controller(s) of vehicle(s) {list(missing)} did not answer {what} at "
+                f"t = {t_ns * 1e-9:.3f} s within {bound_s:g} s (wall clock); no longer waited for")
+            break
+        if wall >= repeat:
+            node.publish_clock(t_ns)
+            repeat = wall + CLOCK_REPEAT_S
+            if t_ns == 0:
+                node.step(0.0, 0)  # before the start: answer the links' handshakes at t = 0
+        time.sleep(pause)
+        pause = min(pause * 1.5, WAIT_POLL_MAX_S)
+    waited = time.monotonic() - start
+    node.step(t_ns * 1e-9, t_ns)  # what the answers sent acts from this step's time on
+    return waited
+
+
+def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SERVICE_HZ) -> None:
+    """Run ``node`` in lockstep until ``stop``: the fleet owns simulated time (nodes/lockstep.py).
+
+    The clock stays at 0 until every controller is ready (its ack at 0), then moves in loop steps
+    ``1 / loop_hz`` as fast as the machine allows: step every vehicle at ``t`` (physics to ``t`` in fixed steps,
+    MAVLink, motion capture stamped ``t``), publish ``/clock`` = ``t``, and when ``t`` fires the controllers'
+    timer, wait for every controller's answer. With nobody left to wait for (every mission over), the loop
+    paces itself on the wall clock so that the vehicles' last seconds still pass.
+    """
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    prm = node.params
+    step_ns = round(1e9 / prm.loop_hz)
+    ticks = TickSchedule(timer_period_ns(prm.control_hz))
+    service_period = 1.0 / service_hz
+    wall0 = time.monotonic()
+    next_service = wall0 + service_period
+    t_ns, n_ticks, wait_s = 0, 0, 0.0
+    try:
+        node.publish_clock(0)
+        wait_s += _wait_for(node, stop, 0, prm.lockstep_start_timeout_s, "ready")
+        wall0 = time.monotonic()
+        wait_s = 0.0
+        while not stop:
+            t_ns += step_ns
+            node.step(t_ns * 1e-9, t_ns)
+            node.publish_clock(t_ns)
+            if ticks.fires(t_ns):
+                n_ticks += 1
+                if node.acks.waited():
+                    wait_s += _wait_for(node, stop, t_ns, prm.lockstep_timeout_s, "its control tick")
+            if not node.acks.waited():
+                time.sleep(step_ns * 1e-9)  # every mission over: real time from here
+            wall = time.monotonic()
+            if wall >= next_service:
+                executor.spin_once(timeout_sec=0.0)
+                next_service = wall + service_period
+    finally:
+        summary = node.lockstep_summary(t_ns * 1e-9, time.monotonic() - wall0, wait_s, n_ticks)
+        node.get_logger().info(SUMMARY_TAG + json.dumps(summary))
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0.0)
+
+
 def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[str]], MockFleetNode]) -> int:
     """The process around a mock node: ROS up, node, :func:`spin` until SIGINT/SIGTERM, everything down.
 
@@ -574,7 +734,10 @@ def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[st
         try:
             with stop.starting():
                 node = make_node(argv)
-            spin(node, stop)
+            if node.lockstep:
+                spin_lockstep(node, stop)
+            else:
+                spin(node, stop)
             watchdog.shutting_down()
             node.get_logger().info(f"stopped by signal {stop.name}; {node.summary()}")
         except StartupInterrupted:

@@ -1,0 +1,101 @@
+"""Lockstep flights (issue 10): ``scripts/fly --clock lockstep`` on mock vehicles, real processes, real DDS and UDP.
+
+The same short ``paper_flight`` (3 vehicles, formation ``DURATION`` s) is flown twice in lockstep: once as the
+machine is, once squeezed onto one core that a busy loop shares (``taskset -c 0`` on the whole process tree and
+on the busy loop), when ``taskset`` and core 0 are available. Asserted:
+
+- convergence: both flights end every mission, with no lockstep fault, and each follower's final error is below
+  ``FINAL_BOUND_M`` (the real-time suite's bound, test_flight_formation.py);
+- determinism: the follower errors (RMS, final, max) of the two flights agree within 1 % + 1 mm, and the
+  formation starts at the same simulated time: in lockstep the machine's load changes how long a flight takes,
+  never what it does;
+- the report gives the real-time factor.
+
+ROS_DOMAIN_ID 70-71, MAVLink port offsets 7000-7100 (this suite's ranges). The real-time flight tests stay as
+they are (test_flight_formation.py keeps the timing path honest).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bpe_quadrotor_ros.flight.fly_cli import child_environment
+
+pytest.importorskip("rosgraph_msgs.msg")
+
+DURATION = 10.0
+FINAL_BOUND_M = 0.15
+FLIGHT_TIMEOUT_S = 400.0  # [s, wall] a squeezed CI machine is slow, never wrong
+
+
+def _can_squeeze() -> bool:
+    return shutil.which("taskset") is not None and 0 in os.sched_getaffinity(0)
+
+
+def _fly(out: Path, domain: int, offset: int, squeeze: bool) -> dict[str, Any]:
+    """One lockstep flight through the CLI; its summary.json. Every process started here is ended here."""
+    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration", str(DURATION),
+           "--out", str(out), "--clock", "lockstep", "--domain-id", str(domain), "--port-offset", str(offset),
+           "--no-plots"]
+    busy = None
+    if squeeze:
+        cmd = ["taskset", "-c", "0", *cmd]
+        busy = subprocess.Popen(["taskset", "-c", "0", sys.executable, "-c", "while True: pass"])
+    fly = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                           text=True, start_new_session=True)
+    try:
+        text, _ = fly.communicate(timeout=FLIGHT_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(fly.pid, signal.SIGINT)  # fly's runner ends its children on SIGINT
+        try:
+            text, _ = fly.communicate(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(fly.pid, signal.SIGKILL)
+            text, _ = fly.communicate()
+        pytest.fail(f"lockstep flight timed out after {FLIGHT_TIMEOUT_S} s:\n{text[-3000:]}")
+    finally:
+        if busy is not None:
+            busy.kill()
+            busy.wait()
+    (out / "fly.out").write_text(text)
+    assert fly.returncode == 0, text[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+    base = tmp_path_factory.mktemp("lockstep")
+    idle = _fly(base / "idle", 70, 7000, squeeze=False)
+    loaded = _fly(base / "loaded", 71, 7100, squeeze=_can_squeeze())
+    yield idle, loaded
+
+
+def test_lockstep_converges(flights: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    for summary in flights:
+        assert summary["ok"], summary["message"]
+        assert summary["clock"] == "lockstep"
+        ls = summary["lockstep"]
+        assert ls["fault_messages"] == [] and ls["faults"] == [], ls
+        assert ls["real_time_factor"] > 0.0 and ls["sim_s"] > DURATION, ls
+        for k, f in summary["followers"].items():
+            assert f["final_position_error_m"] < FINAL_BOUND_M, (k, f)
+
+
+def test_lockstep_is_deterministic_under_load(flights: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    idle, loaded = flights
+    assert idle["t0_unix_s"] == pytest.approx(loaded["t0_unix_s"], abs=1e-6)  # simulated formation start
+    for k, a in idle["followers"].items():
+        b = loaded["followers"][k]
+        for name in ("rms_position_error_m", "final_position_error_m", "max_position_error_m",
+                     "rms_velocity_error_mps"):
+            assert b[name] == pytest.approx(a[name], rel=0.01, abs=0.001), (k, name, a[name], b[name])

@@ -1,0 +1,197 @@
+"""Lockstep simulated time (issue 10) without processes: the fleet's tick schedule and answer bookkeeping, the
+launch plan's rules, a driven VehicleLink whose decisions follow an injected clock, and a scan proving that the
+package reads the wall clock only where it measures (or where the wall clock is the point).
+"""
+
+from __future__ import annotations
+
+import ast
+import threading
+from collections import deque
+from pathlib import Path
+
+import pytest
+
+from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.launch_plan import plan_formation
+from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
+from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.nodes.lockstep import AckTracker, TickSchedule, decode_ack, encode_ack, timer_period_ns
+
+PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
+WALL_CLOCK = {"time", "monotonic", "perf_counter", "time_ns", "monotonic_ns", "perf_counter_ns", "sleep"}
+
+# Every read of the wall clock in the package: (module, enclosing function, time.<name>) -> why it is not a
+# decision on ROS time. Anything else fails the scan: a new wall-clock read must say here why it may be one.
+ALLOWED: dict[tuple[str, str, str], str] = {
+    ("flight/cpu.py", "CpuSampler.__init__", "monotonic"): "CPU measurement (default clock of the sampler)",
+    ("flight/fly_cli.py", "main", "time"): "the flight's start, written to summary.json",
+    ("flight/recorder.py", "FlightRecorder.poll", "monotonic"): "topic discovery period of the recorder",
+    ("flight/recorder.py", "FlightRecorder.poll", "time_ns"): "MCAP log time of the recording",
+    ("flight/recorder.py", "McapSink.write", "time_ns"): "MCAP log time of the recording",
+    ("flight/relay.py", "UdpRelay.step", "monotonic"): "the fault relay models a wall-clock network",
+    ("flight/relay.py", "main", "monotonic"): "the fault relay models a wall-clock network",
+    ("flight/runner.py", "ProcessGroup.start", "monotonic"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "_land_others", "monotonic"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "_land_others", "sleep"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "_wait_all", "monotonic"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "run_flight", "monotonic"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "run_flight", "sleep"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "wait_for_ports", "monotonic"): "process supervision (wall-time bounds)",
+    ("flight/runner.py", "wait_for_ports", "sleep"): "process supervision (wall-time bounds)",
+    ("mavlink/autopilot.py", "UdpAutopilotEndpoint.__init__", "monotonic"): "log throttle of signing rejects",
+    ("mavlink/link.py", "VehicleLink.__init__", "monotonic"): "default clock; nodes on sim time inject theirs",
+    ("mavlink/link.py", "VehicleLink.wait_heartbeat", "monotonic"): "blocking helper for scripts, not nodes",
+    ("mavlink/link.py", "VehicleLink.wait_heartbeat", "sleep"): "blocking helper for scripts, not nodes",
+    ("mavlink/signing.py", "Signer.__init__", "time"): "MAVLink signing timestamps are UNIX time by the spec",
+    ("mavlink/signing.py", "Throttle.__init__", "monotonic"): "log throttle",
+    ("nodes/agent_node.py", "AgentNode._log_throttled", "monotonic"): "log throttle",
+    ("nodes/agent_node.py", "AgentNode._tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
+    ("nodes/agent_node.py", "AgentNode._wait_streaming", "monotonic"): "shutdown bound: must end if the clock "
+                                                                       "owner is gone",
+    ("nodes/agent_node.py", "AgentNode._wait_streaming", "sleep"): "shutdown bound: must end if the clock owner "
+                                                                   "is gone",
+    ("nodes/mock_fleet.py", "MockFleetNode.__init__", "monotonic"): "clock real: the mock runs on the wall clock",
+    ("nodes/mock_fleet.py", "MockFleetNode.summary", "monotonic"): "exit statistics",
+    ("nodes/mock_fleet.py", "_wait_for", "monotonic"): "lockstep: the wall-time bound of an answer",
+    ("nodes/mock_fleet.py", "_wait_for", "sleep"): "lockstep: polling for answers",
+    ("nodes/mock_fleet.py", "spin", "monotonic"): "clock real: the deadline loop on the wall clock",
+    ("nodes/mock_fleet.py", "spin", "sleep"): "clock real: the deadline loop on the wall clock",
+    ("nodes/mock_fleet.py", "spin_lockstep", "monotonic"): "lockstep: real-time factor and service period",
+    ("nodes/mock_fleet.py", "spin_lockstep", "sleep"): "lockstep: pacing once every mission is over",
+    ("sim/simulator.py", "_simulate_sampled", "perf_counter"): "offline simulator's run time",
+    ("sim/simulator.py", "simulate", "perf_counter"): "offline simulator's run time",
+    ("simulate_cli.py", "run", "monotonic"): "console progress of the offline simulator",
+    ("simulate_cli.py", "run.progress", "monotonic"): "console progress of the offline simulator",
+}
+
+
+def wall_clock_reads() -> set[tuple[str, str, str]]:
+    """(module, enclosing function, name) of every ``time.<wall clock>`` in the package; ``from time import``
+    of a wall-clock function gives ``(module, "<import>", name)`` (it would hide reads from the scan)."""
+    found: set[tuple[str, str, str]] = set()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE).as_posix()
+        stack: list[str] = []
+
+        def visit(node: ast.AST, rel: str = rel, stack: list[str] = stack) -> None:
+            named = isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+            if named:
+                stack.append(node.name)  # type: ignore[union-attr]
+            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id == "time"
+                    and node.attr in WALL_CLOCK):
+                found.add((rel, ".".join(stack) or "<module>", node.attr))
+            if isinstance(node, ast.ImportFrom) and node.module == "time":
+                found.update((rel, "<import>", a.name) for a in node.names if a.name in WALL_CLOCK)
+            if isinstance(node, ast.Import):
+                found.update((rel, "<import>", a.asname) for a in node.names if a.name == "time" and a.asname)
+            for child in ast.iter_child_nodes(node):
+                visit(child)
+            if named:
+                stack.pop()
+
+        visit(ast.parse(path.read_text()))
+    return found
+
+
+def test_no_wall_clock_in_decision_paths() -> None:
+    found = wall_clock_reads()
+    unexpected = sorted(found - set(ALLOWED))
+    assert not unexpected, f"wall-clock reads outside the allow-list (decide on ROS time, or say why): {unexpected}"
+    core = [f for f in found if f[0].startswith(("control/", "mission.py", "mavlink/session.py",
+                                                 "mavlink/mock_core.py", "nodes/lockstep.py"))]
+    assert not core, core  # the pure cores take time as an argument, always
+
+
+def test_tick_schedule_matches_rcl_timers() -> None:
+    period = timer_period_ns(33.0)
+    assert period == int(1.0 / 33.0 * 1e9)
+    s = TickSchedule(period)
+    step = 10_000_000
+    fired = [t for t in range(step, 200_000_001, step) if s.fires(t)]
+    # a timer created at 0 fires at the first clock value >= n * period, once per crossing
+    expected = sorted({-(-n * period // step) * step for n in range(1, 7)})
+    assert fired == [t for t in expected if t <= 200_000_000]
+    s = TickSchedule(period)
+    assert s.fires(10 * period) and not s.fires(10 * period + 1) and s.fires(11 * period)  # a jump fires once
+
+
+def test_ack_tracker() -> None:
+    assert decode_ack(encode_ack(5, [1, 2], [3])) == (5, (1, 2), (3,))
+    assert decode_ack([]) == (-1, (), ())
+    acks = AckTracker((1, 2, 3))
+    assert acks.missing(0) == (1, 2, 3)
+    acks.take(encode_ack(0, [1, 2, 3]))
+    assert acks.missing(0) == () and acks.missing(30) == (1, 2, 3)
+    acks.take(encode_ack(30, [1, 9], [2]))  # 9: unknown, ignored; 2 released
+    assert acks.missing(30) == (3,) and acks.waited() == (1, 3)
+    acks.fault([3], 30)
+    assert acks.missing(30) == () and acks.waited() == (1,) and acks.faulted == [(3, 30)]
+
+
+def test_plan_lockstep() -> None:
+    path = resolve_config("paper_flight")
+    config = load_config(path)
+    plan = plan_formation(config, str(path), domain_id=70, port_offset=7000, clock="lockstep")
+    assert plan.clock == "lockstep"
+    assert plan.process("mock_fleet").parameter_dict()["clock"] == "lockstep"
+    assert plan.process("formation").parameter_dict()["use_sim_time"] is True
+    real = plan_formation(config, str(path), domain_id=70, port_offset=7000)
+    assert "clock" not in real.process("mock_fleet").parameter_dict()
+    assert "use_sim_time" not in real.process("formation").parameter_dict()
+    with pytest.raises(ConfigError, match="fleet layout"):
+        plan_formation(config, str(path), domain_id=70, layout="per-vehicle", clock="lockstep")
+    with pytest.raises(ConfigError, match="fleet layout"):
+        plan_formation(config, str(path), domain_id=70, mock_vehicles=False, clock="lockstep")
+    with pytest.raises(ConfigError, match="clock"):
+        plan_formation(config, str(path), domain_id=70, clock="fast")
+
+
+class _Wire:
+    """Both ends of an in-memory datagram link: the VehicleLink's transport; the test moves frames to the core."""
+
+    def __init__(self) -> None:
+        self.to_link: deque[bytes] = deque()
+        self.to_vehicle: list[bytes] = []
+
+    def recv(self, timeout_s: float) -> bytes:
+        return self.to_link.popleft() if self.to_link else b""
+
+    def send(self, data: bytes) -> bool:
+        self.to_vehicle.append(data)
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def test_driven_link_decides_on_its_clock() -> None:
+    """A driven link has no threads and takes every decision on the injected clock: a heartbeat loss and a
+    command timeout happen when the fake clock says, with no wall time passing."""
+    now = [0.0]
+    wire = _Wire()
+    core = MockVehicleCore(VehicleSpec(1), 0.0)
+    link = VehicleLink("custom", 1, ArctanThrustCurve(), clock=lambda: now[0], transport=wire, driven=True,
+                       stream_rates_hz=None)
+    threads = threading.active_count()
+    link.start()
+    try:
+        assert threading.active_count() == threads  # driven: no reader, no ticker
+        wire.to_link.extend(core.step(0.0).frames)  # the mock's first HEARTBEAT
+        link.service()
+        assert link.status.alive
+        now[0] = 1.4  # heartbeat_timeout_s 1.5: still alive by the injected clock
+        assert link.status.alive
+        now[0] = 1.6
+        assert not link.status.alive
+        pending = link.arm()  # nobody answers: 4 sends 0.5 s apart on the injected clock, then a timeout
+        for t in (1.7, 2.0, 2.2, 2.7, 3.2, 3.7, 4.2):
+            now[0] = t
+            link.service()
+        assert pending.done and pending.result is not None
+        assert pending.result.outcome == CommandOutcome.TIMED_OUT, pending.result
+        assert link.commands_sent == 4
+    finally:
+        link.close()
