@@ -32,7 +32,7 @@ from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_age
 from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
 
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 73
+DOMAIN_ID = int(os.environ.get("BPE_TEST_AGENT_DOMAIN", "73"))  # and +1; override to run two copies side by side
 CONFIG = resolve_config("paper_flight")
 CFG = load_config(CONFIG)
 FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
@@ -220,11 +220,25 @@ def test_stale_neighbour_sends_hold_within_half_a_second(follower: Harness) -> N
 def test_nan_neighbour_pose_sends_hold_and_names_the_problem(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
-    h.world.positions[1] = np.full(3, math.nan)  # a motion-capture glitch: the leader's pose turns NaN
-    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.0)
+    h.world.positions[1] = np.full(3, math.nan)  # motion capture loses the leader: its pose turns NaN for good
+    assert h.until(lambda: "set_mode(HOLD)" in h.fake.names(), 1.0)  # refused samples: stale after 0.3 s
     assert h.phase() == "SAFE_HOLD"
-    assert h.until(lambda: any("non-finite" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]["faults"]
+    assert h.until(lambda: any("neighbour 1 stale" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]
+    assert h.states[-1]["rejected_samples"] == {"/vehicle1/mocap/pose": "non-finite position"}, h.states[-1]
     assert all(np.isfinite(sp[1]).all() and math.isfinite(sp[2]) for sp in h.fake.setpoints)  # never sent NaN
+
+
+def test_one_motion_capture_glitch_is_no_fault(follower: Harness) -> None:
+    """A few NaN samples (50 ms of lost tracking) are refused; the last good sample stands in for them."""
+    h = follower
+    h.fly_to_formation()
+    good = h.world.positions[1].copy()
+    h.world.positions[1] = np.full(3, math.nan)
+    h.until(lambda: False, 0.05)
+    h.world.positions[1] = good
+    h.until(lambda: False, 1.0)
+    assert h.phase() == "FORMATION" and "set_mode(HOLD)" not in h.fake.names()
+    assert h.node.measurements.pose[1].rejected >= 1
 
 
 def test_land_all_topic_lands(follower: Harness) -> None:

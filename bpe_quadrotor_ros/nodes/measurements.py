@@ -27,6 +27,19 @@ from bpe_quadrotor_ros.ros_io import SENSOR_QOS, bearing_to_ned, pose_to_ned, tw
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
 
 
+def _finite_pose(pose: Pose) -> str | None:
+    p, R = pose
+    if not np.isfinite(p).all():
+        return "non-finite position"
+    if not np.isfinite(R).all():
+        return "non-finite or zero orientation quaternion"
+    return None
+
+
+def _finite_vector(v: FloatArray) -> str | None:
+    return None if np.isfinite(v).all() else "non-finite vector"
+
+
 class MeasurementStore:
     """Newest motion-capture pose and twist of this vehicle and its neighbours (and measured bearings).
 
@@ -48,16 +61,18 @@ class MeasurementStore:
         self.use_bearing_topic = bool(self.neighbours) and params.bearing_source == "topic"
         ids = (vid, *self.neighbours)
 
-        def sub(msg_type: object, topic: str, convert: object) -> PolledSubscription:
+        def sub(msg_type: object, topic: str, convert: object, validate: object) -> PolledSubscription:
             return PolledSubscription(node, msg_type, topic, SENSOR_QOS, group, on_system_clock=on_system_clock,
-                                      convert=convert)  # type: ignore[arg-type]
+                                      convert=convert, validate=validate)  # type: ignore[arg-type]
 
+        # A sample that is not finite (a motion-capture glitch: lost tracking, a zero quaternion) is refused at the
+        # edge and the last good one kept; only a stream of them faults the vehicle, as stale data (``rejected``).
         self.pose: dict[int, PolledSubscription[Pose]] = {
-            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned) for j in ids}
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned, _finite_pose) for j in ids}
         self.twist: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned) for j in ids}
+            j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned, _finite_vector) for j in ids}
         self.bearing: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned)
+            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector)
             for j in (self.neighbours if self.use_bearing_topic else ())}
         self._all: list[PolledSubscription[Any]] = [*self.pose.values(), *self.twist.values(),
                                                      *self.bearing.values()]
@@ -68,6 +83,10 @@ class MeasurementStore:
         """Take every sample that arrived since the last poll (``now`` [s, node clock])."""
         for s in self._all:
             s.poll(now)
+
+    def rejected(self) -> dict[str, str]:
+        """Topic -> why its last refused sample was refused, for the subscriptions that refused any."""
+        return {s.topic: str(s.reject_reason) for s in self._all if s.rejected}
 
     def complete(self) -> bool:
         """Every sample the law needs has arrived at least once."""

@@ -84,14 +84,17 @@ class PolledSubscription(Generic[T]):
         t_rx: arrival time [s, node clock] of the newest message, None before the first.
     """
 
-    __slots__ = ("_sub", "_convert", "_raw", "_value", "_converted", "_system", "_last_poll", "count", "t_rx")
+    __slots__ = ("_sub", "_convert", "_validate", "_raw", "_value", "_converted", "_system", "_last_poll", "count",
+                 "t_rx", "rejected", "reject_reason")
 
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
+        validate: Callable[[T], str | None] | None = None,
     ) -> None:
         self._sub = node.create_subscription(msg_type, topic, _ignore, qos, callback_group=group)
         self._convert = convert
+        self._validate = validate
         self._raw: Any = None
         self._value: Any = None
         self._converted = False
@@ -99,6 +102,8 @@ class PolledSubscription(Generic[T]):
         self._last_poll: float | None = None
         self.count = 0
         self.t_rx: float | None = None
+        self.rejected = 0  # samples refused by ``validate`` (or whose conversion raised)
+        self.reject_reason: str | None = None  # why the last one was refused
 
     def take_all(self) -> list[tuple[Any, float | None]]:
         """Every message waiting (oldest first) with its DDS reception time [s, system clock] or None.
@@ -131,14 +136,43 @@ class PolledSubscription(Generic[T]):
         taken = self.take_all()
         if not taken:
             return False
-        msg, rx = taken[-1]
         self.count += len(taken)
-        self._raw, self._converted = msg, False
+        if self._validate is not None:
+            # Newest valid sample first; a glitch (NaN, a zero quaternion, ...) is refused and counted, and the last
+            # good sample stays: one bad sample is not a fault, a stream of them makes the data stale.
+            for msg, rx in reversed(taken):
+                why = self._check(msg)
+                if why is None:
+                    break
+                self.rejected += 1
+                self.reject_reason = why
+            else:
+                return False
+        else:
+            msg, rx = taken[-1]
+        self._raw, self._converted = msg, self._validate is not None
         if self._system and rx is not None:
             self.t_rx = min(now, rx)
         else:
             self.t_rx = now if previous is None else previous
         return True
+
+    def _check(self, msg: Any) -> str | None:
+        """Convert ``msg`` and validate it (keeping the value); the reason it is refused, or None."""
+        try:
+            value = msg if self._convert is None else self._convert(msg)
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            return f"{type(exc).__name__}: {exc}"
+        assert self._validate is not None
+        why = self._validate(value)
+        if why is None:
+            self._value = value
+        return why
+
+    @property
+    def topic(self) -> str:
+        """The subscribed topic name."""
+        return str(self._sub.topic_name)
 
     @property
     def message(self) -> Any:
