@@ -140,7 +140,7 @@ class PolledSubscription(Generic[T]):
         if self._validate is not None:
             # Newest valid sample first; a glitch (NaN, a zero quaternion, ...) is refused and counted, and the last
             # good sample stays: one bad sample is not a fault, a stream of them makes the data stale.
-            for msg, rx in reversed(taken):
+            for msg, rx in reversed(taken):  # noqa: B007 - rx of the one kept is used below
                 why = self._check(msg)
                 if why is None:
                     break
