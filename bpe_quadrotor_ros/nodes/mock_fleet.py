@@ -123,8 +123,8 @@ PARAMETERS: ParamTable = {
                     "thrust curve, start x, y (the agent's spawn, else its desired position at t = 0) and yaw; "
                     "'' = default quads at the origin (ids required)"),
     "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time "
-              "(issue 10): it publishes /clock, steps every vehicle in loop_hz steps as fast as the controllers "
-              "answer, and at each control period waits for every controller's answer on /lockstep/ack "
+              "(issue 10): it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
+              "control period publishes /clock and waits for every controller's answer on /lockstep/ack "
               "(controllers need use_sim_time:=true; nodes/lockstep.py)"),
     "control_hz": (0.0, "lockstep: the controllers' control rate [Hz] (their timer's period is where the fleet "
                    "waits); <= 0: the experiment's rates.control_hz"),
@@ -670,9 +670,10 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
 
     The clock stays at 0 until every controller is ready (its ack at 0), then moves in loop steps
     ``1 / loop_hz`` as fast as the machine allows: step every vehicle at ``t`` (physics to ``t`` in fixed steps,
-    MAVLink, motion capture stamped ``t``), publish ``/clock`` = ``t``, and when ``t`` fires the controllers'
-    timer, wait for every controller's answer. With nobody left to wait for (every mission over), the loop
-    paces itself on the wall clock so that the vehicles' last seconds still pass.
+    MAVLink, motion capture stamped ``t``), and when ``t`` fires the controllers' timer, publish ``/clock`` = ``t``
+    and wait for every controller's answer. With nobody left to wait for (every mission over), the loop paces
+    itself on the wall clock so that the vehicles' last seconds still pass; the summary's real-time factor is
+    taken up to that moment.
     """
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
@@ -688,22 +689,29 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
         wait_s += _wait_for(node, stop, 0, prm.lockstep_start_timeout_s, "ready")
         wall0 = time.monotonic()
         wait_s = 0.0
+        active: tuple[float, float] | None = None  # (simulated, wall) [s] when the last mission ended
         while not stop:
             t_ns += step_ns
             node.step(t_ns * 1e-9, t_ns)
-            node.publish_clock(t_ns)
             if ticks.fires(t_ns):
+                # /clock only where a controller's timer fires: every /clock message wakes the formation process's
+                # executor once per node (rclpy gives each node its own /clock subscription), and nothing there
+                # reads time between ticks (the links are driven by the tick, the mocap stamps carry their time).
+                node.publish_clock(t_ns)
                 n_ticks += 1
                 if node.acks.waited():
                     wait_s += _wait_for(node, stop, t_ns, prm.lockstep_timeout_s, "its control tick")
             if not node.acks.waited():
+                if active is None:
+                    active = (t_ns * 1e-9, time.monotonic() - wall0)
                 time.sleep(step_ns * 1e-9)  # every mission over: real time from here
             wall = time.monotonic()
             if wall >= next_service:
                 executor.spin_once(timeout_sec=0.0)
                 next_service = wall + service_period
     finally:
-        summary = node.lockstep_summary(t_ns * 1e-9, time.monotonic() - wall0, wait_s, n_ticks)
+        sim_s, wall_s = active if active is not None else (t_ns * 1e-9, time.monotonic() - wall0)
+        summary = node.lockstep_summary(sim_s, wall_s, wait_s, n_ticks)
         node.get_logger().info(SUMMARY_TAG + json.dumps(summary))
         executor.remove_node(node)
         executor.shutdown(timeout_sec=0.0)
