@@ -167,6 +167,37 @@ def test_signer_timestamps_replay_window_and_streams() -> None:
     assert rx.next_timestamp() == unix_to_timestamp(clock.t)
 
 
+def test_replayed_or_17th_stream_heartbeat_passes_like_an_unsigned_one() -> None:
+    """The C library asks PX4's accept-unsigned rule on any failed check (docs/px4.md section 12): a replayed
+    HEARTBEAT or RADIO_STATUS, or one on a 17th stream, passes as an unsigned one would; a replayed ARM does not.
+    The stream's timestamp is left alone."""
+    clock = Clock()
+    rx, tx = Signer(KEY, clock=clock), Signer(KEY, clock=clock)
+    mav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
+    hb = sign_v2_frame(_hb(mav).pack(mav), tx)
+    radio = sign_v2_frame(mav.radio_status_encode(200, 190, 90, 40, 30, 0, 0).pack(mav), tx)
+    arm = sign_v2_frame(_arm(mav).pack(mav), tx)
+    assert [rx.check(_one(f)) for f in (hb, radio, arm)] == [Verdict.SIGNED] * 3
+    assert [rx.check(_one(f)) for f in (hb, radio, arm)] == [Verdict.UNSIGNED_ALLOWED] * 2 + [Verdict.REPLAY]
+    assert rx.check(_one(sign_v2_frame(_arm(mav).pack(mav), tx))) is Verdict.SIGNED  # the stream was not moved
+    for link_id in range(1, MAX_STREAMS):
+        assert rx.check(_one(sign_v2_frame(_hb(mav).pack(mav), Signer(KEY, link_id, clock)))) is Verdict.SIGNED
+    extra = Signer(KEY, 99, clock)
+    assert rx.check(_one(sign_v2_frame(_hb(mav).pack(mav), extra))) is Verdict.UNSIGNED_ALLOWED
+    assert rx.check(_one(sign_v2_frame(_arm(mav).pack(mav), extra))) is Verdict.TOO_MANY_STREAMS
+    # The link keeps its stricter rule: a replayed HEARTBEAT of its own vehicle is dropped like an unsigned one.
+    link = _link(next(_offsets), KEY)
+    try:
+        vmav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
+        vehicle = Signer(KEY)
+        beat = sign_v2_frame(vmav.heartbeat_encode(2, 12, 157, 0x60000, 4).pack(vmav), vehicle)
+        link.feed(beat)
+        link.feed(beat)
+        assert link.heartbeats_received == 1 and link.counters()["signing_rejected"] == 1
+    finally:
+        link.close()
+
+
 def test_mock_frames_signed_like_pymavlink() -> None:
     """The mock's fast framing with a signer gives frames pymavlink (with the key) accepts as signed."""
     signer = Signer(KEY)

@@ -13,10 +13,11 @@ that flag. docs/px4.md section 12 states what PX4 does and what this module foll
   so a forged frame with a huge timestamp cannot lock a real stream out (pymavlink 2.4.50 records the timestamp
   first; the MAVLink C library, which PX4 uses, checks the signature first). At most 16 streams are tracked, as in
   the C library (``MAVLINK_MAX_SIGNING_STREAMS``).
-* **Unsigned or badly signed** frames are dropped, except the messages PX4's accept-unsigned rule lets through on
-  every link (``mavlink_sign_control.cpp``, PX4 main 2026, v1.18): HEARTBEAT and RADIO_STATUS
-  (:data:`UNSIGNED_ALLOWED`). ADSB_VEHICLE and COLLISION pass unsigned only on a link configured for a traffic
-  receiver, which the offboard link is not.
+* **Unsigned, badly signed or replayed** frames (and a 17th stream's) are dropped, except the messages PX4's
+  accept-unsigned rule lets through on every link (``mavlink_sign_control.cpp``, PX4 main 2026, v1.18): HEARTBEAT
+  and RADIO_STATUS (:data:`UNSIGNED_ALLOWED`). The C library asks that rule on any failed check, so a replayed
+  HEARTBEAT passes like an unsigned one, and a replayed ARM does not. ADSB_VEHICLE and COLLISION pass unsigned
+  only on a link configured for a traffic receiver, which the offboard link is not.
 
 The counters say why frames were dropped; callers log them throttled. The key itself is never put in a message.
 """
@@ -55,7 +56,7 @@ class Verdict(enum.Enum):
     """What the incoming check decided for one frame."""
 
     SIGNED = "signed"  # good signature, new timestamp: accepted
-    UNSIGNED_ALLOWED = "unsigned allowed"  # not (validly) signed, but on PX4's accept-unsigned list: accepted
+    UNSIGNED_ALLOWED = "unsigned allowed"  # failed a check (any below), but on PX4's accept-unsigned list: accepted
     UNSIGNED = "unsigned"  # dropped: no signature (or a MAVLink 1 frame)
     BAD_SIGNATURE = "bad signature"  # dropped: signature does not match the key
     REPLAY = "replayed or old timestamp"  # dropped: timestamp not newer than the stream's, or a stale new stream
@@ -188,14 +189,21 @@ class Signer:
             last = self._streams.get(key)
             if last is None:
                 if len(self._streams) >= MAX_STREAMS:
-                    return Verdict.TOO_MANY_STREAMS
-                if ts + NEW_STREAM_WINDOW < self.timestamp:
-                    return Verdict.REPLAY
-            elif ts <= last:
-                return Verdict.REPLAY
-            self._streams[key] = ts
-            self.timestamp = max(self.timestamp, ts)
-        return Verdict.SIGNED
+                    failed = Verdict.TOO_MANY_STREAMS
+                elif ts + NEW_STREAM_WINDOW < self.timestamp:
+                    failed = Verdict.REPLAY
+                else:
+                    failed = None
+            else:
+                failed = Verdict.REPLAY if ts <= last else None
+            if failed is None:
+                self._streams[key] = ts
+                self.timestamp = max(self.timestamp, ts)
+                return Verdict.SIGNED
+        # The C library runs the accept-unsigned callback on any failed check (mavlink_helpers.h: the callback is
+        # asked whenever mavlink_signature_check() fails), so PX4 takes a replayed HEARTBEAT too; the stream's
+        # timestamp is left alone, as there.
+        return Verdict.UNSIGNED_ALLOWED if msgid in UNSIGNED_ALLOWED else failed
 
     def dropped(self) -> int:
         """Frames dropped so far (every verdict but the accepted ones)."""
