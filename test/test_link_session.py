@@ -90,7 +90,8 @@ def test_link_loss_and_regain_counted_and_logged_once() -> None:
     s.service(1.0)
     assert s.next_due() == pytest.approx(1.5 + LOSS_CHECK_MARGIN_S)  # then the vehicle's heartbeat deadline
     lost = s.service(1.5 + LOSS_CHECK_MARGIN_S)
-    assert any("lost (no HEARTBEAT for 1.5 s)" in line for line in lost.log) and s.link_losses == 1
+    assert any("lost (nothing from it for 1.5 s, or no HEARTBEAT for 3.5 s)" in line for line in lost.log)
+    assert s.link_losses == 1
     assert s.service(1.9).log == ()  # logged once
     back = s.on_heartbeat(hb(), 3.0)
     assert back.log == (f"link {LABEL!r}: HEARTBEAT from system {SYSID}",) and s.link_losses == 1
@@ -102,6 +103,26 @@ def test_a_gap_the_ticker_missed_still_counts_as_a_loss() -> None:
     up = s.on_heartbeat(hb(), 2.4)  # no service() in between (loaded machine)
     assert s.link_losses == 1
     assert "was lost (no HEARTBEAT for 2.40 s)" in up.log[0] and "HEARTBEAT from system" in up.log[1]
+
+
+def test_telemetry_keeps_the_link_alive_through_lost_heartbeats() -> None:
+    """On a lossy radio one or two 1 Hz HEARTBEATs go missing; the vehicle's 10-15 Hz telemetry still shows it alive.
+    Silence of everything for heartbeat_timeout_s, or no HEARTBEAT for heartbeat_gap_max_s, is a loss."""
+    s = session(heartbeat_timeout_s=1.5)
+    s.on_heartbeat(hb(), 0.0)
+    for k in range(1, 35):
+        s.on_traffic(0.1 * k)  # telemetry until 3.4 s, the HEARTBEATs at 1, 2 and 3 s lost
+        assert s.alive(0.1 * k), 0.1 * k
+    assert s.service(3.4).log == () and s.link_losses == 0
+    s.on_traffic(3.55)
+    assert not s.alive(3.55)  # 3.55 s without a HEARTBEAT: its mode is unknown too long
+    assert s.next_due() <= 3.5 + LOSS_CHECK_MARGIN_S
+    assert any("lost" in line for line in s.service(3.55).log) and s.link_losses == 1
+    # back, then everything goes silent: lost 1.5 s after the last frame, not after the last HEARTBEAT's 3.5 s
+    s.on_heartbeat(hb(), 10.0)
+    s.on_traffic(10.5)
+    assert s.alive(12.0) and not s.alive(12.0 + 1e-6)
+    assert s.next_due() <= 12.0 + LOSS_CHECK_MARGIN_S
 
 
 def test_mode_and_arming_changes_are_logged() -> None:
@@ -394,3 +415,15 @@ def test_no_plan_no_requests() -> None:
 def test_settings_name_the_bad_value(kwargs: dict[str, float], match: str) -> None:
     with pytest.raises(InputError, match=match):
         SessionSettings(**kwargs)  # type: ignore[arg-type]
+
+
+def test_telemetry_ahead_of_the_heartbeat_after_a_loss_still_restarts_the_streams() -> None:
+    s = session(PLAN, heartbeat_timeout_s=1.5)
+    s.on_traffic(0.0)
+    s.on_heartbeat(hb(), 0.0)
+    requests = s.stream_requests
+    s.on_traffic(2.0)  # back after 2 s of silence (a reboot): a frame first, then the HEARTBEAT
+    s.on_traffic(2.01)
+    up = s.on_heartbeat(hb(), 2.02)
+    assert s.link_losses == 1 and s.stream_requests == requests + 1
+    assert "was lost" in up.log[0]

@@ -314,7 +314,7 @@ def rate_requests(fake: FakePx4) -> list[tuple[float, float]]:
 def test_stream_rates_requested_then_again_after_a_loss(offset: int, fake: FakePx4) -> None:
     lines: list[str] = []
     lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE, heartbeat_timeout_s=0.3,
-                      stream_rates_hz=PLAN, logger=lines.append)  # fmt: skip
+                      heartbeat_gap_max_s=0.3, stream_rates_hz=PLAN, logger=lines.append)  # fmt: skip
     lnk.start()
     try:
         lnk.wait_heartbeat(2.0)

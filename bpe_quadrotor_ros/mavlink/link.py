@@ -164,7 +164,8 @@ class LinkStatus:
     """The vehicle as its HEARTBEAT and EXTENDED_SYS_STATE show it.
 
     Attributes:
-        alive: a HEARTBEAT arrived within ``heartbeat_timeout_s``.
+        alive: the session counts the vehicle alive (``LinkSession.alive``: a frame within ``heartbeat_timeout_s``
+            and a HEARTBEAT within ``heartbeat_gap_max_s``).
         heartbeat_age_s: time since the last vehicle HEARTBEAT [s]; inf before the first.
         armed: base_mode has MAV_MODE_FLAG_SAFETY_ARMED.
         mode: PX4 mode name (``px4.mode_name``), "" before the first heartbeat.
@@ -235,6 +236,7 @@ class VehicleLink:
         thrust_curve: ThrustCurve,
         *,
         heartbeat_timeout_s: float = 1.5,
+        heartbeat_gap_max_s: float = 3.5,
         source_system: int | None = None,
         source_component: int = px4.MAV_COMP_ID_ONBOARD_COMPUTER,
         command_timeout_s: float = 0.5,
@@ -260,7 +262,8 @@ class VehicleLink:
             endpoint: connection string (:func:`parse_endpoint`), e.g. ``default_endpoint(k)``.
             target_system: vehicle system id (PX4 MAV_SYS_ID; vehicle id k -> k in SITL).
             thrust_curve: Newtons -> [0, 1] map of this vehicle.
-            heartbeat_timeout_s: link counts as lost after this long without a vehicle HEARTBEAT [s].
+            heartbeat_timeout_s: link counts as lost after this long without any frame from the vehicle [s].
+            heartbeat_gap_max_s: ... or after this long without its HEARTBEAT [s] (``SessionSettings``).
             source_system: our system id; default the vehicle's (an onboard computer shares its system id).
             source_component: our component id (MAV_COMP_ID_ONBOARD_COMPUTER 191 by default).
             command_timeout_s: wait per COMMAND_LONG attempt [s] (MAVSDK: 0.5).
@@ -312,6 +315,7 @@ class VehicleLink:
             raise InputError(f"source_system: must be an int in 1..255, got {source_system!r}")
         settings = SessionSettings(
             heartbeat_timeout_s=heartbeat_timeout_s,
+            heartbeat_gap_max_s=heartbeat_gap_max_s,
             heartbeat_period_s=heartbeat_period_s,
             command_timeout_s=command_timeout_s,
             command_retries=command_retries,
@@ -463,11 +467,12 @@ class VehicleLink:
         now = self._clock()
         with self._lock:
             hb, t_hb, landed = self._session.heartbeat, self._session.heartbeat_time, self._landed_state
+            alive = self._session.alive(now)
         age = math.inf if t_hb is None else max(0.0, now - t_hb)
         if hb is None:
             return LinkStatus(False, age, False, "", 0, 0, 0, landed, False)
         return LinkStatus(
-            alive=age <= self._hb_timeout,
+            alive=alive,
             heartbeat_age_s=age,
             armed=hb.armed,
             mode=hb.mode,
@@ -503,7 +508,7 @@ class VehicleLink:
 
     @property
     def link_losses(self) -> int:
-        """Times the vehicle was lost (no HEARTBEAT for ``heartbeat_timeout_s``)."""
+        """Times the vehicle was lost (``LinkSession.alive`` turned false)."""
         return self._session.link_losses
 
     @property
@@ -869,6 +874,7 @@ class VehicleLink:
         if src != self.target_system:
             return NOTHING
         session = self._session
+        session.on_traffic(now)  # any frame of the vehicle shows the link alive (a lost HEARTBEAT is no loss)
         if mtype == "STATUSTEXT":
             return session.on_statustext(int(msg.severity), statustext_text(msg), int(getattr(msg, "id", 0) or 0), now)
         if comp != self.target_component:

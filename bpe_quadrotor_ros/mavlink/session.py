@@ -12,7 +12,9 @@ Rules (docs/px4.md sections 2, 4, 6, 8):
 
 - Our HEARTBEAT goes out every ``heartbeat_period_s``; one that could not go out (a ``udpin`` link that has not
   heard its vehicle yet) is retried as soon as the vehicle's HEARTBEAT arrives, else a period later.
-- The vehicle is alive while its last HEARTBEAT is at most ``heartbeat_timeout_s`` old; each loss is counted and
+- The vehicle is alive while something from it (a HEARTBEAT or the telemetry it streams, :meth:`on_traffic`)
+  is at most ``heartbeat_timeout_s`` old and its last HEARTBEAT at most ``heartbeat_gap_max_s``: a dead link is
+  found within 1.5 s, yet one or two lost 1 Hz HEARTBEATs on a lossy radio are not a loss; each loss is counted and
   logged once, and so is each return.
 - Commands run one at a time in submission order (an ACK names only the command id), like MAVSDK: resent after
   ``command_timeout_s`` up to ``command_retries`` times (``confirmation`` counts the resends); IN_PROGRESS extends
@@ -213,7 +215,9 @@ class SessionSettings:
     """Timing of the link's protocol (see the module docstring for the rules).
 
     Attributes:
-        heartbeat_timeout_s: the vehicle counts as lost after this long without its HEARTBEAT [s] (> 0).
+        heartbeat_timeout_s: the vehicle counts as lost after this long without any frame from it [s] (> 0).
+        heartbeat_gap_max_s: ... or after this long without its HEARTBEAT (its mode and arming state) [s] (> 0;
+            taken as at least ``heartbeat_timeout_s``). 3.5 s: two lost 1 Hz HEARTBEATs in a row are tolerated.
         heartbeat_period_s: our HEARTBEAT period [s] (> 0; PX4 and MAVSDK: 1 Hz).
         command_timeout_s: wait per COMMAND_LONG attempt [s] (> 0; MAVSDK: 0.5).
         command_retries: resends after the first attempt (>= 0; MAVSDK: 3, i.e. 4 sends in all).
@@ -228,6 +232,7 @@ class SessionSettings:
     """
 
     heartbeat_timeout_s: float = 1.5
+    heartbeat_gap_max_s: float = 3.5
     heartbeat_period_s: float = 1.0
     command_timeout_s: float = 0.5
     command_retries: int = 3
@@ -240,6 +245,7 @@ class SessionSettings:
     def __post_init__(self) -> None:
         for name in (
             "heartbeat_timeout_s",
+            "heartbeat_gap_max_s",
             "command_timeout_s",
             "heartbeat_period_s",
             "mode_confirm_timeout_s",
@@ -340,15 +346,39 @@ class LinkSession:
         self._stream_misses = 0
         # counters (diagnostics)
         self.heartbeats_received = 0
+        self.traffic_time: float | None = None  # newest frame of any kind from the vehicle [s]
+        self._gap_seen = False  # a frame arrived after the vehicle was lost, before its next HEARTBEAT
         self.link_losses = 0
         self.stream_requests = 0  # times the plan was (re)started
 
     # ------------------------------------------------------------------------------------------------- queries
 
     def alive(self, now: float) -> bool:
-        """A vehicle HEARTBEAT arrived within ``heartbeat_timeout_s`` of ``now`` [s]."""
+        """At ``now`` [s]: something from the vehicle within ``heartbeat_timeout_s`` and its HEARTBEAT within
+        ``heartbeat_gap_max_s``."""
         t = self.heartbeat_time
-        return t is not None and now - t <= self.settings.heartbeat_timeout_s
+        if t is None:
+            return False
+        s = self.settings
+        last = t if self.traffic_time is None else max(t, self.traffic_time)
+        return now - last <= s.heartbeat_timeout_s and now - t <= max(s.heartbeat_gap_max_s, s.heartbeat_timeout_s)
+
+    def _loss_deadline(self) -> float:
+        """When the vehicle stops being alive if nothing more arrives [s]."""
+        t = self.heartbeat_time
+        assert t is not None
+        s = self.settings
+        last = t if self.traffic_time is None else max(t, self.traffic_time)
+        return min(last + s.heartbeat_timeout_s, t + max(s.heartbeat_gap_max_s, s.heartbeat_timeout_s))
+
+    def on_traffic(self, now: float) -> None:
+        """A frame of any kind from the vehicle arrived at ``now`` [s] (it is alive, whatever the frame).
+
+        Call it before the frame's own ``on_*`` (the HEARTBEAT's too): a frame that ends a loss marks it, so the
+        next HEARTBEAT still sees the loss (and asks for the stream rates again: the vehicle may have rebooted)."""
+        if self.heartbeat_time is not None and now > self._loss_deadline():
+            self._gap_seen = True
+        self.traffic_time = now
 
     def offboard_ready(self, now: float) -> tuple[bool, str]:
         """Whether the setpoint stream has run long enough at ``now`` [s] for PX4 to accept OFFBOARD, and why not."""
@@ -384,7 +414,7 @@ class LinkSession:
         if (self._queue and self._active is None) or (self._stream_queue and self._stream_active is None):
             return -math.inf
         if self._alive_reported and self.heartbeat_time is not None:
-            t = min(t, self.heartbeat_time + self.settings.heartbeat_timeout_s + LOSS_CHECK_MARGIN_S)
+            t = min(t, self._loss_deadline() + LOSS_CHECK_MARGIN_S)
         return t
 
     # ------------------------------------------------------------------------------------------------ commands
@@ -450,9 +480,11 @@ class LinkSession:
     def on_heartbeat(self, hb: VehicleHeartbeat, now: float) -> Update:
         """The vehicle's autopilot HEARTBEAT (decoded) arrived at ``now`` [s]."""
         out = _Collect()
-        s = self.settings
         gap = math.inf if self.heartbeat_time is None else now - self.heartbeat_time
-        if gap > s.heartbeat_timeout_s and self._alive_reported:
+        # lost just before this HEARTBEAT (or before the frames that came ahead of it)
+        lost = self.heartbeat_time is None or self._gap_seen or now > self._loss_deadline()
+        self._gap_seen = False
+        if lost and self._alive_reported:
             # the ticker missed the gap (loaded machine): count it here so that no loss goes unrecorded
             self._alive_reported = False
             self.link_losses += 1
@@ -468,7 +500,7 @@ class LinkSession:
             out.log.append(f"link {self.label!r}: HEARTBEAT from system {self.target_system}")
         if prev is not None and (prev.mode != hb.mode or prev.armed != hb.armed):
             out.log.append(f"vehicle {self.target_system}: {'armed' if hb.armed else 'disarmed'}, mode {hb.mode}")
-        if gap > s.heartbeat_timeout_s:
+        if lost:
             # first contact, or back after a loss (a rebooted vehicle streams its defaults again)
             self._boot_ms = None
             self._start_streams(now, out)
@@ -599,7 +631,8 @@ class LinkSession:
             self._alive_reported = False
             self.link_losses += 1
             out.log.append(
-                f"link {self.label!r}: vehicle {self.target_system} lost (no HEARTBEAT for {s.heartbeat_timeout_s} s)"
+                f"link {self.label!r}: vehicle {self.target_system} lost (nothing from it for "
+                f"{s.heartbeat_timeout_s} s, or no HEARTBEAT for {max(s.heartbeat_gap_max_s, s.heartbeat_timeout_s)} s)"
             )
         return out.update()
 
