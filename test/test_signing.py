@@ -450,6 +450,83 @@ def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle() 
         link.close()
 
 
+# --- the signing gateway, in process (no traffic: its handlers are called directly) ----------------------------------
+class _Gateway:
+    """A SigningGateway for vehicle ``VEHICLE`` whose sends are recorded, not sent."""
+
+    def __init__(self, listen_host: str = "127.0.0.1") -> None:
+        from bpe_quadrotor_ros.mavlink.signing_gateway import SigningGateway
+
+        self.logs: list[str] = []
+        self.client_port = 46000
+        self.gw = SigningGateway(Signer(KEY), (listen_host, 0), ("127.0.0.1", 46001), self.client_port, VEHICLE,
+                                 log=self.logs.append)
+        self.sent: list[tuple[bytes, tuple[str, int]]] = []
+        self.gw._send = lambda sock, data, addr: self.sent.append((data, addr))  # type: ignore[method-assign]
+
+
+def test_gateway_signs_only_for_its_local_client() -> None:
+    """The client side binds 127.0.0.1 even when the vehicle side binds 0.0.0.0, and only the client's own address
+    (127.0.0.1:client_port) gets frames signed; anyone else is refused, counted and logged."""
+    g = _Gateway(listen_host="0.0.0.0")
+    try:
+        assert g.gw._csock.getsockname()[0] == "127.0.0.1"
+        mav = client(None)
+        arm = _arm(mav).pack(mav)
+        for sender in (("127.0.0.1", g.client_port + 1), ("192.168.1.66", g.client_port), ("10.0.0.2", 14550)):
+            g.gw._from_client(arm, sender)
+        assert g.sent == [] and g.gw.refused_senders == 3 and g.gw.to_vehicle == 0
+        assert len(g.logs) == 1 and "refused" in g.logs[0] and "127.0.0.1:46001" in g.logs[0]  # throttled: one line
+        g.gw._from_client(arm, ("127.0.0.1", g.client_port))
+        ((data, addr),) = g.sent
+        assert addr == ("127.0.0.1", 46001) and Signer(KEY).check(_one(data)) is Verdict.SIGNED
+    finally:
+        g.gw.close()
+
+
+def test_gateway_drops_unsigned_frames_claiming_the_vehicle() -> None:
+    """The link's own-vehicle rule on the vehicle side: an unsigned, wrongly signed or replayed HEARTBEAT claiming
+    the vehicle's system id never reaches the client; a signed one does, and so does another system's unsigned
+    HEARTBEAT or RADIO_STATUS (PX4's accept-unsigned list, e.g. a radio's)."""
+    g = _Gateway()
+    try:
+        vmav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
+        radio = mavlink2.MAVLink(None, srcSystem=51, srcComponent=68)
+        vehicle = Signer(KEY)
+        signed_hb = sign_v2_frame(_hb(vmav).pack(vmav), vehicle)
+        at = ("127.0.0.1", 46002)
+        for frame in (_hb(vmav).pack(vmav), sign_v2_frame(_hb(vmav).pack(vmav), Signer(OTHER_KEY))):
+            g.gw._from_vehicle(frame, at)
+        assert g.sent == [] and g.gw.dropped_from_vehicle == 2 and "claims to be the vehicle" in g.logs[0]
+        radio_hb = _hb(radio).pack(radio)
+        radio_status = radio.radio_status_encode(200, 190, 90, 40, 30, 0, 0).pack(radio)
+        for frame in (signed_hb, signed_hb, radio_hb, radio_status):  # the second signed_hb is a replay
+            g.gw._from_vehicle(frame, at)
+        assert g.sent == [(f, g.gw.client) for f in (signed_hb, radio_hb, radio_status)]
+        assert g.gw.dropped_from_vehicle == 3
+        assert g.gw.vehicle == at  # the validly signed frame named the vehicle's address
+    finally:
+        g.gw.close()
+
+
+def test_gateway_options(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--host`` (one address for vehicle, gateway and client) is gone; a non-local vehicle with a loopback
+    ``--listen-host`` or a bad system id is refused with exit code 2."""
+    from bpe_quadrotor_ros.mavlink.signing_gateway import build_parser, main
+
+    key_file = str(tmp_path / "key")
+    write_key_file(key_file, KEY)
+    base = ["--key-file", key_file, "--vehicle-port", "14580", "--listen-port", "14540", "--client-port", "14600"]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args([*base, "--host", "0.0.0.0"])
+    args = build_parser().parse_args(base)
+    assert (args.vehicle_host, args.listen_host, args.vehicle_system_id) == ("127.0.0.1", None, 1)
+    assert main([*base, "--vehicle-host", "10.0.0.5", "--listen-host", "127.0.0.1"]) == 2
+    assert "cannot hear the vehicle at 10.0.0.5" in capsys.readouterr().err
+    assert main([*base, "--vehicle-system-id", "0"]) == 2
+    assert "--vehicle-system-id" in capsys.readouterr().err
+
+
 # --- real processes: a signed mock_vehicle and pymavlink's mavutil; a signed flight ---------------------------------
 REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
 
