@@ -25,7 +25,14 @@ from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.fault_model import FaultModel, FaultSpec, parse_faults
-from bpe_quadrotor_ros.flight.relay import UdpRelay, link_endpoint, link_port, plan_with_relay
+from bpe_quadrotor_ros.flight.relay import (
+    MAX_RELAY_VEHICLE_ID,
+    UdpRelay,
+    link_endpoint,
+    link_port,
+    main,
+    plan_with_relay,
+)
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
 
@@ -132,6 +139,21 @@ def test_plan_with_relay_points_every_link_at_the_relay() -> None:
     per = plan_with_relay(cfg, str(path), specs, domain_id=97, port_offset=6300, duration_s=5.0,
                           layout="per-vehicle")
     assert dict(per.process("follower_2").parameters)["mavlink_endpoint"] == link_endpoint(2, 6300)
+
+
+def test_relay_refuses_vehicles_above_10(capsys: pytest.CaptureFixture[str]) -> None:
+    """Vehicles 11 and up send to vehicle 10's client port 14549 and their udpin links never speak first, so they
+    would never connect through the relay: the plan, the relay and its process refuse them, naming the limit."""
+    assert MAX_RELAY_VEHICLE_ID == 10 and px4.sitl_ports(11)[1] == px4.sitl_ports(10)[1] == 14549
+    path = resolve_config("tree48").resolve()
+    cfg = load_config(path)
+    assert max(int(a.id) for a in cfg.agents) > 10
+    with pytest.raises(ConfigError, match=r"vehicle ids 1\.\.10 only, got \[11, .*14549.*never connect"):
+        plan_with_relay(cfg, str(path), parse_faults(["loss=0.1"]), domain_id=97, port_offset=6320, duration_s=5.0)
+    with pytest.raises(ConfigError, match=r"1\.\.10 only, got \[11\]"):
+        UdpRelay([1, 11], 6320, parse_faults([]))
+    assert main(["--ros-args", "-p", "ids:=[2,12]", "-p", "mavlink_port_offset:=6320"]) == 2
+    assert "1..10 only, got [12]" in capsys.readouterr().err
 
 
 def test_real_sockets_through_the_relay() -> None:

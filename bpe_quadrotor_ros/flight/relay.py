@@ -9,9 +9,11 @@ datagrams between sockets through two models per vehicle, in one ``select`` loop
 
 Ports of vehicle k (PX4 SITL rule plus the flight's offset, docs/px4.md section 1): the vehicle binds
 ``A = 14580+k-1`` and sends to ``C = 14540+k-1`` (14549 past instance 9). With the relay the vehicle link listens on
-``L = 14540+k-1+RELAY_PORT_SHIFT`` instead (``udpin``, its ``mavlink_endpoint``). The relay binds C (vehicles 1-10)
-and sends the vehicle's datagrams from its link-side socket to L, so the link latches onto the relay; it sends the
-link's datagrams to A from its vehicle-side socket, so the vehicle latches onto the relay too. "up" is vehicle ->
+``L = 14540+k-1+RELAY_PORT_SHIFT`` instead (``udpin``, its ``mavlink_endpoint``). The relay binds C and sends the
+vehicle's datagrams from its link-side socket to L, so the link latches onto the relay; it sends the link's datagrams
+to A from its vehicle-side socket, so the vehicle latches onto the relay too. Vehicles 1-10 only
+(:data:`MAX_RELAY_VEHICLE_ID`): vehicles 11 and up send to vehicle 10's C, and a udpin link never speaks first, so
+they would never connect; the relay refuses them. "up" is vehicle ->
 link (HEARTBEAT, telemetry, ACKs), "down" is link -> vehicle (setpoints, commands).
 """
 
@@ -42,8 +44,27 @@ from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ParamValue, Process
 from bpe_quadrotor_ros.mavlink import px4
 
 RELAY_PORT_SHIFT = 200  # the link's port L = 14540+k-1 + offset + this (never a SITL port of vehicles 1-40)
-__all__ = ["DIRECTIONS", "FaultModel", "FaultSpec", "FaultStats", "RELAY_PORT_SHIFT", "RelaySpec", "UdpRelay",
-           "link_endpoint", "link_port", "main", "parse_faults", "plan_with_relay", "relay_spec"]
+# Past instance 9 every PX4 (and mock) sends to 14549, vehicle 10's client port (docs/px4.md section 1): the relay
+# cannot own that port for them, and the udpin link behind it never speaks first, so the vehicle would never latch.
+MAX_RELAY_VEHICLE_ID = 10
+__all__ = ["DIRECTIONS", "MAX_RELAY_VEHICLE_ID", "FaultModel", "FaultSpec", "FaultStats", "RELAY_PORT_SHIFT",
+           "RelaySpec", "UdpRelay", "check_relay_ids", "link_endpoint", "link_port", "main", "parse_faults",
+           "plan_with_relay", "relay_spec"]
+
+
+def check_relay_ids(vehicle_ids: Sequence[int]) -> None:
+    """Refuse vehicle ids the relay cannot serve (above :data:`MAX_RELAY_VEHICLE_ID`).
+
+    Raises:
+        ConfigError: names the ids, the limit and why.
+    """
+    over = sorted(int(k) for k in vehicle_ids if int(k) > MAX_RELAY_VEHICLE_ID)
+    if over:
+        raise ConfigError(
+            f"MAVLink fault relay (--mavlink-fault): vehicle ids 1..{MAX_RELAY_VEHICLE_ID} only, got {over}: "
+            f"past id {MAX_RELAY_VEHICLE_ID} every PX4 SITL instance (and mock) sends to client port 14549 (+ offset), "
+            f"vehicle {MAX_RELAY_VEHICLE_ID}'s, and the links behind the relay (udpin) never speak first, so those "
+            "vehicles would never connect; fly them without --mavlink-fault")
 
 
 def link_port(vehicle_id: int, offset: int = 0) -> int:
@@ -72,18 +93,20 @@ class UdpRelay:
             namespace); default ``host``. The link-side sockets then listen on every interface.
 
     Raises:
+        ConfigError: a vehicle id above :data:`MAX_RELAY_VEHICLE_ID` (:func:`check_relay_ids`).
         OSError: a port cannot be bound (another relay or a link already uses it).
     """
 
     def __init__(self, vehicle_ids: Sequence[int], offset: int, specs: Mapping[str, FaultSpec], seed: int = 0,
                  host: str = "127.0.0.1", link_hosts: Mapping[int, str] | None = None) -> None:
+        check_relay_ids(vehicle_ids)
         self.vehicles: list[dict[str, Any]] = []
         self._by_fd: dict[int, tuple[dict[str, Any], str]] = {}
         try:
             for k in vehicle_ids:
                 autopilot_port, client_port = px4.sitl_ports(k, offset)
                 v_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                v_sock.bind((host, client_port if k <= 10 else 0))  # past 9 every PX4 sends to 14549: not ours
+                v_sock.bind((host, client_port))
                 v_sock.setblocking(False)
                 link_host = (link_hosts or {}).get(k, host)
                 l_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -178,9 +201,15 @@ def plan_with_relay(config: Any, config_file: str, specs: Mapping[str, FaultSpec
                     **plan_kwargs: Any) -> LaunchPlan:
     """:func:`~bpe_quadrotor_ros.flight.launch_plan.plan_formation` with the relay between every link and its
     vehicle: each controller node gets ``mavlink_endpoint`` = :func:`link_endpoint`, and the relay process comes
-    right after the mocks."""
+    right after the mocks.
+
+    Raises:
+        ConfigError: a vehicle id above :data:`MAX_RELAY_VEHICLE_ID` (:func:`check_relay_ids`), or what
+            ``plan_formation`` raises.
+    """
     offset = int(plan_kwargs.get("port_offset", 0))
     ids = [int(a.id) for a in config.agents]
+    check_relay_ids(ids)
     ctrl = {k: dict((controller_parameters or {}).get(k, {})) for k in ids}
     for k in ids:
         ctrl[k].setdefault("mavlink_endpoint", link_endpoint(k, offset))
