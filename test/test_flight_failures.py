@@ -7,7 +7,7 @@ on another computer would be) and in the per-vehicle layout (a process per node)
 
 - ``leader_killed``: 2 s into the formation the leader's controller is SIGKILLed. Its motion capture keeps
   coming (the mock is alive), only its state stops: every follower leaves FORMATION within 1.5 s (state staleness
-  0.3 s + a tick), every vehicle ends on the ground disarmed (the leader's through PX4's offboard-loss failsafe),
+  bound 0.5 s + a state period + a tick: 0.45-0.52 s measured), every vehicle ends on the ground disarmed (the leader's through PX4's offboard-loss failsafe),
   and nobody leaves the geofence.
 - ``follower2_killed``: follower 2's controller is SIGKILLed. Follower 3, which senses 2, leaves FORMATION within
   1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned (exit 0).
@@ -44,7 +44,7 @@ from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
 
 DURATION_S = 10.0  # formation length: the scenario's fault comes 2 s in, the survivors' end is 8 s later
-LEAVE_WITHIN_S = 1.5  # the issue's bound: state staleness 0.3 s + one state period + ticks, with margin for load
+LEAVE_WITHIN_S = 1.5  # the issue's bound: the state bound 0.5 s + one state period + ticks, with margin for load
 _LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
 
 # scenario -> (the process that must run alone in the fleet layout, mock parameters)
