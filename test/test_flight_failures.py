@@ -7,8 +7,8 @@ on another computer would be) and in the per-vehicle layout (a process per node)
 
 - ``leader_killed``: 2 s into the formation the leader's controller is SIGKILLed. Its motion capture keeps
   coming (the mock is alive), only its state stops: every follower leaves FORMATION within 1.5 s (state staleness
-  bound 0.5 s + a state period + a tick: 0.45-0.52 s measured), every vehicle ends on the ground disarmed (the leader's through PX4's offboard-loss failsafe),
-  and nobody leaves the geofence.
+  bound 0.5 s + a state period + a tick: 0.45-0.52 s measured), every vehicle ends on the ground disarmed (the
+  leader's through PX4's offboard-loss failsafe), and nobody leaves the geofence.
 - ``follower2_killed``: follower 2's controller is SIGKILLed. Follower 3, which senses 2, leaves FORMATION within
   1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned (exit 0).
 - ``leader_offboard_refused``: the leader's vehicle refuses OFFBOARD (the mock's ``fault_refuse_modes``, as PX4
