@@ -208,6 +208,23 @@ class _Command(NamedTuple):
     inside: BoolArray
 
 
+class _LawOps(NamedTuple):
+    """The law's primitives one formation path uses (``control.law``: row by row, or ``*_batched``)."""
+
+    bearing_terms: Callable[..., FloatArray]
+    collision_terms: Callable[..., tuple[FloatArray, BoolArray]]
+    saturate: Callable[..., tuple[FloatArray, BoolArray, BoolArray]]
+    thrust_and_axis: Callable[..., tuple[FloatArray, FloatArray]]
+    yaw_errors: Callable[..., FloatArray]
+    body_rates: Callable[..., FloatArray]
+
+
+_ROWS = _LawOps(law.bearing_terms, law.collision_terms, law.saturate, law.thrust_and_axis, law.yaw_errors,
+                law.body_rates)
+_BATCHED = _LawOps(law.bearing_terms_batched, law.collision_terms_batched, law.saturate_batched,
+                   law.thrust_and_axis_batched, law.yaw_errors_batched, law.body_rates_batched)
+
+
 class FormationController:
     """The control law of a whole formation, vectorised: every agent's command from the stacked state.
 
@@ -262,49 +279,34 @@ class FormationController:
         return ps[..., self.J, :] - ps[..., self.I, :], vs[..., self.J, :] - vs[..., self.I, :]
 
     def command(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
-        """Commands of all agents from (n, 3) p, v, (n, 3, 3) R and the desired values at this time."""
+        """Commands of all agents from (n, 3) p, v, (n, 3, 3) R and the desired values at this time.
+
+        One sequence of operations, on the law's row-by-row primitives (a few vehicles) or its batched ones (large
+        formations, :attr:`vectorise`): the same result to rounding."""
+        ops = _BATCHED if self.vectorise else _ROWS
         if self.vectorise:
-            return self._command_batched(p, v, R, d)
-        p_ij = self.D @ p  # p_j - p_i per edge, as one product with the signed incidence matrix
-        dist = np.sqrt((p_ij * p_ij) @ _ONES3)
+            p_ij = p[self.J] - p[self.I]  # the rows D @ p gives: 1 p_j - 1 p_i plus exact zeros
+            dist = np.sqrt(np.einsum("ij,ij->i", p_ij, p_ij))
+            v_ij = v[self.J] - v[self.I]
+        else:
+            p_ij = self.D @ p  # p_j - p_i per edge, as one product with the signed incidence matrix
+            dist = np.sqrt((p_ij * p_ij) @ _ONES3)
+            v_ij = self.D @ v
         g = p_ij / dist[:, None]
-        v_ij = self.D @ v
-        terms = law.bearing_terms(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
+        terms = ops.bearing_terms(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
         # leader row: its PD law on its own position (kp_rows/kd_rows are zero on every follower row)
         u = d.u + self.M @ terms - self.kp_rows * (p - d.p) - self.kd_rows * (v - d.v)
         u_c: FloatArray = _ZEROS3
         inside: BoolArray = _FALSE
         if self.use_collision:
-            cterms, cin = law.collision_terms(g, v_ij, dist, self.ko_e, self.collision)
+            cterms, cin = ops.collision_terms(g, v_ij, dist, self.ko_e, self.collision)
             u_c = self.M @ cterms
             inside = (self.M @ cin.astype(float)) > 0.0
             u = u + u_c
-        u, acc_sat, tilt_sat = law.saturate(u, self.limits)
-        T, r3 = law.thrust_and_axis(u, self.mass)
-        omega = law.body_rates(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, law.yaw_errors(R, self.yaw_ref))
-        return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
-
-    def _command_batched(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
-        """:meth:`command` with the law's batched primitives (large formations): the same operations on whole
-        arrays, the same result to rounding."""
-        I, J = self.I, self.J
-        p_ij = p[J] - p[I]  # the rows D @ p gives: 1 p_j - 1 p_i plus exact zeros
-        dist = np.sqrt(np.einsum("ij,ij->i", p_ij, p_ij))
-        g = p_ij / dist[:, None]
-        v_ij = v[J] - v[I]
-        terms = law.bearing_terms_batched(g, d.p_ij, v_ij - d.v_ij, self.kp_e, self.kd_e)
-        u = d.u + self.M @ terms - self.kp_rows * (p - d.p) - self.kd_rows * (v - d.v)
-        u_c: FloatArray = _ZEROS3
-        inside: BoolArray = _FALSE
-        if self.use_collision:
-            cterms, cin = law.collision_terms_batched(g, v_ij, dist, self.ko_e, self.collision)
-            u_c = self.M @ cterms
-            inside = (self.M @ cin.astype(float)) > 0.0
-            u = u + u_c
-        u, acc_sat, tilt_sat = law.saturate_batched(u, self.limits)
-        T, r3 = law.thrust_and_axis_batched(u, self.mass)
-        yaw_err = law.yaw_errors_batched(R, self.yaw_ref)
-        omega = law.body_rates_batched(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, yaw_err)
+        u, acc_sat, tilt_sat = ops.saturate(u, self.limits)
+        T, r3 = ops.thrust_and_axis(u, self.mass)
+        yaw_err = ops.yaw_errors(R, self.yaw_ref)
+        omega = ops.body_rates(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, yaw_err)
         return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
 
     def min_distances(self, edge_dist: FloatArray) -> FloatArray:
