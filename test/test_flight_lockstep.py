@@ -9,7 +9,7 @@ on the busy loop), when ``taskset`` and core 0 are available. Asserted:
 - determinism: the follower errors (RMS, final, max) of the two flights agree within 1 % + 1 mm, and the
   formation starts at the same simulated time: in lockstep the machine's load changes how long a flight takes,
   never what it does;
-- the report gives the real-time factor.
+- the report gives the real-time factor, and dates the health events on the simulated clock.
 
 ROS_DOMAIN_ID 70-71, MAVLink port offsets 7000-7100 (this suite's ranges). The real-time flight tests stay as
 they are (test_flight_formation.py keeps the timing path honest).
@@ -89,6 +89,9 @@ def test_lockstep_converges(flights: tuple[dict[str, Any], dict[str, Any]]) -> N
         assert ls["real_time_factor"] > 0.0 and ls["sim_s"] > DURATION, ls
         for k, f in summary["followers"].items():
             assert f["final_position_error_m"] < FINAL_BOUND_M, (k, f)
+            # health events on the nodes' (simulated) clock, as t0: FORMATION within a second or so of the start
+            formation = [e["t_s"] for e in f["health_events"] if e["phase"] == "FORMATION"]
+            assert formation and 0.0 <= formation[0] <= 2.0, (k, f["health_events"])
 
 
 def test_lockstep_is_deterministic_under_load(flights: tuple[dict[str, Any], dict[str, Any]]) -> None:

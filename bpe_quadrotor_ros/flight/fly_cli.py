@@ -228,12 +228,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     }
     lockstep: dict[str, Any] = {}
     if plan.clock == CLOCK_LOCKSTEP:
+        extra["timing_note"] = ("lockstep: tick periods and late ticks are wall-clock measurements and pose ages are "
+                                "dated by the previous tick; they say how fast the machine ran, not what the "
+                                "vehicles saw")
         extra["lockstep"] = lockstep = lockstep_result(out / "logs" / "mock_fleet.log")
         print(format_lockstep(lockstep))
     try:
         summary = write_report(out, recording, config, duration_s=plan.duration_s,
                                rms_window_start_s=args.rms_window_start, extra=extra, plots=not args.no_plots,
-                               cpu=cpu.result())
+                               cpu=cpu.result(), node_time=plan.clock == CLOCK_LOCKSTEP)
         print(format_summary(summary))
     except (BpeError, OSError, ValueError) as exc:
         (out / "summary.json").write_text(

@@ -138,8 +138,22 @@ def parse_terms(msg: Any) -> dict[str, float]:
     return dict(zip(names, data, strict=False))
 
 
-def read_recording(path: Path) -> Recording:
-    """Read the flight topics of an MCAP recording (poses, twists, states, terms, start, land-all)."""
+def _node_time(value: Any, fallback: float) -> float:
+    """A message's own node-clock time ``t`` [s] if it is a finite number, else ``fallback``."""
+    try:
+        t = float(value)
+    except (TypeError, ValueError):
+        return fallback
+    return t if math.isfinite(t) else fallback
+
+
+def read_recording(path: Path, node_time: bool = False) -> Recording:
+    """Read the flight topics of an MCAP recording (poses, twists, states, terms, start, land-all).
+
+    ``node_time``: date states and terms by the node clock they carry (their ``t``), and land-all by the node time
+    of the states around it, instead of the MCAP log time (the recorder's wall clock). A lockstep flight needs it:
+    its stamps and node clocks are simulated time, its log times are not.
+    """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -148,6 +162,7 @@ def read_recording(path: Path) -> Recording:
     states: dict[int, list[tuple[float, dict[str, Any]]]] = {}
     terms_rows: dict[int, tuple[list[float], list[dict[str, float]]]] = {}
     land: list[tuple[float, str]] = []
+    clock_pairs: list[tuple[float, float]] = []  # (log time, node time) of the states, for node_time
     t0: float | None = None
     counts: dict[str, int] = {}
     with open(path, "rb") as f:
@@ -181,11 +196,22 @@ def read_recording(path: Path) -> Recording:
                     state = json.loads(msg.data)
                 except (ValueError, RecursionError):  # junk, or nested deeper than the interpreter's stack
                     state = {"raw": str(msg.data)}
-                states.setdefault(k, []).append((t_log, state if isinstance(state, dict) else {"value": state}))
+                state = state if isinstance(state, dict) else {"value": state}
+                if node_time:
+                    clock_pairs.append((t_log, _node_time(state.get("t"), math.nan)))
+                states.setdefault(k, []).append((_node_time(state.get("t"), t_log) if node_time else t_log, state))
             elif (k := _vehicle_of(topic, TERMS_TOPIC)) is not None:
                 ts, rows = terms_rows.setdefault(k, ([], []))
-                ts.append(t_log)
-                rows.append(parse_terms(msg))
+                row = parse_terms(msg)
+                ts.append(_node_time(row.get("t"), t_log) if node_time else t_log)
+                rows.append(row)
+    pairs = sorted((a, b) for a, b in clock_pairs if math.isfinite(b))
+    if node_time and pairs:  # log time -> node time, from the states (log time order)
+        logs, nodes = np.array([a for a, _ in pairs]), np.maximum.accumulate(np.array([b for _, b in pairs]))
+        land = [(float(np.interp(t, logs, nodes)), text) for t, text in land]
+    if node_time:
+        for k in states:
+            states[k].sort(key=lambda item: item[0])
     tracks = {}
     for k, (ts, ps) in poses.items():
         order = np.argsort(ts, kind="stable")
@@ -583,17 +609,18 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
 def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float,
                  rms_window_start_s: float | None = None,
                  extra: Mapping[str, Any] | None = None, plots: bool = True,
-                 cpu: CpuResult | Mapping[str, Any] | None = None) -> dict[str, Any]:
+                 cpu: CpuResult | Mapping[str, Any] | None = None, node_time: bool = False) -> dict[str, Any]:
     """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary.
 
     Args:
+        node_time: date states, terms and land-all on the nodes' clock (:func:`read_recording`; lockstep flights).
         cpu: ``CpuSampler.result()`` of the flight, written as the ``cpu`` section (a ``"cpu"`` key of ``extra``
             is taken the same way).
     """
     extra = dict(extra or {})
     extra_cpu = extra.pop("cpu", None)  # a CpuResult is not JSON: it goes through compute_summary
     cpu = extra_cpu if cpu is None else cpu
-    rec = read_recording(recording)
+    rec = read_recording(recording, node_time=node_time)
     summary = compute_summary(rec, config, duration_s=duration_s, rms_window_start_s=rms_window_start_s, cpu=cpu)
     summary["recording"] = str(recording)
     summary["topics"] = dict(sorted(rec.counts.items()))

@@ -130,6 +130,8 @@ PARAMETERS: ParamTable = {
                    "waits); <= 0: the experiment's rates.control_hz"),
     "lockstep_timeout_s": (10.0, "lockstep: a controller that has not answered a control tick after this long "
                            "[s, wall clock] is a fault, logged and no longer waited for, > 0"),
+    "lockstep_settle_s": (4.0, "lockstep: once every controller is ready, the clock stays at 0 this long more "
+                          "[s, wall clock] so that DDS discovery settles and recorders see the first states, >= 0"),
     "lockstep_start_timeout_s": (120.0, "lockstep: the clock stays at 0 until every controller is ready, at most "
                                  "this long [s, wall clock]; then the missing ones are faults, > 0"),
 }
@@ -171,6 +173,7 @@ class MockFleetParams:
     control_hz: float = 33.0  # lockstep: the controllers' timer rate [Hz]
     lockstep_timeout_s: float = 10.0  # lockstep: wall-time bound of one controller answer [s]
     lockstep_start_timeout_s: float = 120.0  # lockstep: wall-time bound of the start [s]
+    lockstep_settle_s: float = 4.0  # lockstep: wall time the clock stays at 0 once everyone is ready [s]
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -396,9 +399,13 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
     if clock == CLOCK_LOCKSTEP and control_hz > c.loop_hz:
         raise ConfigError(f"clock lockstep: control_hz {control_hz:g} must not exceed loop_hz {c.loop_hz:g} (the "
                           f"clock moves in loop steps, one tick at most per step)")
+    settle = float(get("lockstep_settle_s"))
+    if not (math.isfinite(settle) and settle >= 0.0):
+        raise ConfigError(f"lockstep_settle_s: must be finite and >= 0, got {settle}")
     return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
                            pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs,
-                           signing_key=c.signing_key, clock=clock, control_hz=control_hz, **bounds)
+                           signing_key=c.signing_key, clock=clock, control_hz=control_hz, lockstep_settle_s=settle,
+                           **bounds)
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -632,9 +639,11 @@ def spin(node: MockFleetNode, stop: StopSignals, service_hz: float = SERVICE_HZ)
 def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float, what: str) -> float:
     """Lockstep: wait (wall clock, bounded by ``bound_s``) until every waited-for controller answered ``t_ns``.
 
-    While it waits, MAVLink is served at the same simulated time (handshakes before the clock starts; at a tick
-    the answers act at once, as PX4's lockstep applies the actuator outputs before the next physics step) and
-    ``/clock`` is published again every :data:`CLOCK_REPEAT_S` (it is best effort for rclpy's subscribers).
+    While it waits, ``/clock`` is published again every :data:`CLOCK_REPEAT_S` (it is best effort for rclpy's
+    subscribers); the vehicles are not stepped, so nothing they send depends on how long the wait took (before the
+    start, a first HEARTBEAT sent while a controller's socket was not bound yet would be lost, and the flight would
+    start a heartbeat period later). Then one step at ``t``: at a tick, the answers act at once, as PX4's lockstep
+    applies the actuator outputs before the next physics step.
     Controllers still missing at the bound are lockstep faults (logged, never waited for again). Returns the
     wall time waited [s].
     """
@@ -656,8 +665,6 @@ def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float,
         if wall >= repeat:
             node.publish_clock(t_ns)
             repeat = wall + CLOCK_REPEAT_S
-            if t_ns == 0:
-                node.step(0.0, 0)  # before the start: answer the links' handshakes at t = 0
         time.sleep(pause)
         pause = min(pause * 1.5, WAIT_POLL_MAX_S)
     waited = time.monotonic() - start
@@ -687,6 +694,11 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
     try:
         node.publish_clock(0)
         wait_s += _wait_for(node, stop, 0, prm.lockstep_start_timeout_s, "ready")
+        # Every controller is ready; let DDS discovery settle (wall time, the clock stays at 0) so that observers
+        # such as fly's recorder see the first states too. It cannot change the flight: nothing moves meanwhile.
+        settle = time.monotonic() + prm.lockstep_settle_s
+        while not stop and time.monotonic() < settle:
+            time.sleep(0.05)
         wall0 = time.monotonic()
         wait_s = 0.0
         active: tuple[float, float] | None = None  # (simulated, wall) [s] when the last mission ended
