@@ -195,3 +195,44 @@ def test_driven_link_decides_on_its_clock() -> None:
         assert link.commands_sent == 4
     finally:
         link.close()
+
+
+class _FakeFleet:
+    """What mock_fleet's lockstep wait uses of the node: acks, clock, step, logger."""
+
+    def __init__(self, ids: tuple[int, ...]) -> None:
+        self.acks = AckTracker(ids)
+        self.inbox: list[list[int]] = []
+        self.clocks: list[int] = []
+        self.steps: list[float] = []
+        self.errors: list[str] = []
+
+    def take_acks(self) -> None:
+        for data in self.inbox:
+            self.acks.take(data)
+        self.inbox.clear()
+
+    def publish_clock(self, t_ns: int) -> None:
+        self.clocks.append(t_ns)
+
+    def step(self, now: float, ros_now_ns: int | None = None) -> None:
+        self.steps.append(now)
+
+    def get_logger(self) -> object:
+        return type("L", (), {"error": lambda _self, text: self.errors.append(text)})()
+
+
+def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None:
+    pytest.importorskip("rclpy")
+    from bpe_quadrotor_ros.nodes.mock_fleet import _wait_for
+
+    fleet = _FakeFleet((1, 2, 3))
+    fleet.inbox.append(encode_ack(30_000_000, [1, 3]))  # vehicle 2 never answers the tick at 30 ms
+    waited = _wait_for(fleet, False, 30_000_000, 0.05, "its control tick")  # type: ignore[arg-type]
+    assert 0.05 <= waited < 2.0
+    assert fleet.acks.faulted == [(2, 30_000_000)] and fleet.acks.waited() == (1, 3)
+    assert len(fleet.errors) == 1 and "lockstep fault" in fleet.errors[0] and "[2]" in fleet.errors[0]
+    assert fleet.steps == [pytest.approx(0.03)]  # then one step at the tick's time: the answers act from there
+    fleet.inbox.append(encode_ack(60_000_000, [1, 3]))
+    assert _wait_for(fleet, False, 60_000_000, 0.05, "its control tick") < 0.05  # type: ignore[arg-type]
+    assert len(fleet.errors) == 1  # the faulted one is not waited for again
