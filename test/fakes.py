@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import math
+import re
 import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -137,3 +141,32 @@ def sigterm_once_up(proc: subprocess.Popen[str], marker: str, pause_s: float = 0
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+# ---------------------------------------------------------------------------------------------- real-process flights
+
+LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")  # an rclpy log line: severity, time, message
+
+
+def log_events(path: Path, pattern: str) -> list[tuple[float, str]]:
+    """(ROS time [s], message) of the log lines of a node whose message matches ``pattern`` (``re.search``)."""
+    out = []
+    for line in path.read_text(errors="replace").splitlines():
+        m = LOG_LINE.match(line)
+        if m and re.search(pattern, m.group(3)):
+            out.append((float(m.group(2)), m.group(3)))
+    return out
+
+
+def wait_while_alive(cond: Callable[[], bool], timeout_s: float, what: str, group: Any,
+                     allowed_exits: tuple[str, ...] = ()) -> None:
+    """Poll ``cond`` until it holds; fail at once, naming them, if a child of ``group`` (``runner.ProcessGroup``)
+    other than ``allowed_exits`` has exited, or after ``timeout_s`` [s]."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        dead = [f"{c.name} ({c.returncode})" for c in group.exited() if c.name not in allowed_exits]
+        if dead:
+            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
+        time.sleep(0.02)

@@ -21,17 +21,17 @@ ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-4900 (this suite's ranges)
 from __future__ import annotations
 
 import os
-import re
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from fakes import LOG_LINE, wait_while_alive
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
@@ -45,7 +45,6 @@ pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
 
 DURATION_S = 10.0  # formation length: the scenario's fault comes 2 s in, the survivors' end is 8 s later
 LEAVE_WITHIN_S = 1.5  # the issue's bound: the state bound 0.5 s + one state period + ticks, with margin for load
-_LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
 
 # scenario -> (the process that must run alone in the fleet layout, mock parameters)
 SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
@@ -88,7 +87,7 @@ class Flight:
         tag = f"vehicle {k}: " if self.layout == LAYOUT_FLEET else ""
         out = []
         for line in (self.out / "logs" / f"{name}.log").read_text(errors="replace").splitlines():
-            m = _LOG_LINE.match(line)
+            m = LOG_LINE.match(line)
             if m and m.group(3).startswith(tag):
                 out.append((float(m.group(2)), m.group(3)[len(tag):]))
         return out
@@ -101,18 +100,6 @@ class Flight:
     def phases(self, k: int) -> list[tuple[float, str]]:
         assert self.rec is not None
         return [(t, str(s.get("phase"))) for t, s in self.rec.states.get(k, [])]
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str, group: ProcessGroup,
-          allowed_exits: tuple[str, ...] = ()) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        dead = [f"{c.name} ({c.returncode})" for c in group.exited() if c.name not in allowed_exits]
-        if dead:
-            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
-        time.sleep(0.05)
 
 
 def _fly(scenario: str, layout: str, out: Path) -> Flight:
@@ -140,17 +127,17 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
             wait_for_ports(group, mocks, 20.0)
             controllers = [group.start(s.name, s.command(sys.executable), env) for s in plan.controllers]
             if scenario == "leader_offboard_refused":
-                _wait(lambda: all(c.returncode is not None for c in controllers), 90.0, "every controller's end",
-                      group, allowed_exits=tuple(c.name for c in controllers))
+                wait_while_alive(lambda: all(c.returncode is not None for c in controllers), 90.0,
+                                 "every controller's end", group, allowed_exits=tuple(c.name for c in controllers))
             else:
-                _wait(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0, "FORMATION",
-                      group)
+                wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
+                                 "FORMATION", group)
                 time.sleep(2.0)  # into the formation (the fault's time is what the assertions measure from)
                 flight.t_fault = time.time()
                 os.kill(group.child(victim).pid, signal.SIGKILL)
                 survivors = [c for c in controllers if c.name != victim]
-                _wait(lambda: all(c.returncode is not None for c in survivors), 60.0, "the survivors' end", group,
-                      allowed_exits=tuple(c.name for c in controllers))
+                wait_while_alive(lambda: all(c.returncode is not None for c in survivors), 60.0,
+                                 "the survivors' end", group, allowed_exits=tuple(c.name for c in controllers))
             # every vehicle on the ground (the killed controller's through its failsafe: RTL, land, disarm)
             deadline = time.monotonic() + 40.0
             while time.monotonic() < deadline and not all(flight.disarmed(k) for k in (1, 2, 3)):

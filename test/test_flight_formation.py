@@ -28,7 +28,6 @@ ROS_DOMAIN_ID 81-84, MAVLink port offsets 4100-4400 (this suite's ranges).
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -39,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from fakes import log_events, wait_while_alive
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
@@ -54,17 +54,6 @@ FINAL_BOUND_M = 0.15
 HOLD_WITHIN_S = 0.5
 DURATION_A = 12.0
 NOISE = {"mocap_pos_std": 0.002, "mocap_vel_std": 0.01}
-_LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
-
-
-def _log_events(path: Path, pattern: str) -> list[tuple[float, str]]:
-    """(ROS time [s], message) of the log lines of a node whose message matches ``pattern``."""
-    out = []
-    for line in path.read_text(errors="replace").splitlines():
-        m = _LOG_LINE.match(line)
-        if m and re.search(pattern, m.group(3)):
-            out.append((float(m.group(2)), m.group(3)))
-    return out
 
 
 @dataclass
@@ -146,17 +135,6 @@ def test_a_recording_is_complete(converged: Flight) -> None:
     assert counts["/formation/start"] == 1
 
 
-def _wait(cond: Any, timeout_s: float, what: str, group: ProcessGroup) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        dead = [f"{c.name} ({c.returncode})" for c in group.exited()]
-        if dead:
-            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
-        time.sleep(0.05)
-
-
 @pytest.fixture(scope="module")
 def faults(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     out = tmp_path_factory.mktemp("flight_bc")
@@ -171,7 +149,8 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
             wait_for_ports(group, mocks, 20.0)
             for s in plan.controllers:
                 group.start(s.name, s.command(sys.executable), env)
-            _wait(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0, "FORMATION", group)
+            wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
+                             "FORMATION", group)
             time.sleep(2.0)
             mock1, follower3 = group.child("mock_vehicle_1"), group.child("follower_3")
             flight.extra["t_fault"] = time.time()
@@ -207,7 +186,7 @@ def test_b_neighbour_silent_follower_holds_fast(faults: Flight) -> None:
     else:
         assert rec.land and rec.land[0][1].startswith("leader failed"), rec.land
     # The vehicle itself switched to HOLD or LAND (mock's log, ROS time) within the same bound.
-    modes = _log_events(faults.out / "logs" / "mock_vehicle_2.log", r"^mode (HOLD|LAND)")
+    modes = log_events(faults.out / "logs" / "mock_vehicle_2.log", r"^mode (HOLD|LAND)")
     assert any(0 < t - last_pose < HOLD_WITHIN_S for t, _ in modes), (last_pose, modes)
 
 
@@ -224,10 +203,10 @@ def test_b_nothing_crashed(faults: Flight) -> None:
 
 def test_c_killed_follower_vehicle_fails_safe(faults: Flight) -> None:
     t_fault = faults.extra["t_fault"]  # type: ignore[index]
-    modes = _log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^mode (RTL|HOLD|LAND)")
+    modes = log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^mode (RTL|HOLD|LAND)")
     after = [(t - t_fault, m) for t, m in modes if t > t_fault]
     assert after, "vehicle 3 never left OFFBOARD after its controller was killed"
     dt, mode = after[0]
     assert 0.9 < dt < 2.5, after  # COM_OF_LOSS_T = 1 s after the last setpoint
-    failsafe = _log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^failsafe: offboard signal lost")
+    failsafe = log_events(faults.out / "logs" / "mock_vehicle_3.log", r"^failsafe: offboard signal lost")
     assert failsafe and failsafe[0][0] > t_fault, failsafe

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fakes import wait_while_alive
 from fuzzgen import FLOAT_EXTREMES, SEED, case_rng, corrupt, frame, pick, random_bytes
 from test_fuzz_mavlink import link_hostile
 
@@ -54,17 +55,6 @@ DURATION_S = 8.0  # formation phase [s]
 FUZZ_S = 2.0  # per phase (on the ground, then in the formation) [s]
 IDS = (1, 2, 3)
 DOUBLES = tuple(FLOAT_EXTREMES) + (1e300, -1e300, 5e-324)
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str, group: ProcessGroup) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        dead = [f"{c.name} ({c.returncode})" for c in group.exited()]
-        if dead:
-            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
-        time.sleep(0.02)
 
 
 class Hostile:
@@ -307,7 +297,7 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
                 hostile.spin(0.05)
                 return all(any(t > since for t, _ in hostile.states[k]) for k in IDS)
 
-            _wait(lambda: answering(0.0), 30.0, "the nodes' first state", group)
+            wait_while_alive(lambda: answering(0.0), 30.0, "the nodes' first state", group)
             # 1. On the ground and through take-off: the vehicle links' UDP ports and the state topics at ~400
             # messages/s each. Everything here must be ignored: every vehicle still arms, takes off and flies.
             end = time.monotonic() + FUZZ_S
@@ -317,8 +307,8 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
                 hostile.spin(0.02)
                 assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
             t1 = time.monotonic()
-            _wait(lambda: answering(t1), 5.0, "state after the ground fuzz", group)
-            _wait(lambda: (hostile.spin(0.05), all(hostile.phase(k) == "FORMATION" for k in IDS))[1], 45.0,
+            wait_while_alive(lambda: answering(t1), 5.0, "state after the ground fuzz", group)
+            wait_while_alive(lambda: (hostile.spin(0.05), all(hostile.phase(k) == "FORMATION" for k in IDS))[1], 45.0,
                   "every vehicle in FORMATION after the ground fuzz", group)
             # 2. In the formation: every input, motion capture and the formation start included (the safe path is
             # then a right answer).
@@ -328,12 +318,13 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
                 hostile.spin(0.02)
                 assert not group.exited(), f"{[c.name for c in group.exited()]} died; logs in {group.log_dir}"
             t2 = time.monotonic()
-            _wait(lambda: answering(t2), 5.0, "state after the flight fuzz", group)
+            wait_while_alive(lambda: answering(t2), 5.0, "state after the flight fuzz", group)
             # 3. A junk land request lands everyone; every controller ends.
             hostile.land.publish(hostile.String(data="\x00" * 3 + "fuzz " * 1000))
             controllers = [s.name for s in plan.controllers]
-            _wait(lambda: (hostile.spin(0.05), all(group.child(n).returncode is not None for n in controllers))[1],
-                  40.0, "the controllers to land and exit", group)
+            wait_while_alive(
+                lambda: (hostile.spin(0.05), all(group.child(n).returncode is not None for n in controllers))[1],
+                40.0, "the controllers to land and exit", group)
             codes = group.stop()
         logs = {p.name: p.read_text(errors="replace") for p in (tmp_path / "logs").glob("*.log")}
     finally:

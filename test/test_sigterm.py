@@ -16,15 +16,14 @@ ROS_DOMAIN_ID 100, MAVLink port offsets 6200-6290 (this harness's ranges).
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from fakes import log_events, wait_while_alive
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
@@ -40,7 +39,6 @@ REPO = Path(__file__).resolve().parents[1]
 STALL = str(Path(__file__).resolve().parent / "stall.py")
 EXIT_WITHIN_S = 3.0  # a stuck start-up: the signal's handler abandons it at once; ROS shutdown takes the rest
 OF_LOSS_S = 6.0  # the mock's COM_OF_LOSS_T in the stuck-tick flight [s]
-_LOG_LINE = re.compile(r"^\[(\w+)\] \[(\d+\.\d+)\] \[[^\]]+\]: (.*)$")
 
 
 def _env() -> dict[str, str]:
@@ -120,26 +118,6 @@ def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path) -> None:
             proc.wait()
 
 
-def _log_events(path: Path, pattern: str) -> list[tuple[float, str]]:
-    out = []
-    for line in path.read_text(errors="replace").splitlines():
-        m = _LOG_LINE.match(line)
-        if m and re.search(pattern, m.group(3)):
-            out.append((float(m.group(2)), m.group(3)))
-    return out
-
-
-def _wait(cond: Callable[[], bool], timeout_s: float, what: str, group: ProcessGroup) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        dead = [f"{c.name} ({c.returncode})" for c in group.exited()]
-        if dead:
-            raise AssertionError(f"while waiting for {what}: {', '.join(dead)} exited; logs in {group.log_dir}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
-        time.sleep(0.02)
-
-
 def test_sigterm_with_a_stuck_tick_leaves_the_formation_safe(tmp_path: Path) -> None:
     offset = 6250
     path = resolve_config("paper_flight").resolve()
@@ -163,10 +141,11 @@ def test_sigterm_with_a_stuck_tick_leaves_the_formation_safe(tmp_path: Path) -> 
             argv = list(ctrl.command(sys.executable))
             assert argv[1] == "-m"
             group.start(ctrl.name, [sys.executable, STALL, "tick", *argv[2:]], env)
-            _wait(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0, "FORMATION", group)
+            wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
+                             "FORMATION", group)
             trigger.touch()
             log = logs / f"{ctrl.name}.log"
-            _wait(lambda: "STALL: tick" in log.read_text(errors="replace"), 5.0, "the stall", group)
+            wait_while_alive(lambda: "STALL: tick" in log.read_text(errors="replace"), 5.0, "the stall", group)
             t_stall = time.time()
             child = group.child(ctrl.name)
             os.kill(child.pid, signal.SIGTERM)
@@ -185,8 +164,8 @@ def test_sigterm_with_a_stuck_tick_leaves_the_formation_safe(tmp_path: Path) -> 
     assert "main loop did not stop within" in text, text[-2000:]
     mock_log = logs / "mock_fleet.log"
     for k in (1, 2, 3):
-        holds = [t for t, _ in _log_events(mock_log, rf"^vehicle {k}: mode (HOLD|LAND)") if t > t_stall]
+        holds = [t for t, _ in log_events(mock_log, rf"^vehicle {k}: mode (HOLD|LAND)") if t > t_stall]
         assert holds, f"vehicle {k} was not commanded safe; logs in {logs}"
         assert holds[0] - t_term < 2.5, (k, holds[0] - t_term)  # grace 1 s + the HOLD round trip
-        lost = [t for t, _ in _log_events(mock_log, rf"^vehicle {k}: failsafe: offboard signal lost") if t > t_stall]
+        lost = [t for t, _ in log_events(mock_log, rf"^vehicle {k}: failsafe: offboard signal lost") if t > t_stall]
         assert not lost or lost[0] > holds[0], f"vehicle {k}: the failsafe acted before the node's shutdown"
