@@ -9,7 +9,9 @@ on the busy loop), when ``taskset`` and core 0 are available. Asserted:
 - determinism: the follower errors (RMS, final, max) of the two flights agree within 1 % + 1 mm, and the
   formation starts at the same simulated time: in lockstep the machine's load changes how long a flight takes,
   never what it does;
-- the report gives the real-time factor, and dates the health events on the simulated clock.
+- the report gives the real-time factor, and dates the health events on the simulated clock;
+- failure propagation (vehicle 2's PX4 refuses OFFBOARD, ``fault_refuse_modes``), flown the same two ways: the same
+  phase changes at the same simulated times (2 SAFE_HOLD, 3 leaves the formation, the leader flies on to DONE).
 
 ROS_DOMAIN_ID 70-71, MAVLink port offsets 7000-7100 (this suite's ranges). The real-time flight tests stay as
 they are (test_flight_formation.py keeps the timing path honest).
@@ -23,7 +25,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +44,12 @@ def _can_squeeze() -> bool:
     return shutil.which("taskset") is not None and 0 in os.sched_getaffinity(0)
 
 
-def _fly(out: Path, domain: int, offset: int, squeeze: bool) -> dict[str, Any]:
+def _fly(out: Path, domain: int, offset: int, squeeze: bool, extra: Sequence[str] = (), code: int = 0,
+         duration: float = DURATION) -> dict[str, Any]:
     """One lockstep flight through the CLI; its summary.json. Every process started here is ended here."""
-    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration", str(DURATION),
+    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration", str(duration),
            "--out", str(out), "--clock", "lockstep", "--domain-id", str(domain), "--port-offset", str(offset),
-           "--no-plots"]
+           "--no-plots", *extra]
     busy = None
     if squeeze:
         cmd = ["taskset", "-c", "0", *cmd]
@@ -68,7 +71,7 @@ def _fly(out: Path, domain: int, offset: int, squeeze: bool) -> dict[str, Any]:
             busy.kill()
             busy.wait()
     (out / "fly.out").write_text(text)
-    assert fly.returncode == 0, text[-3000:]
+    assert fly.returncode == code, text[-3000:]
     return json.loads((out / "summary.json").read_text())
 
 
@@ -102,3 +105,34 @@ def test_lockstep_is_deterministic_under_load(flights: tuple[dict[str, Any], dic
         for name in ("rms_position_error_m", "final_position_error_m", "max_position_error_m",
                      "rms_velocity_error_mps"):
             assert b[name] == pytest.approx(a[name], rel=0.01, abs=0.001), (k, name, a[name], b[name])
+
+
+@pytest.fixture(scope="module")
+def refused(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
+    """Failure propagation in lockstep: vehicle 2's PX4 refuses OFFBOARD at the start (fault_refuse_modes)."""
+    base = tmp_path_factory.mktemp("lockstep_refused")
+    extra = ["--mock-param", "all:fault_refuse_modes=2:OFFBOARD"]
+    idle = _fly(base / "idle", 70, 7000, squeeze=False, extra=extra, code=1, duration=8.0)
+    loaded = _fly(base / "loaded", 71, 7100, squeeze=_can_squeeze(), extra=extra, code=1, duration=8.0)
+    yield idle, loaded
+
+
+def _events(summary: dict[str, Any], k: str) -> list[tuple[float, str]]:
+    row = summary["leader"] if k == "1" else summary["followers"][k]
+    return [(round(float(e["t_s"]), 6), str(e["phase"])) for e in row["health_events"] if e["t_s"] >= 0.0]
+
+
+def test_lockstep_failure_propagation_is_deterministic(refused: tuple[dict[str, Any], dict[str, Any]]) -> None:
+    """Vehicle 2 falls back to SAFE_HOLD, follower 3 (which senses 2) leaves the formation, the leader (which
+    senses nobody) flies on to DONE; from the start on, the two flights' phase changes happen at the same simulated
+    times, idle or squeezed onto a busy core."""
+    idle, loaded = refused
+    for summary in refused:
+        assert summary["lockstep"]["fault_messages"] == [], summary["lockstep"]
+        assert summary["followers"]["2"]["final_phase"] == "FAILED"
+        assert summary["followers"]["3"]["final_phase"] in ("FAILED", "DONE")
+        assert "SAFE_HOLD" in [p for _, p in _events(summary, "3")]
+        assert summary["leader"]["final_phase"] == "DONE"
+    assert idle["t0_unix_s"] == pytest.approx(loaded["t0_unix_s"], abs=1e-6)
+    for k in ("1", "2", "3"):
+        assert _events(idle, k) == _events(loaded, k), k
