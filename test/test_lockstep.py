@@ -236,3 +236,12 @@ def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None
     fleet.inbox.append(encode_ack(60_000_000, [1, 3]))
     assert _wait_for(fleet, False, 60_000_000, 0.05, "its control tick") < 0.05  # type: ignore[arg-type]
     assert len(fleet.errors) == 1  # the faulted one is not waited for again
+
+
+def test_fly_refuses_lockstep_with_the_wall_clock_fault_relay(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from bpe_quadrotor_ros.flight.fly_cli import main
+
+    code = main(["paper_flight", "--out", str(tmp_path / "out"), "--clock", "lockstep", "--mavlink-fault", "loss=0.1"])
+    assert code == 2 and "--clock real" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # refused before anything started

@@ -159,6 +159,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
 
     args = build_parser().parse_args(argv)
+    if args.clock == CLOCK_LOCKSTEP and args.mavlink_fault:
+        # The relay delays and drops on the wall clock, and lockstep assumes a setpoint is in the vehicle's socket
+        # when its controller's answer arrives: a fault sweep in lockstep would measure neither.
+        print("fly: --mavlink-fault needs --clock real (the fault relay works on the wall clock)", file=sys.stderr)
+        return 2
     try:
         path = resolve_config(args.config).resolve()
         config = load_config(path)
