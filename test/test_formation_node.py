@@ -149,18 +149,17 @@ def _spin(executor: SingleThreadedExecutor, seconds: float, cond: Any = lambda: 
         executor.spin_once(timeout_sec=0.05)
 
 
-def test_a_failed_follower_that_nobody_senses_disturbs_nobody(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                                              fakes: dict[int, FakeLink]) -> None:
-    """Follower 3 fails (N2 = {1}, N3 = {1, 2}: nobody senses 3): as across processes, the others go on and no
-    land-all is published (safety.on_failure: dependents)."""
+def test_a_follower_that_fails_before_the_start_lands_the_formation(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink]) -> None:
+    """Follower 3 fails on the ground (its link never comes up): the formation needs every vehicle ready, so the
+    leader announces land-all naming it, as across processes (nobody hovers until the start timeout). After the
+    start a failed follower that nobody senses disturbs nobody: test_flight_failures (follower2_killed) and
+    test_health show that side."""
     h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=3)
     try:
-        _spin(executor, 10.0, lambda: h.agents[2].finished)
+        _spin(executor, 10.0, lambda: land.poll(time.time()))
         assert h.agents[2].mission.phase == Phase.FAILED
-        _spin(executor, 1.0)
-        assert not land.poll(time.time()) and land.message is None
-        assert not h.agents[0].finished and not h.agents[1].finished
-        assert h.agents[1].mission.phase == Phase.WAIT_LINK  # still waiting for its data (none in this test)
+        assert land.message is not None and land.message.data == "the formation cannot start: vehicle 3 FAILED"
     finally:
         executor.shutdown()
         h.close_agents()
