@@ -219,10 +219,13 @@ class _LawOps(NamedTuple):
     body_rates: Callable[..., FloatArray]
 
 
-_ROWS = _LawOps(law.bearing_terms, law.collision_terms, law.saturate, law.thrust_and_axis, law.yaw_errors,
-                law.body_rates)
-_BATCHED = _LawOps(law.bearing_terms_batched, law.collision_terms_batched, law.saturate_batched,
-                   law.thrust_and_axis_batched, law.yaw_errors_batched, law.body_rates_batched)
+def _law_ops(batched: bool) -> _LawOps:
+    """The primitives, looked up in ``control.law`` at each call (the errata tests swap a printed equation in)."""
+    if batched:
+        return _LawOps(law.bearing_terms_batched, law.collision_terms_batched, law.saturate_batched,
+                       law.thrust_and_axis_batched, law.yaw_errors_batched, law.body_rates_batched)
+    return _LawOps(law.bearing_terms, law.collision_terms, law.saturate, law.thrust_and_axis, law.yaw_errors,
+                   law.body_rates)
 
 
 class FormationController:
@@ -283,7 +286,7 @@ class FormationController:
 
         One sequence of operations, on the law's row-by-row primitives (a few vehicles) or its batched ones (large
         formations, :attr:`vectorise`): the same result to rounding."""
-        ops = _BATCHED if self.vectorise else _ROWS
+        ops = _law_ops(self.vectorise)
         if self.vectorise:
             p_ij = p[self.J] - p[self.I]  # the rows D @ p gives: 1 p_j - 1 p_i plus exact zeros
             dist = np.sqrt(np.einsum("ij,ij->i", p_ij, p_ij))
