@@ -208,6 +208,44 @@ class _Command(NamedTuple):
     inside: BoolArray
 
 
+class _Recording:
+    """The recorded samples of a run: every ``record_every``-th grid step and the last one."""
+
+    def __init__(self, k_total: int, record_every: int, n: int) -> None:
+        idx = np.arange(0, k_total, max(1, record_every))
+        if idx[-1] != k_total - 1:
+            idx = np.append(idx, k_total - 1)
+        self.idx = idx
+        self.due = np.zeros(k_total, dtype=bool)
+        self.due[idx] = True
+        m = len(idx)
+        self.p, self.v, self.R = np.zeros((m, n, 3)), np.zeros((m, n, 3)), np.zeros((m, n, 3, 3))
+        self.u_c, self.r3 = np.zeros((m, n, 3)), np.zeros((m, n, 3))
+        self.thrust, self.dist = np.zeros((m, n)), np.zeros((m, n))
+        self.acc, self.tilt, self.inside = (np.zeros((m, n), dtype=bool) for _ in range(3))
+        self._k = 0
+
+    def record(self, p: FloatArray, v: FloatArray, R: FloatArray, c: _Command, ctrl: FormationController) -> None:
+        """The state and the command in force at the next recorded step."""
+        k = self._k
+        self.p[k], self.v[k], self.R[k] = p, v, R
+        self.u_c[k], self.r3[k], self.thrust[k], self.dist[k] = c.u_c, c.r3, c.thrust, ctrl.min_distances(
+            c.edge_dist)
+        self.acc[k], self.tilt[k], self.inside[k] = c.acc_sat, c.tilt_sat, c.inside
+        self._k = k + 1
+
+    def result(self, grid: FloatArray, p_star: FloatArray, v_star: FloatArray, ctrl: FormationController,
+               wall_time_s: float) -> SimResult:
+        """The run's :class:`SimResult` (``p_star``, ``v_star``: desired values on the whole grid)."""
+        i = self.idx
+        return SimResult(
+            t=grid[i], ids=ctrl.ids, p=self.p, v=self.v, R=self.R, p_star=p_star[i], v_star=v_star[i],
+            u_c=self.u_c, min_distance=self.dist, accel_saturated=self.acc, tilt_saturated=self.tilt,
+            inside_safety_radius=self.inside, r3_star=self.r3, thrust=self.thrust, wall_time_s=wall_time_s,
+            edges=ctrl.edges,
+        )
+
+
 class _LawOps(NamedTuple):
     """The law's primitives one formation path uses (``control.law``: row by row, or ``*_batched``)."""
 
@@ -449,21 +487,10 @@ def simulate(
 
     x = initial_state(agents, D0.P[0], D0.V[0], options, true_mass)
     k_total = len(grid)
-    rec_idx = np.arange(0, k_total, max(1, options.record_every))
-    if rec_idx[-1] != k_total - 1:
-        rec_idx = np.append(rec_idx, k_total - 1)
-    rec_set = np.zeros(k_total, dtype=bool)
-    rec_set[rec_idx] = True
-    nrec, n = len(rec_idx), len(agents)
-    out_p, out_v = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
-    out_R = np.zeros((nrec, n, 3, 3))
-    out_uc, out_r3 = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
-    out_T, out_d = np.zeros((nrec, n)), np.zeros((nrec, n))
-    out_as, out_ts, out_in = (np.zeros((nrec, n), dtype=bool) for _ in range(3))
+    rec = _Recording(k_total, options.record_every, len(agents))
 
     held: _Command | None = None
     next_control = 0.0
-    ri = 0
     next_progress = 1.0
     X = vehicle.pack(x)  # the state travels packed (n, 19): RK sums are single operations
     for k in range(k_total):
@@ -474,12 +501,8 @@ def simulate(
         elif held is None or t >= next_control - 1e-9:
             held = ctrl.command(p, v, R, D0[k])
             next_control += control_dt
-        if rec_set[k]:
-            c = held if held is not None else cmd0
-            out_p[ri], out_v[ri], out_R[ri] = p, v, R
-            out_uc[ri], out_r3[ri], out_T[ri], out_d[ri] = c.u_c, c.r3, c.thrust, ctrl.min_distances(c.edge_dist)
-            out_as[ri], out_ts[ri], out_in[ri] = c.acc_sat, c.tilt_sat, c.inside
-            ri += 1
+        if rec.due[k]:
+            rec.record(p, v, R, held if held is not None else cmd0, ctrl)
         if k == k_total - 1:
             break
         h = grid[k + 1] - t
@@ -492,24 +515,7 @@ def simulate(
             next_progress += 1.0
         if not math.isfinite(X[:, 0:6].sum()):
             raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
-    return SimResult(
-        t=grid[rec_idx],
-        ids=ctrl.ids,
-        p=out_p,
-        v=out_v,
-        R=out_R,
-        p_star=D0.P[rec_idx],
-        v_star=D0.V[rec_idx],
-        u_c=out_uc,
-        min_distance=out_d,
-        accel_saturated=out_as,
-        tilt_saturated=out_ts,
-        inside_safety_radius=out_in,
-        r3_star=out_r3,
-        thrust=out_T,
-        wall_time_s=time.perf_counter() - wall0,
-        edges=ctrl.edges,
-    )
+    return rec.result(grid, D0.P, D0.V, ctrl, time.perf_counter() - wall0)
 
 
 def _rk4_closed_loop(
@@ -653,17 +659,7 @@ def _simulate_sampled(
 
     x = initial_state(agents, Ps[0], Vs[0], options, true_mass)
     n, k_total = len(agents), len(grid)
-    rec_idx = np.arange(0, k_total, max(1, options.record_every))
-    if rec_idx[-1] != k_total - 1:
-        rec_idx = np.append(rec_idx, k_total - 1)
-    rec_set = np.zeros(k_total, dtype=bool)
-    rec_set[rec_idx] = True
-    nrec = len(rec_idx)
-    out_p, out_v = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
-    out_R = np.zeros((nrec, n, 3, 3))
-    out_uc, out_r3 = np.zeros((nrec, n, 3)), np.zeros((nrec, n, 3))
-    out_T, out_d = np.zeros((nrec, n)), np.zeros((nrec, n))
-    out_as, out_ts, out_in = (np.zeros((nrec, n), dtype=bool) for _ in range(3))
+    rec = _Recording(k_total, options.record_every, n)
 
     # Until the first command takes effect the vehicles hover as they started (rates 0, thrust m g).
     hover = _Command(
@@ -680,7 +676,6 @@ def _simulate_sampled(
     pending: list[tuple[int, _Command, tuple[FloatArray, FloatArray]]] = []
     k_next, n_ticks = 0, len(ev.tick)
     method = options.integrator
-    ri = 0
     next_progress = 1.0
     for i in range(k_total):
         t = grid[i]
@@ -692,12 +687,8 @@ def _simulate_sampled(
             k_next += 1
         while pending and pending[0][0] <= i:
             _, current, current_u = pending.pop(0)
-        if rec_set[i]:
-            c = current
-            out_p[ri], out_v[ri], out_R[ri] = p, v, R
-            out_uc[ri], out_r3[ri], out_T[ri], out_d[ri] = c.u_c, c.r3, c.thrust, ctrl.min_distances(c.edge_dist)
-            out_as[ri], out_ts[ri], out_in[ri] = c.acc_sat, c.tilt_sat, c.inside
-            ri += 1
+        if rec.due[i]:
+            rec.record(p, v, R, current, ctrl)
         if i == k_total - 1:
             break
         x = vehicle.step(x, current_u[0], current_u[1], grid[i + 1] - t, params, method=method)
@@ -706,24 +697,7 @@ def _simulate_sampled(
             next_progress += 1.0
         if not math.isfinite(float(x.p.sum() + x.v.sum())):
             raise InputError(f"simulation diverged at t = {t:.3f} s (non-finite state)")
-    return SimResult(
-        t=grid[rec_idx],
-        ids=ctrl.ids,
-        p=out_p,
-        v=out_v,
-        R=out_R,
-        p_star=Ps[rec_idx],
-        v_star=Vs[rec_idx],
-        u_c=out_uc,
-        min_distance=out_d,
-        accel_saturated=out_as,
-        tilt_saturated=out_ts,
-        inside_safety_radius=out_in,
-        r3_star=out_r3,
-        thrust=out_T,
-        wall_time_s=time.perf_counter() - wall0,
-        edges=ctrl.edges,
-    )
+    return rec.result(grid, Ps, Vs, ctrl, time.perf_counter() - wall0)
 
 
 def _actuate(c: _Command, options: SimOptions) -> tuple[FloatArray, FloatArray]:
