@@ -8,7 +8,9 @@ from __future__ import annotations
 import ast
 import threading
 from collections import deque
+from collections.abc import Sequence
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -19,6 +21,7 @@ from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
 from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.nodes.lockstep import AckTracker, TickSchedule, decode_ack, encode_ack, timer_period_ns
+from bpe_quadrotor_ros.nodes.lockstep_answer import tick_and_answer
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
 WALL_CLOCK = {"time", "monotonic", "perf_counter", "time_ns", "monotonic_ns", "perf_counter_ns", "sleep"}
@@ -131,6 +134,47 @@ def test_ack_tracker() -> None:
     assert acks.missing(30) == () and acks.waited() == (1,) and acks.faulted == [(3, 30)]
 
 
+class _Agent:
+    """A vehicle's controller as ``tick_and_answer`` sees it: finishes after ``ticks_left`` ticks."""
+
+    def __init__(self, vid: int, ticks_left: int, exit_when_done: bool = True) -> None:
+        self.vid, self.finished, self.ticks, self._left = vid, False, 0, ticks_left
+        self.params = SimpleNamespace(exit_when_done=exit_when_done)
+
+    def tick(self) -> None:
+        self.ticks += 1
+        self._left -= 1
+        self.finished = self._left <= 0
+
+
+class _Answer:
+    def __init__(self) -> None:
+        self.t_ns, self.sent = 0, []  # type: ignore[var-annotated]
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def answer(self, t_ns: int, ticked: Sequence[int], released: Sequence[int] = ()) -> None:
+        self.sent.append(encode_ack(t_ns, ticked, released))
+
+
+def test_tick_and_answer_releases_a_finished_vehicle_and_answers_after_the_ticks() -> None:
+    a, b, stays = _Agent(1, 2), _Agent(2, 5), _Agent(3, 1, exit_when_done=False)
+    answer = _Answer()
+    for t in (30, 60, 90):
+        answer.t_ns = t
+        tick_and_answer([a, b, stays], answer)  # type: ignore[arg-type]
+    # vehicle 1 finishes at its 2nd tick: released in that answer, never ticked again; 3 stays up and keeps ticking
+    assert answer.sent == [[30, 1, 2, 3], [60, 2, 3, -1], [90, 2, 3, -1]]
+    assert (a.ticks, b.ticks, stays.ticks) == (2, 3, 3)
+    acks = AckTracker((1, 2, 3))
+    for data in answer.sent:
+        acks.take(data)
+    assert acks.waited() == (2, 3) and acks.missing(90) == ()
+    tick_and_answer([b], None)  # on the wall clock: the same ticks, no answer
+    assert b.ticks == 4
+
+
 def test_plan_lockstep() -> None:
     path = resolve_config("paper_flight")
     config = load_config(path)
@@ -141,9 +185,15 @@ def test_plan_lockstep() -> None:
     real = plan_formation(config, str(path), domain_id=70, port_offset=7000)
     assert "clock" not in real.process("mock_fleet").parameter_dict()
     assert "use_sim_time" not in real.process("formation").parameter_dict()
-    with pytest.raises(ConfigError, match="fleet layout"):
-        plan_formation(config, str(path), domain_id=70, layout="per-vehicle", clock="lockstep")
-    with pytest.raises(ConfigError, match="fleet layout"):
+    # per-vehicle controllers, each answering for its own vehicle, and one mock_fleet owning the time
+    per = plan_formation(config, str(path), domain_id=70, port_offset=7000, layout="per-vehicle", clock="lockstep")
+    assert [s.name for s in per.processes] == ["mock_fleet", "leader_1", "follower_2", "follower_3"]
+    assert per.process("mock_fleet").parameter_dict()["clock"] == "lockstep"
+    assert all(s.parameter_dict()["use_sim_time"] is True for s in per.controllers)
+    with pytest.raises(ConfigError, match="one set"):  # one fleet: per-vehicle mock values cannot be honoured
+        plan_formation(config, str(path), domain_id=70, layout="per-vehicle", clock="lockstep",
+                       mock_parameters={2: {"mocap_pos_std": 0.01}})
+    with pytest.raises(ConfigError, match="mock vehicles"):
         plan_formation(config, str(path), domain_id=70, mock_vehicles=False, clock="lockstep")
     with pytest.raises(ConfigError, match="clock"):
         plan_formation(config, str(path), domain_id=70, clock="fast")

@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=None, help="fail if not done after this [s] (default duration+90)")
     p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra mock vehicle parameter (repeatable), e.g. all:mocap_pos_std=0.002 (the fleet "
-                        "takes one set for every vehicle: per-vehicle values need --layout per-vehicle)")
+                        "takes one set for every vehicle: per-vehicle values need --layout per-vehicle --clock real)")
     p.add_argument("--node-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra leader/follower parameter (repeatable), e.g. 3:kp=0.5 or all:staleness_s=0.5")
     p.add_argument("--layout", choices=LAYOUTS, default=LAYOUT_FLEET,
@@ -73,8 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=CLOCKS, default=CLOCK_REAL,
                    help="real: every process on the wall clock (default; what real hardware sees); lockstep: the "
                         "mock fleet owns simulated time and waits for every controller at each control period, so "
-                        "the flight runs as fast as the machine allows and does not depend on its load (fleet "
-                        "layout only); the report gives the real-time factor reached")
+                        "the flight runs as fast as the machine allows and does not depend on its load (the "
+                        "vehicles in one mock_fleet, in either layout); the report gives the real-time factor")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "

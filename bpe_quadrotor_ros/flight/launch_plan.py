@@ -8,7 +8,8 @@ the same set of nodes with the same parameters. Two layouts of the same nodes:
   SITL) and one ``formation`` process hosts every vehicle's controller node - one ground computer flying the
   formation over MAVLink radios, as in the paper's experiment. Cheapest: two rclpy processes whatever the size.
 - ``per-vehicle``: one ``mock_vehicle`` per agent, then the leader (agent 1) and the followers in id order
-  (``leader`` / ``follower``), each in its own process: the shape of one computer per vehicle.
+  (``leader`` / ``follower``), each in its own process: the shape of one computer per vehicle. In lockstep
+  (``clock="lockstep"``) one ``mock_fleet`` simulates the vehicles instead, since one process owns simulated time.
 
 Mocks start first so the autopilot ports are bound before a controller talks to them.
 
@@ -264,8 +265,9 @@ def plan_formation(
         signing_key_file: MAVLink 2 signing: the key file every mock and every controller gets as
             ``signing_key_file`` (docs/px4.md section 12); None: unsigned. The plan holds the path, never the key.
         clock: ``"real"`` (default) or ``"lockstep"``: the mock fleet owns simulated time (``clock:=lockstep``)
-            and every controller runs on it (``use_sim_time:=true``); the fleet layout with mock vehicles only
-            (one clock owner, and the ``formation`` host answers it for every vehicle).
+            and every controller runs on it (``use_sim_time:=true``) and answers it (nodes/lockstep_answer.py);
+            mock vehicles only. One process owns time, so in lockstep the per-vehicle layout keeps a process per
+            controller but simulates the vehicles in one ``mock_fleet`` (mock parameters: one set for all).
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
@@ -275,16 +277,16 @@ def plan_formation(
 
     Raises:
         ConfigError: bad domain id, port offset, duration, layout or agent list; per-vehicle mock parameters in
-            the fleet layout.
+            the fleet layout or in lockstep; lockstep without mock vehicles.
     """
     if layout not in LAYOUTS:
         raise ConfigError(f"layout: must be one of {', '.join(LAYOUTS)}, got {layout!r}")
     if clock not in CLOCKS:
         raise ConfigError(f"clock: must be one of {', '.join(CLOCKS)}, got {clock!r}")
-    if clock == CLOCK_LOCKSTEP and (layout != LAYOUT_FLEET or not mock_vehicles):
-        raise ConfigError("clock lockstep: needs the fleet layout with mock vehicles (one mock_fleet owns the "
-                          "simulated time and one formation process answers it for every vehicle); per-vehicle "
-                          "processes and real vehicles fly on the wall clock (--clock real)")
+    lockstep = clock == CLOCK_LOCKSTEP
+    if lockstep and not mock_vehicles:
+        raise ConfigError("clock lockstep: needs mock vehicles (the mock_fleet owns the simulated time); real "
+                          "vehicles and PX4 SITL fly on the wall clock (--clock real)")
     _check_int("domain_id", domain_id, 0, DOMAIN_ID_MAX)
     _check_int("port_offset", port_offset, 0, PORT_OFFSET_MAX)
     duration = float(config.mission.duration_s if duration_s is None else duration_s)
@@ -313,22 +315,24 @@ def plan_formation(
     if mock_vehicles:
         ctrl_common.append(("home_amsl_m", MOCK_HOME_AMSL_M))
     mocap: list[tuple[str, ParamValue]] = [("mocap_hz", float(config.rates.mocap_hz))]
+    if lockstep:
+        ctrl_common.append(("use_sim_time", True))
     processes: list[ProcessSpec] = []
+    if mock_vehicles and (layout == LAYOUT_FLEET or lockstep):  # in lockstep one process owns time: the fleet
+        shared = _fleet_wide(extra_mock, ids)
+        params = dict([*common, ("ids", list(ids)), *mocap])
+        params.update(shared)
+        if lockstep:
+            params["clock"] = CLOCK_LOCKSTEP
+        processes.append(ProcessSpec("mock_fleet", "mock_fleet", "mock", tuple(ids), tuple(params.items())))
     if layout == LAYOUT_FLEET:
-        if mock_vehicles:
-            shared = _fleet_wide(extra_mock, ids)
-            params = dict([*common, ("ids", list(ids)), *mocap])
-            params.update(shared)
-            if clock == CLOCK_LOCKSTEP:
-                params["clock"] = CLOCK_LOCKSTEP
-            processes.append(ProcessSpec("mock_fleet", "mock_fleet", "mock", tuple(ids), tuple(params.items())))
         sections = tuple(
             (f"{a.role}_{int(a.id)}", tuple(extra_ctrl[int(a.id)].items()))
             for a in agents if extra_ctrl.get(int(a.id)))
-        ctrl = [*ctrl_common, ("use_sim_time", True)] if clock == CLOCK_LOCKSTEP else ctrl_common
-        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl), sections))
+        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl_common),
+                                     sections))
     else:
-        if mock_vehicles:
+        if mock_vehicles and not lockstep:
             for row, k in enumerate(ids):
                 spawn = getattr(agents[row], "spawn", None)  # the experiment's spawn point, else under the slot
                 xy = spawn if spawn is not None else (p0[row][0], p0[row][1])
@@ -359,5 +363,5 @@ def _fleet_wide(extra: Mapping[int, Mapping[str, ParamValue]], ids: Sequence[int
     sets = [dict(extra.get(k, {})) for k in ids]
     if any(s != sets[0] for s in sets[1:]):
         raise ConfigError("mock parameters differ between vehicles; the fleet layout simulates every vehicle with "
-                          "one set: give the same to all, or fly --layout per-vehicle")
+                          "one set: give the same to all, or fly --layout per-vehicle --clock real")
     return sets[0]

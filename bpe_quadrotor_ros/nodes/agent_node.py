@@ -96,6 +96,7 @@ from bpe_quadrotor_ros.nodes.link_protocol import (
     VehicleLinkLike,
     default_link_factory,
 )
+from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
 from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
 from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
 from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
@@ -233,7 +234,14 @@ class AgentNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", STATUS_QOS)
         self._setup_role(on_system_clock)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._timer = self.create_timer(1.0 / p.control_hz, self.tick) if own_timer else None
+        self._timer = None
+        if own_timer:
+            # Lockstep (use_sim_time): this process answers the clock owner for its vehicle after each tick; the
+            # timer exists from here, at simulated time 0 (nodes/lockstep_answer.py).
+            answer = LockstepAnswer(self, (self.vid,)) if not on_system_clock else None
+            self._timer = self.create_timer(1.0 / p.control_hz, lambda: tick_and_answer((self,), answer))
+            if answer is not None:
+                answer.ready()
         self.get_logger().info(
             f"{self.role} {self.vid}: {self.config.source}, neighbours {list(self.neighbours)}, endpoint "
             f"{p.mavlink_endpoint}, {p.control_hz:g} Hz, formation {p.duration_s:g} s"

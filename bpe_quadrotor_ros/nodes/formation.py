@@ -30,8 +30,6 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.publisher import Publisher
-from std_msgs.msg import Int64MultiArray
 
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
@@ -39,8 +37,7 @@ from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPEC
 from bpe_quadrotor_ros.nodes.agent_host import run_agents
 from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
-from bpe_quadrotor_ros.nodes.lockstep import ACK_TOPIC, encode_ack
-from bpe_quadrotor_ros.ros_io import LOCKSTEP_QOS
+from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
 
 HOST_NAME = "formation"
 # The host node's own parameters: name -> (default, description); None declares an unset int array.
@@ -97,13 +94,13 @@ class FormationHost(Node):
         by_period: dict[float, list[AgentNode]] = {}
         for a in self.agents:
             by_period.setdefault(1.0 / a.params.control_hz, []).append(a)
-        self._ack_pub: Publisher | None = None
+        self._answer: LockstepAnswer | None = None
         if bool(self.get_parameter("use_sim_time").value):
             self._start_lockstep(by_period)
         for period, group in by_period.items():
-            self.create_timer(period, lambda g=group: self._tick(g))
-        if self._ack_pub is not None:  # the timer exists (created at simulated time 0): the clock may start
-            self._ack_pub.publish(Int64MultiArray(data=encode_ack(self._now_ns(), self.ids)))
+            self.create_timer(period, lambda g=group: tick_and_answer(g, self._answer))
+        if self._answer is not None:  # the timer exists (created at simulated time 0): the clock may start
+            self._answer.ready()
         self.get_logger().info(
             f"formation: {self.config.source}, vehicles {list(self.ids)} ("
             + ", ".join(f"{a.get_name()} at {a.params.control_hz:g} Hz" for a in self.agents) + ")")
@@ -136,23 +133,7 @@ class FormationHost(Node):
         clock = self.get_clock()
         for a in self.agents:
             a.use_time_of(lambda: clock.now().nanoseconds * 1e-9)
-        self._ack_pub = self.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)
-
-    def _now_ns(self) -> int:
-        return int(self.get_clock().now().nanoseconds)
-
-    def _tick(self, group: Sequence[AgentNode]) -> None:
-        t_ns = self._now_ns()  # before the ticks: the tick's time, whatever /clock brings meanwhile
-        ticked, released = [], []
-        for a in group:
-            if not (a.finished and a.params.exit_when_done):
-                a.tick()  # never raises: a fault goes to that vehicle's safe path
-            if a.finished and a.params.exit_when_done:
-                released.append(a.vid)
-            else:
-                ticked.append(a.vid)
-        if self._ack_pub is not None:  # after every send of the tick: the clock owner may step on
-            self._ack_pub.publish(Int64MultiArray(data=encode_ack(t_ns, ticked, released)))
+        self._answer = LockstepAnswer(self, self.ids)
 
     def close_agents(self) -> None:
         """Close the links of the agents built so far and destroy them (start-up failure)."""

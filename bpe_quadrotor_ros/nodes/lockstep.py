@@ -11,9 +11,10 @@ The protocol (topic :data:`ACK_TOPIC`, ``std_msgs/Int64MultiArray``, reliable, t
   time ``t_ns`` and have sent what that tick sends (the setpoint, a command, or nothing while they do not stream
   yet: WAIT_LINK, PRESTREAM). A negative id ``-k`` releases vehicle k: its mission is over and its controller
   will not tick again, so the fleet stops waiting for it.
-- The ``formation`` host publishes ``[0, ids...]`` once its control timer exists (it was created at simulated
-  time 0: the fleet holds the clock at 0 until every vehicle has said so), then one message per tick of its timer,
-  after every hosted controller has ticked, whatever its phase. So the rule needs no streaming: every controller
+- Every controller process (the ``formation`` host for the vehicles it hosts, a ``follower`` / ``leader`` process
+  for its one; nodes/lockstep_answer.py) publishes ``[0, ids...]`` once its control timer exists (it was created
+  at simulated time 0: the fleet holds the clock at 0 until every vehicle has said so), then one message per tick
+  of its timer, after every controller of the process has ticked, whatever its phase. So the rule needs no streaming: every controller
   answers every period from the first, and the fleet never guesses whether a silent vehicle is slow or idle.
 - rcl's timers on ROS time fire at the first clock value >= ``n * period_ns`` (the timer was created at 0,
   ``period_ns = int(1e9 / control_hz)``, as rclpy computes it), which :class:`TickSchedule` predicts.

@@ -1,0 +1,82 @@
+"""The controllers' side of lockstep (nodes/lockstep.py): tick a process's vehicles, then answer the clock owner.
+
+Both shapes of controller process answer the same way: the ``formation`` host for every vehicle it hosts, and a
+``follower`` / ``leader`` process (the per-vehicle layout, or a controller on its own computer) for its one vehicle.
+A process with ``use_sim_time:=true`` builds a :class:`LockstepAnswer` right after its control timer (the timer
+exists at simulated time 0, the clock owner holds the clock there until every vehicle has said so), and every timer
+callback is :func:`tick_and_answer`: each vehicle ticks (a finished one whose process lets it go is released), then
+one ``/lockstep/ack`` message says which vehicles ticked at the tick's time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from rclpy.node import Node
+from std_msgs.msg import Int64MultiArray
+
+from bpe_quadrotor_ros.nodes.lockstep import ACK_TOPIC, encode_ack
+from bpe_quadrotor_ros.ros_io import LOCKSTEP_QOS
+
+
+class _Params(Protocol):
+    @property
+    def exit_when_done(self) -> bool: ...
+
+
+class Tickable(Protocol):
+    """What :func:`tick_and_answer` needs of a vehicle's controller (``AgentNode``)."""
+
+    vid: int
+    finished: bool
+
+    @property
+    def params(self) -> _Params: ...
+
+    def tick(self) -> None: ...
+
+
+class LockstepAnswer:
+    """Publishes one process's answers on ``/lockstep/ack``.
+
+    Args:
+        node: the node that owns the control timer (its ROS clock is the tick's time).
+        ids: the vehicles this process answers for; :meth:`ready` names them all at simulated time 0.
+    """
+
+    def __init__(self, node: Node, ids: Sequence[int]) -> None:
+        self._node = node
+        self._ids = tuple(int(k) for k in ids)
+        self._pub = node.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)
+
+    def now_ns(self) -> int:
+        """The node's ROS time [ns, simulated]."""
+        return int(self._node.get_clock().now().nanoseconds)
+
+    def ready(self) -> None:
+        """Say that the control timer exists (call right after creating it, at simulated time 0)."""
+        self._pub.publish(Int64MultiArray(data=encode_ack(self.now_ns(), self._ids)))
+
+    def answer(self, t_ns: int, ticked: Sequence[int], released: Sequence[int] = ()) -> None:
+        """Say that ``ticked`` ran the tick at ``t_ns`` and sent what it sends; ``released`` will not tick again."""
+        self._pub.publish(Int64MultiArray(data=encode_ack(t_ns, ticked, released)))
+
+
+def tick_and_answer(group: Sequence[Tickable], answer: LockstepAnswer | None) -> None:
+    """One control tick of ``group`` (in order), then the answer (lockstep only, ``answer`` not None).
+
+    A vehicle whose mission is over and whose process lets it go (``exit_when_done``) no longer ticks and is
+    released; the others tick whatever their phase (``AgentNode.tick`` never raises).
+    """
+    t_ns = answer.now_ns() if answer is not None else 0  # before the ticks: the tick's time, whatever comes meanwhile
+    ticked, released = [], []
+    for a in group:
+        if not (a.finished and a.params.exit_when_done):
+            a.tick()
+        if a.finished and a.params.exit_when_done:
+            released.append(a.vid)
+        else:
+            ticked.append(a.vid)
+    if answer is not None:  # after every send of the tick: the clock owner may step on
+        answer.answer(t_ns, ticked, released)
