@@ -1,19 +1,27 @@
-"""The formation's answer to a failed vehicle, with real processes (mocks, DDS, MAVLink UDP), in both layouts.
+"""The formation's answer to a failed vehicle: real processes (mocks, DDS, MAVLink UDP), both layouts, lockstep.
 
 ``config/paper_flight.yaml``: leader 1, N2 = {1}, N3 = {1, 2}. Policy ``safety.on_failure: dependents`` (the
-default; docs/safety.md, "Failure propagation"). Each scenario is one flight, flown in the fleet layout (one
-mock_fleet; the formation process hosts every controller but the one the scenario needs on its own, as a leader
-on another computer would be) and in the per-vehicle layout (a process per node):
+default; docs/safety.md, "Failure propagation"). Every flight runs in lockstep (``clock="lockstep"``: the mock
+fleet owns simulated time, nodes/lockstep.py), so what is asserted does not depend on the machine's load: the
+reaction times below are simulated seconds, and a loaded machine flies the same flight slower. Each scenario is
+one flight, flown in the fleet layout (one mock_fleet; the formation process hosts every controller but the one
+the scenario needs on its own, as a leader on another computer would be) and in the per-vehicle layout (a process
+per controller; the vehicles in one mock_fleet, which owns the time):
 
-- ``leader_killed``: 2 s into the formation the leader's controller is SIGKILLed. Its motion capture keeps
-  coming (the mock is alive), only its state stops: every follower leaves FORMATION within 1.5 s (state staleness
-  bound 0.5 s + a state period + a tick: 0.45-0.52 s measured), every vehicle ends on the ground disarmed (the
-  leader's through PX4's offboard-loss failsafe), and nobody leaves the geofence.
+- ``leader_killed``: in the formation the leader's controller is SIGKILLed. The fleet stops waiting for it after
+  ``lockstep_timeout_s`` (a named lockstep fault, at the tick it did not answer; simulated time stands still
+  meanwhile) and flies on. Its motion capture keeps coming (the mock is alive), only its state stops: every follower
+  leaves FORMATION within 1.5 s of simulated time of the fault (state staleness bound 0.5 s + a state period + a
+  tick), every vehicle ends on the ground disarmed (the leader's through PX4's offboard-loss failsafe), and nobody
+  leaves the geofence.
 - ``follower2_killed``: follower 2's controller is SIGKILLed. Follower 3, which senses 2, leaves FORMATION within
-  1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned (exit 0).
+  1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned.
 - ``leader_offboard_refused``: the leader's vehicle refuses OFFBOARD (the mock's ``fault_refuse_modes``, as PX4
   refuses a mode it cannot run): the leader falls back to SAFE_HOLD and announces land-all; no follower flies the
   formation for more than a moment (its own OFFBOARD was accepted in the same instant), everyone lands.
+
+The wall-clock timing of the same reactions stays covered by test_flight_formation.py's real-time fault flight
+(staleness of a stopped mock and a killed controller, on the wall clock).
 
 ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-4900 (this suite's ranges).
 """
@@ -34,7 +42,7 @@ import pytest
 from fakes import LOG_LINE, wait_while_alive
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.flight.fly_cli import child_environment
+from bpe_quadrotor_ros.flight.fly_cli import child_environment, lockstep_result
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LaunchPlan, ProcessSpec, plan_formation
 from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 from bpe_quadrotor_ros.flight.report import Recording, read_recording
@@ -43,8 +51,11 @@ from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
 pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
 
-DURATION_S = 10.0  # formation length: the scenario's fault comes 2 s in, the survivors' end is 8 s later
-LEAVE_WITHIN_S = 1.5  # the issue's bound: the state bound 0.5 s + one state period + ticks, with margin for load
+DURATION_S = 10.0  # formation length: the scenario's fault comes about 2 s in, the survivors' end later
+LEAVE_WITHIN_S = 1.5  # [s, simulated] the issue's bound: the state bound 0.5 s + one state period + ticks
+# [s, wall] the fleet gives up on a silent controller after this (a killed one: the scenario's fault); simulated time
+# stands still meanwhile. Well above a loaded machine's slowest answer (milliseconds), well below the default 10 s.
+LOCKSTEP_TIMEOUT_S = 3.0
 
 # scenario -> (the process that must run alone in the fleet layout, mock parameters)
 SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
@@ -80,13 +91,13 @@ class Flight:
     t_fault: float = float("nan")
     codes: dict[str, int | None] = field(default_factory=dict)
     rec: Recording | None = None
+    lockstep: dict[str, Any] = field(default_factory=dict)
 
     def mock_log(self, k: int) -> list[tuple[float, str]]:
-        """(ROS time [s], event) of vehicle k's mock (fleet lines carry a ``vehicle k:`` tag)."""
-        name = "mock_fleet" if self.layout == LAYOUT_FLEET else f"mock_vehicle_{k}"
-        tag = f"vehicle {k}: " if self.layout == LAYOUT_FLEET else ""
+        """(log time [s], event) of vehicle k's mock (one mock_fleet in lockstep: lines carry a ``vehicle k:`` tag)."""
+        tag = f"vehicle {k}: "
         out = []
-        for line in (self.out / "logs" / f"{name}.log").read_text(errors="replace").splitlines():
+        for line in (self.out / "logs" / "mock_fleet.log").read_text(errors="replace").splitlines():
             m = LOG_LINE.match(line)
             if m and m.group(3).startswith(tag):
                 out.append((float(m.group(2)), m.group(3)[len(tag):]))
@@ -108,9 +119,9 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
     reserve_isolation(cfg.n, domain, offset).release()  # only the port check: the ids are this suite's own
+    mock = {**mock_params, "lockstep_timeout_s": LOCKSTEP_TIMEOUT_S}
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=DURATION_S,
-                          mock_parameters={k: mock_params for k in (1, 2, 3)} if layout == LAYOUT_FLEET
-                          else ({1: mock_params} if mock_params else None), layout=layout)
+                          mock_parameters={k: mock for k in (1, 2, 3)}, layout=layout, clock="lockstep")
     role = str(cfg.agent(alone).role)
     if layout == LAYOUT_FLEET:
         plan = split_out(plan, alone, role)
@@ -132,8 +143,7 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
             else:
                 wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
                                  "FORMATION", group)
-                time.sleep(2.0)  # into the formation (the fault's time is what the assertions measure from)
-                flight.t_fault = time.time()
+                time.sleep(0.5)  # into the formation; the fault's time is the tick the fleet gave up on (below)
                 os.kill(group.child(victim).pid, signal.SIGKILL)
                 survivors = [c for c in controllers if c.name != victim]
                 wait_while_alive(lambda: all(c.returncode is not None for c in survivors), 60.0,
@@ -145,7 +155,12 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
             flight.codes = group.stop()
     finally:
         monitor.close()
-    flight.rec = read_recording(out / "flight.mcap")
+    flight.lockstep = lockstep_result(out / "logs" / "mock_fleet.log")
+    faults = flight.lockstep.get("faults", [])
+    if scenario != "leader_offboard_refused":
+        assert [f["vehicle"] for f in faults] == [alone], flight.lockstep  # the killed controller, and only it
+        flight.t_fault = float(faults[0]["t_s"])  # simulated time of the first tick it did not answer
+    flight.rec = read_recording(out / "flight.mcap", node_time=True)  # states dated on the nodes' simulated clock
     return flight
 
 
@@ -157,10 +172,11 @@ def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
 
 
 def _left_formation_at(f: Flight, k: int) -> float:
-    """Recorded time of vehicle k's first state out of FORMATION after the fault."""
+    """Simulated time of vehicle k's first state out of FORMATION after the fault."""
     after = [t for t, ph in f.phases(k) if t > f.t_fault and ph != "FORMATION"]
     assert after, f"vehicle {k} never left FORMATION after the fault: {f.phases(k)[-3:]}"
-    print(f"[{f.scenario}-{f.layout}] vehicle {k} left FORMATION {after[0] - f.t_fault:.2f} s after the fault")
+    print(f"[{f.scenario}-{f.layout}] vehicle {k} left FORMATION {after[0] - f.t_fault:.2f} s (simulated) after the "
+          f"fault at t = {f.t_fault:.3f} s")
     return after[0]
 
 
@@ -183,6 +199,9 @@ def test_nothing_crashed(flight: Flight) -> None:
     for name, code in flight.codes.items():
         if not name.startswith(("leader", "follower", "formation")):
             assert code == 0, (name, flight.codes)  # the mocks stop cleanly
+    # in lockstep only the killed controller is a lockstep fault; nobody else ever made the fleet wait its bound
+    expected = [] if flight.scenario == "leader_offboard_refused" else [SCENARIOS[flight.scenario][0]]
+    assert [f["vehicle"] for f in flight.lockstep.get("faults", [])] == expected, flight.lockstep
 
 
 def test_the_formation_answers_the_failure(flight: Flight) -> None:

@@ -4,9 +4,11 @@ Flights of ``config/paper_flight.yaml`` (3 vehicles, N2 = {1}, N3 = {1, 2}), sho
 assertions on it (module-scoped fixtures):
 
 (a) ``converged``: a normal flight through ``runner.run_flight`` with 2 mm / 1 cm/s mocap noise, flown three
-    times: in the fleet layout (one mock_fleet and one formation process, the default), in the per-vehicle
-    layout (a process per node), and in the fleet layout while another process keeps one core busy (the load
-    test: a flight must not need an idle machine). Bound asserted
+    times: in lockstep (nodes/lockstep.py: the mock fleet owns simulated time, so the result does not depend on
+    the machine's load) in the fleet layout (one mock_fleet and one formation process, the default) and in the
+    per-vehicle layout (a process per controller), and on the wall clock in the fleet layout while another
+    process keeps one core busy: the load test that keeps the real-time path honest (a flight must not need an
+    idle machine, and this is what real hardware sees). Bound asserted
     per follower: median position error over the last second of the formation < ``FINAL_BOUND_M`` (0.15 m) and
     every controller finished its mission. Why it holds: the vehicles take off at the experiment's spawn points,
     2-3.5 m from their slots, and the law brings them to the slots in about 7 s (the report's errors.png of the
@@ -15,8 +17,9 @@ assertions on it (module-scoped fixtures):
     (~100 rad/s), so sampling costs little; 2 mm mocap noise enters the bearings at |p_ij| ~ 0.75-1.5 m as ~2 mrad,
     i.e. millimetres of steady error; what remains is the lag of the mock's inner loops on the 0.25 Hz circle,
     a few centimetres. 0.15 m leaves room for a loaded CI machine (late ticks) without passing a diverging run.
-(b)+(c) ``faults``: one flight, driven step by step. During the formation the test SIGSTOPs the leader's mock
-    vehicle (its mocap stops) and SIGKILLs follower 3's controller at the same instant:
+(b)+(c) ``faults``: one flight on the wall clock (the staleness timing of real time: lockstep versions of these
+    reactions are test_flight_failures.py), driven step by step. During the formation the test SIGSTOPs the
+    leader's mock vehicle (its mocap stops) and SIGKILLs follower 3's controller at the same instant:
     (b) follower 2, whose only neighbour is the leader, leaves the formation within 0.5 s of the leader's last pose
         (staleness 0.3 s + one tick + the command): SAFE_HOLD/HOLD on its stale neighbour, or LANDING/LAND on the
         land-all the leader announces when its own data goes stale, whichever comes first; nothing crashes;
@@ -66,29 +69,29 @@ class Flight:
     extra: dict[str, Any] | None = None
 
 
-def _plan(domain: int, offset: int, duration: float, layout: str) -> tuple[LaunchPlan, Any]:
+def _plan(domain: int, offset: int, duration: float, layout: str, clock: str = "real") -> tuple[LaunchPlan, Any]:
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
     iso = reserve_isolation(cfg.n, domain, offset)
     iso.release()  # only the port check: the ids are this suite's own
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=duration,
-                          mock_parameters={k: NOISE for k in (1, 2, 3)}, layout=layout)
+                          mock_parameters={k: NOISE for k in (1, 2, 3)}, layout=layout, clock=clock)
     return plan, cfg
 
 
-# (layout, processes keeping a core busy meanwhile, domain id, port offset)
+# (layout, clock, processes keeping a core busy meanwhile, domain id, port offset)
 A_FLIGHTS = {
-    "fleet": ("fleet", 0, 81, 4100),
-    "per-vehicle": ("per-vehicle", 0, 83, 4300),
-    "fleet-one-core-busy": ("fleet", 1, 84, 4400),
+    "fleet-lockstep": ("fleet", "lockstep", 0, 81, 4100),
+    "per-vehicle-lockstep": ("per-vehicle", "lockstep", 0, 83, 4300),
+    "fleet-real-time-one-core-busy": ("fleet", "real", 1, 84, 4400),
 }
 
 
 @pytest.fixture(scope="module", params=list(A_FLIGHTS))
 def converged(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
-    layout, busy, domain, offset = A_FLIGHTS[request.param]
+    layout, clock, busy, domain, offset = A_FLIGHTS[request.param]
     out = tmp_path_factory.mktemp(f"flight_a_{request.param}")
-    plan, cfg = _plan(domain, offset, DURATION_A, layout)
+    plan, cfg = _plan(domain, offset, DURATION_A, layout, clock)
     flight = Flight(out, plan, cfg)
     monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
     lines: list[str] = []
@@ -102,7 +105,8 @@ def converged(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
             b.kill()
             b.wait()
         monitor.close()
-    flight.summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION_A, plots=False)
+    flight.summary = write_report(out, out / "flight.mcap", cfg, duration_s=DURATION_A, plots=False,
+                                  node_time=clock == "lockstep")
     flight.extra = {"console": lines}
     yield flight
 
