@@ -101,6 +101,13 @@ class SimOptions:
         vehicle_thrust_curve: the vehicle's curve (None: the controller's; another one is a thrust-curve mismatch).
         mavlink_float32: the rates and normalised thrust travel as float32 (SET_ATTITUDE_TARGET).
         max_rate: body-rate commands are clipped to +-max_rate [rad/s] by the vehicle (None: no clip).
+        timeline: an explicit control time line instead of the one above: ``(tick, measured, applied)``, three
+            (k,) arrays [s], per control tick the time the desired trajectory is sampled at, the time of the state
+            it measures and the time from which its command flies (``measured`` and ``applied`` non-decreasing,
+            ``applied >= measured``), e.g. the ticks of a lockstep flight (scripts/compare_lockstep.py). It
+            replaces ``control_jitter``, ``mocap_hz``, ``mocap_latency``, ``command_latency``, ``autopilot_hz``
+            and ``autopilot_early`` (giving one of them too is an error); ``control_hz`` must still be set (the
+            command is held). Ticks measuring after ``duration`` are dropped.
     """
 
     duration: float
@@ -128,6 +135,7 @@ class SimOptions:
     vehicle_thrust_curve: ThrustCurve | None = None
     mavlink_float32: bool = False
     max_rate: float | None = None
+    timeline: tuple[FloatArray, FloatArray, FloatArray] | None = None
 
     @property
     def sampled(self) -> bool:
@@ -144,6 +152,7 @@ class SimOptions:
             or self.vehicle_thrust_curve is not None
             or self.mavlink_float32
             or self.max_rate is not None
+            or self.timeline is not None
         )
 
 
@@ -568,6 +577,24 @@ def _check_sampled(options: SimOptions) -> None:
         raise InputError("options.autopilot_early: needs autopilot_hz")
     if options.vehicle_thrust_curve is not None and options.thrust_curve is None:
         raise InputError("options.vehicle_thrust_curve: needs thrust_curve (the controller's)")
+    if options.timeline is not None:
+        clash = [name for name, on in (
+            ("control_jitter", options.control_jitter != 0.0), ("mocap_hz", options.mocap_hz is not None),
+            ("mocap_latency", options.mocap_latency != 0.0), ("command_latency", options.command_latency != 0.0),
+            ("autopilot_hz", options.autopilot_hz is not None), ("autopilot_early", options.autopilot_early)) if on]
+        if clash:
+            raise InputError(f"options.timeline: replaces {', '.join(clash)}; give one or the other")
+        if len(options.timeline) != 3:
+            raise InputError("options.timeline: expected (tick, measured, applied)")
+        tick, measured, applied = (np.asarray(a, dtype=np.float64) for a in options.timeline)
+        if tick.ndim != 1 or tick.shape != measured.shape or tick.shape != applied.shape or tick.size == 0:
+            raise InputError("options.timeline: tick, measured and applied must be (k,) arrays of one length k > 0")
+        if not (np.isfinite(tick).all() and np.isfinite(measured).all() and np.isfinite(applied).all()):
+            raise InputError("options.timeline: non-finite time")
+        if measured.min() < 0.0 or np.any(np.diff(measured) < 0.0) or np.any(np.diff(applied) < 0.0):
+            raise InputError("options.timeline: measured must be >= 0, measured and applied non-decreasing")
+        if np.any(applied < measured):
+            raise InputError("options.timeline: a command cannot fly before the state it was computed from")
 
 
 class _Events(NamedTuple):
@@ -582,13 +609,18 @@ class _Events(NamedTuple):
 def sampled_events(options: SimOptions) -> _Events:
     """Control ticks, the measurement each uses and when its command takes effect (pure; seeded by ``options``).
 
-    Ticks at ``k / control_hz`` plus a lateness ``|N(0, control_jitter)|`` (below half a period); the measurement is
+    With ``options.timeline``: that time line (ticks measuring after the end dropped). Otherwise ticks at
+    ``k / control_hz`` plus a lateness ``|N(0, control_jitter)|`` (below half a period); the measurement is
     the newest motion-capture sample captured at least ``mocap_latency`` before the tick (continuous measurement:
     the state ``mocap_latency`` before it); the command reaches the vehicle ``command_latency`` after the tick and
     takes effect then, or at the vehicle's next loop time (``autopilot_hz``), or at the loop time before that
     (``autopilot_early``). No time is before 0 or before the measurement it was computed from.
     """
     assert options.control_hz is not None
+    if options.timeline is not None:  # explicit (checked by _check_sampled); ticks measuring after the end dropped
+        given = [np.asarray(a, dtype=np.float64) for a in options.timeline]
+        keep = given[1] <= options.duration + 1e-9
+        return _Events(given[0][keep], given[1][keep], given[2][keep])
     period = 1.0 / options.control_hz
     n_ticks = int(math.ceil(options.duration / period - 1e-9))
     tick = np.arange(n_ticks) * period
