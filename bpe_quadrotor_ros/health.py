@@ -10,10 +10,13 @@ LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation")
   LANDING or DONE after a failure, when it reports itself unhealthy while flying the law (OFFBOARD, FORMATION), when
   it is back on the ground phases after the start (a restarted controller) or reports a phase this package does
   not know. A watched vehicle never heard from is a failure once the formation has started; before, it only
-  withholds the watcher's readiness (``Verdict.missing``), so a formation never starts blind. A follower that leaves the
-  formation shows SAFE_HOLD, so whoever senses *it* leaves in turn: the failure follows the sensing graph, one
-  state message per hop, and a vehicle whose chain to the leader is intact flies on. The leader watches nobody (it
-  senses no one); every follower watches it, so a failed leader takes every follower out of the formation.
+  withholds the watcher's readiness (``Verdict.missing``), so a formation never starts blind. So does, before the
+  start, a stale state of a vehicle that is not armed yet (WAIT_LINK, PRESTREAM): its computer stalled or restarts
+  on the ground, nothing flies on its behalf; from ARMING on a stale state is a failure whenever it happens. A
+  follower that leaves the formation shows SAFE_HOLD, so whoever senses *it* leaves in turn: the failure follows
+  the sensing graph, one state message per hop, and a vehicle whose chain to the leader is intact flies on. The
+  leader watches nobody (it senses no one); every follower watches it, so a failed leader takes every follower out
+  of the formation.
 - ``all``: the same, and the leader watches every follower; any failed vehicle makes it announce land-all.
 
 Two further rules: a leader that itself leaves the formation on a failure, or that sees any vehicle fail before the
@@ -52,6 +55,9 @@ LANDING_PHASES = frozenset({"LANDING", "DONE"})  # a failure when the vehicle's 
 FINAL_PHASES = frozenset({"DONE", "FAILED"})  # the vehicle's process stops publishing: judged by phase, never stale
 FLYING_PHASES = frozenset({"OFFBOARD", "FORMATION"})  # where "unhealthy" counts (before: the vehicle's own business)
 GROUND_PHASES = frozenset({"WAIT_LINK", "PRESTREAM", "ARMING", "TAKEOFF"})  # a failure once the formation started
+# Not armed yet: a vehicle whose state goes stale here before the start is not ready (nothing flies on its behalf),
+# not failed; from ARMING on its motors may run, so a silence there is a failure even before the start.
+UNARMED_PHASES = frozenset({"WAIT_LINK", "PRESTREAM"})
 
 
 @dataclass(frozen=True)
@@ -113,7 +119,8 @@ class Verdict:
     Attributes:
         faults: one reason per failed watched vehicle (e.g. "vehicle 1 state stale (0.62 s)"), sorted by id.
         ended: watched vehicles that landed as planned (their formation is over).
-        missing: watched vehicles never heard from, before the start (the watcher must not report ready).
+        missing: watched vehicles never heard from, or silent while not armed yet, before the start (the watcher
+            must not report ready).
     """
 
     faults: tuple[str, ...] = ()
@@ -156,6 +163,8 @@ def peer_verdict(
                 ended.append(k)
             else:
                 faults.append(f"vehicle {k} state stale ({age:.2f} s)")
+        elif math.isfinite(age) and age > limit and not started and s.phase in UNARMED_PHASES:
+            missing.append(k)  # a ground computer that stalls before take-off delays the start, it does not abort it
         elif not math.isfinite(age) or age > limit:
             faults.append(f"vehicle {k} state stale ({age:.2f} s)")
         elif s.phase in FAILED_PHASES:

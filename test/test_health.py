@@ -96,6 +96,19 @@ def test_state_staleness_is_never_shorter_than_the_publication_allows() -> None:
         "vehicle 1 state stale (1.00 s)",)
 
 
+def test_a_stale_vehicle_not_armed_yet_delays_the_start_and_an_armed_one_fails() -> None:
+    """Before the start, a vehicle silent in WAIT_LINK or PRESTREAM (its ground computer stalled) is not ready,
+    not failed; from ARMING on, or after the start, the same silence is a failure."""
+    quiet = {1: state(1, "WAIT_LINK", t=9.0), 2: state(2, "PRESTREAM", t=9.0), 3: state(3, "ARMING", t=9.0),
+             4: state(4, "TAKEOFF", t=9.0), 5: state(5, "PRESTREAM")}
+    before = peer_verdict(10.1, [1, 2, 3, 4, 5], quiet, 0.3, started=False)
+    assert before.missing == (1, 2)
+    assert before.faults == ("vehicle 3 state stale (1.10 s)", "vehicle 4 state stale (1.10 s)")
+    after = peer_verdict(10.1, [1, 2], quiet, 0.3, started=True)
+    assert after.faults == ("vehicle 1 state stale (1.10 s)", "vehicle 2 state stale (1.10 s)")
+    assert peer_verdict(math.nan, [2], quiet, 0.3, started=False).faults == ("vehicle 2 state stale (nan s)",)
+
+
 def test_who_watches_whom() -> None:
     ids = (1, 2, 3, 4)
     assert watched_ids(3, "follower", (1, 2), 1, ids, "dependents") == (1, 2)
