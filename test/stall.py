@@ -42,7 +42,6 @@ def _patch_load() -> None:
 def _patch_tick() -> None:
     trigger = os.environ["STALL_TRIGGER"]
     import bpe_quadrotor_ros.nodes.agent_node as agent_node
-    import bpe_quadrotor_ros.nodes.formation as formation
     import bpe_quadrotor_ros.nodes.mock_fleet as mock_fleet
 
     def stalling(original: Any, what: str) -> Any:
@@ -52,8 +51,8 @@ def _patch_tick() -> None:
             return original(self, *args, **kwargs)
         return wrapper
 
+    # every controller tick, a follower/leader process's and the formation host's (tick_and_answer calls it)
     agent_node.AgentNode.tick = stalling(agent_node.AgentNode.tick, "tick")  # type: ignore[method-assign]
-    formation.FormationHost._tick = stalling(formation.FormationHost._tick, "tick")  # type: ignore[method-assign]
     mock_fleet.MockFleetNode.step = stalling(mock_fleet.MockFleetNode.step, "step")  # type: ignore[method-assign]
 
 
