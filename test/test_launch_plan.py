@@ -71,6 +71,7 @@ def test_isolation_environment() -> None:
     env = plan.environment({"ROS_DOMAIN_ID": "0", "HOME": "/h"})
     assert env["ROS_DOMAIN_ID"] == "83"
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"  # no shared memory: a killed process cannot hang the others
     assert env["HOME"] == "/h"
 
 

@@ -219,12 +219,23 @@ class LaunchPlan:
         return env
 
 
+# Fast DDS transports of every flight process: UDP only, no shared memory. Fast DDS 2.14's shared-memory transport
+# can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (eProsima/Fast-DDS issues 6484 and
+# 6485, and older ones); a call into DDS then blocks with Python's lock held, so not even the stop watchdog runs.
+# Seen once here: a lockstep mock_fleet froze for good 0.5 s after a controller was SIGKILLed. Crash isolation between
+# the processes of one computer is what failure propagation relies on; UDP over loopback measured no dearer for this
+# traffic (docs/architecture.md section 2).
+DDS_TRANSPORTS = ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+
+
 def isolation_env(domain_id: int) -> tuple[tuple[str, str], ...]:
-    """Environment that keeps a flight's DDS traffic on this host and in its own domain."""
+    """Environment that keeps a flight's DDS traffic on this host and in its own domain, over UDP
+    (:data:`DDS_TRANSPORTS`)."""
     return (
         ("ROS_DOMAIN_ID", str(domain_id)),
         ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
         ("ROS_STATIC_PEERS", ""),
+        DDS_TRANSPORTS,
         ("PYTHONUNBUFFERED", "1"),  # child logs reach their files as they happen, also when killed
     )
 

@@ -37,6 +37,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
 from bpe_quadrotor_ros.nodes.polled import PolledGroup, take_all
 
 # Poll period of the recorder's subscriptions [s]: ~10 Hz keeps the Python work per message small (one drain per
@@ -389,6 +390,7 @@ class FlightMonitor:
         from bpe_quadrotor_ros.ros_io import LATCHED_QOS, topic_for
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.setdefault(*DDS_TRANSPORTS)  # read when the participant is made: a killed child cannot hang us
         self.ids = list(ids)
         self.phases: dict[int, str] = {}
         self.error: str | None = None
