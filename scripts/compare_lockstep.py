@@ -33,17 +33,19 @@ offline time line (``SimOptions.timeline``) and options:
 - a tick measures the newest motion-capture sample published at or before its loop time (every loop step at
   mocap_hz = loop_hz): the sample of its own step, age 0;
 - its setpoint acts from the same loop time (the fleet steps again at t after the answers, before any physics);
-- the physics runs in fixed 1/physics_hz steps (4 ms, midpoint) and a loop time t is reached within half a step:
-  250 Hz against 100 Hz puts the physics 2 ms after or before t at every other loop step (which one, float
-  rounding of the accumulated model time decides; replicated here step by step). The sample stamped t holds the
-  state of that physics time and the setpoint starts there, while the law samples the desired trajectory at t;
+- the physics lands on every loop time (``MockModel.advance_to``: each 10 ms loop step in the fewest equal midpoint
+  steps no longer than 1/physics_hz, 3 of 3.33 ms at 250 Hz), so the sample stamped t holds the state at t and a
+  setpoint starts at t; offline, every loop time is a stop of the same steps (``SimOptions.physics_stops``,
+  ``simulator.physics_grid``). Before that fix the physics stopped within half a 4 ms step of t, 2 ms after or
+  before it at every other loop step, and this replay reproduced the offset; a flight of that mock no longer
+  compares (``paper_flight``, 30 s: offline / flight RMS 0.94, final 0.79: the offset's cost);
 - the thrust round trip (controller's curve to [0, 1], float32 on the wire, the vehicle's curve back), the rate
   clip and the mock's 20 ms body-rate lag, as in the real-time model (``simulate_cli.like_mock``).
 
 No jitter, no latency, no noise: lockstep has none (a flight with ``mocap_latency_s``, noise, dropout, a mass or
 thrust mismatch or wind is refused). The variants (``--no-variants`` leaves them out) are offline rows without
-some of these effects (what each is worth) and the real-time mock model of ``scripts/error_budget.py`` from the
-same start.
+some of these effects (what each is worth: RK4 instead of the midpoint steps; ticks every 1/control_hz instead of
+on the loop) and the real-time mock model of ``scripts/error_budget.py`` from the same start.
 
 ROS_DOMAIN_ID 90 + i and MAVLink port offset 8000 + 100 i for the i-th size (this script's range: 90-93, 8000-8300).
 """
@@ -138,13 +140,12 @@ def mock_timing(params: Mapping[str, Any], cfg: FormationConfig) -> MockTiming:
 
 @dataclass(frozen=True)
 class Schedule:
-    """The lockstep fleet's clock, loop step by loop step from simulated time 0.
+    """The lockstep fleet's clock, loop step by loop step from simulated time 0 (the physics lands on every loop
+    time: ``MockModel.advance_to``).
 
     Attributes:
         step_ns: the loop step [ns].
-        physics_dt: the physics step [s].
-        model_steps: (k,) physics steps taken when the loop is at ``i * step_ns`` (the physics time is
-            ``model_steps[i] * physics_dt``, within half a step of the loop time).
+        physics_dt: the longest physics step [s].
         tick: (k,) bool, the controllers' timer fires at loop step i (the fleet waits for them there).
         sample: (k,) index of the loop step whose motion-capture sample is the newest published by loop step i
             (-1: none yet).
@@ -152,7 +153,6 @@ class Schedule:
 
     step_ns: int
     physics_dt: float
-    model_steps: np.ndarray
     tick: np.ndarray
     sample: np.ndarray
 
@@ -163,20 +163,20 @@ class Schedule:
             raise ValueError("a time that is not a loop time of the lockstep clock")
         return np.asarray(i)
 
+    def time(self, i: np.ndarray | int) -> FloatArray:
+        """The time [s] of loop step(s) ``i`` (or of ``i`` loop steps), as the fleet computes it (``t_ns * 1e-9``)."""
+        return np.asarray(np.asarray(i, dtype=np.int64) * self.step_ns * 1e-9, dtype=np.float64)
+
 
 def lockstep_schedule(timing: MockTiming, end_s: float) -> Schedule:
-    """Replay ``mock_fleet.spin_lockstep``'s clock up to ``end_s`` [s] of simulated time: the loop steps, the
-    physics time each reaches (``MockModel.advance_to``: fixed steps while ``t_model + dt/2 <= t``, the model time
-    accumulated in floating point as the mock does), the ticks (``lockstep.TickSchedule``) and the motion-capture
-    schedule (``MockVehicleCore.step``: a sample when ``t >= next - 1e-6``, published once its latency passed)."""
+    """Replay ``mock_fleet.spin_lockstep``'s clock up to ``end_s`` [s] of simulated time: the loop steps, the ticks
+    (``lockstep.TickSchedule``) and the motion-capture schedule (``MockVehicleCore.step``: a sample when
+    ``t >= next - 1e-6``, published once its latency passed). The physics is at every loop time when the loop is."""
     step_ns = round(1e9 / timing.loop_hz)
-    dt = 1.0 / timing.physics_hz
     n = int(math.ceil(end_s * 1e9 / step_ns)) + 1
     ticks = TickSchedule(timer_period_ns(timing.control_hz))
-    model_steps = np.zeros(n, dtype=np.int64)
     tick = np.zeros(n, dtype=bool)
     sample = np.full(n, -1, dtype=np.int64)
-    mt, steps = 0.0, 0
     period = 1.0 / timing.mocap_hz
     next_mocap = 0.0
     queue: list[tuple[float, int]] = []  # (capture time, loop index) of samples not yet published
@@ -184,10 +184,6 @@ def lockstep_schedule(timing: MockTiming, end_s: float) -> Schedule:
     for i in range(n):
         t_ns = i * step_ns
         t = t_ns * 1e-9
-        while mt + 0.5 * dt <= t:
-            mt += dt
-            steps += 1
-        model_steps[i] = steps
         tick[i] = i > 0 and ticks.fires(t_ns)
         if t >= next_mocap - 1e-6:
             next_mocap += period
@@ -197,7 +193,7 @@ def lockstep_schedule(timing: MockTiming, end_s: float) -> Schedule:
             while queue and queue[0][0] <= t - timing.mocap_latency_s + 1e-6:
                 newest = queue.pop(0)[1]
         sample[i] = newest
-    return Schedule(step_ns, dt, model_steps, tick, sample)
+    return Schedule(step_ns, 1.0 / timing.physics_hz, tick, sample)
 
 
 @dataclass(frozen=True)
@@ -206,40 +202,42 @@ class Timeline:
 
     The law takes the vehicles over at the first tick at or after t0 (until then PX4 holds them: the mission's
     READY -> OFFBOARD happens at that tick, which sends the OFFBOARD command and the first setpoint together), so
-    the offline run starts there: offline time 0 is the physics time of that tick's loop step (the state the sample
-    stamped with that loop time holds), and the offline integrator's grid is the flight's physics grid. The desired
+    the offline run starts there: offline time 0 is that tick's loop time (the sample stamped with it holds the
+    state then), and every later loop time is a stop of the offline physics, as it is of the mock's. The desired
     trajectory is read ``shift_s`` ahead of offline time (:class:`ShiftedTrajectory`), so that each tick samples it
     at its own loop time minus t0, as the controllers do.
 
     Attributes:
         tick, measured, applied: per control tick of ``[t0, t0 + duration]``: ``SimOptions.timeline``.
-        shift_s: the formation time of offline time 0 [s] (the start's physics time minus t0).
-        duration_s: the offline duration [s] (covers the physics time of the loop step at t0 + duration).
+        stops: (k,) every loop time of the offline run in offline time [s]: ``SimOptions.physics_stops``.
+        shift_s: the formation time of offline time 0 [s] (the first tick's loop time minus t0).
+        duration_s: the offline duration [s] (up to t0 + duration).
         start_s: the loop time of the first tick [s] (where the recorded start state is read).
-        step0: physics steps at the start.
+        first: the loop step index of the first tick.
     """
 
     tick: FloatArray
     measured: FloatArray
     applied: FloatArray
+    stops: FloatArray
     shift_s: float
     duration_s: float
     start_s: float
-    step0: int
+    first: int
 
-    def grid_index(self, sch: Schedule, t_s: FloatArray) -> np.ndarray:
-        """Offline grid indices (``SimResult`` rows, recorded every step) of the physics state that the motion
-        capture stamped with loop times ``t_s`` [s] holds (negative: before the offline start)."""
-        return np.asarray(sch.model_steps[sch.index(t_s)] - self.step0)
+    def offline_time(self, sch: Schedule, t_s: FloatArray) -> FloatArray:
+        """The offline times of loop times ``t_s`` [s] (recorded stamps are loop times), computed as the stops are:
+        each is one of them, bit for bit, and so a time of the offline run's grid."""
+        return sch.time(sch.index(t_s) - self.first)
 
 
 def lockstep_timeline(sch: Schedule, t0_s: float, duration_s: float) -> Timeline:
     """The control ticks of the formation phase ``[t0, t0 + duration]`` (t0 a loop time) in offline time: each
-    samples the desired trajectory at its loop time, measures the physics state of its newest sample and flies its
-    command from its own physics time (see the module docstring and :class:`Timeline`)."""
+    samples the desired trajectory at its loop time, measures the state of its newest sample (at that sample's loop
+    time) and flies its command from its own loop time (see the module docstring and :class:`Timeline`)."""
     i0 = int(sch.index(np.array([t0_s]))[0])
     i1 = int(sch.index(np.array([t0_s + duration_s]))[0])
-    if i1 >= len(sch.model_steps):
+    if i1 >= len(sch.tick):
         raise ValueError("the schedule ends before t0 + duration")
     idx = np.flatnonzero(sch.tick[i0:i1 + 1]) + i0
     if idx.size == 0:
@@ -248,20 +246,14 @@ def lockstep_timeline(sch: Schedule, t0_s: float, duration_s: float) -> Timeline
     if np.any(sch.sample[idx] < first):
         raise ValueError("a formation tick reads a motion-capture sample from before the first formation tick "
                          "(latency): not modelled")
-    step0 = int(sch.model_steps[first])
-    dt = sch.physics_dt
-    shift = step0 * dt - i0 * sch.step_ns * 1e-9
-    tick = np.asarray((idx - i0) * sch.step_ns * 1e-9 - shift, dtype=np.float64)
-    measured = np.asarray((sch.model_steps[sch.sample[idx]] - step0) * dt, dtype=np.float64)
-    applied = np.asarray((sch.model_steps[idx] - step0) * dt, dtype=np.float64)
-    duration = (int(sch.model_steps[i1]) - step0) * dt
-    return Timeline(tick, measured, applied, shift, duration, first * sch.step_ns * 1e-9, step0)
+    tick = sch.time(idx - first)
+    return Timeline(tick, sch.time(sch.sample[idx] - first), tick.copy(), sch.time(np.arange(i1 - first + 1)),
+                    float(sch.time(first - i0)), float(sch.time(i1 - first)), float(sch.time(first)), first)
 
 
 class ShiftedTrajectory:
     """A formation trajectory read ``shift_s`` later: ``sample_many(t)`` is the original's at ``t + shift_s``
-    (clamped at 0: the offline grid may start up to half a physics step before t0, where no tick samples it; only
-    the run's recorded desired values, which this script does not use)."""
+    (clamped at 0: a negative shift, which no run of this script has, would read before the formation start)."""
 
     def __init__(self, trajectory: TrajectoryLike, shift_s: float) -> None:
         self._traj = trajectory
@@ -363,31 +355,23 @@ def flight_errors(rec: Recording, cfg: FormationConfig, duration_s: float, windo
     return out
 
 
-def flight_errors_at_physics_time(rec: Recording, cfg: FormationConfig, sch: Schedule, duration_s: float,
-                                  window_start_s: float) -> dict[int, Errors]:
-    """Per follower, the flight's figures with the desired position taken at the physics time each sample holds
-    instead of at its stamp (the mock stamps a sample with the loop time, its state is up to half a physics step
-    off it): what the report's figures would be with honest stamps."""
-    assert rec.t0 is not None
-    t0 = float(rec.t0)
-    out = {}
-    for a in cfg.followers:
-        k = int(a.id)
-        tr = rec.tracks[k]
-        m = (tr.t >= t0) & (tr.t <= t0 + duration_s)
-        t = tr.t[m]
-        t_phys = sch.model_steps[sch.index(t)] * sch.physics_dt
-        p_star = cfg.trajectory.sample_many(np.maximum(t_phys - t0, 0.0))[0][:, k - 1, :]
-        out[k] = error_figures(t, np.linalg.norm(tr.p[m] - p_star, axis=1), t0, duration_s, window_start_s)
-    return out
+def offline_rows(res: SimResult, t_off: FloatArray) -> np.ndarray:
+    """The rows of ``res`` (recorded every step) at offline times ``t_off`` [s], each a time of its grid (a loop
+    time of the flight: a physics stop); ValueError for a time that is not one."""
+    t_off = np.asarray(t_off, dtype=np.float64)
+    i = np.minimum(np.searchsorted(res.t, t_off - 1e-9), len(res.t) - 1)
+    if np.any(np.abs(res.t[i] - t_off) > 1e-9):
+        raise ValueError("a recorded stamp that is not a time of the offline run's grid (outside the run, or not a "
+                         "physics stop)")
+    return np.asarray(i)
 
 
 def offline_errors(res: SimResult, rec: Recording, cfg: FormationConfig, sch: Schedule, tl: Timeline,
                    duration_s: float, window_start_s: float) -> dict[int, Errors]:
-    """Per follower, the offline run's figures at the flight's recorded stamps: the offline state at the physics
-    time each stamp's sample holds, against the desired position at the stamp (as the report does the flight).
-    Stamps before the offline start (t0 up to the first tick, PX4 still holding) are left out: they must not be in
-    the RMS or final window."""
+    """Per follower, the offline run's figures at the flight's recorded stamps: the offline state at each stamp (a
+    loop time, a stop of the offline physics as of the mock's), against the desired position at the stamp (as the
+    report does the flight). Stamps before the offline start (t0 up to the first tick, PX4 still holding) are left
+    out: they must not be in the RMS or final window."""
     assert rec.t0 is not None
     t0 = float(rec.t0)
     check_windows(tl.start_s - t0, window_start_s)
@@ -397,9 +381,9 @@ def offline_errors(res: SimResult, rec: Recording, cfg: FormationConfig, sch: Sc
         k = int(a.id)
         t = phase_stamps(rec.tracks[k], t0, duration_s)
         t = t[t >= tl.start_s - TOL_S]
-        gi = tl.grid_index(sch, t)
-        if gi.size == 0 or gi.min() < 0 or gi.max() >= len(res.t):
-            raise ValueError(f"follower {k}: stamps outside the offline run")
+        gi = offline_rows(res, tl.offline_time(sch, t))
+        if gi.size == 0:
+            raise ValueError(f"follower {k}: no stamp in the offline run")
         p_star = cfg.trajectory.sample_many(t - t0)[0][:, k - 1, :]
         out[k] = error_figures(t, np.linalg.norm(res.p[gi, row[k]] - p_star, axis=1), t0, duration_s,
                                window_start_s)
@@ -477,13 +461,14 @@ def compare(flight: Mapping[int, Errors], offline: Mapping[int, Errors]) -> Comp
 
 
 def lockstep_options(cfg: FormationConfig, timing: MockTiming, tl: Timeline, start: StartState) -> SimOptions:
-    """The offline options of a lockstep flight: its time line, the mock's physics and inner loops, the thrust
-    round trip, float32 on the wire and the rate clip, from the flight's start."""
+    """The offline options of a lockstep flight: its time line, the mock's physics (midpoint steps of at most
+    1/physics_hz stopping at every loop time) and inner loops, the thrust round trip, float32 on the wire and the
+    rate clip, from the flight's start."""
     mock = MockModelParams()
     return SimOptions(
         duration=tl.duration_s, dt=1.0 / timing.physics_hz, control_hz=timing.control_hz,
         rate_tau=timing.rate_tau, thrust_tau=timing.thrust_tau, initial_p=start.p, initial_v=start.v,
-        timeline=(tl.tick, tl.measured, tl.applied), integrator=mock.integrator,
+        timeline=(tl.tick, tl.measured, tl.applied), physics_stops=tl.stops, integrator=mock.integrator,
         thrust_curve=cfg.agents[0].vehicle.thrust_curve, mavlink_float32=True, max_rate=MAX_RATE)
 
 
@@ -495,7 +480,7 @@ def track_difference(res: SimResult, rec: Recording, sch: Schedule, tl: Timeline
     for r, k in enumerate(res.ids):
         tr = rec.tracks[k]
         m = (tr.t >= tl.start_s - TOL_S) & (tr.t <= rec.t0 + duration_s)
-        gi = tl.grid_index(sch, tr.t[m])
+        gi = offline_rows(res, tl.offline_time(sch, tr.t[m]))
         worst = max(worst, float(np.linalg.norm(res.p[gi, r] - tr.p[m], axis=1).max()))
     return worst
 
@@ -503,7 +488,7 @@ def track_difference(res: SimResult, rec: Recording, sch: Schedule, tl: Timeline
 @dataclass(frozen=True)
 class Variant:
     """One offline run: its label and figures (``track_difference_m``: see :func:`track_difference`; NaN for a run
-    off the flight's physics grid)."""
+    whose grid does not stop at the flight's loop times)."""
 
     label: str
     comparison: Comparison
@@ -534,24 +519,21 @@ def run_offline(cfg: FormationConfig, rec: Recording, timing: MockTiming, durati
         diff = track_difference(res, rec, sch, tl, duration_s) if on_grid else math.nan
         out.append(Variant(label, compare(flight, off), time.perf_counter() - w, diff))
 
-    run("lockstep model (ticks on the 10 ms loop, sample of the tick's own step, setpoint at once, "
-        "physics +-2 ms off odd loop steps)", base, tl.shift_s, True)
+    run("lockstep model (ticks on the 10 ms loop, sample of the tick's own step, setpoint at once, midpoint steps "
+        "landing on every loop time)", base, tl.shift_s, True)
     if variants:
-        # The variants start at the first tick's loop time (formation time s0), on their own time base.
-        s0 = tl.start_s - t0
-        rest = duration_s - s0
-        # Physics exactly at the loop times (RK4 with the events as step boundaries): no +-2 ms offset.
-        loop_t = np.maximum(np.round(tl.tick + tl.shift_s - s0, 9), 0.0)  # the ticks' loop times from the first
-        loop = (loop_t, loop_t, loop_t)
-        run("  without the +-2 ms physics offset (events exactly at the loop times, RK4)",
-            replace(base, timeline=loop, integrator="rk4", duration=rest), s0, False)
+        # The variants start at the first tick's loop time too (formation time tl.shift_s) and stop at every loop
+        # time (physics_stops), but for the real-time model, which has its own clock.
+        rest = tl.duration_s
+        run("  RK4 instead of the mock's midpoint steps (the same time line, every loop time a step boundary)",
+            replace(base, integrator="rk4"), tl.shift_s, True)
         period = 1.0 / timing.control_hz
         k = np.asarray(np.arange(int(math.floor(rest / period + 1e-9)) + 1) * period, dtype=np.float64)
         run(f"  without the 10 ms loop: ticks every 1 / {timing.control_hz:g} s, measured and applied at the tick "
-            "(RK4)", replace(base, timeline=(k, k, k), integrator="rk4", duration=rest), s0, False)
+            "(RK4)", replace(base, timeline=(k, k, k), integrator="rk4"), tl.shift_s, True)
         rt = like_mock(cfg, SimOptions(duration=rest, initial_p=start.p, initial_v=start.v))
         run("  the real-time mock model instead (error_budget.py '= the mock now': sample age, jitter, latencies)",
-            rt, s0, False)
+            rt, tl.shift_s, False)
     return out, tl
 
 
@@ -669,9 +651,6 @@ def analyse(folder: Path, variants: bool, fly_figures: dict[str, Any] | None = N
         raise SystemExit("compare_lockstep: " + "; ".join(bad))
     out, tl = run_offline(cfg, rec, timing, duration, window, variants)
     ticks_ok = check_ticks(rec, tl, float(rec.t0), duration)
-    honest = compare(flight_errors(rec, cfg, duration, window),
-                     flight_errors_at_physics_time(rec, cfg, lockstep_schedule(timing, rec.t0 + duration + 1.0),
-                                                   duration, window))
     figs = fly_figures or bench_lockstep.figures(n, folder)
     main = out[0].comparison
     ok = passes(main)
@@ -681,14 +660,11 @@ def analyse(folder: Path, variants: bool, fly_figures: dict[str, Any] | None = N
     print(f"lockstep flight: real-time factor {figs['rtf']} ({figs['sim_s']:.1f} sim s in {figs['lockstep_wall_s']} "
           f"wall s), CPU {'n/a' if cpu is None else f'{cpu:.1f}'} ms per vehicle per sim s (mock_fleet + "
           f"formation), lockstep faults {figs['faults'] or 'none'}; t0 = {rec.t0:.3f} s, first formation tick "
-          f"t0 + {(tl.start_s - rec.t0) * 1e3:.0f} ms, offline start t0 + {tl.shift_s * 1e3:.0f} ms (physics time), "
+          f"t0 + {(tl.start_s - rec.t0) * 1e3:.0f} ms (the offline start), "
           f"formation ticks as predicted: {'yes' if ticks_ok else 'NO'}")
     print(format_table(main))
     print(f"largest offline - flight position difference, any vehicle, any stamp: {out[0].track_difference_m:.2e} m "
           f"(recording read in {read_s:.1f} s)")
-    print("the flight's figures with the desired position at each sample's physics time instead of its stamp "
-          f"(the mock's stamp offset), / the report's: RMS median {honest.median():.3f}, worst {honest.worst()[1]:.3f};"
-          f" final median {honest.median('final'):.3f}, worst {honest.worst('final')[1]:.3f}")
     if variants:
         print(f"{'offline run':<100} {'RMS ratio med':>13} {'worst':>7} {'final med':>9} {'wall s':>6}")
         for v in out:
@@ -705,7 +681,6 @@ def analyse(folder: Path, variants: bool, fly_figures: dict[str, Any] | None = N
         "flight_key": flight_key(plan),
         "t0_s": rec.t0, "pass": ok, "ticks_as_predicted": ticks_ok,
         "track_difference_m": out[0].track_difference_m,
-        "flight_at_physics_time": {str(k2): {"rms_m": e.rms, "final_m": e.final} for k2, e in honest.offline.items()},
         "lockstep": {k2: figs[k2] for k2 in ("rtf", "sim_s", "lockstep_wall_s", "flight_wall_s",
                                              "cpu_ms_per_vehicle_per_sim_s", "cpu_s", "faults", "ok")
                      if k2 in figs},

@@ -8,12 +8,16 @@ Starts from the offline figure (the law's command held at the control rate, a fi
 the effects of ``scripts/fly`` on ``mock_fleet`` one at a time, cumulatively, with the mock's own parameters: the
 motion-capture rate (sample and hold), its latency, the control timer's jitter, the command's latency (the law and
 MAVLink over UDP), the mock's 100 Hz loop (a command acts at its next iteration), the thrust round trip (thrust
-curve to [0, 1] and back, float32 on the wire, rate clip) and the mock's fixed-step physics (the midpoint step). Two
-last rows show the mock before its two fixes: its loop let a received setpoint fly from the previous iteration on,
-before it arrived, and its physics was a semi-implicit Euler step. Each row prints the RMS position error per
-follower over ``[rms_window_start, duration]`` (the window ``scripts/fly`` reports in summary.json) and what the row
-added. ``--mock DIR`` reads the summary.json of mock flights of the same config, duration and window, prints their
-median and the ratio of the "mock now" row to it.
+curve to [0, 1] and back, float32 on the wire, rate clip) and the mock's physics (midpoint steps of at most 4 ms
+that land on every loop time: a sample holds the state at its stamp, a setpoint acts from its loop time). Three
+last rows show the mock before its three fixes, undone one at a time: its physics ran on its own fixed 4 ms grid
+(a sample held the state up to 2 ms from its stamp, a setpoint started up to 2 ms off its loop time), its loop let
+a received setpoint fly from the previous iteration on, before it arrived, and its physics was a semi-implicit
+Euler step. Each row prints the RMS position error per follower over ``[rms_window_start, duration]`` (the window
+``scripts/fly`` reports in summary.json) and what the row added; the offline errors are taken at the state's own
+time (the report of a flight of the mock before the grid fix took them at the stamps, which read ~11 % low).
+``--mock DIR`` reads the summary.json of mock flights of the same config, duration and window, prints their median
+and the ratio of the "mock now" row to it.
 
 The main job adds no noise (mocap_pos_std = mocap_vel_std = 0, no dropout), so no row for it. Latencies and jitter
 that the mock does not set are estimates for this machine (the flight's summary.json timing: timer period error
@@ -75,8 +79,8 @@ def ladder(
     control_jitter: float = MOCK_CONTROL_JITTER_S,
     command_latency: float = MOCK_COMMAND_LATENCY_S,
 ) -> list[tuple[str, SimOptions]]:
-    """The cumulative rows (label, options); the first is today's offline figure, the last the mock as it flies now
-    (the Euler row swapped for its fixed physics: that row's increment is against the row before Euler)."""
+    """The cumulative rows (label, options); the first is today's offline figure, the one labelled "=" the mock as it
+    flies now, the rows after it the mock's history (each undoes one more of its fixes)."""
     mock = MockModelParams()
     mocap_hz = float(cfg.rates.mocap_hz)
     loop_hz = max(MOCK_LOOP_HZ, mocap_hz)  # mock_fleet raises loop_hz to mocap_hz
@@ -107,8 +111,16 @@ def ladder(
             "+ thrust curve round trip, float32 on the wire, rate clip",
             {"thrust_curve": curve, "mavlink_float32": True, "max_rate": MAX_RATE},
         ),
-        (f"= the mock now: fixed-step physics (midpoint step {MOCK_PHYSICS_HZ:g} Hz)", {"integrator": "midpoint"}),
-        # What the mock did before its two fixes (both flattered or hurt the tracking in ways no vehicle does):
+        (
+            f"= the mock now: its physics (midpoint, steps of at most {dt * 1e3:g} ms landing on every loop time)",
+            {"integrator": "midpoint"},
+        ),
+        # What the mock did before its fixes (each flattered or hurt the tracking in ways no vehicle does):
+        (
+            f"  mock before its fixes: + physics on its own {dt * 1e3:g} ms grid (state and setpoint up to "
+            f"{0.5 * dt * 1e3:g} ms off the loop time)",
+            {"fixed_physics_grid": True},
+        ),
         ("  mock before its fixes: + the command flew from the iteration before it arrived", {"autopilot_early": True}),
         (f"  mock before its fixes: + semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
     ]

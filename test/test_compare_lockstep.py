@@ -22,7 +22,13 @@ from bpe_quadrotor_ros.errors import InputError  # noqa: E402
 from bpe_quadrotor_ros.flight.report import Recording, Track, compute_summary  # noqa: E402
 from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec  # noqa: E402
 from bpe_quadrotor_ros.sim.mock_model import MAX_RATE  # noqa: E402
-from bpe_quadrotor_ros.sim.simulator import SimOptions, sampled_events, simulate  # noqa: E402
+from bpe_quadrotor_ros.sim.simulator import (  # noqa: E402
+    SimOptions,
+    physics_grid,
+    physics_stop_times,
+    sampled_events,
+    simulate,
+)
 from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 
 
@@ -31,37 +37,75 @@ def cfg():
     return load_config(resolve_config("paper_flight"))
 
 
-def _replay_core(latency_s: float, seconds: float) -> tuple[list[float], list[float]]:
-    """A mock vehicle core stepped as spin_lockstep steps it (loop times i * 10 ms from 0): its physics time after
-    each step, and the capture time of the newest sample it published by then (nan: none)."""
+def _replay_core(latency_s: float, seconds: float) -> tuple[list[float], list[float], list[float]]:
+    """A mock vehicle core stepped as spin_lockstep steps it (loop times i * 10 ms from 0, ``t_ns * 1e-9``): its
+    physics time after each loop step, the capture time of the newest sample it published by then (nan: none) and
+    the end time of every physics step it took."""
     spec = VehicleSpec(vehicle_id=1, physics_hz=250.0, mocap=MocapParams(mocap_hz=100.0, mocap_latency_s=latency_s))
     core = MockVehicleCore(spec, 0.0)
+    model = core.model
+    step = model.step
+    ends: list[float] = []
+
+    def logged(sp, dt=None):  # type: ignore[no-untyped-def]
+        out = step(sp, dt)
+        ends.append(model.t)
+        return out
+
+    model.step = logged  # type: ignore[method-assign]
     model_t, newest = [], []
     last = math.nan
     for i in range(int(round(seconds * 100)) + 1):
+        n0 = len(ends)
         out = core.step(i * 10_000_000 * 1e-9)
+        if len(ends) > n0:
+            ends[-1] = model.t  # the last step of a loop step lands on it
         if out.mocap:
             last = out.mocap[-1].capture_time
-        model_t.append(core.model.t)
+        model_t.append(model.t)
         newest.append(last)
-    return model_t, newest
+    return model_t, newest, ends
 
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.02])
 def test_schedule_is_the_mock_cores_clock(latency_s):
+    """The replay against the real MockVehicleCore: the loop steps, the samples published, and the physics, which
+    is at every loop time exactly (the mock's fix; before it, 2 ms off at every other loop step)."""
     timing = cl.MockTiming(mocap_latency_s=latency_s)
     sch = cl.lockstep_schedule(timing, 5.0)
-    model_t, newest = _replay_core(latency_s, 5.0)
-    assert len(model_t) == len(sch.model_steps)
-    # the physics time the core reached at every loop step, to the step
-    assert np.array_equal(np.rint(np.array(model_t) / sch.physics_dt).astype(int), sch.model_steps)
+    model_t, newest, ends = _replay_core(latency_s, 5.0)
+    assert len(model_t) == len(sch.tick)
+    # the physics time the core reached at every loop step: the loop time, bit for bit
+    np.testing.assert_array_equal(np.array(model_t), sch.time(np.arange(len(sch.tick))))
     # the newest published sample (its capture time = the loop time of the step that took it)
     want = np.array([np.nan if j < 0 else j * 0.01 for j in sch.sample])
     np.testing.assert_allclose(np.array(newest), want, atol=1e-9)
-    # 250 Hz physics against the 100 Hz loop: at every other loop step the physics is 2 ms after or before it
-    offset = np.rint((sch.model_steps * sch.physics_dt - np.arange(len(sch.model_steps)) * 0.01) * 1e3)
-    assert set(offset[::2].tolist()) == {0.0}
-    assert set(offset[1::2].tolist()) == {-2.0, 2.0}
+    # its physics steps: each 10 ms loop step in 3 equal steps of 3.33 ms (none longer than 4 ms)
+    assert len(ends) == 3 * (len(sch.tick) - 1)
+    assert np.diff(ends).max() <= 0.004
+
+
+def test_the_offline_grid_is_the_mock_cores_steps(cfg):
+    """The offline run of a lockstep flight steps as the mock's physics does: every loop time a stop
+    (Timeline.stops, SimOptions.physics_stops), the same equal steps between: the grid of the run is the core's step
+    end times, shifted to the offline start (a tick 3 loop steps after t0 = 4.0 s)."""
+    sch = cl.lockstep_schedule(cl.MockTiming(), 10.0)
+    tl = cl.lockstep_timeline(sch, 4.0, 3.0)
+    _, _, ends = _replay_core(0.0, 7.5)
+    start = cl.StartState((1, 2, 3), np.zeros((3, 3)), np.zeros((3, 3)), 0.0)
+    o = cl.lockstep_options(cfg, cl.MockTiming(), tl, start)
+    ev = sampled_events(o)
+    grid = physics_grid(physics_stop_times(o, ev), o.dt)
+    np.testing.assert_array_equal(physics_stop_times(o, ev), tl.stops)  # every loop time, and the ticks among them
+    core_steps = np.array(ends)
+    core_steps = core_steps[(core_steps > tl.start_s + 1e-9) & (core_steps <= tl.start_s + tl.duration_s + 1e-9)]
+    np.testing.assert_allclose(grid[1:] + tl.start_s, core_steps, rtol=0.0, atol=1e-12)
+    # and a recorded stamp (a loop time) finds its row of the run exactly
+    res = type("R", (), {"t": grid})()
+    rows = cl.offline_rows(res, tl.offline_time(sch, np.array([tl.start_s, tl.start_s + 0.5, 7.0])))
+    np.testing.assert_allclose(grid[rows], [0.0, 0.5, 7.0 - tl.start_s], atol=1e-12)
+    with pytest.raises(ValueError, match="not a time of the offline run"):
+        cl.offline_rows(res, np.array([0.0033]))
 
 
 def test_ticks_are_the_timers_on_the_loop_grid():
@@ -76,28 +120,27 @@ def test_ticks_are_the_timers_on_the_loop_grid():
 
 def test_timeline_offsets_and_latency():
     sch = cl.lockstep_schedule(cl.MockTiming(), 60.0)
-    dt = sch.physics_dt
     ticks = np.flatnonzero(sch.tick)
-    ahead = next(int(i) for i in ticks if i > 300 and sch.model_steps[i] * dt - i * 0.01 > 1e-3)  # physics +2 ms
-    tl = cl.lockstep_timeline(sch, ahead * 0.01, 50.0)
-    assert tl.shift_s == pytest.approx(0.002) and tl.start_s == pytest.approx(ahead * 0.01)
-    assert tl.tick[0] + tl.shift_s == pytest.approx(0.0) and tl.measured[0] == 0.0 and tl.applied[0] == 0.0
+    on_tick = next(int(i) for i in ticks if i > 300 and i % 2 == 1)  # a tick at an odd loop step (2 ms off before)
+    tl = cl.lockstep_timeline(sch, on_tick * 0.01, 50.0)
+    assert tl.shift_s == 0.0 and tl.start_s == pytest.approx(on_tick * 0.01) and tl.first == on_tick
+    assert tl.tick[0] == 0.0 and tl.measured[0] == 0.0 and tl.applied[0] == 0.0
     np.testing.assert_array_equal(tl.measured, tl.applied)  # no latency: the tick's own sample, setpoint at once
-    # the desired trajectory is sampled at the ticks' loop times (formation time), the state at their physics time
-    loop_t = tl.tick + tl.shift_s
-    assert np.all(np.abs(np.rint(loop_t * 100) - loop_t * 100) < 1e-6)
-    assert set(np.rint((tl.measured - loop_t) * 1e3).tolist()) == {-4.0, -2.0, 0.0}  # relative to t0's +2 ms
-    assert np.all(np.diff(tl.tick) > 0.029)
-    assert tl.grid_index(sch, np.array([ahead * 0.01]))[0] == 0
-    on_grid = next(int(i) for i in ticks if i > 300 and i % 2 == 0)
-    assert cl.lockstep_timeline(sch, on_grid * 0.01, 5.0).shift_s == 0.0
+    np.testing.assert_array_equal(tl.tick, tl.applied)  # the state and the command at the tick's loop time
+    # every time on the 10 ms loop grid from the offline start; the stops are every loop time up to the end
+    assert np.all(np.abs(np.rint(tl.tick * 100) - tl.tick * 100) < 1e-6)
+    assert set(np.rint(np.diff(tl.tick) * 1e3).tolist()) == {30.0, 40.0}
+    assert tl.stops[0] == 0.0 and np.diff(tl.stops) == pytest.approx(0.01) and tl.stops[-1] == tl.duration_s
+    assert tl.duration_s == pytest.approx(50.0) and np.isin(tl.tick, tl.stops).all()
+    np.testing.assert_array_equal(tl.offline_time(sch, np.array([on_tick * 0.01, on_tick * 0.01 + 0.37])),
+                                  [0.0, tl.stops[37]])
     # t0 between two ticks: PX4 holds until the first tick after it, where the offline run starts
-    between = on_grid + 1
+    between = on_tick + 1
     nxt = int(ticks[ticks > between][0])
     tb = cl.lockstep_timeline(sch, between * 0.01, 5.0)
-    assert tb.start_s == pytest.approx(nxt * 0.01) and tb.measured[0] == 0.0
-    assert tb.tick[0] + tb.shift_s == pytest.approx((nxt - between) * 0.01)  # the law's formation time there
-    assert tb.shift_s == pytest.approx(sch.model_steps[nxt] * dt - between * 0.01)
+    assert tb.start_s == pytest.approx(nxt * 0.01) and tb.measured[0] == 0.0 and tb.tick[0] == 0.0
+    assert tb.shift_s == pytest.approx((nxt - between) * 0.01)  # the law's formation time there
+    assert tb.duration_s == pytest.approx(5.0 - tb.shift_s)
     cl.check_windows(tb.start_s - between * 0.01, 3.0)
     with pytest.raises(ValueError, match="RMS window"):
         cl.check_windows(tb.start_s - between * 0.01, 0.0)
@@ -106,7 +149,7 @@ def test_timeline_offsets_and_latency():
     sch_l = cl.lockstep_schedule(cl.MockTiming(mocap_latency_s=0.02), 12.0)
     tl_ticks = np.flatnonzero(sch_l.tick)
     np.testing.assert_array_equal(sch_l.sample[tl_ticks], tl_ticks - 2)
-    for t0_index in (on_grid, on_grid + 1):
+    for t0_index in (on_tick - 1, on_tick):
         with pytest.raises(ValueError, match="before the first formation tick"):
             cl.lockstep_timeline(sch_l, t0_index * 0.01, 5.0)
     with pytest.raises(ValueError, match="loop time"):
@@ -118,7 +161,7 @@ def test_shifted_trajectory(cfg):
     t = np.array([0.0, 1.0, 7.5])
     for a, b in zip(sh.sample_many(t), cfg.trajectory.sample_many(t + 0.25), strict=True):
         np.testing.assert_array_equal(a, b)
-    neg = cl.ShiftedTrajectory(cfg.trajectory, -0.002).sample_many(np.array([0.0]))
+    neg = cl.ShiftedTrajectory(cfg.trajectory, -0.002).sample_many(np.array([0.0]))  # no run has it: clamped
     np.testing.assert_array_equal(neg[0], cfg.trajectory.sample_many(np.array([0.0]))[0])  # clamped at 0
     assert sh.ids == cfg.trajectory.ids
 
@@ -205,7 +248,7 @@ def test_lockstep_options(cfg):
     p = np.arange(9.0).reshape(3, 3)
     start = cl.StartState((1, 2, 3), p, -p, 0.0)
     o = cl.lockstep_options(cfg, cl.MockTiming(), tl, start)
-    assert o.timeline is not None and o.timeline[0] is tl.tick
+    assert o.timeline is not None and o.timeline[0] is tl.tick and o.physics_stops is tl.stops
     assert (o.dt, o.integrator, o.control_hz, o.rate_tau, o.thrust_tau) == (0.004, "midpoint", 33.0, 0.02, 0.0)
     assert o.thrust_curve == cfg.agents[0].vehicle.thrust_curve and o.mavlink_float32 and o.max_rate == MAX_RATE
     assert (o.control_jitter, o.mocap_latency, o.command_latency, o.mocap_hz, o.autopilot_hz) == (0, 0, 0, None, None)
@@ -220,12 +263,17 @@ def test_simulator_timeline_is_the_event_line(cfg):
     effects = replace(base, mocap_hz=100.0, autopilot_hz=100.0, vehicle_clock_phase=0.0)
     ev = sampled_events(effects)
     line = (ev.tick, ev.measured, ev.applied)
+    loop = 0.0 + np.arange(201) * (1.0 / 100.0)  # the loop times the options stop the physics at
     agents = sim_agents(cfg)
     a = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, effects)
-    b = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, replace(base, timeline=line))
+    b = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, replace(base, timeline=line, physics_stops=loop))
+    np.testing.assert_array_equal(a.t, b.t)
     np.testing.assert_array_equal(a.p, b.p)
+    # without the loop times as stops the physics steps differently between the events: another run, to rounding
+    d = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, replace(base, timeline=line))
+    assert len(d.t) < len(a.t) and np.abs(d.p[-1] - a.p[-1]).max() < 1e-5
     later = (ev.tick, ev.measured, ev.applied + 0.008)
-    c = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, replace(base, timeline=later))
+    c = simulate(agents, cfg.trajectory, cfg.collision, cfg.limits, replace(base, timeline=later, physics_stops=loop))
     assert np.abs(c.p - a.p).max() > 1e-5
     z = np.zeros(3)
     for bad, match in ((replace(effects, timeline=line), "replaces mocap_hz, autopilot_hz"),

@@ -52,11 +52,14 @@ def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: Mod
     now = next(o for label, o in rows if label.startswith("="))
     assert now.integrator == "midpoint" and not now.autopilot_early and now.autopilot_hz == 100.0
     assert now.thrust_curve is not None and now.mavlink_float32
-    # after it, the mock's history: the command flying before it arrived, then the Euler physics
-    assert rows[-2][1].autopilot_early and rows[-2][1].integrator == "midpoint"
-    assert rows[-1][1].autopilot_early and rows[-1][1].integrator == "euler"
+    assert not now.fixed_physics_grid and now.physics_stops is None  # the physics lands on every loop time
+    # after it, the mock's history: its own fixed physics grid, the command flying before it arrived, the Euler step
+    assert rows[-3][1].fixed_physics_grid and not rows[-3][1].autopilot_early
+    assert rows[-2][1].fixed_physics_grid and rows[-2][1].autopilot_early and rows[-2][1].integrator == "midpoint"
+    assert rows[-1][1].fixed_physics_grid and rows[-1][1].autopilot_early and rows[-1][1].integrator == "euler"
+    assert rows[-4][1] is now
     fields = ("mocap_hz", "mocap_latency", "control_jitter", "command_latency", "autopilot_hz", "autopilot_early",
-              "integrator", "thrust_curve")
+              "integrator", "thrust_curve", "fixed_physics_grid")
     for (_, a), (_, b) in zip(rows, rows[1:], strict=False):
         changed = [f for f in fields if getattr(a, f) != getattr(b, f)]
         assert len(changed) == 1  # one effect at a time, cumulatively
@@ -76,11 +79,17 @@ def test_the_last_row_is_simulate_like_mock(eb: ModuleType, cfg) -> None:  # typ
 
 def test_table_of_a_short_budget(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
     rows = eb.run_rows(cfg, eb.ladder(cfg, 8.0), 4.0)
-    assert len(rows) == 10 and all(set(r.rms) == {2, 3} for r in rows)
+    assert len(rows) == 11 and all(set(r.rms) == {2, 3} for r in rows)
     assert rows[1].rms[2] > rows[0].rms[2]  # holding 100 Hz samples costs tracking
+    # the mock's physics lands on the loop times: its row is the RK4 row above it to well under a millimetre, and
+    # its old fixed grid (state and setpoint up to 2 ms off the loop time) is another run
+    now = next(i for i, r in enumerate(rows) if r.label.startswith("="))
+    for a in (2, 3):
+        assert abs(rows[now].rms[a] - rows[now - 1].rms[a]) < 0.05 * rows[now - 1].rms[a]
+        assert rows[now + 1].rms[a] != rows[now].rms[a]
     table = eb.format_table(rows, {2: [0.01, 0.012, 0.011], 3: [0.02, 0.02, 0.03]})
     lines = table.splitlines()
-    assert len(lines) == 2 + 10 + 2
+    assert len(lines) == 2 + 11 + 2
     assert "median of 3: 10.0, 12.0, 11.0" in lines[-2]
     assert lines[-1].startswith("| offline like the mock now / mock median |")
 

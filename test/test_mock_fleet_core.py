@@ -54,7 +54,9 @@ def test_heartbeat_commands_physics_and_events_through_one_step() -> None:
     assert core.autopilot.nav.name == "HOLD" and core.model.p == pytest.approx([1.0, -2.0, -2.5], abs=0.2)
     assert samples[-1].p == pytest.approx(core.model.p, abs=0.05)
     assert math.atan2(samples[-1].R[1, 0], samples[-1].R[0, 0]) == pytest.approx(0.5, abs=0.02)
-    assert core.stats.steps == pytest.approx(7.005 * 250, abs=2) and core.stats.skipped_s == 0.0
+    # 10 ms loop periods at 250 Hz: 3 steps of 3.33 ms each (the 5 ms one 2), landing on every loop time
+    assert core.stats.steps == 100 * 3 + 2 + 600 * 3 and core.stats.skipped_s == 0.0
+    assert core.model.t == 107.005
     assert core.stats.rx_messages == 2
 
 
@@ -141,4 +143,75 @@ def test_a_stall_shorter_than_the_catch_up_bound_is_flown_not_skipped() -> None:
     steps0 = core.stats.steps
     core.step(0.5 + 0.3)
     assert core.stats.skipped_s == 0.0 and core.stats.steps - steps0 == 75  # 0.3 s at 250 Hz
-    assert core.model.t == pytest.approx(0.8, abs=0.002)
+    assert core.model.t == 0.8
+
+
+def _msgs(*encoded: Any) -> list[Any]:
+    cli = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
+    return [m for e in encoded for m in parse_datagram(e.pack(cli))]
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+def test_a_sample_holds_the_state_at_its_stamp_and_a_setpoint_acts_from_its_arrival(jitter: bool) -> None:
+    """The mock's stamps (the fix): a 100 Hz loop is 2.5 physics steps at 250 Hz (and a jittered loop anything),
+    yet every motion-capture sample holds the state at its stamp, and a setpoint received at a loop time acts from
+    that time, not from a physics step up to 2 ms away. A vehicle 50 m up, level, its rates 0, falls at exactly g
+    with motors off and at g - T/m under a rate setpoint of thrust T: the midpoint step is exact for both, so the
+    samples must be the closed form."""
+    from bpe_quadrotor_ros.control.geometry import GRAVITY
+
+    t0 = 100.0037
+    core = MockVehicleCore(VehicleSpec(vehicle_id=1, initial_position=(0.0, 0.0, -50.0)), t0)
+    periods = np.random.default_rng(4).uniform(0.004, 0.016, 200) if jitter else np.full(200, LOOP_DT)
+    times = (t0 + np.cumsum(periods)).tolist()
+    curve, mass = core.model.params.thrust_curve, core.model.params.mass
+
+    def stream(u: float) -> list[Any]:
+        return _msgs(mavlink2.MAVLink_set_attitude_target_message(
+            0, 1, 1, px4.RATES_THRUST_TYPE_MASK, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, u))
+
+    # disarmed: free fall from rest at t0, sampled at the loop times
+    samples: list[MocapSample] = []
+    i = 0
+    while times[i] < t0 + 0.3:
+        samples.extend(core.step(times[i]).mocap)
+        i += 1
+    assert len(samples) > 20
+    for smp in samples:
+        tau = smp.capture_time - t0
+        assert smp.p[2] == pytest.approx(-50.0 + 0.5 * GRAVITY * tau**2, abs=1e-9)
+        assert smp.v[2] == pytest.approx(GRAVITY * tau, abs=1e-10)
+        assert smp.p[:2].tolist() == [0.0, 0.0] and smp.R[2, 2] == 1.0
+    # armed in OFFBOARD on a rate stream of thrust u_a, then at t1 (a loop time) the stream changes to u_b
+    mode = mavlink2.MAVLink_command_long_message(1, 1, px4.MAV_CMD_DO_SET_MODE, 0,
+                                                  px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4.MAIN_OFFBOARD, 0,
+                                                  NAN, NAN, NAN, NAN)
+    arm = mavlink2.MAVLink_command_long_message(1, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[NAN] * 6)
+    u_a, u_b = float(np.float32(0.45)), float(np.float32(0.62))  # the thrust travels as float32
+    core.step(times[i], stream(u_a) + _msgs(mode, arm))
+    assert core.autopilot.armed and core.autopilot.nav.name == "OFFBOARD"
+    core.step(times[i + 1], stream(u_a))  # (the first interval in OFFBOARD holds position: no setpoint yet)
+    ta = times[i + 2]
+    core.step(ta, stream(u_a))
+    za, va = float(core.model.p[2]), float(core.model.v[2])
+    a_a, a_b = (GRAVITY - curve.thrust(u) / mass for u in (u_a, u_b))
+    before: list[MocapSample] = []
+    for t in times[i + 3:i + 12]:
+        before.extend(core.step(t, stream(u_a)).mocap)
+    t1 = times[i + 12]
+    out = core.step(t1, stream(u_b))  # u_b arrives at t1: u_a flew up to t1, u_b flies from t1
+    before.extend(out.mocap)
+    after: list[MocapSample] = []
+    for t in times[i + 13:i + 70]:
+        after.extend(core.step(t, stream(u_b)).mocap)
+    assert len(before) >= 5 and len(after) > 30
+    for smp in before:
+        tau = smp.capture_time - ta
+        assert smp.p[2] == pytest.approx(za + va * tau + 0.5 * a_a * tau**2, abs=1e-9)
+        assert smp.v[2] == pytest.approx(va + a_a * tau, abs=1e-10)
+    z1, v1 = za + va * (t1 - ta) + 0.5 * a_a * (t1 - ta) ** 2, va + a_a * (t1 - ta)
+    for smp in after:
+        tau = smp.capture_time - t1
+        assert smp.p[2] == pytest.approx(z1 + v1 * tau + 0.5 * a_b * tau**2, abs=1e-9)
+        assert smp.v[2] == pytest.approx(v1 + a_b * tau, abs=1e-10)
+    assert core.stats.skipped_s == 0.0

@@ -18,6 +18,7 @@ from bpe_quadrotor_ros.sim.mock_model import (
     MockModelParams,
     PositionSetpoint,
     RateSetpoint,
+    substeps,
 )
 
 DT = 1.0 / 250.0
@@ -111,13 +112,85 @@ def test_wind_pushes_and_fixed_step_catch_up(rng: np.random.Generator) -> None:
     m = MockModel(MockModelParams(wind=(0.41, 0.0, 0.0)), np.array([0.0, 0.0, -5.0]), t0=10.0)
     m.state.thrust[:] = m.params.mass * GRAVITY
     n, skipped, _ = m.advance_to(11.0, RateSetpoint(np.zeros(3), m.hover_throttle), max_steps=1000)
-    assert n == 250 and skipped == 0.0
-    assert m.p[0] == pytest.approx(0.5 * 1.0 * 1.0**2, rel=0.02)  # a = F / m = 1 m/s^2
+    assert n == 250 and skipped == 0.0 and m.t == 11.0
+    assert m.p[0] == pytest.approx(0.5 * 1.0 * 1.0**2, rel=1e-9)  # a = F / m = 1 m/s^2 (exact for the midpoint)
     jitter = rng.uniform(0.0, 0.02, 50).cumsum() + 11.0
-    total = sum(m.advance_to(float(t), IdleSetpoint())[0] for t in jitter)
-    assert abs(total - round((jitter[-1] - 11.0) / DT)) <= 1  # steps follow time, not calls
-    n, skipped, _ = m.advance_to(m.t + 5.0, IdleSetpoint(), max_steps=50)
-    assert n == 50 and skipped == pytest.approx(5.0 - 50 * DT)
+    total = 0
+    for t in jitter:
+        span = float(t) - m.t
+        n, skipped, _ = m.advance_to(float(t), IdleSetpoint())
+        assert n == substeps(span, DT) == math.ceil(span / DT - 1e-6) and skipped == 0.0
+        assert m.t == float(t)  # landed on the call's time, bit for bit
+        total += n
+    assert total >= round((jitter[-1] - 11.0) / DT)  # no step longer than dt: steps follow time and calls
+    assert m.advance_to(m.t, IdleSetpoint()) == (0, 0.0, []) and m.advance_to(m.t - 1.0, IdleSetpoint())[0] == 0
+    target = m.t + 5.0
+    n, skipped, _ = m.advance_to(target, IdleSetpoint(), max_steps=50)
+    assert n == 50 and skipped == pytest.approx(5.0 - 50 * DT) and m.t == target  # bounded catch-up, then a jump
+
+
+def test_substeps() -> None:
+    assert substeps(0.01, 0.004) == 3  # a 10 ms loop at 250 Hz: three steps of 3.33 ms
+    assert substeps(0.008, 0.004) == 2 and substeps(0.004, 0.004) == 1 and substeps(0.001, 0.004) == 1
+    assert substeps(0.8 - 0.5, 0.004) == 75  # 0.30000000000000004 s: no sliver step for the rounding
+    assert substeps(0.3 + 1e-8, 0.004) == 76  # a real 10 ns more is a step more
+    assert substeps(0.0, 0.004) == 0 and substeps(-1.0, 0.004) == 0
+
+
+def _free_fall(t0: float) -> MockModel:
+    """A vehicle 50 m up, motors off: it falls at exactly g (no drag), level, from rest at ``t0``."""
+    m = MockModel(MockModelParams(), np.array([0.3, -0.2, -50.0]), t0=t0)
+    assert not m.parked()
+    return m
+
+
+def test_the_state_after_advance_to_is_the_state_at_that_time(rng: np.random.Generator) -> None:
+    """The fix of the mock's stamps: the model lands on every time it is advanced to, whatever the caller's period
+    (here 10 ms, 2.5 physics steps, and a jittered loop), so its state is the state at that time; before, it
+    stopped within half a step of it (+-2 ms at 250 Hz). Free fall is exact for the midpoint step."""
+    for t0, times in ((100.0037, 100.0037 + 0.01 * np.arange(1, 101)),
+                      (3.0, 3.0 + rng.uniform(0.0005, 0.0175, 80).cumsum())):
+        m = _free_fall(t0)
+        for t in times.tolist():
+            m.advance_to(t, IdleSetpoint())
+            tau = t - t0
+            assert m.t == t
+            assert m.p[2] == pytest.approx(-50.0 + 0.5 * GRAVITY * tau**2, abs=1e-10)
+            assert m.v[2] == pytest.approx(GRAVITY * tau, abs=1e-11)
+        assert m.p[:2].tolist() == [0.3, -0.2] and m.R[2, 2] == 1.0
+
+
+def test_a_setpoint_acts_from_the_time_it_is_given() -> None:
+    """advance_to(t1, a) then advance_to(t2, b): b flies exactly from t1 (t1 off the 4 ms step grid of t0)."""
+    t0, t1, t2 = 0.0, 0.0153, 0.5
+    m = _free_fall(t0)
+    u = 1.3 * m.hover_throttle
+    a2 = GRAVITY - m.params.thrust_curve.thrust(u) / m.params.mass  # [m/s^2, NED z], level: thrust straight up
+    m.advance_to(t1, IdleSetpoint())
+    z1, v1 = -50.0 + 0.5 * GRAVITY * t1**2, GRAVITY * t1
+    sp = RateSetpoint(np.zeros(3), u)
+    for t in np.linspace(t1, t2, 49)[1:].tolist():
+        m.advance_to(t, sp)
+        tau = t - t1
+        assert m.p[2] == pytest.approx(z1 + v1 * tau + 0.5 * a2 * tau**2, abs=1e-10)
+        assert m.v[2] == pytest.approx(v1 + a2 * tau, abs=1e-11)
+
+
+def test_advance_to_is_deterministic() -> None:
+    """The same calls give the same states bit for bit (lockstep flights repeat)."""
+    times = (np.arange(1, 301) * 10_000_000 * 1e-9).tolist()
+
+    def fly() -> MockModel:
+        m = MockModel(MockModelParams(), np.array([0.0, 0.0, -3.0]))
+        m.state.thrust[:] = m.params.mass * GRAVITY
+        for i, t in enumerate(times):
+            m.advance_to(t, RateSetpoint(np.array([0.4 * math.sin(i / 7.0), 0.2, -0.1]), m.hover_throttle))
+        return m
+
+    a, b = fly(), fly()
+    assert a.t == b.t == times[-1]
+    for x, y in zip((a.p, a.v, a.R, a.omega), (b.p, b.v, b.R, b.omega), strict=True):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_parameter_validation() -> None:

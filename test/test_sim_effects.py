@@ -1,7 +1,8 @@
 """Sampled-data effects of the offline simulator (README, error budget): each one pinned on its own.
 
 Motion-capture rate and latency, control timer jitter, command latency, the vehicle's loop and its order, the mock's
-fixed-step physics, the thrust round trip. With every effect off the simulator gives today's results bit for bit.
+physics (steps of at most dt landing on every loop time, and its old fixed grid), the thrust round trip. With every
+effect off the simulator gives today's results bit for bit.
 """
 
 from __future__ import annotations
@@ -26,8 +27,11 @@ from bpe_quadrotor_ros.sim.simulator import (
     SimResult,
     _actuate,
     _Command,
+    physics_grid,
+    physics_stop_times,
     sampled_events,
     simulate,
+    vehicle_clock_phase,
 )
 
 S2_GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
@@ -84,6 +88,10 @@ def test_effects_need_a_held_command_and_sane_values() -> None:
         {"integrator": "heun"},
         {"autopilot_early": True},
         {"vehicle_thrust_curve": ArctanThrustCurve()},
+        {"fixed_physics_grid": True, "integrator": "rk4"},
+        {"fixed_physics_grid": True, "integrator": "midpoint", "physics_stops": np.array([0.5])},
+        {"physics_stops": np.array([[0.5]])},
+        {"physics_stops": np.array([math.nan])},
     ):
         with pytest.raises(InputError):
             fly(replace(HELD, duration=0.1, **bad))  # type: ignore[arg-type]
@@ -264,8 +272,75 @@ def test_mock_physics_in_the_simulator() -> None:
         m = r.t >= 4.0
         return float(np.sqrt(np.mean(r.position_error[m, 1:] ** 2)))
 
-    # a loop clock whose times round to the 4 ms physics grid without bias on average (1 -> 0, 11 -> 12 ms, ...)
-    base = replace(HELD, mocap_hz=100.0, autopilot_hz=100.0, vehicle_clock_phase=0.001)
-    rk4, mid, eul = rms(base), rms(replace(base, integrator="midpoint")), rms(replace(base, integrator="euler"))
-    assert mid == pytest.approx(rk4, rel=0.03)
+    for phase in (0.0, 0.001, 0.0063):  # the physics lands on the loop times, whatever their phase
+        base = replace(HELD, mocap_hz=100.0, autopilot_hz=100.0, vehicle_clock_phase=phase)
+        rk4, mid = rms(base), rms(replace(base, integrator="midpoint"))
+        assert mid == pytest.approx(rk4, rel=0.01)
+    eul = rms(replace(base, integrator="euler"))
     assert eul > rk4 + 0.002
+
+
+def test_physics_grid_divides_each_span_in_equal_steps_of_at_most_dt() -> None:
+    stops = np.array([0.0, 0.0042, 0.0142, 0.0242, 0.03, 0.0301, 0.05])
+    g = physics_grid(stops, 0.004)
+    assert np.isin(stops, g).all()  # the stops are grid points, bit for bit
+    h = np.diff(g)
+    assert h.max() <= 0.004 * (1.0 + 1e-9) and h.min() > 0.0
+    # spans 4.2, 10, 10, 5.8, 0.1, 19.9 ms -> 2, 3, 3, 2, 1, 5 equal steps
+    idx = np.searchsorted(g, stops)
+    assert np.diff(idx).tolist() == [2, 3, 3, 2, 1, 5]
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        np.testing.assert_allclose(h[a:b], h[a], rtol=1e-9)
+    with pytest.raises(InputError):
+        physics_grid(np.array([0.0, 0.0]), 0.004)
+
+
+def test_the_simulators_mock_physics_is_the_mocks_steps() -> None:
+    """The event path with integrator='midpoint' steps as MockModel.advance_to does (every loop time a stop, the span
+    between two in the same equal steps): the steps the mock takes at a 100 Hz loop of phase 6.3 ms are the grid."""
+    opts = replace(HELD, duration=0.5, mocap_hz=100.0, autopilot_hz=100.0, vehicle_clock_phase=0.0063,
+                   integrator="midpoint", command_latency=0.001)
+    ev = sampled_events(opts)
+    stops = physics_stop_times(opts, ev)
+    loop = 0.0063 + 0.01 * np.arange(50)
+    assert np.isin(np.round(loop, 12), np.round(stops, 12)).all() and np.isin(ev.applied[ev.applied < 0.5], stops).all()
+    assert np.isin(ev.measured, stops).all()
+    grid = physics_grid(stops, opts.dt)
+    m = MockModel(MockModelParams(), np.array([0.0, 0.0, -2.0]), t0=0.0)
+    ends: list[float] = []
+    step = m.step
+
+    def logged(sp: object, dt: float | None = None) -> list[str]:
+        out = step(sp, dt)  # type: ignore[arg-type]
+        ends.append(m.t)
+        return out
+
+    m.step = logged  # type: ignore[method-assign]
+    sp = RateSetpoint(np.zeros(3), m.hover_throttle)
+    for t in stops[1:].tolist():
+        m.advance_to(t, sp)
+        ends[-1] = m.t  # the last step of a span lands on the stop exactly
+    np.testing.assert_allclose(ends, grid[1:], rtol=0.0, atol=1e-15)
+    # the run is on that grid, with its samples and commands at their own times
+    r = fly(opts)
+    np.testing.assert_array_equal(r.t, grid)
+
+
+def test_physics_stops_are_step_boundaries_and_the_old_fixed_grid() -> None:
+    base = replace(HELD, duration=1.0, mocap_hz=100.0, autopilot_hz=100.0, vehicle_clock_phase=0.0,
+                   integrator="midpoint")
+    extra = np.array([0.1234, 0.5678, 2.0])  # 2.0: after the end, ignored
+    with_stops = fly(replace(base, physics_stops=extra))
+    assert np.isin(extra[:2], with_stops.t).all() and with_stops.t[-1] == 1.0
+    plain = fly(base)
+    assert not np.isin(extra[:2], plain.t).any()
+    np.testing.assert_allclose(with_stops.p[-1], plain.p[-1], atol=1e-6)  # a stop between events changes rounding
+    # the mock before the fix: the fixed grid k dt, every event at the nearest step boundary
+    old = fly(replace(base, fixed_physics_grid=True))
+    np.testing.assert_allclose(old.t, np.arange(251) * 0.004, atol=1e-12)
+    assert np.abs(old.p[-1] - plain.p[-1]).max() > 1e-4  # state and setpoint up to 2 ms off the loop time
+    rk = fly(replace(base, integrator="rk4", physics_stops=extra))
+    assert np.isin(extra[:2], np.round(rk.t, 12)).all()
+    assert vehicle_clock_phase(base) == 0.0
+    assert vehicle_clock_phase(replace(base, vehicle_clock_phase=None)) == float(
+        np.random.default_rng([0, 1]).uniform(0.0, 0.01))

@@ -4,9 +4,9 @@
 that ``mock_vehicle`` (one vehicle) and ``mock_fleet`` (every vehicle of an experiment, one process) run the
 same code and cannot drift apart. It owns a :class:`~bpe_quadrotor_ros.mavlink.autopilot.MockAutopilot` (PX4's
 MAVLink behaviour, docs/px4.md section 11) and its :class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`
-(physics in fixed steps); it reads no clock, opens no socket and knows no ROS. The caller moves the datagrams
-(:class:`~bpe_quadrotor_ros.mavlink.autopilot.UdpAutopilotEndpoint`) and publishes the motion-capture samples
-(``ros_io`` turns them into ENU/FLU messages).
+(physics in steps of at most 1 / physics_hz that land on every loop time); it reads no clock, opens no socket and
+knows no ROS. The caller moves the datagrams (:class:`~bpe_quadrotor_ros.mavlink.autopilot.UdpAutopilotEndpoint`)
+and publishes the motion-capture samples (``ros_io`` turns them into ENU/FLU messages).
 """
 
 from __future__ import annotations
@@ -72,7 +72,8 @@ class VehicleSpec:
         px4: PX4 parameters the autopilot honours.
         initial_position: (3,) start position [m, NED] (z: the floor).
         initial_yaw: start heading [rad, NED].
-        physics_hz: fixed physics rate [Hz] (> 0; the nodes require >= 50).
+        physics_hz: physics rate [Hz]: the longest step is 1 / physics_hz (> 0; the nodes require >= 50); each loop
+            period is flown in the fewest equal steps no longer than that, landing on the loop time.
         mocap: the motion-capture model.
         seed: noise seed; the vehicle draws from ``numpy.random.default_rng([seed, vehicle_id])``, so vehicles
             of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``.
@@ -135,7 +136,7 @@ class StepOutput(NamedTuple):
 class CoreStats:
     """Counters of one vehicle since its start (for the exit summary and the bench)."""
 
-    steps: int = 0  # physics steps taken
+    steps: int = 0  # physics steps taken (a 10 ms loop period at 250 Hz: 3 steps of 3.33 ms)
     skipped_s: float = 0.0  # physics time skipped because the caller fell behind [s]
     mocap: int = 0  # samples handed out for publication
     dropped: int = 0  # samples lost to mocap_dropout
@@ -176,16 +177,19 @@ class MockVehicleCore:
         return self.spec.vehicle_id
 
     def step(self, now: float, received: Iterable[MAVLinkMessage] = ()) -> StepOutput:
-        """One iteration at time ``now`` [s]: advance the physics to ``now`` in fixed steps, handle ``received``
-        messages, tick the autopilot, and take a motion-capture sample if one is due.
+        """One iteration at time ``now`` [s]: advance the physics to exactly ``now`` (``MockModel.advance_to``: equal
+        steps of at most 1 / physics_hz, the last landing on ``now``), handle ``received`` messages, tick the
+        autopilot, and take a motion-capture sample if one is due.
 
         The order is causal: ``received`` arrived at some time since the previous iteration, so the physics up to
         ``now`` flies the setpoint that was in force before it, and what arrived acts from ``now`` on (up to one
         loop period late, never early; the other order let a setpoint fly the interval before it arrived, which
         flattered the tracking by 1-2 mm: README, error budget). Commands act before the state machine runs, and
-        the sample sees the state at ``now``. If the caller fell behind by more than the model's catch-up bound, the
-        physics time jumps (counted in ``stats.skipped_s``, logged once); a late motion-capture tick never bursts:
-        the next one is a period after ``now``.
+        the sample stamped ``now`` holds the state at ``now`` (before the physics landed on every loop time, a
+        sample held the state up to half a physics step away from its stamp and a setpoint started there: at
+        250 Hz against a 100 Hz loop, 2 ms at every other loop step). If the caller fell behind by more than the
+        model's catch-up bound, the physics time jumps to ``now`` (counted in ``stats.skipped_s``, logged once); a
+        late motion-capture tick never bursts: the next one is a period after ``now``.
 
         Never raises on peer input: the autopilot ignores and logs what it cannot use.
         """

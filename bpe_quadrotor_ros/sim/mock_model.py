@@ -1,7 +1,9 @@
 """Physics of the mock PX4 vehicle: ``sim/vehicle.py`` plus PX4's inner loops, for one vehicle (numpy only).
 
 The mock autopilot hands this model a setpoint; the model turns it into body rates [rad/s, FRD] and a
-collective thrust [N] and integrates ``sim/vehicle.py`` at a fixed step, whatever the command rate:
+collective thrust [N] and integrates ``sim/vehicle.py`` in steps of at most ``dt``, whatever the command rate, landing
+exactly on every time it is advanced to (:meth:`MockModel.advance_to`), so that a state read at ``t`` is the state
+at ``t`` and a setpoint given at ``t`` acts from ``t``:
 
 - :class:`RateSetpoint` (OFFBOARD, SET_ATTITUDE_TARGET with attitude ignored): rates pass to the first-order
   rate loop; a NaN rate means "hold the current rate on that axis" (docs/px4.md section 3, [S15]).
@@ -32,6 +34,9 @@ from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState, hover_sta
 
 DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (docs/control.md#scenarios, flight experiment)
 MAX_CATCH_UP_S = 0.5  # [s] a stall of the caller up to this long is integrated (250 Hz: 125 steps, ~5 ms of CPU)
+# A span within this fraction of a step of a whole number of steps takes that number (advance_to): float sums of
+# loop periods never add a sliver step.
+STEP_TOL = 1e-6
 MAX_RATE = math.radians(1000.0)  # [rad/s] commanded body rates are clipped here (PX4 MC_*RATE_MAX order)
 
 # Names of the clamps step() may report (the node logs each once).
@@ -175,14 +180,25 @@ def _vee_attitude_error(R: FloatArray, R_d: FloatArray) -> FloatArray:
     return 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
 
 
+def substeps(span: float, dt: float) -> int:
+    """The number of equal steps, none longer than ``dt`` [s], that :meth:`MockModel.advance_to` divides a ``span``
+    [s] into: ``ceil(span / dt)`` (a span within ``STEP_TOL`` of a step of a whole number of steps takes that
+    number); 0 for ``span <= 0``. E.g. 10 ms at ``dt`` = 4 ms: 3 steps of 3.33 ms (the offline simulator's
+    ``physics_grid`` divides its spans the same way)."""
+    if not span > 0.0:
+        return 0
+    return max(1, math.ceil(span / dt - STEP_TOL))
+
+
 class MockModel:
-    """One mock vehicle: state, the autopilot's inner controllers, and fixed-step integration.
+    """One mock vehicle: state, the autopilot's inner controllers, and integration in steps of at most ``dt``.
 
     Args:
         params: physical parameters.
         p0: (3,) initial position [m, NED] (``z`` is usually the floor).
         yaw0: initial heading [rad, NED].
-        dt: physics step [s] (1 / physics rate; >= 250 Hz is the design rate).
+        dt: longest physics step [s] (1 / physics rate; >= 250 Hz is the design rate; :meth:`advance_to` divides
+            each span it is asked to cover into equal steps no longer than this).
         gains: position-controller gains.
         t0: time [s] of the initial state (any clock; only differences matter).
     """
@@ -347,27 +363,39 @@ class MockModel:
         return events
 
     def advance_to(self, t: float, sp: Setpoint, max_steps: int | None = None) -> tuple[int, float, list[str]]:
-        """Integrate in fixed steps until the model time reaches ``t`` [s] (within half a step).
+        """Integrate from the model time to exactly ``t`` [s] under ``sp``: the span in :func:`substeps` equal steps,
+        none longer than the model's step, the last landing on ``t`` (the model time is then ``t``, bit for bit).
+
+        So the state after the call is the state at ``t`` and a setpoint handed over at ``t`` acts from ``t``,
+        whatever the caller's period (real time or lockstep, any loop or motion-capture rate); the same calls give
+        the same steps (lockstep stays deterministic). A ``t`` at or before the model time does nothing.
 
         At most ``max_steps`` steps are taken (default: ``MAX_CATCH_UP_S`` of them); if the caller fell further
-        behind, the model time jumps to ``t`` (real-time catch-up is bounded) and the skipped time is returned.
-        A stall shorter than the bound is flown, with the setpoint in force, as a vehicle flies through a link
-        stall; a jump freezes the vehicle while the formation's time goes on, which no vehicle does.
+        behind, that many whole steps are flown and the model time then jumps to ``t`` (real-time catch-up is
+        bounded) and the skipped time is returned. A stall shorter than the bound is flown, with the setpoint in
+        force, as a vehicle flies through a link stall; a jump freezes the vehicle while the formation's time goes
+        on, which no vehicle does.
 
         Returns:
             ``(steps taken, skipped time [s], clamp names)``.
         """
-        n = 0
+        span = t - self.t
+        n = substeps(span, self.dt)
+        if n == 0:
+            return 0, 0.0, []
         events: list[str] = []
         limit = max_steps if max_steps is not None else math.ceil(MAX_CATCH_UP_S / self.dt)
-        while self.t + 0.5 * self.dt <= t and n < limit:
+        if n <= limit:
+            h = span / n
+            for _ in range(n):
+                events.extend(self.step(sp, h))
+            self.t = float(t)  # the sum of the steps is t to rounding: land on it exactly
+            return n, 0.0, events
+        for _ in range(limit):
             events.extend(self.step(sp))
-            n += 1
-        skipped = 0.0
-        if self.t + 0.5 * self.dt <= t:
-            skipped = t - self.t
-            self.t = t
-        return n, skipped, events
+        skipped = t - self.t
+        self.t = float(t)
+        return limit, skipped, events
 
     def _clamp(self, x: VehicleState) -> tuple[VehicleState, list[str]]:
         """Keep the state sane: finite, below the ceiling, under the speed limit, within range."""

@@ -27,6 +27,7 @@ from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim import vehicle
+from bpe_quadrotor_ros.sim.mock_model import STEP_TOL
 
 
 class TrajectoryLike(Protocol):
@@ -79,9 +80,11 @@ class SimOptions:
     Sampled-data effects of a flight (README, error budget). Each is off by default; with all of them off the run is
     exactly the one above. Any of them needs ``control_hz`` (a held command) and selects the event-driven path: the
     control ticks, motion-capture samples and command arrivals are events on the time line, the plant is integrated
-    between them in steps of at most ``dt`` (``integrator="euler"``: a fixed grid of ``dt``, every event taking
-    effect at the nearest step boundary, as the mock's physics does; ``"midpoint"`` alike). Random draws come from
-    ``default_rng([seed, 1])`` (clock phase) and ``default_rng([seed, 2])`` (tick jitter).
+    between them in steps of at most ``dt`` (``"rk4"``: the grid ``k dt`` with every event added as a step
+    boundary; ``"midpoint"``/``"euler"``: as the mock's physics does, :func:`physics_grid`: every event, every loop
+    time of ``autopilot_hz`` and every ``physics_stops`` time is a stop, each span between two stops flown in the
+    fewest equal steps no longer than ``dt``). Random draws come from ``default_rng([seed, 1])`` (clock phase) and
+    ``default_rng([seed, 2])`` (tick jitter).
 
     Attributes:
         mocap_hz: motion-capture rate [Hz]: the law sees the newest sample, held (None: the state at the tick).
@@ -94,8 +97,15 @@ class SimOptions:
             handles the received setpoint first, then integrates the physics up to now with it).
         vehicle_clock_phase: offset [s] of the vehicle's clock (motion-capture and loop times are
             ``phase + k / rate``); None: seeded, uniform over one period.
-        integrator: plant integration (``sim/vehicle.step``): ``"rk4"``, or the mock's fixed step at 1/dt,
-            ``"midpoint"`` (its physics) or ``"euler"`` (its physics before the error budget).
+        integrator: plant integration (``sim/vehicle.step``): ``"rk4"``, or the mock's steps of at most dt
+            landing on every stop, ``"midpoint"`` (its physics) or ``"euler"`` (its physics before the error budget).
+        physics_stops: further times [s] the plant integration stops at exactly (step boundaries), e.g. a lockstep
+            flight's loop times, where the mock's physics lands whether or not a control event happens there
+            (scripts/compare_lockstep.py); times outside ``[0, duration]`` are ignored.
+        fixed_physics_grid: the mock before its physics landed on its loop times (``"midpoint"``/``"euler"``
+            only; error budget history): the plant on the fixed grid ``k dt``, every event taking effect at the
+            nearest step boundary (``MockModel.advance_to`` then stepped while ``t + dt/2 <= now``), so a sample
+            held the state up to ``dt/2`` from its time and a command acted up to ``dt/2`` off its loop time.
         thrust_curve: the controller's thrust curve: the law's thrust [N] becomes a command in [0, 1] (clipped)
             and back through ``vehicle_thrust_curve`` (None: no conversion).
         vehicle_thrust_curve: the vehicle's curve (None: the controller's; another one is a thrust-curve mismatch).
@@ -136,6 +146,8 @@ class SimOptions:
     mavlink_float32: bool = False
     max_rate: float | None = None
     timeline: tuple[FloatArray, FloatArray, FloatArray] | None = None
+    physics_stops: FloatArray | None = None
+    fixed_physics_grid: bool = False
 
     @property
     def sampled(self) -> bool:
@@ -153,6 +165,8 @@ class SimOptions:
             or self.mavlink_float32
             or self.max_rate is not None
             or self.timeline is not None
+            or self.physics_stops is not None
+            or self.fixed_physics_grid
         )
 
 
@@ -577,6 +591,14 @@ def _check_sampled(options: SimOptions) -> None:
         raise InputError("options.autopilot_early: needs autopilot_hz")
     if options.vehicle_thrust_curve is not None and options.thrust_curve is None:
         raise InputError("options.vehicle_thrust_curve: needs thrust_curve (the controller's)")
+    if options.fixed_physics_grid and options.integrator == "rk4":
+        raise InputError("options.fixed_physics_grid: the mock's old grid needs integrator 'midpoint' or 'euler'")
+    if options.physics_stops is not None:
+        stops = np.asarray(options.physics_stops, dtype=np.float64)
+        if stops.ndim != 1 or not np.isfinite(stops).all():
+            raise InputError("options.physics_stops: must be a (k,) array of finite times")
+        if options.fixed_physics_grid:
+            raise InputError("options.physics_stops: the fixed grid has no stops; give one or the other")
     if options.timeline is not None:
         clash = [name for name, on in (
             ("control_jitter", options.control_jitter != 0.0), ("mocap_hz", options.mocap_hz is not None),
@@ -606,6 +628,53 @@ class _Events(NamedTuple):
     applied: FloatArray
 
 
+def vehicle_clock_phase(options: SimOptions) -> float:
+    """The offset [s] of the vehicle's clock (motion capture and loop at ``phase + k / rate``): the option, or
+    seeded, uniform over one period (of the motion capture, else of the loop)."""
+    if options.vehicle_clock_phase is not None:
+        return float(options.vehicle_clock_phase)
+    vehicle_period = 1.0 / (options.mocap_hz or options.autopilot_hz or 1.0)
+    return float(np.random.default_rng([options.seed, 1]).uniform(0.0, vehicle_period))
+
+
+def physics_grid(stops: FloatArray, dt: float) -> FloatArray:
+    """The mock's physics steps through increasing ``stops`` [s]: each span between two consecutive stops in the
+    fewest equal steps no longer than ``dt`` (``mock_model.substeps``, as ``MockModel.advance_to`` flies the span
+    from one loop time to the next); the stops are grid points, bit for bit."""
+    s = np.asarray(stops, dtype=np.float64)
+    if s.ndim != 1 or s.size == 0 or np.any(np.diff(s) <= 0.0):
+        raise InputError("physics_grid: stops must be a non-empty increasing (k,) array")
+    span = np.diff(s)
+    n = np.maximum(1, np.ceil(span / dt - STEP_TOL)).astype(np.int64)
+    first = np.repeat(np.cumsum(n) - n, n)  # index of each step's span start in the grid
+    m = np.arange(int(n.sum())) - first  # step number within its span
+    out: FloatArray = np.append(np.repeat(s[:-1], n) + np.repeat(span / n, n) * m, s[-1])
+    return out
+
+
+def physics_stop_times(options: SimOptions, ev: _Events) -> FloatArray:
+    """Where the mock-like physics stops (``"midpoint"``/``"euler"`` without the fixed grid): 0, the duration, every
+    measurement and command time, every loop time of ``autopilot_hz`` and the ``physics_stops`` in between; times
+    closer than ``_STOP_MERGE_S`` merged."""
+    dur = options.duration
+    parts = [np.array([0.0, dur]), ev.measured, ev.applied]
+    if options.autopilot_hz is not None:
+        ta, phase = 1.0 / options.autopilot_hz, vehicle_clock_phase(options)
+        k = np.arange(math.ceil(-phase / ta - 1e-9), math.floor((dur - phase) / ta + 1e-9) + 1)
+        parts.append(phase + k * ta)
+    if options.physics_stops is not None:
+        parts.append(np.asarray(options.physics_stops, dtype=np.float64))
+    t = np.unique(np.concatenate(parts))
+    t = t[(t >= 0.0) & (t < dur - _STOP_MERGE_S)]  # 0 is in: the run starts there; the end is appended
+    t = t[np.concatenate([[True], np.diff(t) > _STOP_MERGE_S])]
+    out: FloatArray = np.append(t, dur)
+    return out
+
+
+# Stops of the physics closer than this [s] are one (float sums of periods); events are matched to the stop within it.
+_STOP_MERGE_S = 1e-9
+
+
 def sampled_events(options: SimOptions) -> _Events:
     """Control ticks, the measurement each uses and when its command takes effect (pure; seeded by ``options``).
 
@@ -627,10 +696,7 @@ def sampled_events(options: SimOptions) -> _Events:
     if options.control_jitter > 0.0:
         late = np.abs(np.random.default_rng([options.seed, 2]).normal(0.0, options.control_jitter, n_ticks))
         tick = tick + np.minimum(late, 0.49 * period)
-    vehicle_period = 1.0 / (options.mocap_hz or options.autopilot_hz or 1.0)
-    phase = options.vehicle_clock_phase
-    if phase is None:
-        phase = float(np.random.default_rng([options.seed, 1]).uniform(0.0, vehicle_period))
+    phase = vehicle_clock_phase(options)
     tol = 1e-9
     if options.mocap_hz is not None:
         tm = 1.0 / options.mocap_hz
@@ -669,16 +735,27 @@ def _simulate_sampled(
     base = base[base <= dur + 1e-12]
     if base[-1] < dur - 1e-12:
         base = np.append(base, dur)
-    if options.integrator != "rk4":
-        # the mock's physics: a fixed step; an event acts at the step boundary nearest to it (MockModel.advance_to
-        # steps while t + dt/2 <= now)
+    if options.fixed_physics_grid:
+        # the mock before its physics landed on its loop times: a fixed step; an event acts at the step boundary
+        # nearest to it (MockModel.advance_to stepped while t + dt/2 <= now)
         grid = base
 
         def index(t: FloatArray) -> FloatArray:
             return np.minimum(np.floor(t / dt + 0.5 + 1e-9), len(grid) - 1).astype(int)
+    elif options.integrator != "rk4":
+        # the mock's physics: every event and loop time a stop, the spans between in equal steps of at most dt
+        grid = physics_grid(physics_stop_times(options, ev), dt)
+
+        def index(t: FloatArray) -> FloatArray:
+            # an event is its stop (the stops merged within _STOP_MERGE_S keep the first: an event is at most that
+            # much after its stop)
+            return np.minimum(np.searchsorted(grid, np.asarray(t) - _STOP_MERGE_S), len(grid) - 1).astype(int)
     else:
         events = np.concatenate([ev.measured, ev.applied])
-        grid = np.unique(np.round(np.concatenate([base, events[events < dur]]), 12))
+        if options.physics_stops is not None:
+            events = np.concatenate([events, np.asarray(options.physics_stops, dtype=np.float64)])
+        events = events[(events >= 0.0) & (events < dur)]
+        grid = np.unique(np.round(np.concatenate([base, events]), 12))
 
         def index(t: FloatArray) -> FloatArray:
             return np.minimum(np.searchsorted(grid, np.round(t, 12)), len(grid) - 1).astype(int)
