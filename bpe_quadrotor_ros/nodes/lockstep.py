@@ -14,8 +14,9 @@ The protocol (topic :data:`ACK_TOPIC`, ``std_msgs/Int64MultiArray``, reliable, t
 - Every controller process (the ``formation`` host for the vehicles it hosts, a ``follower`` / ``leader`` process
   for its one; nodes/lockstep_answer.py) publishes ``[0, ids...]`` once its control timer exists (it was created
   at simulated time 0: the fleet holds the clock at 0 until every vehicle has said so), then one message per tick
-  of its timer, after every controller of the process has ticked, whatever its phase. So the rule needs no streaming: every controller
-  answers every period from the first, and the fleet never guesses whether a silent vehicle is slow or idle.
+  of its timer, after every controller of the process has ticked, whatever its phase. So the rule needs no
+  streaming: every controller answers every period from the first, and the fleet never guesses whether a silent
+  vehicle is slow or idle.
 - rcl's timers on ROS time fire at the first clock value >= ``n * period_ns`` (the timer was created at 0,
   ``period_ns = int(1e9 / control_hz)``, as rclpy computes it), which :class:`TickSchedule` predicts.
 - A controller that does not answer within ``timeout_s`` of wall time is a lockstep fault: the fleet logs it

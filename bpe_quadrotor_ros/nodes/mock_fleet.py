@@ -14,7 +14,8 @@ The loop is a plain deadline loop at ``loop_hz``, no executor per iteration (an 
 a millisecond; seven rclpy processes saturated two cores): sleep to the next deadline, then for every vehicle read
 its socket (non-blocking), step it, send, publish from preallocated messages. ``executor.spin_once(timeout_sec=0)``
 serves the parameter services at :data:`SERVICE_HZ` only. A late loop skips the missed deadlines (no burst),
-counts and logs them once; the physics catches up in fixed steps within its bound, then jumps (logged once).
+counts and logs them once; the physics catches up to the loop time in steps of at most 1/physics_hz within its
+bound, then jumps (logged once).
 
 Run: ``python -m bpe_quadrotor_ros.nodes.mock_fleet --ros-args -p config_file:=paper_flight [-p ids:=[1,2,3]]``
 (installed as ``mock_fleet``). SIGINT / SIGTERM end it cleanly with exit code 0, 2 on a bad parameter (one line).
@@ -85,8 +86,10 @@ COMMON_PARAMETERS: ParamTable = {
                          "secret key as 64 hex characters; every frame is then signed, and unsigned, badly signed "
                          "or replayed ones are dropped (PX4 lets HEARTBEAT and RADIO_STATUS through unsigned); "
                          "'' = no signing, everything accepted (PX4 without a key)"),
-    "physics_hz": (250.0, "physics integration rate [Hz], >= 50; fixed step, independent of the command rate"),
-    "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics catch-up in fixed steps, mocap), "
+    "physics_hz": (250.0, "physics integration rate [Hz], >= 50: the longest step is 1/physics_hz; each loop period "
+                   "is flown in the fewest equal steps no longer than that, landing on the loop time (100 Hz loop at "
+                   "250 Hz: 3 steps of 3.33 ms), independent of the command rate"),
+    "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics to the loop time, mocap), "
                 "> 0; raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step"),
     "mocap_hz": (100.0, "motion-capture publication rate [Hz], > 0"),
     "mocap_pos_std": (0.0, "motion-capture position noise, standard deviation [m], >= 0"),
@@ -676,11 +679,11 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
     """Run ``node`` in lockstep until ``stop``: the fleet owns simulated time (nodes/lockstep.py).
 
     The clock stays at 0 until every controller is ready (its ack at 0), then moves in loop steps
-    ``1 / loop_hz`` as fast as the machine allows: step every vehicle at ``t`` (physics to ``t`` in fixed steps,
-    MAVLink, motion capture stamped ``t``), and when ``t`` fires the controllers' timer, publish ``/clock`` = ``t``
-    and wait for every controller's answer. With nobody left to wait for (every mission over), the loop paces
-    itself on the wall clock so that the vehicles' last seconds still pass; the summary's real-time factor is
-    taken up to that moment.
+    ``1 / loop_hz`` as fast as the machine allows: step every vehicle at ``t`` (physics to exactly ``t`` in steps
+    of at most 1/physics_hz, MAVLink, motion capture stamped ``t``), and when ``t`` fires the controllers' timer,
+    publish ``/clock`` = ``t`` and wait for every controller's answer. With nobody left to wait for (every mission
+    over), the loop paces itself on the wall clock so that the vehicles' last seconds still pass; the summary's
+    real-time factor is taken up to that moment.
     """
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
