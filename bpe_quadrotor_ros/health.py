@@ -11,8 +11,9 @@ LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation")
   it is back on the ground phases after the start (a restarted controller) or reports a phase this package does
   not know. A watched vehicle never heard from is a failure once the formation has started; before, it only
   withholds the watcher's readiness (``Verdict.missing``), so a formation never starts blind. So does, before the
-  start, a stale state of a vehicle that is not armed yet (WAIT_LINK, PRESTREAM): its computer stalled or restarts
-  on the ground, nothing flies on its behalf; from ARMING on a stale state is a failure whenever it happens. A
+  start, a stale state of a vehicle that is not armed yet (WAIT_LINK, PRESTREAM, and it said disarmed): its
+  computer stalled or restarts on the ground, nothing flies on its behalf; from ARMING on, or armed, a stale state
+  is a failure whenever it happens. A
   follower that leaves the formation shows SAFE_HOLD, so whoever senses *it* leaves in turn: the failure follows
   the sensing graph, one state message per hop, and a vehicle whose chain to the leader is intact flies on. The
   leader watches nobody (it senses no one); every follower watches it, so a failed leader takes every follower out
@@ -55,8 +56,9 @@ LANDING_PHASES = frozenset({"LANDING", "DONE"})  # a failure when the vehicle's 
 FINAL_PHASES = frozenset({"DONE", "FAILED"})  # the vehicle's process stops publishing: judged by phase, never stale
 FLYING_PHASES = frozenset({"OFFBOARD", "FORMATION"})  # where "unhealthy" counts (before: the vehicle's own business)
 GROUND_PHASES = frozenset({"WAIT_LINK", "PRESTREAM", "ARMING", "TAKEOFF"})  # a failure once the formation started
-# Not armed yet: a vehicle whose state goes stale here before the start is not ready (nothing flies on its behalf),
-# not failed; from ARMING on its motors may run, so a silence there is a failure even before the start.
+# Not armed yet: a vehicle whose state goes stale here before the start, and whose last state said it was disarmed, is
+# not ready (nothing flies on its behalf), not failed; from ARMING on, or armed, a silence is a failure even before
+# the start.
 UNARMED_PHASES = frozenset({"WAIT_LINK", "PRESTREAM"})
 
 
@@ -67,7 +69,8 @@ class PeerState:
     Attributes:
         id: the vehicle's id; phase: its mission phase (``mission.Phase`` value); healthy: no current fault;
         failed: its mission recorded a failure (it is on the safe path); faults: its current fault reasons;
-        ready: its ready flag (the leader's start); t: reception time [s, the watcher's clock].
+        ready: its ready flag (the leader's start); t: reception time [s, the watcher's clock];
+        armed: its vehicle may be armed: False only when the state says ``"armed": false``.
     """
 
     id: int
@@ -77,6 +80,7 @@ class PeerState:
     faults: tuple[str, ...]
     ready: bool
     t: float
+    armed: bool = True
 
 
 def parse_state(data: str, t: float) -> PeerState:
@@ -102,7 +106,7 @@ def parse_state(data: str, t: float) -> PeerState:
         id=vid, phase=phase[:32], healthy=obj.get("healthy") is True,
         failed=bool(failures) if isinstance(failures, list) else True,
         faults=tuple(str(f)[:200] for f in faults[:8]) if isinstance(faults, list) else (),
-        ready=obj.get("ready") is True, t=float(t),
+        ready=obj.get("ready") is True, t=float(t), armed=obj.get("armed") is not False,
     )
 
 
@@ -163,8 +167,10 @@ def peer_verdict(
                 ended.append(k)
             else:
                 faults.append(f"vehicle {k} state stale ({age:.2f} s)")
-        elif math.isfinite(age) and age > limit and not started and s.phase in UNARMED_PHASES:
-            missing.append(k)  # a ground computer that stalls before take-off delays the start, it does not abort it
+        elif math.isfinite(age) and age > limit and not started and s.phase in UNARMED_PHASES and not s.armed:
+            # A ground computer that stalls before take-off delays the start, it does not abort it. Armed (a
+            # controller restarted under a vehicle in the air starts again in WAIT_LINK): a failure, as below.
+            missing.append(k)
         elif not math.isfinite(age) or age > limit:
             faults.append(f"vehicle {k} state stale ({age:.2f} s)")
         elif s.phase in FAILED_PHASES:

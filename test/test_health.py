@@ -22,15 +22,17 @@ from bpe_quadrotor_ros.health import (
 
 
 def state(k: int, phase: str = "FORMATION", t: float = 10.0, healthy: bool = True, failed: bool = False,
-          faults: tuple[str, ...] = ()) -> PeerState:
-    return PeerState(id=k, phase=phase, healthy=healthy, failed=failed, faults=faults, ready=True, t=t)
+          faults: tuple[str, ...] = (), armed: bool = True) -> PeerState:
+    return PeerState(id=k, phase=phase, healthy=healthy, failed=failed, faults=faults, ready=True, t=t, armed=armed)
 
 
 def test_parse_state_reads_what_watchers_need() -> None:
     text = json.dumps({"id": 2, "phase": "SAFE_HOLD", "ready": False, "healthy": False,
                        "faults": ["vehicle 1 state stale (0.40 s)"], "failures": ["FORMATION: x"], "armed": True})
     s = parse_state(text, 12.5)
-    assert s == PeerState(2, "SAFE_HOLD", False, True, ("vehicle 1 state stale (0.40 s)",), False, 12.5)
+    assert s == PeerState(2, "SAFE_HOLD", False, True, ("vehicle 1 state stale (0.40 s)",), False, 12.5, True)
+    assert not parse_state(json.dumps({"id": 2, "phase": "WAIT_LINK", "armed": False}), 0.0).armed
+    assert parse_state(json.dumps({"id": 2, "phase": "WAIT_LINK"}), 0.0).armed  # unknown: may be armed
     minimal = parse_state('{"id": 3, "phase": "READY"}', 1.0)
     assert not minimal.healthy and not minimal.failed and not minimal.ready  # absent = not claimed
 
@@ -99,11 +101,13 @@ def test_state_staleness_is_never_shorter_than_the_publication_allows() -> None:
 def test_a_stale_vehicle_not_armed_yet_delays_the_start_and_an_armed_one_fails() -> None:
     """Before the start, a vehicle silent in WAIT_LINK or PRESTREAM (its ground computer stalled) is not ready,
     not failed; from ARMING on, or after the start, the same silence is a failure."""
-    quiet = {1: state(1, "WAIT_LINK", t=9.0), 2: state(2, "PRESTREAM", t=9.0), 3: state(3, "ARMING", t=9.0),
-             4: state(4, "TAKEOFF", t=9.0), 5: state(5, "PRESTREAM")}
-    before = peer_verdict(10.1, [1, 2, 3, 4, 5], quiet, 0.3, started=False)
+    quiet = {1: state(1, "WAIT_LINK", t=9.0, armed=False), 2: state(2, "PRESTREAM", t=9.0, armed=False),
+             3: state(3, "ARMING", t=9.0, armed=False), 4: state(4, "TAKEOFF", t=9.0), 5: state(5, "PRESTREAM"),
+             6: state(6, "WAIT_LINK", t=9.0)}  # 6: a controller restarted under a vehicle that is still armed
+    before = peer_verdict(10.1, [1, 2, 3, 4, 5, 6], quiet, 0.3, started=False)
     assert before.missing == (1, 2)
-    assert before.faults == ("vehicle 3 state stale (1.10 s)", "vehicle 4 state stale (1.10 s)")
+    assert before.faults == ("vehicle 3 state stale (1.10 s)", "vehicle 4 state stale (1.10 s)",
+                             "vehicle 6 state stale (1.10 s)")
     after = peer_verdict(10.1, [1, 2], quiet, 0.3, started=True)
     assert after.faults == ("vehicle 1 state stale (1.10 s)", "vehicle 2 state stale (1.10 s)")
     assert peer_verdict(math.nan, [2], quiet, 0.3, started=False).faults == ("vehicle 2 state stale (nan s)",)
