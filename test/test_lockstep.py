@@ -195,6 +195,14 @@ def test_plan_lockstep() -> None:
                        mock_parameters={2: {"mocap_pos_std": 0.01}})
     with pytest.raises(ConfigError, match="mock vehicles"):
         plan_formation(config, str(path), domain_id=70, mock_vehicles=False, clock="lockstep")
+    # the clock owner waits at the controllers' one rate: a rate passed to the controllers reaches it too
+    fast = plan_formation(config, str(path), domain_id=70, layout="per-vehicle", clock="lockstep",
+                          controller_parameters={k: {"control_hz": 50.0} for k in (1, 2, 3)})
+    assert fast.process("mock_fleet").parameter_dict()["control_hz"] == 50.0
+    assert per.process("mock_fleet").parameter_dict()["control_hz"] == config.rates.control_hz
+    with pytest.raises(ConfigError, match="same control_hz"):
+        plan_formation(config, str(path), domain_id=70, layout="per-vehicle", clock="lockstep",
+                       controller_parameters={2: {"control_hz": 50.0}})
     with pytest.raises(ConfigError, match="clock"):
         plan_formation(config, str(path), domain_id=70, clock="fast")
 

@@ -335,6 +335,7 @@ def plan_formation(
         params.update(shared)
         if lockstep:
             params["clock"] = CLOCK_LOCKSTEP
+            params["control_hz"] = _lockstep_rate(config, extra_ctrl, ids)
         processes.append(ProcessSpec("mock_fleet", "mock_fleet", "mock", tuple(ids), tuple(params.items())))
     if layout == LAYOUT_FLEET:
         sections = tuple(
@@ -367,12 +368,23 @@ def plan_formation(
     )
 
 
+def _lockstep_rate(config: ConfigLike, extra: Mapping[int, Mapping[str, ParamValue]], ids: Sequence[int]) -> float:
+    """The one control rate [Hz] of a lockstep flight: the clock owner waits at its period, so every controller
+    must tick at it (the experiment's ``rates.control_hz`` unless ``control_hz`` is passed to a controller)."""
+    rates = {k: float(extra.get(k, {}).get("control_hz", config.rates.control_hz)) for k in ids}
+    if len(set(rates.values())) > 1:
+        raise ConfigError(f"clock lockstep: every controller needs the same control_hz (the clock owner waits at one "
+                          f"control period), got {rates}")
+    return next(iter(rates.values()))
+
+
 def _fleet_wide(extra: Mapping[int, Mapping[str, ParamValue]], ids: Sequence[int]) -> dict[str, ParamValue]:
     """The mock parameters of a fleet: one set for every vehicle (ConfigError if they differ by vehicle)."""
     if not extra:
         return {}
     sets = [dict(extra.get(k, {})) for k in ids]
     if any(s != sets[0] for s in sets[1:]):
-        raise ConfigError("mock parameters differ between vehicles; the fleet layout simulates every vehicle with "
-                          "one set: give the same to all, or fly --layout per-vehicle --clock real")
+        raise ConfigError("mock parameters differ between vehicles; one mock_fleet (the fleet layout, and every "
+                          "layout in lockstep) simulates every vehicle with one set: give the same to all, or fly "
+                          "--layout per-vehicle --clock real")
     return sets[0]
