@@ -16,6 +16,11 @@ per controller; the vehicles in one mock_fleet, which owns the time):
   leaves the geofence.
 - ``follower2_killed``: follower 2's controller is SIGKILLed. Follower 3, which senses 2, leaves FORMATION within
   1.5 s; the leader, which senses nobody, flies its formation to the end and lands as planned.
+- ``follower2_stopped``: follower 2's controller is stopped by SIGINT, as an operator stops one computer. It releases
+  its vehicle to the clock owner first (no lockstep fault: the fleet never waits for it) and makes it safe the way
+  a stopped controller does: HOLD, confirmed by the vehicle, which the fleet simulates meanwhile (before the
+  release it stood still, so the HOLD was never confirmed). The vehicle then hovers in HOLD for a pilot; the others
+  land. Follower 3 leaves FORMATION within 1.5 s of follower 2's last state.
 - ``leader_offboard_refused``: the leader's vehicle refuses OFFBOARD (the mock's ``fault_refuse_modes``, as PX4
   refuses a mode it cannot run): the leader falls back to SAFE_HOLD and announces land-all; no follower flies the
   formation for more than a moment (its own OFFBOARD was accepted in the same instant), everyone lands.
@@ -23,7 +28,7 @@ per controller; the vehicles in one mock_fleet, which owns the time):
 The wall-clock timing of the same reactions stays covered by test_flight_formation.py's real-time fault flight
 (staleness of a stopped mock and a killed controller, on the wall clock).
 
-ROS_DOMAIN_ID 85-89 and 78, MAVLink port offsets 4500-4900 (this suite's ranges).
+ROS_DOMAIN_ID 85-89, 78, 75 and 79, MAVLink port offsets 4500-4950 (this suite's ranges).
 """
 
 from __future__ import annotations
@@ -61,13 +66,16 @@ LOCKSTEP_TIMEOUT_S = 3.0
 SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
     "leader_killed": (1, {}),
     "follower2_killed": (2, {}),
+    "follower2_stopped": (2, {}),
     "leader_offboard_refused": (1, {"fault_refuse_modes": "1:OFFBOARD"}),
 }
+KILLED = ("leader_killed", "follower2_killed")  # the scenarios whose victim is SIGKILLed (a lockstep fault)
 # (scenario, layout) -> (ROS_DOMAIN_ID, port offset)
 ISOLATION = {
     ("leader_killed", "fleet"): (85, 4500), ("follower2_killed", "fleet"): (86, 4600),
     ("leader_offboard_refused", "fleet"): (87, 4700), ("leader_killed", "per-vehicle"): (88, 4800),
     ("follower2_killed", "per-vehicle"): (89, 4900), ("leader_offboard_refused", "per-vehicle"): (78, 4550),
+    ("follower2_stopped", "fleet"): (75, 4650), ("follower2_stopped", "per-vehicle"): (79, 4750),
 }
 
 
@@ -102,6 +110,10 @@ class Flight:
             if m and m.group(3).startswith(tag):
                 out.append((float(m.group(2)), m.group(3)[len(tag):]))
         return out
+
+    def landing(self) -> tuple[int, ...]:
+        """The vehicles that must end on the ground (a stopped controller leaves its vehicle hovering in HOLD)."""
+        return (1, 3) if self.scenario == "follower2_stopped" else (1, 2, 3)
 
     def disarmed(self, k: int) -> bool:
         """The mock's last arming event of vehicle k is a disarm."""
@@ -144,23 +156,25 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
                 wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
                                  "FORMATION", group)
                 time.sleep(0.5)  # into the formation; the fault's time is the tick the fleet gave up on (below)
-                os.kill(group.child(victim).pid, signal.SIGKILL)
+                os.kill(group.child(victim).pid, signal.SIGKILL if scenario in KILLED else signal.SIGINT)
                 survivors = [c for c in controllers if c.name != victim]
                 wait_while_alive(lambda: all(c.returncode is not None for c in survivors), 60.0,
                                  "the survivors' end", group, allowed_exits=tuple(c.name for c in controllers))
             # every vehicle on the ground (the killed controller's through its failsafe: RTL, land, disarm)
             deadline = time.monotonic() + 40.0
-            while time.monotonic() < deadline and not all(flight.disarmed(k) for k in (1, 2, 3)):
+            while time.monotonic() < deadline and not all(flight.disarmed(k) for k in flight.landing()):
                 time.sleep(0.2)
             flight.codes = group.stop()
     finally:
         monitor.close()
     flight.lockstep = lockstep_result(out / "logs" / "mock_fleet.log")
     faults = flight.lockstep.get("faults", [])
-    if scenario != "leader_offboard_refused":
+    flight.rec = read_recording(out / "flight.mcap", node_time=True)  # states dated on the nodes' simulated clock
+    if scenario in KILLED:
         assert [f["vehicle"] for f in faults] == [alone], flight.lockstep  # the killed controller, and only it
         flight.t_fault = float(faults[0]["t_s"])  # simulated time of the first tick it did not answer
-    flight.rec = read_recording(out / "flight.mcap", node_time=True)  # states dated on the nodes' simulated clock
+    elif scenario == "follower2_stopped":
+        flight.t_fault = flight.rec.states[alone][-1][0]  # its last state: from here on it is silent
     return flight
 
 
@@ -181,7 +195,7 @@ def _left_formation_at(f: Flight, k: int) -> float:
 
 
 def test_every_vehicle_ends_on_the_ground_disarmed(flight: Flight) -> None:
-    assert all(flight.disarmed(k) for k in (1, 2, 3)), {k: flight.mock_log(k)[-3:] for k in (1, 2, 3)}
+    assert all(flight.disarmed(k) for k in flight.landing()), {k: flight.mock_log(k)[-3:] for k in (1, 2, 3)}
 
 
 def test_nobody_leaves_the_geofence(flight: Flight) -> None:
@@ -200,7 +214,7 @@ def test_nothing_crashed(flight: Flight) -> None:
         if not name.startswith(("leader", "follower", "formation")):
             assert code == 0, (name, flight.codes)  # the mocks stop cleanly
     # in lockstep only the killed controller is a lockstep fault; nobody else ever made the fleet wait its bound
-    expected = [] if flight.scenario == "leader_offboard_refused" else [SCENARIOS[flight.scenario][0]]
+    expected = [SCENARIOS[flight.scenario][0]] if flight.scenario in KILLED else []
     assert [f["vehicle"] for f in flight.lockstep.get("faults", [])] == expected, flight.lockstep
 
 
@@ -212,6 +226,13 @@ def test_the_formation_answers_the_failure(flight: Flight) -> None:
             assert 0.0 < dt < LEAVE_WITHIN_S, (k, dt)
             assert any("vehicle 1 state stale" in str(s.get("faults")) for _, s in f.rec.states[k]), k  # type: ignore[union-attr]
         assert any(e.startswith("failsafe: offboard signal lost") for _, e in f.mock_log(1))
+    elif f.scenario == "follower2_stopped":
+        # released, not a fault (test_nothing_crashed), and made safe by its own process on simulated time
+        dt = _left_formation_at(f, 3) - f.t_fault
+        assert 0.0 < dt < LEAVE_WITHIN_S, dt
+        log = f.mock_log(2)
+        assert log and log[-1][1] == "mode HOLD" and not f.disarmed(2), log[-5:]  # hovering, as it was left
+        assert f.codes["follower_2"] == 0, f.codes  # stopped by a signal with its vehicle left safe
     elif f.scenario == "follower2_killed":
         dt = _left_formation_at(f, 3) - f.t_fault
         assert 0.0 < dt < LEAVE_WITHIN_S, dt

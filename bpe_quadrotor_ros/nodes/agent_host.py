@@ -28,7 +28,14 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from bpe_quadrotor_ros.errors import BpeError
-from bpe_quadrotor_ros.nodes.agent_node import EXIT_CONFIG, EXIT_FAILED, EXIT_OK, AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.agent_node import (
+    EXIT_CONFIG,
+    EXIT_FAILED,
+    EXIT_OK,
+    FLUSH_TIMEOUT_S,
+    AgentNode,
+    make_agent,
+)
 from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 
@@ -84,6 +91,12 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             with safe_lock:
                 if not made_safe:
                     made_safe.append(True)
+                    # Lockstep: the clock owner must not wait for this process any more, or the vehicles it is
+                    # about to make safe would never be simulated through their HOLD and LAND.
+                    for node in (*others, *agents):
+                        release = getattr(node, "release_lockstep", None)
+                        if release is not None:
+                            release()
                     shutdown_all(agents)
 
         def rescue() -> int:
@@ -158,6 +171,13 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
         finally:
             watchdog.shutting_down()
             make_safe()
+            # Their last state and lockstep answer reach the readers first: a share of FLUSH_TIMEOUT_S each (a dead
+            # reader never acknowledges, so each wait may run its whole share; live ones take milliseconds).
+            share = max(0.05, FLUSH_TIMEOUT_S / max(1, len(agents) + len(others)))
+            for node in (*agents, *others):
+                flush = getattr(node, "flush_outputs", None)
+                if flush is not None:
+                    flush(share)
             for node in (*agents, *others):
                 node.destroy_node()
             rclpy.try_shutdown()

@@ -43,6 +43,7 @@ import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, String
@@ -113,6 +114,7 @@ EXIT_CONFIG = 2  # bad parameters / experiment file / endpoint at start-up
 STATE_READY_MAX_AGE_S = 1.0  # leader: a vehicle's ready flag counts only if its state is this fresh [s]
 LOG_THROTTLE_S = 1.0
 DIAGNOSTICS_PERIOD_S = 1.0
+FLUSH_TIMEOUT_S = 0.5  # [s, wall] at the end, how long the last state may take to reach its readers
 _STATE_VOLATILE = frozenset({"t", "ticks", "late_ticks"})  # fields that change every tick
 STREAM_CODES = {Stream.NONE: 0.0, Stream.HOVER: 1.0, Stream.LAW: 2.0}
 
@@ -235,10 +237,11 @@ class AgentNode(Node):
         self._setup_role(on_system_clock)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = None
+        self._answer: LockstepAnswer | None = None
         if own_timer:
             # Lockstep (use_sim_time): this process answers the clock owner for its vehicle after each tick; the
             # timer exists from here, at simulated time 0 (nodes/lockstep_answer.py).
-            answer = LockstepAnswer(self, (self.vid,)) if not on_system_clock else None
+            self._answer = answer = LockstepAnswer(self, (self.vid,)) if not on_system_clock else None
             self._timer = self.create_timer(1.0 / p.control_hz, lambda: tick_and_answer((self,), answer))
             if answer is not None:
                 answer.ready()
@@ -585,6 +588,21 @@ class AgentNode(Node):
             self.get_logger().error(text)
 
     # ------------------------------------------------------------------------------------------------ shutdown
+
+    def release_lockstep(self) -> None:
+        """Lockstep, own timer: tell the clock owner this vehicle will not tick again (before making it safe)."""
+        if self._answer is not None:
+            self._answer.release()
+
+    def flush_outputs(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
+        """Wait, bounded [s, wall], until the readers have this node's last state (and lockstep answer): the
+        process is about to end, and a reliable message not yet delivered would be lost with the node."""
+        try:
+            self._state_pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+            if self._answer is not None:
+                self._answer.flush(timeout_s)
+        except Exception as exc:  # noqa: BLE001 - shutting down: a failed wait only loses the courtesy
+            self.get_logger().debug(f"flush: {type(exc).__name__}: {exc}")
 
     def shutdown_vehicle(self, timeout_s: float | None = None) -> None:
         """Leave the vehicle safe, then close the link: armed in OFFBOARD -> HOLD (bounded wait), else LAND.

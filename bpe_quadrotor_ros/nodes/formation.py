@@ -35,7 +35,7 @@ from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_confi
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 from bpe_quadrotor_ros.nodes.agent_host import run_agents
-from bpe_quadrotor_ros.nodes.agent_node import AgentNode, make_agent
+from bpe_quadrotor_ros.nodes.agent_node import FLUSH_TIMEOUT_S, AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
 
@@ -134,6 +134,16 @@ class FormationHost(Node):
         for a in self.agents:
             a.use_time_of(lambda: clock.now().nanoseconds * 1e-9)
         self._answer = LockstepAnswer(self, self.ids)
+
+    def release_lockstep(self) -> None:
+        """Lockstep: tell the clock owner none of the hosted vehicles will tick again (before making them safe)."""
+        if self._answer is not None:
+            self._answer.release()
+
+    def flush_outputs(self, timeout_s: float = FLUSH_TIMEOUT_S) -> None:
+        """Wait, bounded [s, wall], until the clock owner has the last answers (the process is about to end)."""
+        if self._answer is not None:
+            self._answer.flush(timeout_s)
 
     def close_agents(self) -> None:
         """Close the links of the agents built so far and destroy them (start-up failure)."""

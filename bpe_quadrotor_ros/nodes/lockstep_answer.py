@@ -2,10 +2,14 @@
 
 Both shapes of controller process answer the same way: the ``formation`` host for every vehicle it hosts, and a
 ``follower`` / ``leader`` process (the per-vehicle layout, or a controller on its own computer) for its one vehicle.
-A process with ``use_sim_time:=true`` builds a :class:`LockstepAnswer` right after its control timer (the timer
-exists at simulated time 0, the clock owner holds the clock there until every vehicle has said so), and every timer
-callback is :func:`tick_and_answer`: each vehicle ticks (a finished one whose process lets it go is released), then
-one ``/lockstep/ack`` message says which vehicles ticked at the tick's time.
+A process with ``use_sim_time:=true`` builds a :class:`LockstepAnswer` with its control timer and calls
+:meth:`~LockstepAnswer.ready` once the timer exists (at simulated time 0: the clock owner holds the clock there
+until every vehicle has said so). Every timer callback is :func:`tick_and_answer`: each vehicle ticks (a finished
+one whose process lets it go is released), then one ``/lockstep/ack`` message says which vehicles ticked at the
+tick's time. A process that stops (a signal, the end of every mission) releases its vehicles first
+(:meth:`~LockstepAnswer.release`), so the clock moves on while it makes them safe (HOLD, then LAND, which need the
+vehicle to be simulated), and waits a moment for its last messages to be delivered (:meth:`~LockstepAnswer.flush`).
+A vehicle kept up after its mission (``exit_when_done`` false) keeps answering: the clock owner keeps waiting for it.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
+from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Int64MultiArray
 
@@ -61,6 +66,14 @@ class LockstepAnswer:
     def answer(self, t_ns: int, ticked: Sequence[int], released: Sequence[int] = ()) -> None:
         """Say that ``ticked`` ran the tick at ``t_ns`` and sent what it sends; ``released`` will not tick again."""
         self._pub.publish(Int64MultiArray(data=encode_ack(t_ns, ticked, released)))
+
+    def release(self) -> None:
+        """Say that none of this process's vehicles will tick again (the process stops)."""
+        self.answer(self.now_ns(), (), self._ids)
+
+    def flush(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` [s, wall] until every reader has the answers (before the node is destroyed)."""
+        self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
 
 def tick_and_answer(group: Sequence[Tickable], answer: LockstepAnswer | None) -> None:
