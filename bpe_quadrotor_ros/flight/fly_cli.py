@@ -4,7 +4,8 @@
     scripts/fly config/paper_flight.yaml --duration 30 --out runs/short  (a shorter formation)
 
 Starts the mock vehicles and the controllers (``launch_plan``; ``--layout fleet``: one ``mock_fleet`` and one
-``formation`` process, the default; ``--layout per-vehicle``: a process per vehicle and per controller), waits
+``formation`` process, the default; ``--layout per-vehicle``: a process per vehicle and per controller, and with
+``--clock lockstep`` one ``mock_fleet`` that owns the simulated time and a process per controller), waits
 for the mission (take-off, formation for ``--duration`` s, landing) to end, stops everything, and writes into
 ``--out``: ``flight.mcap`` (every topic; PlotJuggler / Foxglove), ``logs/<process>.log``, ``plan.json``,
 ``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
@@ -14,7 +15,8 @@ Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavli
 passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
 
 Isolation: ``--domain-id`` / ``BPE_FLY_DOMAIN_ID`` (default: a free id in 90-99, locked for the flight),
-``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST.
+``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
+DDS over UDP only (``launch_plan.DDS_TRANSPORTS``).
 """
 
 from __future__ import annotations
@@ -69,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--node-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra leader/follower parameter (repeatable), e.g. 3:kp=0.5 or all:staleness_s=0.5")
     p.add_argument("--layout", choices=LAYOUTS, default=LAYOUT_FLEET,
-                   help="fleet: one mock_fleet + one formation process (default); per-vehicle: a process per node")
+                   help="fleet: one mock_fleet + one formation process (default); per-vehicle: a process per node (in "
+                        "lockstep: one mock_fleet and a process per controller)")
     p.add_argument("--clock", choices=CLOCKS, default=CLOCK_REAL,
                    help="real: every process on the wall clock (default; what real hardware sees); lockstep: the "
                         "mock fleet owns simulated time and waits for every controller at each control period, so "

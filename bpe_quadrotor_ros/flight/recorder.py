@@ -390,7 +390,8 @@ class FlightMonitor:
         from bpe_quadrotor_ros.ros_io import LATCHED_QOS, topic_for
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        os.environ.setdefault(*DDS_TRANSPORTS)  # read when the participant is made: a killed child cannot hang us
+        os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]  # as the children have it (read when the participant is
+        # made): a transport in common with them, and a killed child cannot hang this process
         self.ids = list(ids)
         self.phases: dict[int, str] = {}
         self.error: str | None = None
