@@ -417,6 +417,7 @@ class FlightMonitor:
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.recorder.subscribe(LAND_ALL_TOPIC, "std_msgs/msg/String", land_qos)
         self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
+        self._ack_pub: Any = None  # lockstep releases (release_lockstep), made on first use
         self._stop = threading.Event()
         self._close_lock = threading.Lock()
         self._closed = False
@@ -461,6 +462,18 @@ class FlightMonitor:
         from std_msgs.msg import String
 
         self._land_pub.publish(String(data=reason))
+
+    def release_lockstep(self, ids: Sequence[int]) -> None:
+        """Lockstep: tell the clock owner not to wait for the controllers of ``ids`` (their process ended), on
+        ``/lockstep/ack`` as a controller that stops does (nodes/lockstep.py). Not after ``close()``."""
+        from std_msgs.msg import Int64MultiArray
+
+        from bpe_quadrotor_ros.nodes.lockstep import ACK_TOPIC, encode_ack
+        from bpe_quadrotor_ros.ros_io import LOCKSTEP_QOS
+
+        if self._ack_pub is None:
+            self._ack_pub = self.node.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)
+        self._ack_pub.publish(Int64MultiArray(data=encode_ack(0, (), ids)))
 
     def close(self) -> None:
         """Stop polling, record what is still queued, finish the MCAP file, shut the context down. Idempotent.

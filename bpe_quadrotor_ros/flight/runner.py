@@ -37,6 +37,7 @@ from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.cpu import CpuSampler
 from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ProcessSpec
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+from bpe_quadrotor_ros.nodes.lockstep import CLOCK_LOCKSTEP
 
 # Default range the runner picks a domain id from (tests use 80-89 explicitly; other suites use other ranges).
 AUTO_DOMAIN_IDS = tuple(range(90, 100))
@@ -337,6 +338,10 @@ class FlightObserver(Protocol):
         """Ask every controller to land now (land-all topic)."""
         ...
 
+    def release_lockstep(self, ids: Sequence[int]) -> None:
+        """Lockstep: the clock owner must stop waiting for the controllers of ``ids`` (their process ended)."""
+        ...
+
 
 @dataclass(frozen=True)
 class FlightResult:
@@ -432,6 +437,10 @@ def run_flight(
         sample_cpu()
         wait_for_ports(group, mocks, ready_timeout_s)
         controllers = [group.start(s.name, _command(s, python, group.log_dir), child_env) for s in plan.controllers]
+        # Lockstep: a controller process that ends, however (a crash at start-up, a kill), no longer holds the clock:
+        # the fleet would otherwise wait for it up to its wall-time bounds (120 s at the start, 10 s per tick).
+        unreleased = dict(zip((c.name for c in controllers), (s.vehicle_ids for s in plan.controllers), strict=True))
+        lockstep = plan.clock == CLOCK_LOCKSTEP and observer is not None
         sample_cpu()
         next_cpu = time.monotonic() + cpu_period_s
         console(f"[fly] started {len(group.children)} processes (ROS_DOMAIN_ID={plan.domain_id}, "
@@ -439,6 +448,10 @@ def run_flight(
         next_progress = time.monotonic()
         controller_failures: list[str] = []
         while True:
+            if lockstep and observer is not None:
+                for c in controllers:
+                    if c.returncode is not None and c.name in unreleased:
+                        observer.release_lockstep(unreleased.pop(c.name))
             bad = _failures(group.children, controllers)
             for c in (c for c in bad if c in controllers and c.name not in failed):
                 failed.append(c.name)
