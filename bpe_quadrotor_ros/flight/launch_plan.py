@@ -223,8 +223,8 @@ class LaunchPlan:
 # can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (eProsima/Fast-DDS issues 6484 and
 # 6485, and older ones); a call into DDS then blocks with Python's lock held, so not even the stop watchdog runs.
 # Seen once here: a lockstep mock_fleet froze for good 0.5 s after a controller was SIGKILLed. Crash isolation between
-# the processes of one computer is what failure propagation relies on; UDP over loopback measured no dearer for this
-# traffic (docs/architecture.md section 2).
+# the processes of one computer is what failure propagation relies on. It costs about 6 % of one core for the main
+# job's 3 vehicles (docs/architecture.md section 2).
 DDS_TRANSPORTS = ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 
 
