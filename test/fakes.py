@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import re
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
+from types import ModuleType, SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -170,3 +172,13 @@ def wait_while_alive(cond: Callable[[], bool], timeout_s: float, what: str, grou
         if time.monotonic() > deadline:
             raise AssertionError(f"timeout waiting for {what}; logs in {group.log_dir}")
         time.sleep(0.02)
+
+
+def load_script(path: Path) -> ModuleType:
+    """Import a script that is not a package module (``scripts/error_budget.py``) under its file's stem."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = mod  # dataclasses look their module up while the script executes
+    spec.loader.exec_module(mod)
+    return mod

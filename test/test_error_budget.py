@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 
 import pytest
+from fakes import load_script
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.sim.mock_model import MockModelParams
@@ -18,12 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def eb() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("error_budget", ROOT / "scripts" / "error_budget.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["error_budget"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "scripts" / "error_budget.py")
 
 
 @pytest.fixture(scope="module")

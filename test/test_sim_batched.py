@@ -7,14 +7,13 @@ collision inside and near the safety radius), and for a whole closed-loop run.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from dataclasses import replace
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 import pytest
+from fakes import load_script
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control import law
@@ -34,12 +33,7 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(scope="module")
 def bench() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_sim", ROOT / "scripts" / "bench_sim.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bench_sim"] = mod
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "scripts" / "bench_sim.py")
 
 
 def rotations(rng: np.random.Generator, n: int) -> np.ndarray:
