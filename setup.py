@@ -27,10 +27,10 @@ setup(
         "console_scripts": [
             f"follower = {PACKAGE}.nodes.follower:main",
             f"leader = {PACKAGE}.nodes.leader:main",
-            f"mock_vehicle = {PACKAGE}.nodes.mock_vehicle:main",
-            f"mock_fleet = {PACKAGE}.nodes.mock_fleet:main",
+            f"mock_vehicle = {PACKAGE}.mock.vehicle_node:main",
+            f"mock_fleet = {PACKAGE}.mock.fleet_node:main",
             f"formation = {PACKAGE}.nodes.formation:main",
-            f"simulate = {PACKAGE}.simulate_cli:main",
+            f"simulate = {PACKAGE}.analysis.simulate:main",
             f"fly = {PACKAGE}.flight.fly_cli:main",
         ],
     },

@@ -38,8 +38,9 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY  # noqa: E402
+from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES  # noqa: E402
 from bpe_quadrotor_ros.mavlink import px4  # noqa: E402
-from bpe_quadrotor_ros.sim.mock_model import (  # noqa: E402
+from bpe_quadrotor_ros.mock.model import (  # noqa: E402
     IdleSetpoint,
     MockModel,
     MockModelParams,
@@ -81,7 +82,7 @@ def _env() -> dict[str, str]:
 
 
 def start(module: str, *params: str, offset: int) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", f"bpe_quadrotor_ros.nodes.{module}", "--ros-args",
+    cmd = [sys.executable, "-m", EXECUTABLE_MODULES[module], "--ros-args",
            "-p", f"mavlink_port_offset:={offset}", "-p", "physics_hz:=250.0", "-p", "mocap_hz:=100.0", *params]
     return subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)

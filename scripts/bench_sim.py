@@ -29,9 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bpe_quadrotor_ros.analysis.simulate import sim_agents  # noqa: E402
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, simulate  # noqa: E402
-from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 
 TREE_SPACING_M = 1.0  # grid spacing of the shape [m]
 TREE_RATE = 0.5  # [rad/s] the shape turns about the east axis, as S2's

@@ -31,7 +31,7 @@ from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
 from bpe_quadrotor_ros.control.geometry import bearing, rotmat_from_euler_zyx  # noqa: E402
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired  # noqa: E402
 from bpe_quadrotor_ros.mavlink.link import VehicleLink  # noqa: E402
-from bpe_quadrotor_ros.ros_io import fill_pose, fill_twist, pose_to_ned, twist_to_ned  # noqa: E402
+from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, pose_to_ned, twist_to_ned  # noqa: E402
 
 WARMUP = 500  # ticks run before timing starts
 STAGES = (

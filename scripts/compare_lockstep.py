@@ -21,8 +21,8 @@ The default duration is 60 s: the 30-vehicle chain converges from the front and 
 still 0.02-0.85 m off their slots (their final error is a point on a transient); at 60 s every follower is within
 about 7 mm, so the RMS covers the whole convergence and the final error every follower's converged tracking.
 
-The effects of a lockstep flight (``nodes/mock_fleet.py`` ``spin_lockstep``/``_wait_for``, ``mavlink/mock_core``
-``MockVehicleCore.step``, ``sim/mock_model`` ``MockModel.advance_to``, ``mission.py`` READY -> OFFBOARD), as the
+The effects of a lockstep flight (``mock/fleet_node.py`` ``spin_lockstep``/``_wait_for``, ``mavlink/mock_core``
+``MockVehicleCore.step``, ``mock/model`` ``MockModel.advance_to``, ``supervision/mission.py`` READY -> OFFBOARD), as the
 offline time line (``SimOptions.timeline``) and options:
 
 - the clock moves in loop steps of 1/loop_hz (10 ms); the control ticks are the loop times at which the
@@ -71,13 +71,13 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import bench_lockstep  # noqa: E402
 
+from bpe_quadrotor_ros.analysis.simulate import like_mock, sim_agents  # noqa: E402
 from bpe_quadrotor_ros.config import FormationConfig, load_config  # noqa: E402
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
 from bpe_quadrotor_ros.flight.report import FINAL_WINDOW_S, Recording, Track, read_recording  # noqa: E402
-from bpe_quadrotor_ros.nodes.lockstep import TickSchedule, timer_period_ns  # noqa: E402
-from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams  # noqa: E402
+from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams  # noqa: E402
+from bpe_quadrotor_ros.ros.lockstep import TickSchedule, timer_period_ns  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, TrajectoryLike, simulate  # noqa: E402
-from bpe_quadrotor_ros.simulate_cli import like_mock, sim_agents  # noqa: E402
 
 DOMAIN_ID, PORT_OFFSET = 90, 8000  # + i, + 100 i for the i-th size (at most 4)
 BOUND = 0.20  # the issue's bound on offline / flight - 1
@@ -119,7 +119,7 @@ def mock_timing(params: Mapping[str, Any], cfg: FormationConfig) -> MockTiming:
     """The :class:`MockTiming` of a flight from its mock_fleet parameters (plan.json; what is not there has the
     mock's default). Raises ValueError if the flight was not a lockstep flight or used an effect this comparison
     does not model (noise, dropout, mismatches, wind)."""
-    from bpe_quadrotor_ros.nodes.mock_fleet import PARAMETERS  # rclpy: imported only here
+    from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS  # rclpy: imported only here
 
     def get(name: str) -> Any:
         return params.get(name, PARAMETERS[name][0])

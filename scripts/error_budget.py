@@ -40,10 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
-from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams  # noqa: E402
-from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
-from bpe_quadrotor_ros.simulate_cli import (  # noqa: E402
+from bpe_quadrotor_ros.analysis.simulate import (  # noqa: E402
     MOCK_COMMAND_LATENCY_S,
     MOCK_CONTROL_JITTER_S,
     MOCK_LOOP_HZ,
@@ -51,6 +48,9 @@ from bpe_quadrotor_ros.simulate_cli import (  # noqa: E402
     MOCK_PHYSICS_HZ,
     sim_agents,
 )
+from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams  # noqa: E402
+from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
 
 
 @dataclass(frozen=True)

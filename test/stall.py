@@ -25,7 +25,7 @@ def _block(what: str) -> None:
 
 def _patch_load() -> None:
     import bpe_quadrotor_ros.config as config
-    import bpe_quadrotor_ros.node_params as node_params
+    import bpe_quadrotor_ros.ros.params as node_params
 
     def stuck_load(*args: Any, **kwargs: Any) -> Any:
         _block("loading")
@@ -41,8 +41,8 @@ def _patch_load() -> None:
 
 def _patch_tick() -> None:
     trigger = os.environ["STALL_TRIGGER"]
+    import bpe_quadrotor_ros.mock.fleet_node as mock_fleet
     import bpe_quadrotor_ros.nodes.agent_node as agent_node
-    import bpe_quadrotor_ros.nodes.mock_fleet as mock_fleet
 
     def stalling(original: Any, what: str) -> Any:
         def wrapper(self: Any, *args: Any, **kwargs: Any) -> Any:

@@ -27,9 +27,9 @@ from std_msgs.msg import Float64MultiArray, String
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired
-from bpe_quadrotor_ros.mission import PHASE_CODES, Phase
 from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_agent
-from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
+from bpe_quadrotor_ros.supervision.mission import PHASE_CODES, Phase
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = int(os.environ.get("BPE_TEST_AGENT_DOMAIN", "73"))  # and +1; override to run two copies side by side

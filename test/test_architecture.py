@@ -1,8 +1,9 @@
-"""Architecture rules (STYLE.md, "the direction of imports is the design"), checked on the source with ``ast``.
+"""Architecture rules: the direction of imports is the design, checked on the source with ``ast``.
 
-* ``bpe_quadrotor_ros/control`` and ``bpe_quadrotor_ros/sim`` are the pure core: stdlib + numpy (+ each other and
-  ``errors.py``). No ROS, no message packages, no MAVLink, no plotting, no YAML, no recording.
-* pymavlink is imported only under ``bpe_quadrotor_ros/mavlink`` (the one MAVLink boundary).
+Every folder of the package has one rule in :data:`RULES`: which package folders (or single modules) it may
+import, which third-party packages, and whether its modules are pure (no ROS, no threads, sockets or processes, no
+clock: time is passed in). A folder without a rule fails, so a new folder must say what it is. Each rule is also
+checked against planted violations, so the checker can fail.
 
 Dynamic imports with a literal name (``importlib.import_module("rclpy")``, ``__import__("yaml")``) count as imports.
 """
@@ -10,31 +11,66 @@ Dynamic imports with a literal name (``importlib.import_module("rclpy")``, ``__i
 from __future__ import annotations
 
 import ast
-import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
-CORE_DIRS = ("control", "sim")
-CORE_FORBIDDEN = frozenset(
-    {
-        "rclpy",
-        "geometry_msgs",
-        "std_msgs",
-        "nav_msgs",
-        "diagnostic_msgs",
-        "builtin_interfaces",
-        "pymavlink",
-        "matplotlib",
-        "yaml",
-        "mcap",
-    }
-)
-# Top-level names the core may import: the standard library (checked via sys.stdlib_module_names), numpy, the package.
-CORE_ALLOWED_THIRD_PARTY = frozenset({"numpy", "bpe_quadrotor_ros"})
-PACKAGE_MODULES_CORE_MAY_USE = ("bpe_quadrotor_ros.control", "bpe_quadrotor_ros.sim", "bpe_quadrotor_ros.errors")
+ROS = frozenset({"rclpy", "rcl_interfaces", "builtin_interfaces", "geometry_msgs", "std_msgs", "std_srvs",
+                 "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "visualization_msgs", "sensor_msgs"})
+ALL = frozenset({"*"})
+
+
+@dataclass(frozen=True)
+class Rule:
+    """What one folder may import.
+
+    Attributes:
+        doc: what the folder is (one line).
+        package: package folders or modules it may import besides itself (``"mavlink.px4"``: that module only;
+            ``"*"``: anything).
+        third_party: top-level third-party packages it may import (the standard library is always allowed).
+        pure: every module is pure (see :func:`purity_violations`); or the names of the modules that are.
+    """
+
+    doc: str
+    package: frozenset[str]
+    third_party: frozenset[str]
+    pure: bool | frozenset[str] = False
+
+
+def _f(*names: str) -> frozenset[str]:
+    return frozenset(names)
+
+
+RULES: dict[str, Rule] = {
+    "": Rule("the package root: the exception hierarchy only", _f(), _f(), pure=True),
+    "control": Rule("the law: pure math in NED/FRD", _f("errors"), _f("numpy"), pure=True),
+    # The offline simulator reads the clock only to report its own compute time.
+    "sim": Rule("the vehicle model and the offline simulator", _f("errors", "control"), _f("numpy"),
+                pure=_f("vehicle.py")),
+    "supervision": Rule("pure state machines: mission, health, link session",
+                        _f("errors", "control", "mavlink.px4", "mavlink.codec"), _f("numpy"), pure=True),
+    "config": Rule("experiment files: schema, safe YAML, checks, specs, paths", _f("errors", "control"),
+                   _f("numpy", "yaml", "ament_index_python")),
+    "mavlink": Rule("the real MAVLink edge; never the mock", _f("errors", "control", "supervision"),
+                    _f("numpy", "pymavlink", "serial"), pure=_f("px4.py", "codec.py")),
+    "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink"),
+                ROS | _f("numpy"), pure=_f("lockstep.py")),
+    "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
+                  ROS | _f("numpy")),
+    "mock": Rule("everything that pretends to be PX4 and the arena",
+                 _f("errors", "control", "config", "sim", "mavlink.px4", "mavlink.codec", "mavlink.signing", "ros"),
+                 ROS | _f("numpy", "pymavlink"),
+                 pure=_f("model.py", "autopilot.py", "px4_params.py", "vehicle_core.py")),
+    "flight": Rule("fly: plan, run, record, report a flight",
+                   _f("errors", "control", "config", "sim", "supervision", "mavlink", "ros", "mock", "analysis"),
+                   ROS | _f("numpy", "yaml", "mcap", "mcap_ros2", "matplotlib"),
+                   pure=_f("launch_plan.py", "fault_model.py")),
+    "analysis": Rule("offline studies, plots and the docs they regenerate", ALL, ROS | _f("numpy", "matplotlib")),
+}
 
 
 def imported_modules(source: str, filename: str = "<string>") -> list[tuple[int, str]]:
@@ -62,20 +98,30 @@ def top(name: str) -> str:
     return name.split(".")[0]
 
 
-def core_violations(source: str, filename: str = "<string>") -> list[str]:
-    """Imports of ``source`` that break the core rule."""
+def _package_target_allowed(rule: Rule, folder: str, mod: str) -> bool:
+    parts = mod.split(".")[1:]  # without the package name
+    if not parts:
+        return False
+    if parts[0] == folder or "*" in rule.package or parts[0] in rule.package:
+        return True
+    return len(parts) > 1 and f"{parts[0]}.{parts[1]}" in rule.package
+
+
+def rule_violations(folder: str, source: str, filename: str = "<string>") -> list[str]:
+    """Imports of ``source`` (a module of ``folder``) that break the folder's rule."""
+    rule = RULES[folder]
     bad = []
     for line, mod in imported_modules(source, filename):
         if mod.startswith("."):
-            continue  # relative: inside the package (the absolute-import check below covers what it may reach)
+            bad.append(f"{filename}:{line}: relative import {mod} (write it absolute, so the rule can see it)")
+            continue
         t = top(mod)
-        if t in CORE_FORBIDDEN:
-            bad.append(f"{filename}:{line}: imports {mod} (forbidden in the core)")
-        elif t == "bpe_quadrotor_ros":
-            if not mod.startswith(PACKAGE_MODULES_CORE_MAY_USE):
-                bad.append(f"{filename}:{line}: imports {mod} (the core may use only control, sim and errors)")
-        elif t not in sys.stdlib_module_names and t not in CORE_ALLOWED_THIRD_PARTY:
-            bad.append(f"{filename}:{line}: imports third-party {mod} (the core is stdlib + numpy)")
+        if t == "bpe_quadrotor_ros":
+            if not _package_target_allowed(rule, folder, mod):
+                bad.append(f"{filename}:{line}: imports {mod} ({folder or 'the root'} may use "
+                           f"{', '.join(sorted(rule.package)) or 'nothing of the package'})")
+        elif t not in sys.stdlib_module_names and t != "__future__" and t not in rule.third_party:
+            bad.append(f"{filename}:{line}: imports third-party {mod} (not allowed in {folder or 'the root'})")
     return bad
 
 
@@ -83,76 +129,105 @@ def _py_files(root: Path) -> list[Path]:
     return sorted(p for p in root.rglob("*.py") if "__pycache__" not in p.parts)
 
 
-def core_files() -> list[Path]:
-    return [p for d in CORE_DIRS for p in _py_files(PACKAGE / d)]
+def folder_of(path: Path) -> str:
+    rel = path.relative_to(PACKAGE)
+    return rel.parts[0] if len(rel.parts) > 1 else ""
 
 
-def test_the_scan_sees_the_core() -> None:
-    # Guard against a vacuous pass: the core exists and has its known modules.
-    names = {p.relative_to(PACKAGE).as_posix() for p in core_files()}
-    assert {"control/law.py", "control/geometry.py", "sim/vehicle.py", "sim/simulator.py"} <= names
+def is_pure(path: Path) -> bool:
+    pure = RULES[folder_of(path)].pure
+    return pure is True or (not isinstance(pure, bool) and path.name in pure)
 
 
-@pytest.mark.parametrize("path", core_files(), ids=lambda p: p.relative_to(PACKAGE).as_posix())
-def test_core_imports_only_stdlib_numpy_and_itself(path: Path) -> None:
-    assert core_violations(path.read_text(encoding="utf-8"), str(path)) == []
+def test_every_folder_has_a_rule() -> None:
+    folders = {folder_of(p) for p in _py_files(PACKAGE)}
+    assert folders - set(RULES) == set(), "add a rule for the new folder to RULES"
+    assert set(RULES) - folders == set(), "a rule names a folder that does not exist"
 
 
-def test_pymavlink_only_under_mavlink() -> None:
-    offenders = []
-    for path in _py_files(PACKAGE):
-        if path.relative_to(PACKAGE).parts[0] == "mavlink":
-            continue
-        for line, mod in imported_modules(path.read_text(encoding="utf-8"), str(path)):
-            if top(mod) == "pymavlink":
-                offenders.append(f"{path.relative_to(PACKAGE)}:{line}: {mod}")
-    assert offenders == []
+def test_pure_module_names_exist() -> None:
+    for folder, rule in RULES.items():
+        if not isinstance(rule.pure, bool):
+            missing = {n for n in rule.pure if not (PACKAGE / folder / n).is_file()}
+            assert missing == set(), f"{folder}: {missing}"
 
 
-@pytest.mark.parametrize(
-    "source",
-    [
-        "import rclpy",
-        "from geometry_msgs.msg import PoseStamped",
-        "import std_msgs.msg as m",
-        "from nav_msgs.msg import Odometry",
-        "import diagnostic_msgs",
-        "from builtin_interfaces.msg import Time",
-        "from pymavlink import mavutil",
-        "import matplotlib.pyplot as plt",
-        "import yaml",
-        "from mcap.writer import Writer",
-        "import scipy",
-        "from bpe_quadrotor_ros import ros_io",
-        "from bpe_quadrotor_ros.mavlink.px4 import MODES",
-        "import importlib\nimportlib.import_module('rclpy')",
-        "__import__('yaml')",
-        "def f():\n    import rclpy\n",
-    ],
-)
-def test_scanner_catches_forbidden_imports(source: str) -> None:
-    # The checker itself must be able to fail: each of these would be a violation inside control/ or sim/.
-    assert core_violations(source) != []
+@pytest.mark.parametrize("path", _py_files(PACKAGE), ids=lambda p: p.relative_to(PACKAGE).as_posix())
+def test_module_follows_its_folder_rule(path: Path) -> None:
+    source = path.read_text(encoding="utf-8")
+    bad = rule_violations(folder_of(path), source, str(path.relative_to(PACKAGE)))
+    if is_pure(path):
+        bad += purity_violations(source, str(path.relative_to(PACKAGE)))
+    assert bad == []
 
 
 @pytest.mark.parametrize(
-    "source",
+    ("folder", "source"),
     [
-        "import math\nimport numpy as np\nfrom collections.abc import Sequence",
-        "from bpe_quadrotor_ros.control.geometry import E3",
-        "from bpe_quadrotor_ros.errors import InputError",
-        "from bpe_quadrotor_ros.sim import vehicle",
-        "from . import law",
+        ("control", "import rclpy"),
+        ("control", "from pymavlink import mavutil"),
+        ("control", "import matplotlib.pyplot as plt"),
+        ("control", "import yaml"),
+        ("control", "import scipy"),
+        ("control", "from bpe_quadrotor_ros.ros import io as ros_io"),
+        ("control", "from bpe_quadrotor_ros.mavlink.px4 import MODES"),
+        ("control", "import importlib\nimportlib.import_module('rclpy')"),
+        ("control", "__import__('yaml')"),
+        ("control", "def f():\n    import rclpy\n"),
+        ("control", "from . import law"),
+        ("sim", "from bpe_quadrotor_ros.mock.model import MockModel"),
+        ("sim", "from geometry_msgs.msg import PoseStamped"),
+        ("supervision", "from bpe_quadrotor_ros.mavlink.link import VehicleLink"),
+        ("supervision", "import rclpy"),
+        ("mavlink", "from bpe_quadrotor_ros.mock.autopilot import MockAutopilot"),
+        ("mavlink", "from bpe_quadrotor_ros.mock import udp"),
+        ("mavlink", "import rclpy"),
+        ("ros", "from bpe_quadrotor_ros.nodes.agent_node import AgentNode"),
+        ("ros", "from bpe_quadrotor_ros.mock.fleet_node import main"),
+        ("nodes", "from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore"),
+        ("nodes", "from bpe_quadrotor_ros.flight import runner"),
+        ("mock", "from bpe_quadrotor_ros.nodes.agent_node import AgentNode"),
+        ("mock", "from bpe_quadrotor_ros.mavlink.link import VehicleLink"),
+        ("flight", "from bpe_quadrotor_ros.nodes.agent_node import AgentNode"),
+        ("config", "import rclpy"),
+        ("", "import numpy"),
     ],
 )
-def test_scanner_accepts_allowed_imports(source: str) -> None:
-    assert core_violations(source) == []
+def test_planted_violations_are_caught(folder: str, source: str) -> None:
+    # The checker must be able to fail: each of these breaks the folder's rule.
+    assert rule_violations(folder, source) != []
 
 
-# --- modules that say they are pure --------------------------------------------------------------------------
-# A module whose docstring calls it pure (``Mission.step(obs)``, ``MockAutopilot.tick(now)``, the launch plan, ...)
-# promises that its decisions are testable without ROS, threads, sockets or a clock: time is passed in. Checked
-# here: no ROS, no threads/processes/sockets/signals, and no call that reads the clock or sleeps.
+@pytest.mark.parametrize(
+    ("folder", "source"),
+    [
+        ("control", "import math\nimport numpy as np\nfrom collections.abc import Sequence"),
+        ("control", "from bpe_quadrotor_ros.control.geometry import E3"),
+        ("control", "from bpe_quadrotor_ros.errors import InputError"),
+        ("sim", "from bpe_quadrotor_ros.sim import vehicle"),
+        ("supervision", "from bpe_quadrotor_ros.mavlink import px4"),
+        ("mavlink", "from bpe_quadrotor_ros.supervision.link_session import LinkSession"),
+        ("mock", "from bpe_quadrotor_ros.mavlink.codec import frame_v2"),
+        ("mock", "from bpe_quadrotor_ros.ros import io as ros_io"),
+        ("flight", "from bpe_quadrotor_ros.mock.px4_params import Px4Params"),
+        ("analysis", "from bpe_quadrotor_ros.nodes.formation import PARAMETERS"),
+    ],
+)
+def test_allowed_imports_pass(folder: str, source: str) -> None:
+    assert rule_violations(folder, source) == []
+
+
+def test_the_scan_sees_the_pure_modules() -> None:
+    # Guard against a vacuous pass: the known pure modules are checked for purity.
+    names = {p.relative_to(PACKAGE).as_posix() for p in _py_files(PACKAGE) if is_pure(p)}
+    assert {"control/law.py", "sim/vehicle.py", "supervision/mission.py", "supervision/link_session.py",
+            "mock/autopilot.py", "mock/vehicle_core.py", "flight/launch_plan.py", "mavlink/px4.py"} <= names, names
+
+
+# --- pure modules ----------------------------------------------------------------------------------------------
+# A pure module (``Mission.step(obs)``, ``MockAutopilot.tick(now)``, the launch plan, ...) makes decisions that are
+# testable without ROS, threads, sockets or a clock: time is passed in. Checked here: no ROS, no
+# threads/processes/sockets/signals, and no call that reads the clock or sleeps.
 PURE_FORBIDDEN_IMPORTS = frozenset({
     "rclpy", "geometry_msgs", "std_msgs", "nav_msgs", "diagnostic_msgs", "builtin_interfaces", "rcl_interfaces",
     "std_srvs", "rosgraph_msgs", "threading", "_thread", "socket", "select", "selectors", "subprocess", "signal",
@@ -160,19 +235,6 @@ PURE_FORBIDDEN_IMPORTS = frozenset({
 })
 CLOCK_READS = frozenset({"time", "time_ns", "monotonic", "monotonic_ns", "perf_counter", "perf_counter_ns", "sleep",
                          "process_time", "now", "utcnow", "today"})
-_PURE = re.compile(r"\bpure\b", re.IGNORECASE)
-
-
-def pure_modules() -> list[Path]:
-    """Package modules (outside the core, which has its own stricter rule) whose docstring says ``pure``."""
-    out = []
-    for path in _py_files(PACKAGE):
-        if path.relative_to(PACKAGE).parts[0] in CORE_DIRS:
-            continue
-        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
-        if _PURE.search(doc):
-            out.append(path)
-    return out
 
 
 def purity_violations(source: str, filename: str = "<string>") -> list[str]:
@@ -194,16 +256,6 @@ def purity_violations(source: str, filename: str = "<string>") -> list[str]:
         elif isinstance(f, ast.Name) and f.id in clock_names:
             bad.append(f"{filename}:{node.lineno}: calls {f.id}() (reads the clock)")
     return bad
-
-
-def test_the_scan_sees_the_pure_modules() -> None:
-    names = {p.relative_to(PACKAGE).as_posix() for p in pure_modules()}
-    assert {"mission.py", "flight/launch_plan.py", "mavlink/px4.py"} <= names, names
-
-
-@pytest.mark.parametrize("path", pure_modules(), ids=lambda p: p.relative_to(PACKAGE).as_posix())
-def test_pure_modules_use_no_ros_threads_sockets_or_clock(path: Path) -> None:
-    assert purity_violations(path.read_text(encoding="utf-8"), str(path)) == []
 
 
 @pytest.mark.parametrize(

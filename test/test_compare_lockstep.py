@@ -17,11 +17,12 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import compare_lockstep as cl  # noqa: E402
 
+from bpe_quadrotor_ros.analysis.simulate import sim_agents  # noqa: E402
 from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
 from bpe_quadrotor_ros.errors import InputError  # noqa: E402
 from bpe_quadrotor_ros.flight.report import Recording, Track, compute_summary  # noqa: E402
-from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec  # noqa: E402
-from bpe_quadrotor_ros.sim.mock_model import MAX_RATE  # noqa: E402
+from bpe_quadrotor_ros.mock.model import MAX_RATE  # noqa: E402
+from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import (  # noqa: E402
     SimOptions,
     physics_grid,
@@ -29,7 +30,6 @@ from bpe_quadrotor_ros.sim.simulator import (  # noqa: E402
     sampled_events,
     simulate,
 )
-from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 
 
 @pytest.fixture(scope="module")

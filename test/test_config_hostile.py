@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from bpe_quadrotor_ros import simulate_cli
+from bpe_quadrotor_ros.analysis import simulate as simulate_cli
 from bpe_quadrotor_ros.config import (
     MAX_EXPANDED_CHARS,
     MAX_FILE_BYTES,
@@ -26,6 +26,7 @@ from bpe_quadrotor_ros.config import (
     short,
 )
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES
 
 SHIPPED = sorted(config_dir().glob("*.yaml"))
 BASE = (config_dir() / "paper_s1.yaml").read_text()
@@ -288,7 +289,7 @@ def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.Capt
     ],
 )
 def test_mock_bad_parameters_are_one_line_rc_2(module: str, params: list[str], pattern: str) -> None:
-    argv = [sys.executable, "-m", f"bpe_quadrotor_ros.nodes.{module}", "--ros-args"]
+    argv = [sys.executable, "-m", EXECUTABLE_MODULES[module], "--ros-args"]
     for p in params:
         argv += ["-p", p]
     env = {**os.environ, "ROS_DOMAIN_ID": "68"}

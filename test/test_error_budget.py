@@ -10,7 +10,7 @@ import pytest
 from fakes import load_script
 
 from bpe_quadrotor_ros.config import load_config, resolve_config
-from bpe_quadrotor_ros.sim.mock_model import MockModelParams
+from bpe_quadrotor_ros.mock.model import MockModelParams
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,7 +26,7 @@ def cfg():  # type: ignore[no-untyped-def]
 
 
 def test_the_budget_uses_the_mocks_own_defaults(eb: ModuleType) -> None:
-    from bpe_quadrotor_ros.nodes.mock_fleet import COMMON_PARAMETERS
+    from bpe_quadrotor_ros.mock.fleet_node import COMMON_PARAMETERS
 
     assert eb.MOCK_PHYSICS_HZ == COMMON_PARAMETERS["physics_hz"][0]
     assert eb.MOCK_LOOP_HZ == COMMON_PARAMETERS["loop_hz"][0]
@@ -60,7 +60,7 @@ def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: Mod
 
 
 def test_the_last_row_is_simulate_like_mock(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
-    from bpe_quadrotor_ros.simulate_cli import build_parser, like_mock, options_for
+    from bpe_quadrotor_ros.analysis.simulate import build_parser, like_mock, options_for
 
     rows = eb.ladder(cfg, 30.0)
     assert like_mock(cfg, rows[0][1]) == next(o for label, o in rows if label.startswith("="))

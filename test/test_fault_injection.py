@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
-from bpe_quadrotor_ros.nodes.mock_fleet import parse_refuse_modes
+from bpe_quadrotor_ros.mock.fleet_node import parse_refuse_modes
+from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 
 
 def test_refuse_modes_are_parsed_per_vehicle() -> None:
@@ -29,7 +29,7 @@ def test_the_vehicle_core_hands_them_to_its_autopilot() -> None:
 def test_a_fault_for_a_vehicle_not_simulated_is_refused() -> None:
     from types import SimpleNamespace
 
-    from bpe_quadrotor_ros.nodes.mock_fleet import check_fault_ids
+    from bpe_quadrotor_ros.mock.fleet_node import check_fault_ids
 
     c = SimpleNamespace(refuse_modes=((1, ("OFFBOARD",)), (9, ("HOLD",))))
     with pytest.raises(ConfigError, match=r"vehicle\(s\) \[9\] are not simulated here"):

@@ -2,7 +2,7 @@
 
 ``config/paper_flight.yaml``: leader 1, N2 = {1}, N3 = {1, 2}. Policy ``safety.on_failure: dependents`` (the
 default; docs/safety.md, "Failure propagation"). Every flight runs in lockstep (``clock="lockstep"``: the mock
-fleet owns simulated time, nodes/lockstep.py), so what is asserted does not depend on the machine's load: the
+fleet owns simulated time, ros/lockstep.py), so what is asserted does not depend on the machine's load: the
 reaction times below are simulated seconds, and a loaded machine flies the same flight slower. Each scenario is
 one flight, flown in the fleet layout (one mock_fleet; the formation process hosts every controller but the one
 the scenario needs on its own, as a leader on another computer would be) and in the per-vehicle layout (a process
@@ -54,7 +54,7 @@ from bpe_quadrotor_ros.flight.report import Recording, read_recording
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
-pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
+pytest.importorskip("bpe_quadrotor_ros.mock.vehicle_node")
 
 DURATION_S = 10.0  # formation length: the scenario's fault comes about 2 s in, the survivors' end later
 LEAVE_WITHIN_S = 1.5  # [s, simulated] the issue's bound: the state bound 0.5 s + one state period + ticks

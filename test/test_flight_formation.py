@@ -4,7 +4,7 @@ Flights of ``config/paper_flight.yaml`` (3 vehicles, N2 = {1}, N3 = {1, 2}), sho
 assertions on it (module-scoped fixtures):
 
 (a) ``converged``: a normal flight through ``runner.run_flight`` with 2 mm / 1 cm/s mocap noise, flown three
-    times: in lockstep (nodes/lockstep.py: the mock fleet owns simulated time, so the result does not depend on
+    times: in lockstep (ros/lockstep.py: the mock fleet owns simulated time, so the result does not depend on
     the machine's load) in the fleet layout (one mock_fleet and one formation process, the default) and in the
     per-vehicle layout (a process per controller), and on the wall clock in the fleet layout while another
     process keeps one core busy: the load test that keeps the real-time path honest (a flight must not need an
@@ -51,7 +51,7 @@ from bpe_quadrotor_ros.flight.report import read_recording, write_report
 from bpe_quadrotor_ros.flight.runner import FlightResult, ProcessGroup, reserve_isolation, run_flight, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
-pytest.importorskip("bpe_quadrotor_ros.nodes.mock_vehicle")
+pytest.importorskip("bpe_quadrotor_ros.mock.vehicle_node")
 
 FINAL_BOUND_M = 0.15
 HOLD_WITHIN_S = 0.5

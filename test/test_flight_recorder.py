@@ -30,8 +30,8 @@ from bpe_quadrotor_ros.flight.recorder import (
     McapSink,
     message_definition,
 )
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, take_all
-from bpe_quadrotor_ros.ros_io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
+from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
 DOMAIN = 65
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rclpy.init, keeps DDS on this host

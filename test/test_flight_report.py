@@ -16,7 +16,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
-from bpe_quadrotor_ros.ros_io import fill_pose, sec_to_stamp
+from bpe_quadrotor_ros.ros.io import fill_pose, sec_to_stamp
 
 T0 = 1_700_000_000.0  # formation start [s, UNIX]
 DURATION = 8.0

@@ -24,12 +24,12 @@ from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand
-from bpe_quadrotor_ros.mission import Command, Phase
 from bpe_quadrotor_ros.nodes.agent_host import shutdown_all
 from bpe_quadrotor_ros.nodes.agent_node import FollowerNode, LeaderNode
 from bpe_quadrotor_ros.nodes.formation import FormationHost
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
-from bpe_quadrotor_ros.ros_io import LATCHED_QOS
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS
+from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.supervision.mission import Command, Phase
 
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 76

@@ -37,10 +37,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import MockAutopilot, parse_datagram, well_formed
-from bpe_quadrotor_ros.mavlink.codec import MavlinkCodec
+from bpe_quadrotor_ros.mavlink.codec import MavlinkCodec, parse_datagram, well_formed
 from bpe_quadrotor_ros.mavlink.link import VehicleLink
-from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.mock.autopilot import MockAutopilot
+from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 
 SYSID = 3
 LINK = (SYSID, px4.MAV_COMP_ID_ONBOARD_COMPUTER)  # the vehicle link's ids (an onboard computer of system k)

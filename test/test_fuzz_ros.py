@@ -44,10 +44,10 @@ from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
-from bpe_quadrotor_ros.mavlink.autopilot import parse_datagram
+from bpe_quadrotor_ros.mavlink.codec import parse_datagram
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
-pytest.importorskip("bpe_quadrotor_ros.nodes.mock_fleet")
+pytest.importorskip("bpe_quadrotor_ros.mock.fleet_node")
 
 DOMAIN_ID = 97
 PORT_OFFSET = 6100
@@ -68,7 +68,7 @@ class Hostile:
         from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import String
 
-        from bpe_quadrotor_ros import ros_io
+        from bpe_quadrotor_ros.ros import io as ros_io
 
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=DOMAIN_ID, signal_handler_options=SignalHandlerOptions.NO)
@@ -196,7 +196,7 @@ def test_fuzz_state_parser() -> None:
     """health.parse_state (every node's reading of /vehicle{j}/state): random JSON documents, random text, deep
     nesting, extreme numbers. Only InputError or a well-typed PeerState may come out."""
     from bpe_quadrotor_ros.errors import InputError
-    from bpe_quadrotor_ros.health import MAX_STATE_BYTES, parse_state
+    from bpe_quadrotor_ros.supervision.health import MAX_STATE_BYTES, parse_state
 
     fixed = ["[" * 5000, '{"id": 2, "phase": "X", "faults": ' + "[" * 3000 + "]" * 3000 + "}", "1e999", "NaN",
              '{"id": 1e400, "phase": "X"}', '{"id": true, "phase": "X"}', '{"id": 2, "phase": "X", "faults": "ab"}',
@@ -248,7 +248,7 @@ def test_fuzz_mocap_conversions() -> None:
     gives a NaN attitude (which the core rejects) rather than a wrong finite one."""
     from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 
-    from bpe_quadrotor_ros import ros_io
+    from bpe_quadrotor_ros.ros import io as ros_io
 
     for case in range(2000):
         rng = case_rng("mocap", case)

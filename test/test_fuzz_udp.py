@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from test_fuzz_mavlink import SYSID, hostile_message, must_ignore
 
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import parse_datagram
+from bpe_quadrotor_ros.mavlink.codec import parse_datagram
 
 REPO = Path(__file__).resolve().parents[1]
 OFFSET = 6330
@@ -56,7 +56,7 @@ def test_fuzz_the_mock_process_over_udp(tmp_path: Path) -> None:
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     log = tmp_path / "mock.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p",
+        proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
                                  f"id:={SYSID}", "-p", f"mavlink_port_offset:={OFFSET}"], cwd=REPO, env=env,
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     attackers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from bpe_quadrotor_ros.errors import InputError
-from bpe_quadrotor_ros.health import (
+from bpe_quadrotor_ros.supervision.health import (
     MAX_STATE_BYTES,
     PeerState,
     Verdict,

@@ -56,7 +56,7 @@ def test_parameters_duration_offset_initial_position() -> None:
 def test_command_line_keeps_types() -> None:
     plan = plan_pv(_config(2), "/x/p.yaml", domain_id=82, port_offset=4200, duration_s=5.0)
     cmd = plan.process("mock_vehicle_2").command("/usr/bin/python3")
-    assert cmd[:4] == ("/usr/bin/python3", "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args")
+    assert cmd[:4] == ("/usr/bin/python3", "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args")
     assert "id:=2" in cmd and "mavlink_port_offset:=4200" in cmd and "initial_position:=[2.0, -2.0]" in cmd
     assert "duration_s:=5.0" in plan.process("leader_1").command("py")
     assert format_param(True) == "true" and format_param(3) == "3" and format_param(3.0) == "3.0"
@@ -90,7 +90,7 @@ def test_overrides_and_no_mocks() -> None:
 
 def test_mock_home_altitude_matches_the_mock() -> None:
     """Take-off param7 is AMSL: the controllers must use the mock's floor altitude, or the mock never climbs."""
-    from bpe_quadrotor_ros.mavlink.autopilot import Px4Params
+    from bpe_quadrotor_ros.mock.px4_params import Px4Params
 
     assert Px4Params().origin_alt_m == MOCK_HOME_AMSL_M
 

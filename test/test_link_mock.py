@@ -25,7 +25,7 @@ from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_endpoint
 
-MOCK_MODULE = "bpe_quadrotor_ros.nodes.mock_vehicle"
+MOCK_MODULE = "bpe_quadrotor_ros.mock.vehicle_node"
 REPO = Path(__file__).resolve().parents[1]
 VEHICLE_ID = 1
 OFFSET = int(os.environ.get("BPE_LINK_TEST_PORT_OFFSET", "1000")) + 50

@@ -1,4 +1,4 @@
-"""The link's protocol state machine (``mavlink.session.LinkSession``), driven with explicit times: no sockets,
+"""The link's protocol state machine (``supervision.link_session.LinkSession``), driven with explicit times: no sockets,
 no threads, no sleeps.
 
 What is checked: our heartbeat schedule; command accept, resends after ``command_timeout_s`` with the confirmation
@@ -17,7 +17,7 @@ import pytest
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.codec import VehicleHeartbeat, message_id
-from bpe_quadrotor_ros.mavlink.session import (
+from bpe_quadrotor_ros.supervision.link_session import (
     DEFAULT_STREAM_RATES_HZ,
     IN_PROGRESS_TIMEOUT_S,
     LOSS_CHECK_MARGIN_S,

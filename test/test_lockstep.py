@@ -19,9 +19,9 @@ from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
-from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
-from bpe_quadrotor_ros.nodes.lockstep import AckTracker, TickSchedule, decode_ack, encode_ack, timer_period_ns
+from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.nodes.lockstep_answer import tick_and_answer
+from bpe_quadrotor_ros.ros.lockstep import AckTracker, TickSchedule, decode_ack, encode_ack, timer_period_ns
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
 WALL_CLOCK = {"time", "monotonic", "perf_counter", "time_ns", "monotonic_ns", "perf_counter_ns", "sleep"}
@@ -44,7 +44,7 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("flight/runner.py", "run_flight", "sleep"): "process supervision (wall-time bounds)",
     ("flight/runner.py", "wait_for_ports", "monotonic"): "process supervision (wall-time bounds)",
     ("flight/runner.py", "wait_for_ports", "sleep"): "process supervision (wall-time bounds)",
-    ("mavlink/autopilot.py", "UdpAutopilotEndpoint.__init__", "monotonic"): "log throttle of signing rejects",
+    ("mock/udp.py", "UdpAutopilotEndpoint.__init__", "monotonic"): "log throttle of signing rejects",
     ("mavlink/link.py", "VehicleLink.__init__", "monotonic"): "default clock; nodes on sim time inject theirs",
     ("mavlink/link.py", "VehicleLink.wait_heartbeat", "monotonic"): "blocking helper for scripts, not nodes",
     ("mavlink/link.py", "VehicleLink.wait_heartbeat", "sleep"): "blocking helper for scripts, not nodes",
@@ -56,18 +56,18 @@ ALLOWED: dict[tuple[str, str, str], str] = {
                                                                        "owner is gone",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "sleep"): "shutdown bound: must end if the clock owner "
                                                                    "is gone",
-    ("nodes/mock_fleet.py", "MockFleetNode.__init__", "monotonic"): "clock real: the mock runs on the wall clock",
-    ("nodes/mock_fleet.py", "MockFleetNode.summary", "monotonic"): "exit statistics",
-    ("nodes/mock_fleet.py", "_wait_for", "monotonic"): "lockstep: the wall-time bound of an answer",
-    ("nodes/mock_fleet.py", "_wait_for", "sleep"): "lockstep: polling for answers",
-    ("nodes/mock_fleet.py", "spin", "monotonic"): "clock real: the deadline loop on the wall clock",
-    ("nodes/mock_fleet.py", "spin", "sleep"): "clock real: the deadline loop on the wall clock",
-    ("nodes/mock_fleet.py", "spin_lockstep", "monotonic"): "lockstep: real-time factor and service period",
-    ("nodes/mock_fleet.py", "spin_lockstep", "sleep"): "lockstep: pacing once every mission is over",
+    ("mock/fleet_node.py", "MockFleetNode.__init__", "monotonic"): "clock real: the mock runs on the wall clock",
+    ("mock/fleet_node.py", "MockFleetNode.summary", "monotonic"): "exit statistics",
+    ("mock/fleet_node.py", "_wait_for", "monotonic"): "lockstep: the wall-time bound of an answer",
+    ("mock/fleet_node.py", "_wait_for", "sleep"): "lockstep: polling for answers",
+    ("mock/fleet_node.py", "spin", "monotonic"): "clock real: the deadline loop on the wall clock",
+    ("mock/fleet_node.py", "spin", "sleep"): "clock real: the deadline loop on the wall clock",
+    ("mock/fleet_node.py", "spin_lockstep", "monotonic"): "lockstep: real-time factor and service period",
+    ("mock/fleet_node.py", "spin_lockstep", "sleep"): "lockstep: pacing once every mission is over",
     ("sim/simulator.py", "_simulate_sampled", "perf_counter"): "offline simulator's run time",
     ("sim/simulator.py", "simulate", "perf_counter"): "offline simulator's run time",
-    ("simulate_cli.py", "run", "monotonic"): "console progress of the offline simulator",
-    ("simulate_cli.py", "run.progress", "monotonic"): "console progress of the offline simulator",
+    ("analysis/simulate.py", "run", "monotonic"): "console progress of the offline simulator",
+    ("analysis/simulate.py", "run.progress", "monotonic"): "console progress of the offline simulator",
 }
 
 
@@ -103,8 +103,8 @@ def test_no_wall_clock_in_decision_paths() -> None:
     found = wall_clock_reads()
     unexpected = sorted(found - set(ALLOWED))
     assert not unexpected, f"wall-clock reads outside the allow-list (decide on ROS time, or say why): {unexpected}"
-    core = [f for f in found if f[0].startswith(("control/", "mission.py", "mavlink/session.py",
-                                                 "mavlink/mock_core.py", "nodes/lockstep.py"))]
+    core = [f for f in found if f[0].startswith(("control/", "mission.py", "supervision/link_session.py",
+                                                 "mock/vehicle_core.py", "ros/lockstep.py"))]
     assert not core, core  # the pure cores take time as an argument, always
 
 
@@ -282,7 +282,7 @@ class _FakeFleet:
 
 def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None:
     pytest.importorskip("rclpy")
-    from bpe_quadrotor_ros.nodes.mock_fleet import _wait_for
+    from bpe_quadrotor_ros.mock.fleet_node import _wait_for
 
     fleet = _FakeFleet((1, 2, 3))
     fleet.inbox.append(encode_ack(30_000_000, [1, 3]))  # vehicle 2 never answers the tick at 30 ms

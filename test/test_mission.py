@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.mission import (
+from bpe_quadrotor_ros.supervision.mission import (
     Command,
     CommandFeedback,
     Mission,

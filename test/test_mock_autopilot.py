@@ -13,17 +13,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import (
-    LogOnce,
-    MockAutopilot,
-    Px4Params,
-    UdpAutopilotEndpoint,
-    as_uint8,
-    decode_set_mode,
-    frame_v2,
-    parse_datagram,
-)
-from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
+from bpe_quadrotor_ros.mavlink.codec import frame_v2, parse_datagram
+from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot, as_uint8, decode_set_mode
+from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
+from bpe_quadrotor_ros.mock.px4_params import Px4Params
+from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
 
 SYSID = 3
 NAN = math.nan

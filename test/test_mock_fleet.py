@@ -27,7 +27,7 @@ from bpe_quadrotor_ros.mavlink import px4
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 62
 OFFSET = 31100
-MODULE = "bpe_quadrotor_ros.nodes.mock_fleet"
+MODULE = "bpe_quadrotor_ros.mock.fleet_node"
 NAN = math.nan
 
 
@@ -134,8 +134,8 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from bpe_quadrotor_ros import ros_io
     from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.ros import io as ros_io
 
     fleets.append(start("-p", "config_file:=paper_flight", "-p", "mocap_hz:=50.0"))
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

@@ -13,15 +13,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, parse_datagram
-from bpe_quadrotor_ros.mavlink.mock_core import (
+from bpe_quadrotor_ros.mavlink.codec import parse_datagram
+from bpe_quadrotor_ros.mock.autopilot import LogOnce
+from bpe_quadrotor_ros.mock.model import MAX_CATCH_UP_S
+from bpe_quadrotor_ros.mock.vehicle_core import (
     PHYSICS_BEHIND,
     MocapParams,
     MocapSample,
     MockVehicleCore,
     VehicleSpec,
 )
-from bpe_quadrotor_ros.sim.mock_model import MAX_CATCH_UP_S
 
 NAN = math.nan
 LOOP_DT = 0.01  # the nodes' default 100 Hz loop
@@ -116,9 +117,9 @@ def test_cdr_bytes_match_rclpy(frame_id: str) -> None:
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from bpe_quadrotor_ros import ros_io
     from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx
-    from bpe_quadrotor_ros.nodes.mock_fleet import MocapCdr
+    from bpe_quadrotor_ros.mock.fleet_node import MocapCdr
+    from bpe_quadrotor_ros.ros import io as ros_io
 
     cdr = MocapCdr(frame_id)
     pose, twist = ros_io.fill_pose(PoseStamped(), np.array([1.5, -2.0, -0.7]), rotmat_from_euler_zyx(0.1, -0.2, 2.0)), \

@@ -29,7 +29,7 @@ OTHER_ID = 1  # the fleet's other vehicle, watched with pymavlink
 def mock_process() -> Iterator[subprocess.Popen[str]]:
     ros_args = ["-p", f"ids:=[{OTHER_ID}, {VEHICLE_ID}]", "-p", f"mavlink_port_offset:={OFFSET}",
                 "-p", "MIS_TAKEOFF_ALT:=1.5"]  # fmt: skip
-    with running_mock("bpe_quadrotor_ros.nodes.mock_fleet", ros_args, DOMAIN_ID, "mock fleet") as proc:
+    with running_mock("bpe_quadrotor_ros.mock.fleet_node", ros_args, DOMAIN_ID, "mock fleet") as proc:
         yield proc
 
 

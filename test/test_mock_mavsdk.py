@@ -23,7 +23,7 @@ VEHICLE_ID = 1
 @pytest.fixture
 def mock_process() -> Iterator[subprocess.Popen[str]]:
     ros_args = ["-p", f"id:={VEHICLE_ID}", "-p", f"mavlink_port_offset:={OFFSET}", "-p", "MIS_TAKEOFF_ALT:=1.5"]
-    with running_mock("bpe_quadrotor_ros.nodes.mock_vehicle", ros_args, DOMAIN_ID, "mock") as proc:
+    with running_mock("bpe_quadrotor_ros.mock.vehicle_node", ros_args, DOMAIN_ID, "mock") as proc:
         yield proc
 
 

@@ -10,7 +10,7 @@ import pytest
 from bpe_quadrotor_ros.control.geometry import GRAVITY, rotmat_from_euler_zyx
 from bpe_quadrotor_ros.control.thrust_curve import LinearThrustCurve
 from bpe_quadrotor_ros.errors import InputError
-from bpe_quadrotor_ros.sim.mock_model import (
+from bpe_quadrotor_ros.mock.model import (
     CLAMP_ALTITUDE,
     AttitudeSetpoint,
     IdleSetpoint,

@@ -21,7 +21,7 @@ from bpe_quadrotor_ros.mavlink import px4
 REPO = Path(__file__).resolve().parents[1]
 DOMAIN_ID = 52
 OFFSET = 2010
-MODULE = "bpe_quadrotor_ros.nodes.mock_vehicle"
+MODULE = "bpe_quadrotor_ros.mock.vehicle_node"
 
 
 def _env() -> dict[str, str]:
@@ -85,7 +85,7 @@ def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from bpe_quadrotor_ros import ros_io
+    from bpe_quadrotor_ros.ros import io as ros_io
 
     mocks.append(start(1, "-p", "initial_position:=[1.5, -2.0]", "-p", "mocap_hz:=50.0"))
     mocks.append(start(2, "-p", "initial_position:=[0.0, 3.0]"))

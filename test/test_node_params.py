@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.node_params import (
+from bpe_quadrotor_ros.ros.params import (
     GAIN_NAMES,
     PARAMETERS,
     SPECS,

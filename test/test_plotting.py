@@ -13,7 +13,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from PIL import Image  # noqa: E402  (matplotlib depends on pillow)
 
-from bpe_quadrotor_ros import plotting  # noqa: E402
+from bpe_quadrotor_ros.analysis import plotting  # noqa: E402
 
 
 def _columns_of(t: np.ndarray, columns: int) -> np.ndarray:

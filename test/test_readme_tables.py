@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from bpe_quadrotor_ros.node_params import PARAMETERS as AGENT_PARAMETERS
-from bpe_quadrotor_ros.nodes.mock_fleet import PARAMETERS as FLEET_PARAMETERS
-from bpe_quadrotor_ros.nodes.mock_vehicle import PARAMETERS as MOCK_PARAMETERS
-from bpe_quadrotor_ros.nodes.param_docs import TABLES, render, update
+from bpe_quadrotor_ros.analysis.param_docs import TABLES, render, update
+from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS as FLEET_PARAMETERS
+from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS as MOCK_PARAMETERS
+from bpe_quadrotor_ros.ros.params import PARAMETERS as AGENT_PARAMETERS
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -213,7 +213,7 @@ def test_a_link_flies_a_real_mock_through_the_relay_process() -> None:
     env = dict(os.environ, ROS_DOMAIN_ID="97", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     procs = [
-        subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p", "id:=1",
+        subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p", "id:=1",
                           "-p", f"mavlink_port_offset:={offset}"], env=env, cwd=REPO,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True),
         subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.flight.relay", "--ros-args", "-p", "ids:=[1]",

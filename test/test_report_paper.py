@@ -30,7 +30,7 @@ from bpe_quadrotor_ros.flight.report import (
     snapshot_times,
     write_report,
 )
-from bpe_quadrotor_ros.ros_io import fill_pose, fill_twist, sec_to_stamp
+from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, sec_to_stamp
 
 T0 = 1_700_000_000.0
 DURATION = 6.0

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 
-from bpe_quadrotor_ros import ros_io
 from bpe_quadrotor_ros.control import geometry as geo
+from bpe_quadrotor_ros.ros import io as ros_io
 
 TOL = 1e-15  # the plain-float paths differ from numpy's only in the order a norm is summed
 

@@ -20,7 +20,7 @@ import pytest
 from fakes import fake_config
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, plan_formation
 from bpe_quadrotor_ros.flight.runner import (
     FlightResult,
     Isolation,
@@ -34,10 +34,10 @@ from bpe_quadrotor_ros.flight.runner import (
 FAKE_NODE = textwrap.dedent(
     f"""\
     #!{sys.executable}
-    # Fake node: python -m bpe_quadrotor_ros.nodes.<exe> --ros-args -p id:=k -p mavlink_port_offset:=o ...
+    # Fake node: python -m <module of exe> --ros-args -p id:=k -p mavlink_port_offset:=o ...
     import os, signal, socket, sys, time
     args = sys.argv
-    exe = args[args.index("-m") + 1].rsplit(".", 1)[-1]
+    exe = {{v: k for k, v in {dict(EXECUTABLE_MODULES)!r}.items()}}[args[args.index("-m") + 1]]
     params = dict(a.split(":=", 1) for a in args if ":=" in a)
     off = int(params["mavlink_port_offset"])
     fleet = exe in ("mock_fleet", "formation")  # one process for every vehicle: no id

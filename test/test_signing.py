@@ -19,10 +19,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError, LinkError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import UdpAutopilotEndpoint, frame_v2, parse_datagram
-from bpe_quadrotor_ros.mavlink.codec import MavlinkCodec
+from bpe_quadrotor_ros.mavlink.codec import MavlinkCodec, frame_v2, parse_datagram
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_endpoint
-from bpe_quadrotor_ros.mavlink.mock_core import MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.mavlink.signing import (
     MAX_STREAMS,
     NEW_STREAM_WINDOW,
@@ -34,6 +32,8 @@ from bpe_quadrotor_ros.mavlink.signing import (
     unix_to_timestamp,
     write_key_file,
 )
+from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
+from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -571,7 +571,7 @@ def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeyp
     offset = 5520
     ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
     log = open(tmp_path / "mock.log", "wb")  # noqa: SIM115 - closed in finally
-    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p",
+    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
                              f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
                              f"signing_key_file:={key_file}"], cwd=REPO, env=_env(95), stdout=log,
                             stderr=subprocess.STDOUT)
@@ -675,7 +675,7 @@ def test_mavsdk_flies_a_signed_mock_through_the_signing_gateway(tmp_path) -> Non
     ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
     mavsdk_port = client_port + 100
     logs = {n: open(tmp_path / f"{n}.log", "wb") for n in ("mock", "gateway")}  # noqa: SIM115 - closed below
-    procs = [subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args", "-p",
+    procs = [subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
                                f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
                                "MIS_TAKEOFF_ALT:=1.5", "-p", f"signing_key_file:={key_file}"], cwd=REPO,
                               env=_env(96), stdout=logs["mock"], stderr=subprocess.STDOUT)]

@@ -32,7 +32,7 @@ from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
-pytest.importorskip("bpe_quadrotor_ros.nodes.mock_fleet")
+pytest.importorskip("bpe_quadrotor_ros.mock.fleet_node")
 
 DOMAIN_ID = 100
 REPO = Path(__file__).resolve().parents[1]
@@ -71,8 +71,8 @@ def _wait_marker(proc: subprocess.Popen[str], marker: str, timeout_s: float = 20
 @pytest.mark.parametrize("module, params", [
     ("bpe_quadrotor_ros.nodes.follower", ("id:=2", "mavlink_port_offset:=6200")),
     ("bpe_quadrotor_ros.nodes.formation", ("mavlink_port_offset:=6210",)),
-    ("bpe_quadrotor_ros.nodes.mock_vehicle", ("id:=1", "config_file:=paper_flight", "mavlink_port_offset:=6220")),
-    ("bpe_quadrotor_ros.nodes.mock_fleet", ("config_file:=paper_flight", "mavlink_port_offset:=6230")),
+    ("bpe_quadrotor_ros.mock.vehicle_node", ("id:=1", "config_file:=paper_flight", "mavlink_port_offset:=6220")),
+    ("bpe_quadrotor_ros.mock.fleet_node", ("config_file:=paper_flight", "mavlink_port_offset:=6230")),
 ], ids=["follower", "formation", "mock_vehicle", "mock_fleet"])
 def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...]) -> None:
     proc = _stalled(module, *params)
@@ -96,7 +96,7 @@ def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...]) 
 def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path) -> None:
     trigger = tmp_path / "stall"
     env = _env() | {"STALL_TRIGGER": str(trigger)}
-    proc = subprocess.Popen([sys.executable, STALL, "tick", "bpe_quadrotor_ros.nodes.mock_vehicle", "--ros-args",
+    proc = subprocess.Popen([sys.executable, STALL, "tick", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args",
                              "-p", "id:=1", "-p", "mavlink_port_offset:=6240"], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from fakes import load_script
 
+from bpe_quadrotor_ros.analysis.simulate import sim_agents
 from bpe_quadrotor_ros.config import load_config, resolve_config
 from bpe_quadrotor_ros.control import law
 from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx
 from bpe_quadrotor_ros.control.params import CollisionParams, Limits
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.simulator import VECTORISE_FROM, FormationController, SimOptions, simulate
-from bpe_quadrotor_ros.simulate_cli import sim_agents
 
 ROOT = Path(__file__).resolve().parents[1]
 

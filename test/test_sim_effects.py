@@ -17,8 +17,8 @@ from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, LinearThrustCurve
 from bpe_quadrotor_ros.control.trajectory import paper_flight, paper_s2
 from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams, RateSetpoint
 from bpe_quadrotor_ros.sim import vehicle
-from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams, RateSetpoint
 from bpe_quadrotor_ros.sim.simulator import (
     Desired,
     FormationController,

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bpe_quadrotor_ros import simulate_cli
+from bpe_quadrotor_ros.analysis import simulate as simulate_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,8 +40,8 @@ def test_s2_outputs_and_summary(s2_run: Path) -> None:
 def test_bad_config_is_one_line_error(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nagents: [\n")
-    proc = subprocess.run([sys.executable, "-m", "bpe_quadrotor_ros.simulate_cli", str(bad), "--out", str(tmp_path)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.analysis.simulate", str(bad), "--out", str(tmp_path)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "bad.yaml" in lines[0] and "Traceback" not in proc.stderr

@@ -152,7 +152,7 @@ def _write(tmp_path: Path, doc: dict) -> str:
 
 
 def test_mock_fleet_takes_the_spawn_points(ros_context: object, tmp_path: Path) -> None:
-    from bpe_quadrotor_ros.nodes.mock_fleet import read_fleet_parameters
+    from bpe_quadrotor_ros.mock.fleet_node import read_fleet_parameters
 
     doc = _doc()
     del doc["agents"][1]["spawn"]  # agent 2: under its slot
@@ -169,7 +169,7 @@ def test_mock_fleet_takes_the_spawn_points(ros_context: object, tmp_path: Path) 
 
 
 def test_mock_vehicle_takes_the_spawn_and_an_explicit_position_wins(ros_context: object, tmp_path: Path) -> None:
-    from bpe_quadrotor_ros.nodes.mock_vehicle import read_parameters
+    from bpe_quadrotor_ros.mock.vehicle_node import read_parameters
 
     path = _write(tmp_path, _doc())
     node = _node(ros_context, "mock_vehicle_3", id=3, config_file=path)

@@ -26,17 +26,24 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.nodes.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS
+from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS
 
 PACKAGE = "bpe_quadrotor_ros"
-NODES_PACKAGE = f"{PACKAGE}.nodes"
+# The module behind every executable of a flight (setup.py's console scripts name the same; test_install checks).
+EXECUTABLE_MODULES: dict[str, str] = {
+    "follower": f"{PACKAGE}.nodes.follower",
+    "leader": f"{PACKAGE}.nodes.leader",
+    "formation": f"{PACKAGE}.nodes.formation",
+    "mock_vehicle": f"{PACKAGE}.mock.vehicle_node",
+    "mock_fleet": f"{PACKAGE}.mock.fleet_node",
+}
 
 # ROS_DOMAIN_ID values that map to valid DDS ports on Linux (RTPS port rule with the default ephemeral range).
 DOMAIN_ID_MAX = 101
 # Largest port offset that keeps 14580 + (n - 1) + offset below 65536 for a generous formation size.
 PORT_OFFSET_MAX = 50_000
 
-# AMSL altitude [m] of the mock vehicle's floor (mavlink/autopilot.py Px4Params.origin_alt_m, PX4 SITL's default
+# AMSL altitude [m] of the mock vehicle's floor (mock/autopilot.py Px4Params.origin_alt_m, PX4 SITL's default
 # home). The controllers turn their take-off height into PX4's AMSL param7 with it (node_params home_amsl_m).
 MOCK_HOME_AMSL_M = 488.0
 
@@ -104,7 +111,7 @@ class ProcessSpec:
     Attributes:
         name: unique readable name (``mock_vehicle_2``, ``leader_1``, ``follower_3``, ``mock_fleet``,
             ``formation``), also its log file stem.
-        executable: console script / module name under ``bpe_quadrotor_ros.nodes``
+        executable: console script name, a key of :data:`EXECUTABLE_MODULES`
             (``mock_vehicle``, ``leader``, ``follower``, ``mock_fleet``, ``formation``).
         kind: ``"mock"`` (vehicles) or ``"controller"`` (leader and/or followers; its exit ends the mission).
         vehicle_ids: agent ids k (1 = leader) the process serves.
@@ -135,7 +142,7 @@ class ProcessSpec:
     @property
     def module(self) -> str:
         """Python module that runs it (``python -m <module>``)."""
-        return f"{NODES_PACKAGE}.{self.executable}"
+        return EXECUTABLE_MODULES[self.executable]
 
     def parameter_dict(self) -> dict[str, ParamValue]:
         """Parameters as a dict (what ``launch_ros.actions.Node(parameters=[...])`` takes)."""
@@ -181,7 +188,7 @@ class LaunchPlan:
         processes: mocks first (id order), then the controllers (leader first, followers in id order).
         env: environment variables to set in every child.
         layout: ``"fleet"`` or ``"per-vehicle"`` (see the module docstring).
-        clock: ``"real"`` (wall clock) or ``"lockstep"`` (the fleet owns simulated time, nodes/lockstep.py).
+        clock: ``"real"`` (wall clock) or ``"lockstep"`` (the fleet owns simulated time, ros/lockstep.py).
     """
 
     config_file: str

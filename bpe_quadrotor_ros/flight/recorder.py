@@ -38,7 +38,7 @@ from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, take_all
+from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
 # Poll period of the recorder's subscriptions [s]: ~10 Hz keeps the Python work per message small (one drain per
 # topic per poll) and the console status fresh.
@@ -350,7 +350,7 @@ def _never_called(_msg: Any) -> None:
 
 def mocap_topics(ids: Iterable[int]) -> list[tuple[str, str]]:
     """The motion-capture topics of vehicles ``ids`` with their types (ros_io.POSE_TOPIC / TWIST_TOPIC)."""
-    from bpe_quadrotor_ros.ros_io import POSE_TOPIC, TWIST_TOPIC, topic_for
+    from bpe_quadrotor_ros.ros.io import POSE_TOPIC, TWIST_TOPIC, topic_for
 
     out: list[tuple[str, str]] = []
     for k in ids:
@@ -387,7 +387,7 @@ class FlightMonitor:
         from rclpy.signals import SignalHandlerOptions
         from std_msgs.msg import String
 
-        from bpe_quadrotor_ros.ros_io import LATCHED_QOS, topic_for
+        from bpe_quadrotor_ros.ros.io import LATCHED_QOS, topic_for
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]  # as the children have it (read when the participant is
@@ -465,11 +465,11 @@ class FlightMonitor:
 
     def release_lockstep(self, ids: Sequence[int]) -> None:
         """Lockstep: tell the clock owner not to wait for the controllers of ``ids`` (their process ended), on
-        ``/lockstep/ack`` as a controller that stops does (nodes/lockstep.py). Not after ``close()``."""
+        ``/lockstep/ack`` as a controller that stops does (ros/lockstep.py). Not after ``close()``."""
         from std_msgs.msg import Int64MultiArray
 
-        from bpe_quadrotor_ros.nodes.lockstep import ACK_TOPIC, encode_ack
-        from bpe_quadrotor_ros.ros_io import LOCKSTEP_QOS
+        from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
+        from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC, encode_ack
 
         if self._ack_pub is None:
             self._ack_pub = self.node.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)

@@ -50,7 +50,7 @@ import numpy as np
 
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
-from bpe_quadrotor_ros.ros_io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
+from bpe_quadrotor_ros.ros.io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
 
 FINAL_WINDOW_S = 1.0
 CONVERGENCE_PLOT_S = 6.0  # Fig. 9 is drawn over the first this many seconds of the formation [s] (the convergence)
@@ -556,7 +556,7 @@ def snapshot_times(config: Any, duration_s: float, most: int = 5) -> list[float]
 def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -> list[Path]:
     """The paper's experiment figures from the recording (see the module docstring): ``paths_3d.png``,
     ``errors.png`` and ``collision_vs_distance.png``."""
-    from bpe_quadrotor_ros import plotting
+    from bpe_quadrotor_ros.analysis import plotting
 
     written: list[Path] = []
     ids = [int(a.id) for a in config.agents]

@@ -37,7 +37,7 @@ from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.cpu import CpuSampler
 from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, ProcessSpec
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
-from bpe_quadrotor_ros.nodes.lockstep import CLOCK_LOCKSTEP
+from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP
 
 # Default range the runner picks a domain id from (tests use 80-89 explicitly; other suites use other ranges).
 AUTO_DOMAIN_IDS = tuple(range(90, 100))

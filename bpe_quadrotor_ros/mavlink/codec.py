@@ -3,17 +3,20 @@
 :class:`MavlinkCodec` encodes what the link sends (HEARTBEAT, SET_ATTITUDE_TARGET, COMMAND_LONG, ODOMETRY,
 VISION_POSITION_ESTIMATE) and parses what it receives, robustly (malformed bytes become ``BAD_DATA`` records,
 never exceptions). The helpers decode a PX4 HEARTBEAT, look PX4 modes up by name, check a rate/thrust setpoint
-and map message names to ids; they are pure and tested without sockets. pymavlink's PyPI definitions lag
-upstream MAVLink (docs/px4.md section 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
+and map message names to ids; they are pure and tested without sockets.
+The framing functions (:func:`frame_v2`, :func:`parse_datagram`, :func:`well_formed`) are shared by the link, the
+signing gateway and the mock autopilot. pymavlink's PyPI definitions lag upstream MAVLink (docs/px4.md section
+10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
 """
 
 from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -23,9 +26,10 @@ from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.signing import Signer
+from bpe_quadrotor_ros.mavlink.signing import IFLAG_SIGNED, Signer
 
 MavMessage = Any  # pymavlink message objects are dynamically typed
+MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
 
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_FRD = 12
@@ -275,3 +279,73 @@ class MavlinkCodec:
 
 # ----------------------------------------------------------------------------------------------------------------
 # Transports
+
+
+# MAVLink 2 header: magic 0xFD, payload length, incompat and compat flags, sequence, system, component, 24-bit msgid.
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_MCRF4XX: Callable[[bytes, int], int] | None = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's, if pymavlink has it
+
+
+def _payload_only(mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
+    """Stands in for ``MAVLink_message._pack``: hands back the payload the generated ``pack()`` built."""
+    return payload
+
+
+def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int, signer: Signer | None = None) -> bytes:
+    """MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
+
+    pymavlink's generated ``pack()`` of each message builds the payload and hands it to ``_pack``, which then
+    spends most of the time on header objects and copies; here the payload comes from the generated code (the field
+    order and arrays stay pymavlink's) and the framing is done at once: trailing zero bytes cut (MAVLink 2, at least
+    one byte kept), header, CRC-16/MCRF4XX over header and payload plus the message's CRC_EXTRA.
+
+    Args:
+        msg: a pymavlink message object.
+        seq: sequence number 0..255.
+        system_id: source system id.
+        component_id: source component id.
+        signer: sign the frame (incompat flag 0x01 under the CRC, 13 signature bytes after it); None: unsigned.
+
+    Raises:
+        struct.error: a field does not fit its wire type (the caller guards).
+    """
+    msg._pack = _payload_only  # an instance attribute shadows the method
+    try:
+        payload: bytes = msg.pack(None)
+    finally:
+        del msg._pack
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    mid = msg.get_msgId()  # not msg.id: BATTERY_STATUS has a field called id
+    flags = IFLAG_SIGNED if signer is not None else 0
+    frame = (_V2_HEADER.pack(0xFD, len(payload), flags, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16)
+             + payload)
+    checked = frame[1:] + bytes((type(msg).crc_extra,))
+    crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
+    frame += _CRC.pack(crc)
+    return frame if signer is None else frame + signer.signature(frame)
+
+
+def new_parser() -> mavlink2.MAVLink:
+    """A robust MAVLink 1/2 parser (bad bytes give BAD_DATA messages instead of exceptions)."""
+    p = mavlink2.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
+def parse_datagram(data: bytes) -> list[MAVLinkMessage]:
+    """Messages of one UDP datagram. A fresh parser per datagram: UDP MAVLink carries whole frames, and a
+    garbage prefix (e.g. a stray 0xFD with a long length) must not swallow the next datagram's frames."""
+    out = new_parser().parse_buffer(data)
+    return list(out) if out else []
+
+
+def well_formed(msgs: list[MAVLinkMessage]) -> bool:
+    """True if ``msgs`` (one datagram's) hold a real message: a known type whose CRC checked. BAD_DATA (bad CRC,
+    bad bytes) and UNKNOWN_<id> (no CRC_EXTRA known, so the CRC was never checked) do not count; a truncated frame
+    gives no message at all."""
+    for m in msgs:
+        kind = m.get_type()
+        if kind != "BAD_DATA" and not kind.startswith("UNKNOWN"):
+            return True
+    return False

@@ -9,9 +9,9 @@ what it reads (MAV_CMD_SET_MESSAGE_INTERVAL, ``stream_rates_hz``).
 
 Layers: :mod:`~bpe_quadrotor_ros.mavlink.endpoint` (connection strings, UDP/TCP/serial transports),
 :mod:`~bpe_quadrotor_ros.mavlink.codec` (pymavlink frames, decoding helpers without I/O),
-:mod:`~bpe_quadrotor_ros.mavlink.session` (the thread-free protocol state machine: heartbeats, commands, retries, stream
-rates, with the time passed in). This module is the thread-safe shell around them; it re-exports their public
-names, so ``from bpe_quadrotor_ros.mavlink.link import ...`` keeps working.
+:mod:`~bpe_quadrotor_ros.supervision.link_session` (the thread-free protocol state machine: heartbeats, commands,
+retries, stream rates, with the time passed in). This module is the thread-safe shell around them; it re-exports
+their public names, so ``from bpe_quadrotor_ros.mavlink.link import ...`` keeps working.
 
 Threads: one reader thread parses incoming bytes and feeds the session under a lock; one ticker thread runs
 :meth:`LinkSession.service` when something is due (our next HEARTBEAT, a command deadline, the vehicle's heartbeat
@@ -61,7 +61,8 @@ from bpe_quadrotor_ros.mavlink.endpoint import (
     open_transport,
     parse_endpoint,
 )
-from bpe_quadrotor_ros.mavlink.session import (
+from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict
+from bpe_quadrotor_ros.supervision.link_session import (
     DEFAULT_STREAM_RATES_HZ,
     IN_PROGRESS_TIMEOUT_S,
     NOTHING,
@@ -74,7 +75,6 @@ from bpe_quadrotor_ros.mavlink.session import (
     Update,
     stream_plan,
 )
-from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict
 
 __all__ = [
     "DEFAULT_SERIAL_BAUD",

@@ -34,7 +34,7 @@ from collections.abc import Callable, Sequence
 from types import FrameType
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.mavlink.autopilot import parse_datagram
+from bpe_quadrotor_ros.mavlink.codec import parse_datagram
 from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict, read_key_file, sign_v2_frame
 
 CLIENT_HOST = "127.0.0.1"  # the client side is local only: whoever reaches it gets frames signed

@@ -8,7 +8,7 @@ them at once, each streaming its last setpoint while it waits for PX4's acknowle
 
 A stop signal always ends the process: if the main thread is stuck (a blocked or starved tick) and has not begun its
 shutdown within ``lifecycle.STOP_GRACE_S`` of the signal, a watchdog thread leaves the vehicles safe itself, the same
-way, and ends the process (:class:`~bpe_quadrotor_ros.nodes.lifecycle.StopWatchdog`).
+way, and ends the process (:class:`~bpe_quadrotor_ros.ros.lifecycle.StopWatchdog`).
 
 Exit codes: 0 every mission completed (or stopped by a signal with the vehicles left safe), 1 a mission ended on
 the safe path or an unexpected error, 2 bad parameters, experiment file or endpoint at start-up (one line).
@@ -36,8 +36,8 @@ from bpe_quadrotor_ros.nodes.agent_node import (
     AgentNode,
     make_agent,
 )
-from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
+from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
 

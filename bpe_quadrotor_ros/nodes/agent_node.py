@@ -61,7 +61,21 @@ from bpe_quadrotor_ros.control.law import (
 from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.health import (
+from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.nodes.link_protocol import (
+    FailedCommand,
+    LinkFactory,
+    PendingLike,
+    VehicleLinkLike,
+    default_link_factory,
+)
+from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
+from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
+from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stamp_to_sec
+from bpe_quadrotor_ros.ros.params import NodeParams, expand, read_params, updated_gains
+from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.supervision.health import (
     STATE_PERIOD_S,
     PeerState,
     Verdict,
@@ -70,8 +84,7 @@ from bpe_quadrotor_ros.health import (
     peer_verdict,
     watched_ids,
 )
-from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mission import (
+from bpe_quadrotor_ros.supervision.mission import (
     PHASE_CODES,
     Command,
     CommandFeedback,
@@ -89,19 +102,6 @@ from bpe_quadrotor_ros.mission import (
     inside_box,
     shutdown_command,
 )
-from bpe_quadrotor_ros.node_params import NodeParams, expand, read_params, updated_gains
-from bpe_quadrotor_ros.nodes.link_protocol import (
-    FailedCommand,
-    LinkFactory,
-    PendingLike,
-    VehicleLinkLike,
-    default_link_factory,
-)
-from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
-from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
-from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
-from bpe_quadrotor_ros.ros_io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stamp_to_sec
 
 __all__ = [
     "EXIT_CONFIG", "EXIT_FAILED", "EXIT_OK", "TERMS_FIELDS", "AgentNode", "FollowerNode", "LeaderNode",

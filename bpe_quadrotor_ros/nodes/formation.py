@@ -33,11 +33,11 @@ from rclpy.parameter import Parameter
 
 from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 from bpe_quadrotor_ros.nodes.agent_host import run_agents
 from bpe_quadrotor_ros.nodes.agent_node import FLUSH_TIMEOUT_S, AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
+from bpe_quadrotor_ros.ros.params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 
 HOST_NAME = "formation"
 # The host node's own parameters: name -> (default, description); None declares an unset int array.
@@ -122,7 +122,7 @@ class FormationHost(Node):
 
     def _start_lockstep(self, by_period: dict[float, list[AgentNode]]) -> None:
         """Simulated time (use_sim_time): every agent reads the host's clock, and each tick answers the clock
-        owner on /lockstep/ack (nodes/lockstep.py).
+        owner on /lockstep/ack (ros/lockstep.py).
 
         Raises:
             ConfigError: the agents have different control rates (the clock owner waits at one period).

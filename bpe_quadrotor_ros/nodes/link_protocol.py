@@ -13,7 +13,7 @@ from typing import Protocol
 from bpe_quadrotor_ros.config import AgentConfig
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.node_params import NodeParams
+from bpe_quadrotor_ros.ros.params import NodeParams
 
 
 class LinkStatusLike(Protocol):

@@ -1,4 +1,4 @@
-"""The controllers' side of lockstep (nodes/lockstep.py): tick a process's vehicles, then answer the clock owner.
+"""The controllers' side of lockstep (ros/lockstep.py): tick a process's vehicles, then answer the clock owner.
 
 Both shapes of controller process answer the same way: the ``formation`` host for every vehicle it hosts, and a
 ``follower`` / ``leader`` process (the per-vehicle layout, or a controller on its own computer) for its one vehicle.
@@ -21,8 +21,8 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Int64MultiArray
 
-from bpe_quadrotor_ros.nodes.lockstep import ACK_TOPIC, encode_ack
-from bpe_quadrotor_ros.ros_io import LOCKSTEP_QOS
+from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
+from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC, encode_ack
 
 
 class _Params(Protocol):

@@ -19,10 +19,10 @@ from rclpy.node import Node
 
 from bpe_quadrotor_ros.control.geometry import bearing
 from bpe_quadrotor_ros.control.validate import FloatArray
-from bpe_quadrotor_ros.mission import stale_ids
-from bpe_quadrotor_ros.node_params import NodeParams, expand
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
-from bpe_quadrotor_ros.ros_io import SENSOR_QOS, bearing_to_ned, pose_to_ned, twist_to_ned
+from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_to_ned, twist_to_ned
+from bpe_quadrotor_ros.ros.params import NodeParams, expand
+from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.supervision.mission import stale_ids
 
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
 

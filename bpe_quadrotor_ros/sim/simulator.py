@@ -27,7 +27,7 @@ from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim import vehicle
-from bpe_quadrotor_ros.sim.mock_model import STEP_TOL
+from bpe_quadrotor_ros.sim.vehicle import STEP_TOL
 
 
 class TrajectoryLike(Protocol):
@@ -639,7 +639,7 @@ def vehicle_clock_phase(options: SimOptions) -> float:
 
 def physics_grid(stops: FloatArray, dt: float) -> FloatArray:
     """The mock's physics steps through increasing ``stops`` [s]: each span between two consecutive stops in the
-    fewest equal steps no longer than ``dt`` (``mock_model.substeps``, as ``MockModel.advance_to`` flies the span
+    fewest equal steps no longer than ``dt`` (``mock.model.substeps``, as ``MockModel.advance_to`` flies the span
     from one loop time to the next); the stops are grid points, bit for bit."""
     s = np.asarray(stops, dtype=np.float64)
     if s.ndim != 1 or s.size == 0 or np.any(np.diff(s) <= 0.0):

@@ -93,6 +93,10 @@ def translational_accel(R: FloatArray, thrust: FloatArray, mass: float, force: F
 # arrays; below it, row loops on plain floats, which cost ~1 us per row and nothing per call where numpy costs
 # microseconds per call. Measured on the project's 2-core machine (scripts/bench_sim.py): the two break even between
 # 6 and 10 vehicles; S2 (4 agents) stays on the rows, the 48-agent tree runs several times faster on arrays.
+# A span within this fraction of a step of a whole number of steps takes that number (the mock's advance_to,
+# the simulator's held steps): float sums
+# of loop periods never add a sliver step.
+STEP_TOL = 1e-6
 VECTORISE_FROM = 8
 
 

@@ -38,7 +38,7 @@ LATCHED_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
-# Lockstep answers (nodes/lockstep.py): every one counts, a late-joining clock owner still gets the last ones.
+# Lockstep answers (ros/lockstep.py): every one counts, a late-joining clock owner still gets the last ones.
 LOCKSTEP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,

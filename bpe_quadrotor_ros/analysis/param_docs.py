@@ -27,7 +27,7 @@ def _default_text(value: Any) -> str:
 
 def agent_rows() -> list[Row]:
     """Rows of the follower/leader table (``node_params.PARAMETERS``)."""
-    from bpe_quadrotor_ros.node_params import PARAMETERS
+    from bpe_quadrotor_ros.ros.params import PARAMETERS
 
     rows = []
     for spec in PARAMETERS:
@@ -49,13 +49,13 @@ def table_rows(table: dict[str, tuple[Any, str]]) -> list[Row]:
 
 
 def _mock_vehicle() -> list[Row]:
-    from bpe_quadrotor_ros.nodes.mock_vehicle import PARAMETERS
+    from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS
 
     return table_rows(PARAMETERS)
 
 
 def _mock_fleet() -> list[Row]:
-    from bpe_quadrotor_ros.nodes.mock_fleet import PARAMETERS
+    from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS
 
     return table_rows(PARAMETERS)
 

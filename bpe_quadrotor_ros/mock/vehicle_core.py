@@ -2,10 +2,10 @@
 
 :class:`MockVehicleCore` is what one ``mock_vehicle`` process did per loop iteration, with the time passed in, so
 that ``mock_vehicle`` (one vehicle) and ``mock_fleet`` (every vehicle of an experiment, one process) run the
-same code and cannot drift apart. It owns a :class:`~bpe_quadrotor_ros.mavlink.autopilot.MockAutopilot` (PX4's
-MAVLink behaviour, docs/px4.md section 11) and its :class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`
+same code and cannot drift apart. It owns a :class:`~bpe_quadrotor_ros.mock.autopilot.MockAutopilot` (PX4's
+MAVLink behaviour, docs/px4.md section 11) and its :class:`~bpe_quadrotor_ros.mock.model.MockModel`
 (physics in steps of at most 1 / physics_hz that land on every loop time); it reads no clock, opens no socket and
-knows no ROS. The caller moves the datagrams (:class:`~bpe_quadrotor_ros.mavlink.autopilot.UdpAutopilotEndpoint`)
+knows no ROS. The caller moves the datagrams (:class:`~bpe_quadrotor_ros.mock.udp.UdpAutopilotEndpoint`)
 and publishes the motion-capture samples (``ros_io`` turns them into ENU/FLU messages).
 """
 
@@ -22,9 +22,11 @@ import numpy as np
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, MAVLinkMessage, MockAutopilot, Px4Params
+from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage
 from bpe_quadrotor_ros.mavlink.signing import Signer
-from bpe_quadrotor_ros.sim.mock_model import MockModel, MockModelParams
+from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot
+from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
+from bpe_quadrotor_ros.mock.px4_params import Px4Params
 
 # Reported when the model had to jump its clock (the caller fell more than MAX_CATCH_UP_S behind).
 PHYSICS_BEHIND = "physics fell behind real time; skipped time"

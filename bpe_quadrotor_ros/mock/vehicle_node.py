@@ -3,15 +3,15 @@
 One process per vehicle id k. It behaves like PX4 SITL instance k-1 on the offboard/API link (system id k, binds UDP
 127.0.0.1:14580+k-1+offset, sends to 14540+k-1+offset, then to whoever spoke first; docs/px4.md section 11)
 and publishes the vehicle's pose and twist as a motion-capture arena would (REP 103 ENU/FLU, frame "world").
-It is :mod:`~bpe_quadrotor_ros.nodes.mock_fleet` with one vehicle: the same per-vehicle core
-(:class:`~bpe_quadrotor_ros.mavlink.mock_core.MockVehicleCore`) and the same executor-less deadline loop; only the
+It is :mod:`~bpe_quadrotor_ros.mock.fleet_node` with one vehicle: the same per-vehicle core
+(:class:`~bpe_quadrotor_ros.mock.vehicle_core.MockVehicleCore`) and the same executor-less deadline loop; only the
 parameters differ (``id``, and this vehicle's ``initial_position`` / ``initial_yaw_deg``).
 
 Topics out:
     ``/vehicle{id}/mocap/pose``  geometry_msgs/PoseStamped   position ENU [m], orientation FLU->ENU, SENSOR_QOS
     ``/vehicle{id}/mocap/twist`` geometry_msgs/TwistStamped  linear ENU [m/s], angular FLU body [rad/s], SENSOR_QOS
 
-Run: ``python -m bpe_quadrotor_ros.nodes.mock_vehicle --ros-args -p id:=1`` (installed as ``mock_vehicle``).
+Run: ``python -m bpe_quadrotor_ros.mock.vehicle_node --ros-args -p id:=1`` (installed as ``mock_vehicle``).
 SIGINT / SIGTERM end it cleanly with exit code 0. Parameters: see :data:`PARAMETERS`.
 """
 
@@ -25,8 +25,7 @@ from typing import Any
 from rclpy.node import Node
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.nodes.lifecycle import peek_id
-from bpe_quadrotor_ros.nodes.mock_fleet import (
+from bpe_quadrotor_ros.mock.fleet_node import (
     COMMON_PARAMETERS,
     MockFleetNode,
     MockFleetParams,
@@ -38,6 +37,7 @@ from bpe_quadrotor_ros.nodes.mock_fleet import (
     run_node,
     vehicle_spec,
 )
+from bpe_quadrotor_ros.ros.lifecycle import peek_id
 
 _PER_VEHICLE: ParamTable = {
     "initial_position": (None, "start position [x, y] [m, NED] on the floor; unset: from config_file (the "

@@ -1,41 +1,34 @@
-"""The mock vehicle's MAVLink side: a PX4-like autopilot state machine and its UDP transport.
+"""The mock vehicle's autopilot: a PX4-like MAVLink state machine (pure: no I/O, no clock).
 
 :class:`MockAutopilot` imitates PX4 SITL instance ``k-1`` on its offboard/API link (docs/px4.md section 11,
 details in sections 1-8): HEARTBEAT contents and boot mode, arming rules and the pre-flight disarm timeout,
 offboard entry only with a live setpoint stream, COMMAND_ACKs with the results PX4 gives, takeoff / hold / land /
 RTL, the offboard-loss failsafe, telemetry at PX4's onboard-link default rates, SET_MESSAGE_INTERVAL,
-REQUEST_MESSAGE and AUTOPILOT_VERSION. It does no I/O and reads no clock: :meth:`MockAutopilot.handle` and
-:meth:`MockAutopilot.tick` take the time as an argument and return the messages to send, :meth:`MockAutopilot.pack`
-frames them; :meth:`MockAutopilot.setpoint` says what the physics
-(:class:`~bpe_quadrotor_ros.sim.mock_model.MockModel`) flies now.
-
-:class:`UdpAutopilotEndpoint` is the transport (this module's only I/O): a non-blocking socket bound to
-127.0.0.1:autopilot_port that sends to 127.0.0.1:client_port until the first well-formed MAVLink frame arrives,
-then to that frame's sender (PX4's partner latching; a later well-formed sender takes over). Datagrams without a
-well-formed frame are junk: counted, logged once, never answered, and they never choose the partner. MAVLink 2
-out; MAVLink 1 and 2 in.
+REQUEST_MESSAGE, AUTOPILOT_VERSION and the parameter protocol over :mod:`bpe_quadrotor_ros.mock.px4_params`.
+:meth:`MockAutopilot.handle` and :meth:`MockAutopilot.tick` take the time as an argument and return the messages
+to send, :meth:`MockAutopilot.pack` frames them; :meth:`MockAutopilot.setpoint` says what the physics
+(:class:`~bpe_quadrotor_ros.mock.model.MockModel`) flies now. The UDP transport is
+:mod:`bpe_quadrotor_ros.mock.udp`.
 """
 
 from __future__ import annotations
 
 import math
-import socket
-import struct
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
-from typing import Any, TypeAlias
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.geometry import euler_zyx, quat_wxyz_to_rotmat, rotmat_to_quat_wxyz
 from bpe_quadrotor_ros.control.validate import FloatArray
-from bpe_quadrotor_ros.errors import ConfigError, LinkError
+from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage, frame_v2
 from bpe_quadrotor_ros.mavlink.px4 import MODES, Px4Mode
-from bpe_quadrotor_ros.mavlink.signing import IFLAG_SIGNED, Signer, Throttle, Verdict
-from bpe_quadrotor_ros.sim.mock_model import (
+from bpe_quadrotor_ros.mavlink.signing import Signer
+from bpe_quadrotor_ros.mock.model import (
     MAX_RATE,
     AttitudeSetpoint,
     IdleSetpoint,
@@ -44,12 +37,17 @@ from bpe_quadrotor_ros.sim.mock_model import (
     RateSetpoint,
     Setpoint,
 )
-
-MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
+from bpe_quadrotor_ros.mock.px4_params import (
+    INT_TO_OBL_ACT,
+    OBL_ACT_TO_INT,
+    PARAM_TABLE,
+    Px4Params,
+    float_as_int32,
+    int32_as_float,
+)
 
 EARTH_RADIUS = 6378137.0  # [m] WGS-84 equatorial radius (flat-earth map around the geodetic origin)
 INT32_MAX = 2147483647
-OFFBOARD_LOSS_ACTIONS = ("RTL", "HOLD", "LAND")
 TAKEOFF_ACCEPT = 0.15  # [m] altitude error at which TAKEOFF counts as done (PX4: NAV_ACC_RAD-like acceptance)
 RTL_ACCEPT = 0.2  # [m] acceptance of the RTL climb / return legs
 REJECT_LOG_PERIOD_S = 10.0  # [s] at most one log line per rejection cause in this period (signing)
@@ -122,73 +120,6 @@ class LogOnce:
         return True
 
 
-@dataclass(frozen=True)
-class Px4Params:
-    """The PX4 parameters the mock honours, with PX4's defaults (docs/px4.md sections 4-6).
-
-    Attributes:
-        COM_OF_LOSS_T: offboard-signal timeout [s].
-        offboard_loss_action: visible fallback on offboard loss, "RTL" | "HOLD" | "LAND". Headless PX4
-            (no RC) with COM_OBL_RC_ACT = 0 ends in RTL (section 4), hence the default.
-        MIS_TAKEOFF_ALT: takeoff altitude above home [m] when the command gives none.
-        COM_DISARM_LAND: auto-disarm delay after landing [s].
-        COM_DISARM_PRFLT: auto-disarm delay when armed but never taken off [s]; <= 0 disables.
-        RTL_RETURN_ALT: RTL return height above home [m] (PX4's 60 m default is for outdoors; the mock is for an
-            indoor arena).
-        MPC_LAND_SPEED: descent speed of LAND [m/s].
-        origin_lat_deg: latitude [deg] of the local NED origin (PX4 SITL's default location).
-        origin_lon_deg: longitude [deg] of the local NED origin.
-        origin_alt_m: AMSL altitude [m] of the local NED origin (the floor).
-    """
-
-    COM_OF_LOSS_T: float = 1.0
-    offboard_loss_action: str = "RTL"
-    MIS_TAKEOFF_ALT: float = 2.5
-    COM_DISARM_LAND: float = 2.0
-    COM_DISARM_PRFLT: float = 10.0
-    RTL_RETURN_ALT: float = 2.5
-    MPC_LAND_SPEED: float = 0.7
-    origin_lat_deg: float = 47.397742
-    origin_lon_deg: float = 8.545594
-    origin_alt_m: float = 488.0
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name != "offboard_loss_action" and not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ConfigError(f"{f.name}: must be a finite number, got {v!r}")
-        if self.offboard_loss_action not in OFFBOARD_LOSS_ACTIONS:
-            raise ConfigError(
-                f"offboard_loss_action: must be one of {OFFBOARD_LOSS_ACTIONS}, got {self.offboard_loss_action!r}"
-            )
-        for name in ("COM_OF_LOSS_T", "MIS_TAKEOFF_ALT", "COM_DISARM_LAND", "RTL_RETURN_ALT", "MPC_LAND_SPEED"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)!r}")
-
-
-# PX4 parameter protocol view of Px4Params (name -> (field, MAV_PARAM_TYPE)); REAL32 = 9, INT32 = 6.
-_PARAM_TABLE: dict[str, tuple[str, int]] = {
-    "COM_OF_LOSS_T": ("COM_OF_LOSS_T", 9),
-    "COM_OBL_RC_ACT": ("offboard_loss_action", 6),
-    "MIS_TAKEOFF_ALT": ("MIS_TAKEOFF_ALT", 9),
-    "COM_DISARM_LAND": ("COM_DISARM_LAND", 9),
-    "COM_DISARM_PRFLT": ("COM_DISARM_PRFLT", 9),
-    "RTL_RETURN_ALT": ("RTL_RETURN_ALT", 9),
-    "MPC_LAND_SPEED": ("MPC_LAND_SPEED", 9),
-}
-_OBL_ACT_TO_INT = {"RTL": 3, "LAND": 4, "HOLD": 5}  # COM_OBL_RC_ACT enum values (failsafe.h)
-_INT_TO_OBL_ACT = {v: k for k, v in _OBL_ACT_TO_INT.items()}
-
-
-def _int32_as_float(v: int) -> float:
-    """PX4 sends INT32 parameters bytewise in the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
-    return float(np.frombuffer(np.int32(v).tobytes(), dtype=np.float32)[0])
-
-
-def _float_as_int32(v: float) -> int:
-    return int(np.frombuffer(np.float32(v).tobytes(), dtype=np.int32)[0])
-
-
 def _finite(x: float) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x)
 
@@ -247,76 +178,6 @@ def decode_set_mode(base_mode: float, main: float, sub: float) -> tuple[Px4Mode 
             return _auto_mode(s), True
         return None, False
     return None, True
-
-
-# MAVLink 2 header: magic 0xFD, payload length, incompat and compat flags, sequence, system, component, 24-bit msgid.
-_V2_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-_MCRF4XX: Callable[[bytes, int], int] | None = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's, if pymavlink has it
-
-
-def _payload_only(mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool = False) -> bytes:
-    """Stands in for ``MAVLink_message._pack``: hands back the payload the generated ``pack()`` built."""
-    return payload
-
-
-def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int, signer: Signer | None = None) -> bytes:
-    """MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
-
-    pymavlink's generated ``pack()`` of each message builds the payload and hands it to ``_pack``, which then
-    spends most of the time on header objects and copies; here the payload comes from the generated code (the field
-    order and arrays stay pymavlink's) and the framing is done at once: trailing zero bytes cut (MAVLink 2, at least
-    one byte kept), header, CRC-16/MCRF4XX over header and payload plus the message's CRC_EXTRA.
-
-    Args:
-        msg: a pymavlink message object.
-        seq: sequence number 0..255.
-        system_id: source system id.
-        component_id: source component id.
-        signer: sign the frame (incompat flag 0x01 under the CRC, 13 signature bytes after it); None: unsigned.
-
-    Raises:
-        struct.error: a field does not fit its wire type (the caller guards).
-    """
-    msg._pack = _payload_only  # an instance attribute shadows the method
-    try:
-        payload: bytes = msg.pack(None)
-    finally:
-        del msg._pack
-    payload = payload.rstrip(b"\x00") or payload[:1]
-    mid = msg.get_msgId()  # not msg.id: BATTERY_STATUS has a field called id
-    flags = IFLAG_SIGNED if signer is not None else 0
-    frame = (_V2_HEADER.pack(0xFD, len(payload), flags, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16)
-             + payload)
-    checked = frame[1:] + bytes((type(msg).crc_extra,))
-    crc = _MCRF4XX(checked, 0xFFFF) if _MCRF4XX is not None else mavlink2.x25crc(checked).crc
-    frame += _CRC.pack(crc)
-    return frame if signer is None else frame + signer.signature(frame)
-
-
-def new_parser() -> mavlink2.MAVLink:
-    """A robust MAVLink 1/2 parser (bad bytes give BAD_DATA messages instead of exceptions)."""
-    p = mavlink2.MAVLink(None)
-    p.robust_parsing = True
-    return p
-
-
-def parse_datagram(data: bytes) -> list[MAVLinkMessage]:
-    """Messages of one UDP datagram. A fresh parser per datagram: UDP MAVLink carries whole frames, and a
-    garbage prefix (e.g. a stray 0xFD with a long length) must not swallow the next datagram's frames."""
-    out = new_parser().parse_buffer(data)
-    return list(out) if out else []
-
-
-def well_formed(msgs: list[MAVLinkMessage]) -> bool:
-    """True if ``msgs`` (one datagram's) hold a real message: a known type whose CRC checked. BAD_DATA (bad CRC,
-    bad bytes) and UNKNOWN_<id> (no CRC_EXTRA known, so the CRC was never checked) do not count; a truncated frame
-    gives no message at all."""
-    for m in msgs:
-        kind = m.get_type()
-        if kind != "BAD_DATA" and not kind.startswith("UNKNOWN"):
-            return True
-    return False
 
 
 class MockAutopilot:
@@ -899,7 +760,7 @@ class MockAutopilot:
             self.log(f"{msg.get_type()} for another system/component ignored",
                      f"target {msg.target_system}/{msg.target_component}")
             return []
-        names = list(_PARAM_TABLE)
+        names = list(PARAM_TABLE)
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             return [self._param_value(n) for n in names]
@@ -909,17 +770,17 @@ class MockAutopilot:
             if msg.param_index < len(names):
                 return [self._param_value(names[msg.param_index])]
             return []
-        if pid not in _PARAM_TABLE:
+        if pid not in PARAM_TABLE:
             self.log("unknown parameter", pid)
             return []
         if kind == "PARAM_SET":
-            fname, ptype = _PARAM_TABLE[pid]
+            fname, ptype = PARAM_TABLE[pid]
             value = float(msg.param_value)
             try:
                 if ptype == 6:
-                    action = _INT_TO_OBL_ACT.get(_float_as_int32(value))
+                    action = INT_TO_OBL_ACT.get(float_as_int32(value))
                     if action is None:
-                        raise ConfigError(f"COM_OBL_RC_ACT: the mock supports {_OBL_ACT_TO_INT}")
+                        raise ConfigError(f"COM_OBL_RC_ACT: the mock supports {OBL_ACT_TO_INT}")
                     self.params = replace(self.params, offboard_loss_action=action)
                 else:
                     changes: dict[str, Any] = {fname: value}
@@ -929,12 +790,12 @@ class MockAutopilot:
         return [self._param_value(pid)]
 
     def _param_value(self, name: str) -> MAVLinkMessage:
-        fname, ptype = _PARAM_TABLE[name]
+        fname, ptype = PARAM_TABLE[name]
         if ptype == 6:
-            value = _int32_as_float(_OBL_ACT_TO_INT[self.params.offboard_loss_action])
+            value = int32_as_float(OBL_ACT_TO_INT[self.params.offboard_loss_action])
         else:
             value = float(getattr(self.params, fname))
-        names = list(_PARAM_TABLE)
+        names = list(PARAM_TABLE)
         return self.mav.param_value_encode(name.encode(), value, ptype, len(names), names.index(name))
 
     # --- telemetry builders -----------------------------------------------------------------------------
@@ -1024,143 +885,3 @@ class MockAutopilot:
     def _autopilot_version(self, now: float) -> MAVLinkMessage:
         return self.mav.autopilot_version_encode(_CAPABILITIES, _SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                  0, 0, self.system_id)
-
-
-class UdpAutopilotEndpoint:
-    """PX4's UDP link for one mock: bound to ``host:autopilot_port``, sends to ``host:client_port`` until the first
-    well-formed MAVLink frame arrives, then to that frame's sender (partner latching, docs/px4.md section 1); a
-    well-formed frame from another address later takes over, as in PX4.
-
-    Only a datagram holding at least one well-formed frame (:func:`well_formed`) may choose or change the partner.
-    Any other datagram (garbage, a bad CRC, a truncated frame) is junk: counted in ``rx_junk``, logged once, and its
-    sender is never answered.
-
-    With a ``signer`` (MAVLink 2 signing, docs/px4.md section 12) every message is checked: unsigned, badly signed
-    and replayed ones are dropped before the autopilot sees them (counted in ``rx_rejected`` and per cause in
-    ``signer.counts``, logged at most every ``REJECT_LOG_PERIOD_S`` per cause), except PX4's accept-unsigned list
-    (HEARTBEAT, RADIO_STATUS), which passes on as in PX4. Only a validly signed frame may choose the partner.
-
-    Args:
-        autopilot_port: local UDP port (PX4: 14580 + instance).
-        client_port: initial remote port (PX4: 14540 + instance).
-        host: address to bind and send to (localhost only).
-        log: log-once sink for transport trouble.
-        signer: check incoming signatures with this signer (the autopilot's); None: no signing.
-        clock: monotonic clock [s] of the throttled rejection log.
-
-    Raises:
-        LinkError: the port cannot be bound (e.g. another mock uses it).
-    """
-
-    def __init__(self, autopilot_port: int, client_port: int, host: str = "127.0.0.1",
-                 log: LogOnce | None = None, signer: Signer | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.log = log if log is not None else LogOnce()
-        self.signer = signer
-        self.rx_rejected = 0  # messages dropped by the signing check
-        self._throttle = Throttle(REJECT_LOG_PERIOD_S, clock)
-        self.partner: tuple[str, int] = (host, int(client_port))
-        self.latched = False
-        self.rx_datagrams = 0
-        self.rx_junk = 0  # datagrams without a well-formed MAVLink frame
-        self.tx_datagrams = 0
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self._sock.bind((host, int(autopilot_port)))
-        except (OSError, OverflowError) as exc:  # in use; or a port past 65535
-            self._sock.close()
-            raise LinkError(f"autopilot_port: cannot bind UDP {host}:{autopilot_port} ({exc})") from None
-        self._sock.setblocking(False)
-
-    def fileno(self) -> int:
-        """The socket's file descriptor (to poll many endpoints with one system call)."""
-        return self._sock.fileno()
-
-    @property
-    def local_address(self) -> tuple[str, int]:
-        """The bound (host, port)."""
-        addr = self._sock.getsockname()
-        return str(addr[0]), int(addr[1])
-
-    def receive(self, max_datagrams: int = 64) -> list[MAVLinkMessage]:
-        """All messages of the datagrams waiting now (never blocks); garbage is dropped and logged once."""
-        out: list[MAVLinkMessage] = []
-        for _ in range(max_datagrams):
-            try:
-                data, addr = self._sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ICMP port unreachable reported on a later recv
-                self.log("UDP receive error", repr(exc))
-                break
-            self.rx_datagrams += 1
-            sender = (str(addr[0]), int(addr[1]))
-            try:
-                msgs = parse_datagram(data)
-            except Exception as exc:  # noqa: BLE001 - pymavlink must never take the vehicle down
-                self.log("MAVLink parser error", repr(exc))
-                msgs = []
-            if not well_formed(msgs):
-                self.rx_junk += 1
-                self.log("datagram without a well-formed MAVLink frame ignored (no latching, no reply)",
-                         f"{len(data)} bytes from {sender[0]}:{sender[1]}")
-            elif self.signer is not None:
-                msgs, signed = self._check_signatures(msgs, sender)
-                if signed:  # only a validly signed frame chooses whom the vehicle answers
-                    self.latch(sender)
-            else:
-                self.latch(sender)
-            out.extend(msgs)  # BAD_DATA goes on to the autopilot, which logs and never answers it
-        return out
-
-    def _check_signatures(self, msgs: list[MAVLinkMessage],
-                          sender: tuple[str, int]) -> tuple[list[MAVLinkMessage], bool]:
-        """The messages of one datagram that pass the signing check, and whether one of them was validly signed."""
-        signer = self.signer
-        assert signer is not None
-        kept: list[MAVLinkMessage] = []
-        signed = False
-        for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
-                kept.append(m)  # the autopilot logs and ignores these
-                continue
-            verdict = signer.check(m)
-            if verdict is Verdict.SIGNED:
-                signed = True
-                kept.append(m)
-            elif verdict is Verdict.UNSIGNED_ALLOWED:
-                kept.append(m)  # PX4's accept-unsigned list (HEARTBEAT, RADIO_STATUS)
-            else:
-                self.rx_rejected += 1
-                if self._throttle(verdict.value):
-                    self.log.sink_throttled(f"MAVLink signing: dropped {kind} ({verdict.value})",
-                                            f"from {m.get_srcSystem()}/{m.get_srcComponent()} at {sender[0]}:"
-                                            f"{sender[1]}; {signer.counts[verdict]} so far")
-        return kept, signed
-
-    def latch(self, sender: tuple[str, int]) -> None:
-        """Make ``sender`` the partner (the sender of a well-formed frame): the first one latches, a later one from
-        another address takes over (PX4's behaviour)."""
-        if self.latched and sender == self.partner:
-            return
-        if self.latched:
-            self.log("partner re-latched to a new sender", f"{self.partner[0]}:{self.partner[1]} -> "
-                                                            f"{sender[0]}:{sender[1]}")
-        else:
-            self.log("partner latched", f"{sender[0]}:{sender[1]}")
-        self.partner = sender
-        self.latched = True
-
-    def send(self, frames: list[bytes]) -> None:
-        """Send packed frames to the partner, one datagram each (errors logged once, never raised)."""
-        for f in frames:
-            try:
-                self._sock.sendto(f, self.partner)
-                self.tx_datagrams += 1
-            except OSError as exc:  # nobody listening yet (ECONNREFUSED), buffer full, ...
-                self.log("UDP send error", repr(exc))
-
-    def close(self) -> None:
-        """Close the socket."""
-        self._sock.close()

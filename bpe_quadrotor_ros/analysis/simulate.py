@@ -32,7 +32,7 @@ from bpe_quadrotor_ros.config import (
 )
 from bpe_quadrotor_ros.control.bpe import bpe_mu
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
-from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams
+from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
 REPORT_TIMES_S = (20.0, 40.0, 60.0)
@@ -141,7 +141,7 @@ def write_outputs(cfg: FormationConfig, res: SimResult, summary: dict[str, Any],
     )
     if not plots:
         return
-    from bpe_quadrotor_ros import plotting  # matplotlib only when figures are wanted
+    from bpe_quadrotor_ros.analysis import plotting  # matplotlib only when figures are wanted
 
     fol = {a: r for r, a in enumerate(res.ids) if r > 0}
     label = f"{cfg.name}: "
@@ -245,7 +245,7 @@ def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
 MOCK_MOCAP_LATENCY_S = 0.0003  # capture -> the controller's tick (DDS on loopback)
 MOCK_CONTROL_JITTER_S = 0.001  # scale of the control timer's lateness
 MOCK_COMMAND_LATENCY_S = 0.001  # tick -> the mock (the law of every node of the formation process, MAVLink UDP)
-MOCK_PHYSICS_HZ = 250.0  # nodes/mock_fleet.py physics_hz and loop_hz defaults (test_error_budget holds them equal)
+MOCK_PHYSICS_HZ = 250.0  # mock/fleet_node.py physics_hz and loop_hz defaults (test_error_budget holds them equal)
 MOCK_LOOP_HZ = 100.0
 
 

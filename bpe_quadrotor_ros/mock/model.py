@@ -30,13 +30,10 @@ from bpe_quadrotor_ros.control.geometry import E3, GRAVITY, wrap_angle
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
 from bpe_quadrotor_ros.errors import InputError
-from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState, hover_state, step
+from bpe_quadrotor_ros.sim.vehicle import STEP_TOL, VehicleParams, VehicleState, hover_state, step
 
 DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (docs/control.md#scenarios, flight experiment)
 MAX_CATCH_UP_S = 0.5  # [s] a stall of the caller up to this long is integrated (250 Hz: 125 steps, ~5 ms of CPU)
-# A span within this fraction of a step of a whole number of steps takes that number (advance_to): float sums of
-# loop periods never add a sliver step.
-STEP_TOL = 1e-6
 MAX_RATE = math.radians(1000.0)  # [rad/s] commanded body rates are clipped here (PX4 MC_*RATE_MAX order)
 
 # Names of the clamps step() may report (the node logs each once).

@@ -2,7 +2,7 @@
 
 Each vehicle k is still its own PX4 SITL-like MAVLink endpoint (system id k, binds UDP 127.0.0.1:14580+k-1+offset,
 sends to 14540+k-1+offset, then to whoever spoke first; docs/px4.md section 11), with its own arming rules,
-modes and failsafes: one :class:`~bpe_quadrotor_ros.mavlink.mock_core.MockVehicleCore` and one UDP endpoint per
+modes and failsafes: one :class:`~bpe_quadrotor_ros.mock.vehicle_core.MockVehicleCore` and one UDP endpoint per
 vehicle. One node (``mock_fleet``) publishes every vehicle's motion capture, as a motion-capture bridge does
 (REP 103 ENU/FLU, frame "world"). ``mock_vehicle`` is this node with one vehicle.
 
@@ -17,7 +17,7 @@ serves the parameter services at :data:`SERVICE_HZ` only. A late loop skips the 
 counts and logs them once; the physics catches up to the loop time in steps of at most 1/physics_hz within its
 bound, then jumps (logged once).
 
-Run: ``python -m bpe_quadrotor_ros.nodes.mock_fleet --ros-args -p config_file:=paper_flight [-p ids:=[1,2,3]]``
+Run: ``python -m bpe_quadrotor_ros.mock.fleet_node --ros-args -p config_file:=paper_flight [-p ids:=[1,2,3]]``
 (installed as ``mock_fleet``). SIGINT / SIGTERM end it cleanly with exit code 0, 2 on a bad parameter (one line).
 Parameters: see :data:`PARAMETERS`.
 """
@@ -45,15 +45,18 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64MultiArray
 
-from bpe_quadrotor_ros import ros_io
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.autopilot import LogOnce, Px4Params, UdpAutopilotEndpoint
-from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
-from bpe_quadrotor_ros.nodes.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
-from bpe_quadrotor_ros.nodes.lockstep import (
+from bpe_quadrotor_ros.mock.autopilot import LogOnce
+from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
+from bpe_quadrotor_ros.mock.px4_params import Px4Params
+from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
+from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.ros import io as ros_io
+from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
+from bpe_quadrotor_ros.ros.lockstep import (
     ACK_TOPIC,
     CLOCK_LOCKSTEP,
     CLOCK_REAL,
@@ -65,8 +68,7 @@ from bpe_quadrotor_ros.nodes.lockstep import (
     TickSchedule,
     timer_period_ns,
 )
-from bpe_quadrotor_ros.nodes.polled import PolledGroup, PolledSubscription
-from bpe_quadrotor_ros.sim.mock_model import DEFAULT_MASS, MockModelParams
+from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 MAX_PORT_OFFSET = 65535 - 14580 - 253  # vehicle 254's SITL port 14580+253+offset must stay a UDP port
@@ -128,7 +130,7 @@ PARAMETERS: ParamTable = {
     "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time "
               "(issue 10): it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
               "control period publishes /clock and waits for every controller's answer on /lockstep/ack "
-              "(controllers need use_sim_time:=true; nodes/lockstep.py)"),
+              "(controllers need use_sim_time:=true; ros/lockstep.py)"),
     "control_hz": (0.0, "lockstep: the controllers' control rate [Hz] (their timer's period is where the fleet "
                    "waits); <= 0: the experiment's rates.control_hz"),
     "lockstep_timeout_s": (10.0, "lockstep: a controller that has not answered a control tick after this long "
@@ -482,7 +484,7 @@ class MockFleetNode(Node):
         self.params = prm = read(self)
         logger = self.get_logger()
         self.lockstep = prm.clock == CLOCK_LOCKSTEP
-        # Lockstep: simulated time starts at 0 (the controllers' timers are created at 0, nodes/lockstep.py).
+        # Lockstep: simulated time starts at 0 (the controllers' timers are created at 0, ros/lockstep.py).
         now = 0.0 if self.lockstep else time.monotonic()
         self.vehicles: list[_Vehicle] = []
         self.stats = {"start": time.monotonic(), "iterations": 0, "skipped_periods": 0}
@@ -676,7 +678,7 @@ def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float,
 
 
 def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SERVICE_HZ) -> None:
-    """Run ``node`` in lockstep until ``stop``: the fleet owns simulated time (nodes/lockstep.py).
+    """Run ``node`` in lockstep until ``stop``: the fleet owns simulated time (ros/lockstep.py).
 
     The clock stays at 0 until every controller is ready (its ack at 0), then moves in loop steps
     ``1 / loop_hz`` as fast as the machine allows: step every vehicle at ``t`` (physics to exactly ``t`` in steps

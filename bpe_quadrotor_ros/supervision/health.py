@@ -34,7 +34,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from bpe_quadrotor_ros.errors import InputError
-from bpe_quadrotor_ros.mission import Phase
+from bpe_quadrotor_ros.supervision.mission import Phase
 
 __all__ = [
     "ON_FAILURE_ALL", "ON_FAILURE_DEPENDENTS", "STATE_PERIOD_S", "PeerState", "Verdict", "dependents",
