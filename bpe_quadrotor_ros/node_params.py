@@ -22,7 +22,10 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config, validate_gains
+from bpe_quadrotor_ros.config.checks import validate_gains
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import default_endpoint

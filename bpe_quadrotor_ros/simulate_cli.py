@@ -19,17 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from bpe_quadrotor_ros.config import (
-    MAX_DURATION_S,
-    MAX_RATE_HZ,
-    MAX_SEED,
-    MAX_TAU_S,
-    MIN_DT_S,
-    FormationConfig,
-    gain_condition_warnings,
-    load_config,
-    resolve_config,
-)
+from bpe_quadrotor_ros.config.checks import gain_condition_warnings
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import MAX_DURATION_S, MAX_RATE_HZ, MAX_SEED, MAX_TAU_S, MIN_DT_S, FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.bpe import bpe_mu
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams

@@ -1,9 +1,9 @@
 # example_custom.yaml - a formation composed from the trajectory building blocks (not a paper experiment).
 #
 # Purpose:   show how to write your own experiment: per-agent trajectory blocks (static, linear, scaled,
-#            rotation, sum, piecewise; schema in bpe_quadrotor_ros/control/trajectory.py), per-agent overrides
-#            of the defaults, and a YAML anchor (&leader / *leader) to reuse the leader's path in the followers'.
-#            Reproduces no paper figure. Load it with load_config(resolve_config("example_custom")).
+#            rotation, sum, piecewise; schema in bpe_quadrotor_ros/config/trajectory_specs.py), per-agent
+#            overrides of the defaults, and a YAML anchor (&leader / *leader) to reuse the leader's path in the
+#            followers'. Reproduces no paper figure. Load it with load_config(resolve_config("example_custom")).
 # Vehicles:  3 x Kopis CineWhoop 3" (mass 0.410 kg, the paper's arctan thrust fit), as in paper_flight.yaml.
 # Frames:    NED world (x north, y east, z down), FRD body, metres, seconds, angles in rad; altitude h = -z.
 # Topology:  agent 1 leader, N_2 = {1}, N_3 = {1, 2}.

@@ -29,7 +29,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.schema import FormationConfig  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, simulate  # noqa: E402
 from bpe_quadrotor_ros.simulate_cli import sim_agents  # noqa: E402
 

@@ -27,7 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 
-from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.control.geometry import bearing, rotmat_from_euler_zyx  # noqa: E402
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired  # noqa: E402
 from bpe_quadrotor_ros.mavlink.link import VehicleLink  # noqa: E402

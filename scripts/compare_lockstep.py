@@ -71,7 +71,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import bench_lockstep  # noqa: E402
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config  # noqa: E402
+from bpe_quadrotor_ros.config.schema import FormationConfig  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
 from bpe_quadrotor_ros.flight.report import FINAL_WINDOW_S, Recording, Track, read_recording  # noqa: E402
 from bpe_quadrotor_ros.nodes.lockstep import TickSchedule, timer_period_ns  # noqa: E402

@@ -40,7 +40,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.schema import FormationConfig  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.sim.mock_model import MAX_RATE, MockModelParams  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
 from bpe_quadrotor_ros.simulate_cli import (  # noqa: E402

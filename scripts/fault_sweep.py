@@ -78,7 +78,8 @@ def run_flight(out: Path, axis: str, value: float, args: argparse.Namespace) -> 
 
 def analyse(out: Path, axis: str, value: float, duration_s: float) -> dict[str, Any]:
     """Outcome, error, failsafes and crashes of one flight folder."""
-    from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.config.paths import resolve_config
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
     from bpe_quadrotor_ros.flight.report import read_recording
 
     row: dict[str, Any] = {"axis": axis, "value": value, "folder": str(out)}

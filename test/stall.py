@@ -24,13 +24,13 @@ def _block(what: str) -> None:
 
 
 def _patch_load() -> None:
-    import bpe_quadrotor_ros.config as config
+    import bpe_quadrotor_ros.config.yaml_loader as yaml_loader
     import bpe_quadrotor_ros.node_params as node_params
 
     def stuck_load(*args: Any, **kwargs: Any) -> Any:
         _block("loading")
 
-    config.load_config = stuck_load  # type: ignore[assignment]
+    yaml_loader.load_config = stuck_load  # type: ignore[assignment]
     node_params.load_config = stuck_load  # type: ignore[assignment]
     try:
         import bpe_quadrotor_ros.nodes.formation as formation

@@ -17,7 +17,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import compare_lockstep as cl  # noqa: E402
 
-from bpe_quadrotor_ros.config import load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.errors import InputError  # noqa: E402
 from bpe_quadrotor_ros.flight.report import Recording, Track, compute_summary  # noqa: E402
 from bpe_quadrotor_ros.mavlink.mock_core import MocapParams, MockVehicleCore, VehicleSpec  # noqa: E402

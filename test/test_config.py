@@ -8,16 +8,12 @@ from typing import Any
 
 import pytest
 
-from bpe_quadrotor_ros.config import (
-    FormationConfig,
-    Gains,
-    config_dir,
-    gain_condition_warnings,
-    load_config,
-    parse_config,
-    resolve_config,
-    validate_gains,
-)
+from bpe_quadrotor_ros.config.checks import gain_condition_warnings, validate_gains
+from bpe_quadrotor_ros.config.parse import parse_config
+from bpe_quadrotor_ros.config.paths import config_dir, resolve_config
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
+from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, LinearThrustCurve, QuadraticThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError, TopologyError
 

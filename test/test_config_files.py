@@ -9,7 +9,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bpe_quadrotor_ros.config import FormationConfig, gain_condition_warnings, load_config
+from bpe_quadrotor_ros.config.checks import gain_condition_warnings
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"  # the source tree's files, not an installed copy

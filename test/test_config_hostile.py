@@ -17,14 +17,10 @@ import pytest
 import yaml
 
 from bpe_quadrotor_ros import simulate_cli
-from bpe_quadrotor_ros.config import (
-    MAX_EXPANDED_CHARS,
-    MAX_FILE_BYTES,
-    FormationConfig,
-    config_dir,
-    load_config,
-    short,
-)
+from bpe_quadrotor_ros.config.fields import short
+from bpe_quadrotor_ros.config.paths import config_dir
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import MAX_EXPANDED_CHARS, MAX_FILE_BYTES, load_config
 from bpe_quadrotor_ros.errors import ConfigError
 
 SHIPPED = sorted(config_dir().glob("*.yaml"))

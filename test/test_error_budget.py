@@ -9,7 +9,8 @@ from types import ModuleType
 import pytest
 from fakes import load_script
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.sim.mock_model import MockModelParams
 
 ROOT = Path(__file__).resolve().parents[1]

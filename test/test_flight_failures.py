@@ -46,7 +46,8 @@ import numpy as np
 import pytest
 from fakes import LOG_LINE, wait_while_alive
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment, lockstep_result
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LaunchPlan, ProcessSpec, plan_formation
 from bpe_quadrotor_ros.flight.recorder import FlightMonitor

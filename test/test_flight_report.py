@@ -13,7 +13,9 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
 from bpe_quadrotor_ros.ros_io import fill_pose, sec_to_stamp

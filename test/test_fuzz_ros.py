@@ -40,7 +40,8 @@ from fakes import wait_while_alive
 from fuzzgen import FLOAT_EXTREMES, SEED, case_rng, corrupt, frame, pick, random_bytes
 from test_fuzz_mavlink import link_hostile
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports

@@ -152,7 +152,7 @@ def _stub_launch(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -> None:
     """launch/formation.launch.py with a stub ``launch``: its nodes are exactly the plan's, same parameters."""
-    pytest.importorskip("bpe_quadrotor_ros.config")
+    pytest.importorskip("bpe_quadrotor_ros.config.yaml_loader")
     _stub_launch(monkeypatch)
     spec = importlib.util.spec_from_file_location("formation_launch", REPO / "launch" / "formation.launch.py")
     assert spec is not None and spec.loader is not None
@@ -172,7 +172,8 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     nodes = [a for a in actions if "executable" in a.kwargs]
     env = {a.kwargs["name"]: a.kwargs["value"] for a in actions if "value" in a.kwargs}
     assert env["ROS_DOMAIN_ID"] == "85" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.config.paths import resolve_config
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
 
     path = resolve_config("paper_flight")
     plan = plan_pv(load_config(path), str(path), domain_id=85, port_offset=4400, duration_s=7.5)

@@ -135,7 +135,8 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
     from rclpy.executors import SingleThreadedExecutor
 
     from bpe_quadrotor_ros import ros_io
-    from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.config.paths import resolve_config
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
 
     fleets.append(start("-p", "config_file:=paper_flight", "-p", "mocap_hz:=50.0"))
     os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")

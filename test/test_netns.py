@@ -28,7 +28,8 @@ from pathlib import Path
 
 import pytest
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.flight.relay import UdpRelay, link_port

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.fault_model import FaultModel, FaultSpec, parse_faults

@@ -21,7 +21,9 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import (
     collision_pairs,

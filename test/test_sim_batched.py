@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from fakes import load_script
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control import law
 from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx
 from bpe_quadrotor_ros.control.params import CollisionParams, Limits

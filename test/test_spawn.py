@@ -14,7 +14,10 @@ import numpy as np
 import pytest
 import yaml
 
-from bpe_quadrotor_ros.config import MIN_SPAWN_SEPARATION_M, load_config, parse_config, resolve_config
+from bpe_quadrotor_ros.config.parse import parse_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import MIN_SPAWN_SEPARATION_M
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 

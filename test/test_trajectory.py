@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from bpe_quadrotor_ros.config.trajectory_specs import build_formation_trajectory, build_trajectory
 from bpe_quadrotor_ros.control.geometry import rot_y
 from bpe_quadrotor_ros.control.trajectory import (
     ConstantScalar,
@@ -22,8 +23,6 @@ from bpe_quadrotor_ros.control.trajectory import (
     SumTrajectory,
     Trajectory,
     TrajectorySample,
-    build_formation_trajectory,
-    build_trajectory,
     paper_flight,
     paper_s1,
     paper_s2,

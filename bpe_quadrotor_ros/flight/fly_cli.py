@@ -156,7 +156,8 @@ def format_lockstep(ls: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
-    from bpe_quadrotor_ros.config import load_config, resolve_config
+    from bpe_quadrotor_ros.config.paths import resolve_config
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
     from bpe_quadrotor_ros.flight.cpu import CpuSampler
     from bpe_quadrotor_ros.flight.report import format_summary, write_report
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight

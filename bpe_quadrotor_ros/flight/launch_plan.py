@@ -49,8 +49,8 @@ MULTI_NODE_EXECUTABLES = frozenset({"formation"})  # mock_fleet is one node for 
 
 
 class ConfigLike(Protocol):
-    """The part of ``config.FormationConfig`` the plan reads: ``agents`` (sorted by id 1..n, each with ``id`` and
-    ``role``, optionally ``spawn``), ``trajectory.sample(t)``, ``mission.duration_s`` and ``rates.mocap_hz``."""
+    """The part of ``config.schema.FormationConfig`` the plan reads: ``agents`` (sorted by id 1..n, each with ``id``
+    and ``role``, optionally ``spawn``), ``trajectory.sample(t)``, ``mission.duration_s`` and ``rates.mocap_hz``."""
 
     @property
     def agents(self) -> Sequence[Any]: ...
@@ -262,7 +262,8 @@ def plan_formation(
     """The processes of one formation flight.
 
     Args:
-        config: the loaded experiment (``config.load_config``): agents sorted by id 1..n, agent 1 the leader.
+        config: the loaded experiment (``config.yaml_loader.load_config``): agents sorted by id 1..n, agent 1 the
+            leader.
         config_file: path of the experiment YAML, passed to every node as ``config_file``.
         domain_id: ROS_DOMAIN_ID of the flight, in [0, 101].
         port_offset: MAVLink UDP port offset (>= 0) added to the SITL ports of every vehicle.

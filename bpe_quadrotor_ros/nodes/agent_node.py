@@ -49,7 +49,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from bpe_quadrotor_ros.config import AgentConfig, FormationConfig
+from bpe_quadrotor_ros.config.schema import AgentConfig, FormationConfig
 from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.law import (
     ControlOutput,

@@ -31,7 +31,9 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.schema import FormationConfig
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.node_params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 from bpe_quadrotor_ros.nodes.agent_host import run_agents

@@ -10,7 +10,7 @@ import math
 from collections.abc import Callable
 from typing import Protocol
 
-from bpe_quadrotor_ros.config import AgentConfig
+from bpe_quadrotor_ros.config.schema import AgentConfig
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.node_params import NodeParams

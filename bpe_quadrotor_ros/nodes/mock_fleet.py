@@ -235,7 +235,8 @@ def config_entries(path: str, ids: Sequence[int] | None) -> dict[int, AgentEntry
     Raises:
         ConfigError: the file is bad, or has no usable entry for an id.
     """
-    from bpe_quadrotor_ros.config import load_config, resolve_config  # only needed with a config file
+    from bpe_quadrotor_ros.config.paths import resolve_config  # only needed with a config file
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
 
     cfg = load_config(resolve_config(path))
     all_ids = [int(a.id) for a in cfg.agents]
@@ -390,7 +391,8 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
     control_hz = float(get("control_hz"))
     if not control_hz > 0.0:
         if c.config_file:
-            from bpe_quadrotor_ros.config import load_config, resolve_config
+            from bpe_quadrotor_ros.config.paths import resolve_config
+            from bpe_quadrotor_ros.config.yaml_loader import load_config
 
             control_hz = float(load_config(resolve_config(c.config_file)).rates.control_hz)
         else:
