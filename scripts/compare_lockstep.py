@@ -40,7 +40,7 @@ offline time line (``SimOptions.timeline``) and options:
   before it at every other loop step, and this replay reproduced the offset; a flight of that mock no longer
   compares (``paper_flight``, 30 s: offline / flight RMS 0.94, final 0.79: the offset's cost);
 - the thrust round trip (controller's curve to [0, 1], float32 on the wire, the vehicle's curve back), the rate
-  clip and the mock's 20 ms body-rate lag, as in the real-time model (``simulate_cli.like_mock``).
+  clip and the mock's 20 ms body-rate lag, as in the real-time model (``analysis.simulate.like_mock``).
 
 No jitter, no latency, no noise: lockstep has none (a flight with ``mocap_latency_s``, noise, dropout, a mass or
 thrust mismatch or wind is refused). The variants (``--no-variants`` leaves them out) are offline rows without
@@ -72,7 +72,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import bench_lockstep  # noqa: E402
 
 from bpe_quadrotor_ros.analysis.simulate import like_mock, sim_agents  # noqa: E402
-from bpe_quadrotor_ros.config import FormationConfig, load_config  # noqa: E402
+from bpe_quadrotor_ros.config.schema import FormationConfig  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.control.validate import FloatArray  # noqa: E402
 from bpe_quadrotor_ros.flight.report import FINAL_WINDOW_S, Recording, Track, read_recording  # noqa: E402
 from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams  # noqa: E402

@@ -48,7 +48,9 @@ from bpe_quadrotor_ros.analysis.simulate import (  # noqa: E402
     MOCK_PHYSICS_HZ,
     sim_agents,
 )
-from bpe_quadrotor_ros.config import FormationConfig, load_config, resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
+from bpe_quadrotor_ros.config.schema import FormationConfig  # noqa: E402
+from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams  # noqa: E402
 from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, simulate  # noqa: E402
 

@@ -25,7 +25,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray, String
 
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired
 from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_agent
 from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp

@@ -16,7 +16,8 @@ import pytest
 from fakes import load_script
 
 from bpe_quadrotor_ros.analysis.simulate import sim_agents
-from bpe_quadrotor_ros.config import load_config, resolve_config
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control import law
 from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx
 from bpe_quadrotor_ros.control.params import CollisionParams, Limits
