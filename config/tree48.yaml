@@ -1,6 +1,6 @@
 # tree48.yaml - a large formation for the offline simulator: 48 agents on a binary tree.
 #
-# Purpose:   exercise the offline simulator on a large formation (issue 10's 48-agent benchmark). Generated
+# Purpose:   exercise the offline simulator on a large formation (the 48-agent benchmark). Generated
 #            by scripts/bench_sim.py --write-config config/tree48.yaml --agents 48.
 #            Not a paper figure; for simulation, not for flight (no spawn points, arena-free geofence).
 # Vehicles:  the S2 simulation quadrotor, 0.42 kg, linear thrust curve.

@@ -10,10 +10,12 @@ formation phase, and under 1 % of the formation-phase control ticks were late (a
 period, 15 ms, after it was due). It stops at the first n that fails.
 
     python scripts/bench_formation.py [--sizes 3 6 9 12] [--duration 10] [--layout fleet] [--out runs/bench_formation]
+        [--write-docs [PATH]]
 
 Also prints, per n, the whole flight's CPU (all processes and the recording, % of one core, from summary.json)
 and per vehicle, the 33 Hz timer's period error (p50/p99) and the age of the newest neighbour pose when a
-setpoint leaves (median/p99), from the flight's recording.
+setpoint leaves (median/p99), from the flight's recording. ``--write-docs [PATH]`` also writes the table into its
+section of docs/measurements.md (``formation_size``; ``formation_size_per_vehicle`` for that layout).
 """
 
 from __future__ import annotations
@@ -93,6 +95,26 @@ def fly(n: int, duration_s: float, out: Path, mocap_hz: float, layout: str) -> d
             "timing": summary.get("timing", {}), "message": summary.get("message", proc.stderr[-300:])}
 
 
+def docs_table(rows: list[tuple[dict[str, Any], bool]]) -> str:
+    """The flights ``(figures of fly(), real time)`` as the Markdown table of docs/measurements.md."""
+    def ms(d: dict[str, Any], a: str, b: str) -> str:
+        return " / ".join("n/a" if d.get(k) is None else f"{d[k]:.1f}" for k in (a, b))
+
+    lines = ["| vehicles | missions completed | late control ticks (formation phase) | staleness fault | whole-flight "
+             "CPU [% of one core] | per vehicle | timer period error p50 / p99 [ms] | neighbour pose age median / "
+             "p99 [ms] | real time |", "|---|---|---|---|---|---|---|---|---|"]
+    for r, real_time in rows:
+        cpu = r["cpu_pct"]
+        per = "n/a" if cpu is None else f"{cpu / r['n']:.1f}"
+        lines.append(
+            f"| {r['n']} | {'yes' if r['ok'] else 'no'} | {r['late']} of {r['ticks']} "
+            f"({100 * r['late_fraction']:.2f} %) | {'yes' if r['stale'] else 'no'} | "
+            f"{'n/a' if cpu is None else f'{cpu:.0f}'} | {per} | "
+            f"{ms(r['timing'].get('period_error_ms', {}), 'p50', 'p99')} | "
+            f"{ms(r['timing'].get('neighbour_pose_age_ms', {}), 'median', 'p99')} | {'yes' if real_time else 'no'} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[3, 6, 9, 12, 15])
@@ -100,7 +122,10 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_formation")
     ap.add_argument("--mocap-hz", type=float, default=100.0, help="motion-capture rate of the mocks [Hz]")
     ap.add_argument("--layout", default="fleet", choices=("fleet", "per-vehicle"))
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
+    flown: list[tuple[dict[str, Any], bool]] = []
     best: tuple[int, float | None] | None = None
     print(f"layout {args.layout}, motion capture {args.mocap_hz:g} Hz, formation {args.duration:g} s")
     print(f"{'n':>3} {'ok':>3} {'late/ticks':>12} {'late %':>7} {'stale':>5} {'CPU %core':>9} {'/vehicle':>8} "
@@ -114,6 +139,7 @@ def main() -> int:
             return "  n/a" if x is None else f"{x:5.2f}"
 
         real_time = r["ok"] and r["ticks"] > 0 and r["late_fraction"] < 0.01 and not r["stale"]
+        flown.append((r, real_time))
         cpu = r["cpu_pct"]
         print(f"{n:3d} {'yes' if r['ok'] else 'no':>3} {r['late']:5d}/{r['ticks']:<6d} "
               f"{100 * r['late_fraction']:6.2f}% {'yes' if r['stale'] else 'no':>5} "
@@ -131,6 +157,12 @@ def main() -> int:
         per = "n/a" if cpu_best is None else f"{cpu_best / n_best:.1f} % of one core per vehicle"
         print(f"largest formation in real time (< 1 % late ticks, no staleness fault, missions completed): "
               f"{n_best} vehicles ({per})")
+    if args.write_docs:
+        sys.path.insert(0, str(ROOT))
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        name = "formation_size" + ("_per_vehicle" if args.layout == "per-vehicle" else "")
+        write_measurement(args.write_docs, name, docs_table(flown), command_line())
     return 0
 
 

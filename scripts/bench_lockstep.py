@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Lockstep benchmark (issue 10): real-time factor and CPU per vehicle per simulated second, by formation size.
+"""Lockstep benchmark: real-time factor and CPU per vehicle per simulated second, by formation size.
 
 For each n: ``fly --clock lockstep`` (fleet layout) of a formation of n vehicles for ``--duration`` s of formation
 (n = 3: ``config/paper_flight.yaml``; other n: the rotating circle of ``scripts/bench_formation.py``), then from its
@@ -10,7 +10,8 @@ a user can size a machine (divide by the cores' count to read a real-time factor
 
     python scripts/bench_lockstep.py [--sizes 3 12 30] [--duration 20] [--cpus 0,1] [--out runs/bench_lockstep]
 
-``--cpus`` pins the whole flight (``taskset -c``), e.g. ``0`` for one core, ``0,1`` for two.
+``--cpus`` pins the whole flight (``taskset -c``), e.g. ``0`` for one core, ``0,1`` for two. ``--write-docs [PATH]``
+writes the table into its section of docs/measurements.md (``lockstep_20s``, ``lockstep_20s_cpus0``, ...).
 ROS_DOMAIN_ID 72, MAVLink port offset 7200 (the lockstep suite's range).
 """
 
@@ -74,12 +75,35 @@ def figures(n: int, folder: Path, returncode: int = 0, wall: float | None = None
             "message": s.get("message", output)}
 
 
+def section_name(args: argparse.Namespace) -> str:
+    """The docs/measurements.md section of this run: ``lockstep_{duration}s[_cpus{list}]``."""
+    cpus = f"_cpus{args.cpus.replace(',', '_')}" if args.cpus else ""
+    return f"lockstep_{args.duration:g}s{cpus}".replace(".", "_")
+
+
+def docs_table(rows: list[dict[str, Any]]) -> str:
+    """The flights' figures as the Markdown table of docs/measurements.md."""
+    def num(x: Any, fmt: str) -> str:
+        return "n/a" if x is None else fmt.format(x)
+
+    lines = ["| vehicles | completed | real-time factor | simulated s | wall s | CPU per vehicle per simulated s [ms] "
+             "| follower RMS, max [cm] | lockstep faults |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        rms = None if r["rms_max_m"] is None else 100 * r["rms_max_m"]
+        lines.append(f"| {r['n']} | {'yes' if r['ok'] else 'no'} | {num(r['rtf'], '{:.2f}x')} | {r['sim_s']:.1f} | "
+                     f"{num(r['lockstep_wall_s'], '{:.1f}')} | {num(r['cpu_ms_per_vehicle_per_sim_s'], '{:.0f}')} | "
+                     f"{num(rms, '{:.1f}')} | {'; '.join(r['faults'] or []) or 'none'} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[3, 12])
     ap.add_argument("--duration", type=float, default=20.0, help="formation phase per flight [s]")
     ap.add_argument("--cpus", default=None, help="taskset -c list for the whole flight, e.g. 0,1")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_lockstep")
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
     print(f"lockstep benchmark: formation {args.duration:g} s, cpus {args.cpus or 'all'}")
     print(f"{'n':>3} {'ok':>3} {'RTF':>6} {'sim s':>7} {'wall s':>7} {'CPU ms/veh/sim s':>17} {'max RMS m':>9}  faults")
@@ -93,6 +117,11 @@ def main() -> int:
               f"{r['rms_max_m'] if r['rms_max_m'] is not None else float('nan'):>9.4f}  "
               f"{'; '.join(r['faults'] or []) or '-'}" + ("" if r["ok"] else f"  ({r['message'][:200]})"))
     (args.out / "bench_lockstep.json").write_text(json.dumps(rows, indent=2) + "\n")
+    if args.write_docs:
+        sys.path.insert(0, str(ROOT))
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        write_measurement(args.write_docs, section_name(args), docs_table(rows), command_line())
     return 0 if all(r["ok"] for r in rows) else 1
 
 

@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
 """The main job, N times in a row: does it succeed every time, and at what cost?
 
-Runs ``fly config/paper_flight.yaml --duration 30`` (the README's main job shortened to 30 s of formation; give
+Runs ``fly config/paper_flight.yaml --duration 30`` (the main job shortened to 30 s of formation; give
 ``--duration 130`` for the whole experiment) ``--runs`` times, optionally while
 ``--busy`` other processes each keep a core busy (a plain Python loop), and prints per run: success, the whole
 flight's CPU (all processes and the recording, in % of one core, averaged over the flight, from summary.json's
 ``cpu`` section), the machine's idle share, the late control ticks of the formation phase and the followers' RMS
-position error; then the totals.
+position error; then the totals. ``--write-docs`` also writes them into their section of docs/measurements.md
+(``main_job_30s``, ``main_job_30s_busy1``, ``main_job_30s_per_vehicle``, ...: see :func:`section_name`).
 
     python scripts/bench_main_job.py [--runs 10] [--busy 1] [--layout fleet] [--duration 30] [--out runs/bench_main]
+        [--write-docs [PATH]]
 """
 
 from __future__ import annotations
@@ -49,6 +51,32 @@ def one_run(k: int, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def section_name(args: argparse.Namespace) -> str:
+    """The docs/measurements.md section of this configuration: ``main_job_30s[_per_vehicle][_busyN]``."""
+    return (f"main_job_{args.duration:g}s" + ("_per_vehicle" if args.layout == "per-vehicle" else "")
+            + (f"_busy{args.busy}" if args.busy else "")).replace(".", "_")
+
+
+def docs_table(results: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """The totals of ``results`` as the Markdown table of docs/measurements.md."""
+    cpus = [r["cpu_pct"] for r in results if r["cpu_pct"] is not None]
+    idle = [r["idle_pct"] for r in results if r["idle_pct"] is not None]
+    late, ticks = sum(r["late"] for r in results), sum(r["ticks"] for r in results)
+    per = [[r["rms_m"][i] for r in results if len(r["rms_m"]) > i] for i in range(max(
+        (len(r["rms_m"]) for r in results), default=0))]
+    rms = ", ".join(f"{100 * min(x):.1f}-{100 * max(x):.1f}" for x in per if x) or "n/a"
+    cpu = f"{statistics.median(cpus):.0f} (max {max(cpus):.0f})" if cpus else "n/a"
+    return "\n".join([
+        "| layout | busy cores beside it | formation [s] | runs that succeeded | whole-flight CPU, median [% of one "
+        "core] | machine idle, median [%] | late control ticks (formation phase) | follower RMS position error "
+        "[cm] (range per follower) |",
+        "|---|---|---|---|---|---|---|---|",
+        f"| {args.layout} | {args.busy} | {args.duration:g} | {sum(r['ok'] for r in results)}/{len(results)} | {cpu} "
+        f"| {f'{statistics.median(idle):.0f}' if idle else 'n/a'} | "
+        f"{f'{100.0 * late / ticks:.2f} %' if ticks else 'n/a'} ({late} of {ticks}) | {rms} |",
+    ])
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--runs", type=int, default=10)
@@ -57,6 +85,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="formation phase [s]")
     ap.add_argument("--layout", default="fleet", choices=("fleet", "per-vehicle"))
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_main")
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the totals into their section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
     busy = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(args.busy)]
     results = []
@@ -90,6 +120,11 @@ def main() -> int:
           f"of one core (max {max(cpus) if cpus else math.nan:.1f}); late ticks {late}/{ticks} "
           f"({100.0 * late / ticks if ticks else math.nan:.2f} %); follower RMS max "
           f"{max(rms) if rms else math.nan:.3f} m")
+    if args.write_docs:
+        sys.path.insert(0, str(ROOT))
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        write_measurement(args.write_docs, section_name(args), docs_table(results, args), command_line())
     return 0 if ok == len(results) else 1
 
 

@@ -11,9 +11,13 @@ Prints:
    >= 95 % of 250 Hz and < 1 % of the time skipped (from the fleet's exit summary), and how many loop periods it
    skipped;
 4. for k = 1..``--max-mocks`` mock_vehicle processes side by side: each one's physics rate and skipped time;
-   "real time" as above (the figure before the fleet existed).
+   "real time" as above (the per-vehicle layout's cost).
 
-Usage: ``python scripts/bench_mock.py [--seconds 10] [--runs 3] [--fleet-sizes 3 12] [--max-mocks 4]``.
+``--write-docs [PATH]`` writes the step cost and the processes' CPU into the ``mock_cost`` section of
+docs/measurements.md.
+
+Usage: ``python scripts/bench_mock.py [--seconds 10] [--runs 3] [--fleet-sizes 3 12] [--max-mocks 4]
+[--write-docs [PATH]]``.
 ROS_DOMAIN_ID 64, MAVLink port offsets 31800-31899.
 """
 
@@ -253,6 +257,22 @@ def run_mocks(k: int, seconds: float) -> tuple[list[tuple[float, float, float]],
     return res, cpu
 
 
+Row = tuple[str, int, str, list[float], bool | None]  # process, vehicles, scene, CPU per run, real time (None: n/a)
+
+
+def docs_table(cost: dict[str, float], rows: list[Row]) -> str:
+    """The step cost and the processes' CPU as the Markdown of docs/measurements.md."""
+    lines = [f"Physics step per vehicle: {cost['parked']:.0f} us parked, {cost['position']:.0f} us under the position "
+             f"controller, {cost['rates']:.0f} us flying offboard rates.", "",
+             "| process | vehicles | scene | CPU per process, median [% of one core] | runs | real time |",
+             "|---|---|---|---|---|---|"]
+    for proc, n, scene, cpu, real_time in rows:
+        rt = "n/a" if real_time is None else "yes" if real_time else "no"
+        lines.append(f"| `{proc}` | {n} | {scene} | {statistics.median(cpu):.1f} | "
+                     f"{', '.join(f'{c:.1f}' for c in cpu)} | {rt} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="CPU measurement window per run [s]")
@@ -260,7 +280,10 @@ def main() -> None:
     ap.add_argument("--fleet-sizes", type=int, nargs="+", default=[3, 12])
     ap.add_argument("--scenes", nargs="+", default=["idle", "stream"], choices=["idle", "stream"])
     ap.add_argument("--max-mocks", type=int, default=4, help="mock_vehicle processes side by side (0: skip)")
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=REPO / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the figures into the mock_cost section of docs/measurements.md")
     args = ap.parse_args()
+    table: list[Row] = []
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     cost = step_cost_us()
@@ -269,6 +292,7 @@ def main() -> None:
     vcpu = [run_vehicle(args.seconds, OFFSET + i) for i in range(args.runs)]
     print(f"mock_vehicle, 1 vehicle idle: CPU {statistics.median(vcpu):.1f} % of a core (median of {args.runs}: "
           f"{', '.join(f'{c:.1f}' for c in vcpu)})")
+    table.append(("mock_vehicle", 1, "idle", vcpu, None))
     for n in args.fleet_sizes:
         for scene in args.scenes:
             runs = [run_fleet(n, scene, args.seconds, OFFSET + 20 * (i + 1)) for i in range(args.runs)]
@@ -280,6 +304,7 @@ def main() -> None:
                   f"{100 * max(float(r['skipped']) for r in runs):.2f} % max, loop periods skipped "
                   f"{max(int(r['periods']) for r in runs)} max; real time: "
                   f"{'yes' if all(r['realtime'] for r in runs) else 'NO'}{flying}")
+            table.append(("mock_fleet", n, scene, fcpu, all(bool(r["realtime"]) for r in runs)))
     realtime = 0
     for k in range(1, args.max_mocks + 1):
         res, cpu = run_mocks(k, args.seconds)
@@ -287,11 +312,16 @@ def main() -> None:
         rates = ", ".join(f"{r:.0f} Hz/{100 * s:.1f}% skipped" for r, _, s in res)
         print(f"{k} mock_vehicle process(es): CPU {cpu:.1f} % per process; physics {rates}; "
               f"real time: {'yes' if ok else 'NO'}")
+        table.append(("mock_vehicle", k, f"{k} processes side by side, idle", [cpu], ok))
         if not ok:
             break
         realtime = k
     if args.max_mocks:
         print(f"mock_vehicle processes in real time on this machine: {realtime}")
+    if args.write_docs:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        write_measurement(args.write_docs, "mock_cost", docs_table(cost, table), command_line())
 
 
 if __name__ == "__main__":

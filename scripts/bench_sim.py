@@ -10,8 +10,8 @@ follower position error. ``--agents N`` adds an N-agent formation on a binary tr
 senses i // 2; the rigid shape of S2, a grid in the x-z plane turning about the leader's path), 30 s, RK4 dt 0.01,
 continuous control, with the vectorised path and the row path the simulator picks for a few vehicles
 (``simulator.VECTORISE_FROM``); ``--plots`` also times ``scripts/simulate`` on it, figures included.
-Targets: S2 80 s continuous in <= 0.5 s; the 48-agent tree in <= 3 s of simulation and <= 5 s with the plots
-(issue 10).
+Targets: S2 80 s continuous in <= 0.5 s; the 48-agent tree in <= 3 s of simulation and <= 5 s with the plots.
+``--write-docs [PATH]`` writes the table into the ``sim_speed`` section of docs/measurements.md.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def tree_config_text(n_agents: int, duration: float = 30.0) -> str:
     lines = [
         f"# tree{n_agents}.yaml - a large formation for the offline simulator: {n_agents} agents on a binary tree.",
         "#",
-        "# Purpose:   exercise the offline simulator on a large formation (issue 10's 48-agent benchmark). Generated",
+        "# Purpose:   exercise the offline simulator on a large formation (the 48-agent benchmark). Generated",
         f"#            by scripts/bench_sim.py --write-config config/tree{n_agents}.yaml --agents {n_agents}.",
         "#            Not a paper figure; for simulation, not for flight (no spawn points, arena-free geofence).",
         "# Vehicles:  the S2 simulation quadrotor, 0.42 kg, linear thrust curve.",
@@ -122,11 +122,20 @@ def time_runs(cfg: FormationConfig, opts: SimOptions, repeat: int) -> tuple[list
     return walls, err
 
 
-def row(name: str, mode: str, dt: float, duration: float, walls: list[float], err: float) -> None:
+def row(name: str, mode: str, dt: float, duration: float, walls: list[float], err: float) -> str:
+    """Print one run's figures; returns them as a row of the docs/measurements.md table."""
     med = statistics.median(walls)
     print(
         f"{name:10} {mode:>16} {dt:7.3f} {med:13.3f} {min(walls):13.3f} {duration / med:9.1f} {err:20.3g}", flush=True
     )
+    return (f"| {name} | {mode} | {dt:g} | {duration:g} | {med:.2f} | {min(walls):.2f} | {duration / med:.0f} "
+            f"| {err:.2g} |")
+
+
+DOCS_HEAD = (
+    "| scenario | control | dt [s] | simulated [s] | wall, median [s] | wall, min [s] | simulated / wall "
+    "| worst final follower error [m] |\n|---|---|---|---|---|---|---|---|"
+)
 
 
 def main() -> int:
@@ -135,7 +144,10 @@ def main() -> int:
     ap.add_argument("--agents", type=int, default=0, help="also run an N-agent tree formation (e.g. 48)")
     ap.add_argument("--plots", action="store_true", help="also time scripts/simulate on the tree, plots included")
     ap.add_argument("--write-config", type=Path, help="write the --agents tree's YAML here and exit")
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the table into the sim_speed section of docs/measurements.md")
     args = ap.parse_args()
+    docs = [DOCS_HEAD]
     if args.write_config:
         args.write_config.write_text(tree_config_text(args.agents or 48))
         print(f"bench_sim: wrote {args.write_config}")
@@ -155,7 +167,7 @@ def main() -> int:
             seed=cfg.sim.seed,
         )
         walls, err = time_runs(cfg, opts, args.repeat if hz is None else 1)
-        row(name, "continuous" if hz is None else f"{hz:g} Hz held", opts.dt, opts.duration, walls, err)
+        docs.append(row(name, "continuous" if hz is None else f"{hz:g} Hz held", opts.dt, opts.duration, walls, err))
     if args.agents:
         cfg = tree_config(args.agents)
         opts = SimOptions(
@@ -167,9 +179,9 @@ def main() -> int:
         )
         name = f"tree{args.agents}"
         walls, err = time_runs(cfg, opts, max(1, min(args.repeat, 3)))
-        row(name, "continuous, vec", opts.dt, opts.duration, walls, err)
+        docs.append(row(name, "continuous, vec", opts.dt, opts.duration, walls, err))
         walls, err = time_runs(cfg, replace(opts, vectorise=False), 1)
-        row(name, "continuous, rows", opts.dt, opts.duration, walls, err)
+        docs.append(row(name, "continuous, rows", opts.dt, opts.duration, walls, err))
         if args.plots:
             with tempfile.TemporaryDirectory() as d:
                 path = Path(d) / f"{name}.yaml"
@@ -186,6 +198,12 @@ def main() -> int:
                         f"median {statistics.median(totals):.2f} s, min {min(totals):.2f} s of {len(totals)}",
                         flush=True,
                     )
+                    docs.append(f"| `scripts/simulate {label}` | the whole command: simulation, summary, time series, "
+                                f"plots | | | {statistics.median(totals):.2f} | {min(totals):.2f} | | |")
+    if args.write_docs:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        write_measurement(args.write_docs, "sim_speed", "\n".join(docs), command_line())
     return 0
 
 

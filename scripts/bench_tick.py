@@ -5,12 +5,14 @@ A tick is what the follower node does between its timer firing and the setpoint 
   1. convert   the newest mocap messages -> NED (``ros_io.pose_to_ned``, ``twist_to_ned``): own + neighbours'
   2. measure   bearings and distances (``geometry.bearing``), relative velocities, as ``(k, 3)`` arrays
   3. desired   the desired trajectory at t: ``FormationTrajectory.sample_agents(t, (i, *neighbours))``
-               (``--all-rows``: ``sample(t)`` of every agent, as the node did before)
+               (``--all-rows``: ``sample(t)`` of every agent, for comparison)
   4. law       ``relative_desired`` and ``control.law.follower_command``
   5. send      thrust curve and MAVLink SET_ATTITUDE_TARGET encoding (``VehicleLink.send_rates_thrust``) over a
                transport that drops the bytes
 
-    python scripts/bench_tick.py [--config paper_flight] [--follower 3] [--n 5000] [--all-rows]
+    python scripts/bench_tick.py [--config paper_flight] [--follower 3] [--n 5000] [--all-rows] [--write-docs [PATH]]
+
+``--write-docs`` writes the table into its section of docs/measurements.md (``tick_cost``, ``tick_cost_all_rows``).
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ def main() -> int:
     ap.add_argument("--follower", type=int, default=3, help="follower id (3: two neighbours in paper_flight)")
     ap.add_argument("--n", type=int, default=5000, help="timed ticks")
     ap.add_argument("--all-rows", action="store_true", help="sample every agent's row (trajectory.sample(t))")
+    ap.add_argument("--write-docs", type=Path, nargs="?", default=None, metavar="PATH",
+                    const=Path(__file__).resolve().parents[1] / "docs" / "measurements.md",
+                    help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
 
     cfg = load_config(resolve_config(args.config))
@@ -134,9 +139,16 @@ def main() -> int:
         f"{transport.bytes // (args.n + WARMUP)} bytes/setpoint; desired {mode})"
     )
     us = ns / 1e3
+    docs = ["| stage | median [us] | p99 [us] |", "|---|---|---|"]
     for col, (_, label) in enumerate(STAGES):
         x = us[:, col]
         print(f"  {label:32s} median {np.median(x):7.1f} us   p99 {np.percentile(x, 99):7.1f} us")
+        docs.append(f"| {label} | {np.median(x):.0f} | {np.percentile(x, 99):.0f} |")
+    if args.write_docs:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        name = "tick_cost" + ("_all_rows" if args.all_rows else "")
+        write_measurement(args.write_docs, name, "\n".join(docs), command_line())
     return 0
 
 

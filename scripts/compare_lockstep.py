@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Lockstep flight against the offline simulator (issue 10): the same formation, start and effects, error by error.
+"""Lockstep flight against the offline simulator: the same formation, start and effects, error by error.
 
 For each n (default 30): ``fly --clock lockstep`` of the formation of ``scripts/bench_lockstep.py`` (n = 3:
 ``config/paper_flight.yaml``; other n: the rotating circle of ``scripts/bench_formation.py``) for ``--duration`` s
@@ -16,6 +16,10 @@ s / wall s and CPU per vehicle per simulated s, and a pass/fail line: every foll
 
     python scripts/compare_lockstep.py [--sizes 3 30] [--duration 60] [--out runs/compare_lockstep]
         [--flight runs/compare_lockstep/n30 ...] [--plot docs/img/lockstep30_vs_offline.png] [--no-variants]
+        [--write-docs [PATH]]
+
+``--write-docs`` writes the comparison's table into its section of docs/measurements.md
+(``compare_lockstep_n30_60s`` for 30 vehicles over 60 s).
 
 The default duration is 60 s: the 30-vehicle chain converges from the front and at 30 s its followers 22-30 are
 still 0.02-0.85 m off their slots (their final error is a point on a transient); at 60 s every follower is within
@@ -36,9 +40,7 @@ offline time line (``SimOptions.timeline``) and options:
 - the physics lands on every loop time (``MockModel.advance_to``: each 10 ms loop step in the fewest equal midpoint
   steps no longer than 1/physics_hz, 3 of 3.33 ms at 250 Hz), so the sample stamped t holds the state at t and a
   setpoint starts at t; offline, every loop time is a stop of the same steps (``SimOptions.physics_stops``,
-  ``simulator.physics_grid``). Before that fix the physics stopped within half a 4 ms step of t, 2 ms after or
-  before it at every other loop step, and this replay reproduced the offset; a flight of that mock no longer
-  compares (``paper_flight``, 30 s: offline / flight RMS 0.94, final 0.79: the offset's cost);
+  ``simulator.physics_grid``);
 - the thrust round trip (controller's curve to [0, 1], float32 on the wire, the vehicle's curve back), the rate
   clip and the mock's 20 ms body-rate lag, as in the real-time model (``simulate_cli.like_mock``).
 
@@ -80,7 +82,7 @@ from bpe_quadrotor_ros.sim.simulator import SimOptions, SimResult, TrajectoryLik
 from bpe_quadrotor_ros.simulate_cli import like_mock, sim_agents  # noqa: E402
 
 DOMAIN_ID, PORT_OFFSET = 90, 8000  # + i, + 100 i for the i-th size (at most 4)
-BOUND = 0.20  # the issue's bound on offline / flight - 1
+BOUND = 0.20  # the bound on offline / flight - 1
 DEFAULT_DURATION_S = 60.0  # [s] the default formation phase (module docstring: why)
 TOL_S = 1e-6  # [s] a recorded stamp "at" t0 (stamps are integer nanoseconds of simulated time)
 
@@ -541,7 +543,7 @@ def run_offline(cfg: FormationConfig, rec: Recording, timing: MockTiming, durati
 
 
 def passes(c: Comparison, bound: float = BOUND) -> bool:
-    """The issue's test: every follower's RMS and final error within ``bound`` of the flight's."""
+    """The comparison's test: every follower's RMS and final error within ``bound`` of the flight's."""
     return c.within(bound, "rms") and c.within(bound, "final")
 
 
@@ -696,6 +698,32 @@ def analyse(folder: Path, variants: bool, fly_figures: dict[str, Any] | None = N
     }
 
 
+def docs_section(results: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
+    """The section name (``compare_lockstep_n30_60s``) and the Markdown of docs/measurements.md for ``results``."""
+    def ratios(r: Mapping[str, Any], key: str) -> str:
+        vals = [f[key] for f in r["followers"].values()]
+        worst = max(vals, key=lambda v: abs(v - 1.0))
+        return f"{statistics.median(vals):.5f} ({worst:.5f})"
+
+    lines = ["| config | vehicles | formation [s] | RMS offline / flight, median (worst) | final offline / flight, "
+             "median (worst) | largest position difference [m] | real-time mock model / flight RMS, median | "
+             "real-time factor | CPU per vehicle per simulated s [ms] | within the bound |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        ls = r["lockstep"]
+        rt = next((v["rms_ratio_median"] for v in r["variants"] if v["label"].strip().startswith("the real-time")),
+                  None)
+        cpu = ls.get("cpu_ms_per_vehicle_per_sim_s")
+        lines.append(f"| {r['config']} | {r['n']} | {r['duration_s']:g} | {ratios(r, 'rms_ratio')} | "
+                     f"{ratios(r, 'final_ratio')} | {r['track_difference_m']:.1e} | "
+                     f"{'n/a' if rt is None else f'{rt:.2f}'} | {ls.get('rtf')} | "
+                     f"{'n/a' if cpu is None else f'{cpu:.0f}'} | {'yes' if r['pass'] else 'no'} ({BOUND:.0%}) |")
+    lines += ["", *same_flights(results)]
+    sizes = "_".join(f"n{n}" for n in dict.fromkeys(r["n"] for r in results))
+    name = f"compare_lockstep_{sizes}_{results[0]['duration_s']:g}s".replace(".", "_")
+    return name, "\n".join(lines).rstrip("\n")
+
+
 def flight_key(plan: Mapping[str, Any]) -> str:
     """What makes two flights the same flight: every process's parameters and node parameters (plan.json), but for
     the output-dependent ones (the config file's path, the MAVLink port offset)."""
@@ -739,6 +767,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plot", type=Path, default=None, help="figure of the last comparison (PNG)")
     ap.add_argument("--no-variants", dest="variants", action="store_false",
                     help="only the lockstep model (no runs without its effects, no real-time model)")
+    ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                    metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args(argv)
     if not (math.isfinite(args.duration) and args.duration > 0.0):
         ap.error("--duration must be > 0")
@@ -771,6 +801,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     doc = [{k: v for k, v in r.items() if not k.startswith("_")} for r in results]
     (args.out / "compare_lockstep.json").write_text(json.dumps(doc, indent=2) + "\n")
+    if args.write_docs and results:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        name, table = docs_section(results)
+        write_measurement(args.write_docs, name, table, command_line(None if argv is None else [__file__, *argv]))
     return 0 if all(r["pass"] for r in results) else 1
 
 

@@ -10,14 +10,15 @@ motion-capture rate (sample and hold), its latency, the control timer's jitter, 
 MAVLink over UDP), the mock's 100 Hz loop (a command acts at its next iteration), the thrust round trip (thrust
 curve to [0, 1] and back, float32 on the wire, rate clip) and the mock's physics (midpoint steps of at most 4 ms
 that land on every loop time: a sample holds the state at its stamp, a setpoint acts from its loop time). Three
-last rows show the mock before its three fixes, undone one at a time: its physics ran on its own fixed 4 ms grid
-(a sample held the state up to 2 ms from its stamp, a setpoint started up to 2 ms off its loop time), its loop let
-a received setpoint fly from the previous iteration on, before it arrived, and its physics was a semi-implicit
-Euler step. Each row prints the RMS position error per follower over ``[rms_window_start, duration]`` (the window
-``scripts/fly`` reports in summary.json) and what the row added; the offline errors are taken at the state's own
-time (the report of a flight of the mock before the grid fix took them at the stamps, which read ~11 % low).
+last rows take three of the mock's properties away one at a time, to show what each is worth: physics on a fixed
+4 ms grid of its own (a sample holds the state up to 2 ms from its stamp, a setpoint starts up to 2 ms off its loop
+time), a loop that lets a received setpoint fly from the previous iteration on, before it arrived, and a
+semi-implicit Euler step. Each row prints the RMS position error per follower over ``[rms_window_start, duration]``
+(the window ``scripts/fly`` reports in summary.json) and what the row added; the offline errors are taken at the
+state's own time.
 ``--mock DIR`` reads the summary.json of mock flights of the same config, duration and window, prints their median
-and the ratio of the "mock now" row to it.
+and the ratio of the "mock now" row to it. ``--write-docs [PATH]`` writes the table into the ``error_budget`` section
+of docs/measurements.md.
 
 The main job adds no noise (mocap_pos_std = mocap_vel_std = 0, no dropout), so no row for it. Latencies and jitter
 that the mock does not set are estimates for this machine (the flight's summary.json timing: timer period error
@@ -79,8 +80,8 @@ def ladder(
     control_jitter: float = MOCK_CONTROL_JITTER_S,
     command_latency: float = MOCK_COMMAND_LATENCY_S,
 ) -> list[tuple[str, SimOptions]]:
-    """The cumulative rows (label, options); the first is today's offline figure, the one labelled "=" the mock as it
-    flies now, the rows after it the mock's history (each undoes one more of its fixes)."""
+    """The cumulative rows (label, options); the first is the offline figure, the one labelled "=" the mock as it
+    flies, each row after it takes one more of the mock's properties away (what each is worth)."""
     mock = MockModelParams()
     mocap_hz = float(cfg.rates.mocap_hz)
     loop_hz = max(MOCK_LOOP_HZ, mocap_hz)  # mock_fleet raises loop_hz to mocap_hz
@@ -115,14 +116,17 @@ def ladder(
             f"= the mock now: its physics (midpoint, steps of at most {dt * 1e3:g} ms landing on every loop time)",
             {"integrator": "midpoint"},
         ),
-        # What the mock did before its fixes (each flattered or hurt the tracking in ways no vehicle does):
+        # The mock without its properties (each of these flatters or hurts the tracking in ways no vehicle does):
         (
-            f"  mock before its fixes: + physics on its own {dt * 1e3:g} ms grid (state and setpoint up to "
+            f"  without landing on the loop times: + physics on its own {dt * 1e3:g} ms grid (state and setpoint up to "
             f"{0.5 * dt * 1e3:g} ms off the loop time)",
             {"fixed_physics_grid": True},
         ),
-        ("  mock before its fixes: + the command flew from the iteration before it arrived", {"autopilot_early": True}),
-        (f"  mock before its fixes: + semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
+        (
+            "  without the causal loop: + the command flies from the iteration before it arrives",
+            {"autopilot_early": True},
+        ),
+        (f"  without the midpoint steps: + semi-implicit Euler {MOCK_PHYSICS_HZ:g} Hz", {"integrator": "euler"}),
     ]
     rows = []
     for label, change in steps:
@@ -165,7 +169,7 @@ def read_mock(
 
 
 def mock_now(rows: list[Row]) -> Row:
-    """The row that models the mock as it is (its label starts with "="); the rows after it are its history."""
+    """The row that models the mock as it is (its label starts with "="); the rows after it take its properties away."""
     return next(r for r in rows if r.label.startswith("="))
 
 
@@ -223,6 +227,15 @@ def main(argv: list[str] | None = None) -> int:
         metavar="DIR",
         help="a scripts/fly output folder of the same config, duration and window (repeat)",
     )
+    ap.add_argument(
+        "--write-docs",
+        type=Path,
+        nargs="?",
+        const=Path(__file__).resolve().parents[1] / "docs" / "measurements.md",
+        default=None,
+        metavar="PATH",
+        help="write the table into the error_budget section of docs/measurements.md (or PATH)",
+    )
     args = ap.parse_args(argv)
     cfg = load_config(resolve_config(args.config))
     if not (math.isfinite(args.duration) and args.duration > 0.0):
@@ -250,6 +263,12 @@ def main(argv: list[str] | None = None) -> int:
         f"seed {args.seed} ({sum(r.wall_s for r in rows):.1f} s of simulation)"
     )
     print(format_table(rows, mock))
+    if args.write_docs:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        name = "error_budget" if cfg.name == "paper_flight" else f"error_budget_{cfg.name}"
+        command = command_line(None if argv is None else [__file__, *argv])
+        write_measurement(args.write_docs, name, format_table(rows, mock), command)
     return 0
 
 

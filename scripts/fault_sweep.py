@@ -6,6 +6,7 @@ each flight, as a table (Markdown) and a figure.
     scripts/fault_sweep.py --out runs/fault_sweep [--duration 15] [--domain-id 98] [--port-offset 6000]
                            [--axes loss,delay,latency,dropout] [--figure docs/img/fault_sweep.png]
     scripts/fault_sweep.py --out runs/fault_sweep --analyse-only      (re-read the flights, redraw)
+    scripts/fault_sweep.py --out runs/fault_sweep --write-docs        (also: the table into docs/measurements.md)
 
 Each flight is ``scripts/fly config/paper_flight.yaml --duration D`` (fleet layout, mocks), with
 ``--mavlink-fault loss=P`` / ``delay=S`` (both directions, through the fault relay, flight/relay.py) or
@@ -144,7 +145,7 @@ def analyse(out: Path, axis: str, value: float, duration_s: float) -> dict[str, 
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    """The README table (Markdown)."""
+    """The sweep's table (Markdown), as in docs/measurements.md."""
     lines = ["| fault | value | outcome | formation RMS error f2 / f3 [cm] | first fault (t - t0, vehicle, what) | "
              "PX4 failsafes | crashes |", "|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -213,6 +214,8 @@ def main() -> int:
     p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "fault_sweep.png")
     p.add_argument("--analyse-only", action="store_true", help="re-read the flights in --out, redraw")
     p.add_argument("--skip-existing", action="store_true", help="fly only the points without a summary.json yet")
+    p.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
+                   metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = p.parse_args()
     axes = [a.strip() for a in args.axes.split(",") if a.strip()]
     unknown = [a for a in axes if a not in AXES]
@@ -232,6 +235,11 @@ def main() -> int:
     print(text)
     figure(rows, args.figure, args.duration)
     print(f"wrote {args.out / 'sweep.json'}, {args.out / 'sweep.md'}, {args.figure}")
+    if args.write_docs:
+        from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
+
+        name = "fault_sweep" + ("" if axes == list(AXES) else "_" + "_".join(axes))
+        write_measurement(args.write_docs, name, text, command_line())
     bad = [r for r in rows if r["crashed"] or r["left_in_offboard"] or r["not_disarmed"]]
     for r in bad:
         print(f"ATTENTION {r['axis']}={r['value']:g}: crashed {r['crashed']}, left in OFFBOARD "
