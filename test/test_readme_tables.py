@@ -1,4 +1,4 @@
-"""The README's parameter tables are generated from the parameter declarations: they must match the code."""
+"""docs/parameters.md: its parameter tables are generated from the declarations and must match the code."""
 
 from __future__ import annotations
 
@@ -11,12 +11,12 @@ from bpe_quadrotor_ros.nodes.mock_fleet import PARAMETERS as FLEET_PARAMETERS
 from bpe_quadrotor_ros.nodes.mock_vehicle import PARAMETERS as MOCK_PARAMETERS
 from bpe_quadrotor_ros.nodes.param_docs import TABLES, render, update
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+PARAMETERS_DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 
 
 def test_readme_tables_match_the_declarations() -> None:
-    text = README.read_text()
-    assert update(text) == text, "README parameter tables are out of date: run scripts/readme_tables"
+    text = PARAMETERS_DOC.read_text()
+    assert update(text) == text, "docs/parameters.md: parameter tables are out of date: run scripts/readme_tables"
 
 
 @pytest.mark.parametrize(("name", "declared"), [
@@ -29,7 +29,7 @@ def test_every_declared_parameter_has_its_row(name: str, declared: list[str]) ->
 
 
 def test_a_stale_table_is_caught() -> None:
-    text = README.read_text()
+    text = PARAMETERS_DOC.read_text()
     stale = text.replace("| `physics_hz` | float | `250.0` |", "| `physics_hz` | float | `200.0` |", 1)
     assert stale != text and update(stale) == text
     with pytest.raises(ValueError, match="mock_fleet"):

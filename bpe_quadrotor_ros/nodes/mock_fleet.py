@@ -125,8 +125,8 @@ PARAMETERS: ParamTable = {
     "config_file": ("", "experiment YAML (name of a shipped config or a path): the agents and, per vehicle, mass, "
                     "thrust curve, start x, y (the agent's spawn, else its desired position at t = 0) and yaw; "
                     "'' = default quads at the origin (ids required)"),
-    "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time "
-              "(issue 10): it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
+    "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time"
+              ": it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
               "control period publishes /clock and waits for every controller's answer on /lockstep/ack "
               "(controllers need use_sim_time:=true; nodes/lockstep.py)"),
     "control_hz": (0.0, "lockstep: the controllers' control rate [Hz] (their timer's period is where the fleet "

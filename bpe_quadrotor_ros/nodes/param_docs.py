@@ -1,9 +1,9 @@
-"""The README's parameter tables, generated from the parameter declarations themselves (never copied by hand).
+"""The parameter tables of docs/parameters.md, generated from the parameter declarations (never copied by hand).
 
 Each node keeps one table of its parameters (``node_params.PARAMETERS`` for the follower and leader, the mocks'
 and the formation host's ``PARAMETERS``); :func:`render` turns one into Markdown, and :func:`update` replaces the
-text between ``<!-- BEGIN params NAME -->`` and ``<!-- END params NAME -->`` in the README. ``scripts/readme_tables``
-rewrites the README; ``test/test_readme_tables.py`` fails when the README and the code disagree.
+text between ``<!-- BEGIN params NAME -->`` and ``<!-- END params NAME -->`` in docs/parameters.md.
+``scripts/readme_tables`` rewrites it; ``test/test_readme_tables.py`` fails when the document and the code disagree.
 """
 
 from __future__ import annotations
@@ -85,11 +85,11 @@ def _block(name: str) -> re.Pattern[str]:
 
 
 def update(text: str) -> str:
-    """``text`` (the README) with every marked table regenerated; a missing marker is an error (ValueError)."""
+    """``text`` (docs/parameters.md) with every marked table regenerated; a missing marker is an error (ValueError)."""
     for name in TABLES:
         pattern = _block(name)
         if pattern.search(text) is None:
-            raise ValueError(f"README: no '<!-- BEGIN params {name} -->' ... '<!-- END params {name} -->' block")
+            raise ValueError(f"parameters.md: no '<!-- BEGIN params {name} -->' ... '<!-- END params {name} -->' block")
         m = pattern.search(text)
         assert m is not None
         text = text[:m.start(2)] + render(name) + "\n" + text[m.end(2):]
