@@ -675,8 +675,8 @@ def _check_spawns(agents: Sequence[AgentConfig], index: Mapping[int, int], traj:
                   safety: SafetyConfig, collision: CollisionParams, where: str) -> None:
     """Spawn points inside the geofence's x-y box, and no vehicle with one too close to another's floor start.
 
-    Pairs of two vehicles without a spawn point are not checked: they start under their slots, as before spawn
-    points existed (a stacked formation may put two slots above one another).
+    Pairs of two vehicles without a spawn point are not checked: they start under their slots (a stacked formation
+    may put two slots above one another).
     """
     p0 = traj.sample(0.0)[0]
     start = {a.id: a.spawn if a.spawn is not None else (float(p0[r][0]), float(p0[r][1]))

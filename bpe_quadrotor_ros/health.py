@@ -54,7 +54,7 @@ KNOWN_PHASES = frozenset(p.value for p in Phase)
 FAILED_PHASES = frozenset({"SAFE_HOLD", "EXTERNAL", "FAILED"})
 LANDING_PHASES = frozenset({"LANDING", "DONE"})  # a failure when the vehicle's mission recorded one
 FINAL_PHASES = frozenset({"DONE", "FAILED"})  # the vehicle's process stops publishing: judged by phase, never stale
-FLYING_PHASES = frozenset({"OFFBOARD", "FORMATION"})  # where "unhealthy" counts (before: the vehicle's own business)
+FLYING_PHASES = frozenset({"OFFBOARD", "FORMATION"})  # where "unhealthy" counts (earlier phases: its own business)
 GROUND_PHASES = frozenset({"WAIT_LINK", "PRESTREAM", "ARMING", "TAKEOFF"})  # a failure once the formation started
 # Not armed yet: a vehicle whose state goes stale here before the start, and whose last state said it was disarmed, is
 # not ready (nothing flies on its behalf), not failed; from ARMING on, or armed, a silence is a failure even before

@@ -8,7 +8,7 @@ matplotlib with the Agg backend (files only, no screen): figures are ``matplotli
 an explicit Agg canvas (no pyplot state, nothing to close). Inputs are NED; 3D plots show "up" as -z so the picture
 reads naturally.
 
-Speed (issue 8): the margins are fixed in inches, widened only when a y axis's tick labels need it (no
+Speed: the margins are fixed in inches, widened only when a y axis's tick labels need it (no
 ``tight_layout``, which lays out every tick of the figure and draws it twice), and long time series are decimated
 to the first, last, smallest and largest sample of each pixel column (M4), which draws the same line as all
 samples (every extreme is kept).
@@ -192,7 +192,7 @@ def plot_paths_3d(
     fig.savefig(path, dpi=DPI)
 
 
-# More curves than this in one time plot (a large formation, issue 10): they are drawn as one LineCollection (one
+# More curves than this in one time plot (a large formation): they are drawn as one LineCollection (one
 # artist, where 47 lines and their 47-entry legend took most of a second per figure), in cycled colours, without a
 # per-agent legend (it would cover the plot); the agent largest at the end is drawn on top in black and named.
 MANY_SERIES = 12

@@ -211,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--like-mock",
         action="store_true",
-        help="fly the effects of a scripts/fly flight on mock_fleet (README, error budget): the config's control and "
+        help="fly the effects of a scripts/fly flight on mock_fleet (docs/measurements.md): the config's control and "
         "motion-capture rates, sample and hold, the mock's 100 Hz loop and 250 Hz physics, latencies, thrust curve; "
         "--dt, --control-hz and --rate-tau still override",
     )
@@ -241,7 +241,7 @@ def options_for(cfg: FormationConfig, args: argparse.Namespace) -> SimOptions:
     return opts
 
 
-# Timing of a mock flight that the mock does not set: estimates for this machine (README, error budget).
+# Timing of a mock flight that the mock does not set: estimates for this machine (docs/measurements.md).
 MOCK_MOCAP_LATENCY_S = 0.0003  # capture -> the controller's tick (DDS on loopback)
 MOCK_CONTROL_JITTER_S = 0.001  # scale of the control timer's lateness
 MOCK_COMMAND_LATENCY_S = 0.001  # tick -> the mock (the law of every node of the formation process, MAVLink UDP)

@@ -1,4 +1,4 @@
-"""Sampled-data effects of the offline simulator (README, error budget): each one pinned on its own.
+"""Sampled-data effects of the offline simulator (docs/measurements.md, error budget): each one pinned on its own.
 
 Motion-capture rate and latency, control timer jitter, command latency, the vehicle's loop and its order, the mock's
 physics (steps of at most dt landing on every loop time, and its old fixed grid), the thrust round trip. With every

@@ -220,11 +220,11 @@ class LaunchPlan:
 
 
 # Fast DDS transports of every flight process: UDP only, no shared memory. Fast DDS 2.14's shared-memory transport
-# can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (eProsima/Fast-DDS issues 6484 and
-# 6485, and older ones); a call into DDS then blocks with Python's lock held, so not even the stop watchdog runs.
-# Seen once here: a lockstep mock_fleet froze for good 0.5 s after a controller was SIGKILLed. Crash isolation between
-# the processes of one computer is what failure propagation relies on. It costs about 6 % of one core for the main
-# job's 3 vehicles (docs/architecture.md section 2).
+# can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (Fast-DDS GitHub #6484 and #6485,
+# and older reports); a call into DDS then blocks with Python's lock held, so not even the stop watchdog runs (the
+# likely cause of a lockstep mock_fleet that froze for good 0.5 s after a controller was SIGKILLed). Crash isolation
+# between the processes of one computer is what failure propagation relies on. It costs about 6 % of one core for the
+# main job's 3 vehicles (docs/architecture.md section 2, docs/measurements.md).
 DDS_TRANSPORTS = ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 
 

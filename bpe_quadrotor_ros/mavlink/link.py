@@ -115,7 +115,7 @@ Logger = Callable[[str], None]
 READ_POLL_S = 0.1  # reader select() timeout, bounds the time close() waits
 MAX_DRAIN = 1000  # most datagrams one service() of a driven link reads
 MAX_IDLE_S = 1.0  # longest ticker sleep: a safety net only, every deadline wakes it on time
-TICK_ERROR_BACKOFF_S = 0.02  # after a ticker error, try again this soon (the old fixed tick)
+TICK_ERROR_BACKOFF_S = 0.02  # after a ticker error, try again this soon
 SIGNING_LOG_PERIOD_S = 10.0  # at most one log line per signing-rejection cause in this period [s]
 
 

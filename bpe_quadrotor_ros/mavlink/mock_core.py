@@ -183,11 +183,11 @@ class MockVehicleCore:
 
         The order is causal: ``received`` arrived at some time since the previous iteration, so the physics up to
         ``now`` flies the setpoint that was in force before it, and what arrived acts from ``now`` on (up to one
-        loop period late, never early; the other order let a setpoint fly the interval before it arrived, which
-        flattered the tracking by 1-2 mm: README, error budget). Commands act before the state machine runs, and
-        the sample stamped ``now`` holds the state at ``now`` (before the physics landed on every loop time, a
-        sample held the state up to half a physics step away from its stamp and a setpoint started there: at
-        250 Hz against a 100 Hz loop, 2 ms at every other loop step). If the caller fell behind by more than the
+        loop period late, never early; the other order would let a setpoint fly the interval before it arrived,
+        which flatters the tracking by 1-2 mm: docs/measurements.md, error budget). Commands act before the state
+        machine runs, and the sample stamped ``now`` holds the state at ``now`` (physics on a grid of its own would
+        hold a state up to half a physics step away from its stamp: at 250 Hz against a 100 Hz loop, 2 ms at
+        every other loop step). If the caller fell behind by more than the
         model's catch-up bound, the physics time jumps to ``now`` (counted in ``stats.skipped_s``, logged once); a
         late motion-capture tick never bursts: the next one is a period after ``now``.
 

@@ -1,4 +1,4 @@
-"""Lockstep simulated time (issue 10): the rules shared by the clock owner (``mock_fleet``) and the controllers.
+"""Lockstep simulated time: the rules shared by the clock owner (``mock_fleet``) and the controllers.
 
 PX4's SITL lockstep, for this project: the fleet owns time. It advances every vehicle's physics in fixed loop
 steps, publishes ``/clock`` after each step, and at every control period stops until every controller of the

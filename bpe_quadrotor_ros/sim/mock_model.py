@@ -64,8 +64,8 @@ class MockModelParams:
         max_range: horizontal distance [m] from the origin past which the position is clamped.
         integrator: ``"midpoint"`` (second order with one model evaluation per step, cheap enough for real time
             at 250 Hz: ``sim/vehicle.midpoint_step``), ``"rk4"``, or ``"euler"`` (semi-implicit, first order: it
-            delays the thrust axis by about half a step, which cost the main job's followers 3-6 mm of tracking on
-            their 1.2-2.4 m/s circles, a numerical error no real vehicle has; README, error budget).
+            delays the thrust axis by about half a step, which costs the main job's followers 3-6 mm of tracking on
+            their 1.2-2.4 m/s circles, a numerical error no real vehicle has; docs/measurements.md, error budget).
     """
 
     mass: float = DEFAULT_MASS

@@ -77,7 +77,7 @@ class SimOptions:
         vectorise: the law and the vehicle model on whole arrays (True) or row by row (False); None: by formation
             size, from ``VECTORISE_FROM`` agents on. Both give the same result to rounding.
 
-    Sampled-data effects of a flight (README, error budget). Each is off by default; with all of them off the run is
+    Sampled-data effects of a flight (docs/measurements.md). Each is off by default; with all of them off the run is
     exactly the one above. Any of them needs ``control_hz`` (a held command) and selects the event-driven path: the
     control ticks, motion-capture samples and command arrivals are events on the time line, the plant is integrated
     between them in steps of at most ``dt`` (``"rk4"``: the grid ``k dt`` with every event added as a step
@@ -98,14 +98,14 @@ class SimOptions:
         vehicle_clock_phase: offset [s] of the vehicle's clock (motion-capture and loop times are
             ``phase + k / rate``); None: seeded, uniform over one period.
         integrator: plant integration (``sim/vehicle.step``): ``"rk4"``, or the mock's steps of at most dt
-            landing on every stop, ``"midpoint"`` (its physics) or ``"euler"`` (its physics before the error budget).
+            landing on every stop, ``"midpoint"`` (its physics) or ``"euler"`` (semi-implicit Euler, for comparison).
         physics_stops: further times [s] the plant integration stops at exactly (step boundaries), e.g. a lockstep
             flight's loop times, where the mock's physics lands whether or not a control event happens there
             (scripts/compare_lockstep.py); times outside ``[0, duration]`` are ignored.
-        fixed_physics_grid: the mock before its physics landed on its loop times (``"midpoint"``/``"euler"``
-            only; error budget history): the plant on the fixed grid ``k dt``, every event taking effect at the
-            nearest step boundary (``MockModel.advance_to`` then stepped while ``t + dt/2 <= now``), so a sample
-            held the state up to ``dt/2`` from its time and a command acted up to ``dt/2`` off its loop time.
+        fixed_physics_grid: physics on a fixed grid of its own instead of landing on the loop times
+            (``"midpoint"``/``"euler"`` only; a row of the error budget): the plant on the grid ``k dt``, every
+            event taking effect at the nearest step boundary (stepped while ``t + dt/2 <= now``), so a sample holds
+            the state up to ``dt/2`` from its time and a command acts up to ``dt/2`` off its loop time.
         thrust_curve: the controller's thrust curve: the law's thrust [N] becomes a command in [0, 1] (clipped)
             and back through ``vehicle_thrust_curve`` (None: no conversion).
         vehicle_thrust_curve: the vehicle's curve (None: the controller's; another one is a thrust-curve mismatch).
@@ -736,8 +736,8 @@ def _simulate_sampled(
     if base[-1] < dur - 1e-12:
         base = np.append(base, dur)
     if options.fixed_physics_grid:
-        # the mock before its physics landed on its loop times: a fixed step; an event acts at the step boundary
-        # nearest to it (MockModel.advance_to stepped while t + dt/2 <= now)
+        # physics on a fixed grid of its own: a fixed step; an event acts at the step boundary nearest to it
+        # (stepped while t + dt/2 <= now)
         grid = base
 
         def index(t: FloatArray) -> FloatArray:

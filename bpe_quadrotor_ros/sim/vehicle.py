@@ -285,8 +285,8 @@ def step(
         force: optional (n, 3) external force [N, NED].
         method: ``"rk4"`` (classical Runge-Kutta, the offline simulator's), ``"midpoint"`` (second order at the
             cost of one model evaluation: the mock's, see ``midpoint_step``) or ``"euler"`` (semi-implicit Euler,
-            first order: at 250 Hz its error costs a formation on 1 m/s circles millimetres of tracking, README
-            error budget).
+            first order: at 250 Hz its error costs a formation on 1 m/s circles millimetres of tracking,
+            docs/measurements.md, error budget).
     """
     X = pack(x)
     if method == "midpoint":
