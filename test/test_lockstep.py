@@ -104,7 +104,7 @@ def test_no_wall_clock_in_decision_paths() -> None:
     found = wall_clock_reads()
     unexpected = sorted(found - set(ALLOWED))
     assert not unexpected, f"wall-clock reads outside the allow-list (decide on ROS time, or say why): {unexpected}"
-    core = [f for f in found if f[0].startswith(("control/", "mission.py", "supervision/link_session.py",
+    core = [f for f in found if f[0].startswith(("control/", "supervision/",
                                                  "mock/vehicle_core.py", "ros/lockstep.py"))]
     assert not core, core  # the pure cores take time as an argument, always
 
