@@ -123,7 +123,7 @@ def mock_timing(params: Mapping[str, Any], cfg: FormationConfig) -> MockTiming:
     from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS  # rclpy: imported only here
 
     def get(name: str) -> Any:
-        return params.get(name, PARAMETERS[name][0])
+        return params.get(name, PARAMETERS[name].default)
 
     if get("clock") != "lockstep":
         raise ValueError(f"mock_fleet clock is {get('clock')!r}: not a lockstep flight")

@@ -278,9 +278,9 @@ def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.Capt
 @pytest.mark.parametrize(
     ("module", "params", "pattern"),
     [
-        ("mock_vehicle", ["id:=abc"], "parameter: Trying to set parameter 'id'"),
+        ("mock_vehicle", ["id:=abc"], "parameter id: must be an integer, got 'abc' (a string)"),
         ("mock_vehicle", ["id:=1", "mavlink_port_offset:=-5"], "mavlink_port_offset: must be >= 0"),
-        ("mock_vehicle", ["id:=300"], "id: required, must be in 1..254"),
+        ("mock_vehicle", ["id:=300"], "parameter id: must be <= 254 (range [1, 254]), got 300"),
         ("mock_fleet", ["ids:=[1]", "mavlink_port_offset:=-5"], "mavlink_port_offset: must be >= 0"),
     ],
 )

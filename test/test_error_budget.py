@@ -29,13 +29,13 @@ def cfg():  # type: ignore[no-untyped-def]
 def test_the_budget_uses_the_mocks_own_defaults(eb: ModuleType) -> None:
     from bpe_quadrotor_ros.mock.fleet_node import COMMON_PARAMETERS
 
-    assert eb.MOCK_PHYSICS_HZ == COMMON_PARAMETERS["physics_hz"][0]
-    assert eb.MOCK_LOOP_HZ == COMMON_PARAMETERS["loop_hz"][0]
-    assert COMMON_PARAMETERS["rate_tau"][0] == MockModelParams().rate_tau
-    assert COMMON_PARAMETERS["thrust_tau"][0] == MockModelParams().thrust_tau
+    assert eb.MOCK_PHYSICS_HZ == COMMON_PARAMETERS["physics_hz"].default
+    assert eb.MOCK_LOOP_HZ == COMMON_PARAMETERS["loop_hz"].default
+    assert COMMON_PARAMETERS["rate_tau"].default == MockModelParams().rate_tau
+    assert COMMON_PARAMETERS["thrust_tau"].default == MockModelParams().thrust_tau
     # the main job adds no noise: no row for it
     for name in ("mocap_pos_std", "mocap_vel_std", "mocap_latency_s", "mocap_dropout"):
-        assert COMMON_PARAMETERS[name][0] == 0.0
+        assert COMMON_PARAMETERS[name].default == 0.0
 
 
 def test_ladder_starts_at_todays_offline_row_and_adds_one_effect_per_row(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]

@@ -332,15 +332,15 @@ def test_a_stalled_loop_skips_without_burst_and_a_signal_ends_it_while_starved(
 
 def test_bad_parameters_exit_2_with_one_line(fleets: list[subprocess.Popen[str]]) -> None:
     cases = {
-        "ids: each must be in 1..254": ("-p", "ids:=[0, 1]"),
+        "parameter ids: each must be >= 1 (range [1, 254]), got [0, 1]": ("-p", "ids:=[0, 1]"),
         "ids: duplicates": ("-p", "ids:=[1, 1]"),
         "ids: required without config_file": (),
         "no agent with id 7": ("-p", "config_file:=paper_flight", "-p", "ids:=[1, 7]"),
-        "unknown parameter(s) ['id']": ("-p", "id:=1", "-p", "ids:=[1]"),
+        "unknown parameter(s) id (known: ": ("-p", "id:=1", "-p", "ids:=[1]"),
         "mocap_hz": ("-p", "mocap_hz:=100", "-p", "ids:=[1]"),  # an int for a double
         "ids": ("-p", "ids:=3"),  # an int for an int array
         "offboard_loss_action": ("-p", "offboard_loss_action:=DANCE", "-p", "ids:=[1]"),
-        "dropout in [0, 1)": ("-p", "mocap_dropout:=1.0", "-p", "ids:=[1]"),
+        "mocap_dropout: must be < 1 (range [0, 1)), got 1.0": ("-p", "mocap_dropout:=1.0", "-p", "ids:=[1]"),
         "no_such.yaml": ("-p", "config_file:=/no_such.yaml"),
     }
     for i, args in enumerate(cases.values()):

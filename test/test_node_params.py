@@ -1,8 +1,9 @@
-"""Parameter table of the follower/leader nodes: the table itself, declaration from the experiment file,
+"""Parameter schema of the follower/leader nodes: the schema itself, declaration from the experiment file,
 validation of start-up values and of in-flight gain updates (in-process rclpy, no communication)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 
 import pytest
@@ -13,17 +14,10 @@ from rclpy.parameter import Parameter
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
-from bpe_quadrotor_ros.control.params import Gains
+from bpe_quadrotor_ros.control.params import GAIN_NAMES, Gains
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.ros.params import (
-    GAIN_NAMES,
-    PARAMETERS,
-    SPECS,
-    expand,
-    make_gains,
-    read_params,
-    updated_gains,
-)
+from bpe_quadrotor_ros.ros.param_schema import FromConfig
+from bpe_quadrotor_ros.ros.params import PARAMETERS, NodeParams, expand, read_params, updated_gains
 
 CFG = load_config(resolve_config("paper_flight"))
 
@@ -41,12 +35,27 @@ def node_with(ctx: Context, **overrides: object) -> Node:
 
 
 def test_table_is_complete_and_only_gains_are_dynamic() -> None:
-    assert len(SPECS) == len(PARAMETERS)
     for spec in PARAMETERS:
         assert spec.description and spec.descriptor().name == spec.name
-        assert spec.read_only == (spec.name not in GAIN_NAMES), spec.name
+        assert spec.descriptor().read_only == (spec.name not in GAIN_NAMES), spec.name
     required = {"id", "config_file", "mavlink_port_offset", "mavlink_endpoint", "duration_s", "bearing_source"}
-    assert required <= set(SPECS)
+    assert required <= set(PARAMETERS.names)
+
+
+def test_the_gains_are_the_fields_of_gains() -> None:
+    # One parameter per field, in field order, default from the agent's gains in the file, bound from the field.
+    gains = [p for p in PARAMETERS if p.settable]
+    assert tuple(p.name for p in gains) == GAIN_NAMES == tuple(f.name for f in dataclasses.fields(Gains))
+    assert all(p.default == FromConfig(f"agents[id].gains.{p.name}") for p in gains)
+    assert [p.range.text() for p in gains if p.range] == ["> 0", "> 0", "> 0", ">= 0", ">= 0"]
+
+
+def test_every_parameter_reaches_the_record() -> None:
+    # NodeParams is built from the schema by field name: each parameter is a field, except id (vehicle_id) and
+    # the gains (one Gains record).
+    fields = {f.name for f in dataclasses.fields(NodeParams)}
+    assert set(PARAMETERS.names) - fields == {"id", *GAIN_NAMES}
+    assert fields - set(PARAMETERS.names) == {"vehicle_id", "gains", "signing_key"}
 
 
 def test_defaults_come_from_the_experiment_file(ctx: Context) -> None:
@@ -90,7 +99,10 @@ def test_leader_id_defaults_to_the_files_leader(ctx: Context) -> None:
         ("follower", {"id": 2, "kpp": 1.0}, r"unknown parameter\(s\) kpp"),
         ("follower", {"id": 2, "bearing_source": "camera"}, r"bearing_source: must be one of"),
         ("follower", {"id": 2, "pose_topic": "/mocap/pose"}, r"pose_topic: pattern must contain \{id\}"),
-        ("follower", {"id": 2, "staleness_s": 0.0}, r"staleness_s: must be a finite number > 0"),
+        ("follower", {"id": 2, "staleness_s": 0.0}, r"parameter staleness_s: must be > 0, got 0\.0"),
+        ("follower", {"id": 2, "control_hz": float("inf")}, r"parameter control_hz: must be finite, got inf"),
+        ("follower", {"id": 2, "mavlink_port_offset": -5}, r"parameter mavlink_port_offset: must be >= 0, got -5"),
+        ("follower", {"id": 2, "bearing_topic": "/b/{id}"}, r"bearing_topic: pattern must contain \{j\}"),
         ("follower", {"id": 2, "config_file": "no_such_experiment"}, r"no_such_experiment"),
     ],
 )
@@ -103,19 +115,19 @@ def test_bad_start_up_values_are_refused_with_a_reason(
     node.destroy_node()
 
 
-def test_gain_updates_use_the_yaml_rules() -> None:
+def test_gain_updates_use_the_start_up_rules() -> None:
     g = Gains(kp=5.5, kd=5.2, n=5.0, ko=0.4)
     assert updated_gains(g, [Parameter("kd", value=4.0)], "node") == Gains(kp=5.5, kd=4.0, n=5.0, ko=0.4)
-    with pytest.raises(ConfigError, match=r"node\.n: "):
+    with pytest.raises(ConfigError, match=r"^node: parameter n: must be > 0, got 0\.0$"):
         updated_gains(g, [Parameter("n", value=0.0)], "node")
-    with pytest.raises(ConfigError, match=r"ko"):
+    with pytest.raises(ConfigError, match=r"^node: parameter ko: must be >= 0, got -0\.1$"):
         updated_gains(g, [Parameter("ko", value=-0.1)], "node")
-    with pytest.raises(ConfigError, match=r"kp: must be a number"):
+    with pytest.raises(ConfigError, match=r"parameter kp: must be a float, got 'fast' \(a string\)"):
         updated_gains(g, [Parameter("kp", value="fast")], "node")
+    with pytest.raises(ConfigError, match=r"parameter kp: must be finite, got nan"):
+        updated_gains(g, [Parameter("kp", value=float("nan"))], "node")
     # unrelated names pass through untouched (rclpy refuses read-only ones itself)
     assert updated_gains(g, [Parameter("duration_s", value=3.0)], "node") == g
-    with pytest.raises(ConfigError):
-        make_gains({"kp": float("nan"), "kd": 1.0, "n": 1.0, "ko": 0.0, "k_yaw": 0.0}, "x")
 
 
 def test_expand_patterns() -> None:

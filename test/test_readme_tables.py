@@ -9,6 +9,7 @@ import pytest
 from bpe_quadrotor_ros.analysis.param_docs import TABLES, render, update
 from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS as FLEET_PARAMETERS
 from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS as MOCK_PARAMETERS
+from bpe_quadrotor_ros.nodes.formation import PARAMETERS as HOST_PARAMETERS
 from bpe_quadrotor_ros.ros.params import PARAMETERS as AGENT_PARAMETERS
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -20,8 +21,8 @@ def test_readme_tables_match_the_declarations() -> None:
 
 
 @pytest.mark.parametrize(("name", "declared"), [
-    ("follower", [p.name for p in AGENT_PARAMETERS]), ("mock_vehicle", list(MOCK_PARAMETERS)),
-    ("mock_fleet", list(FLEET_PARAMETERS)), ("formation", ["config_file", "ids"]),
+    ("follower", list(AGENT_PARAMETERS.names)), ("mock_vehicle", list(MOCK_PARAMETERS.names)),
+    ("mock_fleet", list(FLEET_PARAMETERS.names)), ("formation", list(HOST_PARAMETERS.names)),
 ])
 def test_every_declared_parameter_has_its_row(name: str, declared: list[str]) -> None:
     rows = [line.split("|")[1].strip().strip("`") for line in render(name).splitlines()[2:]]
@@ -30,7 +31,7 @@ def test_every_declared_parameter_has_its_row(name: str, declared: list[str]) ->
 
 def test_a_stale_table_is_caught() -> None:
     text = README.read_text()
-    stale = text.replace("| `physics_hz` | float | `250.0` |", "| `physics_hz` | float | `200.0` |", 1)
+    stale = text.replace("| `physics_hz` | float | Hz | `250.0` |", "| `physics_hz` | float | Hz | `200.0` |", 1)
     assert stale != text and update(stale) == text
     with pytest.raises(ValueError, match="mock_fleet"):
         update(text.replace("<!-- BEGIN params mock_fleet -->", ""))

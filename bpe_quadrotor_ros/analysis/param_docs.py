@@ -1,69 +1,44 @@
-"""The README's parameter tables, generated from the parameter declarations themselves (never copied by hand).
+"""The docs' parameter tables, generated from the nodes' parameter schemas (never copied by hand).
 
-Each node keeps one table of its parameters (``node_params.PARAMETERS`` for the follower and leader, the mocks'
-and the formation host's ``PARAMETERS``); :func:`render` turns one into Markdown, and :func:`update` replaces the
-text between ``<!-- BEGIN params NAME -->`` and ``<!-- END params NAME -->`` in the README. ``scripts/readme_tables``
-rewrites the README; ``test/test_readme_tables.py`` fails when the README and the code disagree.
+Each node kind has one :class:`~bpe_quadrotor_ros.ros.param_schema.Schema` (``ros.params.PARAMETERS`` for the
+follower and leader, ``nodes.formation.PARAMETERS`` for the formation host, the mocks' ``PARAMETERS``), and every
+table is rendered the same way from its rows (name, type, unit, default, range, description, settable), the rows
+``--help`` prints too. :func:`render` turns one into Markdown, and :func:`update` replaces the text between
+``<!-- BEGIN params NAME -->`` and ``<!-- END params NAME -->``. ``scripts/readme_tables`` rewrites the docs;
+``test/test_readme_tables.py`` fails when the docs and the code disagree.
 """
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Callable
-from typing import Any
 
-Row = tuple[str, str, str, str]  # name, type, default, description
-
-_TYPE_NAMES = {bool: "bool", int: "int", float: "float", str: "str", list: "float[]"}
-_UNSET = {"ids": "int[]", "initial_position": "float[]"}
-
-
-def _default_text(value: Any) -> str:
-    if isinstance(value, float) and math.isnan(value):
-        return "NaN"
-    return f"`{value!r}`"
+from bpe_quadrotor_ros.ros.param_schema import ROW_HEADER, Row
 
 
 def agent_rows() -> list[Row]:
-    """Rows of the follower/leader table (``node_params.PARAMETERS``)."""
+    """Rows of the follower/leader table (``ros.params.PARAMETERS``)."""
     from bpe_quadrotor_ros.ros.params import PARAMETERS
 
-    rows = []
-    for spec in PARAMETERS:
-        default = "from the experiment file" if spec.default is None else _default_text(spec.default)
-        text = spec.description + ("" if spec.read_only else "; settable in flight (`ros2 param set`)")
-        rows.append((spec.name, _TYPE_NAMES[spec.kind], default, text))
-    return rows
-
-
-def table_rows(table: dict[str, tuple[Any, str]]) -> list[Row]:
-    """Rows of a ``name -> (default, description)`` table (mock_vehicle, mock_fleet, formation)."""
-    rows = []
-    for name, (default, text) in table.items():
-        if default is None:
-            rows.append((name, _UNSET.get(name, "float[]"), "unset", text))
-        else:
-            rows.append((name, _TYPE_NAMES[type(default)], _default_text(default), text))
-    return rows
+    return PARAMETERS.rows()
 
 
 def _mock_vehicle() -> list[Row]:
     from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS
 
-    return table_rows(PARAMETERS)
+    return PARAMETERS.rows()
 
 
 def _mock_fleet() -> list[Row]:
     from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS
 
-    return table_rows(PARAMETERS)
+    return PARAMETERS.rows()
 
 
 def _formation() -> list[Row]:
     from bpe_quadrotor_ros.nodes.formation import PARAMETERS
 
-    return table_rows(PARAMETERS)
+    return PARAMETERS.rows()
 
 
 TABLES: dict[str, Callable[[], list[Row]]] = {
@@ -73,9 +48,9 @@ TABLES: dict[str, Callable[[], list[Row]]] = {
 
 def render(name: str) -> str:
     """The Markdown table of node ``name`` (a key of :data:`TABLES`)."""
-    lines = ["| name | type | default | description |", "|---|---|---|---|"]
-    for pname, kind, default, text in TABLES[name]():
-        lines.append(f"| `{pname}` | {kind} | {default} | {text.replace('|', '/')} |")
+    lines = ["| " + " | ".join(ROW_HEADER) + " |", "|" + "---|" * len(ROW_HEADER)]
+    for pname, *cells in TABLES[name]():
+        lines.append(f"| `{pname}` | " + " | ".join(c.replace("|", "/") for c in cells) + " |")
     return "\n".join(lines)
 
 

@@ -20,7 +20,7 @@ from bpe_quadrotor_ros.config.fields import _num, _params, short
 from bpe_quadrotor_ros.config.schema import AgentConfig, FormationConfig, VehicleConfig
 from bpe_quadrotor_ros.config.trajectory_specs import check_keys, spec_number, spec_str
 from bpe_quadrotor_ros.control.geometry import GRAVITY
-from bpe_quadrotor_ros.control.params import Gains
+from bpe_quadrotor_ros.control.params import GAIN_NAMES, REQUIRED_GAINS, Gains
 from bpe_quadrotor_ros.control.thrust_curve import (
     ArctanThrustCurve,
     LinearThrustCurve,
@@ -32,23 +32,21 @@ from bpe_quadrotor_ros.errors import ConfigError, TopologyError
 # ----------------------------------------------------------------------------------------------------------------
 # Gains
 # ----------------------------------------------------------------------------------------------------------------
-_GAIN_KEYS = ("kp", "kd", "n", "ko", "k_yaw")
-
 
 def validate_gains(gains: Gains | Mapping[str, Any], where: str) -> Gains:
     """Check a gain set (e.g. after a ROS parameter change in flight) and return it as :class:`Gains`.
 
     Args:
-        gains: a :class:`Gains`, or a mapping with keys kp, kd, n (required), ko, k_yaw.
+        gains: a :class:`Gains`, or a mapping with its fields as keys (those without a default required).
         where: prefix of the error message (file and key, or node and parameter).
 
     Raises:
-        ConfigError: ``"<where>.<gain>: <reason>"`` (kp, kd, n > 0; ko, k_yaw >= 0; finite numbers).
+        ConfigError: ``"<where>.<gain>: <reason>"`` (finite numbers within the bounds of :class:`Gains`).
     """
     if isinstance(gains, Gains):
         values: dict[str, Any] = dataclasses.asdict(gains)
     else:
-        check_keys(gains, where, ("kp", "kd", "n"), ("ko", "k_yaw"))
+        check_keys(gains, where, REQUIRED_GAINS, tuple(k for k in GAIN_NAMES if k not in REQUIRED_GAINS))
         values = dict(gains)
     for key, value in values.items():
         spec_number(value, f"{where}.{key}")

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from bpe_quadrotor_ros.config.checks import _GAIN_KEYS, _check_topology, _vehicle, validate_gains
+from bpe_quadrotor_ros.config.checks import _check_topology, _vehicle, validate_gains
 from bpe_quadrotor_ros.config.fields import _MSG_CHARS, _choice, _int, _num, _params, _section, _str, short
 from bpe_quadrotor_ros.config.schema import (
     MAX_AGENTS,
@@ -43,7 +43,7 @@ from bpe_quadrotor_ros.config.schema import (
     SimConfig,
 )
 from bpe_quadrotor_ros.config.trajectory_specs import build_formation_trajectory, check_keys, spec_str, spec_vector
-from bpe_quadrotor_ros.control.params import CollisionParams, Limits
+from bpe_quadrotor_ros.control.params import GAIN_NAMES, REQUIRED_GAINS, CollisionParams, Limits
 from bpe_quadrotor_ros.control.trajectory import FormationTrajectory
 from bpe_quadrotor_ros.errors import ConfigError
 
@@ -60,7 +60,7 @@ _AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn
 def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...], dict[int, int]]:
     defaults = _section(data, "defaults", where, (), ("gains", "vehicle"))
     dgains = defaults.get("gains") or {}
-    check_keys(dgains, f"{where}defaults.gains", (), _GAIN_KEYS)
+    check_keys(dgains, f"{where}defaults.gains", (), GAIN_NAMES)
     dvehicle = defaults.get("vehicle") or {}
     check_keys(dvehicle, f"{where}defaults.vehicle", (), ("mass", "thrust_curve"))
 
@@ -86,9 +86,9 @@ def _agents(data: Mapping[str, Any], where: str) -> tuple[tuple[AgentConfig, ...
             raise ConfigError(f"{w}.neighbours: expected a list of agent ids, got {short(nbrs_raw)}")
         nbrs = tuple(_int(j, f"{w}.neighbours[{m}]") for m, j in enumerate(nbrs_raw))
         own_gains = spec.get("gains") or {}
-        check_keys(own_gains, f"{w}.gains", (), _GAIN_KEYS)
+        check_keys(own_gains, f"{w}.gains", (), GAIN_NAMES)
         merged = {**dgains, **own_gains}
-        for g in ("kp", "kd", "n"):
+        for g in REQUIRED_GAINS:
             if g not in merged:
                 raise ConfigError(f"{w}.gains.{g}: required key is missing (here or in defaults.gains)")
         gains = validate_gains(merged, f"{w}.gains")

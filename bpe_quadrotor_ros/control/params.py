@@ -1,9 +1,15 @@
-"""Parameter records of the control law (frozen, validated at construction). The YAML loader builds them."""
+"""Parameter records of the control law (frozen, validated at construction). The YAML loader builds them.
+
+The fields of :class:`Gains` are the gains everywhere: the experiment file's ``gains`` keys, the ROS parameters of
+the follower and leader nodes (``ros/params.py`` generates them from :data:`GAIN_NAMES` and each field's
+``metadata``: unit, bound, meaning) and the in-flight updates. A new gain is one new field here.
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, field, fields
+from typing import Any
 
 from bpe_quadrotor_ros.errors import InputError
 
@@ -13,9 +19,14 @@ def _finite(name: str, value: float) -> None:
         raise InputError(f"{name}: must be a finite number, got {value!r}")
 
 
+def _gain(unit: str, positive: bool, meaning: str) -> dict[str, Any]:
+    """A gain field's metadata: ``unit``, ``positive`` (True: > 0, False: >= 0) and a one-line ``meaning``."""
+    return {"unit": unit, "positive": positive, "meaning": meaning}
+
+
 @dataclass(frozen=True)
 class Gains:
-    """Gains of one agent.
+    """Gains of one agent (each field's ``metadata`` holds its unit, bound and meaning).
 
     Attributes:
         kp: follower: bearing gain k_p of the BPE law [1/s^2]; leader: PD position gain [1/s^2]. > 0.
@@ -25,21 +36,24 @@ class Gains:
         k_yaw: yaw-hold gain [1/s] (docs/control.md#yaw: the law leaves yaw unobserved). >= 0.
     """
 
-    kp: float
-    kd: float
-    n: float
-    ko: float = 0.0
-    k_yaw: float = 1.0
+    kp: float = field(metadata=_gain("1/s^2", True, "bearing gain k_p; leader: PD position gain"))
+    kd: float = field(metadata=_gain("1/s", True, "relative-velocity gain k_d; leader: PD velocity gain"))
+    n: float = field(metadata=_gain("1/s", True, "attitude gain n_i of the angular-rate law"))
+    ko: float = field(default=0.0, metadata=_gain("", False, "collision-avoidance gain k_o (0 = off)"))
+    k_yaw: float = field(default=1.0, metadata=_gain("1/s", False, "yaw-hold gain (docs/control.md#yaw)"))
 
     def __post_init__(self) -> None:
-        for name in ("kp", "kd", "n", "ko", "k_yaw"):
-            _finite(name, getattr(self, name))
-        for name in ("kp", "kd", "n"):
-            if getattr(self, name) <= 0.0:
-                raise InputError(f"{name}: must be > 0, got {getattr(self, name)!r}")
-        for name in ("ko", "k_yaw"):
-            if getattr(self, name) < 0.0:
-                raise InputError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            _finite(f.name, value)
+            if f.metadata["positive"] and value <= 0.0:
+                raise InputError(f"{f.name}: must be > 0, got {value!r}")
+            if not f.metadata["positive"] and value < 0.0:
+                raise InputError(f"{f.name}: must be >= 0, got {value!r}")
+
+
+GAIN_NAMES: tuple[str, ...] = tuple(f.name for f in fields(Gains))  # in declaration order
+REQUIRED_GAINS: tuple[str, ...] = tuple(f.name for f in fields(Gains) if f.default is MISSING)  # no default
 
 
 @dataclass(frozen=True)

@@ -24,20 +24,20 @@ Parameters: see :data:`PARAMETERS`.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import select
 import struct
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import NameValidationException, ParameterException, ParameterUninitializedException
+from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -45,13 +45,14 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int64MultiArray
 
+from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.mock.autopilot import LogOnce
 from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
-from bpe_quadrotor_ros.mock.px4_params import Px4Params
+from bpe_quadrotor_ros.mock.px4_params import OFFBOARD_LOSS_ACTIONS, Px4Params
 from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
 from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec
 from bpe_quadrotor_ros.ros import io as ros_io
@@ -68,6 +69,7 @@ from bpe_quadrotor_ros.ros.lockstep import (
     TickSchedule,
     timer_period_ns,
 )
+from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, above, at_least, fill, wants_help, within
 from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
@@ -77,78 +79,83 @@ CLOCK_REPEAT_S = 0.5  # [s, wall] lockstep: /clock is published again this often
 WAIT_POLL_MIN_S, WAIT_POLL_MAX_S = 0.0001, 0.002  # [s, wall] lockstep: poll period for answers (grows while waiting)
 LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
 
-ParamTable = dict[str, tuple[Any, str]]
 MODE_NAMES = frozenset(px4.MODES)  # PX4 mode names the mock knows (fault_refuse_modes)
 
-# The parameters mock_fleet and mock_vehicle share: name -> (default, description with unit and range).
-COMMON_PARAMETERS: ParamTable = {
-    "config_file": ("", "experiment YAML (name of a shipped config or a path); '' = default quad at the origin"),
-    "mavlink_port_offset": (0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL layout"),
-    "signing_key_file": ("", "MAVLink 2 signing (PX4's rules, docs/px4.md section 12): a file holding the 32-byte "
-                         "secret key as 64 hex characters; every frame is then signed, and unsigned, badly signed "
-                         "or replayed ones are dropped (PX4 lets HEARTBEAT and RADIO_STATUS through unsigned); "
-                         "'' = no signing, everything accepted (PX4 without a key)"),
-    "physics_hz": (250.0, "physics integration rate [Hz], >= 50: the longest step is 1/physics_hz; each loop period "
-                   "is flown in the fewest equal steps no longer than that, landing on the loop time (100 Hz loop at "
-                   "250 Hz: 3 steps of 3.33 ms), independent of the command rate"),
-    "loop_hz": (100.0, "rate [Hz] of the node's loop (MAVLink in/out, physics to the loop time, mocap), "
-                "> 0; raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step"),
-    "mocap_hz": (100.0, "motion-capture publication rate [Hz], > 0"),
-    "mocap_pos_std": (0.0, "motion-capture position noise, standard deviation [m], >= 0"),
-    "mocap_vel_std": (0.0, "motion-capture velocity noise, standard deviation [m/s], >= 0"),
-    "mocap_latency_s": (0.0, "motion-capture latency [s], >= 0 (stamps are capture times)"),
-    "mocap_dropout": (0.0, "probability that a motion-capture sample is lost, in [0, 1)"),
-    "seed": (0, "seed of the motion-capture noise and dropout, >= 0; vehicle k draws from "
-             "numpy default_rng([seed, k]) (independent per vehicle, the same in mock_vehicle and mock_fleet)"),
-    "pose_topic": (ros_io.POSE_TOPIC, "pose topic pattern, '{id}' is replaced by the vehicle id"),
-    "twist_topic": (ros_io.TWIST_TOPIC, "twist topic pattern, '{id}' is replaced by the vehicle id"),
-    "frame_id": (ros_io.WORLD_FRAME, "frame_id of the motion-capture messages (REP 103 ENU world)"),
-    "rate_tau": (0.02, "time constant of the body-rate loop [s], >= 0 (PX4's rate controller)"),
-    "thrust_tau": (0.0, "time constant of the thrust (motor) response [s], >= 0"),
-    "mass_scale": (1.0, "true mass / nominal mass (robustness tests), > 0"),
-    "thrust_scale": (1.0, "true thrust / thrust curve (robustness tests), > 0"),
-    "wind": ([0.0, 0.0, 0.0], "constant external force [N, NED] (3 values)"),
-    "COM_OF_LOSS_T": (1.0, "PX4 offboard-loss timeout [s], > 0"),
-    "offboard_loss_action": ("RTL", "fallback on offboard loss: RTL (headless PX4), HOLD or LAND"),
-    "MIS_TAKEOFF_ALT": (2.5, "PX4 takeoff altitude above home [m], > 0"),
-    "COM_DISARM_LAND": (2.0, "PX4 auto-disarm delay after landing [s], > 0"),
-    "COM_DISARM_PRFLT": (10.0, "PX4 auto-disarm delay if never taken off [s]; <= 0 disables"),
-    "RTL_RETURN_ALT": (2.5, "RTL return height above home [m], > 0 (PX4's 60 m default is for outdoors)"),
-    "MPC_LAND_SPEED": (0.7, "PX4 landing descent speed [m/s], > 0"),
-    "fault_refuse_modes": ("", "fault injection for tests: 'ID:MODE,...' - vehicle ID refuses MODE (e.g. "
-                           "'1:OFFBOARD') as PX4 refuses a mode it cannot run; '' = none"),
-}
+# The parameters mock_fleet and mock_vehicle share (mock_vehicle adds its id and start pose, mock_fleet its ids and
+# clock).
+COMMON_PARAMETERS = Schema("mock_fleet / mock_vehicle", "mock PX4 vehicles on MAVLink and the motion capture that "
+                           "sees them", (
+    Param("config_file", "str", "", "experiment YAML (name of a shipped config or a path); '' = default quad at the "
+          "origin"),
+    Param("mavlink_port_offset", "int", 0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL "
+          "layout", range=within(0, MAX_PORT_OFFSET)),
+    Param("signing_key_file", "str", "", "MAVLink 2 signing (PX4's rules, docs/px4.md section 12): a file holding "
+          "the 32-byte secret key as 64 hex characters; every frame is then signed, and unsigned, badly signed or "
+          "replayed ones are dropped (PX4 lets HEARTBEAT and RADIO_STATUS through unsigned); '' = no signing, "
+          "everything accepted (PX4 without a key)"),
+    Param("physics_hz", "float", 250.0, "physics integration rate: the longest step is 1/physics_hz; each loop "
+          "period is flown in the fewest equal steps no longer than that, landing on the loop time (100 Hz loop at "
+          "250 Hz: 3 steps of 3.33 ms), independent of the command rate", unit="Hz", range=at_least(50.0)),
+    Param("loop_hz", "float", 100.0, "rate of the node's loop (MAVLink in/out, physics to the loop time, mocap); "
+          "raised to mocap_hz if lower. Fewer, larger wake-ups cost less CPU than one per physics step", unit="Hz",
+          range=above(0.0)),
+    Param("mocap_hz", "float", 100.0, "motion-capture publication rate", unit="Hz", range=above(0.0)),
+    Param("mocap_pos_std", "float", 0.0, "motion-capture position noise, standard deviation", unit="m",
+          range=at_least(0.0)),
+    Param("mocap_vel_std", "float", 0.0, "motion-capture velocity noise, standard deviation", unit="m/s",
+          range=at_least(0.0)),
+    Param("mocap_latency_s", "float", 0.0, "motion-capture latency (stamps are capture times)", unit="s",
+          range=at_least(0.0)),
+    Param("mocap_dropout", "float", 0.0, "probability that a motion-capture sample is lost",
+          range=within(0.0, 1.0, hi_open=True)),
+    Param("seed", "int", 0, "seed of the motion-capture noise and dropout; vehicle k draws from numpy "
+          "default_rng([seed, k]) (independent per vehicle, the same in mock_vehicle and mock_fleet)",
+          range=at_least(0)),
+    Param("pose_topic", "str", ros_io.POSE_TOPIC, "pose topic pattern, '{id}' is replaced by the vehicle id"),
+    Param("twist_topic", "str", ros_io.TWIST_TOPIC, "twist topic pattern, '{id}' is replaced by the vehicle id"),
+    Param("frame_id", "str", ros_io.WORLD_FRAME, "frame_id of the motion-capture messages (REP 103 ENU world)"),
+    Param("rate_tau", "float", 0.02, "time constant of the body-rate loop (PX4's rate controller)", unit="s",
+          range=at_least(0.0)),
+    Param("thrust_tau", "float", 0.0, "time constant of the thrust (motor) response", unit="s", range=at_least(0.0)),
+    Param("mass_scale", "float", 1.0, "true mass / nominal mass (robustness tests)", range=above(0.0)),
+    Param("thrust_scale", "float", 1.0, "true thrust / thrust curve (robustness tests)", range=above(0.0)),
+    Param("wind", "float[]", [0.0, 0.0, 0.0], "constant external force", unit="N, NED", length=3),
+    Param("COM_OF_LOSS_T", "float", 1.0, "PX4 offboard-loss timeout", unit="s", range=above(0.0)),
+    Param("offboard_loss_action", "str", "RTL", "fallback on offboard loss: RTL (headless PX4), HOLD or LAND",
+          choices=OFFBOARD_LOSS_ACTIONS),
+    Param("MIS_TAKEOFF_ALT", "float", 2.5, "PX4 takeoff altitude above home", unit="m", range=above(0.0)),
+    Param("COM_DISARM_LAND", "float", 2.0, "PX4 auto-disarm delay after landing", unit="s", range=above(0.0)),
+    Param("COM_DISARM_PRFLT", "float", 10.0, "PX4 auto-disarm delay if never taken off; <= 0 disables", unit="s"),
+    Param("RTL_RETURN_ALT", "float", 2.5, "RTL return height above home (PX4's 60 m default is for outdoors)",
+          unit="m", range=above(0.0)),
+    Param("MPC_LAND_SPEED", "float", 0.7, "PX4 landing descent speed", unit="m/s", range=above(0.0)),
+    Param("fault_refuse_modes", "str", "", "fault injection for tests: 'ID:MODE,...' - vehicle ID refuses MODE "
+          "(e.g. '1:OFFBOARD') as PX4 refuses a mode it cannot run; '' = none"),
+))
 
-# name -> (default, description). A default of None declares a typed, unset parameter (type in _UNSET_TYPES).
-PARAMETERS: ParamTable = {
-    "ids": (None, "vehicle ids k >= 1 (PX4 SITL instance k-1, MAVLink system id k, UDP ports 14580+k-1 / "
-            "14540+k-1 plus the offset); unset: every agent of config_file"),
-    **COMMON_PARAMETERS,
-    "config_file": ("", "experiment YAML (name of a shipped config or a path): the agents and, per vehicle, mass, "
-                    "thrust curve, start x, y (the agent's spawn, else its desired position at t = 0) and yaw; "
-                    "'' = default quads at the origin (ids required)"),
-    "clock": ("real", "'real': the loop runs on the wall clock; 'lockstep': the fleet owns simulated time "
-              "(issue 10): it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
-              "control period publishes /clock and waits for every controller's answer on /lockstep/ack "
-              "(controllers need use_sim_time:=true; ros/lockstep.py)"),
-    "control_hz": (0.0, "lockstep: the controllers' control rate [Hz] (their timer's period is where the fleet "
-                   "waits); <= 0: the experiment's rates.control_hz"),
-    "lockstep_timeout_s": (10.0, "lockstep: a controller that has not answered a control tick after this long "
-                           "[s, wall clock] is a fault, logged and no longer waited for, > 0"),
-    "lockstep_settle_s": (4.0, "lockstep: once every controller is ready, the clock stays at 0 this long more "
-                          "[s, wall clock] so that DDS discovery settles and recorders see the first states, >= 0"),
-    "lockstep_start_timeout_s": (120.0, "lockstep: the clock stays at 0 until every controller is ready, at most "
-                                 "this long [s, wall clock]; then the missing ones are faults, > 0"),
-}
-_UNSET_TYPES = {"ids": rclpy.Parameter.Type.INTEGER_ARRAY, "initial_position": rclpy.Parameter.Type.DOUBLE_ARRAY}
-_KINDS = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING,
-          list: ParameterType.PARAMETER_DOUBLE_ARRAY}
-_UNSET_KINDS = {rclpy.Parameter.Type.INTEGER_ARRAY: ParameterType.PARAMETER_INTEGER_ARRAY,
-                rclpy.Parameter.Type.DOUBLE_ARRAY: ParameterType.PARAMETER_DOUBLE_ARRAY}
-_RCLPY_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
-
-Getter = Callable[[str], Any]
+PARAMETERS = Schema("mock_fleet", "every mock PX4 vehicle of an experiment in one process, and the motion capture "
+                    "that sees them", (
+    Param("ids", "int[]", UNSET, "vehicle ids k (PX4 SITL instance k-1, MAVLink system id k, UDP ports 14580+k-1 / "
+          "14540+k-1 plus the offset); unset: every agent of config_file", range=within(1, 254), distinct=True),
+    dataclasses.replace(COMMON_PARAMETERS["config_file"], description="experiment YAML (name of a shipped config or "
+                        "a path): the agents and, per vehicle, mass, thrust curve, start x, y (the agent's spawn, else "
+                        "its desired position at t = 0) and yaw; '' = default quads at the origin (ids required)"),
+    *(p for p in COMMON_PARAMETERS if p.name != "config_file"),
+    Param("clock", "str", CLOCK_REAL, "'real': the loop runs on the wall clock; 'lockstep': the fleet owns "
+          "simulated time: it steps every vehicle in loop_hz steps as fast as the controllers answer, and at each "
+          "control period publishes /clock and waits for every controller's answer on /lockstep/ack (controllers "
+          "need use_sim_time:=true; ros/lockstep.py)", choices=CLOCKS),
+    Param("control_hz", "float", 0.0, "lockstep: the controllers' control rate (their timer's period is where the "
+          "fleet waits); <= 0: the experiment's rates.control_hz", unit="Hz"),
+    Param("lockstep_timeout_s", "float", 10.0, "lockstep: a controller that has not answered a control tick after "
+          "this long (wall clock) is a fault, logged and no longer waited for", unit="s", range=above(0.0)),
+    Param("lockstep_settle_s", "float", 4.0, "lockstep: once every controller is ready, the clock stays at 0 this "
+          "long more (wall clock) so that DDS discovery settles and recorders see the first states", unit="s",
+          range=at_least(0.0)),
+    Param("lockstep_start_timeout_s", "float", 120.0, "lockstep: the clock stays at 0 until every controller is "
+          "ready, at most this long (wall clock); then the missing ones are faults", unit="s", range=above(0.0)),
+))
+DEFAULT_CONTROL_HZ = 33.0  # [Hz] lockstep without an experiment file: the controllers' default rate
 
 
 @dataclass(frozen=True)
@@ -196,69 +203,51 @@ class AgentEntry:
     yaw_deg: float  # start heading [deg, NED]
 
 
-def declare_parameters(node: Node, table: ParamTable) -> Getter:
-    """Declare every parameter of ``table`` (read-only, with descriptors) and return a getter (None if unset).
+def load_experiment(name: str) -> FormationConfig:
+    """The experiment file ``name`` (shipped name or path), loaded once per process by the caller.
 
     Raises:
-        ConfigError: an unknown ``-p`` override, or an override of the wrong type (one line, names the parameter).
+        ConfigError: no such file, or a bad one.
     """
-    try:
-        for name, (default, text) in table.items():
-            if default is None:
-                unset = _UNSET_TYPES[name]
-                desc = ParameterDescriptor(description=text, type=_UNSET_KINDS[unset], read_only=True)
-                node.declare_parameter(name, unset, desc)
-            else:
-                desc = ParameterDescriptor(description=text, type=_KINDS[type(default)], read_only=True)
-                node.declare_parameter(name, default, desc)
-    except ParameterException as exc:  # e.g. InvalidParameterTypeException: '-p mocap_hz:=100' (an int)
-        raise ConfigError(f"parameter: {exc}") from None
-    overrides: dict[str, Any] = getattr(node, "_parameter_overrides", {})  # no public accessor in rclpy
-    unknown = sorted(n for n in overrides if n not in table and n not in _RCLPY_PARAMETERS
-                     and not n.startswith("qos_overrides."))
-    if unknown:
-        raise ConfigError(f"unknown parameter(s) {unknown}; known: {sorted(table)}")
+    from bpe_quadrotor_ros.config.paths import resolve_config  # only needed with a config file
+    from bpe_quadrotor_ros.config.yaml_loader import load_config
 
-    def get(name: str) -> Any:
-        try:
-            return node.get_parameter(name).value
-        except ParameterUninitializedException:
-            return None
-
-    return get
+    return load_config(resolve_config(name))
 
 
-def config_entries(path: str, ids: Sequence[int] | None) -> dict[int, AgentEntry]:
-    """Per vehicle id (default: every agent), mass, thrust curve, start x, y and yaw from the experiment YAML.
+def config_entries(cfg: FormationConfig, ids: Sequence[int] | None) -> dict[int, AgentEntry]:
+    """Per vehicle id (default: every agent), mass, thrust curve, start x, y and yaw from the experiment.
 
     The start x, y is the agent's ``spawn`` point when it has one, else its desired position at t = 0
     (``FormationConfig.start_xy``).
 
     Raises:
-        ConfigError: the file is bad, or has no usable entry for an id.
+        ConfigError: the experiment has no usable entry for an id.
     """
-    from bpe_quadrotor_ros.config.paths import resolve_config  # only needed with a config file
-    from bpe_quadrotor_ros.config.yaml_loader import load_config
-
-    cfg = load_config(resolve_config(path))
-    all_ids = [int(a.id) for a in cfg.agents]
-    wanted = list(all_ids if ids is None else ids)
-    try:
-        out = {}
-        for vid in wanted:
+    wanted = list([int(a.id) for a in cfg.agents] if ids is None else ids)
+    out = {}
+    for vid in wanted:
+        try:
             agent = cfg.agent(vid)
             out[vid] = AgentEntry(float(agent.vehicle.mass), agent.vehicle.thrust_curve, cfg.start_xy(vid),
                                   float(agent.yaw_deg))
-    except BpeError:
-        raise
-    except (KeyError, ValueError, AttributeError, IndexError) as exc:
-        raise ConfigError(f"config_file {path}: no usable entry for vehicle {vid} ({exc})") from None
+        except BpeError:
+            raise
+        except (KeyError, ValueError, AttributeError, IndexError) as exc:
+            raise ConfigError(f"config_file {cfg.source}: no usable entry for vehicle {vid} ({exc})") from None
     return out
 
 
 @dataclass(frozen=True)
 class _Common:
-    """The fleet-wide settings, validated."""
+    """The fleet-wide settings, validated (fields not listed are the parameters of the same name).
+
+    Attributes:
+        loop_hz: loop rate [Hz], raised to mocap_hz.
+        mocap: the motion-capture model; px4: the PX4 parameters; model_kwargs: MockModelParams fields that are
+            parameters (the rest come from the experiment per vehicle).
+        refuse_modes: fault injection, (id, modes) pairs; signing_key: 32 bytes or None (never printed).
+    """
 
     config_file: str
     mavlink_port_offset: int
@@ -303,49 +292,25 @@ def check_fault_ids(c: _Common, ids: Sequence[int]) -> None:
         raise ConfigError(f"fault_refuse_modes: vehicle(s) {unknown} are not simulated here (ids {sorted(ids)})")
 
 
-def read_common(get: Getter) -> _Common:
-    """Validate the parameters shared by mock_fleet and mock_vehicle (messages name the parameter).
+def read_common(values: Mapping[str, Any]) -> _Common:
+    """The settings mock_fleet and mock_vehicle share, from their checked parameter ``values`` (by name).
 
     Raises:
-        ConfigError: a bad value.
+        ConfigError: an unreadable signing key file, bad fault_refuse_modes, or a record's own refusal.
     """
-    wind = [float(v) for v in get("wind")]
-    if len(wind) != 3:
-        raise ConfigError(f"wind: expected 3 values [N, NED], got {wind}")
-    floats = {n: float(get(n)) for n in ("physics_hz", "loop_hz", "mocap_hz", "mocap_pos_std", "mocap_vel_std",
-                                          "mocap_latency_s", "mocap_dropout")}
-    if not floats["physics_hz"] >= 50.0 or not floats["mocap_hz"] > 0.0 or not floats["loop_hz"] > 0.0:
-        raise ConfigError(f"physics_hz >= 50, loop_hz > 0 and mocap_hz > 0 required, got {floats}")
-    if not all(math.isfinite(v) and v >= 0.0 for v in floats.values()) or not floats["mocap_dropout"] < 1.0:
-        raise ConfigError(f"mocap noise/latency must be finite and >= 0, dropout in [0, 1): {floats}")
-    seed = int(get("seed"))
-    if seed < 0:
-        raise ConfigError(f"seed: must be >= 0, got {seed}")
-    offset = int(get("mavlink_port_offset"))
-    if not 0 <= offset <= MAX_PORT_OFFSET:
-        raise ConfigError(f"mavlink_port_offset: must be >= 0 and <= {MAX_PORT_OFFSET} (UDP ports), got {offset}")
-    key_file = str(get("signing_key_file"))
+    key_file = str(values["signing_key_file"])
     signing_key = read_key_file(key_file) if key_file else None  # ConfigError names the file, never the key
-    refuse_modes = parse_refuse_modes(str(get("fault_refuse_modes")))
+    refuse_modes = parse_refuse_modes(str(values["fault_refuse_modes"]))
+    model_kwargs: dict[str, Any] = {f.name: values[f.name] for f in dataclasses.fields(MockModelParams)
+                                    if f.name in values}
+    model_kwargs["wind"] = tuple(model_kwargs["wind"])
     try:
-        mocap = MocapParams(**{n: floats[n] for n in ("mocap_hz", "mocap_pos_std", "mocap_vel_std",
-                                                      "mocap_latency_s", "mocap_dropout")})
-        model_kwargs: dict[str, Any] = {
-            "mass_scale": float(get("mass_scale")), "thrust_scale": float(get("thrust_scale")),
-            "rate_tau": float(get("rate_tau")), "thrust_tau": float(get("thrust_tau")),
-            "wind": (wind[0], wind[1], wind[2])}
         MockModelParams(**model_kwargs)  # validate once here (a thrust curve that cannot lift is checked per vehicle)
-        px4_params = Px4Params(**{n: get(n) for n in ("COM_OF_LOSS_T", "offboard_loss_action", "MIS_TAKEOFF_ALT",
-                                                       "COM_DISARM_LAND", "COM_DISARM_PRFLT", "RTL_RETURN_ALT",
-                                                       "MPC_LAND_SPEED")})
+        mocap, px4_params = fill(MocapParams, values), fill(Px4Params, values)
     except ValueError as exc:  # InputError / ConfigError name the parameter
         raise ConfigError(f"parameter: {exc}") from None
-    return _Common(
-        config_file=str(get("config_file")), mavlink_port_offset=offset, physics_hz=floats["physics_hz"],
-        loop_hz=max(floats["loop_hz"], floats["mocap_hz"]), mocap=mocap, seed=seed,
-        pose_topic=str(get("pose_topic")), twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")),
-        refuse_modes=refuse_modes,
-        model_kwargs=model_kwargs, px4=px4_params, signing_key=signing_key)
+    return fill(_Common, values, loop_hz=max(values["loop_hz"], values["mocap_hz"]), mocap=mocap,
+                model_kwargs=model_kwargs, px4=px4_params, refuse_modes=refuse_modes, signing_key=signing_key)
 
 
 def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float, float] | None = None,
@@ -365,54 +330,31 @@ def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float
 
 
 def read_fleet_parameters(node: Node) -> MockFleetParams:
-    """Declare and read mock_fleet's parameters, merge the experiment YAML.
+    """Declare and read mock_fleet's parameters, merge the experiment YAML (loaded once).
 
     Raises:
         ConfigError: a missing/bad value, an unknown ``-p`` override, or a bad config file.
     """
-    get = declare_parameters(node, PARAMETERS)
-    c = read_common(get)
-    raw = get("ids")
-    ids = None if raw is None else [int(v) for v in raw]
-    if ids is not None:
-        if not ids or any(not 1 <= v <= 254 for v in ids):
-            raise ConfigError(f"ids: each must be in 1..254 (MAVLink system id), got {ids}")
-        if len(set(ids)) != len(ids):
-            raise ConfigError(f"ids: duplicates in {ids}")
-    if not c.config_file:
+    values = PARAMETERS.read(node)
+    c = read_common(values)
+    ids: list[int] | None = values["ids"]
+    cfg = load_experiment(c.config_file) if c.config_file else None
+    if cfg is None:
         if ids is None:
-            raise ConfigError("ids: required without config_file (e.g. -p ids:=[1,2,3])")
+            raise ConfigError("parameter ids: required without config_file (e.g. -p ids:=[1,2,3])")
         entries: dict[int, AgentEntry | None] = dict.fromkeys(ids)
     else:
-        entries = dict(config_entries(c.config_file, ids))
+        entries = dict(config_entries(cfg, ids))
     specs = tuple(vehicle_spec(c, vid, e) for vid, e in sorted(entries.items()))
     check_fault_ids(c, [s.vehicle_id for s in specs])
-    clock = str(get("clock"))
-    if clock not in CLOCKS:
-        raise ConfigError(f"clock: must be one of {', '.join(CLOCKS)}, got {clock!r}")
-    control_hz = float(get("control_hz"))
+    control_hz = float(values["control_hz"])
     if not control_hz > 0.0:
-        if c.config_file:
-            from bpe_quadrotor_ros.config.paths import resolve_config
-            from bpe_quadrotor_ros.config.yaml_loader import load_config
-
-            control_hz = float(load_config(resolve_config(c.config_file)).rates.control_hz)
-        else:
-            control_hz = 33.0
-    bounds = {n: float(get(n)) for n in ("lockstep_timeout_s", "lockstep_start_timeout_s")}
-    if not all(math.isfinite(v) and v > 0.0 for v in (control_hz, *bounds.values())):
-        raise ConfigError(f"control_hz, lockstep_timeout_s and lockstep_start_timeout_s must be finite and > 0, "
-                          f"got {control_hz}, {bounds}")
-    if clock == CLOCK_LOCKSTEP and control_hz > c.loop_hz:
+        control_hz = float(cfg.rates.control_hz) if cfg is not None else DEFAULT_CONTROL_HZ
+    if values["clock"] == CLOCK_LOCKSTEP and control_hz > c.loop_hz:
         raise ConfigError(f"clock lockstep: control_hz {control_hz:g} must not exceed loop_hz {c.loop_hz:g} (the "
                           f"clock moves in loop steps, one tick at most per step)")
-    settle = float(get("lockstep_settle_s"))
-    if not (math.isfinite(settle) and settle >= 0.0):
-        raise ConfigError(f"lockstep_settle_s: must be finite and >= 0, got {settle}")
-    return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
-                           pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id, vehicles=specs,
-                           signing_key=c.signing_key, clock=clock, control_hz=control_hz, lockstep_settle_s=settle,
-                           **bounds)
+    return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=specs, signing_key=c.signing_key,
+                control_hz=control_hz)
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -736,13 +678,18 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
         executor.shutdown(timeout_sec=0.0)
 
 
-def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[str]], MockFleetNode]) -> int:
+def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[str]], MockFleetNode],
+             schema: Schema) -> int:
     """The process around a mock node: ROS up, node, :func:`spin` until SIGINT/SIGTERM, everything down.
+    ``--help`` prints the node's ``schema`` and returns 0 before ROS starts.
 
     Returns:
         The exit code: 0 on a signal, 2 on a bad configuration (one line on stderr), 1 on a failure in flight.
     """
     argv = list(sys.argv if args is None else args)
+    if wants_help(argv):
+        print(schema.help_text(prog), end="")
+        return EXIT_OK
     node: MockFleetNode | None = None
     code = EXIT_OK
     with StopSignals() as stop:
@@ -787,7 +734,8 @@ def run_node(args: Sequence[str] | None, prog: str, make_node: Callable[[list[st
 
 def run(args: Sequence[str] | None = None) -> int:
     """Run the fleet until SIGINT/SIGTERM; returns the exit code (0 on a signal, 2 on a bad configuration)."""
-    return run_node(args, "mock_fleet", lambda argv: MockFleetNode("mock_fleet", read_fleet_parameters))
+    return run_node(args, "mock_fleet", lambda argv: MockFleetNode("mock_fleet", read_fleet_parameters),
+                    PARAMETERS)
 
 
 def main(args: Sequence[str] | None = None) -> None:

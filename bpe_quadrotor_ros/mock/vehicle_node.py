@@ -20,44 +20,41 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Sequence
-from typing import Any
 
 from rclpy.node import Node
 
-from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mock.fleet_node import (
     COMMON_PARAMETERS,
     MockFleetNode,
     MockFleetParams,
-    ParamTable,
     check_fault_ids,
     config_entries,
-    declare_parameters,
+    load_experiment,
     read_common,
     run_node,
     vehicle_spec,
 )
 from bpe_quadrotor_ros.ros.lifecycle import peek_id
-
-_PER_VEHICLE: ParamTable = {
-    "initial_position": (None, "start position [x, y] [m, NED] on the floor; unset: from config_file (the "
-                         "agent's spawn, else its desired x, y at t = 0), else [0, 0]"),
-    "initial_yaw_deg": (math.nan, "start heading [deg, NED]; NaN: the agent's yaw_deg from config_file, else 0"),
-}
+from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, fill, within
 
 
-def _table() -> ParamTable:
+def _schema() -> Schema:
     """``id``, the shared parameters, and this vehicle's start pose after ``wind`` (the order of the docs)."""
-    out: ParamTable = {"id": (0, "vehicle id k >= 1 (PX4 SITL instance k-1, MAVLink system id k)")}
-    for name, entry in COMMON_PARAMETERS.items():
-        out[name] = entry
-        if name == "wind":
-            out.update(_PER_VEHICLE)
-    return out
+    common = COMMON_PARAMETERS.params
+    after = common.index(COMMON_PARAMETERS["wind"]) + 1
+    return Schema("mock_vehicle", "one mock PX4 vehicle on MAVLink, and the motion capture that sees it", (
+        Param("id", "int", 0, "vehicle id k (PX4 SITL instance k-1, MAVLink system id k); required",
+              range=within(1, 254)),
+        *common[:after],
+        Param("initial_position", "float[]", UNSET, "start position [x, y] on the floor; unset: from config_file "
+              "(the agent's spawn, else its desired x, y at t = 0), else [0, 0]", unit="m, NED", length=2),
+        Param("initial_yaw_deg", "float", math.nan, "start heading; NaN: the agent's yaw_deg from config_file, "
+              "else 0", unit="deg, NED", finite=False),
+        *common[after:],
+    ))
 
 
-# name -> (default, description with unit and range). A default of None declares a typed, unset parameter.
-PARAMETERS: ParamTable = _table()
+PARAMETERS = _schema()
 
 
 def read_parameters(node: Node) -> MockFleetParams:
@@ -69,23 +66,15 @@ def read_parameters(node: Node) -> MockFleetParams:
     Raises:
         ConfigError: a missing/bad value, an unknown ``-p`` override, or a bad config file.
     """
-    get = declare_parameters(node, PARAMETERS)
-    vid = int(get("id"))
-    if not 1 <= vid <= 254:
-        raise ConfigError(f"id: required, must be in 1..254 (MAVLink system id), got {vid}")
-    c = read_common(get)
-    entry = config_entries(c.config_file, [vid])[vid] if c.config_file else None
-    ip: Any = get("initial_position")
-    xy = None
-    if ip is not None:
-        if len(ip) != 2 or not all(math.isfinite(v) for v in ip):
-            raise ConfigError(f"initial_position: expected 2 finite values [x, y] (NED metres), got {list(ip)}")
-        xy = (float(ip[0]), float(ip[1]))
-    spec = vehicle_spec(c, vid, entry, xy, float(get("initial_yaw_deg")))
+    values = PARAMETERS.read(node)
+    vid = int(values["id"])
+    c = read_common(values)
+    entry = config_entries(load_experiment(c.config_file), [vid])[vid] if c.config_file else None
+    ip: list[float] | None = values["initial_position"]
+    xy = None if ip is None else (float(ip[0]), float(ip[1]))
+    spec = vehicle_spec(c, vid, entry, xy, float(values["initial_yaw_deg"]))
     check_fault_ids(c, [vid])
-    return MockFleetParams(config_file=c.config_file, mavlink_port_offset=c.mavlink_port_offset, loop_hz=c.loop_hz,
-                           pose_topic=c.pose_topic, twist_topic=c.twist_topic, frame_id=c.frame_id,
-                           vehicles=(spec,), signing_key=c.signing_key)
+    return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=(spec,), signing_key=c.signing_key)
 
 
 class MockVehicleNode(MockFleetNode):
@@ -102,7 +91,7 @@ def run(args: Sequence[str] | None = None) -> int:
         vid = peek_id(argv)
         return MockVehicleNode(f"mock_vehicle_{vid}" if vid.isdigit() else "mock_vehicle")
 
-    return run_node(args, "mock_vehicle", make)
+    return run_node(args, "mock_vehicle", make, PARAMETERS)
 
 
 def main(args: Sequence[str] | None = None) -> None:

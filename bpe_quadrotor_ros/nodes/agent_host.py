@@ -37,7 +37,9 @@ from bpe_quadrotor_ros.nodes.agent_node import (
     make_agent,
 )
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
+from bpe_quadrotor_ros.ros import params as agent_params
 from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
+from bpe_quadrotor_ros.ros.param_schema import wants_help
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
 
@@ -186,8 +188,12 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
 
 
 def run_agent(role: str, args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
-    """Run one follower/leader node (``ros2 run bpe_quadrotor_ros follower --ros-args -p id:=2``)."""
+    """Run one follower/leader node (``ros2 run bpe_quadrotor_ros follower --ros-args -p id:=2``); ``--help``:
+    the parameter table, exit 0, before ROS starts."""
     argv = list(sys.argv if args is None else args)
+    if wants_help(argv):
+        print(agent_params.PARAMETERS.help_text(role), end="")
+        return EXIT_OK
     vid = peek_id(argv, missing="?")
 
     def build(context: Context) -> tuple[list[AgentNode], list[Node]]:

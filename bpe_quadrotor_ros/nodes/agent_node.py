@@ -12,7 +12,7 @@ at ``control_hz``, or the ``formation`` process's timer, which ticks every vehic
 3. steps the mission state machine and issues its command (non-blocking: the link acknowledges in the background);
 4. sends the setpoint stream the mission asks for, then publishes the terms and the state.
 
-Topics (all per vehicle k unless formation-wide; names are parameters, see ``node_params``):
+Topics (all per vehicle k unless formation-wide; names are parameters, see ``ros.params``):
 
 - in  ``/vehicle{j}/mocap/pose``   geometry_msgs/PoseStamped, ENU/FLU (own and neighbours), SENSOR_QOS
 - in  ``/vehicle{j}/mocap/twist``  geometry_msgs/TwistStamped, linear ENU, SENSOR_QOS
@@ -32,6 +32,7 @@ Topics (all per vehicle k unless formation-wide; names are parameters, see ``nod
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -135,6 +136,8 @@ class AgentNode(Node):
         own_timer: the node runs its own control timer; False when a host (the ``formation`` process) calls
             :meth:`tick` at ``params.control_hz``.
         extra_known: parameter names of the hosting process that may reach this node (not typos).
+        config: the experiment the hosting process loaded already (read again only if ``config_file`` names
+            another file).
         **node_kwargs: passed to ``rclpy.node.Node`` (context, cli_args, parameter_overrides, ...).
 
     Raises:
@@ -146,12 +149,12 @@ class AgentNode(Node):
 
     def __init__(
         self, *, link_factory: LinkFactory | None = None, node_name: str | None = None, own_timer: bool = True,
-        extra_known: Iterable[str] = (), **node_kwargs: Any,
+        extra_known: Iterable[str] = (), config: FormationConfig | None = None, **node_kwargs: Any,
     ) -> None:
         super().__init__(node_name or self.role, **node_kwargs)
         self._link: VehicleLinkLike | None = None
         try:
-            self._setup(link_factory or default_link_factory, own_timer, tuple(extra_known))
+            self._setup(link_factory or default_link_factory, own_timer, tuple(extra_known), config)
         except BaseException:
             self._close_link()
             raise
@@ -161,8 +164,9 @@ class AgentNode(Node):
     def _neighbour_ids(self) -> tuple[int, ...]:
         return ()
 
-    def _setup(self, link_factory: LinkFactory, own_timer: bool, extra_known: tuple[str, ...]) -> None:
-        params, config = read_params(self, self.role, extra_known)
+    def _setup(self, link_factory: LinkFactory, own_timer: bool, extra_known: tuple[str, ...],
+               loaded: FormationConfig | None) -> None:
+        params, config = read_params(self, self.role, extra_known, loaded)
         self.params: NodeParams = params
         self.config: FormationConfig = config
         p = params
@@ -566,8 +570,7 @@ class AgentNode(Node):
             "link_alive": str(status.alive), "ticks": str(self.tick_clock.ticks),
             "late_ticks": str(self.tick_clock.late_ticks), "failures": "; ".join(self.mission.failures),
             "min_distance_m": "nan" if out is None else f"{out.min_distance:.3f}",
-            "gains": f"kp={self.gains.kp} kd={self.gains.kd} n={self.gains.n} ko={self.gains.ko} "
-                     f"k_yaw={self.gains.k_yaw}",
+            "gains": " ".join(f"{k}={v}" for k, v in dataclasses.asdict(self.gains).items()),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray()

@@ -26,7 +26,6 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -39,17 +38,21 @@ from bpe_quadrotor_ros.nodes.agent_host import run_agents
 from bpe_quadrotor_ros.nodes.agent_node import FLUSH_TIMEOUT_S, AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
-from bpe_quadrotor_ros.ros.params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
+from bpe_quadrotor_ros.ros import params as agent_params
+from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, wants_help
 
 HOST_NAME = "formation"
-# The host node's own parameters: name -> (default, description); None declares an unset int array.
-PARAMETERS: dict[str, tuple[Any, str]] = {
-    "config_file": (DEFAULT_CONFIG, "experiment YAML (path or shipped name); a global -p reaches every agent node "
-                    "too"),
-    "ids": (None, "agent ids this process flies, e.g. [2, 3] when the leader runs elsewhere; unset: every agent "
-            "of config_file"),
-}
-HOST_PARAMETERS = ("ids",)  # the host's names that are not agent parameters (config_file is both)
+# The host node's own parameters (every agent node of the process has the follower / leader ones).
+PARAMETERS = Schema(HOST_NAME, "every vehicle's controller in one process (one node per vehicle, one executor, one "
+                    "control clock)", (
+    Param("config_file", "str", agent_params.DEFAULT_CONFIG, "experiment YAML (path or shipped name); a global -p "
+          "reaches every agent node too"),
+    Param("ids", "int[]", UNSET, "agent ids this process flies, e.g. [2, 3] when the leader runs elsewhere; unset: "
+          "every agent of config_file", distinct=True),
+))
+HELP_NOTE = ("A global -p reaches every node of the process: the host takes the parameters below, and every agent "
+             "node (leader_1, follower_2, ...) takes the follower / leader ones (follower --help); --params-file "
+             "sections per node name set one vehicle.")
 
 
 class FormationHost(Node):
@@ -68,27 +71,17 @@ class FormationHost(Node):
     def __init__(self, context: Context, link_factory: LinkFactory | None = None, **node_kwargs: Any) -> None:
         super().__init__(HOST_NAME, context=context, **node_kwargs)
         self.agents: list[AgentNode] = []
-        for name, (default, text) in PARAMETERS.items():
-            desc = ParameterDescriptor(description=text, read_only=True)
-            if default is None:
-                self.declare_parameter(name, Parameter.Type.INTEGER_ARRAY, desc)
-            else:
-                self.declare_parameter(name, default, desc)
-        config_file = self.get_parameter("config_file").value
-        overrides: dict[str, Any] = getattr(self, "_parameter_overrides", {})  # no public accessor in rclpy
-        unknown = sorted(n for n in overrides if n not in SPECS and n not in HOST_PARAMETERS
-                         and n not in RCLPY_PARAMETERS and not n.startswith("qos_overrides."))
-        if unknown:
-            raise ConfigError(f"unknown parameter(s) {', '.join(unknown)} (known: "
-                              f"{', '.join(sorted({*SPECS, *HOST_PARAMETERS}))})")
-        self.config: FormationConfig = load_config(resolve_config(str(config_file)))
-        self.ids = self._ids()
+        values = PARAMETERS.read(self, also_known=agent_params.PARAMETERS.names)
+        # Loaded once for the whole process: every agent node reuses it (unless its config_file names another).
+        self.config: FormationConfig = load_config(resolve_config(str(values["config_file"])))
+        self.ids = self._ids(values["ids"])
         try:
             for k in self.ids:
                 role = str(self.config.agent(k).role)
                 self.agents.append(make_agent(
                     role, link_factory=link_factory, node_name=f"{role}_{k}", own_timer=False,
-                    extra_known=HOST_PARAMETERS, context=context, parameter_overrides=[Parameter("id", value=k)],
+                    extra_known=PARAMETERS.names, config=self.config, context=context,
+                    parameter_overrides=[Parameter("id", value=k)],
                 ))
         except BaseException:
             self.close_agents()
@@ -107,17 +100,13 @@ class FormationHost(Node):
             f"formation: {self.config.source}, vehicles {list(self.ids)} ("
             + ", ".join(f"{a.get_name()} at {a.params.control_hz:g} Hz" for a in self.agents) + ")")
 
-    def _ids(self) -> tuple[int, ...]:
+    def _ids(self, value: list[int] | None) -> tuple[int, ...]:
+        """The agents to fly: ``value`` (the ``ids`` parameter, distinct already), or every agent if unset."""
         known = [int(a.id) for a in self.config.agents]
-        try:
-            value = self.get_parameter("ids").value
-        except Exception:  # noqa: BLE001 - unset: ParameterUninitializedException
-            value = None
-        if value is None or len(value) == 0:
+        if not value:
             return tuple(known)
         ids = tuple(int(v) for v in value)
-        bad = [k for k in ids if k not in known]
-        if bad or len(set(ids)) != len(ids):
+        if any(k not in known for k in ids):
             raise ConfigError(f"{self.config.source}: parameter ids: {list(ids)} must be distinct agent ids of "
                               f"the experiment ({', '.join(str(k) for k in known)})")
         return tuple(sorted(ids))
@@ -156,7 +145,11 @@ class FormationHost(Node):
 
 
 def run(args: Sequence[str] | None = None, link_factory: LinkFactory | None = None) -> int:
-    """Run the formation process until every mission is over or SIGINT/SIGTERM; returns the exit code."""
+    """Run the formation process until every mission is over or SIGINT/SIGTERM; returns the exit code
+    (``--help``: the parameter table, exit 0, before ROS starts)."""
+    if wants_help(sys.argv if args is None else args):
+        print(PARAMETERS.help_text(HOST_NAME, HELP_NOTE), end="")
+        return 0
 
     def build(context: Context) -> tuple[list[AgentNode], list[Node]]:
         host = FormationHost(context, link_factory)
