@@ -214,6 +214,24 @@ def test_the_other_rules_name_the_parameter_the_rule_and_the_value() -> None:
     assert math.isnan(mock["initial_yaw_deg"].check(math.nan))  # NaN means "from the experiment" here
 
 
+def test_an_empty_value_unsets_an_array_and_is_refused_elsewhere(ctx: Context) -> None:
+    # rclpy gives "-p name:=[]" no value (NOT_SET): an unset array stays unset, a parameter with a default refuses it
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["x", "--ros-args", "-p", "ids:=[]", "-p", "seed:=[]"])
+    try:
+        node = Node("empty_values", context=context)
+        try:
+            with pytest.raises(ConfigError, match=r"^parameter seed: must be an integer, got None \(no value\)$"):
+                fleet_node.PARAMETERS.declare(node)
+            assert node.has_parameter("ids")  # declared, typed, without a value
+            with pytest.raises(ParameterUninitializedException):
+                node.get_parameter("ids")
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def test_a_bad_override_is_refused_before_it_is_declared(ctx: Context) -> None:
     node = node_with(ctx, mocap_hz=100, ids=[1])  # an int for a double
     try:

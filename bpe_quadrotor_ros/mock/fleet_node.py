@@ -182,7 +182,7 @@ class MockFleetParams:
     vehicles: tuple[VehicleSpec, ...]
     signing_key: bytes | None = field(default=None, repr=False)
     clock: str = CLOCK_REAL  # 'real' or 'lockstep' (mock_fleet only)
-    control_hz: float = 33.0  # lockstep: the controllers' timer rate [Hz]
+    control_hz: float = DEFAULT_CONTROL_HZ  # lockstep: the controllers' timer rate [Hz]
     lockstep_timeout_s: float = 10.0  # lockstep: wall-time bound of one controller answer [s]
     lockstep_start_timeout_s: float = 120.0  # lockstep: wall-time bound of the start [s]
     lockstep_settle_s: float = 4.0  # lockstep: wall time the clock stays at 0 once everyone is ready [s]

@@ -376,8 +376,10 @@ class Schema:
 
     def _declare(self, node: Node, param: Param, default: Any) -> Any:
         given = parameter_overrides(node).get(param.name)
-        if given is not None and (given.type_ != Parameter.Type.NOT_SET or default is UNSET):
-            value = None if given.type_ == Parameter.Type.NOT_SET else param.check(given.value)
+        if given is not None and given.type_ == Parameter.Type.NOT_SET and default is UNSET:
+            value = None  # rclpy reads "-p ids:=[]" as no value: unset, as if not given
+        elif given is not None:
+            value = param.check(given.value)  # no value for a parameter with a default is refused
         elif default is UNSET:
             value = None
         else:
