@@ -1,7 +1,7 @@
 # paper_flight.yaml - the paper's flight experiment: three quadrotors on circles of varying radius, climbing.
 #
 # Purpose:   fly (PX4 SITL or real vehicles, or mock vehicles) and simulate offline the experiment of the paper's
-#            Section "Experimental results" (Figs. exp13D and exp1err: 3D trajectories and errors).
+#            Section "Experimental results" (Figs. 10 and 11: 3D trajectories and errors).
 # Vehicles:  3 x Kopis CineWhoop 3", mass 0.410 kg, thrust T[N] = a atan(b x + c) + d, x in [0, 100] %
 #            (a, b, c, d) = (12.38808, 0.01430, -0.54490, 6.22994) (docs/control.md#scenarios, flight experiment).
 # Frames:    NED world (x north, y east, z down), FRD body, metres, seconds. Altitude h = -z.
@@ -21,7 +21,7 @@
 #            (y = 2.0 m, 1 m inside the geofence), 1 m apart, the leader in the middle, follower 2 south, follower 3
 #            north. Each takes off vertically to its start altitude (leader 1.0 m, followers 0.5 m), holds, and flies
 #            to its slot when the formation starts. On the way, follower 3 crosses follower 2's path and comes within
-#            r + eps1 = 0.6 m of it, so the collision term acts during the initial convergence (the paper's Fig. 9).
+#            r + eps1 = 0.6 m of it, so the collision term acts during the initial convergence (the paper's Fig. 12).
 #            Remove the spawn keys to start every vehicle under its slot (x_i*(0), y_i*(0)) instead.
 name: paper_flight
 description: "Paper flight experiment: 3 Kopis CineWhoop 3in, N2={1}, N3={1,2}, 130 s."
