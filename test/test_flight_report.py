@@ -125,6 +125,30 @@ def test_position_errors_and_windows(flight: tuple[Path, FormationConfig]) -> No
     assert s["rms_window_start_s"] == 4.0 and s["t0_unix_s"] == pytest.approx(T0)
 
 
+def test_relative_errors_per_edge(flight: tuple[Path, FormationConfig]) -> None:
+    """Fig. 11's quantity: p~_ij = (p_j - p_i) - (p_j* - p_i*). The leader and follower 2 are both 1 cm east of their
+    slots, so follower 2's absolute error is 1 cm and its relative error to the leader is zero; follower 3, offset
+    0.02 + 0.38 exp(-t) north, is that north and 1 cm west of its place relative to either."""
+    out, cfg = flight
+    s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION, rms_window_start_s=4.0)
+    rel = s["relative_errors"]
+    assert set(rel) == {"2-1", "3-1", "3-2"}
+    assert s["followers"]["2"]["rms_position_error_m"] == pytest.approx(0.01, abs=1e-6)
+    assert rel["2-1"]["rms_position_error_m"] == pytest.approx(0.0, abs=1e-6)  # stamps rounded to the nanosecond
+    assert rel["2-1"]["max_position_error_m"] == pytest.approx(0.0, abs=1e-6)
+
+    def err3(t: float) -> float:
+        return math.hypot(0.02 + 0.38 * math.exp(-t), 0.01)
+
+    expected_rms = math.sqrt(np.mean([err3(t) ** 2 for t in np.arange(4.0, 8.0001, 0.01)]))
+    for edge in ("3-1", "3-2"):
+        assert rel[edge]["rms_position_error_m"] == pytest.approx(expected_rms, rel=0.02)
+        assert rel[edge]["final_position_error_m"] == pytest.approx(err3(7.5), abs=2e-3)
+        assert rel[edge]["max_position_error_m"] == pytest.approx(err3(0.0), abs=2e-3)
+        assert "rms_velocity_error_mps" not in rel[edge]  # no twists recorded
+    assert "edge 3 -> 2: relative error" in format_summary(s)
+
+
 def test_collision_distance_ticks_events_timing(flight: tuple[Path, FormationConfig]) -> None:
     out, cfg = flight
     s = compute_summary(read_recording(out / "flight.mcap"), cfg, duration_s=DURATION)
@@ -159,7 +183,7 @@ def test_write_report_files(flight: tuple[Path, FormationConfig]) -> None:
     for key in ("final_position_error_m", "rms_position_error_m", "max_collision_term_mps2",
                 "min_neighbour_distance_m", "late_ticks", "ticks", "health_events"):
         assert key in on_disk["followers"]["3"]
-    for name in ("paths_3d.png", "errors.png", "collision_vs_distance.png"):
+    for name in ("paths_3d.png", "relative_errors.png", "errors.png", "collision_vs_distance.png"):
         assert (out / name).stat().st_size > 1000
     assert "follower 3: final error" in format_summary(summary)
 

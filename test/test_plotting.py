@@ -102,3 +102,58 @@ def test_wide_tick_labels_widen_the_margins(tmp_path: Path, monkeypatch: pytest.
             box = ax.yaxis.get_tightbbox(renderer)  # tick labels and axis label
             assert box is not None and box.x0 >= 0.0 and box.x1 <= width, ax.get_ylabel()
             assert ax.yaxis.label.get_window_extent(renderer).x0 >= 0.0
+
+
+def _recorded_figures(monkeypatch: pytest.MonkeyPatch) -> list[Figure]:
+    figures: list[Figure] = []
+    make = plotting._figure
+
+    def recorded(width_in: float, height_in: float) -> Figure:
+        figures.append(make(width_in, height_in))
+        return figures[-1]
+
+    monkeypatch.setattr(plotting, "_figure", recorded)
+    return figures
+
+
+def test_relative_error_figure_marks_the_window_and_its_rms(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fig. 11: the edges' |p~_ij|, |v~_ij| on linear axes from 0, the leader beside them, the RMS window shaded and
+    each curve's RMS over it in the legend."""
+    figures = _recorded_figures(monkeypatch)
+    t = np.linspace(0.0, 30.0, 3001)
+    e21 = 0.02 + np.exp(-t)
+    e31 = np.full(t.size, 0.05)
+    plotting.plot_relative_errors(tmp_path / "r.png", [(2, 1, t, e21, 0.5 * e21), (3, 1, t, e31, None)],
+                                  (1, t, 0.01 * np.ones_like(t), None), (10.0, 30.0), "relative")
+    (fig,) = figures
+    ax_p, ax_l = fig.axes[0], fig.axes[1]  # row 0: edges, leader
+    labels = [text.get_text() for text in ax_p.get_legend().get_texts()]
+    rms21 = float(np.sqrt(np.mean(e21[t >= 10.0] ** 2)))
+    assert labels[0] == f"|p~_21| (RMS {rms21:.3g} m)" and labels[1] == "|p~_31| (RMS 0.05 m)"
+    assert labels[2] == "RMS window 10-30 s"
+    for ax in (ax_p, ax_l):
+        assert ax.get_yscale() == "linear" and ax.get_ylim()[0] == 0.0
+        (span,) = ax.patches  # the shaded window, in data coordinates along t
+        assert span.get_x() == pytest.approx(10.0) and span.get_x() + span.get_width() == pytest.approx(30.0)
+    assert [text.get_text() for text in ax_l.get_legend().get_texts()] == ["|p_1 - p_1*| (RMS 0.01 m)"]
+    assert len(fig.axes) == 4  # a velocity row: edge 2-1 has one
+    assert Image.open(tmp_path / "r.png").size == (1210, 671)
+
+
+def test_side_by_side_shares_each_rows_axis(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The published law beside the corrected one: each row's y axis is shared across the columns (so cm and um
+    read off one scale), a log row is logarithmic, and the knots are marked."""
+    figures = _recorded_figures(monkeypatch)
+    t = np.linspace(0.0, 80.0, 801)
+    big, small = {2: 0.02 + np.exp(-t)}, {2: 1e-6 + np.exp(-t)}
+    plotting.plot_side_by_side(tmp_path / "s.png", t, [("published", [big, big]), ("corrected", [small, small])],
+                               [("|e| [m]", False), ("|e| [m] (log)", True)], "laws", marks=[40.0])
+    (fig,) = figures
+    axes = fig.axes
+    assert len(axes) == 4
+    (a0, b0), (a1, b1) = (axes[0], axes[1]), (axes[2], axes[3])
+    assert a0.get_ylim() == b0.get_ylim() and a1.get_ylim() == b1.get_ylim()
+    assert a0.get_yscale() == "linear" and a0.get_ylim()[0] == 0.0
+    assert a1.get_yscale() == "log" and a1.get_ylim()[0] < 1e-6 < 0.02 < a1.get_ylim()[1]
+    assert all(any(np.allclose(line.get_xdata(), 40.0) for line in ax.get_lines()) for ax in axes)
+    assert [ax.get_title() for ax in (a0, b0)] == ["published", "corrected"]

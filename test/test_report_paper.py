@@ -1,7 +1,8 @@
 """The flight report's paper figures from a synthetic recording whose answers are known (no processes, no DDS).
 
-Fig. 9 data per sensing edge (``-u_i^c . g_ij`` and ``d_ij``), its numbers in ``summary["pairs"]``, the velocity
-error from the mocap twist, the formation instants of the 3D figure, and the three PNGs.
+Fig. 12 data per sensing edge (``-u_i^c . g_ij`` and ``d_ij``), its numbers in ``summary["pairs"]``, the velocity
+error from the mocap twist, Fig. 11's relative errors per edge, the formation instants of the 3D figure (Fig. 10), and
+the four PNGs.
 
 The recording: paper_flight's three agents. Leader 1 hovers at the origin (NED, 1 m up); follower 2 flies towards
 it along north, ``p_2 = (X0 - S t, 0, -1)``, so ``g_21 = (-1, 0, 0)`` (south, towards 1) and ``|p_21| = X0 - S t``;
@@ -29,6 +30,7 @@ from bpe_quadrotor_ros.flight.report import (
     collision_pairs,
     compute_summary,
     read_recording,
+    relative_errors,
     snapshot_times,
     write_report,
 )
@@ -38,6 +40,8 @@ T0 = 1_700_000_000.0
 DURATION = 6.0
 X0, S = 1.2, 0.15  # follower 2 starts 1.2 m north of the leader and closes in at 0.15 m/s
 B, C = 0.7, 0.25
+# The twists: each vehicle's velocity minus its desired velocity [m/s, NED] (the leader's is exact).
+VELOCITY_OFFSET = {1: np.zeros(3), 2: np.array([0.1, 0.0, 0.0]), 3: np.array([0.0, 0.3, 0.0])}
 
 
 def _a(tf: float) -> float:
@@ -72,8 +76,7 @@ def _record(path: Path, cfg: FormationConfig, *, with_bearings: bool) -> None:
             msg = fill_pose(PoseStamped(), pos[k], np.eye(3))
             msg.header.stamp = sec_to_stamp(T0 + tf)
             sink.write(f"/vehicle{k}/mocap/pose", serialize_message(msg), t_ns)
-            # Velocity error 0.1 m/s north for follower 2 and 0.3 east for 3, against the desired velocity.
-            v = v_star[k - 1] + {1: np.zeros(3), 2: np.array([0.1, 0.0, 0.0]), 3: np.array([0.0, 0.3, 0.0])}[k]
+            v = v_star[k - 1] + VELOCITY_OFFSET[k]
             tw = fill_twist(TwistStamped(), v, np.zeros(3))
             tw.header.stamp = sec_to_stamp(T0 + tf)
             sink.write(f"/vehicle{k}/mocap/twist", serialize_message(tw), t_ns)
@@ -82,7 +85,7 @@ def _record(path: Path, cfg: FormationConfig, *, with_bearings: bool) -> None:
         for k in (2, 3):
             law = tf >= 0.0
             uc = {2: [_a(tf), B, 0.0], 3: [0.0, C, 0.0]}[k]
-            if not law:  # before t0 the node computes a term but streams hover: never part of Fig. 9
+            if not law:  # before t0 the node computes a term but streams hover: never part of Fig. 12
                 uc = [50.0, 50.0, 50.0]
             values = [T0 + tf, tf if law else math.nan, 2.0 if law else 1.0, *uc]
             if with_bearings:
@@ -109,7 +112,7 @@ def recording(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathF
     return path
 
 
-def test_fig9_projection_and_gap_per_edge(recording: Path, cfg: FormationConfig) -> None:
+def test_fig12_projection_and_gap_per_edge(recording: Path, cfg: FormationConfig) -> None:
     rec = read_recording(recording)
     pairs = {(p.i, p.j): p for p in collision_pairs(rec, cfg)}
     assert set(pairs) == {(2, 1), (3, 1), (3, 2)}  # the sensing edges of paper_flight, N2 = {1}, N3 = {1, 2}
@@ -146,11 +149,35 @@ def test_summary_pairs_and_velocity_errors(recording: Path, cfg: FormationConfig
     assert s["followers"]["3"]["rms_velocity_error_mps"] == pytest.approx(0.3, abs=1e-6)
 
 
+def test_fig11_relative_errors_per_edge(recording: Path, cfg: FormationConfig) -> None:
+    """|p~_ij| from the poses against the desired relative positions; |v~_ij| = |dv_j - dv_i| of the twists'
+    offsets from the desired velocities (0.1, 0.3 and |(0.1, -0.3, 0)| m/s), on i's samples of the formation."""
+    rec = read_recording(recording)
+    edges = {(e.i, e.j): e for e in relative_errors(rec, cfg, DURATION)}
+    assert set(edges) == {(2, 1), (3, 1), (3, 2)}
+    for (i, j), e in edges.items():
+        assert e.t[0] == pytest.approx(0.0) and e.t[-1] == pytest.approx(DURATION)  # 100 Hz from t0 to the end
+        p_star = cfg.trajectory.sample_many(e.t)[0]
+        want = [np.linalg.norm((_positions(t)[j] - _positions(t)[i]) - (ps[j - 1] - ps[i - 1]))
+                for t, ps in zip(e.t, p_star, strict=True)]
+        assert e.position == pytest.approx(np.array(want), abs=1e-6)
+        assert e.velocity is not None
+        dv = np.linalg.norm(VELOCITY_OFFSET[j] - VELOCITY_OFFSET[i])
+        assert e.velocity == pytest.approx(np.full(e.t.shape, dv), abs=1e-6)
+    s = compute_summary(rec, cfg, duration_s=DURATION, rms_window_start_s=1.0)
+    e32 = s["relative_errors"]["3-2"]
+    assert e32["rms_velocity_error_mps"] == pytest.approx(math.sqrt(0.1), abs=1e-6)
+    assert e32["final_velocity_error_mps"] == pytest.approx(math.sqrt(0.1), abs=1e-6)
+    w = edges[(3, 2)].t >= 1.0
+    assert e32["rms_position_error_m"] == pytest.approx(float(np.sqrt(np.mean(edges[(3, 2)].position[w] ** 2))))
+    assert e32["max_position_error_m"] == pytest.approx(float(edges[(3, 2)].position.max()))
+
+
 def test_no_start_no_pairs(tmp_path: Path, cfg: FormationConfig) -> None:
     sink = McapSink(tmp_path / "empty.mcap")
     sink.close()
     s = compute_summary(read_recording(tmp_path / "empty.mcap"), cfg, duration_s=5.0)
-    assert s["pairs"] == {}
+    assert s["pairs"] == {} and s["relative_errors"] == {}
 
 
 def test_formation_instants_of_the_3d_figure(cfg: FormationConfig) -> None:
@@ -167,7 +194,10 @@ def test_report_writes_the_paper_figures(recording: Path, cfg: FormationConfig) 
     out = recording.parent
     summary = write_report(out, recording, cfg, duration_s=DURATION)
     names = {Path(p).name for p in summary["plots"]}
-    assert names == {"paths_3d.png", "errors.png", "collision_vs_distance.png"}
+    assert names == {"paths_3d.png", "relative_errors.png", "errors.png", "collision_vs_distance.png"}
+    with Image.open(out / "relative_errors.png") as im:  # two rows (p~, v~), the edges beside the leader
+        w, h = im.size
+        assert 0.4 * w < h < 0.75 * w
     with Image.open(out / "collision_vs_distance.png") as im:  # one panel per sensing edge: taller than wide
         w, h = im.size
         assert h > 0.8 * w

@@ -1,8 +1,11 @@
-"""Figures like the paper's (Figs. 4-9): 3D paths with the sensing graph, error curves, collision term vs distance.
+"""Figures like the paper's (Figs. 4-7 and 10-12): 3D paths with the sensing graph, error curves, collision term.
 
-The flight report (:mod:`~bpe_quadrotor_ros.flight.report`) draws the experiment's three: :func:`plot_paths_3d` with
-the formation at chosen instants, :func:`plot_error_panels` (position and velocity error norms) and
-:func:`plot_collision_pairs` (Fig. 9: ``-u_i^c . g_ij`` and ``d_ij`` per sensing edge).
+The flight report (:mod:`~bpe_quadrotor_ros.flight.report`) draws the experiment's: :func:`plot_paths_3d` with the
+formation at chosen instants (Fig. 10), :func:`plot_relative_errors` (Fig. 11: ``|p~_ij|``, ``|v~_ij|`` per sensing
+edge and the leader's own error), :func:`plot_error_panels` (absolute position and velocity error norms) and
+:func:`plot_collision_pairs` (Fig. 12: ``-u_i^c . g_ij`` and ``d_ij`` per sensing edge). The simulate command draws
+Figs. 4-7's error curves with :func:`plot_errors` and, with ``--law as_published``, the published law beside the
+corrected one with :func:`plot_side_by_side`.
 
 matplotlib with the Agg backend (files only, no screen): figures are ``matplotlib.figure.Figure`` objects drawn on
 an explicit Agg canvas (no pyplot state, nothing to close). Inputs are NED; 3D plots show "up" as -z so the picture
@@ -254,7 +257,7 @@ def plot_collision(
     distance: Mapping[int, FloatArray],
     title: str,
 ) -> None:
-    """Collision term against neighbour distance over time (the paper's Fig. 9), one panel pair per follower.
+    """Collision term against neighbour distance over time (the paper's Fig. 12), one panel pair per follower.
 
     Args:
         path: output PNG; t: (k,) [s]; term: follower id -> (k,) repulsive term |u_c| (or -u_c . g) [m/s^2];
@@ -328,7 +331,7 @@ def plot_collision_pairs(
     title: str,
     window_s: float | None = None,
 ) -> None:
-    """The paper's Fig. 9: per sensing edge, the collision term along the bearing and the gap over time.
+    """The paper's Fig. 12: per sensing edge, the collision term along the bearing and the gap over time.
 
     One panel per edge: ``-u_i^c . g_ij`` [m/s^2] (solid, left axis) and ``d_ij = |p_ij| - r`` [m] (dashed, right
     axis), the threshold ``d_ij = eps1`` below which the term acts (dotted), and the spans inside it shaded.
@@ -371,4 +374,118 @@ def plot_collision_pairs(
     axes[-1].set_xlabel("t - t0 [s] (formation time)")
     axes[0].set_title(title)
     _fit_y(fig, axes[0], twins[0] if twins else None)
+    fig.savefig(path, dpi=DPI)
+
+
+def plot_side_by_side(
+    path: str | Path,
+    t: FloatArray,
+    columns: Sequence[tuple[str, Sequence[Mapping[int, FloatArray]]]],
+    rows: Sequence[tuple[str, bool]],
+    title: str,
+    marks: Sequence[float] = (),
+) -> None:
+    """Columns of stacked error panels over one time axis, each row's y axis shared across the columns, one curve
+    per agent id (e.g. the paper's published law beside the corrected one).
+
+    Args:
+        path: output PNG; t: (k,) times [s].
+        columns: (column title, one agent id -> (k,) values mapping per row) per column, left to right.
+        rows: (y label with unit, logarithmic) per row, top to bottom; a log row floors values at 1e-12 and a
+            linear one starts at 0 (error norms).
+        title: figure title; marks: times [s] drawn as dashed vertical lines (trajectory knots).
+    """
+    n_rows, n_cols = len(rows), max(1, len(columns))
+    fig = _figure(5.0 * n_cols + 0.8, 1.2 + 2.1 * n_rows)
+    _margins(fig, _LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN + 0.25)
+    axes = fig.subplots(n_rows, n_cols, sharex=True, sharey="row", squeeze=False)
+    fig.subplots_adjust(hspace=0.12, wspace=0.06)
+    cols = _columns(fig, axes[0, 0])
+    for c, (col_title, panels) in enumerate(columns):
+        for r, ((ylabel, log), series) in enumerate(zip(rows, panels, strict=True)):
+            ax = axes[r, c]
+            for a, y in series.items():
+                yy = np.maximum(y, 1e-12) if log else y
+                ax.plot(*decimate_minmax(t, yy, cols), color=_color(a - 1), lw=1.1, label=f"agent {a}")
+            for m in marks:
+                ax.axvline(m, color="k", lw=0.7, ls="--")
+            if log:
+                ax.set_yscale("log")
+            else:
+                ax.set_ylim(bottom=0.0)
+            ax.grid(True, which="both", alpha=0.3)
+            if c == 0:
+                ax.set_ylabel(ylabel)
+            if r == 0:
+                ax.set_title(col_title, fontsize=9)
+                ax.legend(fontsize=8, loc="upper right")
+        axes[-1, c].set_xlabel("t [s]")
+    fig.suptitle(title, fontsize=10, y=1.0 - 0.12 / fig.get_size_inches()[1])
+    _fit_y(fig, axes[0, 0])
+    fig.savefig(path, dpi=DPI)
+
+
+# Edge curves of the relative-error figure: their own colours (an edge is not an agent); the leader's curve is black.
+_EDGE_COLORS = ("tab:blue", "tab:orange", "gold", "tab:purple", "tab:green", "tab:brown", "tab:pink", "tab:cyan")
+
+
+def plot_relative_errors(
+    path: str | Path,
+    edges: Sequence[tuple[int, int, FloatArray, FloatArray, FloatArray | None]],
+    leader: tuple[int, FloatArray, FloatArray, FloatArray | None],
+    rms_window: tuple[float, float],
+    title: str,
+) -> None:
+    """The paper's Fig. 11: per sensing edge i -> j the relative errors ``|p~_ij|`` and ``|v~_ij|`` over time on
+    linear axes, and beside them the leader's own tracking error; the RMS window shaded and each curve's RMS over
+    it in the legend (on a linear axis a converged error of millimetres is not readable off the curve).
+
+    Args:
+        path: output PNG.
+        edges: (follower i, neighbour j, t (k,) [s], |p~_ij| (k,) [m], |v~_ij| (k,) [m/s] or None) per edge.
+        leader: (leader id, t (m,) [s], |p_1 - p_1*| (m,) [m], |v_1 - v_1*| (m,) [m/s] or None).
+        rms_window: (start, end) [s] of the window the summary's RMS figures are taken over.
+        title: figure title.
+    """
+    with_v = any(e[4] is not None for e in edges) or leader[3] is not None
+    n_rows = 2 if with_v else 1
+    fig = _figure(11, 1.3 + 2.4 * n_rows)
+    _margins(fig, _LEFT_IN, _RIGHT_IN, _BOTTOM_IN, _TOP_IN + 0.2)
+    axes = fig.subplots(n_rows, 2, sharex=True, squeeze=False, gridspec_kw={"width_ratios": [2.2, 1.0]})
+    fig.subplots_adjust(hspace=0.12, wspace=0.22)
+    cols = _columns(fig, axes[0, 0])
+    lid, lt, lp, lv = leader
+
+    def rms(t: FloatArray, y: FloatArray, unit: str) -> str:
+        w = y[(t >= rms_window[0]) & (t <= rms_window[1])]
+        return f" (RMS {np.sqrt(np.mean(w**2)):.3g} {unit})" if w.size else ""
+
+    for r in range(n_rows):
+        unit = "m" if r == 0 else "m/s"
+        ax, bx = axes[r]
+        for k, (i, j, t, pe, ve) in enumerate(edges):
+            y = pe if r == 0 else ve
+            if y is not None:
+                sub = "" if i < 10 and j < 10 else ","  # p~_21 reads as the paper's; p~_12,3 for two-digit ids
+                ax.plot(*decimate_minmax(t, y, cols), color=_EDGE_COLORS[k % len(_EDGE_COLORS)], lw=1.0,
+                        label=f"|{'p' if r == 0 else 'v'}~_{i}{sub}{j}|{rms(t, y, unit)}")
+        y = lp if r == 0 else lv
+        if y is not None:
+            bx.plot(*decimate_minmax(lt, y, cols), color="k", lw=1.0,
+                    label=f"|{'p' if r == 0 else 'v'}_{lid} - {'p' if r == 0 else 'v'}_{lid}*|{rms(lt, y, unit)}")
+        for a in (ax, bx):
+            a.axvspan(rms_window[0], rms_window[1], color="0.85", alpha=0.5, lw=0.0,
+                      label=f"RMS window {rms_window[0]:g}-{rms_window[1]:g} s" if a is ax else None)
+            a.set_ylim(bottom=0.0)
+            a.grid(True, alpha=0.3)
+            if a.get_legend_handles_labels()[0]:  # the leader's velocity panel is empty without its twist
+                a.legend(fontsize=8, loc="upper right")
+        ax.set_ylabel("|p~_ij| [m]" if r == 0 else "|v~_ij| [m/s]")
+        bx.set_ylabel(f"|p_{lid} - p_{lid}*| [m]" if r == 0 else f"|v_{lid} - v_{lid}*| [m/s]")
+    axes[0, 0].set_title("relative errors per sensing edge i -> j: p~_ij = (p_j - p_i) - (p_j* - p_i*)", fontsize=9)
+    axes[0, 1].set_title(f"leader {lid}: its own tracking error", fontsize=9)
+    for a in axes[-1]:
+        a.set_xlabel("t - t0 [s] (formation time)")
+    fig.suptitle(title, fontsize=10, y=1.0 - 0.1 / fig.get_size_inches()[1])
+    _fit_y(fig, axes[0, 0])
     fig.savefig(path, dpi=DPI)

@@ -14,10 +14,15 @@ Metrics per follower (``summary["followers"][str(id)]``), over the formation pha
   neighbours N_i), ``ticks`` and ``late_ticks`` (a tick starting more than half a period after it was due), and
   the health events (state changes) with their times relative to t0.
 
-Per sensing edge i -> j (``summary["pairs"]["i-j"]``, follower i senses j), the paper's Fig. 9 in numbers over the
-formation phase: the largest projection of the collision term on the bearing, ``-u_i^c . g_ij`` [m/s^2] (positive:
-pushing i away from j) and when, the smallest distance ``|p_ij|`` [m] and when, and how long the pair spent inside
-``r + eps1`` (where the term is on). See :func:`collision_pairs`.
+Per sensing edge i -> j (``summary["relative_errors"]["i-j"]``, follower i senses j), the paper's Fig. 11 in numbers:
+the relative position error ``|p~_ij| = |(p_j - p_i) - (p_j* - p_i*)|`` [m] and velocity error ``|v~_ij|`` [m/s] (mocap
+poses and twists against the trajectory), the quantities the law drives to zero: RMS over the RMS window, final (the
+median of the last ``FINAL_WINDOW_S``) and the largest over the formation phase. See :func:`relative_errors`.
+
+Per sensing edge i -> j (``summary["pairs"]["i-j"]``), the paper's Fig. 12 in numbers over the formation phase: the
+largest projection of the collision term on the bearing, ``-u_i^c . g_ij`` [m/s^2] (positive: pushing i away from
+j) and when, the smallest distance ``|p_ij|`` [m] and when, and how long the pair spent inside ``r + eps1`` (where the
+term is on). See :func:`collision_pairs`.
 
 Timing figures (for the benchmark report): control-timer period error (p50/p99) and the age of the newest
 neighbour pose when a setpoint leaves (median/p99), from the controllers' per-tick terms.
@@ -27,10 +32,12 @@ the total, the machine's idle share [%] and ``saturated``. Timing figures of a s
 machine, not the code; ``format_summary`` says so.
 
 Plots (:func:`write_plots`): ``paths_3d.png`` (flown and desired 3D paths from the spawn points, the formation and
-its sensing graph drawn at a few instants: the paper's 3D figure), ``errors.png`` (per follower, the norms of the
-position and velocity errors over time: the paper's error figure) and ``collision_vs_distance.png`` (per sensing
-edge, ``-u_i^c . g_ij`` against the gap ``d_ij = |p_ij| - r`` over time, with the threshold ``eps1`` where the term
-starts acting: the paper's Fig. 9).
+its sensing graph drawn at a few instants: the paper's Fig. 10), ``relative_errors.png`` (per sensing edge,
+``|p~_ij|`` and ``|v~_ij|`` over the formation on linear axes with the RMS window marked, and beside them the
+leader's own tracking error: the paper's Fig. 11), ``errors.png`` (per follower, the absolute errors
+``|p_i - p_i*|`` and ``|v_i - v_i*|``, log axes) and ``collision_vs_distance.png`` (per sensing edge,
+``-u_i^c . g_ij`` against the gap ``d_ij = |p_ij| - r`` over time, with the threshold ``eps1`` where the term starts
+acting: the paper's Fig. 12).
 
 Times: message stamps for the mocap tracks; for states, terms and land-all the MCAP log time, which the recorder
 sets to the DDS receive time (not the time it polled), so a sample written up to a poll period late keeps its
@@ -53,7 +60,7 @@ from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
 from bpe_quadrotor_ros.ros.io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
 
 FINAL_WINDOW_S = 1.0
-CONVERGENCE_PLOT_S = 6.0  # Fig. 9 is drawn over the first this many seconds of the formation [s] (the convergence)
+CONVERGENCE_PLOT_S = 6.0  # Fig. 12 is drawn over the first this many seconds of the formation [s] (the convergence)
 POSE_TOPIC = "/vehicle{id}/mocap/pose"
 TWIST_TOPIC = "/vehicle{id}/mocap/twist"
 STATE_TOPIC = "/vehicle{id}/state"
@@ -239,8 +246,83 @@ def _interp_v(track: Track, t: FloatArray) -> FloatArray | None:
 
 
 @dataclass(frozen=True)
+class EdgeError:
+    """The paper's Fig. 11 for one sensing edge: follower ``i`` senses ``j``.
+
+    Attributes:
+        i, j: follower id and neighbour id.
+        t: (k,) follower i's motion-capture sample times in the formation phase [s] relative to t0.
+        position: (k,) ``|p~_ij| = |(p_j - p_i) - (p_j* - p_i*)|`` [m] (j's track interpolated at i's samples).
+        velocity: (k,) ``|v~_ij| = |(v_j - v_i) - (v_j* - v_i*)|`` [m/s] from the twists; None when either vehicle's
+            twist was not recorded.
+    """
+
+    i: int
+    j: int
+    t: FloatArray
+    position: FloatArray
+    velocity: FloatArray | None
+
+
+def relative_errors(rec: Recording, config: Any, duration_s: float) -> list[EdgeError]:
+    """Fig. 11 data for every sensing edge i -> j with both tracks, over the formation phase ``[t0, t0 + duration]``
+    (empty without a formation start)."""
+    out: list[EdgeError] = []
+    if rec.t0 is None:
+        return out
+    t0 = rec.t0
+    for a in config.followers:
+        i = int(a.id)
+        if i not in rec.tracks:
+            continue
+        ti = rec.tracks[i]
+        m = (ti.t >= t0) & (ti.t <= t0 + duration_s)
+        t = ti.t[m]
+        if not t.size:
+            continue
+        p_star, v_star = config.trajectory.sample_many(t - t0)[:2]
+        v_i = _interp_v(ti, t)
+        for j in a.neighbours:
+            j = int(j)
+            if j not in rec.tracks:
+                continue
+            tj = rec.tracks[j]
+            p_err = (_interp(tj, t) - ti.p[m]) - (p_star[:, j - 1] - p_star[:, i - 1])
+            v_j = _interp_v(tj, t)
+            v_err = None
+            if v_i is not None and v_j is not None:
+                v_err = np.linalg.norm((v_j - v_i) - (v_star[:, j - 1] - v_star[:, i - 1]), axis=1)
+            out.append(EdgeError(i, j, t - t0, np.linalg.norm(p_err, axis=1), v_err))
+    return out
+
+
+def _window_figures(t: FloatArray, err: FloatArray, window_start: float, duration_s: float,
+                    unit: str) -> dict[str, float | None]:
+    """RMS over ``[window_start, duration]``, final (median of the last ``FINAL_WINDOW_S``) and max of ``err``
+    at times ``t`` [s, from t0]; keys ``rms_<unit>``, ``final_<unit>``, ``max_<unit>``."""
+    rms = err[t >= window_start]
+    final = err[t >= duration_s - FINAL_WINDOW_S]
+    return {
+        f"rms_{unit}": float(np.sqrt(np.mean(rms**2))) if rms.size else None,
+        f"final_{unit}": float(np.median(final)) if final.size else float(err[-1]),
+        f"max_{unit}": float(err.max()),
+    }
+
+
+def _relative_error_section(edges: Sequence[EdgeError], window_start: float, duration_s: float) -> dict[str, Any]:
+    """``summary["relative_errors"]``: per edge, the Fig. 11 figures (see the module docstring)."""
+    out: dict[str, Any] = {}
+    for e in edges:
+        entry = _window_figures(e.t, e.position, window_start, duration_s, "position_error_m")
+        if e.velocity is not None:
+            entry.update(_window_figures(e.t, e.velocity, window_start, duration_s, "velocity_error_mps"))
+        out[f"{e.i}-{e.j}"] = entry
+    return out
+
+
+@dataclass(frozen=True)
 class PairCollision:
-    """The paper's Fig. 9 for one sensing edge: follower ``i`` senses ``j``.
+    """The paper's Fig. 12 for one sensing edge: follower ``i`` senses ``j``.
 
     Attributes:
         i, j: follower id and neighbour id.
@@ -262,7 +344,7 @@ class PairCollision:
 
 
 def collision_pairs(rec: Recording, config: Any) -> list[PairCollision]:
-    """Fig. 9 data for every sensing edge i -> j whose follower published terms with ``u_c`` and both tracks exist.
+    """Fig. 12 data for every sensing edge i -> j whose follower published terms with ``u_c`` and both tracks exist.
 
     At each of follower i's ticks that streamed the law (``stream`` 2, when the terms carry it) with a finite
     collision term: ``-u_c . g_ij`` with the bearing
@@ -303,7 +385,7 @@ def collision_pairs(rec: Recording, config: Any) -> list[PairCollision]:
 
 
 def _pair_section(pairs: Sequence[PairCollision], config: Any, duration_s: float) -> dict[str, Any]:
-    """``summary["pairs"]``: per edge, over the formation phase, the Fig. 9 extremes (see the module docstring)."""
+    """``summary["pairs"]``: per edge, over the formation phase, the Fig. 12 extremes (see the module docstring)."""
     out: dict[str, Any] = {}
     r, eps1 = float(config.collision.r), float(config.collision.eps1)
     for pc in pairs:
@@ -376,6 +458,14 @@ def _tick_counts(terms: Terms | None, state: Mapping[str, Any]) -> tuple[int | N
     return (None if ticks is None else int(ticks)), (None if late is None else int(late))
 
 
+def _window_start(config: Any, duration_s: float, rms_window_start_s: float | None) -> float:
+    """Where the RMS window starts after t0 [s]: the value given, else ``min(mission.rms_window_start_s,
+    duration / 2)``."""
+    if rms_window_start_s is not None:
+        return float(rms_window_start_s)
+    return min(float(config.mission.rms_window_start_s), 0.5 * duration_s)
+
+
 def compute_summary(
     rec: Recording,
     config: Any,
@@ -394,10 +484,7 @@ def compute_summary(
             ``min(mission.rms_window_start_s, duration_s / 2)``.
         cpu: ``CpuSampler.result()`` of the flight (or its ``to_json()``); becomes the ``cpu`` section.
     """
-    window_start = (
-        min(float(config.mission.rms_window_start_s), 0.5 * duration_s)
-        if rms_window_start_s is None else float(rms_window_start_s)
-    )
+    window_start = _window_start(config, duration_s, rms_window_start_s)
     out: dict[str, Any] = {
         "config": str(config.source), "name": config.name, "duration_s": duration_s,
         "rms_window_start_s": window_start,
@@ -468,6 +555,7 @@ def compute_summary(
             out["followers"][str(k)] = entry
         else:
             out["leader"] = {"id": k, **entry}
+    out["relative_errors"] = _relative_error_section(relative_errors(rec, config, duration_s), window_start, duration_s)
     out["pairs"] = _pair_section(collision_pairs(rec, config), config, duration_s) if t0 is not None else {}
     if periods:
         p = np.concatenate(periods)
@@ -553,9 +641,11 @@ def snapshot_times(config: Any, duration_s: float, most: int = 5) -> list[float]
     return times
 
 
-def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -> list[Path]:
+def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float,
+                rms_window_start_s: float | None = None) -> list[Path]:
     """The paper's experiment figures from the recording (see the module docstring): ``paths_3d.png``,
-    ``errors.png`` and ``collision_vs_distance.png``."""
+    ``relative_errors.png``, ``errors.png`` and ``collision_vs_distance.png``. ``rms_window_start_s``: where the
+    RMS window starts after t0 [s], as :func:`compute_summary` takes it."""
     from bpe_quadrotor_ros.analysis import plotting
 
     written: list[Path] = []
@@ -583,6 +673,24 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
                            elev=25.0, azim=60.0)  # seen from the north-east: the paper_flight spawn row in front
     written.append(path)
 
+    window_start = _window_start(config, duration_s, rms_window_start_s)
+    edge_errors = relative_errors(rec, config, duration_s)
+    if edge_errors:
+        leader = config.agents[0]
+        tl = rec.tracks[int(leader.id)]
+        m = (tl.t >= t0) & (tl.t <= t0 + duration_s)
+        p1_star, v1_star = config.trajectory.sample_many(tl.t[m] - t0)[:2]
+        v1 = _interp_v(tl, tl.t[m])
+        path = out_dir / "relative_errors.png"
+        plotting.plot_relative_errors(
+            path, [(e.i, e.j, e.t, e.position, e.velocity) for e in edge_errors],
+            (int(leader.id), tl.t[m] - t0, np.linalg.norm(tl.p[m] - p1_star[:, 0], axis=1),
+             None if v1 is None else np.linalg.norm(v1 - v1_star[:, 0], axis=1)),
+            (window_start, duration_s),
+            f"{config.name}: relative position and velocity errors per sensing edge i -> j (mocap), and the "
+            "leader's own tracking error")
+        written.append(path)
+
     followers = [int(a.id) for a in config.followers]
     panels: list[tuple[str, Mapping[int, FloatArray]]] = [
         ("|p_i - p_i*| [m]", {k: np.linalg.norm(p[:, k - 1] - p_star[:, k - 1], axis=1) for k in followers})]
@@ -591,7 +699,8 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float) -
     if vel:
         panels.append(("|v_i - v_i*| [m/s]", {k: np.linalg.norm(v - v_star[:, k - 1], axis=1) for k, v in vel.items()}))
     path = out_dir / "errors.png"
-    plotting.plot_error_panels(path, t, panels, f"{config.name}: follower position and velocity errors (mocap)")
+    plotting.plot_error_panels(path, t, panels,
+                               f"{config.name}: follower absolute position and velocity errors (mocap)")
     written.append(path)
 
     pairs = collision_pairs(rec, config)
@@ -627,7 +736,7 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
     summary.update(extra)
     if plots:
         try:
-            summary["plots"] = [str(p) for p in write_plots(out_dir, rec, config, duration_s)]
+            summary["plots"] = [str(p) for p in write_plots(out_dir, rec, config, duration_s, rms_window_start_s)]
         except ImportError as exc:  # plotting.py missing or matplotlib absent: the numbers still count
             summary["plots"] = []
             summary["plot_error"] = str(exc)
@@ -647,6 +756,15 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             f"RMS {f(e.get('rms_position_error_m'))} m ({f(e.get('rms_velocity_error_mps'))} m/s), "
             f"min neighbour distance {f(e.get('min_neighbour_distance_m'))} m, |u_c| max "
             f"{f(e.get('max_collision_term_mps2'))} m/s^2, late ticks {e.get('late_ticks')}/{e.get('ticks')}"
+        )
+    for edge, e in summary.get("relative_errors", {}).items():
+        def g(x: Any, fmt: str = "{:.3f}") -> str:
+            return "n/a" if x is None else fmt.format(x)
+
+        lines.append(
+            f"  edge {edge.replace('-', ' -> ')}: relative error |p~| RMS {g(e.get('rms_position_error_m'))} m, "
+            f"final {g(e.get('final_position_error_m'))} m, max {g(e.get('max_position_error_m'))} m; |v~| RMS "
+            f"{g(e.get('rms_velocity_error_mps'))} m/s"
         )
     for edge, e in summary.get("pairs", {}).items():
         if e.get("min_distance_m") is None:
@@ -683,6 +801,7 @@ def _cpu_lines(cpu: Mapping[str, Any] | None) -> list[str]:
 
 
 __all__ = [
-    "PairCollision", "Recording", "Terms", "Track", "collision_pairs", "compute_summary", "format_summary",
-    "parse_terms", "read_recording", "snapshot_times", "topic_for", "write_plots", "write_report",
+    "EdgeError", "PairCollision", "Recording", "Terms", "Track", "collision_pairs", "compute_summary",
+    "format_summary", "parse_terms", "read_recording", "relative_errors", "snapshot_times", "topic_for", "write_plots",
+    "write_report",
 ]
