@@ -20,7 +20,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from bpe_quadrotor_ros.control import law
+from bpe_quadrotor_ros.control import as_published, law
 from bpe_quadrotor_ros.control.law import BoolArray
 from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.thrust_curve import ThrustCurve
@@ -76,6 +76,9 @@ class SimOptions:
         initial_p, initial_v: optional (n, 3) initial positions/velocities overriding the seeded offsets.
         vectorise: the law and the vehicle model on whole arrays (True) or row by row (False); None: by formation
             size, from ``VECTORISE_FROM`` agents on. Both give the same result to rounding.
+        law: ``"corrected"`` (the project's, ``control/law.py``) or ``"as_published"`` (the paper's MATLAB,
+            ``control/as_published.py``: absolute damping, the printed feed-forward sign, no saturation, no
+            collision term, no yaw hold; the agents' gains are used as they are).
 
     Sampled-data effects of a flight (README, error budget). Each is off by default; with all of them off the run is
     exactly the one above. Any of them needs ``control_hz`` (a held command) and selects the event-driven path: the
@@ -133,6 +136,7 @@ class SimOptions:
     initial_p: FloatArray | None = None
     initial_v: FloatArray | None = None
     vectorise: bool | None = None
+    law: str = "corrected"
     mocap_hz: float | None = None
     mocap_latency: float = 0.0
     control_jitter: float = 0.0
@@ -297,8 +301,12 @@ class FormationController:
     """
 
     def __init__(
-        self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits, vectorise: bool | None = None
+        self, agents: Sequence[SimAgent], collision: CollisionParams, limits: Limits, vectorise: bool | None = None,
+        law: str = "corrected",
     ) -> None:
+        if law not in as_published.LAWS:
+            raise InputError(f"law: one of {', '.join(as_published.LAWS)}, got {law!r}")
+        self.law = law
         self.ids = tuple(a.id for a in agents)
         self.vectorise = len(agents) >= VECTORISE_FROM if vectorise is None else bool(vectorise)
         row = {a.id: r for r, a in enumerate(agents)}
@@ -333,6 +341,7 @@ class FormationController:
         self.kp_rows, self.kd_rows = np.zeros((self.n, 1)), np.zeros((self.n, 1))
         self.kp_rows[self.leader], self.kd_rows[self.leader] = self.kp_l, self.kd_l
         self.mass = np.array([a.mass for a in agents])
+        self.kd_agents = np.array([a.gains.kd for a in agents])
         self.n_gain = np.array([a.gains.n for a in agents])
         self.k_yaw = np.array([a.gains.k_yaw for a in agents])
         self.yaw_ref = np.array([a.yaw_ref for a in agents])
@@ -346,7 +355,10 @@ class FormationController:
         """Commands of all agents from (n, 3) p, v, (n, 3, 3) R and the desired values at this time.
 
         One sequence of operations, on the law's row-by-row primitives (a few vehicles) or its batched ones (large
-        formations, :attr:`vectorise`): the same result to rounding."""
+        formations, :attr:`vectorise`): the same result to rounding. ``law = "as_published"``:
+        :meth:`command_as_published`."""
+        if self.law == "as_published":
+            return self.command_as_published(p, v, R, d)
         ops = _law_ops(self.vectorise)
         if self.vectorise:
             p_ij = p[self.J] - p[self.I]  # the rows D @ p gives: 1 p_j - 1 p_i plus exact zeros
@@ -372,6 +384,20 @@ class FormationController:
         yaw_err = ops.yaw_errors(R, self.yaw_ref)
         omega = ops.body_rates(R, r3, T, d.j, self.mass, self.n_gain, self.k_yaw, yaw_err)
         return _Command(omega, T, u_c, r3, dist, acc_sat, tilt_sat, inside)
+
+    def command_as_published(self, p: FloatArray, v: FloatArray, R: FloatArray, d: Desired) -> _Command:
+        """Commands of all agents under the paper's MATLAB law (``control/as_published.py``, docs/control.md#as-
+        published): ``u_i = u_i* + sum_j -k_p P(g_ij) p_ij* - k_d (v_i - v_i*)`` for every agent, the leader's PD on
+        top, thrust and axis as corrected (E3), the printed "+" feed-forward, no saturation, collision or yaw term."""
+        p_ij = p[self.J] - p[self.I]
+        dist = np.sqrt(np.einsum("ij,ij->i", p_ij, p_ij))
+        g = p_ij / dist[:, None]
+        u = (d.u + self.M @ as_published.bearing_terms(g, d.p_ij, self.kp_e)
+             + as_published.damping(v, d.v, self.kd_agents) - self.kp_rows * (p - d.p) - self.kd_rows * (v - d.v))
+        T, r3 = law.thrust_and_axis_batched(u, self.mass)
+        omega = as_published.body_rates(R, r3, T, d.j, self.mass, self.n_gain)
+        none = np.zeros(self.n, dtype=bool)
+        return _Command(omega, T, np.zeros((self.n, 3)), r3, dist, none, none, none)
 
     def min_distances(self, edge_dist: FloatArray) -> FloatArray:
         """(n,) smallest neighbour distance per agent from (E,) edge distances (inf for the leader)."""
@@ -484,7 +510,7 @@ def simulate(
     if options.duration <= 0.0 or options.dt <= 0.0:
         raise InputError("options: duration and dt must be > 0")
     wall0 = time.perf_counter()
-    ctrl = FormationController(agents, collision, limits, options.vectorise)
+    ctrl = FormationController(agents, collision, limits, options.vectorise, options.law)
     true_mass = float(np.mean(ctrl.mass)) * options.mass_scale
     params = vehicle.VehicleParams(
         mass=true_mass, rate_tau=options.rate_tau, thrust_tau=options.thrust_tau, vectorise=ctrl.vectorise
