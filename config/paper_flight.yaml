@@ -34,6 +34,8 @@ agents:
   - {id: 1, role: leader, gains: {kp: 2.0, kd: 3.0, ko: 0.0}, spawn: [0.0, 2.0]}
   - {id: 2, role: follower, neighbours: [1], spawn: [-1.0, 2.0]}
   - {id: 3, role: follower, neighbours: [1, 2], spawn: [1.0, 2.0]}
+# r (and k_o above) are the paper's; eps1 and eps2 are this project's choice, the paper gives none (its flight code
+# has no threshold at all): docs/control.md#collision-settings.
 collision: {r: 0.10, eps1: 0.5, eps2: 0.1}
 limits: {max_accel: 19.62, max_tilt_deg: 45.0}
 # control at the paper's 33 Hz. mocap_hz is the motion-capture rate the mock vehicles publish (scripts/fly passes it):

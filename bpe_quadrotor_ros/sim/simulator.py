@@ -8,6 +8,9 @@ t = 40 s) is made a step boundary, so no RK stage straddles it.
 
 The simulator evaluates the followers' law exactly as a follower could: from bearings, relative velocities and distances
 formed from the simulated states; absolute positions enter only the leader's law and the error records.
+``SimOptions.law = "as_published"`` flies the paper's MATLAB law instead (``control/as_published.py``), whose
+absolute damping uses each follower's own velocity: what the published figures were made with, not what a follower
+can measure.
 """
 
 from __future__ import annotations
