@@ -32,6 +32,7 @@ setup(
             f"formation = {PACKAGE}.nodes.formation:main",
             f"simulate = {PACKAGE}.analysis.simulate:main",
             f"fly = {PACKAGE}.flight.fly_cli:main",
+            f"preflight = {PACKAGE}.nodes.preflight:main",
         ],
     },
 )

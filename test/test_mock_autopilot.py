@@ -16,7 +16,7 @@ from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.codec import frame_v2, parse_datagram
 from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot, as_uint8, decode_set_mode
 from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
-from bpe_quadrotor_ros.mock.px4_params import Px4Params
+from bpe_quadrotor_ros.mock.px4_params import PARAM_TABLE, Px4Params
 from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
 
 SYSID = 3
@@ -417,7 +417,8 @@ def test_log_once_and_params() -> None:
     rig = Rig()
     replies = rig.send(rig.cli.param_set_encode(SYSID, 1, b"MIS_TAKEOFF_ALT", 1.5, 9))
     assert replies[0].param_value == pytest.approx(1.5) and rig.ap.params.MIS_TAKEOFF_ALT == 1.5
-    assert len(rig.send(rig.cli.param_request_list_encode(SYSID, 1))) == 7
+    listed = rig.send(rig.cli.param_request_list_encode(SYSID, 1))
+    assert [m.param_id for m in listed] == list(PARAM_TABLE) and {m.param_count for m in listed} == {len(PARAM_TABLE)}
 
 
 def _reference_frame(msg: mavlink2.MAVLink_message, seq: int, sysid: int) -> bytes:

@@ -38,6 +38,7 @@ from bpe_quadrotor_ros.config.schema import (
     AgentConfig,
     FormationConfig,
     MissionConfig,
+    PreflightConfig,
     RatesConfig,
     SafetyConfig,
     SimConfig,
@@ -53,7 +54,7 @@ MAX_MESSAGE_CHARS = 400  # a whole error message (the geofence one, the longest,
 
 
 _TOP_REQUIRED = ("name", "agents", "mission", "trajectory")
-_TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim")
+_TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim", "preflight")
 _AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn")
 
 
@@ -317,6 +318,11 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     if not 0 <= sim.seed <= MAX_SEED:
         raise ConfigError(f"{smw}.seed: must be >= 0 and <= 2**63 - 1 (range [0, {MAX_SEED}]), got {sim.seed}")
 
+    pf = _section(data, "preflight", where, (), ("min_battery_pct",))
+    preflight = PreflightConfig(min_battery_pct=_num(pf, "min_battery_pct", f"{where}preflight",
+                                                     PreflightConfig.min_battery_pct, lo=0.0, lo_strict=False,
+                                                     hi=100.0, unit="%"))
+
     tw = f"{where}trajectory"
     trajectory = build_formation_trajectory(data["trajectory"], tw)
     want = tuple(a.id for a in agents)
@@ -340,4 +346,5 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         mission=mission,
         sim=sim,
         raw=data,
+        preflight=preflight,
     )

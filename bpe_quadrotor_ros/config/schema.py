@@ -21,6 +21,7 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0,
              on_failure: dependents}                  # or all
     mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
+    preflight: {min_battery_pct: 60.0}        # what preflight wants of the vehicles (docs/hardware.md)
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
           rate_tau: 0.0, thrust_tau: 0.0}
     trajectory: {scenario: paper_flight}      # or {agents: {1: <block>, ...}}, see config.trajectory_specs
@@ -157,6 +158,17 @@ class MissionConfig:
 
 
 @dataclass(frozen=True)
+class PreflightConfig:
+    """What ``preflight`` wants of the real vehicles, where the experiment decides (docs/hardware.md).
+
+    Attributes:
+        min_battery_pct: every battery holds at least this charge [%] before the flight.
+    """
+
+    min_battery_pct: float = 60.0
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """Offline-simulator options.
 
@@ -187,7 +199,7 @@ class FormationConfig:
             :func:`~bpe_quadrotor_ros.config.parse.parse_config`).
         agents: agents sorted by id, ids exactly 1..n.
         trajectory: desired trajectories of all agents.
-        collision, limits, rates, safety, mission, sim: the sections of the same names.
+        collision, limits, rates, safety, mission, sim, preflight: the sections of the same names.
         raw: the parsed YAML.
     """
 
@@ -202,6 +214,7 @@ class FormationConfig:
     mission: MissionConfig
     sim: SimConfig
     raw: Mapping[str, Any]
+    preflight: PreflightConfig = PreflightConfig()
 
     def start_xy(self, agent_id: int) -> tuple[float, float]:
         """Where vehicle ``agent_id`` stands before the flight, (x, y) [m, NED]: its spawn point, else its slot

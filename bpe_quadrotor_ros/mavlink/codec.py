@@ -218,6 +218,15 @@ class MavlinkCodec:
             self._tx.command_long_encode(target_system, target_component, command, confirmation & 0xFF, *p[:7])
         )
 
+    def timesync_request(self, ts1: int) -> bytes:
+        """TIMESYNC request: ``tc1`` 0, ``ts1`` our time [ns]; PX4 answers with its time in ``tc1`` and ``ts1``
+        echoed (docs/px4.md section 13)."""
+        return self._pack(self._tx.timesync_encode(0, int(ts1)))
+
+    def param_request_read(self, target_system: int, target_component: int, name: str) -> bytes:
+        """PARAM_REQUEST_READ of ``name`` (param_index -1: by name); PX4 answers with PARAM_VALUE."""
+        return self._pack(self._tx.param_request_read_encode(target_system, target_component, name.encode(), -1))
+
     def odometry(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray, v_ned: FloatArray | None) -> bytes:
         """ODOMETRY: pose in LOCAL_NED, velocity in BODY_FRD, estimator MOCAP (docs/px4.md section 9).
 

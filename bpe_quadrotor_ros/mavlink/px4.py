@@ -1,10 +1,12 @@
 """PX4 facts shared by the vehicle link and the mock autopilot (docs/px4.md sections 1, 2, 4, 6).
 
-Pure Python: numeric constants, the custom_mode codec, mode names and the SITL port rule.
+Pure Python: numeric constants, the custom_mode codec, mode names, the SITL port rule and the parameter protocol's
+value encoding.
 """
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 
 # MAVLink numeric constants (pymavlink 2.4.50 lacks some; docs/px4.md section 10).
@@ -162,3 +164,35 @@ def sitl_ports(vehicle_id: int, offset: int = 0) -> tuple[int, int]:
 def system_id_for(vehicle_id: int) -> int:
     """MAVLink system id of vehicle id k (PX4 SITL instance k-1 uses MAV_SYS_ID = 1 + instance = k)."""
     return vehicle_id
+
+
+# --- parameter protocol (PARAM_REQUEST_READ / PARAM_SET / PARAM_VALUE) ------------------------------------------
+MAV_PARAM_TYPE_INT32 = 6
+MAV_PARAM_TYPE_REAL32 = 9
+_F32 = struct.Struct("<f")
+_I32 = struct.Struct("<i")
+
+
+def int32_as_param_float(value: int) -> float:
+    """The PARAM_VALUE ``param_value`` float that carries an INT32 parameter: PX4 copies the integer's four bytes into
+    the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), it does not convert the number."""
+    return float(_F32.unpack(_I32.pack(int(value)))[0])
+
+
+def param_float_as_int32(value: float) -> int:
+    """The INT32 parameter a bytewise-encoded ``param_value`` float carries (:func:`int32_as_param_float` inverse)."""
+    return int(_I32.unpack(_F32.pack(float(value)))[0])
+
+
+def decode_param_value(value: float, param_type: int) -> float | int:
+    """A PARAM_VALUE's value as PX4 means it: an int for INT32 (bytewise encoding), the float for REAL32."""
+    return param_float_as_int32(value) if param_type == MAV_PARAM_TYPE_INT32 else float(value)
+
+
+def decode_sw_version(flight_sw_version: int) -> str:
+    """AUTOPILOT_VERSION ``flight_sw_version`` as ``v1.15.0`` plus the release type (PX4 packs major, minor, patch
+    and FIRMWARE_VERSION_TYPE into one byte each, most significant first)."""
+    v = int(flight_sw_version) & 0xFFFFFFFF
+    kinds = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "release"}
+    kind = kinds.get(v & 0xFF, f"type {v & 0xFF}")
+    return f"v{v >> 24}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF} {kind}"

@@ -38,8 +38,6 @@ from bpe_quadrotor_ros.mock.model import (
     Setpoint,
 )
 from bpe_quadrotor_ros.mock.px4_params import (
-    INT_TO_OBL_ACT,
-    OBL_ACT_TO_INT,
     PARAM_TABLE,
     Px4Params,
     float_as_int32,
@@ -425,8 +423,20 @@ class MockAutopilot:
         self._hold_ground = True
         self._event(f"disarmed ({reason})")
 
-    def _fallback(self) -> Px4Mode:
-        return MODES[self.params.offboard_loss_action]
+    def _offboard_lost(self, now: float) -> None:
+        """The offboard-loss failsafe by COM_OBL_RC_ACT (docs/px4.md section 4): a fallback mode, or the motors off
+        (6 Terminate, 7 Disarm)."""
+        mode = self.params.offboard_loss_mode
+        self.failsafe = True
+        if mode == "DISARM":
+            self._disarm(now, "failsafe: offboard signal lost, COM_OBL_RC_ACT disarm")
+            return
+        if mode == "TERMINATION":
+            self._disarm(now, "failsafe: offboard signal lost, COM_OBL_RC_ACT terminate")
+            self.intention = self.nav = MODES["TERMINATION"]
+            return
+        self._enter(MODES[mode], now)
+        self._event(f"failsafe: offboard signal lost, {mode}")
 
     def _update(self, now: float) -> None:
         landed = self.landed()
@@ -443,9 +453,9 @@ class MockAutopilot:
         if self.intention.name == "OFFBOARD":
             ok = self.offboard_ok(now)
             if not ok and not self.failsafe:
-                self.failsafe = True
-                self._enter(self._fallback(), now)
-                self._event(f"failsafe: offboard signal lost, {self._fallback().name}")
+                self._offboard_lost(now)
+                if not self.armed:
+                    return
             elif ok and self.failsafe:
                 self.failsafe = False
                 self._enter(MODES["OFFBOARD"], now)
@@ -774,27 +784,24 @@ class MockAutopilot:
             self.log("unknown parameter", pid)
             return []
         if kind == "PARAM_SET":
-            fname, ptype = PARAM_TABLE[pid]
-            value = float(msg.param_value)
+            # PX4 stores what it is sent and answers with the stored value (a value the mock cannot model is refused
+            # and logged: the answer then carries the old value, as a GCS sees a rejected write).
+            ptype = PARAM_TABLE[pid]
+            raw = float(msg.param_value)
+            value: float | int = float_as_int32(raw) if ptype == px4.MAV_PARAM_TYPE_INT32 else raw
             try:
-                if ptype == 6:
-                    action = INT_TO_OBL_ACT.get(float_as_int32(value))
-                    if action is None:
-                        raise ConfigError(f"COM_OBL_RC_ACT: the mock supports {OBL_ACT_TO_INT}")
-                    self.params = replace(self.params, offboard_loss_action=action)
-                else:
-                    changes: dict[str, Any] = {fname: value}
-                    self.params = replace(self.params, **changes)
+                changes: dict[str, Any] = {pid: value}
+                self.params = replace(self.params, **changes)
             except ConfigError as exc:
                 self.log(f"PARAM_SET {pid} refused", str(exc))
+            else:
+                self._event(f"parameter {pid} set to {value!r}")
         return [self._param_value(pid)]
 
     def _param_value(self, name: str) -> MAVLinkMessage:
-        fname, ptype = PARAM_TABLE[name]
-        if ptype == 6:
-            value = int32_as_float(OBL_ACT_TO_INT[self.params.offboard_loss_action])
-        else:
-            value = float(getattr(self.params, fname))
+        ptype = PARAM_TABLE[name]
+        raw = getattr(self.params, name)
+        value = int32_as_float(raw) if ptype == px4.MAV_PARAM_TYPE_INT32 else float(raw)
         names = list(PARAM_TABLE)
         return self.mav.param_value_encode(name.encode(), value, ptype, len(names), names.index(name))
 

@@ -53,7 +53,13 @@ from bpe_quadrotor_ros.mock.autopilot import LogOnce
 from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import Px4Params
 from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
-from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.mock.vehicle_core import (
+    MocapParams,
+    MockVehicleCore,
+    VehicleSpec,
+    mocap_fault_fields,
+    parse_mocap_faults,
+)
 from bpe_quadrotor_ros.ros import io as ros_io
 from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
 from bpe_quadrotor_ros.ros.lockstep import (
@@ -117,6 +123,8 @@ COMMON_PARAMETERS: ParamTable = {
     "MPC_LAND_SPEED": (0.7, "PX4 landing descent speed [m/s], > 0"),
     "fault_refuse_modes": ("", "fault injection for tests: 'ID:MODE,...' - vehicle ID refuses MODE (e.g. "
                            "'1:OFFBOARD') as PX4 refuses a mode it cannot run; '' = none"),
+    "fault_mocap": ("", "fault injection for tests: 'ID:hz=RATE,ID:mirror_y,...' - vehicle ID's motion capture at "
+                    "RATE [Hz], or with its y axis mirrored (a bridge's frame mistake); '' = none"),
 }
 
 # name -> (default, description). A default of None declares a typed, unset parameter (type in _UNSET_TYPES).
@@ -272,6 +280,7 @@ class _Common:
     model_kwargs: dict[str, Any]
     px4: Px4Params
     refuse_modes: tuple[tuple[int, tuple[str, ...]], ...] = ()  # fault injection: (id, modes) pairs
+    mocap_faults: tuple[tuple[int, tuple[tuple[str, float], ...]], ...] = ()  # fault injection: fault_mocap
     signing_key: bytes | None = field(default=None, repr=False)
 
 
@@ -292,15 +301,16 @@ def parse_refuse_modes(text: str) -> tuple[tuple[int, tuple[str, ...]], ...]:
 
 
 def check_fault_ids(c: _Common, ids: Sequence[int]) -> None:
-    """A ``fault_refuse_modes`` item for a vehicle this process does not simulate is a mistake, not a no-op: a test
-    would pass with no fault injected.
+    """A ``fault_refuse_modes`` or ``fault_mocap`` item for a vehicle this process does not simulate is a mistake,
+    not a no-op: a test would pass with no fault injected.
 
     Raises:
         ConfigError: naming the ids.
     """
-    unknown = sorted(k for k, _ in c.refuse_modes if k not in ids)
+    unknown = sorted({k for k, _ in (*c.refuse_modes, *c.mocap_faults) if k not in ids})
     if unknown:
-        raise ConfigError(f"fault_refuse_modes: vehicle(s) {unknown} are not simulated here (ids {sorted(ids)})")
+        raise ConfigError(f"fault_refuse_modes/fault_mocap: vehicle(s) {unknown} are not simulated here (ids "
+                          f"{sorted(ids)})")
 
 
 def read_common(get: Getter) -> _Common:
@@ -344,7 +354,7 @@ def read_common(get: Getter) -> _Common:
         config_file=str(get("config_file")), mavlink_port_offset=offset, physics_hz=floats["physics_hz"],
         loop_hz=max(floats["loop_hz"], floats["mocap_hz"]), mocap=mocap, seed=seed,
         pose_topic=str(get("pose_topic")), twist_topic=str(get("twist_topic")), frame_id=str(get("frame_id")),
-        refuse_modes=refuse_modes,
+        refuse_modes=refuse_modes, mocap_faults=parse_mocap_faults(str(get("fault_mocap"))),
         model_kwargs=model_kwargs, px4=px4_params, signing_key=signing_key)
 
 
@@ -360,7 +370,8 @@ def vehicle_spec(c: _Common, vid: int, entry: AgentEntry | None, xy: tuple[float
     except ValueError as exc:
         raise ConfigError(f"parameter: vehicle {vid}: {exc}") from None
     return VehicleSpec(vehicle_id=vid, model=model, px4=c.px4, initial_position=(x, y, model.floor_z),
-                       initial_yaw=math.radians(yaw), physics_hz=c.physics_hz, mocap=c.mocap, seed=c.seed,
+                       initial_yaw=math.radians(yaw), physics_hz=c.physics_hz, seed=c.seed,
+                       **mocap_fault_fields(c.mocap, dict(c.mocap_faults).get(vid, ())),
                        refuse_modes=dict(c.refuse_modes).get(vid, ()))
 
 

@@ -14,11 +14,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
-from typing import NamedTuple
+from dataclasses import dataclass, field, replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
@@ -64,6 +65,50 @@ class MocapParams:
             raise ConfigError(f"mocap_dropout: must be in [0, 1), got {self.mocap_dropout!r}")
 
 
+MOCAP_FAULTS = ("hz", "mirror_y")  # fault_mocap items: ID:hz=RATE, ID:mirror_y
+
+
+def parse_mocap_faults(text: str) -> tuple[tuple[int, tuple[tuple[str, float], ...]], ...]:
+    """``fault_mocap`` ('2:hz=50,3:mirror_y') as (id, ((fault, value), ...)) pairs, in id order.
+
+    ``ID:hz=RATE`` publishes vehicle ID's motion capture at RATE [Hz] instead of mocap_hz; ``ID:mirror_y`` mirrors
+    its y axis (:attr:`VehicleSpec.mocap_mirror_y`).
+
+    Raises:
+        ConfigError: an item that is not one of those forms.
+    """
+    out: dict[int, list[tuple[str, float]]] = {}
+    for item in (s.strip() for s in text.split(",") if s.strip()):
+        vid, sep, fault = item.partition(":")
+        name, eq, value = fault.strip().partition("=")
+        ok = bool(sep) and vid.strip().isdigit() and name in MOCAP_FAULTS and (eq == "") == (name == "mirror_y")
+        try:
+            number = float(value) if eq else 1.0
+        except ValueError:
+            ok = False
+        if not ok or not (math.isfinite(number) and number > 0.0):
+            raise ConfigError(f"fault_mocap: expected ID:hz=RATE or ID:mirror_y items, got {item[:40]!r}")
+        out.setdefault(int(vid), []).append((name, number))
+    return tuple((k, tuple(v)) for k, v in sorted(out.items()))
+
+
+def mocap_fault_fields(mocap: MocapParams, faults: Iterable[tuple[str, float]]) -> dict[str, Any]:
+    """The :class:`VehicleSpec` fields ``mocap`` and ``mocap_mirror_y`` for one vehicle's ``fault_mocap`` items."""
+    mirror = False
+    for name, value in faults:
+        if name == "hz":
+            mocap = replace(mocap, mocap_hz=value)
+        else:
+            mirror = True
+    return {"mocap": mocap, "mocap_mirror_y": mirror}
+
+
+def hover_command(model: MockModelParams) -> float:
+    """The normalised thrust that hovers the true vehicle (true mass, true thrust): a tuned PX4's MPC_THR_HOVER."""
+    u, _ = model.thrust_curve.command(model.mass * model.mass_scale * GRAVITY / model.thrust_scale)
+    return float(u)
+
+
 @dataclass(frozen=True)
 class VehicleSpec:
     """Everything that defines one mock vehicle.
@@ -71,7 +116,8 @@ class VehicleSpec:
     Attributes:
         vehicle_id: vehicle id k >= 1: PX4 SITL instance k-1, MAVLink system id k (docs/px4.md section 1).
         model: physical parameters.
-        px4: PX4 parameters the autopilot honours.
+        px4: PX4 parameters the autopilot honours; a NaN MPC_THR_HOVER becomes the vehicle's true hover thrust
+            (:func:`hover_command`).
         initial_position: (3,) start position [m, NED] (z: the floor).
         initial_yaw: start heading [rad, NED].
         physics_hz: physics rate [Hz]: the longest step is 1 / physics_hz (> 0; the nodes require >= 50); each loop
@@ -80,6 +126,8 @@ class VehicleSpec:
         seed: noise seed; the vehicle draws from ``numpy.random.default_rng([seed, vehicle_id])``, so vehicles
             of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``.
         refuse_modes: fault injection for tests: PX4 mode names this vehicle refuses (``MockAutopilot.refused_modes``).
+        mocap_mirror_y: fault injection for tests: the motion capture's y axis is mirrored (NED y -> -y, attitude and
+            rates mirrored with it), as a bridge with a wrong axis convention publishes it.
     """
 
     vehicle_id: int
@@ -91,6 +139,7 @@ class VehicleSpec:
     mocap: MocapParams = field(default_factory=MocapParams)
     seed: int = 0
     refuse_modes: tuple[str, ...] = ()
+    mocap_mirror_y: bool = False
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicle_id <= 254:
@@ -99,6 +148,8 @@ class VehicleSpec:
             raise ConfigError(f"physics_hz: must be a finite number > 0, got {self.physics_hz!r}")
         if self.seed < 0:
             raise ConfigError(f"seed: must be >= 0, got {self.seed!r}")
+        if math.isnan(self.px4.MPC_THR_HOVER):  # a tuned PX4 hovers its own vehicle
+            object.__setattr__(self, "px4", replace(self.px4, MPC_THR_HOVER=hover_command(self.model)))
 
 
 class MocapSample(NamedTuple):
@@ -237,6 +288,8 @@ class MockVehicleCore:
             if mp.mocap_vel_std > 0.0:
                 v += self._rng.normal(0.0, mp.mocap_vel_std, 3)
             sample = MocapSample(now, p, m.R.copy(), v, m.omega.copy())
+            if self.spec.mocap_mirror_y:
+                sample = _mirrored_y(sample)
             if mp.mocap_latency_s <= 0.0:
                 self.stats.mocap += 1
                 return [sample]
@@ -247,3 +300,13 @@ class MockVehicleCore:
             due.append(q.popleft())
         self.stats.mocap += len(due)
         return due
+
+
+_MIRROR_Y = np.diag([1.0, -1.0, 1.0])
+
+
+def _mirrored_y(s: MocapSample) -> MocapSample:
+    """``s`` seen through a mirrored y axis: positions and velocities S x, attitude S R S (a rotation again), body
+    rates -S w (an axial vector under a reflection), with S = diag(1, -1, 1)."""
+    S = _MIRROR_Y
+    return MocapSample(s.capture_time, S @ s.p, S @ s.R @ S, S @ s.v, -(S @ s.omega))
