@@ -13,7 +13,8 @@ keeps the time DDS received it (``received_timestamp``) as its MCAP log time and
 
 ``FlightMonitor`` is the runner's ROS side (``runner.FlightObserver``): one node in the runner's process, polled
 by one background thread (no executor), that owns the recorder, follows the vehicles' mission state for the
-console from the recorded state messages, and publishes land-all.
+console from the recorded state messages, prints a line when a vehicle's link health (``/diagnostics``) leaves
+its band or comes back, and publishes land-all.
 
 Run alone: ``python -m bpe_quadrotor_ros.flight.recorder OUT.mcap [--ids 1 2 ...]`` records until SIGINT/SIGTERM.
 """
@@ -55,6 +56,9 @@ IGNORED_TOPICS = frozenset({"/parameter_events"})
 LAND_ALL_TOPIC = "/formation/land"
 # Per-vehicle health/mission state (node_params state_topic): std_msgs/String holding a JSON object with "phase".
 STATE_TOPIC = "/vehicle{id}/state"
+# The controllers' diagnostics (diagnostic_msgs/DiagnosticArray, one status per vehicle, with its link health).
+DIAGNOSTICS_TOPIC = "/diagnostics"
+LINK_REMINDER_S = 10.0  # [s] a link out of band is reported again this often
 
 _PRIMITIVES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
@@ -373,6 +377,7 @@ class FlightMonitor:
             left alone).
         metadata: key/values stored in the MCAP ``flight`` metadata record.
         poll_period_s: recorder poll period [s].
+        console: where the link-health lines go (from the polling thread), one line each.
 
     Attributes:
         phases: vehicle id -> phase of its newest state message (written by the polling thread).
@@ -380,7 +385,7 @@ class FlightMonitor:
     """
 
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
-                 *, poll_period_s: float = POLL_PERIOD_S) -> None:
+                 *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -393,6 +398,7 @@ class FlightMonitor:
         os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]  # as the children have it (read when the participant is
         # made): a transport in common with them, and a killed child cannot hang this process
         self.ids = list(ids)
+        self._console = console
         self.phases: dict[int, str] = {}
         self.error: str | None = None
         self._period_s = float(poll_period_s)
@@ -416,6 +422,11 @@ class FlightMonitor:
         land_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,  # several between two polls
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.recorder.subscribe(LAND_ALL_TOPIC, "std_msgs/msg/String", land_qos)
+        # Link health of every controller (/diagnostics, supervision/link_health.py): a line on the console when a
+        # vehicle's link leaves its band or comes back.
+        self._link_health: dict[int, tuple[tuple[str, ...], float]] = {}
+        self.recorder.subscribe(DIAGNOSTICS_TOPIC, "diagnostic_msgs/msg/DiagnosticArray", state_qos)
+        self.recorder.watch(DIAGNOSTICS_TOPIC, self._on_diagnostics)
         self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
         self._ack_pub: Any = None  # lockstep releases (release_lockstep), made on first use
         self._stop = threading.Event()
@@ -438,6 +449,28 @@ class FlightMonitor:
             self.phases[k] = phase
 
         return on_state
+
+    def _on_diagnostics(self, data: bytes, _t_ns: int) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.serialization import deserialize_message
+
+        from bpe_quadrotor_ros.supervision.link_health import LINK_HEALTH_KEY, out_of_band_key
+
+        for status in deserialize_message(data, DiagnosticArray).status:
+            hw = str(status.hardware_id)
+            if not hw.startswith("vehicle") or not hw[7:].isdigit():
+                continue
+            values = {kv.key: kv.value for kv in status.values}
+            text = values.get(LINK_HEALTH_KEY)
+            if text is None:
+                continue
+            k, key, now = int(hw[7:]), out_of_band_key(text), time.monotonic()
+            last = self._link_health.get(k)
+            if last is None and not key:
+                continue
+            if last is None or last[0] != key or (key and now - last[1] >= LINK_REMINDER_S):
+                self._link_health[k] = (key, now)
+                self._console(f"[fly] vehicle {k} link health: {text if key else 'back in band'}")
 
     def _poll(self) -> None:
         try:

@@ -19,6 +19,10 @@ formation phase: the largest projection of the collision term on the bearing, ``
 pushing i away from j) and when, the smallest distance ``|p_ij|`` [m] and when, and how long the pair spent inside
 ``r + eps1`` (where the term is on). See :func:`collision_pairs`.
 
+Link health (``summary["link_health"]``, per vehicle): the worst of each value the controller published on
+``/diagnostics`` (motion-capture rate and age, packet loss, round trip, setpoint rate: supervision/link_health.py)
+and every time the link left its band.
+
 Timing figures (for the benchmark report): control-timer period error (p50/p99) and the age of the newest
 neighbour pose when a setpoint leaves (median/p99), from the controllers' per-tick terms.
 
@@ -51,6 +55,12 @@ import numpy as np
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
 from bpe_quadrotor_ros.ros.io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
+from bpe_quadrotor_ros.supervision.link_health import (
+    DIAGNOSTIC_KEYS,
+    LINK_HEALTH_KEY,
+    WORST_IS_LOW,
+    out_of_band_key,
+)
 
 FINAL_WINDOW_S = 1.0
 CONVERGENCE_PLOT_S = 6.0  # Fig. 9 is drawn over the first this many seconds of the formation [s] (the convergence)
@@ -60,6 +70,7 @@ STATE_TOPIC = "/vehicle{id}/state"
 TERMS_TOPIC = "/vehicle{id}/control/terms"
 START_TOPIC = "/formation/start"
 LAND_TOPIC = "/formation/land"
+DIAGNOSTICS_TOPIC = "/diagnostics"
 
 
 @dataclass(frozen=True)
@@ -102,6 +113,8 @@ class Recording:
         terms: vehicle id -> per-tick terms.
         land: [(time [s, UNIX], reason)] land-all requests.
         counts: topic -> number of messages in the file.
+        diagnostics: vehicle id -> [(time [s], the controller's diagnostic key/values)] in order (``/diagnostics``,
+            the status whose hardware_id is ``vehicle<k>``).
     """
 
     tracks: Mapping[int, Track]
@@ -110,6 +123,7 @@ class Recording:
     terms: Mapping[int, Terms]
     land: list[tuple[float, str]]
     counts: Mapping[str, int] = field(default_factory=dict)
+    diagnostics: Mapping[int, list[tuple[float, dict[str, str]]]] = field(default_factory=dict)
 
 
 def _vehicle_of(topic: str, pattern: str) -> int | None:
@@ -162,6 +176,7 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
     states: dict[int, list[tuple[float, dict[str, Any]]]] = {}
     terms_rows: dict[int, tuple[list[float], list[dict[str, float]]]] = {}
     land: list[tuple[float, str]] = []
+    diagnostics: dict[int, list[tuple[float, dict[str, str]]]] = {}
     clock_pairs: list[tuple[float, float]] = []  # (log time, node time) of the states, for node_time
     t0: float | None = None
     counts: dict[str, int] = {}
@@ -172,7 +187,7 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
             for cid, n in summary.statistics.channel_message_counts.items():
                 counts[summary.channels[cid].topic] = int(n)
         wanted = [c.topic for c in (summary.channels.values() if summary else [])
-                  if c.topic in (START_TOPIC, LAND_TOPIC) or any(
+                  if c.topic in (START_TOPIC, LAND_TOPIC, DIAGNOSTICS_TOPIC) or any(
                       _vehicle_of(c.topic, pat) is not None
                       for pat in (POSE_TOPIC, TWIST_TOPIC, STATE_TOPIC, TERMS_TOPIC))]
         for _schema, channel, message, msg in reader.iter_decoded_messages(topics=wanted):
@@ -182,6 +197,13 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
                 t0 = stamp_to_sec(msg)
             elif topic == LAND_TOPIC:
                 land.append((t_log, str(msg.data)))
+            elif topic == DIAGNOSTICS_TOPIC:
+                t_diag = stamp_to_sec(msg.header.stamp) if node_time else t_log
+                for status in msg.status:
+                    hw = str(status.hardware_id)
+                    if hw.startswith("vehicle") and hw[7:].isdigit():
+                        values = {str(kv.key): str(kv.value) for kv in status.values}
+                        diagnostics.setdefault(int(hw[7:]), []).append((t_diag, values))
             elif (k := _vehicle_of(topic, POSE_TOPIC)) is not None:
                 p, _ = pose_to_ned(msg)
                 ts, ps = poses.setdefault(k, ([], []))
@@ -223,7 +245,9 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
     for k, (ts, rows) in terms_rows.items():
         names = sorted({n for r in rows for n in r})
         terms[k] = Terms(np.asarray(ts), {n: np.array([r.get(n, math.nan) for r in rows]) for n in names})
-    return Recording(tracks, t0, states, terms, land, counts)
+    for diag in diagnostics.values():
+        diag.sort(key=lambda item: item[0])
+    return Recording(tracks, t0, states, terms, land, counts, diagnostics)
 
 
 def _interp(track: Track, t: FloatArray) -> FloatArray:
@@ -376,6 +400,38 @@ def _tick_counts(terms: Terms | None, state: Mapping[str, Any]) -> tuple[int | N
     return (None if ticks is None else int(ticks)), (None if late is None else int(late))
 
 
+def link_health_section(rec: Recording, ref: float) -> dict[str, Any]:
+    """``summary["link_health"]``: per vehicle the worst of each link-health value its controller published (lowest
+    rates, highest age, loss and round trip; None if never judged), and every time its link left its band
+    (``warnings``: time relative to ``ref`` [s] and the controller's text); ``ok`` when it never did."""
+    out: dict[str, Any] = {}
+    for k, rows in sorted(rec.diagnostics.items()):
+        worst: dict[str, float | None] = {}
+        for name in DIAGNOSTIC_KEYS.values():
+            texts = [r[name] for _, r in rows if name in r and _is_number(r[name])]
+            vals = [float(v) for v in texts if math.isfinite(float(v))]
+            low = name in WORST_IS_LOW
+            worst[("min_" if low else "max_") + name] = (min(vals) if low else max(vals)) if vals else None
+        warnings: list[dict[str, Any]] = []
+        last: tuple[str, ...] = ()
+        for t, r in rows:
+            text = r.get(LINK_HEALTH_KEY, "OK")
+            bands = out_of_band_key(text)
+            if bands and bands != last:
+                warnings.append({"t_s": round(t - ref, 3), "text": text})
+            last = bands
+        out[str(k)] = {"ok": not warnings, "worst": worst, "warnings": warnings}
+    return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def compute_summary(
     rec: Recording,
     config: Any,
@@ -469,6 +525,7 @@ def compute_summary(
         else:
             out["leader"] = {"id": k, **entry}
     out["pairs"] = _pair_section(collision_pairs(rec, config), config, duration_s) if t0 is not None else {}
+    out["link_health"] = link_health_section(rec, ref)
     if periods:
         p = np.concatenate(periods)
         nominal = 1.0 / float(config.rates.control_hz)
@@ -657,6 +714,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             f"{e['threshold_distance_m']:.2f} m, -u_c . g max "
             f"{e['max_projection_mps2']:.3f} m/s^2 at t0 + {e['t_max_projection_s']:.1f} s"
         )
+    for k, e in summary.get("link_health", {}).items():
+        if not e.get("ok", True):
+            first = e["warnings"][0]
+            lines.append(f"  link health vehicle {k}: {len(e['warnings'])} warning(s), first at t0 + "
+                         f"{first['t_s']:.1f} s: {first['text']}")
     if summary.get("error"):
         lines.append(f"  {summary['error']}")
     lines += _cpu_lines(summary.get("cpu"))

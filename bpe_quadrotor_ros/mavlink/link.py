@@ -5,7 +5,9 @@ in docs/px4.md: its own 1 Hz onboard-controller HEARTBEAT, SET_ATTITUDE_TARGET w
 and normalised collective thrust (type_mask 128, section 3), COMMAND_LONG with COMMAND_ACK, retry and timeout
 like MAVSDK (section 8), a mode counted as entered only once a HEARTBEAT shows it, and the offboard switch asked
 for only after the setpoint stream has run (section 4). Like a companion computer, it asks PX4 to stream only
-what it reads (MAV_CMD_SET_MESSAGE_INTERVAL, ``stream_rates_hz``).
+what it reads (MAV_CMD_SET_MESSAGE_INTERVAL, ``stream_rates_hz``). It watches its own health
+(:meth:`VehicleLink.health`): packet loss from the vehicle's sequence numbers, the round trip of a TIMESYNC sent
+with each heartbeat (PX4 answers it), and the setpoint rate.
 
 Layers: :mod:`~bpe_quadrotor_ros.mavlink.endpoint` (connection strings, UDP/TCP/serial transports),
 :mod:`~bpe_quadrotor_ros.mavlink.codec` (pymavlink frames, decoding helpers without I/O),
@@ -62,6 +64,7 @@ from bpe_quadrotor_ros.mavlink.endpoint import (
     parse_endpoint,
 )
 from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict
+from bpe_quadrotor_ros.supervision.link_health import LinkHealth, LinkStats
 from bpe_quadrotor_ros.supervision.link_session import (
     DEFAULT_STREAM_RATES_HZ,
     IN_PROGRESS_TIMEOUT_S,
@@ -355,6 +358,7 @@ class VehicleLink:
         self._t0 = clock()
 
         # vehicle state beyond the session's
+        self._health = LinkHealth()  # packet loss, round trip, setpoint rate (guarded by _lock)
         self._landed_state = 0
         self._tel = Telemetry(-math.inf, None, -math.inf, None, None, None)
         self._heard: set[tuple[int, int]] = set()
@@ -539,6 +543,13 @@ class VehicleLink:
         with self._lock:
             return {n: int(getattr(self, n)) for n in names}
 
+    def health(self) -> LinkStats:
+        """Packet loss (sequence gaps of the vehicle's frames), TIMESYNC round trip (one request per heartbeat) and
+        setpoint rate over the last few seconds (``supervision/link_health.py``), on the link's clock."""
+        now = self._clock()
+        with self._lock:
+            return self._health.stats(now)
+
     # ---------------------------------------------------------------------------------------------------- setpoints
 
     def send_rates_thrust(self, omega_frd: FloatArray, thrust_n: float) -> SetpointReport:
@@ -565,6 +576,7 @@ class VehicleLink:
             if sent:
                 self.setpoints_sent += 1
                 self._session.on_setpoint(now)
+                self._health.on_setpoint(now)
         return SetpointReport(u, clipped, sent)
 
     def send_mocap(
@@ -722,8 +734,13 @@ class VehicleLink:
                 with self._lock:
                     if sent:
                         self.heartbeats_sent += 1
+                        ts1 = self._health.round_trip.request(self._clock())  # one round-trip sample a heartbeat
                     else:  # udpin without a peer yet: retried when PX4 first speaks (session)
                         self._session.heartbeat_not_sent(self._clock())
+                if sent:
+                    with self._tx_lock:
+                        data = self._codec.timesync_request(ts1)
+                    self._send(data)
             else:
                 with self._tx_lock:
                     data = self._codec.command_long(
@@ -879,6 +896,7 @@ class VehicleLink:
             return session.on_statustext(int(msg.severity), statustext_text(msg), int(getattr(msg, "id", 0) or 0), now)
         if comp != self.target_component:
             return NOTHING
+        self._health.on_frame(msg.get_seq(), now)
         if mtype == "ATTITUDE_QUATERNION":
             q = np.array([msg.q1, msg.q2, msg.q3, msg.q4], dtype=np.float64)
             if np.all(np.isfinite(q)) and np.linalg.norm(q) > 0.5:
@@ -900,4 +918,6 @@ class VehicleLink:
                                   int(msg.target_component), now)  # fmt: skip
         elif mtype == "EXTENDED_SYS_STATE":
             self._landed_state = int(msg.landed_state)
+        elif mtype == "TIMESYNC":
+            self._health.round_trip.answer(int(msg.tc1), int(msg.ts1), now)
         return NOTHING

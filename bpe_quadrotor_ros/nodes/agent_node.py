@@ -84,6 +84,7 @@ from bpe_quadrotor_ros.supervision.health import (
     peer_verdict,
     watched_ids,
 )
+from bpe_quadrotor_ros.supervision.link_health import LinkWatch
 from bpe_quadrotor_ros.supervision.mission import (
     PHASE_CODES,
     Command,
@@ -234,6 +235,9 @@ class AgentNode(Node):
         self._terms_pub = self.create_publisher(Float64MultiArray, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", STATUS_QOS)
+        # Link health on /diagnostics and the console (supervision/link_health.py); ages and round trips only on the
+        # system clock (simulated time dates receptions by the tick).
+        self.link_watch = LinkWatch(self.config.rates.mocap_hz, p.staleness_s, p.control_hz, on_system_clock)
         self._setup_role(on_system_clock)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._timer = None
@@ -277,6 +281,7 @@ class AgentNode(Node):
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""
         self.measurements.poll(now)
+        self.link_watch.mocap.update(now, *self.measurements.own_pose_receipt())
         rejected = self.measurements.rejected()
         if rejected != self._rejected:
             self._rejected = rejected
@@ -560,6 +565,16 @@ class AgentNode(Node):
         else:
             st.level = DiagnosticStatus.OK
         st.message = step.phase.value + (": " + "; ".join(step.faults) if step.faults else "")
+        health = getattr(self._link, "health", None)
+        link_kv, out_of_band, lines = self.link_watch.update(self._now(), health() if health is not None else None)
+        for level, line in lines:
+            if level == "PASS":
+                self.get_logger().info(line)
+            else:
+                self.get_logger().warning(line)
+        if out_of_band:
+            st.level = max(st.level, DiagnosticStatus.WARN)
+            st.message += "; link: " + out_of_band
         out = self._last_out
         kv = {
             "phase": step.phase.value, "ready": str(step.ready), "armed": str(status.armed), "mode": status.mode,
@@ -568,6 +583,7 @@ class AgentNode(Node):
             "min_distance_m": "nan" if out is None else f"{out.min_distance:.3f}",
             "gains": f"kp={self.gains.kp} kd={self.gains.kd} n={self.gains.n} ko={self.gains.ko} "
                      f"k_yaw={self.gains.k_yaw}",
+            **link_kv,
         }
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray()

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 
 from bpe_quadrotor_ros.control.geometry import bearing
 from bpe_quadrotor_ros.control.validate import FloatArray
@@ -25,6 +26,10 @@ from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
 from bpe_quadrotor_ros.supervision.mission import stale_ids
 
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
+# The own pose keeps a few samples between ticks, so that every one is counted (the motion-capture rate of the
+# link health, supervision/link_health.py); the law still takes the newest. 8 covers 100 Hz at a 33 Hz tick twice.
+OWN_POSE_QOS = QoSProfile(history=SENSOR_QOS.history, depth=8, reliability=SENSOR_QOS.reliability,
+                          durability=SENSOR_QOS.durability)
 
 
 def _finite_pose(pose: Pose) -> str | None:
@@ -58,17 +63,20 @@ class MeasurementStore:
     ) -> None:
         self.vid = vid
         self.neighbours = tuple(neighbours)
+        self._system_clock = on_system_clock
         self.use_bearing_topic = bool(self.neighbours) and params.bearing_source == "topic"
         ids = (vid, *self.neighbours)
 
-        def sub(msg_type: object, topic: str, convert: object, validate: object) -> PolledSubscription:
-            return PolledSubscription(node, msg_type, topic, SENSOR_QOS, group, on_system_clock=on_system_clock,
+        def sub(msg_type: object, topic: str, convert: object, validate: object,
+                qos: QoSProfile = SENSOR_QOS) -> PolledSubscription:
+            return PolledSubscription(node, msg_type, topic, qos, group, on_system_clock=on_system_clock,
                                       convert=convert, validate=validate)  # type: ignore[arg-type]
 
         # A sample that is not finite (a motion-capture glitch: lost tracking, a zero quaternion) is refused at the
         # edge and the last good one kept; only a stream of them faults the vehicle, as stale data (``rejected``).
         self.pose: dict[int, PolledSubscription[Pose]] = {
-            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned, _finite_pose) for j in ids}
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned, _finite_pose,
+                   OWN_POSE_QOS if j == vid else SENSOR_QOS) for j in ids}
         self.twist: dict[int, PolledSubscription[FloatArray]] = {
             j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned, _finite_vector) for j in ids}
         self.bearing: dict[int, PolledSubscription[FloatArray]] = {
@@ -143,6 +151,15 @@ class MeasurementStore:
         ids = self.neighbours or (self.vid,)
         ages = [now - t for j in ids if (t := self._bearing_src[j].t_rx) is not None]
         return (min(ages), max(ages)) if ages else (math.nan, math.nan)
+
+    def own_pose_receipt(self) -> tuple[int, float]:
+        """(own pose samples taken so far, reception time minus stamp of the newest one [s], NaN if unknown or on a
+        simulated clock): what the link health's motion-capture rate and age are made of."""
+        s = self.pose[self.vid]
+        msg = s.message
+        if msg is None or s.t_rx is None or not self._system_clock:
+            return s.count, math.nan
+        return s.count, s.t_rx - (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def bearing_of(self, j: int) -> tuple[float, float, float]:
         """Unit bearing to neighbour j [NED] for the terms topic; NaN if unknown."""

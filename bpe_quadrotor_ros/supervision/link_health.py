@@ -364,12 +364,11 @@ class MocapMeter:
     def __init__(self, window_s: float = WINDOW_S) -> None:
         self.rate = EventRate(window_s)
         self._count: int | None = None
-        self.age_s = math.nan  # newest sample's reception time minus its stamp [s]
-        self._age_max = math.nan  # largest age since the last take_age_max()
+        self._ages: list[float] = []  # reception time minus stamp of the newest sample at each update [s]
 
     def update(self, now: float, count: int, age_s: float) -> None:
         """At ``now`` [s] the subscription has taken ``count`` samples in all, the newest ``age_s`` old [s] at
-        reception (NaN: unknown)."""
+        reception (NaN: unknown, e.g. on simulated time)."""
         if self._count is None:
             self._count = count
             if count:
@@ -377,14 +376,15 @@ class MocapMeter:
         elif count > self._count:
             self.rate.add(now, count - self._count)
             self._count = count
-        if math.isfinite(age_s):
-            self.age_s = age_s
-            self._age_max = age_s if not self._age_max >= age_s else self._age_max
+            if math.isfinite(age_s) and len(self._ages) < 10_000:
+                self._ages.append(age_s)
 
-    def take_age_max(self) -> float:
-        """The largest age since the previous call [s] (NaN if none), and start a new period."""
-        out, self._age_max = self._age_max, math.nan
-        return out
+    def take_ages(self) -> tuple[float, float]:
+        """(median, max) age [s] of the samples since the previous call (NaN if none); starts a new period."""
+        ages, self._ages = sorted(self._ages), []
+        if not ages:
+            return math.nan, math.nan
+        return ages[len(ages) // 2], ages[-1]
 
 
 # ------------------------------------------------------------------------------------------------ judging
@@ -459,3 +459,75 @@ class BandWatch:
     def out_of_band(self) -> Mapping[str, str]:
         """Band name -> level of the quantities out of band now."""
         return {k: v[0] for k, v in self._out.items()}
+
+
+# Keys of the link-health values on /diagnostics (strings, "nan" when not judged); flight/report.py reads them.
+DIAGNOSTIC_KEYS = {
+    "mocap_rate": "mocap_rate_hz", "mocap_age": "mocap_age_ms", "packet_loss": "packet_loss_pct",
+    "round_trip": "round_trip_ms", "setpoint_rate": "setpoint_rx_hz",
+}
+LINK_HEALTH_KEY = "link_health"  # "OK", or the out-of-band judgements joined by "; "
+
+
+class LinkWatch:
+    """One vehicle's live link health in its controller: the values, their bands, the console lines.
+
+    The controller feeds :attr:`mocap` at every tick and calls :meth:`update` with the link's :class:`LinkStats`
+    when it publishes its diagnostics. A value is judged only once it means something: the motion-capture rate after
+    a whole window of samples, the packet loss with :data:`MIN_FRAMES` frames, the setpoint rate after a whole window
+    of uninterrupted streaming (not before the take-off nor after the landing), ages and round trips only on the
+    system clock (``timing_valid``; simulated time dates receptions by the tick).
+
+    Args:
+        mocap_hz: the experiment's ``rates.mocap_hz`` [Hz].
+        staleness_s: ``safety.staleness_s`` [s].
+        control_hz: the controller's rate [Hz].
+        timing_valid: ages and round trips are measured on the system clock.
+        repeat_s: period of the reminders while a value stays out of its band [s].
+    """
+
+    def __init__(self, mocap_hz: float, staleness_s: float, control_hz: float, timing_valid: bool,
+                 repeat_s: float = 10.0) -> None:
+        self.mocap = MocapMeter()
+        self.timing_valid = bool(timing_valid)
+        self.bands = {"mocap_rate": mocap_rate_band(mocap_hz), "mocap_age": mocap_age_band(staleness_s),
+                      "packet_loss": PACKET_LOSS_BAND, "round_trip": ROUND_TRIP_BAND,
+                      "setpoint_rate": setpoint_rate_band(control_hz)}
+        self.watch = BandWatch(repeat_s)
+
+    def values(self, now: float, link: LinkStats | None) -> dict[str, float]:
+        """The values to judge at ``now`` [s] (NaN where not judged yet); starts a new age period."""
+        age, _ = self.mocap.take_ages()
+        rate = self.mocap.rate
+        out = {"mocap_rate": rate.rate(now) if rate.covers_window(now) else math.nan,
+               "mocap_age": age if self.timing_valid else math.nan,
+               "packet_loss": math.nan, "round_trip": math.nan, "setpoint_rate": math.nan}
+        if link is not None:
+            out["packet_loss"] = link.packet_loss
+            out["round_trip"] = link.round_trip_s if self.timing_valid else math.nan
+            out["setpoint_rate"] = link.setpoint_rx_hz if link.streaming_s >= WINDOW_S else math.nan
+        return out
+
+    def update(self, now: float, link: LinkStats | None) -> tuple[dict[str, str], str, list[tuple[str, str]]]:
+        """Judge at ``now`` [s]: (diagnostic key/values, the out-of-band judgements as one text ('' if none),
+        (level, line) pairs for the console)."""
+        values = self.values(now, link)
+        judged = judge((self.bands[name], v) for name, v in values.items())
+        kv = {DIAGNOSTIC_KEYS[name]: ("nan" if not math.isfinite(v) else f"{v * self.bands[name].scale:.3f}")
+              for name, v in values.items()}
+        bad = [j for j in judged if j.level != PASS]
+        text = "; ".join(f"{j.level} {j.text()}" for j in bad)
+        kv[LINK_HEALTH_KEY] = text or "OK"
+        return kv, text, self.watch.update(now, judged)
+
+
+# Which end of each diagnostic value is the bad one (the report keeps the worst value of a flight).
+WORST_IS_LOW = frozenset({"mocap_rate_hz", "setpoint_rx_hz"})
+
+
+def out_of_band_key(text: str) -> tuple[str, ...]:
+    """The levels and names of a ``link_health`` text (``"WARN packet_loss 10.2 % (...); ..."`` ->
+    ``("WARN packet_loss",)``): what changes when a value leaves or re-enters its band, not when it moves inside."""
+    if not text or text == "OK":
+        return ()
+    return tuple(" ".join(part.split()[:2]) for part in text.split("; ") if part.strip())
