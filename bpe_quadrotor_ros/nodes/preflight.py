@@ -174,6 +174,7 @@ class MocapCollector:
     """One vehicle's motion-capture samples (stamps, reception times, poses), for :meth:`observation`."""
 
     def __init__(self, node: Node, vehicle_id: int, pose_topic: str, twist_topic: str, group: PolledGroup) -> None:
+        self._node = node
         self.vehicle_id = vehicle_id
         self.pose_topic, self.twist_topic = pose_topic, twist_topic
         self._pose = node.create_subscription(PoseStamped, pose_topic, _never, MOCAP_QOS, callback_group=group)
@@ -228,7 +229,8 @@ class MocapCollector:
             age_max_s=float(ages.max()) if ages.size else math.nan,
             jitter_s=_jitter(stamps),
             nonfinite=nonfinite, bad_quaternions=bad_q, p=p_med,  # type: ignore[arg-type]
-            rpy=rpy,
+            rpy=rpy, pose_publishers=self._node.count_publishers(self.pose_topic),
+            twist_publishers=self._node.count_publishers(self.twist_topic),
         )
 
 

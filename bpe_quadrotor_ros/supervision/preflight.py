@@ -162,6 +162,8 @@ class MocapObservation:
         bad_quaternions: pose samples whose quaternion is not of unit length.
         p: median position [m, NED], None without samples.
         rpy: median roll, pitch, yaw [rad] of the pose samples, None without samples.
+        pose_publishers, twist_publishers: publishers of the two topics (two bridges, or a forgotten mock, both
+            publishing one vehicle mix two streams).
     """
 
     vehicle: int
@@ -178,6 +180,8 @@ class MocapObservation:
     bad_quaternions: int = 0
     p: tuple[float, float, float] | None = None
     rpy: tuple[float, float, float] | None = None
+    pose_publishers: int = 1
+    twist_publishers: int = 1
 
 
 # ------------------------------------------------------------------------------------------------ PX4 parameters
@@ -501,9 +505,14 @@ def mocap_rows(m: MocapObservation, s: PreflightSettings) -> list[Row]:
     v = str(m.vehicle)
     rows: list[Row] = []
     topics_ok = m.pose_count > 0 and m.twist_count > 0
-    rows.append(Row("mocap topics", v, PASS if topics_ok else FAIL,
-                    f"{m.pose_count} poses, {m.twist_count} twists", f"both of {m.pose_topic} and {m.twist_topic}",
-                    "the law needs the pose (bearings, attitude) and the twist (relative velocities)"))
+    one_each = m.pose_publishers == 1 and m.twist_publishers == 1
+    seen = f"{m.pose_count} poses, {m.twist_count} twists"
+    if not one_each:
+        seen += f"; {m.pose_publishers} pose and {m.twist_publishers} twist publishers"
+    rows.append(Row("mocap topics", v, PASS if topics_ok and one_each else FAIL, seen,
+                    f"both of {m.pose_topic} and {m.twist_topic}, one publisher each",
+                    "the law needs the pose (bearings, attitude) and the twist (relative velocities); two "
+                    "publishers of one vehicle mix two streams"))
     if m.pose_count == 0:
         return rows
     band = mocap_rate_band(s.mocap_hz)
