@@ -31,7 +31,10 @@ def test_a_fault_for_a_vehicle_not_simulated_is_refused() -> None:
 
     from bpe_quadrotor_ros.mock.fleet_node import check_fault_ids
 
-    c = SimpleNamespace(refuse_modes=((1, ("OFFBOARD",)), (9, ("HOLD",))))
+    c = SimpleNamespace(refuse_modes=((1, ("OFFBOARD",)), (9, ("HOLD",))), mocap_faults=())
     with pytest.raises(ConfigError, match=r"vehicle\(s\) \[9\] are not simulated here"):
         check_fault_ids(c, [1, 2, 3])  # type: ignore[arg-type]
     check_fault_ids(c, [1, 9])  # type: ignore[arg-type]
+    c = SimpleNamespace(refuse_modes=(), mocap_faults=((7, (("hz", 50.0),)),))
+    with pytest.raises(ConfigError, match=r"vehicle\(s\) \[7\] are not simulated here"):
+        check_fault_ids(c, [1, 2, 3])  # type: ignore[arg-type]

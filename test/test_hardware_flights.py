@@ -2,9 +2,9 @@
 
 - ``scripts/fly config/paper_flight.yaml --duration 8 --mavlink-fault loss=0.1``: every controller measures the
   loss on its link (sequence gaps), warns on the console and in summary.json (``link_health``);
-- a lockstep flight on vehicles whose true thrust is 0.9 of the experiment's curve (``thrust_scale``), then
-  ``scripts/fit_thrust_curve.py`` on its recording finds that 0.9 and PX4's hover command of the true vehicle; the
-  same flight, without link faults, reports no link-health warning.
+- a lockstep hover (config/hover_leader.yaml) of a vehicle whose true thrust is 0.9 of the experiment's curve
+  (``thrust_scale``), then ``scripts/fit_thrust_curve.py`` on its recording finds that 0.9 and PX4's hover command
+  of the true vehicle; the same flight, without link faults, reports no link-health warning.
 
 ROS_DOMAIN_ID 83-84, MAVLink port offsets 7750 and 7850 (this file's ranges). One flight at a time.
 """
@@ -33,13 +33,14 @@ from bpe_quadrotor_ros.supervision.mission import PHASE_CODES, Phase
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_flight.yaml"
+HOVER = ROOT / "config" / "hover_leader.yaml"
 FIT = load_script(ROOT / "scripts" / "fit_thrust_curve.py")
 TIMEOUT_S = 400.0
 
 
-def fly(out: Path, *args: str) -> tuple[int, str, dict[str, Any]]:
+def fly(out: Path, *args: str, config: Path = CONFIG) -> tuple[int, str, dict[str, Any]]:
     """One flight through fly's CLI; (exit code, console, summary.json). Every process started here ends here."""
-    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", str(CONFIG), "--out", str(out), "--no-plots",
+    cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", str(config), "--out", str(out), "--no-plots",
            *args]
     proc = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, cwd=ROOT)
@@ -74,17 +75,16 @@ def test_a_flight_losing_10_percent_warns_on_the_console_and_in_the_summary(tmp_
 
 
 def test_the_thrust_fit_finds_the_true_curve_of_a_mock_flight(tmp_path: Path) -> None:
-    code, text, summary = fly(tmp_path, "--duration", "5", "--clock", "lockstep", "--domain-id", "84",
-                              "--port-offset", "7850", "--mock-param", "all:thrust_scale=0.9")
-    assert "lockstep: " in text and "no lockstep fault" in text, text[-3000:]
-    assert all(e["ok"] for e in summary["link_health"].values()), summary["link_health"]  # no link fault injected
+    code, text, summary = fly(tmp_path, "--duration", "10", "--clock", "lockstep", "--domain-id", "84",
+                              "--port-offset", "7850", "--mock-param", "all:thrust_scale=0.9", config=HOVER)
+    assert code == 0 and "no lockstep fault" in text, text[-3000:]
+    assert summary["link_health"]["1"]["ok"], summary["link_health"]  # no link fault injected: no warning
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "fit_thrust_curve.py"), str(tmp_path), "--config",
-                           str(CONFIG), "--vehicle", "1", "--json"], capture_output=True, text=True, timeout=120,
-                          cwd=ROOT)
+                           str(HOVER), "--json"], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr
     fit = json.loads(proc.stdout)["1"]
-    assert fit["scale"] == pytest.approx(0.9, abs=0.01)
-    agent = load_config(CONFIG).agent(1)
+    assert fit["scale"] == pytest.approx(0.9, abs=0.01) and fit["ticks"] >= 200
+    agent = load_config(HOVER).agent(1)
     true_vehicle = MockModelParams(mass=agent.vehicle.mass, thrust_curve=agent.vehicle.thrust_curve, thrust_scale=0.9)
     assert fit["hover_command"] == pytest.approx(hover_command(true_vehicle), abs=0.005)  # the mock's MPC_THR_HOVER
     assert fit["hover_command_before"] == pytest.approx(agent.vehicle.thrust_curve.command(

@@ -11,7 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LIB = ROOT / "install" / "bpe_quadrotor_ros" / "lib" / "bpe_quadrotor_ros"
 SHARE = ROOT / "install" / "bpe_quadrotor_ros" / "share"
-EXECUTABLES = ("follower", "leader", "mock_vehicle", "simulate", "fly")
+EXECUTABLES = ("follower", "leader", "mock_vehicle", "simulate", "fly", "preflight")
 
 pytestmark = pytest.mark.skipif(
     not LIB.is_dir() and not os.environ.get("CI"), reason="no colcon build here (scripts/setup.sh builds it)"
@@ -51,3 +51,10 @@ def test_installed_simulate_runs(tmp_path: Path) -> None:
                            "--no-plots"], capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "summary.json").is_file()
+
+
+def test_installed_preflight_runs_and_refuses_a_missing_experiment(tmp_path: Path) -> None:
+    proc = subprocess.run([str(LIB / "preflight"), "--ros-args", "-p", "config_file:=no_such_experiment"],
+                          capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=60)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "no_such_experiment" in lines[0], proc.stderr

@@ -35,6 +35,12 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("flight/recorder.py", "FlightRecorder.poll", "monotonic"): "topic discovery period of the recorder",
     ("flight/recorder.py", "FlightRecorder.poll", "time_ns"): "MCAP log time of the recording",
     ("flight/recorder.py", "McapSink.write", "time_ns"): "MCAP log time of the recording",
+    ("flight/recorder.py", "FlightMonitor._on_diagnostics", "monotonic"): "console reminder period of the link "
+                                                                           "health",
+    ("nodes/preflight.py", "MocapCollector.poll", "time_ns"): "a sample's reception time when DDS gives none "
+                                                              "(system clock, as the stamps)",
+    ("nodes/preflight.py", "observe", "monotonic"): "preflight observes real vehicles on the wall clock",
+    ("nodes/preflight.py", "observe", "sleep"): "preflight observes real vehicles on the wall clock",
     ("flight/relay.py", "UdpRelay.step", "monotonic"): "the fault relay models a wall-clock network",
     ("flight/relay.py", "main", "monotonic"): "the fault relay models a wall-clock network",
     ("flight/runner.py", "ProcessGroup.start", "monotonic"): "process supervision (wall-time bounds)",

@@ -2,7 +2,8 @@
 
 Every check passes on a healthy fleet; EKF2_EV_CTRL set to 0 over MAVLink beforehand fails it, naming the vehicle
 and the parameter; motion capture at 50 Hz warns; motion capture mirrored in y fails the estimator agreement; bad
-input exits 2 with one line. ROS_DOMAIN_ID 85-89 and MAVLink port offsets 7500-7700 (this file's ranges; the lockstep suite has 7000-7100).
+input exits 2 with one line. ROS_DOMAIN_ID 85-89 and MAVLink port offsets 7500-7700 (this file's ranges; the
+lockstep suite has 7000-7100).
 """
 
 from __future__ import annotations
