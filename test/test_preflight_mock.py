@@ -1,9 +1,9 @@
 """``scripts/preflight`` against a running ``mock_fleet`` of config/paper_flight.yaml: real processes, DDS and UDP.
 
 Every check passes on a healthy fleet; EKF2_EV_CTRL set to 0 over MAVLink beforehand fails it, naming the vehicle
-and the parameter; motion capture at 50 Hz warns; motion capture mirrored in y fails the estimator agreement; bad
-input exits 2 with one line. ROS_DOMAIN_ID 85-89 and MAVLink port offsets 7500-7700 (this file's ranges; the
-lockstep suite has 7000-7100).
+and the parameter; motion capture at 50 Hz warns; motion capture mirrored in y fails the estimator agreement; a
+signed fleet passes with its key and fails without; bad input exits 2 with one line. ROS_DOMAIN_ID 85-89 and
+MAVLink port offsets 7500-7800 (this file's ranges; the lockstep suite has 7000-7100).
 """
 
 from __future__ import annotations
@@ -161,3 +161,21 @@ def test_bad_input_exits_2_with_one_line(args: list[str]) -> None:
                           env=env(89), capture_output=True, text=True, timeout=60)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("preflight: error:"), proc.stderr
+
+
+def test_signing_matches_only_with_the_fleets_key(tmp_path: Path) -> None:
+    from bpe_quadrotor_ros.mavlink.signing import write_key_file
+
+    key = tmp_path / "arena.key"
+    write_key_file(str(key))
+    fleet = Fleet(89, 7800, "-p", f"signing_key_file:={key}")
+    try:
+        code, rows, text = preflight(fleet, "--signing-key-file", str(key), "--ids", "1")
+        assert code == 0 and statuses(rows, "FAIL") == set() and ("signing", "1") in statuses(rows, "PASS"), text
+        code, rows, text = preflight(fleet, "--ids", "1")  # no key: the vehicle signs, and drops our requests
+        failed = statuses(rows, "FAIL")
+        assert code == 1 and ("signing", "1") in failed and ("EKF2_EV_CTRL", "1") in failed, text
+        row = next(r for r in rows if r["check"] == "EKF2_EV_CTRL")
+        assert row["seen"] == "no answer"
+    finally:
+        fleet.stop()
