@@ -67,7 +67,7 @@ class VehicleProbe:
         self._signer = Signer(signing_key) if signing_key is not None else None
         self._codec = MavlinkCodec(self.vehicle_id, px4.MAV_COMP_ID_ONBOARD_COMPUTER, self._signer)
         self._handlers: dict[str, Callable[[Any, float], None]] = {
-            "HEARTBEAT": self._on_heartbeat, "PARAM_VALUE": self._on_param, "TIMESYNC": self._on_timesync,
+            "PARAM_VALUE": self._on_param, "TIMESYNC": self._on_timesync,
             "AUTOPILOT_VERSION": self._on_version, "SYS_STATUS": self._on_sys_status,
             "BATTERY_STATUS": self._on_battery, "LOCAL_POSITION_NED": self._on_local_position,
             "ATTITUDE_QUATERNION": self._on_attitude, "ODOMETRY": self._on_odometry,
@@ -198,9 +198,6 @@ class VehicleProbe:
             self._requests[name] = (tries + 1 if sent else tries, now + REQUEST_RETRY_S)
 
     # ---------------------------------------------------------------------------------------------- messages
-
-    def _on_heartbeat(self, m: Any, now: float) -> None:
-        pass  # recorded for every sender in _feed
 
     def _on_param(self, m: Any, now: float) -> None:
         pid = m.param_id.decode("ascii", "replace") if isinstance(m.param_id, bytes) else str(m.param_id)

@@ -47,6 +47,7 @@ from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 from bpe_quadrotor_ros.supervision.preflight import (
     EXIT_INPUT,
     PARAM_NAMES,
+    LinkObservation,
     MocapObservation,
     PreflightSettings,
     evaluate,
@@ -255,7 +256,7 @@ def _rate(stamps: np.ndarray) -> float:
     return (stamps.size - 1) / span if span > 0.0 else math.nan
 
 
-def observe(node: Node, prm: PreflightParams) -> tuple[dict[int, Any], dict[int, MocapObservation]]:
+def observe(node: Node, prm: PreflightParams) -> tuple[dict[int, LinkObservation], dict[int, MocapObservation]]:
     """Connect, wait for every vehicle (bounded), observe ``duration_s``; returns the link and mocap observations.
 
     Raises:
