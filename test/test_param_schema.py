@@ -27,7 +27,7 @@ from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LAYOUTS, plan_formation
 from bpe_quadrotor_ros.mock import fleet_node, vehicle_node
-from bpe_quadrotor_ros.nodes import agent_host, formation
+from bpe_quadrotor_ros.nodes import agent_host, formation, preflight
 from bpe_quadrotor_ros.ros import param_schema
 from bpe_quadrotor_ros.ros import params as agent_params
 from bpe_quadrotor_ros.ros.param_schema import UNSET, FromConfig, Param, Range, Schema, fill, wants_help
@@ -40,20 +40,23 @@ DOMAIN_ID = 74  # in-process nodes only; nothing is flown
 EXECUTABLES: dict[str, tuple[Any, str]] = {
     "follower": (agent_params, "follower"), "leader": (agent_params, "follower"),
     "formation": (formation, "formation"), "mock_vehicle": (vehicle_node, "mock_vehicle"),
-    "mock_fleet": (fleet_node, "mock_fleet"),
+    "mock_fleet": (fleet_node, "mock_fleet"), "preflight": (preflight, "preflight"),
 }
 SCHEMAS: dict[str, Schema] = {
     "follower": agent_params.PARAMETERS, "formation": formation.PARAMETERS,
     "mock_vehicle": vehicle_node.PARAMETERS, "mock_fleet": fleet_node.PARAMETERS,
+    "preflight": preflight.PARAMETERS,
 }
 RUNS: dict[str, Callable[[list[str]], int]] = {
     "follower": lambda argv: agent_host.run_agent("follower", argv),
     "leader": lambda argv: agent_host.run_agent("leader", argv),
     "formation": formation.run, "mock_vehicle": vehicle_node.run, "mock_fleet": fleet_node.run,
+    "preflight": preflight.run,
 }
 ROS_TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETER_INTEGER,
              "float": ParameterType.PARAMETER_DOUBLE, "str": ParameterType.PARAMETER_STRING,
-             "int[]": ParameterType.PARAMETER_INTEGER_ARRAY, "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY}
+             "int[]": ParameterType.PARAMETER_INTEGER_ARRAY, "float[]": ParameterType.PARAMETER_DOUBLE_ARRAY,
+             "str[]": ParameterType.PARAMETER_STRING_ARRAY}
 
 
 @pytest.fixture
@@ -79,6 +82,9 @@ def declared_by_its_node(ctx: Context, kind: str) -> Node:
     elif kind == "mock_vehicle":
         node = node_with(ctx, id=2, config_file="paper_flight")
         vehicle_node.read_parameters(node)
+    elif kind == "preflight":
+        node = node_with(ctx, config_file="paper_flight")
+        preflight.read_parameters(node)
     else:
         node = node_with(ctx, config_file="paper_flight")
         fleet_node.read_fleet_parameters(node)
@@ -111,7 +117,8 @@ def test_every_schema_entry_is_declared_with_its_descriptor(ctx: Context, kind: 
             value = node.get_parameter(p.name).value
             if not isinstance(p.default, FromConfig) and not (isinstance(p.default, float) and math.isnan(p.default)):
                 given = {"follower": {"id": 2}, "mock_vehicle": {"id": 2, "config_file": "paper_flight"},
-                         "mock_fleet": {"config_file": "paper_flight"}}.get(kind, {})
+                         "mock_fleet": {"config_file": "paper_flight"},
+                         "preflight": {"config_file": "paper_flight"}}.get(kind, {})
                 expected = given.get(p.name, p.default)
                 assert (list(value) if p.is_array else value) == (list(expected) if p.is_array else expected), p.name
     finally:

@@ -10,6 +10,7 @@ from bpe_quadrotor_ros.analysis.param_docs import TABLES, render, update
 from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS as FLEET_PARAMETERS
 from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS as MOCK_PARAMETERS
 from bpe_quadrotor_ros.nodes.formation import PARAMETERS as HOST_PARAMETERS
+from bpe_quadrotor_ros.nodes.preflight import PARAMETERS as PREFLIGHT_PARAMETERS
 from bpe_quadrotor_ros.ros.params import PARAMETERS as AGENT_PARAMETERS
 
 PARAMETERS_DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
@@ -23,6 +24,7 @@ def test_readme_tables_match_the_declarations() -> None:
 @pytest.mark.parametrize(("name", "declared"), [
     ("follower", list(AGENT_PARAMETERS.names)), ("mock_vehicle", list(MOCK_PARAMETERS.names)),
     ("mock_fleet", list(FLEET_PARAMETERS.names)), ("formation", list(HOST_PARAMETERS.names)),
+    ("preflight", list(PREFLIGHT_PARAMETERS.names)),
 ])
 def test_every_declared_parameter_has_its_row(name: str, declared: list[str]) -> None:
     rows = [line.split("|")[1].strip().strip("`") for line in render(name).splitlines()[2:]]
@@ -35,4 +37,4 @@ def test_a_stale_table_is_caught() -> None:
     assert stale != text and update(stale) == text
     with pytest.raises(ValueError, match="mock_fleet"):
         update(text.replace("<!-- BEGIN params mock_fleet -->", ""))
-    assert set(TABLES) == {"follower", "formation", "mock_vehicle", "mock_fleet"}
+    assert set(TABLES) == {"follower", "formation", "mock_vehicle", "mock_fleet", "preflight"}

@@ -41,8 +41,15 @@ def _formation() -> list[Row]:
     return PARAMETERS.rows()
 
 
+def _preflight() -> list[Row]:
+    from bpe_quadrotor_ros.nodes.preflight import PARAMETERS
+
+    return PARAMETERS.rows()
+
+
 TABLES: dict[str, Callable[[], list[Row]]] = {
     "follower": agent_rows, "mock_vehicle": _mock_vehicle, "mock_fleet": _mock_fleet, "formation": _formation,
+    "preflight": _preflight,
 }
 
 

@@ -29,6 +29,7 @@ from bpe_quadrotor_ros.config.schema import MAX_DURATION_S, MAX_RATE_HZ, MAX_SEE
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control import as_published
 from bpe_quadrotor_ros.control.bpe import bpe_mu
+from bpe_quadrotor_ros.control.params import GAIN_NAMES
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mock.model import MAX_RATE, MockModelParams
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, TrajectoryLike, simulate
@@ -175,7 +176,7 @@ def published_section(cfg: FormationConfig, setup: Setup, corrected: SimResult) 
         "matlab": f"SDoodeman/bpe_quadrotor {pub.script}",
         "docs": "docs/control.md#as-published",
         "neighbours": {str(k): list(v) for k, v in pub.neighbours.items()},
-        "gains": {"kp": as_published.GAINS.kp, "kd": as_published.GAINS.kd, "n": as_published.GAINS.n},
+        "gains": {name: getattr(as_published.GAINS, name) for name in GAIN_NAMES},
         "jerk_z_from_x": pub.jerk_z_from_x,
         "initial_position_m": np.round(opts.initial_p, 6).tolist(),
         "initial_velocity_mps": np.round(opts.initial_v, 6).tolist(),

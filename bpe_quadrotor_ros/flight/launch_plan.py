@@ -29,13 +29,15 @@ from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS
 
 PACKAGE = "bpe_quadrotor_ros"
-# The module behind every executable of a flight (setup.py's console scripts name the same; test_install checks).
+# The module behind every ROS executable (setup.py's console scripts name the same; test_install checks); the
+# flights start the first five, preflight runs before them.
 EXECUTABLE_MODULES: dict[str, str] = {
     "follower": f"{PACKAGE}.nodes.follower",
     "leader": f"{PACKAGE}.nodes.leader",
     "formation": f"{PACKAGE}.nodes.formation",
     "mock_vehicle": f"{PACKAGE}.mock.vehicle_node",
     "mock_fleet": f"{PACKAGE}.mock.fleet_node",
+    "preflight": f"{PACKAGE}.nodes.preflight",
 }
 
 # ROS_DOMAIN_ID values that map to valid DDS ports on Linux (RTPS port rule with the default ephemeral range).

@@ -39,7 +39,7 @@ from bpe_quadrotor_ros.config.fields import short
 from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.errors import ConfigError
 
-Kind = Literal["bool", "int", "float", "str", "int[]", "float[]"]
+Kind = Literal["bool", "int", "float", "str", "int[]", "float[]", "str[]"]
 Row = tuple[str, str, str, str, str, str, str]  # name, type, unit, default, range, description, settable
 ROW_HEADER: Final[Row] = ("name", "type", "unit", "default", "range", "description", "settable")
 
@@ -49,6 +49,7 @@ RCLPY_RESERVED: Final[tuple[str, ...]] = ("use_sim_time", "start_type_descriptio
 _ROS_TYPES: Final[dict[str, Parameter.Type]] = {
     "bool": Parameter.Type.BOOL, "int": Parameter.Type.INTEGER, "float": Parameter.Type.DOUBLE,
     "str": Parameter.Type.STRING, "int[]": Parameter.Type.INTEGER_ARRAY, "float[]": Parameter.Type.DOUBLE_ARRAY,
+    "str[]": Parameter.Type.STRING_ARRAY,
 }
 _TYPE_WORDS: Final[dict[Parameter.Type, str]] = {
     Parameter.Type.NOT_SET: "no value", Parameter.Type.BOOL: "a bool", Parameter.Type.INTEGER: "an integer",
@@ -171,8 +172,8 @@ class Param:
 
     Attributes:
         name: ROS parameter name.
-        kind: ``bool``, ``int``, ``float``, ``str``, ``int[]`` or ``float[]`` (rclpy's static types: a float must be
-            written as one, ``1.0``).
+        kind: ``bool``, ``int``, ``float``, ``str``, ``int[]``, ``float[]`` or ``str[]`` (rclpy's static types: a
+            float must be written as one, ``1.0``).
         default: the value when none is given; :data:`UNSET`; or :class:`FromConfig`.
         description: meaning, one line (unit and range have their own fields).
         unit: unit of the value (``"s"``, ``"Hz"``, ``"m, NED"``; ``""`` for none).
@@ -206,7 +207,7 @@ class Param:
 
     @property
     def is_array(self) -> bool:
-        """An ``int[]`` or ``float[]`` parameter."""
+        """An array parameter (``int[]``, ``float[]``, ``str[]``)."""
         return self.kind.endswith("[]")
 
     def _error(self, rule: str, value: Any) -> ConfigError:
