@@ -58,7 +58,7 @@ RULES: dict[str, Rule] = {
     "mavlink": Rule("the real MAVLink edge; never the mock", _f("errors", "control", "supervision"),
                     _f("numpy", "pymavlink", "serial"), pure=_f("px4.py", "codec.py")),
     "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink"),
-                ROS | _f("numpy"), pure=_f("lockstep.py")),
+                ROS | _f("numpy"), pure=_f("lockstep.py", "marker_scene.py")),
     "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
                   ROS | _f("numpy")),
     "mock": Rule("everything that pretends to be PX4 and the arena",

@@ -38,6 +38,7 @@ from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
+from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
 # Poll period of the recorder's subscriptions [s]: ~10 Hz keeps the Python work per message small (one drain per
@@ -53,6 +54,7 @@ IGNORED_TOPICS = frozenset({"/parameter_events"})
 # Land-all request the controllers obey (node_params land_topic): std_msgs/String with the reason, reliable and
 # latched (ros_io.LATCHED_QOS) so a late joiner still lands.
 LAND_ALL_TOPIC = "/formation/land"
+MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"  # of ros.marker_scene.MARKERS_TOPIC
 # Per-vehicle health/mission state (node_params state_topic): std_msgs/String holding a JSON object with "phase".
 STATE_TOPIC = "/vehicle{id}/state"
 
@@ -416,6 +418,8 @@ class FlightMonitor:
         land_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,  # several between two polls
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.recorder.subscribe(LAND_ALL_TOPIC, "std_msgs/msg/String", land_qos)
+        # The markers from their first message (the controllers publish them reliably, a few a second).
+        self.recorder.subscribe(MARKERS_TOPIC, MARKERS_TYPE, state_qos)
         self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
         self._ack_pub: Any = None  # lockstep releases (release_lockstep), made on first use
         self._stop = threading.Event()

@@ -70,6 +70,7 @@ from bpe_quadrotor_ros.nodes.link_protocol import (
     default_link_factory,
 )
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
+from bpe_quadrotor_ros.nodes.markers import MarkerPublisher
 from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
 from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
 from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stamp_to_sec
@@ -242,7 +243,9 @@ class AgentNode(Node):
             # Lockstep (use_sim_time): this process answers the clock owner for its vehicle after each tick; the
             # timer exists from here, at simulated time 0 (nodes/lockstep_answer.py).
             self._answer = answer = LockstepAnswer(self, (self.vid,)) if not on_system_clock else None
-            self._timer = self.create_timer(1.0 / p.control_hz, lambda: tick_and_answer((self,), answer))
+            markers = MarkerPublisher(self, (self,), p.markers_hz)
+            self._timer = self.create_timer(1.0 / p.control_hz,
+                                            markers.following(lambda: tick_and_answer((self,), answer)))
             if answer is not None:
                 answer.ready()
         self.get_logger().info(
@@ -273,6 +276,11 @@ class AgentNode(Node):
         clock for the whole tick makes every vehicle of the tick see the same time.
         """
         self._time_fn = clock
+
+    @property
+    def t0(self) -> float | None:
+        """The shared formation start [s, node clock], None until it is known."""
+        return self._t0
 
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
@@ -39,6 +40,7 @@ from bpe_quadrotor_ros.nodes.agent_host import run_agents
 from bpe_quadrotor_ros.nodes.agent_node import FLUSH_TIMEOUT_S, AgentNode, make_agent
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
+from bpe_quadrotor_ros.nodes.markers import MarkerPublisher
 from bpe_quadrotor_ros.ros.params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
 
 HOST_NAME = "formation"
@@ -99,8 +101,9 @@ class FormationHost(Node):
         self._answer: LockstepAnswer | None = None
         if bool(self.get_parameter("use_sim_time").value):
             self._start_lockstep(by_period)
+        markers = MarkerPublisher(self, self.agents, max(a.params.markers_hz for a in self.agents))
         for period, group in by_period.items():
-            self.create_timer(period, lambda g=group: tick_and_answer(g, self._answer))
+            self.create_timer(period, markers.following(partial(tick_and_answer, group, self._answer)))
         if self._answer is not None:  # the timer exists (created at simulated time 0): the clock may start
             self._answer.ready()
         self.get_logger().info(

@@ -30,6 +30,7 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import default_endpoint
 from bpe_quadrotor_ros.mavlink.signing import read_key_file
+from bpe_quadrotor_ros.ros.marker_scene import MARKERS_HZ
 
 GAIN_NAMES = ("kp", "kd", "n", "ko", "k_yaw")
 BEARING_SOURCES = ("mocap", "topic")
@@ -117,6 +118,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               120.0),
     ParamSpec("ready_hold_s", float, "hold after the take-off before reporting ready [s] (>= 0)", 1.0),
     ParamSpec("shutdown_timeout_s", float, "bounded wait for HOLD/LAND acknowledgement on shutdown [s] (> 0)", 2.0),
+    ParamSpec("markers_hz", float, "rate [Hz] of /formation/markers (visualization_msgs/MarkerArray, world ENU: "
+              "this vehicle, its slot, sensing edges by health, collision radius; the leader's also the geofence "
+              "and its path ahead); 0 = off. formation: the largest of its nodes' values", MARKERS_HZ),
     ParamSpec("exit_when_done", bool, "exit (code 0 on success) once the mission is over; False: stay idle", True),
     ParamSpec("kp", float, "bearing gain k_p [1/s^2] (> 0); leader: PD position gain. Default: the file's",
               read_only=False),
@@ -143,6 +147,7 @@ class NodeParams:
         link_timeout_s, takeoff_timeout_s, start_timeout_s, ready_hold_s, shutdown_timeout_s [s]: see
         :data:`PARAMETERS`.
         exit_when_done: leave the process when the mission is over.
+        markers_hz: rate of /formation/markers [Hz] (0: off).
         gains: the gains at start-up (later updates live in the node).
         signing_key_file: the key file ('' = no signing); signing_key: its 32-byte key, or None (not in the repr).
     """
@@ -172,6 +177,7 @@ class NodeParams:
     shutdown_timeout_s: float
     exit_when_done: bool
     gains: Gains
+    markers_hz: float = MARKERS_HZ
     signing_key_file: str = ""
     signing_key: bytes | None = field(default=None, repr=False)  # never printed
 
@@ -306,6 +312,8 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
                     "takeoff_timeout_s", "start_timeout_s", "shutdown_timeout_s")
     if not math.isfinite(values["ready_hold_s"]) or values["ready_hold_s"] < 0.0:
         raise ConfigError(f"parameter ready_hold_s: must be a finite number >= 0, got {values['ready_hold_s']!r}")
+    if not math.isfinite(values["markers_hz"]) or values["markers_hz"] < 0.0:
+        raise ConfigError(f"parameter markers_hz: must be a finite number >= 0, got {values['markers_hz']!r}")
     if not math.isfinite(values["home_amsl_m"]):
         raise ConfigError(f"parameter home_amsl_m: must be finite, got {values['home_amsl_m']!r}")
     if values["bearing_source"] not in BEARING_SOURCES:
@@ -328,7 +336,7 @@ def read_params(node: Node, role: str, extra_known: Iterable[str] = ()) -> tuple
         takeoff_timeout_s=float(values["takeoff_timeout_s"]), start_timeout_s=float(values["start_timeout_s"]),
         ready_hold_s=float(values["ready_hold_s"]),
         shutdown_timeout_s=float(values["shutdown_timeout_s"]), exit_when_done=bool(values["exit_when_done"]),
-        gains=gains, signing_key_file=key_file, signing_key=signing_key,
+        gains=gains, markers_hz=float(values["markers_hz"]), signing_key_file=key_file, signing_key=signing_key,
     )
     return params, config
 
