@@ -15,6 +15,7 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.py")),
+        (f"share/{PACKAGE}/layouts", glob("layouts/*.json") + glob("layouts/*.xml")),
     ],
     install_requires=["setuptools", "numpy", "PyYAML", "pymavlink"],
     extras_require={"test": ["pytest"]},

@@ -36,6 +36,9 @@ def test_executables_installed_for_ros2_run() -> None:
     assert (SHARE / "ament_index" / "resource_index" / "packages" / "bpe_quadrotor_ros").is_file()
     for cfg in ("paper_flight.yaml", "paper_s1.yaml", "paper_s2.yaml"):
         assert (SHARE / "bpe_quadrotor_ros" / "config" / cfg).is_file()
+    for layout in ("foxglove_formation.json", "plotjuggler_formation.xml"):
+        installed = SHARE / "bpe_quadrotor_ros" / "layouts" / layout
+        assert installed.read_text() == (ROOT / "layouts" / layout).read_text(), installed
 
 
 def test_installed_follower_runs_and_refuses_an_unknown_id(tmp_path: Path) -> None:

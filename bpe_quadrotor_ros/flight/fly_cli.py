@@ -34,6 +34,7 @@ import yaml
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
+from bpe_quadrotor_ros.flight.live import LIVE_HOST, LIVE_PORT
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
@@ -84,6 +85,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
                         "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01")
     p.add_argument("--mavlink-fault-seed", type=int, default=0, help="seed of the fault relay (default 0)")
+    p.add_argument("--live", type=int, nargs="?", const=LIVE_PORT, default=None, metavar="PORT",
+                   help=f"serve the flight to Foxglove over its WebSocket protocol on PORT (default {LIVE_PORT}; 0: "
+                        "a free one): markers, states, terms, motion capture (flight/live.py)")
+    p.add_argument("--live-host", default=LIVE_HOST,
+                   help=f"address the live view binds (default {LIVE_HOST}: this machine only)")
     p.add_argument("--signing", action="store_true",
                    help="MAVLink 2 signing: a new random key in OUT/" + SIGNING_KEY_NAME + " (mode 0600) for every "
                         "mock and controller (docs/px4.md section 12)")
@@ -213,9 +219,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     started = time.time()
     from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 
+    live = None
+    if args.live is not None:
+        from bpe_quadrotor_ros.flight.live import LiveView
+
+        try:
+            live = LiveView(args.live_host, args.live)
+        except Exception as exc:  # noqa: BLE001 - the SDK's bind error: one line, exit 2
+            iso.release()
+            print(f"fly: --live: cannot serve on {args.live_host}:{args.live}: {exc}", file=sys.stderr)
+            return 2
+        print(f"[fly] live view: {live.url} (Foxglove: Open connection, Foxglove WebSocket; "
+              "layouts/foxglove_formation.json)", flush=True)
     monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
-                                      "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)})
+                                      "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)},
+                            live=live)
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:
@@ -227,6 +246,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         group.close()
         monitor.close()
+        if live is not None:
+            live.close()
         iso.release()
     print(f"[fly] {'OK' if result.ok else 'FAILED'}: {result.message} ({result.elapsed_s:.1f} s)")
     extra = {

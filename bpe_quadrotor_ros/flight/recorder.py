@@ -31,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import IO, Any, Self
+from typing import IO, Any, Protocol, Self
 
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
@@ -223,8 +223,35 @@ class McapSink:
             self._file.close()
 
 
+class Sink(Protocol):
+    """Where recorded messages go: :class:`McapSink`, a live view (``flight.live.LiveView``), or both."""
+
+    def add_channel(self, topic: str, type_name: str) -> None: ...
+
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None: ...
+
+
+class TeeSink:
+    """Hands every channel and message to each of ``sinks``, in order."""
+
+    def __init__(self, *sinks: Sink) -> None:
+        self.sinks = sinks
+
+    def add_channel(self, topic: str, type_name: str) -> None:
+        """Declare ``topic`` in every sink."""
+        for s in self.sinks:
+            s.add_channel(topic, type_name)
+
+    def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
+              publish_time_ns: int | None = None) -> None:
+        """Write one message to every sink."""
+        for s in self.sinks:
+            s.write(topic, data, log_time_ns, publish_time_ns)
+
+
 class FlightRecorder:
-    """Records the topics of a ROS graph into an ``McapSink`` through an existing node, by polling.
+    """Records the topics of a ROS graph into a sink (an ``McapSink``, or more) through an existing node, by polling.
 
     Args:
         node: rclpy node that owns the subscriptions.
@@ -241,7 +268,7 @@ class FlightRecorder:
     caller's loop); ``topics`` may be read from any thread.
     """
 
-    def __init__(self, node: Any, sink: McapSink, topics: Iterable[tuple[str, str]] = (), *,
+    def __init__(self, node: Any, sink: Sink, topics: Iterable[tuple[str, str]] = (), *,
                  discover: bool = True, discovery_period_s: float = 0.5,
                  include: Callable[[str], bool] | None = None,
                  poll_period_s: float | None = POLL_PERIOD_S, depth: int = HISTORY_DEPTH) -> None:
@@ -375,6 +402,8 @@ class FlightMonitor:
             left alone).
         metadata: key/values stored in the MCAP ``flight`` metadata record.
         poll_period_s: recorder poll period [s].
+        live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
+            the caller closes it.
 
     Attributes:
         phases: vehicle id -> phase of its newest state message (written by the polling thread).
@@ -382,7 +411,7 @@ class FlightMonitor:
     """
 
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
-                 *, poll_period_s: float = POLL_PERIOD_S) -> None:
+                 *, poll_period_s: float = POLL_PERIOD_S, live: Sink | None = None) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -404,7 +433,8 @@ class FlightMonitor:
         # Nothing spins this node, so parameter services would never answer (``ros2 param`` would hang on it).
         self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
         self.sink = McapSink(out, metadata)
-        self.recorder = FlightRecorder(self.node, self.sink, mocap_topics(self.ids), poll_period_s=None)
+        sink: Sink = self.sink if live is None else TeeSink(self.sink, live)
+        self.recorder = FlightRecorder(self.node, sink, mocap_topics(self.ids), poll_period_s=None)
         # Vehicle states from the start, reliable like the controllers' STATUS_QOS, so no phase change is lost
         # before discovery would have found the topic.
         state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,

@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 from builtin_interfaces.msg import Duration as DurationMsg
 from geometry_msgs.msg import Point
 from rclpy.node import Node
-from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from bpe_quadrotor_ros.ros.io import STATUS_QOS, sec_to_stamp
@@ -109,23 +108,28 @@ def scene_inputs(agents: Sequence[AgentNode], now: float) -> tuple[list[VehicleV
     return vehicles, edges, formation
 
 
-def marker_message(spec: MarkerSpec, stamp: object, lifetime: DurationMsg) -> Marker:
-    """One spec as a visualization_msgs/Marker (ADD) in ``WORLD_FRAME``, stamped ``stamp``."""
-    m = Marker()
+def marker_message(spec: MarkerSpec, stamp: object, lifetime: DurationMsg, reuse: Marker | None = None) -> Marker:
+    """One spec as a visualization_msgs/Marker (ADD) in ``WORLD_FRAME``, stamped ``stamp``.
+
+    ``reuse``: a Marker to fill in place (its points too, when their number is unchanged): building a Marker costs
+    about ten times more Python than updating one.
+    """
+    m = Marker() if reuse is None else reuse
     m.header.frame_id = WORLD_FRAME
     m.header.stamp = stamp
     m.ns, m.id, m.type, m.action = spec.ns, spec.id, int(spec.kind), Marker.ADD
-    pos, o = m.pose.position, m.pose.orientation
+    pos, o, sc, c = m.pose.position, m.pose.orientation, m.scale, m.color
     pos.x, pos.y, pos.z = spec.position
     o.x, o.y, o.z, o.w = spec.orientation
-    m.scale.x, m.scale.y, m.scale.z = spec.scale
-    r, g, b, a = spec.colour
-    m.color = ColorRGBA(r=r, g=g, b=b, a=a)
+    sc.x, sc.y, sc.z = spec.scale
+    c.r, c.g, c.b, c.a = spec.colour
     m.lifetime = lifetime
-    if spec.points:
+    if len(m.points) == len(spec.points):
+        for pt, (x, y, z) in zip(m.points, spec.points, strict=True):
+            pt.x, pt.y, pt.z = x, y, z
+    else:
         m.points = [Point(x=x, y=y, z=z) for x, y, z in spec.points]
-    if spec.text:
-        m.text = spec.text
+    m.text = spec.text
     return m
 
 
@@ -154,6 +158,7 @@ class MarkerPublisher:
         self._period = 1.0 / hz if hz > 0.0 else math.inf
         self._next = -math.inf
         self._keys: set[Key] = set()
+        self._cache: dict[Key, Marker] = {}  # the last message's markers, filled in place for the next one
         self._next_log = -math.inf
         self._pub = node.create_publisher(MarkerArray, MARKERS_TOPIC, STATUS_QOS) if hz > 0.0 else None
         seconds = LIFETIME_PERIODS * self._period if hz > 0.0 else 0.0
@@ -191,8 +196,15 @@ class MarkerPublisher:
         specs = scene_markers(vehicles, edges, radius, formation)
         stamp = sec_to_stamp(now)
         keys = {s.key for s in specs}
+        cache = self._cache
+        drawn = []
+        for s in specs:
+            cache[s.key] = m = marker_message(s, stamp, self._lifetime, cache.get(s.key))
+            drawn.append(m)
+        gone = removed_keys(self._keys, keys)
+        for k in gone:
+            cache.pop(k, None)
         out = MarkerArray()
-        out.markers = [marker_message(s, stamp, self._lifetime) for s in specs] + [
-            delete_message(k, stamp) for k in removed_keys(self._keys, keys)]
+        out.markers = drawn + [delete_message(k, stamp) for k in gone]
         self._keys = keys
         return out
