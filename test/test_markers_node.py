@@ -1,19 +1,30 @@
-"""nodes.markers: the hosted agents read into the scene and copied into MarkerArray messages (no DDS: fake nodes)."""
+"""nodes.markers: the hosted agents read into the scene and copied into MarkerArray messages (fake nodes), and the
+hooks of the formation host and of a per-vehicle node publishing them over DDS (ROS_DOMAIN_ID 94, fake links)."""
 
 from __future__ import annotations
 
 import math
+import os
+import time
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
-from visualization_msgs.msg import Marker
+import rclpy
+from fakes import FakeLink
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from visualization_msgs.msg import Marker, MarkerArray
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
+from bpe_quadrotor_ros.nodes.agent_node import make_agent
+from bpe_quadrotor_ros.nodes.formation import FormationHost
 from bpe_quadrotor_ros.nodes.markers import MarkerPublisher, scene_inputs
+from bpe_quadrotor_ros.ros.io import STATUS_QOS
 from bpe_quadrotor_ros.ros.marker_scene import (
     HEALTH_COLOURS,
     LIFETIME_PERIODS,
@@ -28,6 +39,7 @@ from bpe_quadrotor_ros.supervision.health import PeerState
 from bpe_quadrotor_ros.supervision.mission import Phase
 
 CONFIG = load_config(resolve_config("paper_flight"))  # 1 leader; N2 = {1}, N3 = {1, 2}
+DOMAIN_ID = 94
 
 
 @dataclass
@@ -182,3 +194,64 @@ def test_a_failure_is_logged_and_never_reaches_the_tick() -> None:
     node.t = 0.5
     pub.after_tick()  # throttled: one line
     assert len(node.errors) == 1 and "markers: AttributeError" in node.errors[0]
+
+
+# --- the hooks, over DDS ---------------------------------------------------------------------------------------
+
+
+def _first_markers(context: Context, nodes: list[Any], timeout_s: float = 10.0) -> MarkerArray:
+    """Spin ``nodes`` until a listener in the same context receives a MarkerArray; return it."""
+    listener = rclpy.create_node("marker_listener", context=context)
+    got: list[MarkerArray] = []
+    listener.create_subscription(MarkerArray, MARKERS_TOPIC, got.append, STATUS_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    for node in (*nodes, listener):
+        executor.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        listener.destroy_node()
+    assert got, "no /formation/markers message"
+    return got[0]
+
+
+def _context(args: list[str]) -> Context:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["markers_test", "--ros-args", *args])
+    return context
+
+
+def test_the_formation_host_timer_publishes_every_hosted_vehicle() -> None:
+    ctx = _context(["-p", "config_file:=paper_flight"])
+    host = FormationHost(ctx, lambda params, agent, log: FakeLink())
+    try:
+        msg = _first_markers(ctx, [host, *host.agents])
+        keys = {(m.ns, m.id) for m in msg.markers}
+        # No motion capture here: the slots, and the formation's markers with the leader's
+        assert {("slot", 1), ("slot", 2), ("slot", 3), ("geofence", 0), ("leader_path", 0)} <= keys
+    finally:
+        host.close_agents()
+        host.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_a_per_vehicle_node_publishes_its_own_vehicle_and_can_be_turned_off() -> None:
+    ctx = _context(["-p", "config_file:=paper_flight"])
+    follower = make_agent("follower", link_factory=lambda params, agent, log: FakeLink(), node_name="follower_3",
+                          context=ctx, parameter_overrides=[Parameter("id", value=3)])
+    quiet = make_agent("follower", link_factory=lambda params, agent, log: FakeLink(), node_name="follower_2",
+                       context=ctx, parameter_overrides=[Parameter("id", value=2), Parameter("markers_hz", value=0.0)])
+    try:
+        assert follower.params.markers_hz == 4.0 and quiet.params.markers_hz == 0.0
+        msg = _first_markers(ctx, [follower, quiet])
+        assert {(m.ns, m.id) for m in msg.markers} == {("slot", 3)}  # its own vehicle only; no geofence
+        assert quiet.count_publishers(MARKERS_TOPIC) == 1  # follower_3's: follower_2 has none
+    finally:
+        for a in (follower, quiet):
+            a.shutdown_vehicle()
+            a.destroy_node()
+        rclpy.try_shutdown(context=ctx)
