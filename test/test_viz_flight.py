@@ -267,3 +267,17 @@ def test_plotjuggler_layout_names_only_recorded_topics_and_fields(recording: dic
     plugin = next(p for p in root.iter("plugin") if p.attrib["ID"] == "ROS2 Topic Subscriber")
     selected = plugin.find("selected_topics")
     assert selected is not None and set(selected.attrib["value"].split(";")) <= topics
+
+
+def test_fly_live_on_a_taken_port_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bpe_quadrotor_ros.flight.fly_cli import main
+    from bpe_quadrotor_ros.flight.live import LiveView
+
+    taken = LiveView("127.0.0.1", 0)
+    try:
+        code = main(["paper_flight", "--out", str(tmp_path / "out"), "--domain-id", str(DOMAIN), "--port-offset",
+                     str(OFFSET), "--live", str(taken.port)])
+    finally:
+        taken.close()
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and f"127.0.0.1:{taken.port}" in err, err

@@ -225,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         try:
             live = LiveView(args.live_host, args.live)
-        except Exception as exc:  # noqa: BLE001 - the SDK's bind error: one line, exit 2
+        except RuntimeError as exc:  # the SDK's bind error: one line, exit 2
             iso.release()
             print(f"fly: --live: cannot serve on {args.live_host}:{args.live}: {exc}", file=sys.stderr)
             return 2

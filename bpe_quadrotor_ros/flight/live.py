@@ -40,7 +40,7 @@ class LiveView:
         include: which topics to serve (default :func:`served`).
 
     Raises:
-        OSError-like RuntimeError from the SDK: the port cannot be bound (the caller reports it in one line).
+        RuntimeError: the SDK cannot bind the port (``FoxgloveError: Failed to bind port: ...``).
     """
 
     def __init__(self, host: str = LIVE_HOST, port: int = LIVE_PORT,
