@@ -52,6 +52,7 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("mavlink/signing.py", "Signer.__init__", "time"): "MAVLink signing timestamps are UNIX time by the spec",
     ("mavlink/signing.py", "Throttle.__init__", "monotonic"): "log throttle",
     ("nodes/agent_node.py", "AgentNode._log_throttled", "monotonic"): "log throttle",
+    ("nodes/markers.py", "MarkerPublisher.after_tick", "monotonic"): "log throttle (the rate is on node time)",
     ("nodes/agent_node.py", "AgentNode._tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "monotonic"): "shutdown bound: must end if the clock "
                                                                        "owner is gone",
