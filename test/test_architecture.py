@@ -58,7 +58,7 @@ RULES: dict[str, Rule] = {
     "mavlink": Rule("the real MAVLink edge; never the mock", _f("errors", "control", "supervision"),
                     _f("numpy", "pymavlink", "serial"), pure=_f("px4.py", "codec.py")),
     "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink"),
-                ROS | _f("numpy"), pure=_f("lockstep.py")),
+                ROS | _f("numpy"), pure=_f("lockstep.py", "marker_scene.py")),
     "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
                   ROS | _f("numpy")),
     "mock": Rule("everything that pretends to be PX4 and the arena",
@@ -67,7 +67,7 @@ RULES: dict[str, Rule] = {
                  pure=_f("model.py", "autopilot.py", "px4_params.py", "vehicle_core.py")),
     "flight": Rule("fly: plan, run, record, report a flight",
                    _f("errors", "control", "config", "sim", "supervision", "mavlink", "ros", "mock", "analysis"),
-                   ROS | _f("numpy", "yaml", "mcap", "mcap_ros2", "matplotlib"),
+                   ROS | _f("numpy", "yaml", "mcap", "mcap_ros2", "matplotlib", "foxglove"),
                    pure=_f("launch_plan.py", "fault_model.py")),
     "analysis": Rule("offline studies, plots and the docs they regenerate", ALL, ROS | _f("numpy", "matplotlib")),
 }

@@ -29,6 +29,7 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import default_endpoint
 from bpe_quadrotor_ros.mavlink.signing import read_key_file
+from bpe_quadrotor_ros.ros.marker_scene import MARKERS_HZ
 from bpe_quadrotor_ros.ros.param_schema import FromConfig, Param, Schema, above, at_least, fill
 
 BEARING_SOURCES = ("mocap", "topic")
@@ -92,6 +93,9 @@ PARAMETERS = Schema("follower / leader", "one vehicle of the bearing-based forma
           range=at_least(0.0)),
     Param("shutdown_timeout_s", "float", 2.0, "bounded wait for HOLD/LAND acknowledgement on shutdown", unit="s",
           range=above(0.0)),
+    Param("markers_hz", "float", MARKERS_HZ, "rate of /formation/markers (visualization_msgs/MarkerArray, world "
+          "ENU: this vehicle, its slot, sensing edges by health, collision radius; the leader's also the geofence "
+          "and its path ahead); 0 = off. formation: the largest of its nodes' values", unit="Hz", range=at_least(0.0)),
     Param("exit_when_done", "bool", True, "exit (code 0 on success) once the mission is over; False: stay idle"),
     *_gain_params(),
 ))
@@ -106,6 +110,7 @@ class NodeParams:
         vehicle_id: this vehicle's id k (parameter ``id``; the leader node's 0 resolved to the file's leader).
         config_file: resolved path of the experiment YAML.
         mavlink_endpoint: resolved endpoint string (the SITL convention when the parameter is empty).
+        markers_hz: rate of /formation/markers [Hz] (0: off).
         gains: the gains at start-up (one parameter per field; later updates live in the node).
         signing_key_file: the key file ('' = no signing); signing_key: its 32-byte key, or None (not in the repr).
     """
@@ -135,6 +140,7 @@ class NodeParams:
     shutdown_timeout_s: float
     exit_when_done: bool
     gains: Gains
+    markers_hz: float = MARKERS_HZ
     signing_key_file: str = ""
     signing_key: bytes | None = field(default=None, repr=False)  # never printed
 
