@@ -174,11 +174,14 @@ def wait_while_alive(cond: Callable[[], bool], timeout_s: float, what: str, grou
         time.sleep(0.02)
 
 
-def load_script(path: Path) -> ModuleType:
-    """Import a script that is not a package module (``scripts/error_budget.py``) under its file's stem."""
-    spec = importlib.util.spec_from_file_location(path.stem, path)
+def load_script(path: Path, name: str | None = None) -> ModuleType:
+    """Import a script that is not a package module (``scripts/error_budget.py``) under ``name``, default its
+    file's stem (``launch/formation.launch.py`` needs a name without the dot). The one way the tests import a
+    script: no ``sys.path`` changes of their own."""
+    name = path.stem if name is None else name
+    spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[path.stem] = mod  # dataclasses look their module up while the script executes
+    sys.modules[name] = mod  # dataclasses look their module up while the script executes
     spec.loader.exec_module(mod)
     return mod

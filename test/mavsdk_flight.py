@@ -13,36 +13,25 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from harness import Reaper, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 HOVER_THROTTLE = 0.2551  # the mock's default quad's hover throttle (arctan curve, 0.410 kg)
 YAW_RATE_DEG = 30.0  # [deg/s, FRD body] commanded in offboard
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
-    """Poll ``pred`` every 0.1 s until it holds (True) or ``timeout_s`` [s] passes (False); an exception from
-    ``pred`` counts as not yet (telemetry not there yet)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            if pred():
-                return True
-        except Exception:  # noqa: BLE001 - telemetry not there yet
-            pass
-        time.sleep(0.1)
-    return False
+TELEMETRY_NOT_YET = (Exception,)  # what a MAVSDK telemetry read raises before its first message
 
 
 @contextmanager
-def running_mock(module: str, ros_args: Sequence[str], domain_id: int, label: str) -> Iterator[subprocess.Popen[str]]:
+def running_mock(module: str, ros_args: Sequence[str], domain_id: int, label: str,
+                 reaper: Reaper) -> Iterator[subprocess.Popen[str]]:
     """Run ``python -m module --ros-args *ros_args`` from the repository in ROS domain ``domain_id`` (localhost
-    discovery); on exit SIGTERM it (SIGKILL its process group after 10 s) and print ``label``, the exit code and
-    the output's tail."""
+    discovery), registered with ``reaper``; on exit SIGTERM it (SIGKILL its process group after 10 s) and print
+    ``label``, the exit code and the output's tail."""
     env = dict(os.environ)
     env.update(
         ROS_DOMAIN_ID=str(domain_id),
@@ -51,9 +40,9 @@ def running_mock(module: str, ros_args: Sequence[str], domain_id: int, label: st
         PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
     )
     cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
-    proc = subprocess.Popen(
+    proc = reaper.add(subprocess.Popen(
         cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
-    )
+    ))
     try:
         yield proc
     finally:
@@ -91,28 +80,32 @@ def fly_px4_quad(client_port: int, vehicle_id: int) -> None:
         assert int(system.autopilot_type()) == int(mavsdk.Autopilot.PX4)
         assert system.vehicle_type() == mavsdk.Vehicle.MULTICOPTER  # MAV_TYPE_QUADROTOR
         telemetry, action, offboard = Telemetry(system), Action(system), Offboard(system)
-        assert wait_for(
+        wait_for(
             lambda: (
                 telemetry.health().is_global_position_ok
                 and telemetry.health().is_home_position_ok
                 and telemetry.health().is_armable
             ),
-            8.0,
-        ), telemetry.health()
+            8.0, lambda: f"an armable vehicle with global and home positions: {telemetry.health()}", poll_s=0.1,
+            ignore=TELEMETRY_NOT_YET,
+        )
         pos = telemetry.position()
         assert pos.latitude_deg == pytest.approx(47.397742, abs=1e-6) and pos.relative_altitude_m == pytest.approx(0.0)
         assert math.isfinite(telemetry.attitude_euler().yaw_deg)
         assert telemetry.flight_mode() == FlightMode.HOLD and not telemetry.armed()
 
         action.arm()
-        assert wait_for(telemetry.armed, 3.0)
+        wait_for(telemetry.armed, 3.0, "armed", poll_s=0.1, ignore=TELEMETRY_NOT_YET)
         action.takeoff()
-        assert wait_for(lambda: telemetry.position().relative_altitude_m > 1.3 and telemetry.in_air(), 10.0)
-        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 5.0)  # takeoff done -> Hold
+        wait_for(lambda: telemetry.position().relative_altitude_m > 1.3 and telemetry.in_air(), 10.0,
+                 "in the air above 1.3 m", poll_s=0.1, ignore=TELEMETRY_NOT_YET)
+        wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 5.0, "HOLD after the take-off", poll_s=0.1,
+                 ignore=TELEMETRY_NOT_YET)  # takeoff done -> Hold
 
         offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, YAW_RATE_DEG, HOVER_THROTTLE))
         offboard.start()
-        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0)
+        wait_for(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 3.0, "OFFBOARD", poll_s=0.1,
+                 ignore=TELEMETRY_NOT_YET)
         yaw0 = telemetry.attitude_euler().yaw_deg
         time.sleep(1.5)
         w = telemetry.attitude_angular_velocity_body()
@@ -122,10 +115,12 @@ def fly_px4_quad(client_port: int, vehicle_id: int) -> None:
         assert telemetry.flight_mode() == FlightMode.OFFBOARD and telemetry.armed()
 
         offboard.stop()  # stops the stream, then Hold
-        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0)
+        wait_for(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0, "HOLD after offboard", poll_s=0.1,
+                 ignore=TELEMETRY_NOT_YET)
         action.land()
-        assert wait_for(lambda: telemetry.flight_mode() == FlightMode.LAND, 3.0)
-        assert wait_for(lambda: not telemetry.armed(), 10.0)  # lands, then COM_DISARM_LAND
+        wait_for(lambda: telemetry.flight_mode() == FlightMode.LAND, 3.0, "LAND", poll_s=0.1, ignore=TELEMETRY_NOT_YET)
+        wait_for(lambda: not telemetry.armed(), 10.0, "disarmed after landing", poll_s=0.1,
+                 ignore=TELEMETRY_NOT_YET)  # lands, then COM_DISARM_LAND
         assert not telemetry.in_air()
     finally:
         sdk.destroy()

@@ -1,5 +1,6 @@
 """In-process node tests: a follower/leader spun with a fake vehicle link and fake motion capture; plus the
-command-line start-up errors and SIGTERM handling in a subprocess (ROS_DOMAIN_ID 70-79, MAVLink offsets 3000+)."""
+command-line start-up errors and SIGTERM handling in a subprocess (each test on a leased ROS domain and MAVLink port
+offset, conftest)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import rclpy
 from builtin_interfaces.msg import Time as TimeMsg
 from fakes import FakeLink, sigterm_once_up
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from harness import Reaper
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -33,7 +35,6 @@ from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_p
 from bpe_quadrotor_ros.supervision.mission import PHASE_CODES, Phase
 
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = int(os.environ.get("BPE_TEST_AGENT_DOMAIN", "73"))  # and +1; override to run two copies side by side
 CONFIG = resolve_config("paper_flight")
 CFG = load_config(CONFIG)
 FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
@@ -81,10 +82,10 @@ class World:
 
 
 @pytest.fixture
-def ctx(monkeypatch: pytest.MonkeyPatch) -> Iterator[Context]:
+def ctx(monkeypatch: pytest.MonkeyPatch, ros_domain: int) -> Iterator[Context]:
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    rclpy.init(context=context, domain_id=ros_domain)
     yield context
     rclpy.try_shutdown(context=context)
 
@@ -160,6 +161,8 @@ def follower(ctx: Context) -> Iterator[Harness]:
     h.close()
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harness) -> None:
     h = follower
     t0 = h.fly_to_formation()
@@ -202,6 +205,8 @@ def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harne
     assert h.states[-1]["phase"] == "FORMATION" and h.states[-1]["healthy"] is True
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_stale_neighbour_sends_hold_within_half_a_second(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -218,6 +223,8 @@ def test_stale_neighbour_sends_hold_within_half_a_second(follower: Harness) -> N
     assert h.fake.names()[-1] == "land" and h.node.exit_code == 1
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_nan_neighbour_pose_sends_hold_and_names_the_problem(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -229,6 +236,8 @@ def test_nan_neighbour_pose_sends_hold_and_names_the_problem(follower: Harness) 
     assert all(np.isfinite(sp[1]).all() and math.isfinite(sp[2]) for sp in h.fake.setpoints)  # never sent NaN
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_one_motion_capture_glitch_is_no_fault(follower: Harness) -> None:
     """A few NaN samples (50 ms of lost tracking) are refused; the last good sample stands in for them."""
     h = follower
@@ -242,6 +251,8 @@ def test_one_motion_capture_glitch_is_no_fault(follower: Harness) -> None:
     assert h.node.measurements.pose[1].rejected >= 1
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_land_all_topic_lands(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -250,6 +261,8 @@ def test_land_all_topic_lands(follower: Harness) -> None:
     assert h.fake.names()[-1] == "land" and h.node.exit_code == 0
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_shutdown_in_offboard_commands_hold_before_closing(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -259,6 +272,7 @@ def test_shutdown_in_offboard_commands_hold_before_closing(follower: Harness) ->
     assert len(h.fake.setpoints) >= n  # no error; stream kept up to the acknowledgement
 
 
+@pytest.mark.ros
 def test_gain_update_in_flight_is_validated(follower: Harness) -> None:
     node = follower.node
     bad = node.set_parameters([Parameter("kp", value=-1.0)])[0]
@@ -272,6 +286,8 @@ def test_gain_update_in_flight_is_validated(follower: Harness) -> None:
     assert not ro.successful  # read-only in flight
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> None:
     h = Harness(ctx, role="leader", vid=1)
     try:
@@ -301,6 +317,8 @@ def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> Non
 # ---------------------------------------------------------------------------------------------- failure propagation
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_follower_leaves_when_the_leader_reports_safe_hold(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -312,6 +330,8 @@ def test_follower_leaves_when_the_leader_reports_safe_hold(follower: Harness) ->
     assert h.fake.names()[-1] == "land" and h.node.exit_code == 1
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_follower_leaves_when_the_leader_state_stops(follower: Harness) -> None:
     """The leader's controller dies: its motion capture keeps coming (the mocap system is not the controller),
     only its state stops. Stale after 0.5 s (staleness_s 0.3 s in paper_flight, floored at 5 periods of the 10 Hz
@@ -327,6 +347,8 @@ def test_follower_leaves_when_the_leader_state_stops(follower: Harness) -> None:
     assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5)
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_follower_lands_with_a_leader_that_lands_as_planned(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -338,6 +360,8 @@ def test_follower_lands_with_a_leader_that_lands_as_planned(follower: Harness) -
     assert h.node.exit_code == 0 and h.node.mission.failures == ()
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_a_malformed_neighbour_state_is_ignored_then_goes_stale(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
@@ -348,6 +372,8 @@ def test_a_malformed_neighbour_state_is_ignored_then_goes_stale(follower: Harnes
     assert h.until(lambda: any("vehicle 1 state stale" in f for f in h.states[-1]["faults"]), 0.5), h.states[-1]
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
     """Junk on a neighbour's state topic, faster than the control rate, between its good states: each tick keeps
     the newest valid state, so the follower flies on."""
@@ -359,6 +385,8 @@ def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
     assert h.phase() == "FORMATION", h.states[-1]
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_a_follower_takes_only_the_first_plausible_start(follower: Harness) -> None:
     h = follower
     assert h.until(lambda: h.phase() == "READY", 5.0), h.phase()
@@ -373,6 +401,7 @@ def test_a_follower_takes_only_the_first_plausible_start(follower: Harness) -> N
     assert h.phase() == "FORMATION" and h.node._t0 == pytest.approx(t0, abs=1e-6)
 
 
+@pytest.mark.ros
 def test_leader_lands_everyone_when_a_follower_fails_before_the_start(ctx: Context) -> None:
     h = Harness(ctx, role="leader", vid=1)
     try:
@@ -395,6 +424,8 @@ def _leader_to_formation(h: Harness) -> None:
     assert h.until(lambda: h.phase() == "FORMATION", 4.0), h.phase()  # it announces t0 itself (start_delay_s)
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_leader_that_falls_back_to_safe_hold_announces_land_all(ctx: Context) -> None:
     h = Harness(ctx, role="leader", vid=1)
     try:
@@ -407,6 +438,8 @@ def test_leader_that_falls_back_to_safe_hold_announces_land_all(ctx: Context) ->
         h.close()
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_leader_flies_on_when_a_follower_fails_under_dependents(ctx: Context) -> None:
     h = Harness(ctx, role="leader", vid=1)
     try:
@@ -419,6 +452,8 @@ def test_leader_flies_on_when_a_follower_fails_under_dependents(ctx: Context) ->
         h.close()
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_leader_lands_everyone_when_a_follower_fails_under_all(ctx: Context, tmp_path: Path) -> None:
     cfg = tmp_path / "all.yaml"
     cfg.write_text(CONFIG.read_text().replace("safety:\n", "safety:\n  on_failure: all\n", 1))
@@ -437,41 +472,44 @@ def test_leader_lands_everyone_when_a_follower_fails_under_all(ctx: Context, tmp
 # ---------------------------------------------------------------------------------------------- subprocesses
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID + 1), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
-def _run(args: list[str], timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+def _run(args: list[str], domain: int, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "bpe_quadrotor_ros.nodes.follower", "--ros-args", *args],
-                          capture_output=True, text=True, timeout=timeout, env=_env(), cwd=REPO)
+                          capture_output=True, text=True, timeout=timeout, env=_env(domain), cwd=REPO)
 
 
-def test_unknown_id_exits_non_zero_with_one_line_naming_id_and_file() -> None:
-    r = _run(["-p", "id:=9"])
+@pytest.mark.process
+def test_unknown_id_exits_non_zero_with_one_line_naming_id_and_file(ros_domain: int) -> None:
+    r = _run(["-p", "id:=9"], ros_domain)
     assert r.returncode != 0
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert "9" in lines[0] and "paper_flight.yaml" in lines[0] and "Traceback" not in r.stderr
 
 
-def test_malformed_config_exits_non_zero_with_one_line(tmp_path: Path) -> None:
+@pytest.mark.process
+def test_malformed_config_exits_non_zero_with_one_line(tmp_path: Path, ros_domain: int) -> None:
     bad = tmp_path / "broken.yaml"
     bad.write_text("name: broken\nagents: [1, 2\n")
-    r = _run(["-p", "id:=2", "-p", f"config_file:={bad}"])
+    r = _run(["-p", "id:=2", "-p", f"config_file:={bad}"], ros_domain)
     assert r.returncode != 0
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "broken.yaml" in lines[0] and "id 2" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
 
 
-def test_sigterm_stops_a_waiting_follower_cleanly() -> None:
-    proc = subprocess.Popen(
+@pytest.mark.process
+def test_sigterm_stops_a_waiting_follower_cleanly(ros_domain: int, port_offset: int, reaper: Reaper) -> None:
+    proc = reaper.add(subprocess.Popen(
         [sys.executable, "-m", "bpe_quadrotor_ros.nodes.follower", "--ros-args", "-p", "id:=2",
-         "-p", "mavlink_port_offset:=3100"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO,
-    )
+         "-p", f"mavlink_port_offset:={port_offset}"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(ros_domain), cwd=REPO,
+    ))
     code, head, err = sigterm_once_up(proc, "follower 2:", pause_s=0.3)
     assert code == 0, head + err
     assert "stopped by signal SIGTERM" in err and "Traceback" not in err

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.unit
+
 PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
 ROS = frozenset({"rclpy", "rcl_interfaces", "builtin_interfaces", "geometry_msgs", "std_msgs", "std_srvs",
                  "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "visualization_msgs", "sensor_msgs"})

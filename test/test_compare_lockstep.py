@@ -5,32 +5,32 @@ ratios and the bound, the options; and the simulator's explicit ``timeline`` opt
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from fakes import load_script
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import compare_lockstep as cl  # noqa: E402
-
-from bpe_quadrotor_ros.analysis.simulate import sim_agents  # noqa: E402
-from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
-from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
-from bpe_quadrotor_ros.errors import InputError  # noqa: E402
-from bpe_quadrotor_ros.flight.report import Recording, Track, compute_summary  # noqa: E402
-from bpe_quadrotor_ros.mock.model import MAX_RATE  # noqa: E402
-from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec  # noqa: E402
-from bpe_quadrotor_ros.sim.simulator import (  # noqa: E402
+from bpe_quadrotor_ros.analysis.simulate import sim_agents
+from bpe_quadrotor_ros.config.paths import resolve_config
+from bpe_quadrotor_ros.config.yaml_loader import load_config
+from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.flight.report import Recording, Track, compute_summary
+from bpe_quadrotor_ros.mock.model import MAX_RATE
+from bpe_quadrotor_ros.mock.vehicle_core import MocapParams, MockVehicleCore, VehicleSpec
+from bpe_quadrotor_ros.sim.simulator import (
     SimOptions,
     physics_grid,
     physics_stop_times,
     sampled_events,
     simulate,
 )
+
+pytestmark = pytest.mark.unit
+
+ROOT = Path(__file__).resolve().parents[1]
+cl = load_script(ROOT / "scripts" / "compare_lockstep.py")
 
 
 @pytest.fixture(scope="module")

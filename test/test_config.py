@@ -17,6 +17,8 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, LinearThrustCurve, QuadraticThrustCurve
 from bpe_quadrotor_ros.errors import ConfigError, TopologyError
 
+pytestmark = pytest.mark.unit
+
 SRC = "test.yaml"
 
 BASE: dict[str, Any] = {

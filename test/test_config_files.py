@@ -14,6 +14,8 @@ from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
 
+pytestmark = pytest.mark.unit
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"  # the source tree's files, not an installed copy
 SHIPPED = sorted(CONFIG_DIR.glob("*.yaml"))
 INT_KEYS = {"id", "neighbours", "seed"}  # the only keys whose numbers are integers

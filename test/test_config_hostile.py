@@ -28,11 +28,6 @@ SHIPPED = sorted(config_dir().glob("*.yaml"))
 BASE = (config_dir() / "paper_s1.yaml").read_text()
 
 
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
-
-
 def write(tmp_path: Path, text: str | bytes, name: str = "hostile.yaml") -> Path:
     p = tmp_path / name
     if isinstance(text, bytes):
@@ -68,30 +63,36 @@ def bomb(levels: int = 9, width: int = 9) -> str:
 # --------------------------------------------------------------------------------------------------------------
 # The file itself
 # --------------------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_binary_file_is_refused_with_the_file_name(tmp_path: Path) -> None:
     p = write(tmp_path, b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 4)
     refused(p, r"not a UTF-8 text file \(byte 0x89 at offset 0\)")
 
 
+@pytest.mark.unit
 def test_control_characters_are_malformed_yaml(tmp_path: Path) -> None:
     refused(write(tmp_path, "name: x\x00\x01\n"), r"malformed YAML")
 
 
+@pytest.mark.unit
 def test_oversized_file_is_refused_unread(tmp_path: Path) -> None:
     # the probe's 10 MB list under an unknown key: refused from its size, before any parsing
     p = write(tmp_path, BASE + "\nzzz: [" + "1, " * 3_500_000 + "1]\n")
     refused(p, rf"larger than {MAX_FILE_BYTES} bytes")
 
 
+@pytest.mark.unit
 def test_long_list_under_an_unknown_key_is_a_cheap_unknown_key_error(tmp_path: Path) -> None:
     msg = refused(write(tmp_path, BASE + "\nzzz: [" + "1, " * 40_000 + "1]\n"), r"hostile\.yaml: zzz: unknown key")
     assert "1, 1" not in msg
 
 
+@pytest.mark.unit
 def test_many_nodes_under_an_unknown_key_are_refused_by_size(tmp_path: Path) -> None:
     refused(write(tmp_path, BASE + "\nzzz: [" + "1," * 120_000 + "1]\n"), r"zzz: the document is too large")
 
 
+@pytest.mark.unit
 def test_huge_unknown_key_name_is_cut_in_the_message(tmp_path: Path) -> None:
     msg = refused(write(tmp_path, BASE + "\n" + "k" * 1000 + ": 1\n"), r"kkkk\.\.\.: unknown key")
     assert len(msg) < 400
@@ -109,6 +110,7 @@ BOMB_SITES: dict[str, Callable[[str], str]] = {
 }
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("key", list(BOMB_SITES))
 def test_alias_bomb_fails_fast_naming_the_key(tmp_path: Path, key: str) -> None:
     p = write(tmp_path, BOMB_SITES[key](bomb()))
@@ -123,37 +125,44 @@ def test_alias_bomb_fails_fast_naming_the_key(tmp_path: Path, key: str) -> None:
     assert peak < 50e6, f"peak {peak / 1e6:.1f} MB"  # the expansion (9**9 strings) is never built
 
 
+@pytest.mark.unit
 def test_moderate_alias_reuse_is_fine(tmp_path: Path) -> None:
     # example_custom.yaml reuses a trajectory block by alias: aliases as such are allowed
     assert "*leader" in (config_dir() / "example_custom.yaml").read_text()
     load_config(config_dir() / "example_custom.yaml")
 
 
+@pytest.mark.unit
 def test_recursive_alias_is_refused(tmp_path: Path) -> None:
     refused(write(tmp_path, replaced("name: paper_s1", "name: &r [*r]")), r"name\[0\]: recursive alias")
 
 
+@pytest.mark.unit
 def test_deep_nesting_is_refused(tmp_path: Path) -> None:
     deep = "[" * 200 + "]" * 200
     refused(write(tmp_path, replaced("name: paper_s1", f"name: {deep}")), r"name(\[0\])+: nested deeper than|malformed")
 
 
+@pytest.mark.unit
 def test_long_scalar_is_refused_naming_the_key(tmp_path: Path) -> None:
     refused(write(tmp_path, replaced("name: paper_s1", "name: " + "x" * 20_000)), r"name: value at line \d+ is 20000")
 
 
+@pytest.mark.unit
 def test_large_value_is_cut_to_80_characters_in_the_message(tmp_path: Path) -> None:
     value = "[" + ", ".join(["a" * 50] * 500) + "]"
     msg = refused(write(tmp_path, replaced("name: paper_s1", f"name: {value}")), r"hostile\.yaml: name: expected a str")
     assert len(msg) < 200, msg
 
 
+@pytest.mark.unit
 def test_messages_from_the_trajectory_helpers_are_cut_too(tmp_path: Path) -> None:
     value = "[" + ", ".join(["a" * 50] * 500) + "]"
     msg = refused(write(tmp_path, replaced("scenario: paper_s1", f"scenario: {value}")), r"trajectory\.scenario")
     assert len(msg) <= 400, msg
 
 
+@pytest.mark.unit
 def test_short_is_bounded_and_cheap() -> None:
     nested: list[Any] = ["lol"] * 10
     for _ in range(8):
@@ -166,23 +175,27 @@ def test_short_is_bounded_and_cheap() -> None:
 # --------------------------------------------------------------------------------------------------------------
 # Numbers: sizes, ranges, seed
 # --------------------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_huge_duration_is_refused_with_its_range(tmp_path: Path) -> None:
     for spelling in ("1.0e7", "1.0e+7", "10000000.0"):
         p = write(tmp_path, replaced("duration_s: 82.0", f"duration_s: {spelling}"))
         refused(p, r"mission\.duration_s: must be <= 86400 \(range \(0, 86400\] s\), got 1e\+07")
 
 
+@pytest.mark.unit
 def test_exponent_without_sign_or_dot_reads_as_a_float(tmp_path: Path) -> None:
     # YAML 1.1 makes "1e-3" / "1.0e7" strings ("expected a number, got str"); the loader reads them as floats
     cfg = load_config(write(tmp_path, replaced("duration_s: 82.0", "duration_s: 8.2e1")))
     assert cfg.mission.duration_s == 82.0
 
 
+@pytest.mark.unit
 def test_tiny_dt_is_refused(tmp_path: Path) -> None:
     for spelling in ("1e-300", "1.0e-300"):
         refused(write(tmp_path, replaced("dt: 0.1", f"dt: {spelling}")), r"sim\.dt: must be >= 1e-05 \(range")
 
 
+@pytest.mark.unit
 def test_huge_seed_is_refused_without_converting_it(tmp_path: Path) -> None:
     refused(write(tmp_path, replaced("seed: 0", "seed: " + "9" * 5000)), r"sim\.seed: integer at line \d+ has 5000")
     refused(write(tmp_path, replaced("seed: 0", f"seed: {2**64}")), r"sim\.seed: must be >= 0 and <= 2\*\*63 - 1")
@@ -200,11 +213,13 @@ RANGES = [
 ]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(("old", "new", "pattern"), RANGES, ids=[r[0].split(":")[0] for r in RANGES])
 def test_every_rate_duration_and_step_has_a_range(tmp_path: Path, old: str, new: str, pattern: str) -> None:
     refused(write(tmp_path, replaced(old, new)), pattern)
 
 
+@pytest.mark.unit
 def test_staleness_and_hold_have_ranges(tmp_path: Path) -> None:
     refused(write(tmp_path, replaced("staleness_s: 0.3", "staleness_s: 1.0e6")), r"safety\.staleness_s: must be <= 60")
     refused(
@@ -213,6 +228,7 @@ def test_staleness_and_hold_have_ranges(tmp_path: Path) -> None:
     )
 
 
+@pytest.mark.unit
 def test_agent_count_is_bounded(tmp_path: Path) -> None:
     agents = "agents:\n" + "".join(f"  - {{id: {k}, role: follower, neighbours: [1]}}\n" for k in range(1, 300))
     lines = BASE.splitlines()
@@ -225,6 +241,7 @@ def test_agent_count_is_bounded(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------------------------------------------
 # Duplicate keys, at any level
 # --------------------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_duplicate_section_names_both_lines(tmp_path: Path) -> None:
     first = next(k for k, line in enumerate(BASE.splitlines(), 1) if line.startswith("safety:"))
     second = len(BASE.splitlines()) + 2
@@ -232,25 +249,30 @@ def test_duplicate_section_names_both_lines(tmp_path: Path) -> None:
     refused(p, rf"hostile\.yaml: safety: duplicate key at line {second}, column 1 \(first at line {first}, column 1\)")
 
 
+@pytest.mark.unit
 def test_duplicate_nested_key_names_the_path(tmp_path: Path) -> None:
     p = write(tmp_path, replaced("control_hz: 100.0,", "control_hz: 100.0, control_hz: 5.0,"))
     refused(p, r"rates\.control_hz: duplicate key at line (\d+), column \d+ \(first at line \1, column \d+\)")
 
 
+@pytest.mark.unit
 def test_duplicate_key_in_an_agent(tmp_path: Path) -> None:
     refused(write(tmp_path, replaced("{id: 2,", "{id: 2, id: 3,")), r"agents\[1\]\.id: duplicate key")
 
 
+@pytest.mark.unit
 def test_duplicate_key_in_block_style(tmp_path: Path) -> None:
     text = "name: a\nmission:\n  duration_s: 10.0\n  rms_window_start_s: 1.0\n  duration_s: 20.0\n"
     refused(write(tmp_path, text), r"mission\.duration_s: duplicate key at line 5, column 3 \(first at line 3")
 
 
+@pytest.mark.unit
 def test_equal_keys_written_differently_are_duplicates(tmp_path: Path) -> None:
     text = "name: a\ntrajectory: {agents: {1: {type: static, point: [0, 0, 0]}, 0x1: {type: static}}}\n"
     refused(write(tmp_path, text), r"duplicate key 1 \(line 2, first at line 2\)")
 
 
+@pytest.mark.unit
 def test_merge_keys_may_be_overridden(tmp_path: Path) -> None:
     text = replaced("rates: {control_hz: 100.0, mocap_hz: 100.0}", "rates: {<<: {control_hz: 50.0}, control_hz: 100.0}")
     assert load_config(write(tmp_path, text)).rates.control_hz == 100.0
@@ -259,6 +281,7 @@ def test_merge_keys_may_be_overridden(tmp_path: Path) -> None:
 # --------------------------------------------------------------------------------------------------------------
 # The executables: one line, exit code 2
 # --------------------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_simulate_bad_file_is_one_line_rc_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for text in (b"\xff\xfe\x00binary", replaced("dt: 0.1", "dt: 1e-300").encode()):
         p = write(tmp_path, text)
@@ -267,6 +290,7 @@ def test_simulate_bad_file_is_one_line_rc_2(tmp_path: Path, capsys: pytest.Captu
         assert err.startswith(f"simulate: error: {p}: ") and "\n" not in err, err
 
 
+@pytest.mark.unit
 def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     args = [str(config_dir() / "paper_s1.yaml"), "--out", str(tmp_path / "out"), "--quiet", "--no-plots"]
     assert simulate_cli.main([*args, "--dt", "1e-5"]) == 2
@@ -275,6 +299,7 @@ def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.Capt
     assert "--duration must be in" in capsys.readouterr().err
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(
     ("module", "params", "pattern"),
     [
@@ -284,11 +309,11 @@ def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.Capt
         ("mock_fleet", ["ids:=[1]", "mavlink_port_offset:=-5"], "mavlink_port_offset: must be >= 0"),
     ],
 )
-def test_mock_bad_parameters_are_one_line_rc_2(module: str, params: list[str], pattern: str) -> None:
+def test_mock_bad_parameters_are_one_line_rc_2(module: str, params: list[str], pattern: str, ros_domain: int) -> None:
     argv = [sys.executable, "-m", EXECUTABLE_MODULES[module], "--ros-args"]
     for p in params:
         argv += ["-p", p]
-    env = {**os.environ, "ROS_DOMAIN_ID": "68"}
+    env = {**os.environ, "ROS_DOMAIN_ID": str(ros_domain)}
     r = subprocess.run(argv, capture_output=True, text=True, timeout=60, env=env, check=False)
     assert r.returncode == 2, (r.returncode, r.stderr)
     lines = r.stderr.strip().splitlines()
@@ -350,6 +375,8 @@ def _mutate_text(text: str, rng: np.random.Generator) -> bytes:
     return bytes(raw)
 
 
+@pytest.mark.slow
+@pytest.mark.unit
 def test_fuzzed_shipped_configs_are_valid_or_config_errors(tmp_path: Path, rng: np.random.Generator) -> None:
     originals = [(p, p.read_text()) for p in SHIPPED]
     outcomes = {"valid": 0, "refused": 0}

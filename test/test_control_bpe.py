@@ -16,6 +16,8 @@ from bpe_quadrotor_ros.control.trajectory import FormationTrajectory, LinearMoti
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
+pytestmark = pytest.mark.unit
+
 MASS = 0.42
 GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
 S2_NEIGHBOURS = {2: (1,), 3: (2,), 4: (3,)}

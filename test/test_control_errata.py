@@ -20,15 +20,12 @@ from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
+pytestmark = pytest.mark.unit
+
 MASS = 0.42
 SIM_GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
 
 BearingFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def printed_bearing_terms(

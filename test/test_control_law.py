@@ -19,15 +19,12 @@ from bpe_quadrotor_ros.control.params import CollisionParams, Gains, Limits
 from bpe_quadrotor_ros.control.validate import check_array, check_floats
 from bpe_quadrotor_ros.errors import InputError
 
+pytestmark = pytest.mark.unit
+
 MASS = 0.42
 SIM_GAINS = Gains(kp=1.9, kd=3.0, n=20.0, ko=0.0, k_yaw=1.0)
 COLL = CollisionParams()
 LIMITS = Limits()
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def unit_rows(rng: np.random.Generator, k: int) -> np.ndarray:

@@ -13,6 +13,8 @@ from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.mock.model import MockModelParams
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -72,6 +74,7 @@ def test_the_last_row_is_simulate_like_mock(eb: ModuleType, cfg) -> None:  # typ
     assert options_for(cfg, args).dt == 0.002  # an explicit option still wins
 
 
+@pytest.mark.slow
 def test_table_of_a_short_budget(eb: ModuleType, cfg) -> None:  # type: ignore[no-untyped-def]
     rows = eb.run_rows(cfg, eb.ladder(cfg, 8.0), 4.0)
     assert len(rows) == 11 and all(set(r.rms) == {2, 3} for r in rows)

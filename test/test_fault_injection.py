@@ -8,6 +8,8 @@ from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mock.fleet_node import parse_refuse_modes
 from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 
+pytestmark = pytest.mark.unit
+
 
 def test_refuse_modes_are_parsed_per_vehicle() -> None:
     assert parse_refuse_modes("") == ()

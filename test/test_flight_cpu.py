@@ -20,6 +20,8 @@ from bpe_quadrotor_ros.flight.cpu import (
     process_times,
 )
 
+pytestmark = pytest.mark.process
+
 # Field 2 (comm) with spaces and parentheses; utime 250, stime 50, cutime 7000, cstime 9000 (children: not ours),
 # starttime 98765.
 FAKE_STAT = ("4242 (fly (runner) x) ) S 1 4242 4242 0 -1 4194304 100 0 0 0 250 50 7000 9000 20 0 3 0 98765 "

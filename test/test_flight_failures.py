@@ -28,7 +28,7 @@ per controller; the vehicles in one mock_fleet, which owns the time):
 The wall-clock timing of the same reactions stays covered by test_flight_formation.py's real-time fault flight
 (staleness of a stopped mock and a killed controller, on the wall clock).
 
-ROS_DOMAIN_ID 85-89, 78, 75 and 79, MAVLink port offsets 4500-4950 (this suite's ranges).
+Each flight on its own ROS domain and MAVLink port offset, leased for the flight (conftest, harness.Allocator).
 """
 
 from __future__ import annotations
@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fakes import LOG_LINE, wait_while_alive
+from harness import Allocator
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -52,8 +53,10 @@ from bpe_quadrotor_ros.flight.fly_cli import child_environment, lockstep_result
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LaunchPlan, ProcessSpec, plan_formation
 from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 from bpe_quadrotor_ros.flight.report import Recording, read_recording
-from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.flight.runner import ProcessGroup, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+pytestmark = pytest.mark.flight
 
 pytest.importorskip("bpe_quadrotor_ros.mock.vehicle_node")
 
@@ -71,13 +74,6 @@ SCENARIOS: dict[str, tuple[int, dict[str, Any]]] = {
     "leader_offboard_refused": (1, {"fault_refuse_modes": "1:OFFBOARD"}),
 }
 KILLED = ("leader_killed", "follower2_killed")  # the scenarios whose victim is SIGKILLed (a lockstep fault)
-# (scenario, layout) -> (ROS_DOMAIN_ID, port offset)
-ISOLATION = {
-    ("leader_killed", "fleet"): (85, 4500), ("follower2_killed", "fleet"): (86, 4600),
-    ("leader_offboard_refused", "fleet"): (87, 4700), ("leader_killed", "per-vehicle"): (88, 4800),
-    ("follower2_killed", "per-vehicle"): (89, 4900), ("leader_offboard_refused", "per-vehicle"): (78, 4550),
-    ("follower2_stopped", "fleet"): (75, 4650), ("follower2_stopped", "per-vehicle"): (79, 4750),
-}
 
 
 def split_out(plan: LaunchPlan, vid: int, role: str) -> LaunchPlan:
@@ -126,12 +122,11 @@ class Flight:
         return [(t, str(s.get("phase"))) for t, s in self.rec.states.get(k, [])]
 
 
-def _fly(scenario: str, layout: str, out: Path) -> Flight:
-    domain, offset = ISOLATION[(scenario, layout)]
+def _fly(scenario: str, layout: str, out: Path, alloc: Allocator) -> Flight:
     alone, mock_params = SCENARIOS[scenario]
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
-    reserve_isolation(cfg.n, domain, offset).release()  # only the port check: the ids are this suite's own
+    domain, offset = alloc.domain(), alloc.port_offset(cfg.n)
     mock = {**mock_params, "lockstep_timeout_s": LOCKSTEP_TIMEOUT_S}
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=DURATION_S,
                           mock_parameters={k: mock for k in (1, 2, 3)}, layout=layout, clock="lockstep")
@@ -183,7 +178,8 @@ def _fly(scenario: str, layout: str, out: Path) -> Flight:
                 ids=lambda p: f"{p[0]}-{p[1]}")
 def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     scenario, layout = request.param
-    yield _fly(scenario, layout, tmp_path_factory.mktemp(f"{scenario}_{layout}"))
+    with Allocator() as lease:  # the flight's domain and ports, given back when its tests are done
+        yield _fly(scenario, layout, tmp_path_factory.mktemp(f"{scenario}_{layout}"), lease)
 
 
 def _left_formation_at(f: Flight, k: int) -> float:

@@ -25,7 +25,7 @@ assertions on it (module-scoped fixtures):
         land-all the leader announces when its own data goes stale, whichever comes first; nothing crashes;
     (c) vehicle 3, no longer commanded, ends in RTL (the mock's PX4 default), HOLD or LAND through the offboard-loss
         failsafe (COM_OF_LOSS_T 1 s).
-ROS_DOMAIN_ID 81-84, MAVLink port offsets 4100-4400 (this suite's ranges).
+Each flight on its own leased ROS domain and MAVLink port offset (conftest's module_alloc).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from typing import Any
 
 import pytest
 from fakes import log_events, wait_while_alive
+from harness import Allocator
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -49,8 +50,10 @@ from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import LaunchPlan, plan_formation
 from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 from bpe_quadrotor_ros.flight.report import read_recording, write_report
-from bpe_quadrotor_ros.flight.runner import FlightResult, ProcessGroup, reserve_isolation, run_flight, wait_for_ports
+from bpe_quadrotor_ros.flight.runner import FlightResult, ProcessGroup, run_flight, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+pytestmark = pytest.mark.flight
 
 pytest.importorskip("bpe_quadrotor_ros.mock.vehicle_node")
 
@@ -70,29 +73,30 @@ class Flight:
     extra: dict[str, Any] | None = None
 
 
-def _plan(domain: int, offset: int, duration: float, layout: str, clock: str = "real") -> tuple[LaunchPlan, Any]:
+def _plan(alloc: Allocator, duration: float, layout: str, clock: str = "real") -> tuple[LaunchPlan, Any]:
+    """The flight's plan on a domain and a port offset leased from ``alloc``."""
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
-    iso = reserve_isolation(cfg.n, domain, offset)
-    iso.release()  # only the port check: the ids are this suite's own
+    domain, offset = alloc.domain(), alloc.port_offset(cfg.n)
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=duration,
                           mock_parameters={k: NOISE for k in (1, 2, 3)}, layout=layout, clock=clock)
     return plan, cfg
 
 
-# (layout, clock, processes keeping a core busy meanwhile, domain id, port offset)
+# (layout, clock, processes keeping a core busy meanwhile)
 A_FLIGHTS = {
-    "fleet-lockstep": ("fleet", "lockstep", 0, 81, 4100),
-    "per-vehicle-lockstep": ("per-vehicle", "lockstep", 0, 83, 4300),
-    "fleet-real-time-one-core-busy": ("fleet", "real", 1, 84, 4400),
+    "fleet-lockstep": ("fleet", "lockstep", 0),
+    "per-vehicle-lockstep": ("per-vehicle", "lockstep", 0),
+    "fleet-real-time-one-core-busy": ("fleet", "real", 1),
 }
 
 
 @pytest.fixture(scope="module", params=list(A_FLIGHTS))
-def converged(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
-    layout, clock, busy, domain, offset = A_FLIGHTS[request.param]
+def converged(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
+              module_alloc: Allocator) -> Iterator[Flight]:
+    layout, clock, busy = A_FLIGHTS[request.param]
     out = tmp_path_factory.mktemp(f"flight_a_{request.param}")
-    plan, cfg = _plan(domain, offset, DURATION_A, layout, clock)
+    plan, cfg = _plan(module_alloc, DURATION_A, layout, clock)
     flight = Flight(out, plan, cfg)
     monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
     lines: list[str] = []
@@ -141,16 +145,16 @@ def test_a_recording_is_complete(converged: Flight) -> None:
 
 
 @pytest.fixture(scope="module")
-def faults(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+def faults(tmp_path_factory: pytest.TempPathFactory, module_alloc: Allocator) -> Iterator[Flight]:
     out = tmp_path_factory.mktemp("flight_bc")
-    plan, cfg = _plan(82, 4200, 30.0, "per-vehicle")  # faults hit one process per node
+    plan, cfg = _plan(module_alloc, 30.0, "per-vehicle")  # faults hit one process per node
     flight = Flight(out, plan, cfg, extra={})
     env = plan.environment(child_environment())
     monitor = FlightMonitor(out / "flight.mcap", plan.vehicle_ids, plan.domain_id)
     try:
         with ProcessGroup(out / "logs") as group:
-            mocks = [(group.start(s.name, s.command(sys.executable), env), sitl_ports(s.vehicle_id, 4200)[0])
-                     for s in plan.mocks]
+            mocks = [(group.start(s.name, s.command(sys.executable), env),
+                      sitl_ports(s.vehicle_id, plan.port_offset)[0]) for s in plan.mocks]
             wait_for_ports(group, mocks, 20.0)
             for s in plan.controllers:
                 group.start(s.name, s.command(sys.executable), env)

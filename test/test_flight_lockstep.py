@@ -13,8 +13,8 @@ on the busy loop), when ``taskset`` and core 0 are available. Asserted:
 - failure propagation (vehicle 2's PX4 refuses OFFBOARD, ``fault_refuse_modes``), flown the same two ways: the same
   phase changes at the same simulated times (2 SAFE_HOLD, 3 leaves the formation, the leader flies on to DONE).
 
-ROS_DOMAIN_ID 70-71, MAVLink port offsets 7000-7100 (this suite's ranges). The real-time flight tests stay as
-they are (test_flight_formation.py keeps the timing path honest).
+Each flight on a ROS domain and MAVLink port offset leased for it (harness.Allocator). The real-time flight tests
+stay as they are (test_flight_formation.py keeps the timing path honest).
 """
 
 from __future__ import annotations
@@ -30,8 +30,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from harness import Allocator
 
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
+
+pytestmark = pytest.mark.flight
 
 pytest.importorskip("rosgraph_msgs.msg")
 
@@ -44,9 +47,16 @@ def _can_squeeze() -> bool:
     return shutil.which("taskset") is not None and 0 in os.sched_getaffinity(0)
 
 
-def _fly(out: Path, domain: int, offset: int, squeeze: bool, extra: Sequence[str] = (), code: int = 0,
+def _fly(out: Path, squeeze: bool, extra: Sequence[str] = (), code: int = 0,
          duration: float = DURATION) -> dict[str, Any]:
-    """One lockstep flight through the CLI; its summary.json. Every process started here is ended here."""
+    """One lockstep flight through the CLI, on a domain and port offset leased for it; its summary.json. Every
+    process started here is ended here."""
+    with Allocator() as lease:
+        return _fly_on(out, lease.domain(), lease.port_offset(3), squeeze, extra, code, duration)
+
+
+def _fly_on(out: Path, domain: int, offset: int, squeeze: bool, extra: Sequence[str], code: int,
+            duration: float) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration", str(duration),
            "--out", str(out), "--clock", "lockstep", "--domain-id", str(domain), "--port-offset", str(offset),
            "--no-plots", *extra]
@@ -78,8 +88,8 @@ def _fly(out: Path, domain: int, offset: int, squeeze: bool, extra: Sequence[str
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, Any], dict[str, Any]]]:
     base = tmp_path_factory.mktemp("lockstep")
-    idle = _fly(base / "idle", 70, 7000, squeeze=False)
-    loaded = _fly(base / "loaded", 71, 7100, squeeze=_can_squeeze())
+    idle = _fly(base / "idle", squeeze=False)
+    loaded = _fly(base / "loaded", squeeze=_can_squeeze())
     yield idle, loaded
 
 
@@ -112,8 +122,8 @@ def refused(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str
     """Failure propagation in lockstep: vehicle 2's PX4 refuses OFFBOARD at the start (fault_refuse_modes)."""
     base = tmp_path_factory.mktemp("lockstep_refused")
     extra = ["--mock-param", "all:fault_refuse_modes=2:OFFBOARD"]
-    idle = _fly(base / "idle", 70, 7000, squeeze=False, extra=extra, code=1, duration=8.0)
-    loaded = _fly(base / "loaded", 71, 7100, squeeze=_can_squeeze(), extra=extra, code=1, duration=8.0)
+    idle = _fly(base / "idle", squeeze=False, extra=extra, code=1, duration=8.0)
+    loaded = _fly(base / "loaded", squeeze=_can_squeeze(), extra=extra, code=1, duration=8.0)
     yield idle, loaded
 
 

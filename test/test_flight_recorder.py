@@ -1,8 +1,8 @@
-"""recorder: MCAP recording over real DDS (in-process, ROS_DOMAIN_ID 65), read back with the ROS 2 decoder."""
+"""recorder: MCAP recording over real DDS (in-process, a leased ROS domain per test), read back with the ROS 2
+decoder."""
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,8 +33,8 @@ from bpe_quadrotor_ros.flight.recorder import (
 from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
-DOMAIN = 65
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rclpy.init, keeps DDS on this host
+pytestmark = pytest.mark.ros
+
 
 
 def _read(path: Path) -> dict[str, list[tuple[object, int, int]]]:
@@ -48,10 +48,11 @@ def _read(path: Path) -> dict[str, list[tuple[object, int, int]]]:
 
 
 @pytest.fixture()
-def fake_vehicle() -> Iterator[tuple[Node, SingleThreadedExecutor]]:
-    """A node in its own context on DOMAIN, spun by the test (spin_once), playing the vehicles' side."""
+def fake_vehicle(ros_domain: int) -> Iterator[tuple[Node, SingleThreadedExecutor]]:
+    """A node in its own context on the test's domain (localhost discovery: conftest), spun by the test
+    (spin_once), playing the vehicles' side."""
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=DOMAIN)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     node = rclpy.create_node("fake_vehicle", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
@@ -138,13 +139,13 @@ def test_recorder_logs_receive_times_not_poll_times(tmp_path: Path,
 
 
 def test_monitor_records_known_and_discovered_topics_and_lands(
-        tmp_path: Path, fake_vehicle: tuple[Node, SingleThreadedExecutor]) -> None:
+        tmp_path: Path, fake_vehicle: tuple[Node, SingleThreadedExecutor], ros_domain: int) -> None:
     node, ex = fake_vehicle
     out = tmp_path / "flight.mcap"
     # Published before the monitor exists: recorded only if the discovered subscription mirrors the latching.
     start_pub = node.create_publisher(Time, "/formation/start", LATCHED_QOS)
     start_pub.publish(Time(sec=1234, nanosec=5))
-    monitor = FlightMonitor(out, [1], DOMAIN, metadata={"config": "x.yaml"})
+    monitor = FlightMonitor(out, [1], ros_domain, metadata={"config": "x.yaml"})
     try:
         assert monitor.node.executor is None  # polled by its own thread: no executor wakes per message
         got_land: list[object] = []

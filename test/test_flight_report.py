@@ -20,6 +20,8 @@ from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
 from bpe_quadrotor_ros.ros.io import fill_pose, sec_to_stamp
 
+pytestmark = pytest.mark.ros
+
 T0 = 1_700_000_000.0  # formation start [s, UNIX]
 DURATION = 8.0
 FIELDS = ["t", "t_formation", "u_c_x", "u_c_y", "u_c_z", "min_distance", "late", "tick_period_s", "newest_pose_age_s"]
@@ -171,11 +173,6 @@ def test_no_start_is_reported(tmp_path: Path) -> None:
     s = compute_summary(read_recording(tmp_path / "empty.mcap"), cfg, duration_s=5.0)
     assert "never started" in s["error"]
     assert s["followers"]["2"]["final_position_error_m"] is None
-
-
-@pytest.fixture()
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def test_grid_lateness_counts_late_ticks_once(rng: np.random.Generator) -> None:

@@ -1,7 +1,7 @@
 """The ``formation`` process: several agent nodes in one process, one control timer, ROS parameter rules.
 
-In-process with fake vehicle links (ROS_DOMAIN_ID 76), and as a subprocess for start-up errors and SIGTERM
-(ROS_DOMAIN_ID 77, MAVLink port offset 3300: nothing answers, the nodes wait for a heartbeat).
+In-process with fake vehicle links, and as a subprocess for start-up errors and SIGTERM (nothing answers on its
+MAVLink ports, the nodes wait for a heartbeat); each test on a leased ROS domain and port offset (conftest).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 import pytest
 import rclpy
 from fakes import FakeLink, sigterm_once_up
+from harness import Reaper
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import String
@@ -32,13 +33,12 @@ from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
 from bpe_quadrotor_ros.supervision.mission import Command, Phase
 
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 76
 
 
-def _context(monkeypatch: pytest.MonkeyPatch, args: list[str]) -> Context:
+def _context(monkeypatch: pytest.MonkeyPatch, domain: int, args: list[str]) -> Context:
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["formation", "--ros-args", *args])
+    rclpy.init(context=context, domain_id=domain, args=["formation", "--ros-args", *args])
     return context
 
 
@@ -56,11 +56,13 @@ def _factory(fakes: dict[int, FakeLink]):  # type: ignore[no-untyped-def]
 
 
 @pytest.fixture
-def host(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink]) -> Iterator[FormationHost]:
+def host(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink],
+         ros_domain: int) -> Iterator[FormationHost]:
     per_node = tmp_path / "per_node.yaml"
     per_node.write_text("follower_3:\n  ros__parameters:\n    kp: 0.5\n    staleness_s: 0.4\n")
-    ctx = _context(monkeypatch, ["-p", "config_file:=paper_flight", "-p", "duration_s:=7.0",
-                                 "-p", "mavlink_port_offset:=3300", "--params-file", str(per_node)])
+    # 3300: a parameter value to see in every node; the fake links open no port
+    ctx = _context(monkeypatch, ros_domain, ["-p", "config_file:=paper_flight", "-p", "duration_s:=7.0",
+                                             "-p", "mavlink_port_offset:=3300", "--params-file", str(per_node)])
     h = FormationHost(ctx, _factory(fakes))
     yield h
     h.close_agents()
@@ -68,6 +70,7 @@ def host(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeL
     rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
 def test_one_node_per_vehicle_with_global_and_per_node_parameters(host: FormationHost,
                                                                   fakes: dict[int, FakeLink]) -> None:
     names = [a.get_name() for a in host.agents]
@@ -82,6 +85,7 @@ def test_one_node_per_vehicle_with_global_and_per_node_parameters(host: Formatio
     assert sorted(fakes) == [1, 2, 3] and all(f.started for f in fakes.values())  # one link per vehicle
 
 
+@pytest.mark.ros
 def test_one_timer_ticks_every_vehicle(host: FormationHost) -> None:
     executor = SingleThreadedExecutor(context=host.context)
     for node in (host, *host.agents):
@@ -96,6 +100,7 @@ def test_one_timer_ticks_every_vehicle(host: FormationHost) -> None:
     executor.shutdown()
 
 
+@pytest.mark.ros
 def test_shutdown_holds_every_vehicle_that_may_be_in_offboard_and_closes_every_link(
     host: FormationHost, fakes: dict[int, FakeLink]
 ) -> None:
@@ -120,13 +125,14 @@ def test_shutdown_holds_every_vehicle_that_may_be_in_offboard_and_closes_every_l
     assert fakes[1].setpoints and all(not w.any() for _, w, _ in fakes[1].setpoints)
 
 
-def _host_with_a_dead_link(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink],
-                           dead: int) -> tuple[FormationHost, Any, PolledSubscription[Any], SingleThreadedExecutor]:
+def _host_with_a_dead_link(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink], dead: int, domain: int,
+) -> tuple[FormationHost, Any, PolledSubscription[Any], SingleThreadedExecutor]:
     """A host whose vehicle ``dead`` never gets a heartbeat: its mission gives up (link_timeout_s 0.3 s)."""
     per_node = tmp_path / "per_node.yaml"
     role = "leader" if dead == 1 else "follower"
     per_node.write_text(f"{role}_{dead}:\n  ros__parameters:\n    link_timeout_s: 0.3\n")
-    ctx = _context(monkeypatch, ["--params-file", str(per_node)])
+    ctx = _context(monkeypatch, domain, ["--params-file", str(per_node)])
     factory = _factory(fakes)
 
     def with_dead(params, agent, log):  # type: ignore[no-untyped-def]
@@ -149,13 +155,14 @@ def _spin(executor: SingleThreadedExecutor, seconds: float, cond: Any = lambda: 
         executor.spin_once(timeout_sec=0.05)
 
 
+@pytest.mark.ros
 def test_a_follower_that_fails_before_the_start_lands_the_formation(
-        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink]) -> None:
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path, fakes: dict[int, FakeLink], ros_domain: int) -> None:
     """Follower 3 fails on the ground (its link never comes up): the formation needs every vehicle ready, so the
     leader announces land-all naming it, as across processes (nobody hovers until the start timeout). After the
     start a failed follower that nobody senses disturbs nobody: test_flight_failures (follower2_killed) and
     test_health show that side."""
-    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=3)
+    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=3, domain=ros_domain)
     try:
         _spin(executor, 10.0, lambda: land.poll(time.time()))
         assert h.agents[2].mission.phase == Phase.FAILED
@@ -167,9 +174,10 @@ def test_a_follower_that_fails_before_the_start_lands_the_formation(
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
 def test_a_failed_leader_lands_everyone(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
-                                        fakes: dict[int, FakeLink]) -> None:
-    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=1)
+                                        fakes: dict[int, FakeLink], ros_domain: int) -> None:
+    h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=1, domain=ros_domain)
     try:
         _spin(executor, 10.0, lambda: land.poll(time.time()))
         assert land.message is not None and land.message.data.startswith("leader failed"), land.message
@@ -183,11 +191,12 @@ def test_a_failed_leader_lands_everyone(monkeypatch: pytest.MonkeyPatch, tmp_pat
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
 def test_bad_ids_and_unknown_parameters_are_refused(monkeypatch: pytest.MonkeyPatch,
-                                                    fakes: dict[int, FakeLink]) -> None:
+                                                    fakes: dict[int, FakeLink], ros_domain: int) -> None:
     for args, match in ((["-p", "ids:=[2, 9]"], "ids"), (["-p", "ids:=[2, 2]"], "ids"),
                         (["-p", "kpp:=1.0"], "kpp")):
-        ctx = _context(monkeypatch, args)
+        ctx = _context(monkeypatch, ros_domain, args)
         try:
             with pytest.raises(ConfigError, match=match):
                 FormationHost(ctx, _factory(fakes))
@@ -195,8 +204,10 @@ def test_bad_ids_and_unknown_parameters_are_refused(monkeypatch: pytest.MonkeyPa
             rclpy.try_shutdown(context=ctx)
 
 
-def test_ids_selects_the_vehicles(monkeypatch: pytest.MonkeyPatch, fakes: dict[int, FakeLink]) -> None:
-    ctx = _context(monkeypatch, ["-p", "ids:=[3, 2]"])
+@pytest.mark.ros
+def test_ids_selects_the_vehicles(monkeypatch: pytest.MonkeyPatch, fakes: dict[int, FakeLink],
+                                  ros_domain: int) -> None:
+    ctx = _context(monkeypatch, ros_domain, ["-p", "ids:=[3, 2]"])
     try:
         h = FormationHost(ctx, _factory(fakes))
         assert [a.get_name() for a in h.agents] == ["follower_2", "follower_3"]
@@ -209,26 +220,30 @@ def test_ids_selects_the_vehicles(monkeypatch: pytest.MonkeyPatch, fakes: dict[i
 # ---------------------------------------------------------------------------------------------- subprocesses
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN_ID + 1), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
-def _argv(*params: str) -> list[str]:
+def _argv(offset: int, *params: str) -> list[str]:
     return [sys.executable, "-m", "bpe_quadrotor_ros.nodes.formation", "--ros-args",
-            "-p", "mavlink_port_offset:=3300", *params]
+            "-p", f"mavlink_port_offset:={offset}", *params]
 
 
-def test_bad_parameter_exits_2_with_one_line() -> None:
-    r = subprocess.run(_argv("-p", "ids:=[7]"), capture_output=True, text=True, timeout=30, env=_env(), cwd=REPO)
+@pytest.mark.process
+def test_bad_parameter_exits_2_with_one_line(ros_domain: int, port_offset: int) -> None:
+    r = subprocess.run(_argv(port_offset, "-p", "ids:=[7]"), capture_output=True, text=True, timeout=30,
+                       env=_env(ros_domain), cwd=REPO)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1, r.stderr
     assert "ids" in lines[0] and "paper_flight.yaml" in lines[0] and "Traceback" not in r.stderr
 
 
-def test_sigterm_stops_every_node_cleanly() -> None:
-    proc = subprocess.Popen(_argv(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=REPO)
+@pytest.mark.process
+def test_sigterm_stops_every_node_cleanly(ros_domain: int, port_offset: int, reaper: Reaper) -> None:
+    proc = reaper.add(subprocess.Popen(_argv(port_offset), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                       env=_env(ros_domain), cwd=REPO))
     code, head, err = sigterm_once_up(proc, "formation:")
     assert code == 0, head + err
     assert "stopped by signal SIGTERM" in err and "Traceback" not in err

@@ -42,6 +42,8 @@ from bpe_quadrotor_ros.mavlink.link import VehicleLink
 from bpe_quadrotor_ros.mock.autopilot import MockAutopilot
 from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 
+pytestmark = pytest.mark.unit
+
 SYSID = 3
 LINK = (SYSID, px4.MAV_COMP_ID_ONBOARD_COMPUTER)  # the vehicle link's ids (an onboard computer of system k)
 OTHERS = (1, 2, 4, 200, 254, 255, 0)  # other systems (0 and 255: broadcast / a GCS)
@@ -343,6 +345,7 @@ def link_hostile(rng: np.random.Generator) -> Any:
     return extreme_message(rng, cls, **fixed)
 
 
+@pytest.mark.slow
 def test_fuzz_vehicle_link() -> None:
     """VehicleLink.feed (codec, dispatch, LinkSession) with random, corrupted and extreme frames from the vehicle
     and from others; messages from other systems and junk change nothing; the link keeps taking the vehicle."""

@@ -19,7 +19,7 @@ message, valid JSON, keeps coming during and after the fuzz); no log holds a tra
 the mock never received a non-finite setpoint; and every vehicle ends safe: landed and disarmed after the land
 request, every controller exiting 0 or 1 (1: the safe path, which hostile motion capture may rightly cause).
 
-ROS_DOMAIN_ID 97, MAVLink port offset 6100 (this harness's ranges).
+The flight on a leased ROS domain and MAVLink port offset (conftest).
 """
 
 from __future__ import annotations
@@ -44,14 +44,12 @@ from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
-from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.flight.runner import ProcessGroup, wait_for_ports
 from bpe_quadrotor_ros.mavlink.codec import parse_datagram
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
 pytest.importorskip("bpe_quadrotor_ros.mock.fleet_node")
 
-DOMAIN_ID = 97
-PORT_OFFSET = 6100
 DURATION_S = 8.0  # formation phase [s]
 FUZZ_S = 2.0  # per phase (on the ground, then in the formation) [s]
 IDS = (1, 2, 3)
@@ -61,7 +59,7 @@ DOUBLES = tuple(FLOAT_EXTREMES) + (1e300, -1e300, 5e-324)
 class Hostile:
     """A node of this test in its own context: publishes hostile inputs and counts the vehicles' state messages."""
 
-    def __init__(self) -> None:
+    def __init__(self, domain: int, offset: int) -> None:
         import rclpy
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from rclpy.context import Context
@@ -71,8 +69,9 @@ class Hostile:
 
         from bpe_quadrotor_ros.ros import io as ros_io
 
+        self.offset = offset
         self.ctx = Context()
-        rclpy.init(context=self.ctx, domain_id=DOMAIN_ID, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("fuzz_hostile", context=self.ctx, start_parameter_services=False)
         self.PoseStamped, self.TwistStamped, self.String = PoseStamped, TwistStamped, String
         ids = (*IDS, 9)  # 9: a vehicle nobody flies
@@ -164,7 +163,7 @@ class Hostile:
                     continue  # the corruption left the vehicle's own frame whole
             else:
                 data = frame(link_hostile(rng), (int(pick(rng, [j for j in (*IDS, 0, 200, 255) if j != k])), 1))
-            self.udp.sendto(data, ("127.0.0.1", sitl_ports(k, PORT_OFFSET)[1]))
+            self.udp.sendto(data, ("127.0.0.1", sitl_ports(k, self.offset)[1]))
 
     def close(self) -> None:
         import rclpy
@@ -193,6 +192,7 @@ def _random_json(rng: np.random.Generator, depth: int = 0) -> Any:
     return {pick(rng, keys): _random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 6)))}
 
 
+@pytest.mark.unit
 def test_fuzz_state_parser() -> None:
     """health.parse_state (every node's reading of /vehicle{j}/state): random JSON documents, random text, deep
     nesting, extreme numbers. Only InputError or a well-typed PeerState may come out."""
@@ -224,6 +224,7 @@ def test_fuzz_state_parser() -> None:
         assert all(isinstance(f, str) and len(f) <= 200 for f in st.faults) and len(st.faults) <= 8
 
 
+@pytest.mark.ros
 def test_a_recording_with_junk_states_still_reads(tmp_path: Path) -> None:
     """The flight report reads every state message of a recording: junk and deeply nested JSON (published by anyone
     on the domain during the flight) are kept as raw text, never an exception that loses the report."""
@@ -243,6 +244,7 @@ def test_a_recording_with_junk_states_still_reads(tmp_path: Path) -> None:
     assert [s.get("phase") for _, s in rec.states[2]] == [None, None, "READY", None, None]
 
 
+@pytest.mark.unit
 def test_fuzz_mocap_conversions() -> None:
     """ros_io's pose, twist and bearing conversions (every motion-capture sample goes through them) with every
     extreme a float64 field can hold: they never raise, keep their shapes, and a quaternion that cannot be normalised
@@ -274,22 +276,21 @@ def test_fuzz_mocap_conversions() -> None:
         assert ros_io.bearing_to_ned(b).shape == (3,)
 
 
-def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path) -> None:
+@pytest.mark.flight
+def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path, ros_domain: int, port_offset: int) -> None:
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
-    iso = reserve_isolation(cfg.n, DOMAIN_ID, PORT_OFFSET)
-    iso.release()
-    plan = plan_formation(cfg, str(path), domain_id=DOMAIN_ID, port_offset=PORT_OFFSET, duration_s=DURATION_S)
+    plan = plan_formation(cfg, str(path), domain_id=ros_domain, port_offset=port_offset, duration_s=DURATION_S)
     env = plan.environment(child_environment())
     rng = case_rng("ros", 0)
-    hostile = Hostile()
+    hostile = Hostile(ros_domain, port_offset)
     codes: dict[str, int | None] = {}
     try:
         with ProcessGroup(tmp_path / "logs") as group:
             mocks = []
             for s in plan.mocks:
                 child = group.start(s.name, s.command(sys.executable), env)
-                mocks += [(child, sitl_ports(k, PORT_OFFSET)[0]) for k in s.vehicle_ids]
+                mocks += [(child, sitl_ports(k, port_offset)[0]) for k in s.vehicle_ids]
             wait_for_ports(group, mocks, 20.0)
             for s in plan.controllers:
                 group.start(s.name, s.command(sys.executable), env)

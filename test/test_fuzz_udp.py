@@ -7,7 +7,7 @@ the vehicle's state is what it was (disarmed, Hold, its parameters unchanged: no
 its log stays bounded (one line per kind of problem, not per message id), and it ends with exit code 0 on SIGTERM
 without a traceback. Seeded (``BPE_FUZZ_SEED``), about 3000 datagrams.
 
-ROS_DOMAIN_ID 97, MAVLink port offset 6330.
+A leased ROS domain and MAVLink port offset (conftest).
 """
 
 from __future__ import annotations
@@ -21,15 +21,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from fuzzgen import SEED, case_rng, cases, corrupt, frame, pick, random_bytes
+from harness import Reaper, wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 from test_fuzz_mavlink import SYSID, hostile_message, must_ignore
 
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.codec import parse_datagram
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
-OFFSET = 6330
 
 
 def _recv_until(sock: socket.socket, pred: Any, timeout_s: float) -> Any:
@@ -50,22 +53,23 @@ def _pid(msg: Any) -> bytes:
     return (pid.encode() if isinstance(pid, str) else bytes(pid)).rstrip(b"\x00")
 
 
-def test_fuzz_the_mock_process_over_udp(tmp_path: Path) -> None:
-    a_port, _ = px4.sitl_ports(SYSID, OFFSET)
-    env = dict(os.environ, ROS_DOMAIN_ID="97", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+def test_fuzz_the_mock_process_over_udp(tmp_path: Path, ros_domain: int, port_offset: int, reaper: Reaper) -> None:
+    a_port, _ = px4.sitl_ports(SYSID, port_offset)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     log = tmp_path / "mock.log"
     with open(log, "w") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
-                                 f"id:={SYSID}", "-p", f"mavlink_port_offset:={OFFSET}"], cwd=REPO, env=env,
-                                stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = reaper.add(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args",
+                                            "-p", f"id:={SYSID}", "-p", f"mavlink_port_offset:={port_offset}"],
+                                           cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT,
+                                           start_new_session=True))
     attackers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        deadline = time.monotonic() + 20.0
-        while "mock PX4 vehicle" not in log.read_text() and time.monotonic() < deadline:
-            assert proc.poll() is None, log.read_text()
-            time.sleep(0.05)
+        wait_for(lambda: proc.poll() is not None or "mock PX4 vehicle" in log.read_text(), 20.0,
+                 "the mock's start-up line", poll_s=0.05)
+        assert proc.poll() is None, log.read_text()
         for s in (*attackers, client):
             s.bind(("127.0.0.1", 0))
             s.settimeout(0.2)

@@ -12,12 +12,9 @@ import pytest
 
 from bpe_quadrotor_ros.control import geometry as geo
 
+pytestmark = pytest.mark.unit
+
 TOL = 1e-12
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def random_unit(rng: np.random.Generator) -> np.ndarray:

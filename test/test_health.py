@@ -20,6 +20,8 @@ from bpe_quadrotor_ros.supervision.health import (
     watched_ids,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def state(k: int, phase: str = "FORMATION", t: float = 10.0, healthy: bool = True, failed: bool = False,
           faults: tuple[str, ...] = (), armed: bool = True) -> PeerState:

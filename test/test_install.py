@@ -1,32 +1,58 @@
-"""After ``colcon build`` the executables exist where ``ros2 run`` looks, and run from there."""
+"""After ``colcon build`` the executables exist where ``ros2 run`` looks, and run from there: every node
+executable (``launch_plan.EXECUTABLE_MODULES``) and the ``simulate`` and ``fly`` commands, each started from the
+install folder with an argument that ends it at once (a bad parameter: exit 2 with one line; ``--help``)."""
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 from pathlib import Path
 
 import pytest
 
+from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES
+
 ROOT = Path(__file__).resolve().parents[1]
 LIB = ROOT / "install" / "bpe_quadrotor_ros" / "lib" / "bpe_quadrotor_ros"
 SHARE = ROOT / "install" / "bpe_quadrotor_ros" / "share"
-EXECUTABLES = ("follower", "leader", "mock_vehicle", "simulate", "fly")
+COMMANDS = ("simulate", "fly")  # console scripts that are no ROS node
+EXECUTABLES = (*EXECUTABLE_MODULES, *COMMANDS)
+NEEDS_ID = {"follower": 2, "leader": 1, "mock_vehicle": 1}  # the node executables that need a vehicle id first
 
-pytestmark = pytest.mark.skipif(
-    not LIB.is_dir() and not os.environ.get("CI"), reason="no colcon build here (scripts/setup.sh builds it)"
-)
+pytestmark = [
+    pytest.mark.process,
+    pytest.mark.skipif(not LIB.is_dir() and not os.environ.get("CI"),
+                       reason="no colcon build here (scripts/setup.sh builds it)"),
+]
 
 
-def _env() -> dict[str, str]:
+@pytest.fixture
+def env(ros_domain: int) -> dict[str, str]:
+    return _env(ros_domain)
+
+
+def _bad_parameter(name: str) -> list[str]:
+    """A good id (if the node needs one) and a port offset that every node refuses before it opens anything."""
+    ids = ["-p", f"id:={NEEDS_ID[name]}"] if name in NEEDS_ID else []
+    return ["--ros-args", *ids, "-p", "mavlink_port_offset:=-5"]
+
+
+def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
     # what `source install/setup.bash` sets for an ament_python package
     site = next((ROOT / "install" / "bpe_quadrotor_ros" / "lib").glob("python3*/site-packages"))
     env["PYTHONPATH"] = f"{site}{os.pathsep}{env.get('PYTHONPATH', '')}"
     env["AMENT_PREFIX_PATH"] = str(ROOT / "install" / "bpe_quadrotor_ros")
-    env["ROS_DOMAIN_ID"] = "98"
+    env["ROS_DOMAIN_ID"] = str(domain)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     return env
+
+
+def test_the_list_is_every_console_script() -> None:
+    text = (ROOT / "setup.py").read_text()
+    scripts = set(re.findall(r'^\s*f?"(\w+) = ', text, re.M))
+    assert scripts == set(EXECUTABLES), (scripts, EXECUTABLES)
 
 
 def test_executables_installed_for_ros2_run() -> None:
@@ -38,16 +64,33 @@ def test_executables_installed_for_ros2_run() -> None:
         assert (SHARE / "bpe_quadrotor_ros" / "config" / cfg).is_file()
 
 
-def test_installed_follower_runs_and_refuses_an_unknown_id(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", list(EXECUTABLE_MODULES))
+def test_installed_node_runs_and_refuses_a_bad_parameter(name: str, tmp_path: Path, env: dict[str, str]) -> None:
+    proc = subprocess.run([str(LIB / name), *_bad_parameter(name)], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=60)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(name) and "mavlink_port_offset" in lines[0] and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("name", COMMANDS)
+def test_installed_command_runs(name: str, tmp_path: Path, env: dict[str, str]) -> None:
+    proc = subprocess.run([str(LIB / name), "--help"], capture_output=True, text=True, env=env, cwd=tmp_path,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"usage: {name} "), proc.stdout
+
+
+def test_installed_follower_runs_and_refuses_an_unknown_id(tmp_path: Path, env: dict[str, str]) -> None:
     proc = subprocess.run([str(LIB / "follower"), "--ros-args", "-p", "id:=9"], capture_output=True, text=True,
-                          env=_env(), cwd=tmp_path, timeout=60)
+                          env=env, cwd=tmp_path, timeout=60)
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "id 9" in lines[0] and "paper_flight.yaml" in lines[0], proc.stderr
 
 
-def test_installed_simulate_runs(tmp_path: Path) -> None:
+def test_installed_simulate_runs(tmp_path: Path, env: dict[str, str]) -> None:
     proc = subprocess.run([str(LIB / "simulate"), "paper_s2", "--out", str(tmp_path), "--duration", "5", "--quiet",
-                           "--no-plots"], capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=120)
+                           "--no-plots"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "summary.json").is_file()

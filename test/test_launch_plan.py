@@ -1,18 +1,20 @@
-"""launch_plan: which processes a flight starts, their parameters and isolation (pure, no ROS)."""
+"""launch_plan: which processes a flight starts, their parameters and isolation (pure, no ROS). The domain ids and
+port offsets here are values in plans: nothing joins or binds them."""
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 import types
 from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
-from fakes import FakeAgent, FakeConfig, fake_config
+from fakes import FakeAgent, FakeConfig, fake_config, load_script
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
+
+pytestmark = pytest.mark.unit
 
 
 def plan_pv(*args: Any, **kwargs: Any) -> Any:
@@ -154,10 +156,7 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     """launch/formation.launch.py with a stub ``launch``: its nodes are exactly the plan's, same parameters."""
     pytest.importorskip("bpe_quadrotor_ros.config.yaml_loader")
     _stub_launch(monkeypatch)
-    spec = importlib.util.spec_from_file_location("formation_launch", REPO / "launch" / "formation.launch.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(REPO / "launch" / "formation.launch.py", "formation_launch")
     desc = mod.generate_launch_description()
     entities = desc.args[0]
     declared = {e.args[0] for e in entities if isinstance(e, _Recorder) and "default_value" in e.kwargs}

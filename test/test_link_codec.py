@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from harness import wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY, quat_wxyz_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat_wxyz
@@ -30,13 +31,10 @@ from bpe_quadrotor_ros.mavlink.link import (
     rates_thrust_command,
 )
 
+pytestmark = pytest.mark.unit
+
 SYSID = 3
 CURVE = LinearThrustCurve(hover_throttle=0.5, mass=1.0)
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 class MemoryTransport:
@@ -92,15 +90,6 @@ class Px4Side:
 def vehicle_commands(transport: MemoryTransport) -> list:
     """COMMAND_LONGs sent, without the stream-rate requests."""
     return [m for m in transport.of_type("COMMAND_LONG") if m.command != px4.MAV_CMD_SET_MESSAGE_INTERVAL]
-
-
-def wait_for(pred, timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return bool(pred())
 
 
 @pytest.fixture
@@ -209,7 +198,7 @@ def test_parse_endpoint_accepts_pymavlink_and_mavsdk_spellings() -> None:
 
 def test_link_sends_onboard_heartbeat(mem_link) -> None:
     link, transport, _ = mem_link
-    assert wait_for(lambda: transport.of_type("HEARTBEAT"))
+    wait_for(lambda: transport.of_type("HEARTBEAT"), 2.0, 'transport.of_type("HEARTBEAT")')
     hb = transport.of_type("HEARTBEAT")[0]
     assert hb.type == px4.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == px4.MAV_AUTOPILOT_INVALID
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (SYSID, 191)
@@ -245,7 +234,8 @@ def test_heartbeat_and_telemetry_decoding(mem_link) -> None:
     transport.inbox.put(ap.pack(ap.mav.local_position_ned_encode(10, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3)))
     transport.inbox.put(ap.pack(ap.mav.extended_sys_state_encode(0, px4.MAV_LANDED_STATE_IN_AIR)))
     transport.inbox.put(ap.pack(ap.mav.statustext_encode(4, b"Failsafe activated")))
-    assert wait_for(lambda: link.status.landed_state == px4.MAV_LANDED_STATE_IN_AIR and link.statustexts)
+    wait_for(lambda: link.status.landed_state == px4.MAV_LANDED_STATE_IN_AIR and link.statustexts, 2.0,
+             "link.status.landed_state == px4.MAV_LANDED_STATE_IN_AIR and link.statustexts")
     st = link.status
     assert st.alive and st.armed and st.mode == "OFFBOARD" and st.main_mode == px4.MAIN_OFFBOARD
     assert st.system_status == px4.MAV_STATE_CRITICAL and st.failsafe
@@ -262,7 +252,7 @@ def test_messages_from_other_systems_are_ignored(mem_link) -> None:
     link, transport, _ = mem_link
     transport.inbox.put(Px4Side(sysid=SYSID + 1).heartbeat(px4.MODES["HOLD"], armed=True))
     transport.inbox.put(Px4Side(compid=100).heartbeat(px4.MODES["HOLD"], armed=True))  # a camera, not the autopilot
-    assert wait_for(lambda: link.messages_received == 2)
+    wait_for(lambda: link.messages_received == 2, 2.0, "link.messages_received == 2")
     assert not link.status.alive and link.status.mode == ""
     with pytest.raises(LinkError, match="memory:test") as info:
         link.wait_heartbeat(0.1)
@@ -282,7 +272,7 @@ def test_garbage_bytes_survive(mem_link, rng: np.random.Generator) -> None:
     transport.inbox.put(b"\x00" * 40)
     transport.inbox.put(good)
     transport.inbox.put(good)
-    assert wait_for(lambda: link.heartbeats_received >= 1)
+    wait_for(lambda: link.heartbeats_received >= 1, 2.0, "link.heartbeats_received >= 1")
     assert link.malformed_count >= 2
     assert link.status.mode == "HOLD"
     crc_lines = [ln for ln in lines if "CRC" in ln]
@@ -295,7 +285,7 @@ def test_command_long_fields_and_ack(mem_link) -> None:
     ap = Px4Side()
     pending = link.arm()
     assert not pending.done
-    assert wait_for(lambda: transport.of_type("COMMAND_LONG"))
+    wait_for(lambda: transport.of_type("COMMAND_LONG"), 2.0, 'transport.of_type("COMMAND_LONG")')
     cmd = transport.of_type("COMMAND_LONG")[0]
     assert cmd.command == px4.MAV_CMD_COMPONENT_ARM_DISARM and cmd.param1 == 1.0
     assert (cmd.target_system, cmd.target_component) == (SYSID, 1)
@@ -305,7 +295,7 @@ def test_command_long_fields_and_ack(mem_link) -> None:
     assert res.ok and res.outcome is CommandOutcome.ACCEPTED and res.command == "arm"
 
     pending = link.disarm(force=True)
-    assert wait_for(lambda: len(transport.of_type("COMMAND_LONG")) == 2)
+    wait_for(lambda: len(transport.of_type("COMMAND_LONG")) == 2, 2.0, 'len(transport.of_type("COMMAND_LONG")) == 2')
     cmd = transport.of_type("COMMAND_LONG")[1]
     assert (cmd.param1, cmd.param2) == (0.0, float(px4.FORCE_MAGIC))
     # an ACK addressed to another client is not ours
@@ -317,7 +307,7 @@ def test_command_long_fields_and_ack(mem_link) -> None:
     assert res.outcome is CommandOutcome.REJECTED and res.reason.startswith("DENIED")
 
     pending = link.takeoff(512.5)
-    assert wait_for(lambda: len(transport.of_type("COMMAND_LONG")) == 3)
+    wait_for(lambda: len(transport.of_type("COMMAND_LONG")) == 3, 2.0, 'len(transport.of_type("COMMAND_LONG")) == 3')
     cmd = transport.of_type("COMMAND_LONG")[2]
     assert cmd.command == px4.MAV_CMD_NAV_TAKEOFF and cmd.param7 == 512.5 and math.isnan(cmd.param1)
     transport.inbox.put(ap.ack(px4.MAV_CMD_NAV_TAKEOFF, px4.MAV_RESULT_FAILED))
@@ -330,10 +320,10 @@ def test_set_mode_encodes_do_set_mode(mem_link) -> None:
     link, transport, _ = mem_link
     ap = Px4Side()
     transport.inbox.put(ap.heartbeat(px4.MODES["HOLD"], armed=True))
-    assert wait_for(lambda: link.status.armed)
+    wait_for(lambda: link.status.armed, 2.0, "link.status.armed")
     pending = link.set_mode("LAND")
     # the first HEARTBEAT also started the stream-rate requests (SET_MESSAGE_INTERVAL), in a lane of their own
-    assert wait_for(lambda: vehicle_commands(transport))
+    wait_for(lambda: vehicle_commands(transport), 2.0, "vehicle_commands(transport)")
     cmd = vehicle_commands(transport)[0]
     assert cmd.command == px4.MAV_CMD_DO_SET_MODE
     assert (cmd.param1, cmd.param2, cmd.param3) == (1.0 + 128.0, 4.0, 6.0)  # custom | armed, AUTO, LAND

@@ -1,6 +1,5 @@
 """Vehicle link against the real mock vehicle node (subprocess, real UDP): heartbeat, stream rates, arm, takeoff,
-offboard with rate setpoints, land, auto-disarm. ROS_DOMAIN_ID 61 (range 60-69), MAVLink port offset 1050 (range
-1000-1099; ``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
+offboard with rate setpoints, land, auto-disarm. A leased ROS domain and MAVLink port offset (conftest).
 """
 
 from __future__ import annotations
@@ -13,12 +12,13 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Self
 
 import numpy as np
 import pytest
+from harness import Reaper, wait_for
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY, yaw_of
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
@@ -28,30 +28,30 @@ from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink, default_
 MOCK_MODULE = "bpe_quadrotor_ros.mock.vehicle_node"
 REPO = Path(__file__).resolve().parents[1]
 VEHICLE_ID = 1
-OFFSET = int(os.environ.get("BPE_LINK_TEST_PORT_OFFSET", "1000")) + 50
-DOMAIN_ID = 61
 # The mock's default quad (no config file): the paper's Kopis CineWhoop 3", arctan thrust curve, 0.410 kg.
 MOCK_MASS = 0.410
 YAW_RATE = 0.5  # [rad/s] commanded in offboard
 
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec(MOCK_MODULE) is None, reason=f"{MOCK_MODULE} is not in the tree yet"
-)
+pytestmark = [
+    pytest.mark.flight,
+    pytest.mark.skipif(importlib.util.find_spec(MOCK_MODULE) is None, reason=f"{MOCK_MODULE} is not in the tree yet"),
+]
 
 
 @pytest.fixture
-def mock_vehicle() -> Iterator[subprocess.Popen[bytes]]:
+def mock_vehicle(ros_domain: int, port_offset: int, reaper: Reaper) -> Iterator[subprocess.Popen[bytes]]:
     env = dict(os.environ)
     env.update(
-        ROS_DOMAIN_ID=str(DOMAIN_ID),
+        ROS_DOMAIN_ID=str(ros_domain),
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
         PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
         PYTHONUNBUFFERED="1",
     )
     cmd = [sys.executable, "-m", MOCK_MODULE, "--ros-args", "-p", f"id:={VEHICLE_ID}",
-           "-p", f"mavlink_port_offset:={OFFSET}"]  # fmt: skip
+           "-p", f"mavlink_port_offset:={port_offset}"]  # fmt: skip
     with tempfile.TemporaryFile() as log:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = reaper.add(subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                           start_new_session=True))
         try:
             yield proc
         finally:
@@ -65,15 +65,6 @@ def mock_vehicle() -> Iterator[subprocess.Popen[bytes]]:
             log.seek(0)
             out = log.read().decode(errors="replace")
             print(f"--- mock_vehicle exit code {proc.returncode}, output tail:\n{out[-3000:]}")
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return bool(pred())
 
 
 class Streamer:
@@ -106,19 +97,22 @@ class Streamer:
         self._thread.join(timeout=2.0)
 
 
-def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes]) -> None:
+def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes], port_offset: int) -> None:
     lines: list[str] = []
-    link = VehicleLink(default_endpoint(VEHICLE_ID, OFFSET), px4.system_id_for(VEHICLE_ID), ArctanThrustCurve(),
+    link = VehicleLink(default_endpoint(VEHICLE_ID, port_offset), px4.system_id_for(VEHICLE_ID), ArctanThrustCurve(),
                        logger=lines.append)  # fmt: skip
     link.start()
     try:
         st = link.wait_heartbeat(20.0)  # includes the node's start-up
         assert mock_vehicle.poll() is None
         assert st.mode == "HOLD" and not st.armed and st.system_status == px4.MAV_STATE_STANDBY, st
-        assert wait_for(lambda: link.status.landed_state == px4.MAV_LANDED_STATE_ON_GROUND, 3.0)
-        assert wait_for(lambda: link.telemetry.p is not None and link.telemetry.R is not None, 3.0)
+        wait_for(lambda: link.status.landed_state == px4.MAV_LANDED_STATE_ON_GROUND, 3.0,
+                 "landed state ON_GROUND")
+        wait_for(lambda: link.telemetry.p is not None and link.telemetry.R is not None, 3.0,
+                 "position and attitude telemetry")
         # the link asked for only what it reads (SET_MESSAGE_INTERVAL): ~27 instead of ~250 messages/s
-        assert wait_for(lambda: any("stream rates set: ATTITUDE off" in ln for ln in lines), 3.0), lines
+        wait_for(lambda: any("stream rates set: ATTITUDE off" in ln for ln in lines), 3.0,
+                 lambda: f"the stream rates set, ATTITUDE off ({lines})")
         n0, t0 = link.messages_received, time.monotonic()
         time.sleep(1.0)
         rate = (link.messages_received - n0) / (time.monotonic() - t0)
@@ -128,12 +122,10 @@ def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes]) -> None:
         assert res is not None and res.outcome is CommandOutcome.FAILED
 
         assert link.arm().wait(3.0).ok
-        assert wait_for(lambda: link.status.armed, 2.0)
+        wait_for(lambda: link.status.armed, 2.0, "armed")
         assert link.takeoff().wait(3.0).ok
-        assert wait_for(lambda: link.status.mode == "HOLD" and link.telemetry.p[2] < -2.0, 12.0), (
-            link.status,
-            link.telemetry,
-        )
+        wait_for(lambda: link.status.mode == "HOLD" and link.telemetry.p[2] < -2.0, 12.0,
+                 lambda: f"HOLD above 2 m after the take-off ({link.status}, {link.telemetry})")
 
         with Streamer(link) as streamer:
             time.sleep(0.7)  # the stream must run before OFFBOARD is asked (docs/px4.md section 4)
@@ -150,8 +142,9 @@ def test_fly_the_mock(mock_vehicle: subprocess.Popen[bytes]) -> None:
             res = link.land().wait(3.0)
             assert res.ok, res
             assert not streamer.errors, streamer.errors
-        assert wait_for(lambda: link.status.mode == "LAND", 2.0), link.status
-        assert wait_for(lambda: not link.status.armed, 15.0), (link.status, link.telemetry)  # COM_DISARM_LAND
+        wait_for(lambda: link.status.mode == "LAND", 2.0, lambda: f"LAND ({link.status})")
+        wait_for(lambda: not link.status.armed, 15.0,
+                 lambda: f"disarmed after landing ({link.status}, {link.telemetry})")  # COM_DISARM_LAND
         assert link.status.landed_state == px4.MAV_LANDED_STATE_ON_GROUND
         assert link.malformed_count == 0 and link.handler_errors == 0, link.counters()
         assert link.setpoints_sent > 50

@@ -34,6 +34,8 @@ from bpe_quadrotor_ros.supervision.link_session import (
     stream_plan,
 )
 
+pytestmark = pytest.mark.unit
+
 SYSID, SRC_COMP = 3, 191
 LABEL = "udpin:127.0.0.1:14542"
 ARM = px4.MAV_CMD_COMPONENT_ARM_DISARM

@@ -5,14 +5,14 @@ first datagram it answers the sender), and answers COMMAND_LONG by a per-command
 accept / reject-with-STATUSTEXT / retry / timeout, set_mode waiting for the heartbeat, the offboard
 precondition, dead endpoint, port in use, garbage datagrams, link loss, a vehicle restart, the stream-rate
 requests (and their re-request after a loss or restart) and an idle ticker that does not wake at a fixed tick.
-MAVLink port offsets 1000-1099 (``BPE_LINK_TEST_PORT_OFFSET`` moves the range, for runs side by side).
+A leased MAVLink port offset per test (conftest). What must not happen is checked once the events that would have
+caused it have passed (ACKs and HEARTBEATs through the link, setpoints at the fake), never after a sleep.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import os
 import socket
 import threading
 import time
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
+from harness import wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY
@@ -29,16 +30,11 @@ from bpe_quadrotor_ros.errors import LinkError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import DEFAULT_STREAM_RATES_HZ, CommandOutcome, VehicleLink, default_endpoint
 
+pytestmark = pytest.mark.unit
+
 VEHICLE_ID = 2
 SYSID = px4.system_id_for(VEHICLE_ID)
 CURVE = LinearThrustCurve(hover_throttle=0.5, mass=1.0)
-PORT_BASE = int(os.environ.get("BPE_LINK_TEST_PORT_OFFSET", "1000"))
-_offsets = iter(range(PORT_BASE, PORT_BASE + 100))
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 @dataclass
@@ -50,6 +46,7 @@ class Reply:
     drop: int = 0
     text: str = ""
     show_mode_after_s: float | None = 0.0  # DO_SET_MODE: when the heartbeat starts to show the mode (None = never)
+    show_mode_when: threading.Event | None = None  # DO_SET_MODE: ... and not before this is set
 
 
 @dataclass
@@ -75,7 +72,8 @@ class FakePx4:
         self.rx.robust_parsing = True
         self._seen: dict[int, int] = {}
         self._stop = threading.Event()
-        self._pending_mode: tuple[float, px4.Px4Mode] | None = None
+        self._pending_mode: tuple[float, px4.Px4Mode, threading.Event | None] | None = None
+        self.acks_sent: list[int] = []  # commands ACKed, in order
         self._lock = threading.Lock()
         self.thread = threading.Thread(target=self._run, daemon=True)
 
@@ -126,17 +124,20 @@ class FakePx4:
             elif cmd.command == px4.MAV_CMD_DO_SET_MODE and reply.show_mode_after_s is not None:
                 main, sub = int(cmd.param2), int(cmd.param3)
                 mode = next(m for m in px4.MODES.values() if m.main == main and (main != 4 or m.sub == sub))
-                self._pending_mode = (time.monotonic() + reply.show_mode_after_s, mode)
+                self._pending_mode = (time.monotonic() + reply.show_mode_after_s, mode, reply.show_mode_when)
         self.send(
             self.mav.command_ack_encode(cmd.command, reply.result, 0, 0, cmd.get_srcSystem(), cmd.get_srcComponent())
         )
+        with self._lock:
+            self.acks_sent.append(cmd.command)
 
     def _run(self) -> None:
         next_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if self._pending_mode is not None and now >= self._pending_mode[0]:
-                self.mode, self._pending_mode = self._pending_mode[1], None
+            pm = self._pending_mode
+            if pm is not None and now >= pm[0] and (pm[2] is None or pm[2].is_set()):
+                self.mode, self._pending_mode = pm[1], None
             if self.heartbeats_on and now >= next_hb:
                 self._heartbeat()
                 next_hb = now + 1.0 / self.hb_rate_hz
@@ -158,22 +159,17 @@ class FakePx4:
 
 
 @pytest.fixture
-def offset() -> int:
-    return next(_offsets)
-
-
-@pytest.fixture
-def fake(offset: int) -> Iterator[FakePx4]:
-    f = FakePx4(offset)
+def fake(port_offset: int) -> Iterator[FakePx4]:
+    f = FakePx4(port_offset)
     f.thread.start()
     yield f
     f.stop()
 
 
 @pytest.fixture
-def link(offset: int, fake: FakePx4) -> Iterator[VehicleLink]:
+def link(port_offset: int, fake: FakePx4) -> Iterator[VehicleLink]:
     lnk = VehicleLink(
-        default_endpoint(VEHICLE_ID, offset),
+        default_endpoint(VEHICLE_ID, port_offset),
         SYSID,
         CURVE,
         heartbeat_timeout_s=0.3,
@@ -187,15 +183,6 @@ def link(offset: int, fake: FakePx4) -> Iterator[VehicleLink]:
     lnk.close()
 
 
-def wait_for(pred, timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return bool(pred())
-
-
 def stream(link: VehicleLink, duration_s: float, rate_hz: float = 50.0) -> None:
     t_end = time.monotonic() + duration_s
     while time.monotonic() < t_end:
@@ -206,7 +193,7 @@ def stream(link: VehicleLink, duration_s: float, rate_hz: float = 50.0) -> None:
 def test_heartbeats_both_ways(link: VehicleLink, fake: FakePx4) -> None:
     st = link.status
     assert st.alive and st.mode == "HOLD" and not st.armed and st.system_status == px4.MAV_STATE_STANDBY
-    assert wait_for(lambda: fake.of_type("HEARTBEAT"))
+    wait_for(lambda: fake.of_type("HEARTBEAT"), 2.0, "our HEARTBEAT at the fake")
     hb = fake.of_type("HEARTBEAT")[0]
     assert (hb.type, hb.autopilot) == (px4.MAV_TYPE_ONBOARD_CONTROLLER, px4.MAV_AUTOPILOT_INVALID)
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (SYSID, 191)
@@ -215,7 +202,7 @@ def test_heartbeats_both_ways(link: VehicleLink, fake: FakePx4) -> None:
 def test_arm_accepted_and_reported(link: VehicleLink, fake: FakePx4) -> None:
     res = link.arm().wait(2.0)
     assert res.ok, res
-    assert wait_for(lambda: link.status.armed)
+    wait_for(lambda: link.status.armed, 2.0, "the HEARTBEAT showing armed")
     assert len(fake.commands(px4.MAV_CMD_COMPONENT_ARM_DISARM)) == 1
 
 
@@ -254,12 +241,17 @@ def test_timeout_after_all_retries(link: VehicleLink, fake: FakePx4) -> None:
 
 
 def test_set_mode_waits_for_heartbeat(link: VehicleLink, fake: FakePx4) -> None:
-    fake.replies[px4.MAV_CMD_DO_SET_MODE] = Reply(show_mode_after_s=0.25)
+    show = threading.Event()  # the fake's heartbeat shows the new mode only once this is set
+    fake.replies[px4.MAV_CMD_DO_SET_MODE] = Reply(show_mode_after_s=0.25, show_mode_when=show)
     t0 = time.monotonic()
     pending = link.set_mode("LAND")
-    assert wait_for(lambda: fake.commands(px4.MAV_CMD_DO_SET_MODE))
-    time.sleep(0.1)
+    wait_for(lambda: px4.MAV_CMD_DO_SET_MODE in fake.acks_sent, 2.0, "the fake's ACK of DO_SET_MODE")
+    # The link has taken the ACK: its session holds the command until a HEARTBEAT shows the mode.
+    wait_for(lambda: link._session._finishing, 2.0, "the link to take the ACK")
+    n = link.heartbeats_received
+    wait_for(lambda: link.heartbeats_received >= n + 2, 2.0, "two more HEARTBEATs, still showing HOLD")
     assert not pending.done  # ACK is in, heartbeat still shows HOLD
+    show.set()
     res = pending.wait(2.0)
     assert res.ok and time.monotonic() - t0 >= 0.25
     assert link.status.mode == "LAND"
@@ -280,9 +272,11 @@ def test_offboard_refused_before_stream_then_accepted(link: VehicleLink, fake: F
     stream(link, 0.2)  # too short
     res = link.set_mode("OFFBOARD").result
     assert res is not None and res.outcome is CommandOutcome.FAILED and "too young" in res.reason
-    time.sleep(0.1)
-    assert fake.commands(px4.MAV_CMD_DO_SET_MODE) == []  # nothing was asked of PX4
     stream(link, 0.4)
+    # Every setpoint sent after both refusals has reached the fake, and a command would have gone out before them.
+    wait_for(lambda: len(fake.of_type("SET_ATTITUDE_TARGET")) == link.setpoints_sent, 2.0,
+             "every setpoint sent so far at the fake")
+    assert fake.commands(px4.MAV_CMD_DO_SET_MODE) == []  # nothing was asked of PX4
     pending = link.set_mode("OFFBOARD")
     stream(link, 0.2)  # keep streaming while the switch completes, as PX4 requires
     res = pending.wait(2.0)
@@ -296,10 +290,10 @@ def test_offboard_refused_before_stream_then_accepted(link: VehicleLink, fake: F
 def test_link_loss_detected(link: VehicleLink, fake: FakePx4) -> None:
     assert link.status.alive
     fake.heartbeats_on = False
-    assert wait_for(lambda: not link.status.alive, 2.0)
+    wait_for(lambda: not link.status.alive, 2.0, "the link to count the vehicle lost")
     assert link.status.heartbeat_age_s > 0.3
     fake.heartbeats_on = True
-    assert wait_for(lambda: link.status.alive, 2.0)
+    wait_for(lambda: link.status.alive, 2.0, "the link to count the vehicle alive")
     assert link.link_losses == 1
 
 
@@ -311,59 +305,69 @@ def rate_requests(fake: FakePx4) -> list[tuple[float, float]]:
     return [(c.param1, c.param2) for c in fake.commands(px4.MAV_CMD_SET_MESSAGE_INTERVAL)]
 
 
-def test_stream_rates_requested_then_again_after_a_loss(offset: int, fake: FakePx4) -> None:
+def test_stream_rates_requested_then_again_after_a_loss(port_offset: int, fake: FakePx4) -> None:
     lines: list[str] = []
-    lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE, heartbeat_timeout_s=0.3,
+    lnk = VehicleLink(default_endpoint(VEHICLE_ID, port_offset), SYSID, CURVE, heartbeat_timeout_s=0.3,
                       heartbeat_gap_max_s=0.3, stream_rates_hz=PLAN, logger=lines.append)  # fmt: skip
     lnk.start()
     try:
         lnk.wait_heartbeat(2.0)
-        assert wait_for(lambda: rate_requests(fake) == PLAN_PARAMS)
+        wait_for(lambda: rate_requests(fake) == PLAN_PARAMS, 2.0, "the stream-rate requests at the fake")
         req = fake.commands(px4.MAV_CMD_SET_MESSAGE_INTERVAL)[0]
         assert (req.target_system, req.target_component, req.confirmation) == (SYSID, 1, 0)
-        assert wait_for(lambda: any("stream rates set: ATTITUDE off, LOCAL_POSITION_NED 10 Hz" in ln for ln in lines))
-        time.sleep(0.3)
+        wait_for(lambda: any("stream rates set: ATTITUDE off, LOCAL_POSITION_NED 10 Hz" in ln for ln in lines), 2.0,
+                 "the log line of the stream rates set")
+        # A re-request would follow a HEARTBEAT the link took for a return or a reboot: let two heartbeat
+        # timeouts' worth of them (0.6 s at 20 Hz) through the link.
+        n = lnk.heartbeats_received
+        wait_for(lambda: lnk.heartbeats_received >= n + 12, 3.0, "12 more HEARTBEATs through the link")
+        assert lnk.stream_requests == 1
         assert rate_requests(fake) == PLAN_PARAMS  # asked once while the vehicle stays up
         fake.heartbeats_on = False
-        assert wait_for(lambda: not lnk.status.alive)
+        wait_for(lambda: not lnk.status.alive, 2.0, "the link to count the vehicle lost")
         fake.heartbeats_on = True
-        assert wait_for(lambda: rate_requests(fake) == PLAN_PARAMS * 2)  # it may have rebooted: ask again
+        wait_for(lambda: rate_requests(fake) == PLAN_PARAMS * 2, 2.0,
+                 "the stream-rate requests again")  # it may have rebooted: ask again
         assert lnk.link_losses == 1 and lnk.stream_requests == 2
     finally:
         lnk.close()
 
 
-def test_stream_rates_left_alone_when_disabled(offset: int, fake: FakePx4) -> None:
-    lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE, stream_rates_hz=None)
+def test_stream_rates_left_alone_when_disabled(port_offset: int, fake: FakePx4) -> None:
+    lnk = VehicleLink(default_endpoint(VEHICLE_ID, port_offset), SYSID, CURVE, stream_rates_hz=None)
     lnk.start()
     try:
         lnk.wait_heartbeat(2.0)
-        assert lnk.arm().wait(2.0).ok
-        time.sleep(0.2)
+        assert lnk.arm().wait(2.0).ok  # a command sent after any request would have been: its ACK is back
+        n = lnk.heartbeats_received
+        wait_for(lambda: lnk.heartbeats_received >= n + 4, 2.0, "4 more HEARTBEATs through the link")
         assert rate_requests(fake) == [] and lnk.stream_requests == 0
     finally:
         lnk.close()
 
 
-def test_vehicle_restart_regained(offset: int, fake: FakePx4, link: VehicleLink) -> None:
-    assert wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ))
+def test_vehicle_restart_regained(port_offset: int, fake: FakePx4, link: VehicleLink) -> None:
+    wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ), 2.0,
+             "the default stream-rate requests")
     fake.stop()  # the vehicle goes away (reboot): link lost, commands fail with a reason
-    assert wait_for(lambda: not link.status.alive)
+    wait_for(lambda: not link.status.alive, 2.0, "the link to count the vehicle lost")
     res = link.arm().wait(3.0)
     assert res.outcome is CommandOutcome.TIMED_OUT and link.endpoint in res.reason
-    again = FakePx4(offset)  # ... and comes back with a fresh state on the same ports
+    again = FakePx4(port_offset)  # ... and comes back with a fresh state on the same ports
     again.thread.start()
     try:
-        assert wait_for(lambda: link.status.alive)
+        wait_for(lambda: link.status.alive, 2.0, "the link to count the vehicle alive")
         assert link.status.mode == "HOLD" and link.link_losses == 1
-        assert wait_for(lambda: len(rate_requests(again)) == len(DEFAULT_STREAM_RATES_HZ))  # asked again
+        wait_for(lambda: len(rate_requests(again)) == len(DEFAULT_STREAM_RATES_HZ), 2.0,
+                 "the default stream-rate requests again")  # asked again
         assert link.arm().wait(2.0).ok
     finally:
         again.stop()
 
 
 def test_idle_ticker_wakes_only_when_something_is_due(link: VehicleLink, fake: FakePx4) -> None:
-    assert wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ))
+    wait_for(lambda: len(rate_requests(fake)) == len(DEFAULT_STREAM_RATES_HZ), 2.0,
+             "the default stream-rate requests")
     calls = []
     service = link._session.service
 
@@ -372,9 +376,14 @@ def test_idle_ticker_wakes_only_when_something_is_due(link: VehicleLink, fake: F
         return service(now)
 
     link._session.service = counting  # type: ignore[method-assign]
-    time.sleep(1.0)
+    # Count the wakes over one period of our own heartbeat, from one HEARTBEAT sent to the next.
+    h = link.heartbeats_sent
+    wait_for(lambda: link.heartbeats_sent >= h + 1, 3.0, "our next HEARTBEAT")
+    n0 = len(calls)
+    wait_for(lambda: link.heartbeats_sent >= h + 2, 3.0, "the HEARTBEAT after it")
+    window = calls[n0:]
     # our 1 Hz heartbeat and the vehicle's heartbeat deadline (0.3 s here), not a fixed 50 Hz tick
-    assert 1 <= len(calls) <= 10, calls
+    assert 1 <= len(window) <= 10, window
     t0 = time.monotonic()
     assert link.arm().wait(2.0).ok  # a submitted command still goes out at once
     assert time.monotonic() - t0 < 0.1
@@ -385,26 +394,26 @@ def test_garbage_datagrams_survive(link: VehicleLink, fake: FakePx4, rng: np.ran
         fake.send_raw(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
     fake.send_raw(b"\xfd" + bytes(rng.integers(0, 256, 40, dtype=np.uint8)))
     n0 = link.heartbeats_received
-    assert wait_for(lambda: link.heartbeats_received > n0 + 2)
+    wait_for(lambda: link.heartbeats_received > n0 + 2, 2.0, "3 more HEARTBEATs through the link")
     assert link.malformed_count > 0
     assert link.status.alive
     assert link.arm().wait(2.0).ok
 
 
-def test_dead_endpoint_names_it(offset: int) -> None:
-    lnk = VehicleLink(default_endpoint(VEHICLE_ID, offset), SYSID, CURVE)
+def test_dead_endpoint_names_it(port_offset: int) -> None:
+    lnk = VehicleLink(default_endpoint(VEHICLE_ID, port_offset), SYSID, CURVE)
     lnk.start()
     try:
         with pytest.raises(LinkError) as info:
             lnk.wait_heartbeat(0.3)
-        assert default_endpoint(VEHICLE_ID, offset) in str(info.value)
+        assert default_endpoint(VEHICLE_ID, port_offset) in str(info.value)
         assert not lnk.status.alive
     finally:
         lnk.close()
 
 
-def test_port_in_use_names_endpoint(offset: int) -> None:
-    ep = default_endpoint(VEHICLE_ID, offset)
+def test_port_in_use_names_endpoint(port_offset: int) -> None:
+    ep = default_endpoint(VEHICLE_ID, port_offset)
     first = VehicleLink(ep, SYSID, CURVE)
     first.start()
     try:
@@ -416,8 +425,8 @@ def test_port_in_use_names_endpoint(offset: int) -> None:
         first.close()
 
 
-def test_udpout_endpoint_talks_first(offset: int, fake: FakePx4) -> None:
-    ap_port, _ = px4.sitl_ports(VEHICLE_ID, offset)
+def test_udpout_endpoint_talks_first(port_offset: int, fake: FakePx4) -> None:
+    ap_port, _ = px4.sitl_ports(VEHICLE_ID, port_offset)
     fake.peer = ("127.0.0.1", 9)  # nobody listens there: the fake learns our address from our first datagram
     lnk = VehicleLink(f"udpout:127.0.0.1:{ap_port}", SYSID, CURVE, command_timeout_s=0.1)
     lnk.start()
@@ -428,10 +437,11 @@ def test_udpout_endpoint_talks_first(offset: int, fake: FakePx4) -> None:
         lnk.close()
 
 
-def test_only_the_vehicles_frames_choose_whom_the_link_answers(offset: int, link: VehicleLink, fake: FakePx4) -> None:
+def test_only_the_vehicles_frames_choose_whom_the_link_answers(port_offset: int, link: VehicleLink,
+                                                               fake: FakePx4) -> None:
     """PX4 instances past 9 share one client port, and anyone on the host can send to it: a foreign system's
     heartbeat or a junk datagram from another port must not divert the setpoint stream (udpin link)."""
-    _, client_port = px4.sitl_ports(VEHICLE_ID, offset)
+    _, client_port = px4.sitl_ports(VEHICLE_ID, port_offset)
     intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     intruder.bind(("127.0.0.1", 0))
     intruder.settimeout(0.05)
@@ -442,11 +452,12 @@ def test_only_the_vehicles_frames_choose_whom_the_link_answers(offset: int, link
             intruder.sendto(b"\x00junk-not-mavlink\xff", ("127.0.0.1", client_port))
             link.send_rates_thrust(np.zeros(3), 5.0)
             time.sleep(0.01)
-        got: list[bytes] = []
+        wait_for(lambda: len(fake.of_type("SET_ATTITUDE_TARGET")) >= 20, 2.0,
+                 "the 20 setpoints at the fake")  # all of it reached the vehicle
+        got: list[bytes] = []  # what reached the intruder meanwhile, already in its socket
         with contextlib.suppress(TimeoutError):
             while True:
                 got.append(intruder.recv(2048))
         assert got == []  # nothing the link sent went to the intruder
-        assert wait_for(lambda: len(fake.of_type("SET_ATTITUDE_TARGET")) >= 20)  # all of it reached the vehicle
     finally:
         intruder.close()

@@ -100,6 +100,7 @@ def wall_clock_reads() -> set[tuple[str, str, str]]:
     return found
 
 
+@pytest.mark.unit
 def test_no_wall_clock_in_decision_paths() -> None:
     found = wall_clock_reads()
     unexpected = sorted(found - set(ALLOWED))
@@ -109,6 +110,7 @@ def test_no_wall_clock_in_decision_paths() -> None:
     assert not core, core  # the pure cores take time as an argument, always
 
 
+@pytest.mark.unit
 def test_tick_schedule_matches_rcl_timers() -> None:
     period = timer_period_ns(33.0)
     assert period == int(1.0 / 33.0 * 1e9)
@@ -122,6 +124,7 @@ def test_tick_schedule_matches_rcl_timers() -> None:
     assert s.fires(10 * period) and not s.fires(10 * period + 1) and s.fires(11 * period)  # a jump fires once
 
 
+@pytest.mark.unit
 def test_ack_tracker() -> None:
     assert decode_ack(encode_ack(5, [1, 2], [3])) == (5, (1, 2), (3,))
     assert decode_ack([]) == (-1, (), ())
@@ -159,6 +162,7 @@ class _Answer:
         self.sent.append(encode_ack(t_ns, ticked, released))
 
 
+@pytest.mark.unit
 def test_tick_and_answer_releases_a_finished_vehicle_and_answers_after_the_ticks() -> None:
     a, b, stays = _Agent(1, 2), _Agent(2, 5), _Agent(3, 1, exit_when_done=False)
     answer = _Answer()
@@ -176,9 +180,11 @@ def test_tick_and_answer_releases_a_finished_vehicle_and_answers_after_the_ticks
     assert b.ticks == 4
 
 
+@pytest.mark.unit
 def test_plan_lockstep() -> None:
     path = resolve_config("paper_flight")
     config = load_config(path)
+    # domain 70 and offset 7000 are values in the plans: nothing joins or binds them
     plan = plan_formation(config, str(path), domain_id=70, port_offset=7000, clock="lockstep")
     assert plan.clock == "lockstep"
     assert plan.process("mock_fleet").parameter_dict()["clock"] == "lockstep"
@@ -226,6 +232,7 @@ class _Wire:
         pass
 
 
+@pytest.mark.unit
 def test_driven_link_decides_on_its_clock() -> None:
     """A driven link has no threads and takes every decision on the injected clock: a heartbeat loss and a
     command timeout happen when the fake clock says, with no wall time passing."""
@@ -281,6 +288,7 @@ class _FakeFleet:
         return type("L", (), {"error": lambda _self, text: self.errors.append(text)})()
 
 
+@pytest.mark.ros
 def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None:
     pytest.importorskip("rclpy")
     from bpe_quadrotor_ros.mock.fleet_node import _wait_for
@@ -297,6 +305,7 @@ def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None
     assert len(fleet.errors) == 1  # the faulted one is not waited for again
 
 
+@pytest.mark.unit
 def test_fly_refuses_lockstep_with_the_wall_clock_fault_relay(tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     from bpe_quadrotor_ros.flight.fly_cli import main

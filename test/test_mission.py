@@ -26,6 +26,8 @@ from bpe_quadrotor_ros.supervision.mission import (
     stale_ids,
 )
 
+pytestmark = pytest.mark.unit
+
 DT = 1.0 / 33.0
 SETTINGS = MissionSettings(duration_s=5.0, hold_before_land_s=1.0, ready_hold_s=0.5, prestream_s=1.0)
 

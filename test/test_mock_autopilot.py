@@ -19,6 +19,8 @@ from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import Px4Params
 from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
 
+pytestmark = pytest.mark.unit
+
 SYSID = 3
 NAN = math.nan
 DT = 1.0 / 250.0
@@ -338,6 +340,7 @@ def test_offboard_loss_failsafe_and_recovery(action: str, custom_mode: int) -> N
     assert not rig.ap.failsafe
 
 
+@pytest.mark.slow
 def test_offboard_loss_rtl_returns_home_and_disarms() -> None:
     rig = Rig()
     rig.run(0.2, rig.hover_stream)

@@ -1,8 +1,8 @@
 """The mock fleet as a process: every vehicle's mocap over DDS at the rate (ENU, start from the config), each vehicle
 its own MAVLink endpoint (ports, system id, latching; junk never latches), two vehicles of one fleet flown
 independently, a peer's bad command cannot end it, a stalled loop skips (no burst) and logs once, SIGTERM/SIGINT exit 0
-(also while stopped), bad parameters exit 2 with one line. ROS_DOMAIN_ID 62, MAVLink port offset 31100 (ranges 62-64,
-31000-31900)."""
+(also while stopped), bad parameters exit 2 with one line. Each test on a leased ROS domain and MAVLink port offset
+(conftest)."""
 
 from __future__ import annotations
 
@@ -20,28 +20,36 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from harness import Reaper, wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.mavlink import px4
 
+pytestmark = [pytest.mark.process, pytest.mark.slow]  # every test here takes seconds
+
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 62
-OFFSET = 31100
 MODULE = "bpe_quadrotor_ros.mock.fleet_node"
+Start = Callable[..., subprocess.Popen[str]]  # the ``start`` fixture
 NAN = math.nan
 
 
-def _env() -> dict[str, str]:
+def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     return env
 
 
-def start(*params: str, offset: int = OFFSET, stderr: Any = subprocess.STDOUT) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", MODULE, "--ros-args", "-p", f"mavlink_port_offset:={offset}", *params]
-    return subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=stderr, text=True,
-                            start_new_session=True)
+@pytest.fixture
+def start(ros_domain: int, port_offset: int, reaper: Reaper) -> Start:
+    """Start a mock fleet process with ``params`` in the test's domain, at its port offset unless ``offset``."""
+
+    def start_one(*params: str, offset: int = port_offset, stderr: Any = subprocess.STDOUT) -> subprocess.Popen[str]:
+        cmd = [sys.executable, "-m", MODULE, "--ros-args", "-p", f"mavlink_port_offset:={offset}", *params]
+        return reaper.add(subprocess.Popen(cmd, cwd=REPO, env=_env(ros_domain), stdout=subprocess.PIPE,
+                                           stderr=stderr, text=True, start_new_session=True))
+
+    return start_one
 
 
 def stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, timeout: float = 10.0) -> tuple[int, str]:
@@ -67,21 +75,11 @@ def fleets() -> Iterator[list[subprocess.Popen[str]]]:
                 stop(p, signal.SIGKILL)
 
 
-def wait_for(pred: Callable[[], bool], timeout_s: float, pump: Callable[[float], None]) -> bool:
-    """Pump I/O until ``pred()`` or the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        pump(0.05)
-    return pred()
-
-
 class Gcs:
     """A pymavlink ground station for one vehicle: a socket on the vehicle's SITL client port (as MAVSDK binds it),
     the newest message of each type, and the COMMAND_ACKs."""
 
-    def __init__(self, vehicle_id: int, offset: int = OFFSET, bind_client_port: bool = True) -> None:
+    def __init__(self, vehicle_id: int, offset: int, bind_client_port: bool = True) -> None:
         self.vehicle_id = vehicle_id
         ap_port, cl_port = px4.sitl_ports(vehicle_id, offset)
         self.autopilot = ("127.0.0.1", ap_port)
@@ -129,7 +127,8 @@ def pump_all(gcss: list[Gcs]) -> Callable[[float], None]:
     return pump
 
 
-def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subprocess.Popen[str]]) -> None:
+def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subprocess.Popen[str]], start: Start,
+                                                            ros_domain: int) -> None:
     import rclpy
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.executors import SingleThreadedExecutor
@@ -139,9 +138,8 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
     from bpe_quadrotor_ros.ros import io as ros_io
 
     fleets.append(start("-p", "config_file:=paper_flight", "-p", "mocap_hz:=50.0"))
-    os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     ctx = rclpy.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain)  # localhost discovery: the session's environment (conftest)
     node = rclpy.create_node("mock_fleet_test", context=ctx)
     got: dict[tuple[str, int], list[Any]] = {}
     for k in (1, 2, 3):
@@ -155,11 +153,14 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
         def spin(timeout: float) -> None:
             ex.spin_once(timeout_sec=timeout)
 
-        assert wait_for(lambda: all(len(v) > 5 for v in got.values()), 30.0, spin), \
-            ({k: len(v) for k, v in got.items()}, stop(fleets[0])[1][-3000:])
+        wait_for(lambda: all(len(v) > 5 for v in got.values()), 30.0,
+                 lambda: f"mocap of every vehicle ({ {k: len(v) for k, v in got.items()} }, "
+                         f"{stop(fleets[0])[1][-3000:]})",
+                 poll_s=0.05, between=spin)
         n0 = {k: len(v) for k, v in got.items()}
         t0 = time.monotonic()
-        wait_for(lambda: False, 2.0, spin)
+        while time.monotonic() < t0 + 2.0:
+            spin(0.05)
         window = time.monotonic() - t0
         for key, msgs in got.items():
             new = msgs[n0[key]:]
@@ -186,10 +187,11 @@ def test_mocap_of_every_vehicle_at_the_rate_from_the_config(fleets: list[subproc
     assert "(slowest of 3 vehicle(s))" in out
 
 
-def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[subprocess.Popen[str]]) -> None:
+def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[subprocess.Popen[str]], start: Start,
+                                                                   port_offset: int) -> None:
     fleets.append(start("-p", "ids:=[2, 5, 12]"))
     # A GCS on an ephemeral port: each vehicle streams to its client port until we speak, then latches to us.
-    gcss = [Gcs(k, bind_client_port=False) for k in (2, 5, 12)]
+    gcss = [Gcs(k, port_offset, bind_client_port=False) for k in (2, 5, 12)]
     pump = pump_all(gcss)
     try:
         def greet(timeout: float) -> None:  # a GCS heartbeat per pump until each vehicle answers us
@@ -197,7 +199,8 @@ def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[
                 g.send(g.mav.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4))
             pump(timeout)
 
-        assert wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 30.0, greet), stop(fleets[0])[1][-3000:]
+        wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 30.0,
+                 lambda: f"a HEARTBEAT of every vehicle ({stop(fleets[0])[1][-3000:]})", poll_s=0.05, between=greet)
         for g in gcss:
             hb = g.last["HEARTBEAT"]
             assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type, hb.autopilot, hb.custom_mode) == \
@@ -207,11 +210,13 @@ def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[
         bad = gcss[0]
         bad.command(px4.MAV_CMD_GET_MESSAGE_INTERVAL, 70000.0)
         bad.sock.sendto(b"\xfd\xff" + bytes(300), bad.autopilot)  # garbage
-        assert wait_for(lambda: bad.ack(px4.MAV_CMD_GET_MESSAGE_INTERVAL) is not None, 5.0, pump)
+        wait_for(lambda: bad.ack(px4.MAV_CMD_GET_MESSAGE_INTERVAL) is not None, 5.0,
+                 "the ACK of the bad GET_MESSAGE_INTERVAL", poll_s=0.05, between=pump)
         assert bad.ack(px4.MAV_CMD_GET_MESSAGE_INTERVAL) == px4.MAV_RESULT_DENIED
         for g in gcss:
             g.last.clear()
-        assert wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 3.0, pump)  # everyone still alive
+        wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 3.0,
+                 "a HEARTBEAT of every vehicle", poll_s=0.05, between=pump)  # everyone still alive
         assert fleets[0].poll() is None
     finally:
         for g in gcss:
@@ -221,33 +226,37 @@ def test_each_vehicle_is_its_own_endpoint_and_a_peer_cannot_end_it(fleets: list[
     assert "GET_MESSAGE_INTERVAL of a message id above 65535 denied" in out
 
 
-def test_junk_datagrams_never_divert_telemetry(fleets: list[subprocess.Popen[str]]) -> None:
+def test_junk_datagrams_never_divert_telemetry(fleets: list[subprocess.Popen[str]], start: Start,
+                                               port_offset: int) -> None:
     """Issue 9: a 17-byte junk datagram (or a truncated frame, a bad CRC) sent before or after the controller's first
     frame never chooses the partner: the listener on the client port, then the controller, get all the telemetry,
     the junk's port gets none, and the exit summary counts the junk."""
     fleets.append(start("-p", "ids:=[3]"))
-    listener = Gcs(3)  # on the SITL client port: gets the telemetry until a well-formed frame latches
-    ctl = Gcs(3, bind_client_port=False)  # the controller, speaking first from an ephemeral port
-    junk = Gcs(3, bind_client_port=False)
+    listener = Gcs(3, port_offset)  # on the SITL client port: gets the telemetry until a well-formed frame latches
+    ctl = Gcs(3, port_offset, bind_client_port=False)  # the controller, speaking first from an ephemeral port
+    junk = Gcs(3, port_offset, bind_client_port=False)
     hb = ctl.mav.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4).pack(ctl.mav)
     bad_crc = bytes(hb[:-1]) + bytes((hb[-1] ^ 0xFF,))
     junks = [b"\x00junk-datagram!!\xfd", hb[:-4], bad_crc]
     pump = pump_all([listener, ctl, junk])
     try:
-        assert wait_for(lambda: "HEARTBEAT" in listener.last, 30.0, pump), stop(fleets[0])[1][-3000:]
+        wait_for(lambda: "HEARTBEAT" in listener.last, 30.0,
+                 lambda: f"a HEARTBEAT at the listener ({stop(fleets[0])[1][-3000:]})", poll_s=0.05, between=pump)
         for j in junks:  # before the controller's first frame
             junk.sock.sendto(j, junk.autopilot)
         listener.last.clear()
-        assert wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(listener.last), 3.0, pump)
+        wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(listener.last), 3.0,
+                 "HEARTBEAT and ATTITUDE at the listener", poll_s=0.05, between=pump)
         assert not junk.last and not ctl.last
         ctl.send(ctl.mav.heartbeat_encode(px4.MAV_TYPE_GCS, px4.MAV_AUTOPILOT_INVALID, 0, 0, 4))
-        assert wait_for(lambda: "HEARTBEAT" in ctl.last, 3.0, pump)
+        wait_for(lambda: "HEARTBEAT" in ctl.last, 3.0, "a HEARTBEAT at the controller", poll_s=0.05, between=pump)
         for j in junks:  # after it
             junk.sock.sendto(j, junk.autopilot)
         pump(0.3)
         listener.last.clear()
         ctl.last.clear()
-        assert wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(ctl.last), 3.0, pump)
+        wait_for(lambda: {"HEARTBEAT", "ATTITUDE"} <= set(ctl.last), 3.0,
+                 "HEARTBEAT and ATTITUDE at the controller", poll_s=0.05, between=pump)
         pump(0.2)
         assert not junk.last and not junk.sources and not listener.last
     finally:
@@ -259,9 +268,10 @@ def test_junk_datagrams_never_divert_telemetry(fleets: list[subprocess.Popen[str
     assert out.count("datagram without a well-formed MAVLink frame ignored") == 1
 
 
-def test_two_vehicles_of_one_fleet_fly_independently(fleets: list[subprocess.Popen[str]]) -> None:
+def test_two_vehicles_of_one_fleet_fly_independently(fleets: list[subprocess.Popen[str]], start: Start,
+                                                     port_offset: int) -> None:
     fleets.append(start("-p", "ids:=[1, 2, 3]", "-p", "MIS_TAKEOFF_ALT:=1.5"))
-    g1, g2, g3 = gcss = [Gcs(k) for k in (1, 2, 3)]
+    g1, g2, g3 = gcss = [Gcs(k, port_offset) for k in (1, 2, 3)]
     pump = pump_all(gcss)
 
     def z(g: Gcs) -> float:
@@ -273,18 +283,23 @@ def test_two_vehicles_of_one_fleet_fly_independently(fleets: list[subprocess.Pop
         return hb is not None and bool(hb.base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED)
 
     try:
-        assert wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 30.0, pump), stop(fleets[0])[1][-3000:]
+        wait_for(lambda: all("HEARTBEAT" in g.last for g in gcss), 30.0,
+                 lambda: f"a HEARTBEAT of every vehicle ({stop(fleets[0])[1][-3000:]})", poll_s=0.05, between=pump)
         g1.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         g1.command(px4.MAV_CMD_NAV_TAKEOFF)  # NaN altitude: MIS_TAKEOFF_ALT above home
-        assert wait_for(lambda: g1.ack(px4.MAV_CMD_NAV_TAKEOFF) is not None, 3.0, pump)
+        wait_for(lambda: g1.ack(px4.MAV_CMD_NAV_TAKEOFF) is not None, 3.0,
+                 "the ACK of vehicle 1's take-off", poll_s=0.05, between=pump)
         assert (g1.ack(400), g1.ack(22)) == (0, 0)
-        assert wait_for(lambda: z(g1) < -1.3, 10.0, pump), g1.last.get("LOCAL_POSITION_NED")
+        wait_for(lambda: z(g1) < -1.3, 10.0,
+                 lambda: f"vehicle 1 above 1.3 m ({g1.last.get('LOCAL_POSITION_NED')})", poll_s=0.05, between=pump)
         assert z(g2) == pytest.approx(0.0) and not armed(g2) and not armed(g3)  # the others stay on the floor
         g2.command(px4.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
         g2.command(px4.MAV_CMD_NAV_TAKEOFF, *[NAN] * 6, 488.0 + 0.8)  # param7: AMSL, 0.8 m above the floor
-        assert wait_for(lambda: abs(z(g2) + 0.8) < 0.15 and g2.last["HEARTBEAT"].custom_mode == 0x3040000, 10.0, pump)
+        wait_for(lambda: abs(z(g2) + 0.8) < 0.15 and g2.last["HEARTBEAT"].custom_mode == 0x3040000, 10.0,
+                 "vehicle 2 holding at 0.8 m", poll_s=0.05, between=pump)
         g1.command(px4.MAV_CMD_NAV_LAND)
-        assert wait_for(lambda: not armed(g1), 15.0, pump)  # lands, then COM_DISARM_LAND
+        wait_for(lambda: not armed(g1), 15.0, "vehicle 1 disarmed", poll_s=0.05,
+                 between=pump)  # lands, then COM_DISARM_LAND
         assert z(g1) == pytest.approx(0.0, abs=0.02)
         assert armed(g2) and abs(z(g2) + 0.8) < 0.15 and not armed(g3)  # vehicle 2 still holds
     finally:
@@ -299,12 +314,12 @@ SUMMARY = re.compile(r"in ([\d.]+) s .*loop: (\d+) iterations \(([\d.]+) Hz, tar
 
 
 def test_a_stalled_loop_skips_without_burst_and_a_signal_ends_it_while_starved(
-        fleets: list[subprocess.Popen[str]]) -> None:
+        fleets: list[subprocess.Popen[str]], start: Start, port_offset: int) -> None:
     fleets.append(start("-p", "ids:=[1, 2]", "-p", "mocap_hz:=100.0"))
     proc = fleets[0]
-    g = Gcs(1)
+    g = Gcs(1, port_offset)
     try:
-        assert wait_for(lambda: "HEARTBEAT" in g.last, 30.0, pump_all([g]))
+        wait_for(lambda: "HEARTBEAT" in g.last, 30.0, "a HEARTBEAT of vehicle 1", poll_s=0.05, between=pump_all([g]))
     finally:
         g.close()
     for _ in range(2):
@@ -330,7 +345,8 @@ def test_a_stalled_loop_skips_without_burst_and_a_signal_ends_it_while_starved(
     assert out.count("physics fell behind real time") == 2  # one line per vehicle, once
 
 
-def test_bad_parameters_exit_2_with_one_line(fleets: list[subprocess.Popen[str]]) -> None:
+def test_bad_parameters_exit_2_with_one_line(fleets: list[subprocess.Popen[str]], start: Start,
+                                             port_offset: int) -> None:
     cases = {
         "ids: each must be in 1..254": ("-p", "ids:=[0, 1]"),
         "ids: duplicates": ("-p", "ids:=[1, 1]"),
@@ -344,7 +360,7 @@ def test_bad_parameters_exit_2_with_one_line(fleets: list[subprocess.Popen[str]]
         "no_such.yaml": ("-p", "config_file:=/no_such.yaml"),
     }
     for i, args in enumerate(cases.values()):
-        fleets.append(start(*args, offset=OFFSET + 20 + 3 * i, stderr=subprocess.PIPE))
+        fleets.append(start(*args, offset=port_offset + 20 + 3 * i, stderr=subprocess.PIPE))
     for text, p in zip(cases, fleets, strict=True):
         out, err = p.communicate(timeout=60.0)
         lines = err.strip().splitlines()

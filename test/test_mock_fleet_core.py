@@ -39,6 +39,7 @@ def run(core: MockVehicleCore, t0: float, seconds: float) -> tuple[list[Any], li
     return rx, samples
 
 
+@pytest.mark.unit
 def test_heartbeat_commands_physics_and_events_through_one_step() -> None:
     core = MockVehicleCore(VehicleSpec(vehicle_id=3, initial_position=(1.0, -2.0, 0.0), initial_yaw=0.5), now=100.0)
     cli = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
@@ -61,6 +62,7 @@ def test_heartbeat_commands_physics_and_events_through_one_step() -> None:
     assert core.stats.rx_messages == 2
 
 
+@pytest.mark.unit
 def test_mocap_rate_latency_and_no_burst_after_a_stall() -> None:
     core = MockVehicleCore(VehicleSpec(vehicle_id=1, mocap=MocapParams(mocap_hz=50.0, mocap_latency_s=0.05)), 0.0)
     _, samples = run(core, 0.0, 2.0)
@@ -83,6 +85,7 @@ def test_mocap_rate_latency_and_no_burst_after_a_stall() -> None:
     assert len(later) == 8  # captured 3.00 .. 3.14, published 50 ms later
 
 
+@pytest.mark.unit
 def test_dropout_noise_and_seeds() -> None:
     def samples(vid: int, seed: int, **mocap: float) -> list[MocapSample]:
         core = MockVehicleCore(VehicleSpec(vehicle_id=vid, seed=seed, mocap=MocapParams(**mocap)), 0.0)
@@ -101,6 +104,7 @@ def test_dropout_noise_and_seeds() -> None:
     assert abs(np.corrcoef(p[:, 0], other[:, 0])[0, 1]) < 0.1  # vehicles of one seed: independent noise
 
 
+@pytest.mark.unit
 def test_spec_validation() -> None:
     with pytest.raises(ConfigError, match="id"):
         VehicleSpec(vehicle_id=0)
@@ -112,6 +116,7 @@ def test_spec_validation() -> None:
         MocapParams(mocap_hz=0.0)
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("frame_id", ["world", "", "a_much_longer_frame_name", "mocap7"])
 def test_cdr_bytes_match_rclpy(frame_id: str) -> None:
     from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -137,6 +142,7 @@ def test_cdr_bytes_match_rclpy(frame_id: str) -> None:
         assert set(ours[pad]) <= {0}
 
 
+@pytest.mark.unit
 def test_a_stall_shorter_than_the_catch_up_bound_is_flown_not_skipped() -> None:
     """A vehicle flies on through a link stall: the physics integrates it with the setpoint in force."""
     core = MockVehicleCore(VehicleSpec(vehicle_id=1), 0.0)
@@ -152,6 +158,7 @@ def _msgs(*encoded: Any) -> list[Any]:
     return [m for e in encoded for m in parse_datagram(e.pack(cli))]
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("jitter", [False, True])
 def test_a_sample_holds_the_state_at_its_stamp_and_a_setpoint_acts_from_its_arrival(jitter: bool) -> None:
     """The mock's stamps (the fix): a 100 Hz loop is 2.5 physics steps at 250 Hz (and a jittered loop anything),

@@ -21,6 +21,8 @@ from bpe_quadrotor_ros.mock.model import (
     substeps,
 )
 
+pytestmark = pytest.mark.unit
+
 DT = 1.0 / 250.0
 
 
@@ -29,11 +31,6 @@ def run(m: MockModel, sp: object, seconds: float) -> list[str]:
     for _ in range(round(seconds / DT)):
         events.extend(m.step(sp))  # type: ignore[arg-type]
     return events
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def test_hover_thrust_in_the_air_stays_put() -> None:

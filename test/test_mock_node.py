@@ -1,6 +1,6 @@
 """The mock vehicle node as a process: mocap over DDS (rate, ENU), HEARTBEAT over UDP, two mocks side by side,
-clean exit on SIGTERM/SIGINT, bad parameters refused. ROS_DOMAIN_ID 52, MAVLink port offset 2010 (ranges 50-59,
-2000-2099)."""
+clean exit on SIGTERM/SIGINT, bad parameters refused. Each test on a leased ROS domain and MAVLink port offset
+(conftest)."""
 
 from __future__ import annotations
 
@@ -10,32 +10,39 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from harness import Reaper
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.mavlink import px4
 
+pytestmark = pytest.mark.process
+
 REPO = Path(__file__).resolve().parents[1]
-DOMAIN_ID = 52
-OFFSET = 2010
 MODULE = "bpe_quadrotor_ros.mock.vehicle_node"
 
 
-def _env() -> dict[str, str]:
+def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     return env
 
 
-def start(vehicle_id: int, *params: str) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", MODULE, "--ros-args", "-p", f"id:={vehicle_id}",
-           "-p", f"mavlink_port_offset:={OFFSET}", *params]  # fmt: skip
-    return subprocess.Popen(cmd, cwd=REPO, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+@pytest.fixture
+def start(ros_domain: int, port_offset: int, reaper: Reaper) -> Callable[..., subprocess.Popen[str]]:
+    """Start a mock vehicle process of id ``vehicle_id`` with extra ``params`` in the test's domain and ports."""
+
+    def start_one(vehicle_id: int, *params: str) -> subprocess.Popen[str]:
+        cmd = [sys.executable, "-m", MODULE, "--ros-args", "-p", f"id:={vehicle_id}",
+               "-p", f"mavlink_port_offset:={port_offset}", *params]  # fmt: skip
+        return reaper.add(subprocess.Popen(cmd, cwd=REPO, env=_env(ros_domain), stdout=subprocess.PIPE,
+                                           stderr=subprocess.STDOUT, text=True, start_new_session=True))
+
+    return start_one
 
 
 def stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM) -> tuple[int, str]:
@@ -80,7 +87,10 @@ def heartbeats(port: int, seconds: float) -> list[mavlink2.MAVLink_message]:
     return out
 
 
-def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen[str]]) -> None:
+@pytest.mark.slow
+def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen[str]],
+                                                    start: Callable[..., subprocess.Popen[str]], ros_domain: int,
+                                                    port_offset: int) -> None:
     import rclpy
     from geometry_msgs.msg import PoseStamped, TwistStamped
     from rclpy.executors import SingleThreadedExecutor
@@ -89,9 +99,8 @@ def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen
 
     mocks.append(start(1, "-p", "initial_position:=[1.5, -2.0]", "-p", "mocap_hz:=50.0"))
     mocks.append(start(2, "-p", "initial_position:=[0.0, 3.0]"))
-    os.environ.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     ctx = rclpy.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=ros_domain)  # localhost discovery: the session's environment (conftest)
     node = rclpy.create_node("mock_node_test", context=ctx)
     got: dict[str, list[tuple[float, object]]] = {"p1": [], "p2": [], "t1": []}
     node.create_subscription(PoseStamped, ros_io.topic_for(ros_io.POSE_TOPIC, 1),
@@ -131,7 +140,7 @@ def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     for k in (1, 2):
-        _, client = px4.sitl_ports(k, OFFSET)
+        _, client = px4.sitl_ports(k, port_offset)
         hb = heartbeats(client, 5.0)
         assert hb, f"no HEARTBEAT on {client}"
         assert (hb[0].get_srcSystem(), hb[0].type, hb[0].autopilot, hb[0].custom_mode) == (k, 2, 12, 0x3040000)
@@ -142,7 +151,9 @@ def test_mocap_rate_enu_and_heartbeats_of_two_mocks(mocks: list[subprocess.Popen
     assert "Traceback" not in out1 + out2
 
 
-def test_bad_parameters_fail_fast(mocks: list[subprocess.Popen[str]]) -> None:
+@pytest.mark.slow
+def test_bad_parameters_fail_fast(mocks: list[subprocess.Popen[str]],
+                                  start: Callable[..., subprocess.Popen[str]]) -> None:
     cases = {"offboard_loss_action": ("-p", "offboard_loss_action:=DANCE"),
              "no_such_parameter": ("-p", "no_such_parameter:=1.0"),
              "initial_position": ("-p", "initial_position:=[1.0, 2.0, 3.0]"),

@@ -25,13 +25,15 @@ from bpe_quadrotor_ros.ros.params import (
     updated_gains,
 )
 
+pytestmark = pytest.mark.ros
+
 CFG = load_config(resolve_config("paper_flight"))
 
 
 @pytest.fixture
-def ctx() -> Iterator[Context]:
+def ctx(ros_domain: int) -> Iterator[Context]:
     context = Context()
-    rclpy.init(context=context, domain_id=76)
+    rclpy.init(context=context, domain_id=ros_domain)
     yield context
     rclpy.try_shutdown(context=context)
 

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.unit
+
 pytest.importorskip("matplotlib")
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
@@ -47,6 +49,7 @@ def test_decimation_leaves_short_and_non_finite_series() -> None:
     assert plotting.decimate_minmax(t, flat, 50)[0].size <= 200
 
 
+@pytest.mark.slow
 def test_decimated_plot_looks_like_the_full_one(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(0)
     t = np.linspace(0.0, 600.0, 120_001)

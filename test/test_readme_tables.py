@@ -11,6 +11,8 @@ from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS as FLEET_PARAMETERS
 from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS as MOCK_PARAMETERS
 from bpe_quadrotor_ros.ros.params import PARAMETERS as AGENT_PARAMETERS
 
+pytestmark = pytest.mark.unit
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 

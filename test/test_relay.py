@@ -2,7 +2,8 @@
 plan with a relay, and real relays: plain sockets through UdpRelay, and a vehicle link flying a real mock vehicle
 through the relay process.
 
-MAVLink port offsets 6300-6390, ROS_DOMAIN_ID 97 (the mock publishes motion capture nobody reads).
+Real sockets on leased MAVLink ports and a leased ROS domain (the mock publishes motion capture nobody reads);
+the plans' domain and offset are values in a plan, nothing binds or joins them.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from harness import Allocator, Reaper
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -28,6 +30,7 @@ from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.fault_model import FaultModel, FaultSpec, parse_faults
 from bpe_quadrotor_ros.flight.relay import (
     MAX_RELAY_VEHICLE_ID,
+    RELAY_PORT_SHIFT,
     UdpRelay,
     link_endpoint,
     link_port,
@@ -38,6 +41,12 @@ from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
 
 REPO = Path(__file__).resolve().parents[1]
+RELAY_VEHICLES = RELAY_PORT_SHIFT + MAX_RELAY_VEHICLE_ID  # a port block that holds the links' ports L too
+
+
+def _relay_offset(alloc: Allocator) -> int:
+    """A leased port offset whose block covers the SITL ports and the relay's link ports L of vehicles 1..10."""
+    return alloc.port_offset(RELAY_VEHICLES)
 
 
 def feed(model: FaultModel, times: list[float]) -> list[tuple[float, bytes]]:
@@ -59,6 +68,7 @@ def ids(out: list[tuple[float, bytes]]) -> list[int]:
     return [int.from_bytes(d, "little") for _, d in out]
 
 
+@pytest.mark.unit
 def test_no_fault_passes_everything_at_once_in_order() -> None:
     m = FaultModel(FaultSpec(), np.random.default_rng(0))
     times = [0.01 * i for i in range(100)]
@@ -68,6 +78,7 @@ def test_no_fault_passes_everything_at_once_in_order() -> None:
     assert m.stats.received == m.stats.delivered == 100 and m.stats.lost == 0
 
 
+@pytest.mark.unit
 def test_loss_is_the_generators_draws_exactly() -> None:
     m = FaultModel(FaultSpec(loss=0.3), np.random.default_rng(7))
     out = feed(m, [0.01 * i for i in range(1000)])
@@ -77,6 +88,7 @@ def test_loss_is_the_generators_draws_exactly() -> None:
     assert ids(feed(FaultModel(FaultSpec(loss=1.0), np.random.default_rng(0)), [0.0, 0.1])) == []
 
 
+@pytest.mark.unit
 def test_delay_and_jitter_bound_every_delivery() -> None:
     times = [0.005 * i for i in range(400)]
     m = FaultModel(FaultSpec(delay_s=0.1), np.random.default_rng(0))
@@ -91,6 +103,7 @@ def test_delay_and_jitter_bound_every_delivery() -> None:
     assert ids(out) != list(range(400))  # a jitter four times the gap reorders, as netem's does
 
 
+@pytest.mark.unit
 def test_duplication_and_reordering() -> None:
     m = FaultModel(FaultSpec(duplicate=1.0), np.random.default_rng(0))
     assert ids(feed(m, [0.0, 0.01, 0.02])) == [0, 0, 1, 1, 2, 2] and m.stats.duplicated == 3
@@ -105,6 +118,7 @@ def test_duplication_and_reordering() -> None:
         assert t == pytest.approx(times[i] + (0.025 if i in held else 0.0))
 
 
+@pytest.mark.unit
 def test_same_seed_same_run_other_seed_other_run() -> None:
     spec = FaultSpec(loss=0.2, delay_s=0.01, jitter_s=0.03, duplicate=0.1, reorder=0.1)
     times = [0.003 * i for i in range(500)]
@@ -114,6 +128,7 @@ def test_same_seed_same_run_other_seed_other_run() -> None:
     assert a == b and a != c
 
 
+@pytest.mark.unit
 def test_parse_faults() -> None:
     f = parse_faults(["loss=0.1", "down:delay=0.05,jitter=0.01", "up:dup=0.02,reorder=0.1,reorder_s=0.03"])
     assert f["up"] == FaultSpec(loss=0.1, duplicate=0.02, reorder=0.1, reorder_s=0.03)
@@ -125,6 +140,7 @@ def test_parse_faults() -> None:
             parse_faults([bad])
 
 
+@pytest.mark.unit
 def test_plan_with_relay_points_every_link_at_the_relay() -> None:
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
@@ -142,25 +158,28 @@ def test_plan_with_relay_points_every_link_at_the_relay() -> None:
     assert dict(per.process("follower_2").parameters)["mavlink_endpoint"] == link_endpoint(2, 6300)
 
 
-def test_relay_refuses_vehicles_above_10(capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.unit
+def test_relay_refuses_vehicles_above_10(capsys: pytest.CaptureFixture[str], alloc: Allocator) -> None:
     """Vehicles 11 and up send to vehicle 10's client port 14549 and their udpin links never speak first, so they
     would never connect through the relay: the plan, the relay and its process refuse them, naming the limit."""
     assert MAX_RELAY_VEHICLE_ID == 10 and px4.sitl_ports(11)[1] == px4.sitl_ports(10)[1] == 14549
     path = resolve_config("tree48").resolve()
     cfg = load_config(path)
     assert max(int(a.id) for a in cfg.agents) > 10
+    offset = _relay_offset(alloc)
     with pytest.raises(ConfigError, match=r"vehicle ids 1\.\.10 only, got \[11, .*14549.*never connect"):
-        plan_with_relay(cfg, str(path), parse_faults(["loss=0.1"]), domain_id=97, port_offset=6320, duration_s=5.0)
+        plan_with_relay(cfg, str(path), parse_faults(["loss=0.1"]), domain_id=97, port_offset=offset, duration_s=5.0)
     with pytest.raises(ConfigError, match=r"1\.\.10 only, got \[11\]"):
-        UdpRelay([1, 11], 6320, parse_faults([]))
-    assert main(["--ros-args", "-p", "ids:=[2,12]", "-p", "mavlink_port_offset:=6320"]) == 2
+        UdpRelay([1, 11], offset, parse_faults([]))
+    assert main(["--ros-args", "-p", "ids:=[2,12]", "-p", f"mavlink_port_offset:={offset}"]) == 2
     assert "1..10 only, got [12]" in capsys.readouterr().err
 
 
-def test_real_sockets_through_the_relay() -> None:
+@pytest.mark.unit
+def test_real_sockets_through_the_relay(alloc: Allocator) -> None:
     """Two plain sockets stand for vehicle 1 (bound to its autopilot port) and its link (bound to L): what each
     sends arrives at the other through the relay, minus exactly what the model lost, no earlier than the delay."""
-    offset = 6310
+    offset = _relay_offset(alloc)
     a_port, c_port = px4.sitl_ports(1, offset)
     vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle.bind(("127.0.0.1", a_port))
@@ -207,13 +226,15 @@ def test_real_sockets_through_the_relay() -> None:
         link.close()
 
 
-def test_a_link_flies_a_real_mock_through_the_relay_process() -> None:
+@pytest.mark.flight
+def test_a_link_flies_a_real_mock_through_the_relay_process(alloc: Allocator, reaper: Reaper) -> None:
     """mock_vehicle and the relay process (10 % loss, 30 ms delay each way): the link hears the vehicle, arms and
     takes off, every command acknowledged through the faults (retries cover the losses)."""
-    offset = 6320
-    env = dict(os.environ, ROS_DOMAIN_ID="97", ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+    offset = _relay_offset(alloc)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(alloc.domain()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    procs = [
+    procs = [reaper.add(p) for p in (
         subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p", "id:=1",
                           "-p", f"mavlink_port_offset:={offset}"], env=env, cwd=REPO,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True),
@@ -221,7 +242,7 @@ def test_a_link_flies_a_real_mock_through_the_relay_process() -> None:
                           "-p", f"mavlink_port_offset:={offset}", "-p", "up:=loss=0.1,delay_s=0.03",
                           "-p", "down:=loss=0.1,delay_s=0.03", "-p", "seed:=1"], env=env, cwd=REPO,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True),
-    ]
+    )]
     link = VehicleLink(link_endpoint(1, offset), 1, ArctanThrustCurve(), command_retries=6)
     try:
         link.start()

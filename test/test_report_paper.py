@@ -34,6 +34,8 @@ from bpe_quadrotor_ros.flight.report import (
 )
 from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, sec_to_stamp
 
+pytestmark = pytest.mark.ros
+
 T0 = 1_700_000_000.0
 DURATION = 6.0
 X0, S = 1.2, 0.15  # follower 2 starts 1.2 m north of the leader and closes in at 0.15 m/s

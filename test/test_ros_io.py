@@ -12,12 +12,9 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from bpe_quadrotor_ros.control import geometry as geo
 from bpe_quadrotor_ros.ros import io as ros_io
 
+pytestmark = pytest.mark.unit
+
 TOL = 1e-15  # the plain-float paths differ from numpy's only in the order a norm is summed
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def _pose_msg(p_enu: np.ndarray, q_wxyz: np.ndarray) -> PoseStamped:

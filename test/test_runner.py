@@ -2,22 +2,28 @@
 
 The fake nodes are one small script run as ``python``: it reads ``-m <module> --ros-args -p id:=k ...`` as the
 real nodes would, binds the mock's autopilot UDP port, and behaves as ``FAKE_<name>`` in its environment says.
-Port offsets 4000-9999 and domain ids 80-89 (this suite's range); nothing here opens DDS.
+Each flight on a leased port offset and domain id (conftest; nothing here opens DDS). A test that acts during a
+flight acts on the runner's own announcement that every process has started (its console line), never after a
+guessed delay.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from fakes import fake_config
+from harness import Allocator, wait_for
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, plan_formation
@@ -25,11 +31,15 @@ from bpe_quadrotor_ros.flight.runner import (
     FlightResult,
     Isolation,
     ProcessGroup,
+    default_port_offset,
     describe_exit,
     reserve_isolation,
     run_flight,
     udp_port_free,
 )
+from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+pytestmark = pytest.mark.process
 
 FAKE_NODE = textwrap.dedent(
     f"""\
@@ -73,9 +83,9 @@ def fake_python(tmp_path: Path) -> str:
     return str(path)
 
 
-def _plan(offset: int, layout: str = "per-vehicle") -> LaunchPlan:
-    return plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=offset,
-                          layout=layout)
+def _plan(alloc: Allocator, layout: str = "per-vehicle") -> LaunchPlan:
+    return plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=alloc.domain(),
+                          port_offset=alloc.port_offset(3), layout=layout)
 
 
 class _Observer:
@@ -100,18 +110,28 @@ def _pid_alive(pid: int) -> bool:
 
 
 def _fly(
-    plan: LaunchPlan, tmp_path: Path, python: str, env: dict[str, str], **kw: object
+    plan: LaunchPlan, tmp_path: Path, python: str, env: dict[str, str],
+    on_started: Callable[[ProcessGroup], None] | None = None, **kw: object
 ) -> tuple[FlightResult, list[str]]:
+    """Fly ``plan`` on the fake nodes; ``on_started`` is called (in the flight loop's thread) the moment the runner
+    announces that every process has started: the mocks' ports are bound and the controllers are running."""
     lines: list[str] = []
     with ProcessGroup(tmp_path / "logs", sigint_timeout_s=2.0, sigterm_timeout_s=1.0) as group:
-        result = run_flight(plan, group, python=python, console=lines.append, env={**os.environ, **env},
+
+        def console(line: str) -> None:
+            lines.append(line)
+            if on_started is not None and line.startswith("[fly] started "):
+                on_started(group)
+
+        result = run_flight(plan, group, python=python, console=console, env={**os.environ, **env},
                             progress_period_s=0.2, **kw)  # type: ignore[arg-type]
         assert not group.alive()
     return result, lines
 
 
-def test_flight_ends_when_controllers_finish(tmp_path: Path, fake_python: str) -> None:
-    result, lines = _fly(_plan(4000), tmp_path, fake_python, {}, observer=_Observer())
+def test_flight_ends_when_controllers_finish(tmp_path: Path, fake_python: str, alloc: Allocator) -> None:
+    plan = _plan(alloc)
+    result, lines = _fly(plan, tmp_path, fake_python, {}, observer=_Observer())
     assert result.ok, result.message
     assert result.returncodes == {
         "mock_vehicle_1": 0, "mock_vehicle_2": 0, "mock_vehicle_3": 0, "leader_1": 0, "follower_2": 0, "follower_3": 0,
@@ -119,25 +139,26 @@ def test_flight_ends_when_controllers_finish(tmp_path: Path, fake_python: str) -
     assert any("phase FAKE" in line for line in lines)  # progress on the console
     log = (tmp_path / "logs" / "follower_3.log").read_text()
     assert "fake follower_3" in log and "mission done" in log
-    assert all(udp_port_free(14580 + i + 4000) for i in range(3))
+    assert all(udp_port_free(14580 + i + plan.port_offset) for i in range(3))
 
 
-def test_fleet_layout_flight_waits_for_every_port_and_per_node_parameters(tmp_path: Path, fake_python: str) -> None:
-    plan = plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=81, port_offset=4020,
-                          controller_parameters={3: {"kp": 0.5}})
+def test_fleet_layout_flight_waits_for_every_port_and_per_node_parameters(tmp_path: Path, fake_python: str,
+                                                                          alloc: Allocator) -> None:
+    plan = plan_formation(fake_config(3, duration_s=0.6), "/nonexistent.yaml", domain_id=alloc.domain(),
+                          port_offset=alloc.port_offset(3), controller_parameters={3: {"kp": 0.5}})
     result, _ = _fly(plan, tmp_path, fake_python, {}, observer=_Observer())
     assert result.ok, result.message
     assert result.returncodes == {"mock_fleet": 0, "formation": 0}
     params = (tmp_path / "logs" / "formation.params.yaml").read_text()
     assert params == "follower_3:\n  ros__parameters:\n    kp: 0.5\n"
-    assert all(udp_port_free(14580 + i + 4020) for i in range(3))
+    assert all(udp_port_free(14580 + i + plan.port_offset) for i in range(3))
 
 
-def test_failing_controller_is_named_and_the_others_fly_on(tmp_path: Path, fake_python: str) -> None:
+def test_failing_controller_is_named_and_the_others_fly_on(tmp_path: Path, fake_python: str, alloc: Allocator) -> None:
     """The formation answers a failed controller itself (health, safety.on_failure); the runner only reports it."""
     obs = _Observer()
     env = {"FAKE_follower_3": "exit3@0.2"}
-    result, lines = _fly(_plan(4010), tmp_path, fake_python, env, observer=obs, land_timeout_s=0.5)
+    result, lines = _fly(_plan(alloc), tmp_path, fake_python, env, observer=obs, land_timeout_s=0.5)
     assert not result.ok and result.failed == ("follower_3",)
     assert "follower_3 failed (exit code 3" in result.message
     assert any("FAILED" in line and "follower_3" in line for line in lines)
@@ -146,56 +167,64 @@ def test_failing_controller_is_named_and_the_others_fly_on(tmp_path: Path, fake_
     assert result.returncodes["leader_1"] == 0 and result.returncodes["follower_2"] == 0  # finished their missions
 
 
-def test_killed_mock_ends_the_flight(tmp_path: Path, fake_python: str) -> None:
-    plan = _plan(4020)
-    result_box: list[FlightResult] = []
+def test_killed_mock_ends_the_flight(tmp_path: Path, fake_python: str, alloc: Allocator) -> None:
+    """A mock killed while the controllers fly. The kill comes from the flight loop's own thread once the runner has
+    started everything; a timer thread that reads the mock's pid from its log after a fixed delay races the start:
+    on a loaded machine the fake has not written its pid yet (the thread dies on an empty log and the flight runs
+    to its timeout), or the kill lands while the runner still waits for the ports (a start-up failure)."""
+    plan = _plan(alloc)
 
-    def killer() -> None:
-        time.sleep(0.3)
-        pid = int((tmp_path / "logs" / "mock_vehicle_2.log").read_text().split()[3])
-        os.kill(pid, signal.SIGKILL)
+    def kill_mock(group: ProcessGroup) -> None:
+        os.kill(group.child("mock_vehicle_2").pid, signal.SIGKILL)
 
-    threading.Thread(target=killer, daemon=True).start()
     env = {"FAKE_leader_1": "forever", "FAKE_follower_2": "forever", "FAKE_follower_3": "forever"}
-    result, _ = _fly(plan, tmp_path, fake_python, env, observer=None, land_timeout_s=0.2)
-    result_box.append(result)
+    result, _ = _fly(plan, tmp_path, fake_python, env, on_started=kill_mock, observer=None, land_timeout_s=0.2)
     assert not result.ok and "mock_vehicle_2" in result.failed
     assert "killed by SIGKILL" in result.message
 
 
-def test_timeout_fails_the_flight(tmp_path: Path, fake_python: str) -> None:
-    result, _ = _fly(_plan(4030), tmp_path, fake_python, {"FAKE_follower_2": "forever"}, observer=_Observer(),
-                     timeout_s=1.0, land_timeout_s=0.2)
+@pytest.mark.slow
+def test_timeout_fails_the_flight(tmp_path: Path, fake_python: str, alloc: Allocator) -> None:
+    # The timeout runs from the first start: it must outlast a loaded machine's start-up and the others' 0.6 s
+    # missions, or it names them too.
+    result, _ = _fly(_plan(alloc), tmp_path, fake_python, {"FAKE_follower_2": "forever"}, observer=_Observer(),
+                     timeout_s=4.0, land_timeout_s=0.2)
     assert not result.ok and result.failed == ("follower_2",) and "timeout" in result.message
 
 
-def test_ctrl_c_stops_everything(tmp_path: Path, fake_python: str) -> None:
+def test_ctrl_c_stops_everything(tmp_path: Path, fake_python: str, alloc: Allocator) -> None:
+    """Ctrl-C while the controllers fly: the runner lands them (land-all) and stops everything. The SIGINT is sent
+    once the runner has started every process; a timer firing after a fixed delay races the start (on a loaded
+    machine it lands while the runner still waits for the mocks' ports: no controller to land, no land-all)."""
     env = {"FAKE_leader_1": "forever", "FAKE_follower_2": "forever", "FAKE_follower_3": "forever"}
-    plan = _plan(4040)  # before the timer: a failure here must not leave a SIGINT armed against pytest
-    timer = threading.Timer(0.8, os.kill, (os.getpid(), signal.SIGINT))
-    timer.start()
+    plan = _plan(alloc)
+    sent = threading.Event()
+
+    def ctrl_c(group: ProcessGroup) -> None:  # from another thread, as a terminal's Ctrl-C arrives
+        threading.Thread(target=lambda: (sent.set(), os.kill(os.getpid(), signal.SIGINT))).start()
+
     obs = _Observer()
-    try:
-        result, _ = _fly(plan, tmp_path, fake_python, env, observer=obs, land_timeout_s=0.2)
-    finally:
-        timer.cancel()
+    result, _ = _fly(plan, tmp_path, fake_python, env, on_started=ctrl_c, observer=obs, land_timeout_s=0.2)
+    assert sent.is_set()
     assert result.interrupted and not result.ok and obs.land_calls == 1
     assert all(code is not None for code in result.returncodes.values())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored after close()
 
 
 def test_escalation_sigint_sigterm_sigkill_and_grandchildren(tmp_path: Path) -> None:
-    stubborn = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); time.sleep(60)"
+    ready = "print('ready', flush=True); time.sleep(60)"  # once its handlers are in place
+    stubborn = f"import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); {ready}"
     deaf = ("import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
-            "signal.signal(signal.SIGTERM, signal.SIG_IGN); time.sleep(60)")
+            f"signal.signal(signal.SIGTERM, signal.SIG_IGN); {ready}")
     parent = "import subprocess, time; p = subprocess.Popen(['sleep', '60']); print(p.pid, flush=True); time.sleep(60)"
     with ProcessGroup(tmp_path, sigint_timeout_s=0.5, sigterm_timeout_s=0.5, install_signal_handlers=False) as group:
         group.start("polite", ["sleep", "60"])
-        group.start("stubborn", [sys.executable, "-c", stubborn])
-        group.start("deaf", [sys.executable, "-c", deaf])
+        ignoring = [group.start("stubborn", [sys.executable, "-c", stubborn]),
+                    group.start("deaf", [sys.executable, "-c", deaf])]
         p = group.start("parent", [sys.executable, "-c", parent])
-        time.sleep(0.5)  # let the interpreters install their handlers
-        grandchild = int(p.log_path.read_text().split()[0])
+        for c in ignoring:
+            wait_for(lambda c=c: "ready" in c.log_path.read_text(), 20.0, f"{c.name}'s signal handlers")
+        grandchild = int(wait_for(lambda: p.log_path.read_text().split(), 20.0, "the grandchild's pid")[0])
         t0 = time.monotonic()
         codes = group.stop()
         dt = time.monotonic() - t0
@@ -203,8 +232,7 @@ def test_escalation_sigint_sigterm_sigkill_and_grandchildren(tmp_path: Path) -> 
     assert codes["stubborn"] == -signal.SIGTERM
     assert codes["deaf"] == -signal.SIGKILL
     assert 1.0 <= dt < 3.0
-    time.sleep(0.1)
-    assert not _pid_alive(grandchild)  # the whole group was signalled
+    wait_for(lambda: not _pid_alive(grandchild), 5.0, "the grandchild's end")  # the whole group was signalled
     assert describe_exit(-9) == "killed by SIGKILL" and describe_exit(2) == "exit code 2"
 
 
@@ -228,33 +256,43 @@ def test_no_orphans_when_runner_gets_sigterm(tmp_path: Path) -> None:
         assert _pid_alive(pid)
         runner.send_signal(signal.SIGTERM)
         runner.wait(timeout=10)
-        time.sleep(0.1)
-        assert not _pid_alive(pid)
+        wait_for(lambda: not _pid_alive(pid), 5.0, "the runner's child's end")
     finally:
         runner.kill()
         runner.wait()
 
 
-def test_reserve_isolation(tmp_path: Path) -> None:
-    a = reserve_isolation(3, env={}, candidates=(86, 87))
-    b = reserve_isolation(3, env={}, candidates=(86, 87))
+def test_reserve_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, alloc: Allocator) -> None:
+    """The runner's own pick of a domain id and port offset. Its lock files go to a folder of this test's (the host's
+    are the allocator's, which holds this test's ids there), and every id and offset is one this test leased."""
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    # The first pick's ports are its default offset's, outside the leased blocks: take two leased ids whose default
+    # ports nothing holds now.
+    leased = [alloc.domain() for _ in range(6)]
+    free = [d for d in leased[:4] if all(udp_port_free(p) for k in (1, 2, 3)
+                                         for p in sitl_ports(k, default_port_offset(d)))]
+    d1, d2, d3, d4 = *free[:2], *leased[4:]
+    o1, o2, o3 = (alloc.port_offset(3) for _ in range(3))
+    a = reserve_isolation(3, env={}, candidates=(d1, d2))
+    b = reserve_isolation(3, env={}, candidates=(d1, d2))
     try:
-        assert (a.domain_id, b.domain_id) == (86, 87)  # 86 is locked by the first flight
-        assert a.port_offset == 4000 + 100 * (86 % 60)
+        assert (a.domain_id, b.domain_id) == (d1, d2)  # d1 is locked by the first flight
+        assert a.port_offset == 4000 + 100 * (d1 % 60) == default_port_offset(d1)
         with pytest.raises(ConfigError, match="no free"):
-            reserve_isolation(3, env={}, candidates=(86, 87))
+            reserve_isolation(3, env={}, candidates=(d1, d2))
     finally:
         a.release()
         b.release()
-    c: Isolation = reserve_isolation(3, env={"BPE_FLY_DOMAIN_ID": "88", "BPE_FLY_PORT_OFFSET": "4500"})
-    assert (c.domain_id, c.port_offset) == (88, 4500)
+    c: Isolation = reserve_isolation(3, env={"BPE_FLY_DOMAIN_ID": str(d3), "BPE_FLY_PORT_OFFSET": str(o1)})
+    assert (c.domain_id, c.port_offset) == (d3, o1)
     c.release()
-    assert reserve_isolation(2, 89, 4600, env={"BPE_FLY_DOMAIN_ID": "1"}).domain_id == 89
-    import socket
+    d = reserve_isolation(2, d4, o2, env={"BPE_FLY_DOMAIN_ID": "1"})
+    assert d.domain_id == d4
+    d.release()
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 14580 + 4700))
+        s.bind(("127.0.0.1", 14580 + o3))
         with pytest.raises(ConfigError, match="in use"):
-            reserve_isolation(2, 89, 4700, env={})
+            reserve_isolation(2, d4, o3, env={})
     with pytest.raises(ConfigError):
         reserve_isolation(2, env={"BPE_FLY_DOMAIN_ID": "x"})

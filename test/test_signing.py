@@ -1,6 +1,7 @@
 """MAVLink 2 signing (docs/px4.md section 12): the key file, the signer's rules, the signed mock autopilot over real
 UDP (unsigned, wrong-key and replayed commands never take effect), the vehicle link against a signed mock, and
-pymavlink clients with the key. In process, no ROS; MAVLink port offsets 5600-5699.
+pymavlink clients with the key; then signed processes. Each test on a leased MAVLink port offset (and ROS domain
+for the processes, conftest).
 """
 
 from __future__ import annotations
@@ -11,9 +12,10 @@ import stat
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
+from harness import Reaper, wait_for
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve
@@ -38,7 +40,6 @@ from bpe_quadrotor_ros.mock.vehicle_core import MockVehicleCore, VehicleSpec
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
 VEHICLE = 1
-_offsets = iter(range(5600, 5700))
 T0 = 1_765_000_000.0  # [s] a Unix time in 2025
 
 
@@ -50,15 +51,6 @@ class Clock:
 
     def __call__(self) -> float:
         return self.t
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return bool(pred())
 
 
 def client(key: bytes | None, sysid: int = 245, compid: int = 190, link_id: int = 0) -> mavlink2.MAVLink:
@@ -73,6 +65,7 @@ def client(key: bytes | None, sysid: int = 245, compid: int = 190, link_id: int 
 
 
 # --- the key file ------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_key_file_reading_and_writing(tmp_path) -> None:
     path = str(tmp_path / "key")
     key = write_key_file(path)
@@ -109,6 +102,7 @@ def _one(data: bytes) -> mavlink2.MAVLink_message:
     return m
 
 
+@pytest.mark.unit
 def test_signer_accepts_own_and_pymavlink_signatures_and_rejects_the_rest() -> None:
     clock = Clock()
     rx = Signer(KEY, clock=clock)
@@ -132,6 +126,7 @@ def test_signer_accepts_own_and_pymavlink_signatures_and_rejects_the_rest() -> N
     assert rx.counts[Verdict.SIGNED] == 1 and rx.dropped() == 4
 
 
+@pytest.mark.unit
 def test_signer_timestamps_replay_window_and_streams() -> None:
     clock = Clock()
     rx = Signer(KEY, clock=clock)
@@ -167,7 +162,8 @@ def test_signer_timestamps_replay_window_and_streams() -> None:
     assert rx.next_timestamp() == unix_to_timestamp(clock.t)
 
 
-def test_replayed_or_17th_stream_heartbeat_passes_like_an_unsigned_one() -> None:
+@pytest.mark.unit
+def test_replayed_or_17th_stream_heartbeat_passes_like_an_unsigned_one(port_offset: int) -> None:
     """The C library asks PX4's accept-unsigned rule on any failed check (docs/px4.md section 12): a replayed
     HEARTBEAT or RADIO_STATUS, or one on a 17th stream, passes as an unsigned one would; a replayed ARM does not.
     The stream's timestamp is left alone."""
@@ -186,7 +182,7 @@ def test_replayed_or_17th_stream_heartbeat_passes_like_an_unsigned_one() -> None
     assert rx.check(_one(sign_v2_frame(_hb(mav).pack(mav), extra))) is Verdict.UNSIGNED_ALLOWED
     assert rx.check(_one(sign_v2_frame(_arm(mav).pack(mav), extra))) is Verdict.TOO_MANY_STREAMS
     # The link keeps its stricter rule: a replayed HEARTBEAT of its own vehicle is dropped like an unsigned one.
-    link = _link(next(_offsets), KEY)
+    link = _link(port_offset, KEY)
     try:
         vmav = mavlink2.MAVLink(None, srcSystem=VEHICLE, srcComponent=1)
         vehicle = Signer(KEY)
@@ -198,6 +194,7 @@ def test_replayed_or_17th_stream_heartbeat_passes_like_an_unsigned_one() -> None
         link.close()
 
 
+@pytest.mark.unit
 def test_mock_frames_signed_like_pymavlink() -> None:
     """The mock's fast framing with a signer gives frames pymavlink (with the key) accepts as signed."""
     signer = Signer(KEY)
@@ -282,8 +279,8 @@ class Client:
 
 
 @pytest.fixture
-def mock() -> Iterator[SignedMock]:
-    m = SignedMock(next(_offsets))
+def mock(port_offset: int) -> Iterator[SignedMock]:
+    m = SignedMock(port_offset)
     yield m
     m.close()
 
@@ -293,9 +290,11 @@ def _synced(good: Client, mock: SignedMock) -> None:
     the earlier datagrams were processed (one socket, in order)."""
     ts1 = time.monotonic_ns()
     good.send(good.mav.timesync_encode(0, ts1))
-    assert wait_for(lambda: (good.pump(), any(m.get_type() == "TIMESYNC" and m.ts1 == ts1 for m in good.rx))[1])
+    wait_for(lambda: (good.pump(), any(m.get_type() == "TIMESYNC" and m.ts1 == ts1 for m in good.rx))[1], 5.0,
+             "the TIMESYNC answer to the signed request")
 
 
+@pytest.mark.unit
 def test_signed_mock_ignores_unsigned_wrong_key_and_replayed_commands(mock: SignedMock) -> None:
     good = Client(mock, KEY)
     try:
@@ -316,7 +315,8 @@ def test_signed_mock_ignores_unsigned_wrong_key_and_replayed_commands(mock: Sign
         assert mock.signer.counts[Verdict.UNSIGNED] == 2 and mock.signer.counts[Verdict.BAD_SIGNATURE] == 2
         # Replays of a signed ARM and a signed PARAM_SET, after the vehicle moved on, change nothing.
         arm = good.send(_arm(good.mav))
-        assert wait_for(lambda: (good.pump(), good.acks(px4.MAV_CMD_COMPONENT_ARM_DISARM) == [0])[1])
+        wait_for(lambda: (good.pump(), good.acks(px4.MAV_CMD_COMPONENT_ARM_DISARM) == [0])[1], 5.0,
+                 "the ACCEPTED arm ACK")
         good.send(good.mav.command_long_encode(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0))
         param = good.send(good.mav.param_set_encode(VEHICLE, 1, b"COM_OF_LOSS_T", 3.0, 9))
         good.send(good.mav.param_set_encode(VEHICLE, 1, b"COM_OF_LOSS_T", 1.0, 9))
@@ -336,6 +336,7 @@ def test_signed_mock_ignores_unsigned_wrong_key_and_replayed_commands(mock: Sign
         good.close()
 
 
+@pytest.mark.unit
 def test_unsigned_sender_cannot_take_the_partner(mock: SignedMock) -> None:
     good = Client(mock, KEY)
     try:
@@ -358,8 +359,9 @@ def _link(offset: int, key: bytes | None, logs: list[str] | None = None) -> Vehi
                        logger=(logs.append if logs is not None else None))
 
 
-def test_signed_link_and_signed_mock_talk() -> None:
-    offset = next(_offsets)
+@pytest.mark.unit
+def test_signed_link_and_signed_mock_talk(port_offset: int) -> None:
+    offset = port_offset
     mock = SignedMock(offset)
     link = _link(offset, KEY)
     try:
@@ -375,14 +377,15 @@ def test_signed_link_and_signed_mock_talk() -> None:
         mock.close()
 
 
-def test_wrong_key_link_never_sees_the_vehicle() -> None:
-    offset = next(_offsets)
+@pytest.mark.unit
+def test_wrong_key_link_never_sees_the_vehicle(port_offset: int) -> None:
+    offset = port_offset
     mock = SignedMock(offset)
     logs: list[str] = []
     link = _link(offset, OTHER_KEY, logs)
     try:
         link.start()
-        assert wait_for(lambda: link.counters()["signing_rejected"] >= 5)
+        wait_for(lambda: link.counters()["signing_rejected"] >= 5, 5.0, "5 frames rejected by signing")
         with pytest.raises(LinkError):
             link.wait_heartbeat(0.5)
         assert not link.status.alive
@@ -394,14 +397,15 @@ def test_wrong_key_link_never_sees_the_vehicle() -> None:
         mock.close()
 
 
-def test_signed_link_refuses_an_unsigned_mock() -> None:
+@pytest.mark.unit
+def test_signed_link_refuses_an_unsigned_mock(port_offset: int) -> None:
     """A mock without a key sends unsigned frames: a signed link takes none of them as its vehicle's, and says why."""
-    offset = next(_offsets)
+    offset = port_offset
     mock = SignedMock(offset, key=None)
     link = _link(offset, KEY)
     try:
         link.start()
-        assert wait_for(lambda: link.counters()["signing_rejected"] >= 5)
+        wait_for(lambda: link.counters()["signing_rejected"] >= 5, 5.0, "5 frames rejected by signing")
         with pytest.raises(LinkError, match="dropped by MAVLink signing"):
             link.wait_heartbeat(0.3)
         with mock._lock:
@@ -411,10 +415,11 @@ def test_signed_link_refuses_an_unsigned_mock() -> None:
         mock.close()
 
 
-def test_unsigned_link_gets_nothing_from_a_signed_mock() -> None:
+@pytest.mark.unit
+def test_unsigned_link_gets_nothing_from_a_signed_mock(port_offset: int) -> None:
     """An unsigned link hears the mock's signed frames (a key-less parser does not check), but the mock drops every
     command it sends: arming times out."""
-    offset = next(_offsets)
+    offset = port_offset
     mock = SignedMock(offset)
     link = VehicleLink(default_endpoint(VEHICLE, offset), VEHICLE, ArctanThrustCurve(), command_timeout_s=0.2,
                        command_retries=1)
@@ -430,8 +435,9 @@ def test_unsigned_link_gets_nothing_from_a_signed_mock() -> None:
         mock.close()
 
 
-def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle() -> None:
-    offset = next(_offsets)
+@pytest.mark.unit
+def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle(port_offset: int) -> None:
+    offset = port_offset
     link = _link(offset, KEY)
     spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -443,7 +449,7 @@ def test_signed_link_ignores_an_unsigned_heartbeat_claiming_to_be_the_vehicle() 
             spoof.sendto(mav.heartbeat_encode(2, 12, 157, 0x60000, 4).pack(mav), ("127.0.0.1", port))
             return link.counters()["signing_rejected"] >= 3
 
-        assert wait_for(spoofed)
+        wait_for(spoofed, 5.0, "3 spoofed HEARTBEATs rejected by signing")
         assert not link.status.alive and link.heartbeats_received == 0
     finally:
         spoof.close()
@@ -465,6 +471,7 @@ class _Gateway:
         self.gw._send = lambda sock, data, addr: self.sent.append((data, addr))  # type: ignore[method-assign]
 
 
+@pytest.mark.unit
 def test_gateway_signs_only_for_its_local_client() -> None:
     """The client side binds 127.0.0.1 even when the vehicle side binds 0.0.0.0, and only the client's own address
     (127.0.0.1:client_port) gets frames signed; anyone else is refused, counted and logged."""
@@ -484,6 +491,7 @@ def test_gateway_signs_only_for_its_local_client() -> None:
         g.gw.close()
 
 
+@pytest.mark.unit
 def test_gateway_drops_unsigned_frames_claiming_the_vehicle() -> None:
     """The link's own-vehicle rule on the vehicle side: an unsigned, wrongly signed or replayed HEARTBEAT claiming
     the vehicle's system id never reaches the client; a signed one does, and so does another system's unsigned
@@ -509,6 +517,7 @@ def test_gateway_drops_unsigned_frames_claiming_the_vehicle() -> None:
         g.gw.close()
 
 
+@pytest.mark.unit
 def test_gateway_options(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
     """``--host`` (one address for vehicle, gateway and client) is gone; a non-local vehicle with a loopback
     ``--listen-host`` or a bad system id is refused with exit code 2."""
@@ -552,9 +561,13 @@ def _stop(proc) -> None:  # noqa: ANN001 - a subprocess.Popen
             proc.wait(timeout=5.0)
 
 
-def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.slow
+@pytest.mark.process
+def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeypatch: pytest.MonkeyPatch,
+                                                               ros_domain: int, port_offset: int,
+                                                               reaper: Reaper) -> None:
     """A pymavlink ``mavutil`` client with the key (``setup_signing``) arms the signed mock_vehicle; one without the
-    key gets no ACK and arms nothing. ROS_DOMAIN_ID 95, port offset 5520.
+    key gets no ACK and arms nothing.
 
     mavutil speaks MAVLink 1 (and checks no signature) unless ``MAVLINK20`` is set before it picks its dialect.
     """
@@ -568,13 +581,13 @@ def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeyp
 
     key_file = str(tmp_path / "key")
     write_key_file(key_file, KEY)
-    offset = 5520
+    offset = port_offset
     ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
     log = open(tmp_path / "mock.log", "wb")  # noqa: SIM115 - closed in finally
-    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
-                             f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
-                             f"signing_key_file:={key_file}"], cwd=REPO, env=_env(95), stdout=log,
-                            stderr=subprocess.STDOUT)
+    proc = reaper.add(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args",
+                                        "-p", f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
+                                        f"signing_key_file:={key_file}"], cwd=REPO, env=_env(ros_domain), stdout=log,
+                                       stderr=subprocess.STDOUT))
     conns = []
     try:
         # The unsigned client speaks first, from its own port (udpout): the mock must not latch onto it.
@@ -596,8 +609,8 @@ def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeyp
             signed.mav.command_long_send(VEHICLE, 1, px4.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
             ack = signed.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
         assert ack is not None and ack.result == 0 and ack._signed
-        assert wait_for(lambda: (signed.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5) or hb).base_mode
-                        & 128 != 0, 5.0)
+        wait_for(lambda: (signed.recv_match(type="HEARTBEAT", blocking=True, timeout=1.5) or hb).base_mode
+                 & 128 != 0, 5.0, "a signed HEARTBEAT showing the vehicle armed")
     finally:
         for c in conns:
             c.close()
@@ -610,18 +623,18 @@ def test_mavutil_clients_against_a_signed_mock_vehicle_process(tmp_path, monkeyp
     assert KEY.hex() not in out
 
 
-def test_a_signed_flight_completes(tmp_path) -> None:
-    """``fly --signing``: three vehicles, 10 s of formation, every mock and controller signed, nothing rejected.
-    ROS_DOMAIN_ID 94, port offset 5500."""
+@pytest.mark.flight
+def test_a_signed_flight_completes(tmp_path, ros_domain: int, port_offset: int, reaper: Reaper) -> None:
+    """``fly --signing``: three vehicles, 10 s of formation, every mock and controller signed, nothing rejected."""
     import json
     import subprocess
     import sys
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration",
-                             "10", "--out", str(out), "--domain-id", "94", "--port-offset", "5500", "--signing",
-                             "--no-plots"], cwd=REPO, env=_env(94), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
+    proc = reaper.add(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight",
+                                        "--duration", "10", "--out", str(out), "--domain-id", str(ros_domain),
+                                        "--port-offset", str(port_offset), "--signing", "--no-plots"], cwd=REPO,
+                                       env=_env(ros_domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
     try:
         text, _ = proc.communicate(timeout=180.0)
     finally:
@@ -659,10 +672,12 @@ def _mavsdk_cannot_arm(client_port: int) -> None:
         sdk.destroy()
 
 
-def test_mavsdk_flies_a_signed_mock_through_the_signing_gateway(tmp_path) -> None:
+@pytest.mark.flight
+def test_mavsdk_flies_a_signed_mock_through_the_signing_gateway(tmp_path, ros_domain: int, port_offset: int,
+                                                                reaper: Reaper) -> None:
     """MAVSDK cannot sign (docs/px4.md section 12): directly it cannot arm a signed mock_vehicle; through
-    ``mavlink.signing_gateway`` with the key it flies it (connect, arm, take off, offboard, land).
-    ROS_DOMAIN_ID 96, port offset 5540 (MAVSDK listens on the vehicle's client port + 100)."""
+    ``mavlink.signing_gateway`` with the key it flies it (connect, arm, take off, offboard, land). MAVSDK listens
+    on the vehicle's client port + 100 (inside the leased port block)."""
     pytest.importorskip("mavsdk", reason="mavsdk (PyPI, requirements-dev.txt) is not installed")
     import subprocess
     import sys
@@ -671,20 +686,21 @@ def test_mavsdk_flies_a_signed_mock_through_the_signing_gateway(tmp_path) -> Non
 
     key_file = str(tmp_path / "key")
     write_key_file(key_file, KEY)
-    offset = 5540
+    offset = port_offset
     ap_port, client_port = px4.sitl_ports(VEHICLE, offset)
     mavsdk_port = client_port + 100
     logs = {n: open(tmp_path / f"{n}.log", "wb") for n in ("mock", "gateway")}  # noqa: SIM115 - closed below
-    procs = [subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args", "-p",
-                               f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
-                               "MIS_TAKEOFF_ALT:=1.5", "-p", f"signing_key_file:={key_file}"], cwd=REPO,
-                              env=_env(96), stdout=logs["mock"], stderr=subprocess.STDOUT)]
+    procs = [reaper.add(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args",
+                                          "-p", f"id:={VEHICLE}", "-p", f"mavlink_port_offset:={offset}", "-p",
+                                          "MIS_TAKEOFF_ALT:=1.5", "-p", f"signing_key_file:={key_file}"], cwd=REPO,
+                                         env=_env(ros_domain), stdout=logs["mock"], stderr=subprocess.STDOUT))]
     try:
         _mavsdk_cannot_arm(client_port)
-        procs.append(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mavlink.signing_gateway",
-                                       "--key-file", key_file, "--vehicle-port", str(ap_port), "--listen-port",
-                                       str(client_port), "--client-port", str(mavsdk_port)], cwd=REPO,
-                                      env=_env(96), stdout=logs["gateway"], stderr=subprocess.STDOUT))
+        procs.append(reaper.add(subprocess.Popen([sys.executable, "-m", "bpe_quadrotor_ros.mavlink.signing_gateway",
+                                                  "--key-file", key_file, "--vehicle-port", str(ap_port),
+                                                  "--listen-port", str(client_port), "--client-port",
+                                                  str(mavsdk_port)], cwd=REPO, env=_env(ros_domain),
+                                                 stdout=logs["gateway"], stderr=subprocess.STDOUT)))
         fly_px4_quad(mavsdk_port, VEHICLE)
         assert all(p.poll() is None for p in procs)
     finally:

@@ -10,7 +10,7 @@ real processes with a stall patched in (test/stall.py).
   the failsafe cannot be mistaken for the node's shutdown), and the process ends.
 * Stuck mock loop: mock_vehicle ends on SIGTERM within the grace.
 
-ROS_DOMAIN_ID 100, MAVLink port offsets 6200-6290 (this harness's ranges).
+Each test on a leased ROS domain and MAVLink port offset (conftest).
 """
 
 from __future__ import annotations
@@ -24,34 +24,34 @@ from pathlib import Path
 
 import pytest
 from fakes import log_events, wait_while_alive
+from harness import Reaper
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import plan_formation
 from bpe_quadrotor_ros.flight.recorder import FlightMonitor
-from bpe_quadrotor_ros.flight.runner import ProcessGroup, reserve_isolation, wait_for_ports
+from bpe_quadrotor_ros.flight.runner import ProcessGroup, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
 
 pytest.importorskip("bpe_quadrotor_ros.mock.fleet_node")
 
-DOMAIN_ID = 100
 REPO = Path(__file__).resolve().parents[1]
 STALL = str(Path(__file__).resolve().parent / "stall.py")
 EXIT_WITHIN_S = 3.0  # a stuck start-up: the signal's handler abandons it at once; ROS shutdown takes the rest
 OF_LOSS_S = 6.0  # the mock's COM_OF_LOSS_T in the stuck-tick flight [s]
 
 
-def _env() -> dict[str, str]:
+def _env(domain: int) -> dict[str, str]:
     env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
+    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     return env
 
 
-def _stalled(module: str, *params: str) -> subprocess.Popen[str]:
+def _stalled(domain: int, module: str, *params: str) -> subprocess.Popen[str]:
     args = [a for p in params for a in ("-p", p)]
-    return subprocess.Popen([sys.executable, STALL, "load", module, "--ros-args", *args], cwd=REPO, env=_env(),
+    return subprocess.Popen([sys.executable, STALL, "load", module, "--ros-args", *args], cwd=REPO, env=_env(domain),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
@@ -69,14 +69,16 @@ def _wait_marker(proc: subprocess.Popen[str], marker: str, timeout_s: float = 20
     return text
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("module, params", [
-    ("bpe_quadrotor_ros.nodes.follower", ("id:=2", "mavlink_port_offset:=6200")),
-    ("bpe_quadrotor_ros.nodes.formation", ("mavlink_port_offset:=6210",)),
-    ("bpe_quadrotor_ros.mock.vehicle_node", ("id:=1", "config_file:=paper_flight", "mavlink_port_offset:=6220")),
-    ("bpe_quadrotor_ros.mock.fleet_node", ("config_file:=paper_flight", "mavlink_port_offset:=6230")),
+    ("bpe_quadrotor_ros.nodes.follower", ("id:=2",)),
+    ("bpe_quadrotor_ros.nodes.formation", ()),
+    ("bpe_quadrotor_ros.mock.vehicle_node", ("id:=1", "config_file:=paper_flight")),
+    ("bpe_quadrotor_ros.mock.fleet_node", ("config_file:=paper_flight",)),
 ], ids=["follower", "formation", "mock_vehicle", "mock_fleet"])
-def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...]) -> None:
-    proc = _stalled(module, *params)
+def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...], ros_domain: int, port_offset: int,
+                                          reaper: Reaper) -> None:
+    proc = reaper.add(_stalled(ros_domain, module, *params, f"mavlink_port_offset:={port_offset}"))
     try:
         _wait_marker(proc, "STALL: loading")
         t0 = time.monotonic()
@@ -94,12 +96,14 @@ def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...]) 
             proc.wait()
 
 
-def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path) -> None:
+@pytest.mark.process
+def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path, ros_domain: int, port_offset: int, reaper: Reaper) -> None:
     trigger = tmp_path / "stall"
-    env = _env() | {"STALL_TRIGGER": str(trigger)}
-    proc = subprocess.Popen([sys.executable, STALL, "tick", "bpe_quadrotor_ros.mock.vehicle_node", "--ros-args",
-                             "-p", "id:=1", "-p", "mavlink_port_offset:=6240"], cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    env = _env(ros_domain) | {"STALL_TRIGGER": str(trigger)}
+    proc = reaper.add(subprocess.Popen([sys.executable, STALL, "tick", "bpe_quadrotor_ros.mock.vehicle_node",
+                                        "--ros-args", "-p", "id:=1", "-p", f"mavlink_port_offset:={port_offset}"],
+                                       cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                       start_new_session=True))
     try:
         _wait_marker(proc, "mock PX4 vehicle 1")
         trigger.touch()
@@ -119,13 +123,13 @@ def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path) -> None:
             proc.wait()
 
 
-def test_sigterm_with_a_stuck_tick_leaves_the_formation_safe(tmp_path: Path) -> None:
-    offset = 6250
+@pytest.mark.flight
+def test_sigterm_with_a_stuck_tick_leaves_the_formation_safe(tmp_path: Path, ros_domain: int,
+                                                             port_offset: int) -> None:
+    offset = port_offset
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
-    iso = reserve_isolation(cfg.n, DOMAIN_ID, offset)
-    iso.release()
-    plan = plan_formation(cfg, str(path), domain_id=DOMAIN_ID, port_offset=offset, duration_s=30.0,
+    plan = plan_formation(cfg, str(path), domain_id=ros_domain, port_offset=offset, duration_s=30.0,
                           mock_parameters={k: {"COM_OF_LOSS_T": OF_LOSS_S} for k in (1, 2, 3)})
     trigger = tmp_path / "stall"
     env = plan.environment(child_environment()) | {"STALL_TRIGGER": str(trigger)}

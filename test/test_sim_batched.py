@@ -24,12 +24,9 @@ from bpe_quadrotor_ros.control.params import CollisionParams, Limits
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.simulator import VECTORISE_FROM, FormationController, SimOptions, simulate
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,8 @@ from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.simulator import SimAgent, SimOptions, SimResult, simulate
 
+pytestmark = pytest.mark.unit
+
 MASS = 0.42
 GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
 S1_NEIGHBOURS = {2: (1,), 3: (2,), 4: (2, 3)}  # docs/control.md#e5: the paper text's N_4 = {2, 3}

@@ -34,6 +34,8 @@ from bpe_quadrotor_ros.sim.simulator import (
     vehicle_clock_phase,
 )
 
+pytestmark = pytest.mark.unit
+
 S2_GAINS = Gains(kp=1.9, kd=3.0, n=20.0)
 S2_AGENTS = [SimAgent(1, "leader", (), S2_GAINS, 0.42)] + [
     SimAgent(i, "follower", (i - 1,), S2_GAINS, 0.42) for i in (2, 3, 4)
@@ -264,6 +266,7 @@ def test_the_mock_flies_the_midpoint_step_of_the_shared_model() -> None:
     np.testing.assert_array_equal(m.R, x.R[0])
 
 
+@pytest.mark.slow
 def test_mock_physics_in_the_simulator() -> None:
     """integrator='midpoint' at 250 Hz tracks as RK4 does; 'euler' (the mock before the fix) costs millimetres."""
 

@@ -11,6 +11,8 @@ import pytest
 
 from bpe_quadrotor_ros.analysis import simulate as simulate_cli
 
+pytestmark = pytest.mark.process
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -43,6 +43,7 @@ def _refused(doc: dict, pattern: str) -> str:
 # ----------------------------------------------------------------------------------------------------------------
 # The loader
 # ----------------------------------------------------------------------------------------------------------------
+@pytest.mark.unit
 def test_shipped_experiment_has_an_arena_start_inside_the_geofence() -> None:
     cfg = load_config(PAPER)
     spawns = [a.spawn for a in cfg.agents]
@@ -59,6 +60,7 @@ def test_shipped_experiment_has_an_arena_start_inside_the_geofence() -> None:
     assert min(d) >= MIN_SPAWN_SEPARATION_M
 
 
+@pytest.mark.unit
 def test_spawn_parsed_and_without_it_the_start_is_the_slot() -> None:
     doc = _doc()
     doc["agents"][2]["spawn"] = [1.25, -2]  # an int is a number here
@@ -71,6 +73,7 @@ def test_spawn_parsed_and_without_it_the_start_is_the_slot() -> None:
     assert cfg.start_xy(3) == (1.25, -2.0)
 
 
+@pytest.mark.unit
 def test_configs_without_spawn_are_unchanged() -> None:
     # paper_s2 stacks its slots (several agents above one another): pairs without spawn are never checked.
     for name in ("paper_s1", "paper_s2", "example_custom"):
@@ -81,6 +84,7 @@ def test_configs_without_spawn_are_unchanged() -> None:
             assert cfg.start_xy(a.id) == pytest.approx((p0[k, 0], p0[k, 1]))
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(
     ("value", "pattern"),
     [
@@ -98,6 +102,7 @@ def test_bad_spawn_values_name_the_key(value: object, pattern: str) -> None:
     _refused(doc, pattern)
 
 
+@pytest.mark.unit
 def test_spawn_outside_the_geofence_is_refused() -> None:
     doc = _doc()
     doc["agents"][2]["spawn"] = [1.0, 3.5]  # geofence y in [-3, 3]
@@ -109,6 +114,7 @@ def test_spawn_outside_the_geofence_is_refused() -> None:
     _parse(doc)
 
 
+@pytest.mark.unit
 def test_vehicles_too_close_are_refused() -> None:
     doc = _doc()
     doc["agents"][2]["spawn"] = [0.2, 2.1]  # 0.22 m from the leader's spawn [0, 2]
@@ -132,10 +138,10 @@ def test_vehicles_too_close_are_refused() -> None:
 # The mocks and the launch plan
 # ----------------------------------------------------------------------------------------------------------------
 @pytest.fixture()
-def ros_context() -> Iterator[object]:
+def ros_context(ros_domain: int) -> Iterator[object]:
     rclpy = pytest.importorskip("rclpy")
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=90)
+    rclpy.init(context=ctx, domain_id=ros_domain)
     yield ctx
     rclpy.try_shutdown(context=ctx)
 
@@ -154,6 +160,7 @@ def _write(tmp_path: Path, doc: dict) -> str:
     return str(path)
 
 
+@pytest.mark.ros
 def test_mock_fleet_takes_the_spawn_points(ros_context: object, tmp_path: Path) -> None:
     from bpe_quadrotor_ros.mock.fleet_node import read_fleet_parameters
 
@@ -171,6 +178,7 @@ def test_mock_fleet_takes_the_spawn_points(ros_context: object, tmp_path: Path) 
     assert all(v.initial_position[2] == v.model.floor_z for v in prm.vehicles)  # on the floor
 
 
+@pytest.mark.ros
 def test_mock_vehicle_takes_the_spawn_and_an_explicit_position_wins(ros_context: object, tmp_path: Path) -> None:
     from bpe_quadrotor_ros.mock.vehicle_node import read_parameters
 
@@ -187,9 +195,10 @@ def test_mock_vehicle_takes_the_spawn_and_an_explicit_position_wins(ros_context:
         node.destroy_node()
 
 
+@pytest.mark.unit
 def test_per_vehicle_plan_starts_the_mocks_at_the_spawn_points() -> None:
     cfg = load_config(PAPER)
-    plan = plan_formation(cfg, str(PAPER), domain_id=90, port_offset=5000, layout="per-vehicle")
+    plan = plan_formation(cfg, str(PAPER), domain_id=90, port_offset=5000, layout="per-vehicle")  # values only
     for a in cfg.agents:
         assert plan.process(f"mock_vehicle_{a.id}").parameter_dict()["initial_position"] == list(a.spawn)
     doc = _doc()

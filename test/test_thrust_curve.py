@@ -16,6 +16,8 @@ from bpe_quadrotor_ros.control.thrust_curve import (
 )
 from bpe_quadrotor_ros.errors import InputError
 
+pytestmark = pytest.mark.unit
+
 CURVES: dict[str, ThrustCurve] = {
     "linear": LinearThrustCurve(hover_throttle=0.3, mass=0.41),
     "quadratic": QuadraticThrustCurve(max_thrust_n=15.0),

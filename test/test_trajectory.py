@@ -29,13 +29,10 @@ from bpe_quadrotor_ros.control.trajectory import (
 )
 from bpe_quadrotor_ros.errors import ConfigError, InputError
 
+pytestmark = pytest.mark.unit
+
 H = 1e-5  # finite-difference step [s]
 FD_TOL = 1e-6  # central differences: O(H^2) truncation + O(eps/H) round-off, far below this
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def _times_away_from(

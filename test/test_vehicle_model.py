@@ -11,12 +11,9 @@ from bpe_quadrotor_ros.control.geometry import GRAVITY, quat_wxyz_to_rotmat, rot
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.vehicle import VehicleParams, VehicleState
 
+pytestmark = pytest.mark.unit
+
 MASS = 0.42
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 def so3_error(R: np.ndarray) -> float:

@@ -271,8 +271,16 @@ def _ports(n_vehicles: int, offset: int) -> list[int]:
     return [p for k in range(1, n_vehicles + 1) for p in sitl_ports(k, offset)]
 
 
-def _try_lock(domain_id: int) -> IO[str] | None:
-    path = Path(tempfile.gettempdir()) / f"bpe_quadrotor_ros-domain-{domain_id}.lock"
+def lock_domain(domain_id: int, lock_dir: Path | None = None) -> IO[str] | None:
+    """Take the host-wide lock of a ROS domain id (an exclusive ``flock`` on ``bpe_quadrotor_ros-domain-<id>.lock``
+    in ``lock_dir``, default the temporary folder), which every flight and every test takes before it uses the id.
+
+    Returns:
+        The open lock file (closing it gives the id back; so does the end of this process), or None if another
+        holder has it.
+    """
+    folder = Path(tempfile.gettempdir()) if lock_dir is None else lock_dir
+    path = folder / f"bpe_quadrotor_ros-domain-{domain_id}.lock"
     f = open(path, "a")  # noqa: SIM115 (held for the flight)
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -312,10 +320,10 @@ def reserve_isolation(
         busy = [p for p in _ports(n_vehicles, offset) if not udp_port_free(p)]
         if busy:
             raise ConfigError(f"port offset {offset}: UDP ports {busy} are in use (another flight?); pick another")
-        return Isolation(domain_id, offset, _try_lock(domain_id))
+        return Isolation(domain_id, offset, lock_domain(domain_id))
     for d in candidates:
         offset = default_port_offset(d) if port_offset is None else port_offset
-        lock = _try_lock(d)
+        lock = lock_domain(d)
         if lock is None:
             continue
         if all(udp_port_free(p) for p in _ports(n_vehicles, offset)):
