@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from harness import Allocator, Reaper
+from harness import Allocator, Reaper, wait_for
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -41,6 +41,7 @@ from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, VehicleLink
 
 REPO = Path(__file__).resolve().parents[1]
+DOWN_MIN = 10  # datagrams the link must have sent down through the relay process
 RELAY_VEHICLES = RELAY_PORT_SHIFT + MAX_RELAY_VEHICLE_ID  # a port block that holds the links' ports L too
 
 
@@ -255,6 +256,10 @@ def test_a_link_flies_a_real_mock_through_the_relay_process(alloc: Allocator, re
             time.sleep(0.05)
         assert link.status.mode in ("TAKEOFF", "HOLD")
         assert link.land().wait(10.0).outcome is CommandOutcome.ACCEPTED
+        # The relay's down count below is what the link sent: wait until that is enough, not for however long the
+        # flight happened to take (its 1 Hz heartbeat is most of it).
+        wait_for(lambda: link.heartbeats_sent + link.commands_sent > DOWN_MIN, 20.0,
+                 f"more than {DOWN_MIN} datagrams from the link into the relay")
     finally:
         link.close()
         for p in procs:
@@ -272,4 +277,4 @@ def test_a_link_flies_a_real_mock_through_the_relay_process(alloc: Allocator, re
     counts = re.search(r"up: received (\d+), lost (\d+).*down: received (\d+), lost (\d+)", relay_log)
     assert counts is not None, relay_log
     up_rx, up_lost, down_rx, down_lost = (int(g) for g in counts.groups())
-    assert up_rx > 50 and down_rx > 10 and up_lost > 0 and 0.03 < up_lost / up_rx < 0.2, relay_log
+    assert up_rx > 50 and down_rx > DOWN_MIN and up_lost > 0 and 0.03 < up_lost / up_rx < 0.2, relay_log
