@@ -3,9 +3,10 @@
 Kinds (``pytest -m``): ``unit`` (pure, in-process, no ROS), ``ros`` (in-process rclpy), ``process`` (starts
 subprocesses, not a flight), ``flight`` (a real multi-process flight). A module carries one
 (``pytestmark = pytest.mark.unit``); a module mixing kinds marks each test instead. A module that leaves a test
-without a kind is a collection error, so a new file must choose. Besides its kind, a test that is no flight but
-takes seconds of wall time (real-time missions, processes, fuzz loops) is marked ``slow``. ``scripts/test --fast``
-runs ``-m "not flight and not slow"``; ``scripts/test -m "not flight"`` runs everything but the flights.
+without a kind, or gives one two, is a collection error, so a new file must choose. Besides its kind, a test that
+is no flight but takes seconds of wall time (real-time missions, processes, fuzz loops) is marked ``slow``.
+``scripts/test --fast`` runs ``-m "not flight and not slow"``; ``scripts/test -m "not flight"`` runs everything but
+the flights.
 
 Fixtures: ``rng`` (``np.random.default_rng(0)``); ``reaper`` (ends the processes a test registers);
 ``alloc`` / ``module_alloc`` (ROS domain ids and MAVLink port offsets leased for the test / the module);
@@ -59,41 +60,53 @@ def _kinds(obj: object) -> set[str]:
     return {m.name for m in marks if getattr(m, "name", None) in KINDS}
 
 
-def _unmarked(module: pytest.Module, children: list[Any]) -> tuple[list[str], int]:
-    """The tests of ``module`` that carry no kind (none at module level, on their class or on themselves), and
-    how many tests it has."""
-    if _kinds(module.obj):
-        return [], 0
+def _check_kinds(module: pytest.Module, children: list[Any]) -> tuple[list[str], list[str], int]:
+    """The tests of ``module`` with no kind (none at module level, on their class or on themselves), those with more
+    than one (a module kind and a test kind of another: ``-m`` would pick them for both), and how many it has."""
+    top = _kinds(module.obj)
     missing: dict[str, None] = {}  # ordered, one name per parametrized test
+    twice: dict[str, None] = {}
     total = 0
+
+    def check(name: str, kinds: set[str]) -> None:
+        nonlocal total
+        total += 1
+        if not kinds:
+            missing[name] = None
+        elif len(kinds) > 1:
+            twice[f"{name} ({', '.join(sorted(kinds))})"] = None
+
     for child in children:
         if isinstance(child, pytest.Class):
-            tests = {n: f for n, f in vars(child.obj).items() if n.startswith("test") and callable(f)}
-            total += len(tests)
-            if not _kinds(child.obj):
-                missing.update((f"{child.name}.{n}", None) for n, f in tests.items() if not _kinds(f))
+            for n, f in vars(child.obj).items():
+                if n.startswith("test") and callable(f):
+                    check(f"{child.name}.{n}", top | _kinds(child.obj) | _kinds(f))
         else:
-            total += 1
-            if not _kinds(getattr(child, "obj", None)):
-                missing[getattr(child, "originalname", child.name)] = None
-    return list(missing), total
+            check(getattr(child, "originalname", child.name), top | _kinds(getattr(child, "obj", None)))
+    return list(missing), list(twice), total
+
+
+def _some(names: list[str]) -> str:
+    return ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
 
 
 @pytest.hookimpl(wrapper=True)
 def pytest_make_collect_report(collector: pytest.Collector) -> Iterator[None]:
-    """A test module with a test of no kind fails to collect (its tests do not run)."""
+    """A test module with a test of no kind, or of two, fails to collect (its tests do not run)."""
     report: Any = yield
     if isinstance(collector, pytest.Module) and report.passed:
-        missing, total = _unmarked(collector, list(report.result))
+        missing, twice, total = _check_kinds(collector, list(report.result))
+        problems = []
         if missing:
-            if len(missing) == total:
-                which = "the module has no kind marker"
-            else:
-                shown = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
-                which = f"no kind marker on {shown}"
+            problems.append("the module has no kind marker" if len(missing) == total else
+                            f"no kind marker on {_some(missing)}")
+        if twice:
+            problems.append(f"more than one kind on {_some(twice)}")
+        if problems:
             report.outcome = "failed"
-            report.longrepr = (f"{collector.nodeid}: {which}: add `pytestmark = pytest.mark.<kind>` (a module mixing "
-                               f"kinds marks each test), kind one of {', '.join(KINDS)} (test/conftest.py)")
+            report.longrepr = (f"{collector.nodeid}: {'; '.join(problems)}: add `pytestmark = pytest.mark.<kind>` "
+                               f"(a module mixing kinds marks each test instead), kind one of {', '.join(KINDS)} "
+                               f"(test/conftest.py)")
             report.result = []
     return report
 

@@ -299,6 +299,7 @@ def test_simulate_bounds_the_number_of_steps(tmp_path: Path, capsys: pytest.Capt
     assert "--duration must be in" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.process
 @pytest.mark.parametrize(
     ("module", "params", "pattern"),

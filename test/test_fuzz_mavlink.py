@@ -248,6 +248,7 @@ def test_fuzz_autopilot_on_the_ground() -> None:
     answering(rig)
 
 
+@pytest.mark.slow
 def test_fuzz_autopilot_in_offboard() -> None:
     rig = Rig()
     rig.fly_offboard()

@@ -53,6 +53,7 @@ def _pid(msg: Any) -> bytes:
     return (pid.encode() if isinstance(pid, str) else bytes(pid)).rstrip(b"\x00")
 
 
+@pytest.mark.slow
 def test_fuzz_the_mock_process_over_udp(tmp_path: Path, ros_domain: int, port_offset: int, reaper: Reaper) -> None:
     a_port, _ = px4.sitl_ports(SYSID, port_offset)
     env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",

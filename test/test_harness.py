@@ -215,7 +215,7 @@ def test_the_reaper_escalates_and_ends_process_groups() -> None:
 
 @pytest.mark.process
 @pytest.mark.slow
-def test_a_module_without_a_kind_fails_to_collect(tmp_path: Path) -> None:
+def test_a_module_with_a_test_of_no_kind_or_two_fails_to_collect(tmp_path: Path) -> None:
     for name in ("conftest.py", "harness.py"):
         shutil.copy(HERE / name, tmp_path / name)
     (tmp_path / "test_kinds.py").write_text(textwrap.dedent("""\
@@ -240,6 +240,16 @@ def test_a_module_without_a_kind_fails_to_collect(tmp_path: Path) -> None:
             pass
         """))
     (tmp_path / "test_bare.py").write_text("def test_nothing() -> None:\n    pass\n")
+    (tmp_path / "test_twice.py").write_text(textwrap.dedent("""\
+        import pytest
+
+        pytestmark = pytest.mark.unit
+
+
+        @pytest.mark.process
+        def test_both() -> None:
+            pass
+        """))
     (tmp_path / "test_misspelt.py").write_text("import pytest\n\n\n@pytest.mark.unti\ndef test_x() -> None:\n"
                                                "    pass\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
@@ -250,9 +260,10 @@ def test_a_module_without_a_kind_fails_to_collect(tmp_path: Path) -> None:
 
     ok = run("test_kinds.py")
     assert ok.returncode == 0, ok.stdout
-    bad = run("test_kinds.py", "test_mixed.py", "test_bare.py", "test_misspelt.py")
+    bad = run("test_kinds.py", "test_mixed.py", "test_bare.py", "test_twice.py", "test_misspelt.py")
     assert bad.returncode == 2, bad.stdout  # collection errors: nothing runs
     assert "test_mixed.py: no kind marker on test_forgotten" in bad.stdout, bad.stdout
     assert "test_bare.py: the module has no kind marker" in bad.stdout, bad.stdout
+    assert "test_twice.py: more than one kind on test_both (process, unit)" in bad.stdout, bad.stdout
     assert "'unti' not found in `markers`" in bad.stdout, bad.stdout
-    assert "3 errors" in bad.stdout, bad.stdout
+    assert "4 errors" in bad.stdout, bad.stdout

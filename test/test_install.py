@@ -64,6 +64,7 @@ def test_executables_installed_for_ros2_run() -> None:
         assert (SHARE / "bpe_quadrotor_ros" / "config" / cfg).is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(EXECUTABLE_MODULES))
 def test_installed_node_runs_and_refuses_a_bad_parameter(name: str, tmp_path: Path, env: dict[str, str]) -> None:
     proc = subprocess.run([str(LIB / name), *_bad_parameter(name)], capture_output=True, text=True, env=env,

@@ -162,6 +162,7 @@ def test_formation_instants_of_the_3d_figure(cfg: FormationConfig) -> None:
     assert snapshot_times(cfg, 130.0, most=3) == [0.0, 80.0, 130.0]
 
 
+@pytest.mark.slow
 def test_report_writes_the_paper_figures(recording: Path, cfg: FormationConfig) -> None:
     pytest.importorskip("matplotlib")
     from PIL import Image

@@ -69,6 +69,7 @@ def _wait_marker(proc: subprocess.Popen[str], marker: str, timeout_s: float = 20
     return text
 
 
+@pytest.mark.slow
 @pytest.mark.process
 @pytest.mark.parametrize("module, params", [
     ("bpe_quadrotor_ros.nodes.follower", ("id:=2",)),
@@ -96,6 +97,7 @@ def test_sigterm_ends_a_stuck_config_load(module: str, params: tuple[str, ...], 
             proc.wait()
 
 
+@pytest.mark.slow
 @pytest.mark.process
 def test_sigterm_ends_a_stuck_mock_loop(tmp_path: Path, ros_domain: int, port_offset: int, reaper: Reaper) -> None:
     trigger = tmp_path / "stall"

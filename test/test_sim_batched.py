@@ -120,6 +120,7 @@ def test_path_is_picked_by_formation_size(bench: ModuleType) -> None:
     assert vehicle.VECTORISE_FROM == VECTORISE_FROM
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("control_hz", [None, 33.0])
 def test_closed_loop_batched_equals_the_rows(bench: ModuleType, control_hz: float | None) -> None:
     """A 12-agent tree: follower 4 starts 0.25 m from its neighbour 2 and closing in (the collision term acts),

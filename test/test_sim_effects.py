@@ -180,6 +180,7 @@ def test_command_latency_and_the_vehicle_loop() -> None:
     np.testing.assert_allclose(cont.applied, np.maximum(ev.applied - 0.01, cont.measured), rtol=0.0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_effects_cost_tracking_in_the_expected_direction() -> None:
     """Held 33 Hz on the flight's circles: measuring older states costs tracking; the mock's order flatters it."""
 

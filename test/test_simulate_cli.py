@@ -23,6 +23,7 @@ def s2_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_s2_outputs_and_summary(s2_run: Path) -> None:
     for name in ("summary.json", "timeseries.npz", "paths_3d.png", "position_error.png", "velocity_error.png",
                  "attitude_error.png"):
