@@ -6,9 +6,9 @@ import os
 import selectors
 import subprocess
 import sys
-from collections.abc import Iterator
 
 import pytest
+from harness import Reaper
 
 from bpe_quadrotor_ros.flight.cpu import (
     CpuSampler,
@@ -136,14 +136,8 @@ def _expect(proc: subprocess.Popen[str], line: str, timeout_s: float) -> None:
 
 
 @pytest.fixture()
-def children() -> Iterator[tuple[subprocess.Popen[str], subprocess.Popen[str]]]:
-    burner, sleeper = _child(BURNER), _child(SLEEPER)
-    try:
-        yield burner, sleeper
-    finally:
-        for p in (burner, sleeper):
-            p.kill()
-            p.wait(timeout=10.0)
+def children(reaper: Reaper) -> tuple[subprocess.Popen[str], subprocess.Popen[str]]:
+    return reaper.add(_child(BURNER)), reaper.add(_child(SLEEPER))
 
 
 def test_busy_and_sleeping_children(children: tuple[subprocess.Popen[str], subprocess.Popen[str]]) -> None:

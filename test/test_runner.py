@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 from fakes import fake_config
-from harness import Allocator, wait_for
+from harness import Allocator, Reaper, wait_for
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, plan_formation
@@ -236,7 +236,7 @@ def test_escalation_sigint_sigterm_sigkill_and_grandchildren(tmp_path: Path) -> 
     assert describe_exit(-9) == "killed by SIGKILL" and describe_exit(2) == "exit code 2"
 
 
-def test_no_orphans_when_runner_gets_sigterm(tmp_path: Path) -> None:
+def test_no_orphans_when_runner_gets_sigterm(tmp_path: Path, reaper: Reaper) -> None:
     """A runner process killed with SIGTERM stops its children (signal handler + close/atexit)."""
     script = textwrap.dedent(
         f"""\
@@ -249,17 +249,13 @@ def test_no_orphans_when_runner_gets_sigterm(tmp_path: Path) -> None:
         time.sleep(60)
         """
     )
-    runner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    try:
-        assert runner.stdout is not None
-        pid = int(runner.stdout.readline())
-        assert _pid_alive(pid)
-        runner.send_signal(signal.SIGTERM)
-        runner.wait(timeout=10)
-        wait_for(lambda: not _pid_alive(pid), 5.0, "the runner's child's end")
-    finally:
-        runner.kill()
-        runner.wait()
+    runner = reaper.add(subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True))
+    assert runner.stdout is not None
+    pid = int(runner.stdout.readline())
+    assert _pid_alive(pid)
+    runner.send_signal(signal.SIGTERM)
+    runner.wait(timeout=10)
+    wait_for(lambda: not _pid_alive(pid), 5.0, "the runner's child's end")
 
 
 def test_reserve_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, alloc: Allocator) -> None:
