@@ -20,6 +20,8 @@ from bpe_quadrotor_ros.control.trajectory import paper_s1, paper_s2
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.sim.simulator import FormationController, SimAgent, SimOptions, simulate
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture
 def rng() -> np.random.Generator:

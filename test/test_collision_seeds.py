@@ -14,6 +14,8 @@ from fakes import load_script
 
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_flight.yaml"
 

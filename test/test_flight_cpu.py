@@ -6,9 +6,9 @@ import os
 import selectors
 import subprocess
 import sys
-from collections.abc import Iterator
 
 import pytest
+from harness import Reaper
 
 from bpe_quadrotor_ros.flight.cpu import (
     CpuSampler,
@@ -19,6 +19,8 @@ from bpe_quadrotor_ros.flight.cpu import (
     parse_process_stat,
     process_times,
 )
+
+pytestmark = pytest.mark.process
 
 # Field 2 (comm) with spaces and parentheses; utime 250, stime 50, cutime 7000, cstime 9000 (children: not ours),
 # starttime 98765.
@@ -134,14 +136,8 @@ def _expect(proc: subprocess.Popen[str], line: str, timeout_s: float) -> None:
 
 
 @pytest.fixture()
-def children() -> Iterator[tuple[subprocess.Popen[str], subprocess.Popen[str]]]:
-    burner, sleeper = _child(BURNER), _child(SLEEPER)
-    try:
-        yield burner, sleeper
-    finally:
-        for p in (burner, sleeper):
-            p.kill()
-            p.wait(timeout=10.0)
+def children(reaper: Reaper) -> tuple[subprocess.Popen[str], subprocess.Popen[str]]:
+    return reaper.add(_child(BURNER)), reaper.add(_child(SLEEPER))
 
 
 def test_busy_and_sleeping_children(children: tuple[subprocess.Popen[str], subprocess.Popen[str]]) -> None:
@@ -163,8 +159,11 @@ def test_busy_and_sleeping_children(children: tuple[subprocess.Popen[str], subpr
     assert 0.95 <= r.per_process_cpu_s["burner"] <= 1.3
     burner_pct = r.per_process_pct["burner"]
     sleeper_pct = r.per_process_pct["sleeper"]
-    assert burner_pct is not None and burner_pct > 50.0
-    assert sleeper_pct is not None and sleeper_pct < 10.0 and r.per_process_cpu_s["sleeper"] < 0.05
+    assert burner_pct is not None and sleeper_pct is not None
+    # One busy thread: at most one core, and far above the sleeper however loaded the machine is (its share of the
+    # wall time depends on the other work of the host, its CPU seconds do not).
+    assert 10.0 * max(sleeper_pct, 0.1) < burner_pct <= 105.0
+    assert sleeper_pct < 10.0 and r.per_process_cpu_s["sleeper"] < 0.05
     assert r.total_pct >= burner_pct + sleeper_pct
     assert r.machine_idle_pct is not None and 0.0 <= r.machine_idle_pct <= 100.0
     assert r.cores == os.cpu_count() and r.span_s > 0.9

@@ -7,8 +7,12 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 from bpe_quadrotor_ros.mock.px4_params import Px4Params
 from bpe_quadrotor_ros.supervision.preflight import PARAM_RULES
+
+pytestmark = pytest.mark.unit
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "hardware.md").read_text()

@@ -6,7 +6,7 @@
   (``thrust_scale``), then ``scripts/fit_thrust_curve.py`` on its recording finds that 0.9 and PX4's hover command
   of the true vehicle; the same flight, without link faults, reports no link-health warning.
 
-ROS_DOMAIN_ID 83-84, MAVLink port offsets 7750 and 7850 (this file's ranges). One flight at a time.
+ROS domains and MAVLink port offsets leased from the harness. One flight at a time.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fakes import load_script
+from harness import Allocator
 
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.geometry import GRAVITY
@@ -30,6 +31,8 @@ from bpe_quadrotor_ros.flight.report import Recording, Terms, Track
 from bpe_quadrotor_ros.mock.model import MockModelParams
 from bpe_quadrotor_ros.mock.vehicle_core import hover_command
 from bpe_quadrotor_ros.supervision.mission import PHASE_CODES, Phase
+
+pytestmark = pytest.mark.flight
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_flight.yaml"
@@ -58,9 +61,9 @@ def fly(out: Path, *args: str, config: Path = CONFIG) -> tuple[int, str, dict[st
     return proc.returncode, text, json.loads((out / "summary.json").read_text())
 
 
-def test_a_flight_losing_10_percent_warns_on_the_console_and_in_the_summary(tmp_path: Path) -> None:
-    code, text, summary = fly(tmp_path, "--duration", "8", "--mavlink-fault", "loss=0.1", "--domain-id", "83",
-                              "--port-offset", "7750")
+def test_a_flight_losing_10_percent_warns_on_the_console_and_in_the_summary(tmp_path: Path, alloc: Allocator) -> None:
+    code, text, summary = fly(tmp_path, "--duration", "8", "--mavlink-fault", "loss=0.1", "--domain-id",
+                              str(alloc.domain()), "--port-offset", str(alloc.port_offset()))
     assert code == 0, text[-3000:]
     console = [ln for ln in text.splitlines() if "link health: WARN packet_loss" in ln]
     assert console and all(ln.startswith("[fly] vehicle ") for ln in console), text[-3000:]
@@ -74,9 +77,10 @@ def test_a_flight_losing_10_percent_warns_on_the_console_and_in_the_summary(tmp_
     assert "link health vehicle" in text  # format_summary's line
 
 
-def test_the_thrust_fit_finds_the_true_curve_of_a_mock_flight(tmp_path: Path) -> None:
-    code, text, summary = fly(tmp_path, "--duration", "10", "--clock", "lockstep", "--domain-id", "84",
-                              "--port-offset", "7850", "--mock-param", "all:thrust_scale=0.9", config=HOVER)
+def test_the_thrust_fit_finds_the_true_curve_of_a_mock_flight(tmp_path: Path, alloc: Allocator) -> None:
+    code, text, summary = fly(tmp_path, "--duration", "10", "--clock", "lockstep", "--domain-id",
+                              str(alloc.domain()), "--port-offset", str(alloc.port_offset()), "--mock-param",
+                              "all:thrust_scale=0.9", config=HOVER)
     assert code == 0 and "no lockstep fault" in text, text[-3000:]
     assert summary["link_health"]["1"]["ok"], summary["link_health"]  # no link fault injected: no warning
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "fit_thrust_curve.py"), str(tmp_path), "--config",

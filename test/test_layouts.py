@@ -11,9 +11,13 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from bpe_quadrotor_ros.analysis.layouts import FOXGLOVE_FILE, LAYOUT_DIR, PLOTJUGGLER_FILE, main, rendered
 from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
+
+pytestmark = pytest.mark.unit
 
 ROOT = Path(__file__).resolve().parents[1]
 TERMS_PATH = re.compile(r"(/vehicle\d+/control/terms)[./]data\[(\d+)\]")

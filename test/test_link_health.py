@@ -27,6 +27,8 @@ from bpe_quadrotor_ros.supervision.link_health import (
     setpoint_rate_band,
 )
 
+pytestmark = pytest.mark.unit
+
 
 def test_band_levels_and_texts() -> None:
     band = mocap_rate_band(100.0)

@@ -32,6 +32,8 @@ from bpe_quadrotor_ros.ros.marker_scene import (
 )
 from bpe_quadrotor_ros.supervision.mission import Phase
 
+pytestmark = pytest.mark.unit
+
 
 def _rotate(q: tuple[float, float, float, float], v: np.ndarray) -> np.ndarray:
     x, y, z, w = q

@@ -1,11 +1,12 @@
 """nodes.markers: the hosted agents read into the scene and copied into MarkerArray messages (fake nodes), and the
-hooks of the formation host and of a per-vehicle node publishing them over DDS (ROS_DOMAIN_ID 94, fake links)."""
+hooks of the formation host and of a per-vehicle node publishing them over DDS (a leased ROS domain, fake links)."""
 
 from __future__ import annotations
 
 import math
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 import rclpy
 from fakes import FakeLink
+from harness import Allocator
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -38,8 +40,9 @@ from bpe_quadrotor_ros.ros.marker_scene import (
 from bpe_quadrotor_ros.supervision.health import PeerState
 from bpe_quadrotor_ros.supervision.mission import Phase
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 CONFIG = load_config(resolve_config("paper_flight"))  # 1 leader; N2 = {1}, N3 = {1, 2}
-DOMAIN_ID = 94
 
 
 @dataclass
@@ -221,7 +224,7 @@ def _first_markers(context: Context, nodes: list[Any], timeout_s: float = 10.0) 
 def _context(args: list[str]) -> Context:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["markers_test", "--ros-args", *args])
+    rclpy.init(context=context, domain_id=_domain(), args=["markers_test", "--ros-args", *args])
     return context
 
 
@@ -255,3 +258,17 @@ def test_a_per_vehicle_node_publishes_its_own_vehicle_and_can_be_turned_off() ->
             a.shutdown_vehicle()
             a.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+
+_DOMAIN: list[int] = []  # this module's ROS domain (in-process nodes only), leased for the module
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _module_domain(module_alloc: Allocator) -> Iterator[None]:
+    _DOMAIN[:] = [module_alloc.domain()]
+    yield
+
+
+def _domain() -> int:
+    return _DOMAIN[0]

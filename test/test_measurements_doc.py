@@ -21,6 +21,8 @@ from bpe_quadrotor_ros.analysis.doc_sections import (
     write_measurement,
 )
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "measurements.md"
 SCRIPTS = ROOT / "scripts"

@@ -25,6 +25,8 @@ from bpe_quadrotor_ros.mock.vehicle_core import (
 )
 from bpe_quadrotor_ros.supervision.preflight import PARAM_RULES
 
+pytestmark = pytest.mark.unit
+
 INT32, REAL32 = px4.MAV_PARAM_TYPE_INT32, px4.MAV_PARAM_TYPE_REAL32
 
 

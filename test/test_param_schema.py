@@ -1,6 +1,6 @@
 """The declarative parameter layer (ros/param_schema.py): every node kind's schema is what its node declares,
 validates, documents and prints with ``--help`` (in-process rclpy without communication, plus one short
-``--help`` subprocess per executable; ROS_DOMAIN_ID 74)."""
+``--help`` subprocess per executable; a leased ROS domain)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 import rclpy
+from harness import Allocator
 from rcl_interfaces.msg import ParameterType
 from rclpy.context import Context
 from rclpy.exceptions import ParameterUninitializedException
@@ -32,9 +33,10 @@ from bpe_quadrotor_ros.ros import param_schema
 from bpe_quadrotor_ros.ros import params as agent_params
 from bpe_quadrotor_ros.ros.param_schema import UNSET, FromConfig, Param, Range, Schema, fill, wants_help
 
+pytestmark = pytest.mark.ros
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "bpe_quadrotor_ros"
-DOMAIN_ID = 74  # in-process nodes only; nothing is flown
 
 # executable -> (module holding its schema, the node kind's docs table); formation's agents take the agent schema.
 EXECUTABLES: dict[str, tuple[Any, str]] = {
@@ -62,7 +64,7 @@ ROS_TYPES = {"bool": ParameterType.PARAMETER_BOOL, "int": ParameterType.PARAMETE
 @pytest.fixture
 def ctx() -> Iterator[Context]:
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    rclpy.init(context=context, domain_id=_domain())
     yield context
     rclpy.try_shutdown(context=context)
 
@@ -224,7 +226,7 @@ def test_the_other_rules_name_the_parameter_the_rule_and_the_value() -> None:
 def test_an_empty_value_unsets_an_array_and_is_refused_elsewhere(ctx: Context) -> None:
     # rclpy gives "-p name:=[]" no value (NOT_SET): an unset array stays unset, a parameter with a default refuses it
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["x", "--ros-args", "-p", "ids:=[]", "-p", "seed:=[]"])
+    rclpy.init(context=context, domain_id=_domain(), args=["x", "--ros-args", "-p", "ids:=[]", "-p", "seed:=[]"])
     try:
         node = Node("empty_values", context=context)
         try:
@@ -343,7 +345,7 @@ def test_the_formation_process_loads_the_experiment_once(monkeypatch: pytest.Mon
     from fakes import FakeLink
 
     context = Context()
-    rclpy.init(context=context, domain_id=DOMAIN_ID, args=["formation"])
+    rclpy.init(context=context, domain_id=_domain(), args=["formation"])
     try:
         host = formation.FormationHost(context, lambda params, agent, log: FakeLink())
         try:
@@ -407,3 +409,17 @@ def test_every_executable_answers_help_as_a_process() -> None:
         assert r.stdout.startswith(f"usage: {executable} "), r.stdout[:200]
         for p in EXECUTABLES[executable][0].PARAMETERS:
             assert f"  {p.name} (" in r.stdout, (executable, p.name)
+
+
+
+_DOMAIN: list[int] = []  # this module's ROS domain (in-process nodes only), leased for the module
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _module_domain(module_alloc: Allocator) -> Iterator[None]:
+    _DOMAIN[:] = [module_alloc.domain()]
+    yield
+
+
+def _domain() -> int:
+    return _DOMAIN[0]

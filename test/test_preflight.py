@@ -33,6 +33,8 @@ SETTINGS = PreflightSettings(
     collision_r=0.1, min_separation_m=0.3, start_xy={1: (0.0, 2.0), 2: (-1.0, 2.0)}, yaw_deg={1: 0.0, 2: 0.0},
     hover_thrust={1: 0.255, 2: 0.255}, min_battery_pct=60.0,
 )
+
+pytestmark = pytest.mark.unit
 ARENA = {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 3, "RTL_RETURN_ALT": 2.5, "COM_DL_LOSS_T": 10, "NAV_DLL_ACT": 0,
          "COM_RC_IN_MODE": 4, "NAV_RCL_ACT": 3, "EKF2_EV_CTRL": 11, "EKF2_HGT_REF": 3, "COM_ARM_WO_GPS": 1,
          "MPC_THR_HOVER": 0.255}

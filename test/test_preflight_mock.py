@@ -2,8 +2,8 @@
 
 Every check passes on a healthy fleet; EKF2_EV_CTRL set to 0 over MAVLink beforehand fails it, naming the vehicle
 and the parameter; motion capture at 50 Hz warns; motion capture mirrored in y fails the estimator agreement; a
-signed fleet passes with its key and fails without; bad input exits 2 with one line. ROS_DOMAIN_ID 85-89 and
-MAVLink port offsets 7500-7800 (this file's ranges; the lockstep suite has 7000-7100).
+signed fleet passes with its key and fails without; bad input exits 2 with one line. ROS domains and
+MAVLink port offsets leased from the harness (test/harness.py).
 """
 
 from __future__ import annotations
@@ -17,9 +17,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from harness import Allocator
 
 from bpe_quadrotor_ros.flight.runner import udp_port_free
 from bpe_quadrotor_ros.mavlink import px4
+
+pytestmark = [pytest.mark.process, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config" / "paper_flight.yaml"
@@ -61,9 +64,8 @@ class Fleet:
 
 
 @pytest.fixture
-def fleet(request: pytest.FixtureRequest) -> Iterator[Fleet]:
-    domain, offset, *params = request.param
-    f = Fleet(domain, offset, *params)
+def fleet(request: pytest.FixtureRequest, alloc: Allocator) -> Iterator[Fleet]:
+    f = Fleet(alloc.domain(), alloc.port_offset(), *request.param)
     try:
         yield f
     finally:
@@ -103,7 +105,7 @@ def statuses(rows: list[dict[str, str]], status: str) -> set[tuple[str, str]]:
     return {(r["check"], r["vehicle"]) for r in rows if r["status"] == status}
 
 
-@pytest.mark.parametrize("fleet", [(85, 7500)], indirect=True)
+@pytest.mark.parametrize("fleet", [()], indirect=True)
 def test_every_check_passes_on_a_running_mock_fleet(fleet: Fleet) -> None:
     code, rows, text = preflight(fleet)
     assert code == 0, text
@@ -113,7 +115,7 @@ def test_every_check_passes_on_a_running_mock_fleet(fleet: Fleet) -> None:
     assert f"{len(rows)} PASS, 0 WARN, 0 FAIL" in text
 
 
-@pytest.mark.parametrize("fleet", [(86, 7550)], indirect=True)
+@pytest.mark.parametrize("fleet", [()], indirect=True)
 def test_ekf2_ev_ctrl_set_to_0_over_mavlink_fails_naming_the_vehicle_and_the_parameter(fleet: Fleet) -> None:
     from pymavlink import mavutil
 
@@ -134,7 +136,7 @@ def test_ekf2_ev_ctrl_set_to_0_over_mavlink_fails_naming_the_vehicle_and_the_par
     assert row["seen"].startswith("0 (none)")
 
 
-@pytest.mark.parametrize("fleet", [(87, 7600, "-p", "fault_mocap:=2:hz=50")], indirect=True)
+@pytest.mark.parametrize("fleet", [("-p", "fault_mocap:=2:hz=50")], indirect=True)
 def test_motion_capture_at_50_hz_warns(fleet: Fleet) -> None:
     code, rows, text = preflight(fleet)
     assert code == 0, text
@@ -143,7 +145,7 @@ def test_motion_capture_at_50_hz_warns(fleet: Fleet) -> None:
     assert row["seen"].startswith("pose 5") or row["seen"].startswith("pose 4"), row
 
 
-@pytest.mark.parametrize("fleet", [(88, 7650, "-p", "fault_mocap:=3:mirror_y")], indirect=True)
+@pytest.mark.parametrize("fleet", [("-p", "fault_mocap:=3:mirror_y")], indirect=True)
 def test_motion_capture_mirrored_in_y_fails_the_estimator_agreement(fleet: Fleet) -> None:
     code, rows, text = preflight(fleet)
     assert code == 1, text
@@ -156,19 +158,19 @@ def test_motion_capture_mirrored_in_y_fails_the_estimator_agreement(fleet: Fleet
     ["config/paper_flight.yaml", "--endpoint", "1=bogus"],
     ["config/paper_flight.yaml", "--ids", "7"],
 ])
-def test_bad_input_exits_2_with_one_line(args: list[str]) -> None:
-    proc = subprocess.run([str(PREFLIGHT), *args, "--domain-id", "89", "--port-offset", "7700"], cwd=ROOT,
-                          env=env(89), capture_output=True, text=True, timeout=60)
+def test_bad_input_exits_2_with_one_line(args: list[str], ros_domain: int, port_offset: int) -> None:
+    proc = subprocess.run([str(PREFLIGHT), *args, "--domain-id", str(ros_domain), "--port-offset", str(port_offset)],
+                          cwd=ROOT, env=env(ros_domain), capture_output=True, text=True, timeout=60)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("preflight: error:"), proc.stderr
 
 
-def test_signing_matches_only_with_the_fleets_key(tmp_path: Path) -> None:
+def test_signing_matches_only_with_the_fleets_key(tmp_path: Path, alloc: Allocator) -> None:
     from bpe_quadrotor_ros.mavlink.signing import write_key_file
 
     key = tmp_path / "arena.key"
     write_key_file(str(key))
-    fleet = Fleet(89, 7800, "-p", f"signing_key_file:={key}")
+    fleet = Fleet(alloc.domain(), alloc.port_offset(), "-p", f"signing_key_file:={key}")
     try:
         code, rows, text = preflight(fleet, "--signing-key-file", str(key), "--ids", "1")
         assert code == 0 and statuses(rows, "FAIL") == set() and ("signing", "1") in statuses(rows, "PASS"), text

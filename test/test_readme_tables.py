@@ -13,6 +13,8 @@ from bpe_quadrotor_ros.nodes.formation import PARAMETERS as HOST_PARAMETERS
 from bpe_quadrotor_ros.nodes.preflight import PARAMETERS as PREFLIGHT_PARAMETERS
 from bpe_quadrotor_ros.ros.params import PARAMETERS as AGENT_PARAMETERS
 
+pytestmark = pytest.mark.unit
+
 PARAMETERS_DOC = Path(__file__).resolve().parents[1] / "docs" / "parameters.md"
 
 

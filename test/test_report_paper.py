@@ -36,6 +36,8 @@ from bpe_quadrotor_ros.flight.report import (
 )
 from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, sec_to_stamp
 
+pytestmark = pytest.mark.ros
+
 T0 = 1_700_000_000.0
 DURATION = 6.0
 X0, S = 1.2, 0.15  # follower 2 starts 1.2 m north of the leader and closes in at 0.15 m/s
@@ -187,6 +189,7 @@ def test_formation_instants_of_the_3d_figure(cfg: FormationConfig) -> None:
     assert snapshot_times(cfg, 130.0, most=3) == [0.0, 80.0, 130.0]
 
 
+@pytest.mark.slow
 def test_report_writes_the_paper_figures(recording: Path, cfg: FormationConfig) -> None:
     pytest.importorskip("matplotlib")
     from PIL import Image

@@ -24,12 +24,9 @@ from bpe_quadrotor_ros.control.params import CollisionParams, Limits
 from bpe_quadrotor_ros.sim import vehicle
 from bpe_quadrotor_ros.sim.simulator import VECTORISE_FROM, FormationController, SimOptions, simulate
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def rng() -> np.random.Generator:
-    return np.random.default_rng(0)
 
 
 @pytest.fixture(scope="module")
@@ -123,6 +120,7 @@ def test_path_is_picked_by_formation_size(bench: ModuleType) -> None:
     assert vehicle.VECTORISE_FROM == VECTORISE_FROM
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("control_hz", [None, 33.0])
 def test_closed_loop_batched_equals_the_rows(bench: ModuleType, control_hz: float | None) -> None:
     """A 12-agent tree: follower 4 starts 0.25 m from its neighbour 2 and closing in (the collision term acts),

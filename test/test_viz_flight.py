@@ -7,7 +7,7 @@
 - the shipped layouts (``layouts/``) name only topics and fields that exist in that recording, and each terms
   field at the index its name has in the recorded ``layout.dim[0].label``.
 
-ROS_DOMAIN_ID 96, MAVLink port offset 8600 (this file's); the live view on a free port, read from fly's output.
+A leased ROS domain and MAVLink port offset; the live view on a free port, read from fly's output.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from typing import Any
 
 import pytest
 from foxglove_ws import FoxgloveClient, Message
+from harness import Allocator
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import deserialize_message
@@ -40,10 +41,11 @@ from bpe_quadrotor_ros.flight.live import served
 from bpe_quadrotor_ros.flight.recorder import message_class
 from bpe_quadrotor_ros.ros.marker_scene import HEALTH_COLOURS, MARKERS_TOPIC, WORLD_FRAME, Health, edge_id
 
+pytestmark = pytest.mark.flight
+
 pytest.importorskip("rosgraph_msgs.msg")
 pytest.importorskip("foxglove")
 
-DOMAIN, OFFSET = 96, 8600
 DURATION = 4.0
 FLIGHT_TIMEOUT_S = 300.0  # [s, wall] a loaded machine is slow in lockstep, never wrong
 LIVE_WANTED = ("/formation/markers", "/vehicle1/state", "/vehicle2/state", "/vehicle3/state",
@@ -93,11 +95,11 @@ def _live_client(port: int, deadline: float) -> tuple[dict[str, list[Message]], 
 
 
 @pytest.fixture(scope="module")
-def flight(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+def flight(tmp_path_factory: pytest.TempPathFactory, module_alloc: Allocator) -> Flight:
     out = tmp_path_factory.mktemp("viz") / "flight"
     cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", "paper_flight", "--duration", str(DURATION),
-           "--out", str(out), "--clock", "lockstep", "--domain-id", str(DOMAIN), "--port-offset", str(OFFSET),
-           "--no-plots", "--live", "0"]
+           "--out", str(out), "--clock", "lockstep", "--domain-id", str(module_alloc.domain()), "--port-offset",
+           str(module_alloc.port_offset()), "--no-plots", "--live", "0"]
     fly = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True, start_new_session=True)
     lines: queue.Queue[str | None] = queue.Queue()
@@ -269,14 +271,15 @@ def test_plotjuggler_layout_names_only_recorded_topics_and_fields(recording: dic
     assert selected is not None and set(selected.attrib["value"].split(";")) <= topics
 
 
-def test_fly_live_on_a_taken_port_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_fly_live_on_a_taken_port_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                         ros_domain: int, port_offset: int) -> None:
     from bpe_quadrotor_ros.flight.fly_cli import main
     from bpe_quadrotor_ros.flight.live import LiveView
 
     taken = LiveView("127.0.0.1", 0)
     try:
-        code = main(["paper_flight", "--out", str(tmp_path / "out"), "--domain-id", str(DOMAIN), "--port-offset",
-                     str(OFFSET), "--live", str(taken.port)])
+        code = main(["paper_flight", "--out", str(tmp_path / "out"), "--domain-id", str(ros_domain),
+                     "--port-offset", str(port_offset), "--live", str(taken.port)])
     finally:
         taken.close()
     err = capsys.readouterr().err.strip()
