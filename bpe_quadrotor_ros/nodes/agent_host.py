@@ -40,6 +40,12 @@ from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog, peek_id
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
+# Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on: they
+# are served once every SERVICE_EVERY passes of the control executor (a pass returns after one callback, or after
+# SPIN_TIMEOUT_S), not waited on between, so a wake-up of the control executor builds a wait set of the host's few
+# entities instead of every hosted node's (rclpy builds it in Python on every wake-up).
+SERVICE_EVERY = 8
+SERVICE_CALLS = 2  # ready callbacks served per service pass (rclpy serves one per spin_once)
 
 # Builds the process's nodes in the given context: (agents, other nodes such as the formation host).
 Builder = Callable[[Context], tuple[list[AgentNode], list[Node]]]
@@ -127,8 +133,19 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
                 (agents or others)[0].get_logger().info(f"stopped by signal {stop.name} during start-up")
                 return EXIT_OK
             executor = SingleThreadedExecutor()
+            services = SingleThreadedExecutor()
+            hosted = [a for a in agents if not a.owns_timer]
             for node in (*others, *agents):
-                executor.add_node(node)
+                (services if node in hosted else executor).add_node(node)
+            passes = 0
+
+            def spin_once(timeout_s: float) -> None:
+                nonlocal passes
+                executor.spin_once(timeout_sec=timeout_s)
+                passes += 1
+                if hosted and passes % SERVICE_EVERY == 0:
+                    for _ in range(SERVICE_CALLS):
+                        services.spin_once(timeout_sec=0.0)
             closing: list[tuple[threading.Thread, AgentNode]] = []
             closed: set[AgentNode] = set()
 
@@ -147,10 +164,10 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
                 return len(closed) == len(agents)
 
             while not stop and not all_done():
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                spin_once(SPIN_TIMEOUT_S)
             if all_done() and not all(a.params.exit_when_done for a in agents):
                 while not stop:
-                    executor.spin_once(timeout_sec=0.1)
+                    spin_once(0.1)
             watchdog.shutting_down()
             for th, a in closing:
                 th.join(timeout=shutdown_bound_s(a))

@@ -74,7 +74,7 @@ from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
 from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
 from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stamp_to_sec
 from bpe_quadrotor_ros.ros.params import NodeParams, expand, read_params, updated_gains
-from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription, SharedSubscriptions
 from bpe_quadrotor_ros.supervision.health import (
     STATE_PERIOD_S,
     PeerState,
@@ -135,6 +135,8 @@ class AgentNode(Node):
         own_timer: the node runs its own control timer; False when a host (the ``formation`` process) calls
             :meth:`tick` at ``params.control_hz``.
         extra_known: parameter names of the hosting process that may reach this node (not typos).
+        shared: the process's motion-capture subscriptions, one per topic for every node that reads it (the
+            ``formation`` host gives every agent the same); None: the node's own.
         **node_kwargs: passed to ``rclpy.node.Node`` (context, cli_args, parameter_overrides, ...).
 
     Raises:
@@ -146,10 +148,11 @@ class AgentNode(Node):
 
     def __init__(
         self, *, link_factory: LinkFactory | None = None, node_name: str | None = None, own_timer: bool = True,
-        extra_known: Iterable[str] = (), **node_kwargs: Any,
+        extra_known: Iterable[str] = (), shared: SharedSubscriptions | None = None, **node_kwargs: Any,
     ) -> None:
         super().__init__(node_name or self.role, **node_kwargs)
         self._link: VehicleLinkLike | None = None
+        self._shared = shared
         try:
             self._setup(link_factory or default_link_factory, own_timer, tuple(extra_known))
         except BaseException:
@@ -184,7 +187,8 @@ class AgentNode(Node):
         self.yaw_ref = math.radians(float(self.agent.yaw_deg))
         self.p0_star = np.asarray(self.config.trajectory.sample_agents(0.0, (self.vid,))[0][0], dtype=float)  # [m, NED]
         self._desired_cache: tuple[float, Any] | None = None
-        self._state_key, self._next_state = "", -math.inf
+        self._state_key: list[Any] | None = None
+        self._next_state = -math.inf
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
         self.mission = Mission(MissionSettings(
@@ -220,7 +224,7 @@ class AgentNode(Node):
         self._polled = PolledGroup()
         on_system_clock = not bool(self.get_parameter("use_sim_time").value)
         self.measurements = MeasurementStore(self, self.vid, self.neighbours, p, self._polled,
-                                             on_system_clock=on_system_clock)
+                                             on_system_clock=on_system_clock, shared=self._shared)
         self._start_sub: PolledSubscription[Any] = PolledSubscription(
             self, TimeMsg, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
@@ -249,6 +253,11 @@ class AgentNode(Node):
             f"{self.role} {self.vid}: {self.config.source}, neighbours {list(self.neighbours)}, endpoint "
             f"{p.mavlink_endpoint}, {p.control_hz:g} Hz, formation {p.duration_s:g} s"
         )
+
+    @property
+    def owns_timer(self) -> bool:
+        """The node runs its own control timer (False: a host calls :meth:`tick`)."""
+        return getattr(self, "_timer", None) is not None
 
     def _setup_role(self, on_system_clock: bool) -> None:
         """Role-specific topics and services (after the shared ones)."""
@@ -528,7 +537,7 @@ class AgentNode(Node):
         b.set("oldest_pose_age_s", oldest)
         for j in self.neighbours:
             b.set3(f"g_{j}", m.bearing_of(j))
-        self._terms_pub.publish(b.message())
+        self._terms_pub.publish(b.serialized())
 
     def state_json(self, now: float, step: Step, status: VehicleStatus) -> dict[str, Any]:
         """The state topic's JSON object."""
@@ -543,7 +552,9 @@ class AgentNode(Node):
     def _publish_state(self, now: float, step: Step, status: VehicleStatus) -> None:
         """Publish the state at once when it changes, else every STATE_PERIOD_S (it is JSON, read by every node)."""
         state = self.state_json(now, step, status)
-        key = json.dumps({k: v for k, v in state.items() if k not in _STATE_VOLATILE})
+        # Compared as values, not as JSON text: serialising the state on every tick to find it unchanged cost more
+        # than sending it at its rate.
+        key = [v for k, v in state.items() if k not in _STATE_VOLATILE]
         if key == self._state_key and now < self._next_state:
             return
         self._state_key, self._next_state = key, now + STATE_PERIOD_S

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import ROSClock
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -40,6 +41,7 @@ from bpe_quadrotor_ros.nodes.agent_node import FLUSH_TIMEOUT_S, AgentNode, make_
 from bpe_quadrotor_ros.nodes.link_protocol import LinkFactory
 from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_answer
 from bpe_quadrotor_ros.ros.params import DEFAULT_CONFIG, RCLPY_PARAMETERS, SPECS
+from bpe_quadrotor_ros.ros.polled import SharedSubscriptions
 
 HOST_NAME = "formation"
 # The host node's own parameters: name -> (default, description); None declares an unset int array.
@@ -83,12 +85,14 @@ class FormationHost(Node):
                               f"{', '.join(sorted({*SPECS, *HOST_PARAMETERS}))})")
         self.config: FormationConfig = load_config(resolve_config(str(config_file)))
         self.ids = self._ids()
+        shared = SharedSubscriptions()  # each motion-capture topic taken and converted once for every agent
         try:
             for k in self.ids:
                 role = str(self.config.agent(k).role)
                 self.agents.append(make_agent(
                     role, link_factory=link_factory, node_name=f"{role}_{k}", own_timer=False,
-                    extra_known=HOST_PARAMETERS, context=context, parameter_overrides=[Parameter("id", value=k)],
+                    extra_known=HOST_PARAMETERS, shared=shared, context=context,
+                    parameter_overrides=[Parameter("id", value=k)],
                 ))
         except BaseException:
             self.close_agents()
@@ -135,6 +139,13 @@ class FormationHost(Node):
         clock = self.get_clock()
         for a in self.agents:
             a.use_time_of(lambda: clock.now().nanoseconds * 1e-9)
+            # One /clock subscription for the process: each agent's clock follows the host's time source, so a
+            # /clock message is taken once, not once per hosted node (rclpy exposes a node's TimeSource only
+            # privately).
+            agent_clock = a.get_clock()
+            if isinstance(agent_clock, ROSClock):  # always: a node's clock is ROS time
+                a._time_source.detach_node()
+                self._time_source.attach_clock(agent_clock)
         self._answer = LockstepAnswer(self, self.ids)
 
     def release_lockstep(self) -> None:

@@ -19,9 +19,9 @@ from rclpy.node import Node
 
 from bpe_quadrotor_ros.control.geometry import bearing
 from bpe_quadrotor_ros.control.validate import FloatArray
-from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_to_ned, twist_to_ned
+from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_cdr_to_ned, twist_cdr_to_ned
 from bpe_quadrotor_ros.ros.params import NodeParams, expand
-from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedPolled, SharedSubscriptions
 from bpe_quadrotor_ros.supervision.mission import stale_ids
 
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
@@ -50,31 +50,37 @@ class MeasurementStore:
         params: topic patterns and the bearing source.
         group: the node's :class:`PolledGroup`.
         on_system_clock: the node runs on the system clock (DDS reception stamps then date the samples).
+        shared: the process's subscriptions, shared by its nodes (the ``formation`` host gives every agent the
+            same); None: this store's own.
     """
 
     def __init__(
         self, node: Node, vid: int, neighbours: Sequence[int], params: NodeParams, group: PolledGroup, *,
-        on_system_clock: bool = True,
+        on_system_clock: bool = True, shared: SharedSubscriptions | None = None,
     ) -> None:
         self.vid = vid
         self.neighbours = tuple(neighbours)
         self.use_bearing_topic = bool(self.neighbours) and params.bearing_source == "topic"
         ids = (vid, *self.neighbours)
 
-        def sub(msg_type: object, topic: str, convert: object, validate: object) -> PolledSubscription:
-            return PolledSubscription(node, msg_type, topic, SENSOR_QOS, group, on_system_clock=on_system_clock,
-                                      convert=convert, validate=validate)  # type: ignore[arg-type]
+        subs = shared if shared is not None else SharedSubscriptions()
+
+        def sub(msg_type: object, topic: str, convert: Any, validate: Any, raw: bool) -> SharedPolled[Any]:
+            return subs.subscribe(node, msg_type, topic, SENSOR_QOS, group, on_system_clock=on_system_clock,
+                                  convert=convert, validate=validate, raw=raw)
 
         # A sample that is not finite (a motion-capture glitch: lost tracking, a zero quaternion) is refused at the
         # edge and the last good one kept; only a stream of them faults the vehicle, as stale data (``rejected``).
-        self.pose: dict[int, PolledSubscription[Pose]] = {
-            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned, _finite_pose) for j in ids}
-        self.twist: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned, _finite_vector) for j in ids}
-        self.bearing: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector)
+        # Motion capture is taken serialised and decoded in one struct call (ros_io.pose_cdr_to_ned).
+        self.pose: dict[int, SharedPolled[Pose]] = {
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_cdr_to_ned, _finite_pose, True) for j in ids}
+        self.twist: dict[int, SharedPolled[FloatArray]] = {
+            j: sub(TwistStamped, expand(params.twist_topic, j), twist_cdr_to_ned, _finite_vector, True)
+            for j in ids}
+        self.bearing: dict[int, SharedPolled[FloatArray]] = {
+            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector, False)
             for j in (self.neighbours if self.use_bearing_topic else ())}
-        self._all: list[PolledSubscription[Any]] = [*self.pose.values(), *self.twist.values(),
+        self._all: list[SharedPolled[Any]] = [*self.pose.values(), *self.twist.values(),
                                                      *self.bearing.values()]
         # what dates a neighbour's bearing: its pose (mocap bearings) or the measured bearing
         self._bearing_src = self.bearing if self.use_bearing_topic else self.pose

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import array
 import math
+import struct
+import sys
 from collections.abc import Iterable, Sequence
 
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -58,6 +60,7 @@ class TermsBuilder:
         self._nan = array.array("d", [math.nan]) * len(self.labels)
         self.values = array.array("d", self._nan)
         self._dim = MultiArrayDimension(label=",".join(self.labels), size=len(self.labels), stride=len(self.labels))
+        self._cdr_head = _cdr_head(self._dim.label, len(self.labels))
 
     def reset(self) -> None:
         """Every field back to NaN (start of a tick)."""
@@ -79,3 +82,22 @@ class TermsBuilder:
         msg.layout.dim = [self._dim]
         msg.data = array.array("d", self.values)
         return msg
+
+    def serialized(self) -> bytes:
+        """:meth:`message` serialised (CDR, for ``Publisher.publish(bytes)``): the layout's bytes are built once,
+        the values appended as they are in memory, so a tick converts no message (rclpy's Python -> C conversion
+        of this message cost as much as the law)."""
+        return self._cdr_head + self.values.tobytes()
+
+
+def _cdr_head(label: str, n: int) -> bytes:
+    """Everything of a serialised Float64MultiArray with one dimension (``label``, size = stride = ``n``) and ``n``
+    values up to the values (XCDR1 in this machine's byte order: encapsulation, dim count, label length with the
+    NUL, label, padding to 4, size, stride, data_offset 0, data count, padding to 8 from the payload start)."""
+    order = "<" if sys.byteorder == "little" else ">"
+    text = label.encode() + b"\x00"
+    head = struct.pack(order + "I", 1) + struct.pack(order + "I", len(text)) + text
+    head += b"\x00" * (-len(head) % 4)
+    head += struct.pack(order + "IIII", n, n, 0, n)
+    head += b"\x00" * (-len(head) % 8)
+    return (b"\x00\x01\x00\x00" if order == "<" else b"\x00\x00\x00\x00") + head

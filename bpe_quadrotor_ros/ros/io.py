@@ -6,6 +6,8 @@ REP 103 data (world ENU, body FLU); everything past this module is NED/FRD.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
 from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
@@ -98,6 +100,48 @@ def bearing_to_ned(msg: Vector3Stamped) -> FloatArray:
     """Vector3Stamped unit bearing (ENU world) -> (3,) unit bearing [NED]."""
     b = msg.vector
     return np.array([b.y, b.x, -b.z], dtype=np.float64)
+
+
+# Serialised (CDR) motion capture, as a subscription with ``raw=True`` takes it: the same maps on the same floats, read
+# in one struct call instead of building the message's nested Python objects (most of a sample's cost when
+# taken). Layout (XCDR1, what rmw_fastrtps writes): a 4-byte encapsulation header (byte 1: 1 little endian, 0 big),
+# then the header (stamp sec int32, nanosec uint32, frame_id uint32 length with the NUL, the bytes), padding to 8
+# bytes from the start of the payload, then the float64 fields in message order.
+_STAMPED_HEAD = 12  # payload bytes before frame_id's characters: sec, nanosec, length
+_POSE_LE, _POSE_BE = struct.Struct("<7d"), struct.Struct(">7d")
+_TWIST_LE, _TWIST_BE = struct.Struct("<6d"), struct.Struct(">6d")
+_U32_LE, _U32_BE = struct.Struct("<I"), struct.Struct(">I")
+
+
+def _stamped_fields(data: bytes, le: struct.Struct, be: struct.Struct) -> tuple[float, ...]:
+    """The float64 fields after a std_msgs/Header in a serialised ``*Stamped`` message.
+
+    Raises:
+        ValueError: the buffer is too short for its layout.
+    """
+    try:
+        little = data[1] == 1
+        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
+        start = 4 + _STAMPED_HEAD + length
+        start += -(start - 4) % 8
+        fields: tuple[float, ...] = (le if little else be).unpack_from(data, start)
+    except (struct.error, IndexError) as exc:
+        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
+    return fields
+
+
+def pose_cdr_to_ned(data: bytes) -> tuple[FloatArray, FloatArray]:
+    """Serialised PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED): :func:`pose_to_ned`
+    of the message, bit for bit. Raises ValueError on a truncated buffer."""
+    px, py, pz, qx, qy, qz, qw = _stamped_fields(data, _POSE_LE, _POSE_BE)
+    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(qw, qx, qy, qz))
+    return np.array([py, px, -pz], dtype=np.float64), np.array(R, dtype=np.float64)
+
+
+def twist_cdr_to_ned(data: bytes) -> FloatArray:
+    """Serialised TwistStamped -> (3,) velocity [m/s, NED]: :func:`twist_to_ned` of the message, bit for bit."""
+    vx, vy, vz, _, _, _ = _stamped_fields(data, _TWIST_LE, _TWIST_BE)
+    return np.array([vy, vx, -vz], dtype=np.float64)
 
 
 def fill_pose(msg: PoseStamped, p_ned: FloatArray, R_ned_frd: FloatArray) -> PoseStamped:

@@ -15,9 +15,10 @@ under-estimated; it may be over-estimated by one poll period, so a staleness che
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar, cast
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -78,6 +79,8 @@ class PolledSubscription(Generic[T]):
         group: the :class:`PolledGroup` (one per node is enough).
         on_system_clock: the node's clock is the system clock, so DDS reception stamps are on it.
         convert: optional function applied once to the newest message, on first use of :attr:`value`.
+        raw: take the messages serialised (CDR ``bytes``; ``convert`` then decodes them), which skips building
+            the message's Python objects.
 
     Attributes:
         count: messages taken so far.
@@ -90,9 +93,13 @@ class PolledSubscription(Generic[T]):
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
-        validate: Callable[[T], str | None] | None = None,
+        validate: Callable[[T], str | None] | None = None, raw: bool = False,
     ) -> None:
-        self._sub = node.create_subscription(msg_type, topic, _ignore, qos, callback_group=group)
+        # No QoS event handlers: in this group they could never run, and every executor that has the node walks
+        # each of its event handlers on every wake-up (rclpy checks each against the whole wait set: quadratic).
+        self._sub = node.create_subscription(
+            msg_type, topic, _ignore, qos, callback_group=group, raw=raw,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._convert = convert
         self._validate = validate
         self._raw: Any = None
@@ -190,3 +197,104 @@ class PolledSubscription(Generic[T]):
     @property
     def has_value(self) -> bool:
         return self._raw is not None
+
+
+class SharedPolled(Generic[T]):
+    """One reader's view of a :class:`PolledSubscription` that every node of a process reading the topic shares.
+
+    Each sample is taken and converted once, by whichever reader polls first after it arrived; each view keeps
+    only whether it has seen the newest one. Same reading interface as :class:`PolledSubscription` (:meth:`poll`,
+    :attr:`value`, :attr:`t_rx`, ...). Made by :class:`SharedSubscriptions`.
+    """
+
+    __slots__ = ("_shared", "_seen")
+
+    def __init__(self, shared: _Shared) -> None:
+        self._shared = shared
+        self._seen = 0
+
+    def poll(self, now: float) -> bool:
+        """Take what has arrived (``now`` [s, node clock]); True if this view has not seen the newest sample yet.
+
+        Every view's poll takes from the subscription, as a subscription of its own would: a sample that arrives
+        between two readers' polls of one tick reaches the later reader (an empty take costs a microsecond or two;
+        a sample is still converted once)."""
+        sh = self._shared
+        if sh.sub.poll(now):
+            sh.seq += 1
+        fresh = sh.seq != self._seen
+        self._seen = sh.seq
+        return fresh
+
+    @property
+    def topic(self) -> str:
+        return self._shared.sub.topic
+
+    @property
+    def message(self) -> Any:
+        return self._shared.sub.message
+
+    @property
+    def value(self) -> T:
+        return cast(T, self._shared.sub.value)
+
+    @property
+    def has_value(self) -> bool:
+        return self._shared.sub.has_value
+
+    @property
+    def t_rx(self) -> float | None:
+        return self._shared.sub.t_rx
+
+    @property
+    def count(self) -> int:
+        return self._shared.sub.count
+
+    @property
+    def rejected(self) -> int:
+        return self._shared.sub.rejected
+
+    @property
+    def reject_reason(self) -> str | None:
+        return self._shared.sub.reject_reason
+
+
+class _Shared:
+    __slots__ = ("sub", "seq", "spec")
+
+    def __init__(self, sub: PolledSubscription[Any], spec: tuple[Any, ...]) -> None:
+        self.sub = sub
+        self.seq = 0
+        self.spec = spec
+
+
+class SharedSubscriptions:
+    """Polled subscriptions of one process, one per topic whatever the number of its nodes that read it.
+
+    In the ``formation`` process a neighbour's motion capture is read by its own node and by every follower that
+    senses it: one subscription (on the first node that asks) takes and converts each sample once for all of them.
+    """
+
+    def __init__(self) -> None:
+        self._by_topic: dict[str, _Shared] = {}
+
+    def subscribe(
+        self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
+        on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
+        validate: Callable[[T], str | None] | None = None, raw: bool = False,
+    ) -> SharedPolled[T]:
+        """A view of ``topic`` (arguments as for :class:`PolledSubscription`; the first caller's node owns it).
+
+        Raises:
+            ValueError: the topic is already shared with another type, QoS, clock or conversion.
+        """
+        spec = (msg_type, qos, on_system_clock, convert, validate, raw)
+        shared = self._by_topic.get(topic)
+        if shared is None:
+            sub: PolledSubscription[T] = PolledSubscription(
+                node, msg_type, topic, qos, group, on_system_clock=on_system_clock, convert=convert,
+                validate=validate, raw=raw)
+            shared = self._by_topic[topic] = _Shared(sub, spec)
+        elif shared.spec != spec:
+            raise ValueError(f"{topic}: shared with another type, QoS, clock or conversion")
+        return SharedPolled(shared)

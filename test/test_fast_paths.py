@@ -1,0 +1,111 @@
+"""The fast paths give what the paths they replace give: motion capture decoded from its serialised bytes
+(ros_io.pose_cdr_to_ned / twist_cdr_to_ned, bit for bit), the terms message serialised by hand
+(TermsBuilder.serialized) and one shared subscription per topic in a process (ros.polled.SharedSubscriptions).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped, TwistStamped
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray
+
+from bpe_quadrotor_ros.nodes.terms import TermsBuilder, terms_labels
+from bpe_quadrotor_ros.ros import io as ros_io
+from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedSubscriptions
+
+FRAME_IDS = ("", "w", "world", "abcdefg", "abcdefgh", "a frame id of 22 chars")  # every padding length
+
+
+def _pose(rng: np.random.Generator, frame_id: str) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(0, 2**31)), int(rng.integers(0, 10**9))
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(v) for v in rng.normal(size=7) * rng.uniform(0.1, 100.0))
+    return msg
+
+
+def test_pose_and_twist_from_bytes_equal_the_message_conversions() -> None:
+    rng = np.random.default_rng(3)
+    for frame_id in FRAME_IDS:
+        for _ in range(50):
+            msg = _pose(rng, frame_id)
+            p, R = ros_io.pose_to_ned(msg)
+            p_b, R_b = ros_io.pose_cdr_to_ned(serialize_message(msg))
+            np.testing.assert_array_equal(p_b, p)
+            np.testing.assert_array_equal(R_b, R)
+            tw = TwistStamped()
+            tw.header.frame_id = frame_id
+            lin, ang = tw.twist.linear, tw.twist.angular
+            lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(v) for v in rng.normal(size=6))
+            np.testing.assert_array_equal(ros_io.twist_cdr_to_ned(serialize_message(tw)), ros_io.twist_to_ned(tw))
+
+
+def test_pose_from_bytes_keeps_a_zero_quaternion_nan_and_refuses_a_truncated_buffer() -> None:
+    msg = PoseStamped()
+    msg.header.frame_id = "world"
+    msg.pose.orientation.w = 0.0
+    _, R = ros_io.pose_cdr_to_ned(serialize_message(msg))  # all-zero quaternion
+    assert np.isnan(R).all()
+    data = serialize_message(msg)
+    with pytest.raises(ValueError, match="malformed"):
+        ros_io.pose_cdr_to_ned(data[:-8])
+    with pytest.raises(ValueError, match="malformed"):
+        ros_io.twist_cdr_to_ned(b"\x00\x01")
+
+
+@pytest.mark.parametrize("neighbours", [(), (1,), (1, 2), (1, 2, 3, 4, 5, 6, 7)])
+def test_terms_serialized_deserialises_to_the_message(neighbours: tuple[int, ...]) -> None:
+    b = TermsBuilder(neighbours)
+    rng = np.random.default_rng(len(neighbours))
+    for name in terms_labels(neighbours)[::3]:
+        b.set(name, float(rng.normal()))
+    ref = b.message()
+    got = deserialize_message(b.serialized(), Float64MultiArray)
+    assert got.layout.dim[0].label == ref.layout.dim[0].label
+    assert (got.layout.dim[0].size, got.layout.dim[0].stride, got.layout.data_offset) == (
+        ref.layout.dim[0].size, ref.layout.dim[0].stride, 0)
+    assert len(got.data) == len(ref.data)
+    for x, y in zip(got.data, ref.data, strict=True):
+        assert x == y or (math.isnan(x) and math.isnan(y))
+    assert len(b.serialized()) == len(serialize_message(ref))  # same layout (rclpy leaves padding uninitialised)
+
+
+def test_shared_subscription_takes_each_sample_once_for_every_reader() -> None:
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=231)
+    try:
+        a = rclpy.create_node("shared_a", context=ctx)
+        b = rclpy.create_node("shared_b", context=ctx)
+        pub_node = rclpy.create_node("shared_pub", context=ctx)
+        shared = SharedSubscriptions()
+        group = PolledGroup()
+        topic = "/vehicle9/mocap/pose"
+        views = [shared.subscribe(n, PoseStamped, topic, ros_io.SENSOR_QOS, group, convert=ros_io.pose_cdr_to_ned,
+                                  raw=True) for n in (a, b)]
+        assert len(list(a.subscriptions)) == 1 and not list(b.subscriptions)  # one subscription for the process
+        with pytest.raises(ValueError, match="shared with another"):
+            shared.subscribe(b, PoseStamped, topic, ros_io.STATUS_QOS, group, raw=True)
+        pub = pub_node.create_publisher(PoseStamped, topic, ros_io.SENSOR_QOS)
+        msg = _pose(np.random.default_rng(0), "world")
+        deadline = time.monotonic() + 10.0
+        now = 1.0
+        while not views[0].poll(now):  # discovery: publish until the first sample is taken
+            assert time.monotonic() < deadline, "no sample within 10 s"
+            pub.publish(msg)
+            time.sleep(0.01)
+            now += 0.01
+        assert views[1].poll(now)  # the sample already taken, new for this reader too
+        assert not views[0].poll(now) and not views[1].poll(now)
+        for v in views:
+            np.testing.assert_array_equal(v.value[0], ros_io.pose_to_ned(msg)[0])
+            assert v.has_value and v.t_rx is not None and v.topic == topic
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
