@@ -1,6 +1,7 @@
 """The fast paths give what the paths they replace give: motion capture decoded from its serialised bytes
 (ros_io.pose_cdr_to_ned / twist_cdr_to_ned, bit for bit), the terms message serialised by hand
-(TermsBuilder.serialized) and one shared subscription per topic in a process (ros.polled.SharedSubscriptions).
+(TermsBuilder.serialized), one shared subscription per topic in a process (ros.polled.SharedSubscriptions), and the
+fleet's vectorised physics (mock.fleet_physics) against the per-vehicle model (bit for bit).
 """
 
 from __future__ import annotations
@@ -15,6 +16,17 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray
 
+from bpe_quadrotor_ros.control import geometry as geo
+from bpe_quadrotor_ros.mock.fleet_physics import FleetPhysics
+from bpe_quadrotor_ros.mock.model import (
+    AttitudeSetpoint,
+    IdleSetpoint,
+    MockModel,
+    MockModelParams,
+    PositionSetpoint,
+    RateSetpoint,
+    Setpoint,
+)
 from bpe_quadrotor_ros.nodes.terms import TermsBuilder, terms_labels
 from bpe_quadrotor_ros.ros import io as ros_io
 from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedSubscriptions
@@ -109,3 +121,73 @@ def test_shared_subscription_takes_each_sample_once_for_every_reader() -> None:
     finally:
         rclpy.try_shutdown(context=ctx)
 
+
+def _fleet_models(rng: np.random.Generator) -> list[MockModel]:
+    """Vehicles that differ in everything the batched step takes per row, one on another integrator."""
+    out = []
+    for k in range(10):  # >= VECTORISE_FROM: the array path
+        prm = MockModelParams(mass=0.3 + 0.03 * k, mass_scale=1.0 + 0.03 * k, thrust_scale=1.0 - 0.02 * k,
+                              rate_tau=(0.0, 0.02, 0.05)[k % 3], thrust_tau=(0.0, 0.03)[k % 2],
+                              wind=(0.1 * k, -0.05 * k, 0.0) if k % 4 == 3 else (0.0, 0.0, 0.0),
+                              floor_z=(0.0, 0.5)[k % 2], integrator="rk4" if k == 6 else "midpoint")
+        out.append(MockModel(prm, np.array([k, -k, prm.floor_z], dtype=float), yaw0=0.3 * k, dt=1 / 250, t0=2.0))
+    return out
+
+
+def _setpoints(t: float, models: list[MockModel], rng: np.random.Generator) -> list[Setpoint]:
+    """A mix: idle (parked and not), take-off and hold (position), rate streams with NaN axes, attitude."""
+    sps: list[Setpoint] = []
+    for k, m in enumerate(models):
+        phase = (k + int(t)) % 5
+        if phase == 0:
+            sps.append(IdleSetpoint())
+        elif phase in (1, 2):
+            sps.append(PositionSetpoint(np.array([k, -k, m.params.floor_z - 1.5]), 0.2 * k,
+                                        -0.5 if phase == 1 else None))
+        elif phase == 3:
+            rates = rng.normal(0.0, 0.5, 3)
+            rates[k % 3] = math.nan
+            sps.append(RateSetpoint(rates, m.hover_throttle * rng.uniform(0.95, 1.1)))
+        else:
+            sps.append(AttitudeSetpoint(geo.rotmat_from_euler_zyx(0.05, -0.05, 0.1 * k), m.hover_throttle))
+    return sps
+
+
+def test_fleet_physics_equals_the_per_vehicle_model() -> None:
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    one_by_one, fleet_models = _fleet_models(rng_a), _fleet_models(rng_b)
+    fleet = FleetPhysics(fleet_models)
+    t = 2.0
+    for i in range(500):  # 5 s: parked, take-offs, streams, a catch-up stall and a jump, landings on the floor
+        t += 0.2 if i == 250 else 0.01
+        if i == 400:
+            t += 0.7  # longer than MAX_CATCH_UP_S: the physics time jumps
+        sps_a, sps_b = _setpoints(t, one_by_one, rng_a), _setpoints(t, fleet_models, rng_b)
+        expected = [m.advance_to(t, sp) for m, sp in zip(one_by_one, sps_a, strict=True)]
+        got = fleet.advance_to(t, sps_b)
+        for (n_a, skip_a, ev_a), (n_b, skip_b, ev_b) in zip(expected, got, strict=True):
+            assert (n_a, ev_a) == (n_b, ev_b)
+            assert skip_b == pytest.approx(skip_a, abs=1e-12)
+        for a, b in zip(one_by_one, fleet_models, strict=True):
+            assert a.t == b.t == t
+            for name in ("p", "v", "R", "omega", "thrust"):
+                np.testing.assert_array_equal(getattr(b.state, name), getattr(a.state, name),
+                                              err_msg=f"{name} at t = {t}")
+            assert b.last_thrust_u == a.last_thrust_u
+    assert any(not m.on_ground() for m in fleet_models) and any(m.on_ground() for m in fleet_models)
+
+
+def test_fleet_physics_rows_do_not_depend_on_the_fleet() -> None:
+    # mock_vehicle steps one vehicle, mock_fleet many: the same vehicle must fly bit for bit the same.
+    rng = np.random.default_rng(9)
+    models = _fleet_models(rng)
+    alone = _fleet_models(np.random.default_rng(9))[2]
+    fleet, single = FleetPhysics(models), FleetPhysics([alone])
+    t = 2.0
+    for _ in range(200):
+        t += 0.01
+        sps = _setpoints(t, models, rng)
+        fleet.advance_to(t, sps)
+        single.advance_to(t, [sps[2]])
+        for name in ("p", "v", "R", "omega", "thrust"):
+            np.testing.assert_array_equal(getattr(alone.state, name), getattr(models[2].state, name))

@@ -50,6 +50,7 @@ from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.mock.autopilot import LogOnce
+from bpe_quadrotor_ros.mock.fleet_physics import FleetPhysics
 from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import Px4Params
 from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
@@ -519,6 +520,7 @@ class MockFleetNode(Node):
         except BaseException:
             self.close()
             raise
+        self._physics = FleetPhysics([v.core.model for v in self.vehicles])
         self.acks = AckTracker(prm.ids)
         if self.lockstep:
             self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, ros_io.LATCHED_QOS)
@@ -551,8 +553,11 @@ class MockFleetNode(Node):
         node's clock."""
         info = None
         readable = {self._by_fd[fd] for fd, _ in self._poll.poll(0)}
-        for veh in self.vehicles:
-            out = veh.core.step(now, veh.endpoint.receive() if veh in readable else ())
+        # One vectorised physics step for the fleet (mock.fleet_physics), then each vehicle's autopilot in turn.
+        physics = self._physics.advance_to(now, [veh.core.setpoint(now) for veh in self.vehicles])
+        for veh, (steps, skipped, clamps) in zip(self.vehicles, physics, strict=True):
+            out = veh.core.after_physics(now, veh.endpoint.receive() if veh in readable else (), steps, skipped,
+                                         clamps)
             veh.endpoint.send(out.frames)
             if out.events:
                 info = info or self.get_logger().info

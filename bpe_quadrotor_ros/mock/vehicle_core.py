@@ -25,7 +25,7 @@ from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage
 from bpe_quadrotor_ros.mavlink.signing import Signer
 from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot
-from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
+from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams, Setpoint
 from bpe_quadrotor_ros.mock.px4_params import Px4Params
 
 # Reported when the model had to jump its clock (the caller fell more than MAX_CATCH_UP_S behind).
@@ -195,8 +195,19 @@ class MockVehicleCore:
 
         Never raises on peer input: the autopilot ignores and logs what it cannot use.
         """
+        steps, skipped, clamps = self.model.advance_to(now, self.setpoint(now))
+        return self.after_physics(now, received, steps, skipped, clamps)
+
+    def setpoint(self, now: float) -> Setpoint:
+        """The setpoint the physics flies up to ``now`` [s] (what :meth:`step` hands ``MockModel.advance_to``)."""
+        return self.autopilot.setpoint(now)
+
+    def after_physics(self, now: float, received: Iterable[MAVLinkMessage], steps: int, skipped: float,
+                      clamps: list[str]) -> StepOutput:
+        """The rest of :meth:`step` once the model is at ``now`` [s] (``mock.fleet_physics`` advanced a whole fleet
+        under :meth:`setpoint`): ``steps``, ``skipped`` [s] and ``clamps`` as ``MockModel.advance_to`` returns
+        them."""
         ap = self.autopilot
-        steps, skipped, clamps = self.model.advance_to(now, ap.setpoint(now))
         replies: list[MAVLinkMessage] = []
         n_rx = 0
         for msg in received:
