@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from functools import partial
 from typing import Any
 
+from rclpy.clock import ROSClock
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -42,6 +43,7 @@ from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_ans
 from bpe_quadrotor_ros.nodes.markers import MarkerPublisher
 from bpe_quadrotor_ros.ros import params as agent_params
 from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, wants_help
+from bpe_quadrotor_ros.ros.polled import SharedSubscriptions
 
 HOST_NAME = "formation"
 # The host node's own parameters (every agent node of the process has the follower / leader ones).
@@ -77,12 +79,13 @@ class FormationHost(Node):
         # Loaded once for the whole process: every agent node reuses it (unless its config_file names another).
         self.config: FormationConfig = load_config(resolve_config(str(values["config_file"])))
         self.ids = self._ids(values["ids"])
+        shared = SharedSubscriptions()  # each motion-capture topic taken and converted once for every agent
         try:
             for k in self.ids:
                 role = str(self.config.agent(k).role)
                 self.agents.append(make_agent(
                     role, link_factory=link_factory, node_name=f"{role}_{k}", own_timer=False,
-                    extra_known=PARAMETERS.names, config=self.config, context=context,
+                    extra_known=PARAMETERS.names, config=self.config, shared=shared, context=context,
                     parameter_overrides=[Parameter("id", value=k)],
                 ))
         except BaseException:
@@ -127,6 +130,13 @@ class FormationHost(Node):
         clock = self.get_clock()
         for a in self.agents:
             a.use_time_of(lambda: clock.now().nanoseconds * 1e-9)
+            # One /clock subscription for the process: each agent's clock follows the host's time source, so a
+            # /clock message is taken once, not once per hosted node (rclpy exposes a node's TimeSource only
+            # privately).
+            agent_clock = a.get_clock()
+            if isinstance(agent_clock, ROSClock):  # always: a node's clock is ROS time
+                a._time_source.detach_node()
+                self._time_source.attach_clock(agent_clock)
         self._answer = LockstepAnswer(self, self.ids)
 
     def release_lockstep(self) -> None:

@@ -20,16 +20,18 @@ from rclpy.qos import QoSProfile
 
 from bpe_quadrotor_ros.control.geometry import bearing
 from bpe_quadrotor_ros.control.validate import FloatArray
-from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_to_ned, twist_to_ned
+from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_cdr_to_ned, stamp_of_cdr, twist_cdr_to_ned
 from bpe_quadrotor_ros.ros.params import NodeParams, expand
-from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedPolled, SharedSubscriptions
 from bpe_quadrotor_ros.supervision.mission import stale_ids
 
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
-# The own pose keeps a few samples between ticks, so that every one is counted (the motion-capture rate of the
-# link health, supervision/link_health.py); the law still takes the newest. 8 covers 100 Hz at a 33 Hz tick twice.
-OWN_POSE_QOS = QoSProfile(history=SENSOR_QOS.history, depth=8, reliability=SENSOR_QOS.reliability,
-                          durability=SENSOR_QOS.durability)
+# A pose topic keeps a few samples between ticks, so that every one of the own pose is counted (the motion-capture
+# rate of the link health, supervision/link_health.py); the law still takes the newest. 8 covers 100 Hz at a 33 Hz
+# tick twice. One QoS for every pose topic: in the formation process one subscription serves the vehicle's own node
+# and every follower that senses it.
+POSE_QOS = QoSProfile(history=SENSOR_QOS.history, depth=8, reliability=SENSOR_QOS.reliability,
+                      durability=SENSOR_QOS.durability)
 
 
 def _finite_pose(pose: Pose) -> str | None:
@@ -55,11 +57,13 @@ class MeasurementStore:
         params: topic patterns and the bearing source.
         group: the node's :class:`PolledGroup`.
         on_system_clock: the node runs on the system clock (DDS reception stamps then date the samples).
+        shared: the process's subscriptions, shared by its nodes (the ``formation`` host gives every agent the
+            same); None: this store's own.
     """
 
     def __init__(
         self, node: Node, vid: int, neighbours: Sequence[int], params: NodeParams, group: PolledGroup, *,
-        on_system_clock: bool = True,
+        on_system_clock: bool = True, shared: SharedSubscriptions | None = None,
     ) -> None:
         self.vid = vid
         self.neighbours = tuple(neighbours)
@@ -67,22 +71,26 @@ class MeasurementStore:
         self.use_bearing_topic = bool(self.neighbours) and params.bearing_source == "topic"
         ids = (vid, *self.neighbours)
 
-        def sub(msg_type: object, topic: str, convert: object, validate: object,
-                qos: QoSProfile = SENSOR_QOS) -> PolledSubscription:
-            return PolledSubscription(node, msg_type, topic, qos, group, on_system_clock=on_system_clock,
-                                      convert=convert, validate=validate)  # type: ignore[arg-type]
+        subs = shared if shared is not None else SharedSubscriptions()
+
+        def sub(msg_type: object, topic: str, convert: Any, validate: Any, raw: bool,
+                qos: QoSProfile = SENSOR_QOS) -> SharedPolled[Any]:
+            return subs.subscribe(node, msg_type, topic, qos, group, on_system_clock=on_system_clock,
+                                  convert=convert, validate=validate, raw=raw)
 
         # A sample that is not finite (a motion-capture glitch: lost tracking, a zero quaternion) is refused at the
         # edge and the last good one kept; only a stream of them faults the vehicle, as stale data (``rejected``).
-        self.pose: dict[int, PolledSubscription[Pose]] = {
-            j: sub(PoseStamped, expand(params.pose_topic, j), pose_to_ned, _finite_pose,
-                   OWN_POSE_QOS if j == vid else SENSOR_QOS) for j in ids}
-        self.twist: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(TwistStamped, expand(params.twist_topic, j), twist_to_ned, _finite_vector) for j in ids}
-        self.bearing: dict[int, PolledSubscription[FloatArray]] = {
-            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector)
+        # Motion capture is taken serialised and decoded in one struct call (ros_io.pose_cdr_to_ned).
+        self.pose: dict[int, SharedPolled[Pose]] = {
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_cdr_to_ned, _finite_pose, True, POSE_QOS)
+            for j in ids}
+        self.twist: dict[int, SharedPolled[FloatArray]] = {
+            j: sub(TwistStamped, expand(params.twist_topic, j), twist_cdr_to_ned, _finite_vector, True)
+            for j in ids}
+        self.bearing: dict[int, SharedPolled[FloatArray]] = {
+            j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector, False)
             for j in (self.neighbours if self.use_bearing_topic else ())}
-        self._all: list[PolledSubscription[Any]] = [*self.pose.values(), *self.twist.values(),
+        self._all: list[SharedPolled[Any]] = [*self.pose.values(), *self.twist.values(),
                                                      *self.bearing.values()]
         # what dates a neighbour's bearing: its pose (mocap bearings) or the measured bearing
         self._bearing_src = self.bearing if self.use_bearing_topic else self.pose
@@ -156,10 +164,10 @@ class MeasurementStore:
         """(own pose samples taken so far, reception time minus stamp of the newest one [s], NaN if unknown or on a
         simulated clock): what the link health's motion-capture rate and age are made of."""
         s = self.pose[self.vid]
-        msg = s.message
-        if msg is None or s.t_rx is None or not self._system_clock:
+        data = s.message  # serialised (taken raw)
+        if data is None or s.t_rx is None or not self._system_clock:
             return s.count, math.nan
-        return s.count, s.t_rx - (msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+        return s.count, s.t_rx - stamp_of_cdr(data)
 
     def bearing_of(self, j: int) -> tuple[float, float, float]:
         """Unit bearing to neighbour j [NED] for the terms topic; NaN if unknown."""
