@@ -68,7 +68,7 @@ RULES: dict[str, Rule] = {
     "flight": Rule("fly: plan, run, record, report a flight",
                    _f("errors", "control", "config", "sim", "supervision", "mavlink", "ros", "mock", "analysis"),
                    ROS | _f("numpy", "yaml", "mcap", "mcap_ros2", "matplotlib", "foxglove"),
-                   pure=_f("launch_plan.py", "fault_model.py")),
+                   pure=_f("launch_plan.py", "fault_model.py", "verdict.py")),
     "analysis": Rule("offline studies, plots and the docs they regenerate", ALL, ROS | _f("numpy", "matplotlib")),
 }
 

@@ -268,7 +268,8 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         if not lo < hi:
             raise ConfigError(f"{sw}.geofence_min: {axis} = {lo:g} must be below geofence_max {axis} = {hi:g}")
 
-    m = _section(data, "mission", where, ("duration_s",), ("start_tolerance_m", "rms_window_start_s"))
+    m = _section(data, "mission", where, ("duration_s",),
+                 ("start_tolerance_m", "rms_window_start_s", "max_rms_error_m"))
     mw = f"{where}mission"
     mission = MissionConfig(
         duration_s=_num(m, "duration_s", mw, lo=0.0, hi=MAX_DURATION_S, unit="s"),
@@ -278,6 +279,9 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         rms_window_start_s=_num(
             m, "rms_window_start_s", mw, MissionConfig.rms_window_start_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S,
             unit="s",
+        ),
+        max_rms_error_m=_num(
+            m, "max_rms_error_m", mw, MissionConfig.max_rms_error_m, lo=0.0, hi=MAX_DISTANCE_M, unit="m"
         ),
     )
 

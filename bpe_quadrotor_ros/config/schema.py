@@ -20,7 +20,7 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     rates: {control_hz: 33.0, mocap_hz: 100.0}
     safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0,
              on_failure: dependents}                  # or all
-    mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0}
+    mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0, max_rms_error_m: 0.25}
     preflight: {min_battery_pct: 60.0}        # what preflight wants of the vehicles (docs/hardware.md)
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
           rate_tau: 0.0, thrust_tau: 0.0}
@@ -150,11 +150,14 @@ class MissionConfig:
         start_tolerance_m: largest altitude error |z - z*(0)| [m] at which the take-off counts as done (the
             horizontal start is the spawn point or the slot: the formation's initial convergence closes that gap).
         rms_window_start_s: the flight report's RMS position error window starts this long [s] after t0.
+        max_rms_error_m: largest RMS position error [m] of a follower over that window for which ``fly`` calls the
+            flight a success (exit 0); above it the follower did not hold its slot (exit 1).
     """
 
     duration_s: float
     start_tolerance_m: float = 0.3
     rms_window_start_s: float = 10.0
+    max_rms_error_m: float = 0.25
 
 
 @dataclass(frozen=True)

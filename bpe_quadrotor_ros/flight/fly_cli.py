@@ -8,8 +8,10 @@ Starts the mock vehicles and the controllers (``launch_plan``; ``--layout fleet`
 ``--clock lockstep`` one ``mock_fleet`` that owns the simulated time and a process per controller), waits
 for the mission (take-off, formation for ``--duration`` s, landing) to end, stops everything, and writes into
 ``--out``: ``flight.mcap`` (every topic; PlotJuggler / Foxglove), ``logs/<process>.log``, ``plan.json``,
-``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
-(the message names the process), 2 on a bad command line or config.
+``summary.json`` and the plots. Exit code 0 only when the formation did its job (``flight/verdict.py``: every
+vehicle flew the formation for its duration and landed as planned, no land-all, no failure, every follower's RMS
+error within ``mission.max_rms_error_m``), 1 otherwise with the reasons on the last line (``[fly] FAILED: ...``),
+2 on a bad command line or config.
 
 Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavlink_signing.key``, mode 0600) and
 passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
@@ -167,6 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from bpe_quadrotor_ros.flight.cpu import CpuSampler
     from bpe_quadrotor_ros.flight.report import format_summary, write_report
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
+    from bpe_quadrotor_ros.flight.verdict import flight_verdict, verdict_line
 
     args = build_parser().parse_args(argv)
     if args.clock == CLOCK_LOCKSTEP and args.mavlink_fault:
@@ -249,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if live is not None:
             live.close()
         iso.release()
-    print(f"[fly] {'OK' if result.ok else 'FAILED'}: {result.message} ({result.elapsed_s:.1f} s)")
+    print(f"[fly] processes: {result.message} ({result.elapsed_s:.1f} s)")
     extra = {
         "ok": result.ok, "message": result.message, "failed": list(result.failed),
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
@@ -272,10 +275,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / "summary.json").write_text(
             json.dumps({**extra, "cpu": cpu.result().to_json(), "report_error": str(exc)}, indent=2) + "\n")
         print(f"[fly] report failed: {exc}", file=sys.stderr)
+        print(f"[fly] FAILED: no report ({exc})")
         return 1
     print(f"[fly] wrote {out / 'summary.json'}")
-    lockstep_faults = bool(lockstep.get("fault_messages"))
-    return 0 if result.ok and not lockstep_faults else 1
+    verdict = flight_verdict(summary)
+    print(verdict_line(verdict, config.n))  # the last line: why the exit code is what it is
+    return 0 if verdict.ok else 1
 
 
 if __name__ == "__main__":

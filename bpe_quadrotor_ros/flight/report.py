@@ -61,6 +61,7 @@ import numpy as np
 
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
+from bpe_quadrotor_ros.flight.verdict import flight_verdict
 from bpe_quadrotor_ros.ros.io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
 from bpe_quadrotor_ros.supervision.link_health import (
     DIAGNOSTIC_KEYS,
@@ -543,7 +544,7 @@ def compute_summary(
     window_start = _window_start(config, duration_s, rms_window_start_s)
     out: dict[str, Any] = {
         "config": str(config.source), "name": config.name, "duration_s": duration_s,
-        "rms_window_start_s": window_start,
+        "rms_window_start_s": window_start, "max_rms_error_m": float(config.mission.max_rms_error_m),
         "final_window_s": FINAL_WINDOW_S, "t0_unix_s": rec.t0, "followers": {}, "leader": {},
         "land_all": [], "timing": {},
     }
@@ -776,7 +777,8 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
                  rms_window_start_s: float | None = None,
                  extra: Mapping[str, Any] | None = None, plots: bool = True,
                  cpu: CpuResult | Mapping[str, Any] | None = None, node_time: bool = False) -> dict[str, Any]:
-    """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys) and the plots; returns the summary.
+    """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys, then the ``verdict`` of
+    :func:`~bpe_quadrotor_ros.flight.verdict.flight_verdict` over both) and the plots; returns the summary.
 
     Args:
         node_time: date states, terms and land-all on the nodes' clock (:func:`read_recording`; lockstep flights).
@@ -791,6 +793,7 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
     summary["recording"] = str(recording)
     summary["topics"] = dict(sorted(rec.counts.items()))
     summary.update(extra)
+    summary["verdict"] = flight_verdict(summary).to_json()
     if plots:
         try:
             summary["plots"] = [str(p) for p in write_plots(out_dir, rec, config, duration_s, rms_window_start_s)]
