@@ -84,15 +84,28 @@ def test_key_file_reading_and_writing(tmp_path) -> None:
     for text, why in ((secret, "non-hex"), ("ab" * 31, "62 characters"), ("", "0 characters")):
         bad = tmp_path / f"bad{len(text)}"
         bad.write_text(text)
+        bad.chmod(0o600)  # a key file open to others is refused before its content is read
         with pytest.raises(ConfigError, match=why) as exc:
             read_key_file(str(bad))
         assert secret not in str(exc.value) and "abab" not in str(exc.value)  # the key is never printed
     (tmp_path / "zero").write_text("0" * 64)
+    (tmp_path / "zero").chmod(0o600)
     with pytest.raises(ConfigError, match="all-zero"):
         read_key_file(str(tmp_path / "zero"))
     with pytest.raises(ConfigError, match="cannot read"):
         read_key_file(str(tmp_path / "missing"))
     assert "key" not in repr(Signer(key)).replace("Signer", "")  # no key in the repr either
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o620, 0o602, 0o660])
+def test_a_key_file_open_to_group_or_others_is_refused(tmp_path, mode: int) -> None:
+    path = tmp_path / "key"
+    write_key_file(str(path))
+    path.chmod(mode)
+    with pytest.raises(ConfigError, match=f"mode {mode:04o} lets group or others read or change the key; chmod 600"):
+        read_key_file(str(path))
+    path.chmod(0o400)  # read-only for its owner is as safe as 0600
+    assert len(read_key_file(str(path))) == 32
 
 
 # --- the signer's rules ------------------------------------------------------------------------------------------

@@ -16,6 +16,9 @@ import numpy as np
 from bpe_quadrotor_ros.errors import ConfigError
 
 DIRECTIONS = ("up", "down")  # up: vehicle -> link (HEARTBEAT, telemetry, ACKs); down: link -> vehicle
+# Longest delay, jitter or reorder hold [s]: past it a link is dead rather than slow (the controllers' staleness
+# limits are a fraction of a second), and the relay would hold every datagram of the flight.
+MAX_FAULT_DELAY_S = 10.0
 MAX_QUEUE = 10_000  # datagrams held per direction; beyond it new ones are dropped (counted as overflow)
 
 
@@ -25,12 +28,12 @@ class FaultSpec:
 
     Attributes:
         loss: probability in [0, 1] that a datagram is lost.
-        delay_s: added delay [s], >= 0.
-        jitter_s: extra delay drawn uniformly in [0, jitter_s] per copy [s], >= 0; copies overtake each other when
-            it exceeds the gap between datagrams (as netem's jitter does).
+        delay_s: added delay [s], in [0, MAX_FAULT_DELAY_S].
+        jitter_s: extra delay drawn uniformly in [0, jitter_s] per copy [s], in [0, MAX_FAULT_DELAY_S]; copies
+            overtake each other when it exceeds the gap between datagrams (as netem's jitter does).
         duplicate: probability in [0, 1] that a datagram is delivered twice (each copy its own jitter).
         reorder: probability in [0, 1] that a datagram is held back ``reorder_s`` more, so later ones overtake it.
-        reorder_s: the hold of a reordered datagram [s], >= 0.
+        reorder_s: the hold of a reordered datagram [s], in [0, MAX_FAULT_DELAY_S].
     """
 
     loss: float = 0.0
@@ -48,6 +51,9 @@ class FaultSpec:
         for name in ("loss", "duplicate", "reorder"):
             if getattr(self, name) > 1.0:
                 raise ConfigError(f"fault {name}: a probability in [0, 1], got {getattr(self, name)!r}")
+        for name in ("delay_s", "jitter_s", "reorder_s"):
+            if getattr(self, name) > MAX_FAULT_DELAY_S:
+                raise ConfigError(f"fault {name}: at most {MAX_FAULT_DELAY_S:g} s, got {getattr(self, name)!r}")
 
     @property
     def active(self) -> bool:

@@ -24,16 +24,19 @@ DDS over UDP only (``launch_plan.DDS_TRANSPORTS``).
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
+import math
 import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import yaml
 
+from bpe_quadrotor_ros.config.schema import MAX_DURATION_S, MAX_SEED
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
 from bpe_quadrotor_ros.flight.live import LIVE_HOST, LIVE_PORT
@@ -44,6 +47,9 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 ALL_VEHICLES = 0  # the ID of ``all:NAME=VALUE``
 SIGNING_KEY_NAME = "mavlink_signing.key"  # fly --signing writes the key here, in the output folder
+MAX_PORT = 65_535  # UDP
+MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID DDS accepts (101 is the largest free of ephemeral ports on Linux)
+MAX_TIMEOUT_S = 7 * 86_400.0  # --timeout: a week bounds a day-long mission in lockstep on a slow machine
 
 
 def _param(text: str) -> tuple[int, str, ParamValue]:
@@ -56,9 +62,16 @@ def _param(text: str) -> tuple[int, str, ParamValue]:
         raise argparse.ArgumentTypeError(f"{text!r}: expected ID:NAME=VALUE ({exc})") from exc
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line refusal: ``fly: <reason>`` on stderr, exit 2 (no usage block)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (fly --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fly", description=__doc__.split("\n", 1)[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="fly", description=__doc__.split("\n", 1)[0],
+                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", help="experiment YAML path, or a shipped name (paper_flight, paper_s1, paper_s2)")
     p.add_argument("--duration", type=float, default=None, help="formation phase [s] (default: the config's)")
     p.add_argument("--out", type=Path, required=True, help="output folder (created)")
@@ -96,6 +109,98 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing: a new random key in OUT/" + SIGNING_KEY_NAME + " (mode 0600) for every "
                         "mock and controller (docs/px4.md section 12)")
     return p
+
+
+def _number(option: str, value: float | None, lo: float, hi: float, *, lo_open: bool = False) -> None:
+    """Refuse ``value`` unless finite and in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``); None passes (unset)."""
+    if value is None:
+        return
+    low_ok = value > lo if lo_open else value >= lo
+    if not (math.isfinite(value) and low_ok and value <= hi):
+        def text(x: float) -> str:
+            return str(x) if isinstance(x, int) else f"{x:g}"
+
+        raise ConfigError(f"{option}: must be a finite number in {'(' if lo_open else '['}{text(lo)}, {text(hi)}], "
+                          f"got {text(value)}")
+
+
+def check_numbers(args: argparse.Namespace) -> None:
+    """Range-check every numeric option of ``build_parser`` (before the experiment file is read).
+
+    Raises:
+        ConfigError: one line naming the option, its range and the value.
+    """
+    _number("--duration", args.duration, 0.0, MAX_DURATION_S, lo_open=True)
+    _number("--timeout", args.timeout, 0.0, MAX_TIMEOUT_S, lo_open=True)
+    _number("--rms-window-start", args.rms_window_start, 0.0, MAX_DURATION_S)
+    _number("--domain-id", args.domain_id, 0, MAX_DOMAIN_ID)
+    _number("--port-offset", args.port_offset, 0, MAX_PORT)
+    _number("--mavlink-fault-seed", args.mavlink_fault_seed, 0, MAX_SEED)
+    _number("--live", args.live, 0, MAX_PORT)
+
+
+def check_against_config(args: argparse.Namespace, config: Any) -> None:
+    """The checks that need the experiment: the RMS window inside the formation, every MAVLink port (relay's
+    included) a UDP port, and every ``--node-param`` / ``--mock-param`` name and value by the schema of the node
+    kind it goes to (``ros/params.py`` for the controllers; ``mock_fleet`` or ``mock_vehicle`` for the mocks, as
+    the layout and clock decide), the same ``Param.check`` the node runs at start-up.
+
+    Raises:
+        ConfigError: one line naming the option and the reason.
+    """
+    duration = float(config.mission.duration_s) if args.duration is None else float(args.duration)
+    if args.rms_window_start is not None and args.rms_window_start >= duration:
+        raise ConfigError(f"--rms-window-start: must be below the formation's {duration:g} s (the window would be "
+                          f"empty), got {args.rms_window_start:g}")
+    if args.port_offset is not None:
+        from bpe_quadrotor_ros.flight.relay import RELAY_PORT_SHIFT
+        from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+
+        top = max(max(sitl_ports(int(a.id), args.port_offset)) for a in config.agents)
+        top += RELAY_PORT_SHIFT if args.mavlink_fault else 0
+        if top > MAX_PORT:
+            raise ConfigError(f"--port-offset: {args.port_offset} puts vehicle ports up to {top}, past UDP's "
+                              f"{MAX_PORT}")
+    from bpe_quadrotor_ros.ros import params as agent_params
+    from bpe_quadrotor_ros.ros.param_schema import Schema, is_reserved
+
+    mock_schema: Schema
+    if args.layout == LAYOUT_FLEET or args.clock == CLOCK_LOCKSTEP:
+        from bpe_quadrotor_ros.mock.fleet_node import PARAMETERS as mock_schema
+    else:
+        from bpe_quadrotor_ros.mock.vehicle_node import PARAMETERS as mock_schema
+    for option, items, schema in (("--node-param", args.node_param, agent_params.PARAMETERS),
+                                  ("--mock-param", args.mock_param, mock_schema)):
+        for vid, name, value in items:
+            where = f"{option} {'all' if vid == ALL_VEHICLES else vid}:{name}"
+            if is_reserved(name):
+                continue
+            if name not in schema:
+                close = difflib.get_close_matches(name, schema.names, n=1)
+                raise ConfigError(f"{where}: {schema.node} has no parameter {name!r}"
+                                  + (f" (did you mean {close[0]}?)" if close else ""))
+            try:
+                schema[name].check(value)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+
+
+def check_out(out: Path) -> None:
+    """``--out`` must be a folder this user can create or write into (not a file, not a device such as
+    /dev/null).
+
+    Raises:
+        ConfigError: one line naming the path and why.
+    """
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    probe = out
+    while not probe.exists():  # the nearest existing folder decides whether it can be created
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"--out {out}: {probe} is not a folder")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {out}: {probe} is not writable")
 
 
 def _grouped(items: Sequence[tuple[int, str, ParamValue]], ids: Sequence[int]) -> dict[int, dict[str, ParamValue]]:
@@ -172,6 +277,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     from bpe_quadrotor_ros.flight.verdict import flight_verdict, verdict_line
 
     args = build_parser().parse_args(argv)
+    try:
+        check_numbers(args)
+        check_out(args.out)
+    except ConfigError as exc:
+        print(f"fly: {exc}", file=sys.stderr)
+        return 2
     if args.clock == CLOCK_LOCKSTEP and args.mavlink_fault:
         # The relay delays and drops on the wall clock, and lockstep assumes a setpoint is in the vehicle's socket
         # when its controller's answer arrives: a fault sweep in lockstep would measure neither.
@@ -180,6 +291,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         path = resolve_config(args.config).resolve()
         config = load_config(path)
+        check_against_config(args, config)
+        if args.mavlink_fault:
+            from bpe_quadrotor_ros.flight.relay import parse_faults
+
+            parse_faults(args.mavlink_fault)  # refused here, before a domain is reserved
         iso = reserve_isolation(config.n, args.domain_id, args.port_offset)
     except ConfigError as exc:
         print(f"fly: {exc}", file=sys.stderr)
@@ -208,7 +324,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fly: {exc}", file=sys.stderr)
         return 2
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        iso.release()
+        print(f"fly: --out {out}: cannot create ({exc.strerror or exc})", file=sys.stderr)
+        return 2
     if key_path is not None:
         from bpe_quadrotor_ros.mavlink.signing import write_key_file
 

@@ -28,6 +28,7 @@ import enum
 import hashlib
 import os
 import re
+import stat
 import struct
 import threading
 import time
@@ -70,14 +71,22 @@ class Verdict(enum.Enum):
 def read_key_file(path: str) -> bytes:
     """The 32-byte secret key from ``path``: 64 hexadecimal characters (surrounding white space allowed).
 
+    A key file readable or writable by group or others is refused, as ssh refuses such a private key: whoever can
+    read the key can sign commands to every vehicle (``chmod 600`` it; :func:`write_key_file` writes mode 0600).
+
     Raises:
-        ConfigError: unreadable file, not exactly 64 hex characters, or an all-zero key (PX4 reads a blank key as
-            "signing off"). The message names the file and the problem, never the file's content.
+        ConfigError: unreadable file, a mode open to group or others, not exactly 64 hex characters, or an all-zero
+            key (PX4 reads a blank key as "signing off"). The message names the file and the problem, never the
+            file's content.
     """
     if not isinstance(path, str) or not path:
         raise ConfigError("signing_key_file: expected a path")
     try:
         with open(path, "rb") as f:
+            mode = stat.S_IMODE(os.fstat(f.fileno()).st_mode)  # of the file opened, not of a path swapped meanwhile
+            if mode & 0o077:
+                raise ConfigError(f"signing_key_file {path!r}: mode {mode:04o} lets group or others read or change "
+                                  "the key; chmod 600 it")
             raw = f.read(4096 + 1)
     except OSError as exc:
         raise ConfigError(f"signing_key_file {path!r}: cannot read ({exc.strerror or exc})") from None
