@@ -3,7 +3,8 @@
 Pure part: the verdict from summary dicts, no process. Flights: short lockstep flights of ``paper_flight`` through
 the CLI (real processes, DDS, UDP): a normal one exits 0; a land-all published by a stranger (this test, on
 ``/formation/land``, latched) once the formation flies exits 1 naming it; a bound too tight for the flight's error
-exits 1 naming the follower. ROS domains 40-42, MAVLink port offsets 4000, 4100, 4200 (this file's).
+exits 1 naming the follower. ROS domains 40-42, MAVLink port offsets 4000, 4050, 4150 (this file's; the
+other flight suites hold 4100-4400 and 4500-4950).
 """
 
 from __future__ import annotations
@@ -162,11 +163,11 @@ def test_a_normal_flight_exits_0(tmp_path: Path) -> None:
 
 def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path) -> None:
     config = _write_config(tmp_path, {"max_rms_error_m": 0.001})
-    code, text = _finish(_start(str(config), tmp_path / "out", 41, 4100, 6.0))
+    code, text = _finish(_start(str(config), tmp_path / "out", 41, 4050, 6.0))
     line = _last_line(text)
     print(line)
     assert code == 1, text[-3000:]
-    assert line.startswith("[fly] FAILED: follower 2 RMS ") and "m > 0.00 m" in line, line
+    assert line.startswith("[fly] FAILED: follower 2 RMS ") and "m > 0.001 m" in line, line
 
 
 def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path) -> None:
@@ -176,7 +177,7 @@ def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path) -> None:
 
     from bpe_quadrotor_ros.ros.io import LATCHED_QOS
 
-    fly = _start("paper_flight", tmp_path / "out", 42, 4200, 8.0)
+    fly = _start("paper_flight", tmp_path / "out", 42, 4150, 8.0)
     seen: list[str] = []
     ctx = Context()
     rclpy.init(context=ctx, domain_id=42)

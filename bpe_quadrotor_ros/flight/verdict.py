@@ -121,7 +121,7 @@ def flight_verdict(summary: Mapping[str, Any]) -> Verdict:
             if not summary.get("error"):
                 reasons.append(f"follower {k}: no RMS error (no motion capture in the window)")
         elif bound is not None and not float(rms) <= float(bound):  # NaN fails too
-            reasons.append(f"follower {k} RMS {float(rms):.2f} m > {float(bound):.2f} m")
+            reasons.append(f"follower {k} RMS {float(rms):.2f} m > {float(bound):.3g} m")
     return Verdict(ok=not reasons, reasons=tuple(reasons))
 
 
