@@ -73,6 +73,24 @@ def test_a_bad_command_line_is_one_line_and_exit_2(tmp_path: Path, capsys: pytes
     assert not (tmp_path / "out").exists()  # nothing was written
 
 
+@pytest.mark.parametrize(("env", "expected"), [
+    ({"BPE_FLY_PORT_OFFSET": "70000"}, "fly: port offset 70000: must put every MAVLink port in 1-65535"),
+    ({"BPE_FLY_PORT_OFFSET": "-5"}, "fly: port offset -5: must put every MAVLink port in 1-65535"),
+    ({"BPE_FLY_DOMAIN_ID": "300"}, "fly: ROS domain id 300: must be in 0-232"),
+    ({"BPE_FLY_DOMAIN_ID": "x"}, "must be integers"),
+])
+def test_a_bad_isolation_environment_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                            monkeypatch: pytest.MonkeyPatch, env: dict[str, str],
+                                                            expected: str) -> None:
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    code = main(["paper_flight", "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    print(f"{env} -> exit {code}: {err.strip()}")
+    assert code == 2 and len(err.splitlines()) == 1 and expected in err, err
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_documented_examples_pass_the_checks(tmp_path: Path) -> None:
     from bpe_quadrotor_ros.config.yaml_loader import load_config
 

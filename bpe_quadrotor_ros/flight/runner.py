@@ -268,7 +268,16 @@ def udp_port_free(port: int) -> bool:
 
 
 def _ports(n_vehicles: int, offset: int) -> list[int]:
-    return [p for k in range(1, n_vehicles + 1) for p in sitl_ports(k, offset)]
+    """Every MAVLink UDP port of a flight of ``n_vehicles`` at ``offset``.
+
+    Raises:
+        ConfigError: a negative offset, or one that puts a port past 65535 (binding it would raise OverflowError).
+    """
+    ports = [p for k in range(1, n_vehicles + 1) for p in sitl_ports(k, max(offset, 0))]
+    if offset < 0 or max(ports, default=0) > 65_535:
+        raise ConfigError(f"port offset {offset}: must put every MAVLink port in 1-65535 (>= 0, ports up to "
+                          f"{max(ports, default=0)})")
+    return ports
 
 
 def _try_lock(domain_id: int) -> IO[str] | None:
@@ -307,6 +316,8 @@ def reserve_isolation(
             port_offset = int(env[PORT_OFFSET_ENV])
     except ValueError as exc:
         raise ConfigError(f"{DOMAIN_ENV}/{PORT_OFFSET_ENV}: must be integers ({exc})") from exc
+    if domain_id is not None and not 0 <= domain_id <= 232:  # DDS maps ids 0-232 to UDP ports
+        raise ConfigError(f"ROS domain id {domain_id}: must be in 0-232")
     if domain_id is not None:
         offset = default_port_offset(domain_id) if port_offset is None else port_offset
         busy = [p for p in _ports(n_vehicles, offset) if not udp_port_free(p)]
