@@ -87,6 +87,14 @@ def test_each_broken_rule_fails_with_its_reason(change: dict[str, Any], reason: 
     assert line.startswith("[fly] FAILED: ") and reason in line, line
 
 
+def test_a_window_cut_short_reports_the_error_but_does_not_judge_it() -> None:
+    followers = _followers(rms_position_error_m=2.7)
+    v = flight_verdict(_summary(followers=followers, rms_window_judged=False, rms_window_start_s=4.0))
+    assert v.ok and v.notes, v
+    assert "RMS bound not judged: the window from t0 + 4.0 s includes the initial convergence" in verdict_line(v, 3)
+    assert not flight_verdict(_summary(followers=followers, rms_window_judged=True)).ok
+
+
 def test_a_land_all_is_named_once_not_per_vehicle() -> None:
     land = [{"t_s": 3.0, "reason": "x"}, {"t_s": 3.1, "reason": "x"}]
     early = {"health_events": _events(0.9, 3.0), "final_phase": "DONE", "rms_position_error_m": 0.05}
@@ -158,12 +166,13 @@ def test_a_normal_flight_exits_0(tmp_path: Path) -> None:
     code, text = _finish(_start("paper_flight", tmp_path / "out", 40, 4000, 8.0))
     print(_last_line(text))
     assert code == 0, text[-3000:]
-    assert _last_line(text).startswith("[fly] OK: all 3 vehicles flew the formation"), text[-2000:]
+    assert _last_line(text).startswith("[fly] OK: all 3 vehicles flew the formation and landed as planned"), text
 
 
 def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path) -> None:
     config = _write_config(tmp_path, {"max_rms_error_m": 0.001})
-    code, text = _finish(_start(str(config), tmp_path / "out", 41, 4050, 6.0))
+    # an explicit window: the bound is judged even on a formation shorter than twice mission.rms_window_start_s
+    code, text = _finish(_start(str(config), tmp_path / "out", 41, 4050, 6.0, ["--rms-window-start", "3"]))
     line = _last_line(text)
     print(line)
     assert code == 1, text[-3000:]

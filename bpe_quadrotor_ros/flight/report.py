@@ -545,6 +545,10 @@ def compute_summary(
     out: dict[str, Any] = {
         "config": str(config.source), "name": config.name, "duration_s": duration_s,
         "rms_window_start_s": window_start, "max_rms_error_m": float(config.mission.max_rms_error_m),
+        # the bound is judged over a window that starts where the experiment (or the caller) says the formation has
+        # converged; a flight too short for that window has its window cut to half the formation, convergence included
+        "rms_window_judged": rms_window_start_s is not None
+        or window_start >= float(config.mission.rms_window_start_s),
         "final_window_s": FINAL_WINDOW_S, "t0_unix_s": rec.t0, "followers": {}, "leader": {},
         "land_all": [], "timing": {},
     }

@@ -11,7 +11,10 @@ A flight passes only when every one of these holds (each broken rule is one reas
   until ``duration_s - FORMATION_EXIT_SLACK_S`` (so a leader flying alone while its followers hover, or a follower
   that joined late, fails), ended in DONE and never reported a failure;
 - every follower's RMS position error over the RMS window is known and at most ``max_rms_error_m`` (the experiment
-  file's ``mission.max_rms_error_m``, copied into the summary by the report).
+  file's ``mission.max_rms_error_m``, copied into the summary by the report). The bound is judged only over a window
+  that starts where convergence is expected (``rms_window_judged``: the file's ``mission.rms_window_start_s``, or an
+  explicit ``--rms-window-start``); a formation shorter than twice that has its window cut to half its length, the
+  initial convergence inside, and its RMS is reported but not judged (a note says so).
 
 :func:`verdict_line` is the console's last line: ``OK: ...`` or ``FAILED: reason; reason; ...``.
 """
@@ -39,14 +42,16 @@ class Verdict:
     Attributes:
         ok: True only when no rule of the module docstring is broken.
         reasons: one short text per broken rule (empty when ``ok``).
+        notes: what was not judged, and why (a formation too short for the RMS bound).
     """
 
     ok: bool
     reasons: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        """``{"ok": bool, "reasons": [str, ...]}`` for ``summary.json``."""
-        return {"ok": self.ok, "reasons": list(self.reasons)}
+        """``{"ok": bool, "reasons": [str, ...], "notes": [str, ...]}`` for ``summary.json``."""
+        return {"ok": self.ok, "reasons": list(self.reasons), "notes": list(self.notes)}
 
 
 def _formation_span(events: Sequence[Mapping[str, Any]]) -> tuple[float | None, float | None]:
@@ -115,6 +120,12 @@ def flight_verdict(summary: Mapping[str, Any]) -> Verdict:
         for k, entry in (summary.get("followers") or {}).items():
             reasons += _vehicle_reasons(f"follower {k}", entry, duration, landed_all)
     bound = summary.get("max_rms_error_m")
+    notes: list[str] = []
+    if bound is not None and summary.get("rms_window_judged") is False:
+        start = float(summary.get("rms_window_start_s") or 0.0)
+        notes.append(f"RMS bound not judged: the window from t0 + {start:.1f} s includes the initial convergence "
+                     "(formation shorter than twice mission.rms_window_start_s)")
+        bound = None
     for k, entry in (summary.get("followers") or {}).items():
         rms = entry.get("rms_position_error_m")
         if rms is None:
@@ -122,13 +133,14 @@ def flight_verdict(summary: Mapping[str, Any]) -> Verdict:
                 reasons.append(f"follower {k}: no RMS error (no motion capture in the window)")
         elif bound is not None and not float(rms) <= float(bound):  # NaN fails too
             reasons.append(f"follower {k} RMS {float(rms):.2f} m > {float(bound):.3g} m")
-    return Verdict(ok=not reasons, reasons=tuple(reasons))
+    return Verdict(ok=not reasons, reasons=tuple(reasons), notes=tuple(notes))
 
 
 def verdict_line(verdict: Verdict, n_vehicles: int) -> str:
     """The console's last line: ``[fly] OK: ...`` or ``[fly] FAILED: reason; reason``."""
     if verdict.ok:
-        return f"[fly] OK: all {n_vehicles} vehicles flew the formation, landed as planned, errors within bound"
+        return (f"[fly] OK: all {n_vehicles} vehicles flew the formation and landed as planned, "
+                + ("errors within bound" if not verdict.notes else "; ".join(verdict.notes)))
     return "[fly] FAILED: " + "; ".join(verdict.reasons)
 
 
