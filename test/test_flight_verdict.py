@@ -3,8 +3,7 @@
 Pure part: the verdict from summary dicts, no process. Flights: short lockstep flights of ``paper_flight`` through
 the CLI (real processes, DDS, UDP): a normal one exits 0; a land-all published by a stranger (this test, on
 ``/formation/land``, latched) once the formation flies exits 1 naming it; a bound too tight for the flight's error
-exits 1 naming the follower. ROS domains 40-42, MAVLink port offsets 4000, 4050, 4150 (this file's; the
-other flight suites hold 4100-4400 and 4500-4950).
+exits 1 naming the follower. ROS domains and MAVLink port offsets leased from the harness.
 """
 
 from __future__ import annotations
@@ -20,6 +19,7 @@ from typing import Any
 
 import pytest
 import yaml
+from harness import Allocator
 
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.errors import ConfigError
@@ -48,6 +48,7 @@ def _summary(**change: Any) -> dict[str, Any]:
     return base
 
 
+@pytest.mark.unit
 def test_a_good_flight_passes() -> None:
     v = flight_verdict(_summary())
     assert v.ok and v.reasons == ()
@@ -60,6 +61,7 @@ def _followers(**entry: Any) -> dict[str, Any]:
     return out
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(("change", "reason"), [
     ({"land_all": [{"t_s": 3.0, "reason": "spoofed"}]}, 'land-all at t0 + 3.0 s ("spoofed")'),
     ({"followers": _followers(rms_position_error_m=2.7)}, "follower 3 RMS 2.70 m > 0.25 m"),
@@ -87,6 +89,7 @@ def test_each_broken_rule_fails_with_its_reason(change: dict[str, Any], reason: 
     assert line.startswith("[fly] FAILED: ") and reason in line, line
 
 
+@pytest.mark.unit
 def test_a_window_cut_short_reports_the_error_but_does_not_judge_it() -> None:
     followers = _followers(rms_position_error_m=2.7)
     v = flight_verdict(_summary(followers=followers, rms_window_judged=False, rms_window_start_s=4.0))
@@ -95,6 +98,7 @@ def test_a_window_cut_short_reports_the_error_but_does_not_judge_it() -> None:
     assert not flight_verdict(_summary(followers=followers, rms_window_judged=True)).ok
 
 
+@pytest.mark.unit
 def test_a_land_all_is_named_once_not_per_vehicle() -> None:
     land = [{"t_s": 3.0, "reason": "x"}, {"t_s": 3.1, "reason": "x"}]
     early = {"health_events": _events(0.9, 3.0), "final_phase": "DONE", "rms_position_error_m": 0.05}
@@ -102,6 +106,7 @@ def test_a_land_all_is_named_once_not_per_vehicle() -> None:
     assert v.reasons == ('land-all at t0 + 3.0 s ("x")',)
 
 
+@pytest.mark.unit
 def test_entry_at_the_edge_of_the_allowance_passes() -> None:
     ev = _events(FORMATION_ENTRY_S, 8.0)
     assert flight_verdict(_summary(leader={"id": 1, "health_events": ev, "final_phase": "DONE"})).ok
@@ -115,11 +120,13 @@ def _write_config(tmp_path: Path, mission: dict[str, Any]) -> Path:
     return path
 
 
+@pytest.mark.unit
 def test_the_bound_comes_from_the_experiment_file(tmp_path: Path) -> None:
     assert load_config(PACKAGE_ROOT / "config" / "paper_flight.yaml").mission.max_rms_error_m == 0.25
     assert load_config(_write_config(tmp_path, {"max_rms_error_m": 0.5})).mission.max_rms_error_m == 0.5
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize(("value", "match"), [
     (-0.1, "mission.max_rms_error_m: must be > 0"), (0.0, "must be > 0"), (".nan", "max_rms_error_m"),
     ("abc", "max_rms_error_m"), (1e9, "must be <= 1000"),
@@ -162,34 +169,39 @@ def _last_line(text: str) -> str:
     return [line for line in text.splitlines() if line.strip()][-1]
 
 
-def test_a_normal_flight_exits_0(tmp_path: Path) -> None:
-    code, text = _finish(_start("paper_flight", tmp_path / "out", 40, 4000, 8.0))
+@pytest.mark.flight
+def test_a_normal_flight_exits_0(tmp_path: Path, alloc: Allocator) -> None:
+    code, text = _finish(_start("paper_flight", tmp_path / "out", alloc.domain(), alloc.port_offset(), 8.0))
     print(_last_line(text))
     assert code == 0, text[-3000:]
     assert _last_line(text).startswith("[fly] OK: all 3 vehicles flew the formation and landed as planned"), text
 
 
-def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path) -> None:
+@pytest.mark.flight
+def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path, alloc: Allocator) -> None:
     config = _write_config(tmp_path, {"max_rms_error_m": 0.001})
     # an explicit window: the bound is judged even on a formation shorter than twice mission.rms_window_start_s
-    code, text = _finish(_start(str(config), tmp_path / "out", 41, 4050, 6.0, ["--rms-window-start", "3"]))
+    code, text = _finish(_start(str(config), tmp_path / "out", alloc.domain(), alloc.port_offset(), 6.0,
+                                ["--rms-window-start", "3"]))
     line = _last_line(text)
     print(line)
     assert code == 1, text[-3000:]
     assert line.startswith("[fly] FAILED: follower 2 RMS ") and "m > 0.001 m" in line, line
 
 
-def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path) -> None:
+@pytest.mark.flight
+def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path, alloc: Allocator) -> None:
     import rclpy
     from rclpy.context import Context
     from std_msgs.msg import String
 
     from bpe_quadrotor_ros.ros.io import LATCHED_QOS
 
-    fly = _start("paper_flight", tmp_path / "out", 42, 4150, 8.0)
+    domain = alloc.domain()
+    fly = _start("paper_flight", tmp_path / "out", domain, alloc.port_offset(), 8.0)
     seen: list[str] = []
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=42)
+    rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("stranger", context=ctx)
     try:
         assert fly.stdout is not None

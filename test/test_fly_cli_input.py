@@ -12,6 +12,8 @@ import pytest
 
 from bpe_quadrotor_ros.flight.fly_cli import build_parser, check_against_config, check_numbers, main
 
+pytestmark = pytest.mark.unit
+
 FILE = "<a file>"  # placeholders the test replaces with paths in its tmp_path
 UNDER_FILE = "<under a file>"
 

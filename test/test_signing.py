@@ -90,6 +90,7 @@ def test_key_file_reading_and_writing(tmp_path) -> None:
     assert "key" not in repr(Signer(key)).replace("Signer", "")  # no key in the repr either
 
 
+@pytest.mark.unit
 @pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o620, 0o602, 0o660])
 def test_a_key_file_open_to_group_or_others_is_refused(tmp_path, mode: int) -> None:
     path = tmp_path / "key"
