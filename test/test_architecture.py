@@ -61,14 +61,16 @@ RULES: dict[str, Rule] = {
                 ROS | _f("numpy"), pure=_f("lockstep.py")),
     "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
                   ROS | _f("numpy")),
+    # flight.fault_model: the fault relay's pure model, which the lockstep fleet applies on its own clock.
     "mock": Rule("everything that pretends to be PX4 and the arena",
-                 _f("errors", "control", "config", "sim", "mavlink.px4", "mavlink.codec", "mavlink.signing", "ros"),
+                 _f("errors", "control", "config", "sim", "mavlink.px4", "mavlink.codec", "mavlink.signing", "ros",
+                    "flight.fault_model"),
                  ROS | _f("numpy", "pymavlink"),
                  pure=_f("model.py", "autopilot.py", "px4_params.py", "vehicle_core.py")),
     "flight": Rule("fly: plan, run, record, report a flight",
                    _f("errors", "control", "config", "sim", "supervision", "mavlink", "ros", "mock", "analysis"),
                    ROS | _f("numpy", "yaml", "mcap", "mcap_ros2", "matplotlib"),
-                   pure=_f("launch_plan.py", "fault_model.py")),
+                   pure=_f("launch_plan.py", "fault_model.py", "conditions.py")),
     "analysis": Rule("offline studies, plots and the docs they regenerate", ALL, ROS | _f("numpy", "matplotlib")),
 }
 

@@ -1,6 +1,8 @@
 """The fault model of the UDP fault-injection relay, pure: what happens to each datagram in one direction (loss, delay,
 jitter, duplication, reordering), decided by a seeded generator for the time the caller passes in. No clock, no
-socket, no thread: the relay (:mod:`bpe_quadrotor_ros.flight.relay`) moves the datagrams.
+socket, no thread: the relay (:mod:`bpe_quadrotor_ros.flight.relay`) moves the datagrams on the wall clock, and in
+lockstep the mock fleet applies the same model on simulated time (:class:`SimulatedLink`), where a relay on the wall
+clock would see no delay at all.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -17,6 +20,7 @@ from bpe_quadrotor_ros.errors import ConfigError
 
 DIRECTIONS = ("up", "down")  # up: vehicle -> link (HEARTBEAT, telemetry, ACKs); down: link -> vehicle
 MAX_QUEUE = 10_000  # datagrams held per direction; beyond it new ones are dropped (counted as overflow)
+Item = TypeVar("Item")  # what a model holds: a datagram (the relay) or a decoded message (the fleet's down link)
 
 
 @dataclass(frozen=True)
@@ -108,7 +112,7 @@ class FaultStats:
 
 
 @dataclass
-class FaultModel:
+class FaultModel(Generic[Item]):
     """One direction of the relay, pure: :meth:`push` a datagram at ``now``, :meth:`due` takes what is due.
 
     Args:
@@ -119,10 +123,10 @@ class FaultModel:
     spec: FaultSpec
     rng: np.random.Generator
     stats: FaultStats = field(default_factory=FaultStats)
-    _heap: list[tuple[float, int, bytes]] = field(default_factory=list)
+    _heap: list[tuple[float, int, Item]] = field(default_factory=list)
     _seq: int = 0
 
-    def push(self, now: float, data: bytes) -> None:
+    def push(self, now: float, data: Item) -> None:
         """A datagram arrives at ``now`` [s]: lose it, or schedule its copy (copies)."""
         s, st = self.spec, self.stats
         st.received += 1
@@ -145,9 +149,9 @@ class FaultModel:
             heapq.heappush(self._heap, (now + s.delay_s + jitter + held, self._seq, data))
             self._seq += 1
 
-    def due(self, now: float) -> list[bytes]:
+    def due(self, now: float) -> list[Item]:
         """The datagrams due at ``now`` [s], in the order they are due (ties: the order they came)."""
-        out: list[bytes] = []
+        out: list[Item] = []
         heap = self._heap
         while heap and heap[0][0] <= now:
             out.append(heapq.heappop(heap)[2])
@@ -162,7 +166,42 @@ class FaultModel:
         return len(self._heap)
 
 
-def models_for(specs: Mapping[str, FaultSpec], seed: int, vehicle_id: int) -> dict[str, FaultModel]:
+def models_for(specs: Mapping[str, FaultSpec], seed: int, vehicle_id: int) -> dict[str, FaultModel[bytes]]:
     """The up and down models of one vehicle; each draws from ``default_rng([seed, vehicle_id, direction])``."""
     return {d: FaultModel(specs.get(d, FaultSpec()), np.random.default_rng([seed, vehicle_id, i]))
             for i, d in enumerate(DIRECTIONS)}
+
+
+class SimulatedLink(Generic[Item]):
+    """Both directions of one vehicle's link on the caller's clock: what the relay does, for a caller that owns the
+    time (the lockstep mock fleet). The caller hands over what it read and what it is about to send at each of its
+    steps and moves what comes back; a datagram due between two steps goes at the second (the caller's step is the
+    grid of delivery, as a vehicle that reads its socket once per loop sees a real network).
+
+    Args:
+        specs: fault per direction (``up`` vehicle -> link, ``down`` link -> vehicle).
+        seed: seed of the decisions; each direction draws from ``default_rng([seed, vehicle_id, direction])``, as
+            the relay's do.
+        vehicle_id: vehicle id k.
+    """
+
+    def __init__(self, specs: Mapping[str, FaultSpec], seed: int, vehicle_id: int) -> None:
+        self.up_model: FaultModel[bytes] = FaultModel(specs.get("up", FaultSpec()),
+                                                      np.random.default_rng([seed, vehicle_id, 0]))
+        self.down_model: FaultModel[Item] = FaultModel(specs.get("down", FaultSpec()),
+                                                       np.random.default_rng([seed, vehicle_id, 1]))
+
+    def down(self, now: float, received: Sequence[Item]) -> list[Item]:
+        """What the vehicle gets at ``now`` [s]: ``received`` (read from the link at ``now``) through the faults, with
+        whatever earlier came due."""
+        m = self.down_model
+        for item in received:
+            m.push(now, item)
+        return m.due(now) if m else []
+
+    def up(self, now: float, frames: Sequence[bytes]) -> list[bytes]:
+        """What goes to the link at ``now`` [s]: the vehicle's ``frames`` through the faults, with earlier ones due."""
+        m = self.up_model
+        for f in frames:
+            m.push(now, f)
+        return m.due(now) if m else []

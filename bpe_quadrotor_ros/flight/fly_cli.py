@@ -11,6 +11,11 @@ for the mission (take-off, formation for ``--duration`` s, landing) to end, stop
 ``summary.json`` and the plots. Exit code 0 when every controller finished its mission, 1 when the flight failed
 (the message names the process), 2 on a bad command line or config.
 
+Conditions: ``--conditions arena`` flies in the paper's arena (drag, wind with gusts, motor lag, OptiTrack noise and
+latency, a WiFi-like link; ``flight/conditions.py`` gives every value and its source); ``arena:aero,link`` flies only
+the parts named. The link faults go through the fault relay on the wall clock and through the fleet's own model of it
+in lockstep.
+
 Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavlink_signing.key``, mode 0600) and
 passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
 
@@ -82,8 +87,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
-                        "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01")
+                        "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01; with --clock "
+                        "lockstep the fleet applies the relay's model on simulated time instead")
     p.add_argument("--mavlink-fault-seed", type=int, default=0, help="seed of the fault relay (default 0)")
+    p.add_argument("--conditions", default="ideal", metavar="ideal|arena[:PART,...]",
+                   help="flight conditions (flight/conditions.py, docs/flying.md): ideal (default, nothing added) or "
+                        "arena, the paper's: rotor and frame drag, wind with gusts, motor lag, OptiTrack noise and "
+                        "latency, a WiFi-like link (delay, jitter, loss); arena:aero,wind,motor,mocap,link flies only "
+                        "the parts named. --mock-param and --mavlink-fault items override its values")
     p.add_argument("--signing", action="store_true",
                    help="MAVLink 2 signing: a new random key in OUT/" + SIGNING_KEY_NAME + " (mode 0600) for every "
                         "mock and controller (docs/px4.md section 12)")
@@ -158,40 +169,50 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config.paths import resolve_config
     from bpe_quadrotor_ros.config.yaml_loader import load_config
+    from bpe_quadrotor_ros.flight.conditions import conditions_for
     from bpe_quadrotor_ros.flight.cpu import CpuSampler
+    from bpe_quadrotor_ros.flight.fault_model import parse_faults
     from bpe_quadrotor_ros.flight.report import format_summary, write_report
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
 
     args = build_parser().parse_args(argv)
-    if args.clock == CLOCK_LOCKSTEP and args.mavlink_fault:
-        # The relay delays and drops on the wall clock, and lockstep assumes a setpoint is in the vehicle's socket
-        # when its controller's answer arrives: a fault sweep in lockstep would measure neither.
-        print("fly: --mavlink-fault needs --clock real (the fault relay works on the wall clock)", file=sys.stderr)
-        return 2
     try:
         path = resolve_config(args.config).resolve()
         config = load_config(path)
+        conditions = conditions_for(args.conditions, float(config.agents[0].vehicle.mass))
+        fault_items = [*conditions.link_items(), *args.mavlink_fault]  # the command line's come last and win
+        faults = parse_faults(fault_items) if fault_items else {}
         iso = reserve_isolation(config.n, args.domain_id, args.port_offset)
     except ConfigError as exc:
         print(f"fly: {exc}", file=sys.stderr)
         return 2
     python = sys.executable
     ids = [int(a.id) for a in config.agents]
+    mock_items = [(ALL_VEHICLES, name, value) for name, value in conditions.mock_items()]
+    if faults and args.clock == CLOCK_LOCKSTEP:
+        # The relay delays and drops on the wall clock, which lockstep does not follow (a setpoint is in the vehicle's
+        # socket when its controller's answer arrives): in lockstep the fleet applies the relay's model on simulated
+        # time instead.
+        mock_items += [(ALL_VEHICLES, f"mavlink_fault_{d}", faults[d].text()) for d in ("up", "down")]
+        mock_items.append((ALL_VEHICLES, "mavlink_fault_seed", args.mavlink_fault_seed))
     try:
         kwargs: dict[str, Any] = dict(
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
-            mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
-            layout=args.layout, clock=args.clock)
+            mock_parameters=_grouped([*mock_items, *args.mock_param], ids),
+            controller_parameters=_grouped(args.node_param, ids), layout=args.layout, clock=args.clock)
         key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
         if key_path is not None:
             kwargs["signing_key_file"] = str(key_path)
-        if args.mavlink_fault:
-            from bpe_quadrotor_ros.flight.relay import parse_faults, plan_with_relay
-
-            faults = parse_faults(args.mavlink_fault)
-            plan = plan_with_relay(config, str(path), faults, seed=args.mavlink_fault_seed, **kwargs)
-            print(f"[fly] MAVLink faults: up [{faults['up'].text() or 'none'}], down "
+        if conditions.parts:
+            print(f"[fly] conditions {conditions.name}: " + "; ".join(p.description for p in conditions.parts))
+        if faults:
+            where = "the fleet, on simulated time" if args.clock == CLOCK_LOCKSTEP else "the relay"
+            print(f"[fly] MAVLink faults ({where}): up [{faults['up'].text() or 'none'}], down "
                   f"[{faults['down'].text() or 'none'}], seed {args.mavlink_fault_seed}")
+        if faults and args.clock != CLOCK_LOCKSTEP:
+            from bpe_quadrotor_ros.flight.relay import plan_with_relay
+
+            plan = plan_with_relay(config, str(path), faults, seed=args.mavlink_fault_seed, **kwargs)
         else:
             plan = plan_formation(config, str(path), **kwargs)
     except ConfigError as exc:
@@ -234,6 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
         "domain_id": plan.domain_id, "port_offset": plan.port_offset,
         "processes": child_summary(result, plan.processes), "clock": plan.clock,
+        "conditions": conditions.to_json(),
     }
     lockstep: dict[str, Any] = {}
     if plan.clock == CLOCK_LOCKSTEP:

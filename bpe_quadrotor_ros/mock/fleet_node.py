@@ -48,6 +48,7 @@ from std_msgs.msg import Int64MultiArray
 from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.flight.fault_model import FaultSpec, SimulatedLink, parse_faults
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.mock.autopilot import LogOnce
@@ -120,6 +121,17 @@ COMMON_PARAMETERS = Schema("mock_fleet / mock_vehicle", "mock PX4 vehicles on MA
     Param("mass_scale", "float", 1.0, "true mass / nominal mass (robustness tests)", range=above(0.0)),
     Param("thrust_scale", "float", 1.0, "true thrust / thrust curve (robustness tests)", range=above(0.0)),
     Param("wind", "float[]", [0.0, 0.0, 0.0], "constant external force", unit="N, NED", length=3),
+    Param("drag_rotor_xy", "float", 0.0, "rotor drag in the body x-y plane, linear in airspeed, at the nominal "
+          "hover thrust (scales with sqrt(thrust); sim/aero.py)", unit="N/(m/s)", range=at_least(0.0)),
+    Param("drag_rotor_z", "float", 0.0, "rotor induced-inflow drag along the body z axis, linear in airspeed, at "
+          "the nominal hover thrust", unit="N/(m/s)", range=at_least(0.0)),
+    Param("drag_frame", "float[]", [0.0, 0.0, 0.0], "parasitic drag along body x, y, z, quadratic in airspeed",
+          unit="N/(m/s)^2, FRD", length=3),
+    Param("wind_velocity", "float[]", [0.0, 0.0, 0.0], "mean air velocity (acts through the drag; sim/wind.py)",
+          unit="m/s, NED", length=3),
+    Param("gust_std", "float[]", [0.0, 0.0, 0.0], "gust standard deviation per NED axis (first-order spectrum, "
+          "drawn from default_rng([seed, k, 1]))", unit="m/s, NED", length=3),
+    Param("gust_tau_s", "float", 2.0, "gust correlation time", unit="s", range=above(0.0)),
     Param("COM_OF_LOSS_T", "float", 1.0, "PX4 offboard-loss timeout", unit="s", range=above(0.0)),
     Param("offboard_loss_action", "str", "RTL", "fallback on offboard loss: RTL (headless PX4), HOLD or LAND",
           choices=OFFBOARD_LOSS_ACTIONS),
@@ -154,6 +166,13 @@ PARAMETERS = Schema("mock_fleet", "every mock PX4 vehicle of an experiment in on
           range=at_least(0.0)),
     Param("lockstep_start_timeout_s", "float", 120.0, "lockstep: the clock stays at 0 until every controller is "
           "ready, at most this long (wall clock); then the missing ones are faults", unit="s", range=above(0.0)),
+    Param("mavlink_fault_up", "str", "", "MAVLink faults vehicle -> link applied inside the fleet on its own clock "
+          "(the fault relay's model, flight/fault_model.py; fly uses it in lockstep, where a relay on the wall clock "
+          "would delay nothing), e.g. 'loss=0.02,delay_s=0.005,jitter_s=0.02'; '' = none"),
+    Param("mavlink_fault_down", "str", "", "MAVLink faults link -> vehicle (setpoints, commands), as "
+          "mavlink_fault_up; a datagram due between two loop steps is delivered at the second"),
+    Param("mavlink_fault_seed", "int", 0, "seed of the MAVLink faults; vehicle k, direction d (0 up, 1 down) draws "
+          "from default_rng([seed, k, d]), as the relay does", range=at_least(0)),
 ))
 DEFAULT_CONTROL_HZ = 33.0  # [Hz] lockstep without an experiment file: the controllers' default rate
 
@@ -186,6 +205,8 @@ class MockFleetParams:
     lockstep_timeout_s: float = 10.0  # lockstep: wall-time bound of one controller answer [s]
     lockstep_start_timeout_s: float = 120.0  # lockstep: wall-time bound of the start [s]
     lockstep_settle_s: float = 4.0  # lockstep: wall time the clock stays at 0 once everyone is ready [s]
+    link_faults: dict[str, FaultSpec] = field(default_factory=dict)  # MAVLink faults per direction ({}: none)
+    mavlink_fault_seed: int = 0  # seed of the MAVLink faults
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -303,7 +324,8 @@ def read_common(values: Mapping[str, Any]) -> _Common:
     refuse_modes = parse_refuse_modes(str(values["fault_refuse_modes"]))
     model_kwargs: dict[str, Any] = {f.name: values[f.name] for f in dataclasses.fields(MockModelParams)
                                     if f.name in values}
-    model_kwargs["wind"] = tuple(model_kwargs["wind"])
+    for name in ("wind", "drag_frame", "wind_velocity", "gust_std"):
+        model_kwargs[name] = tuple(model_kwargs[name])
     try:
         MockModelParams(**model_kwargs)  # validate once here (a thrust curve that cannot lift is checked per vehicle)
         mocap, px4_params = fill(MocapParams, values), fill(Px4Params, values)
@@ -353,8 +375,12 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
     if values["clock"] == CLOCK_LOCKSTEP and control_hz > c.loop_hz:
         raise ConfigError(f"clock lockstep: control_hz {control_hz:g} must not exceed loop_hz {c.loop_hz:g} (the "
                           f"clock moves in loop steps, one tick at most per step)")
+    items = [f"{d}:{values[f'mavlink_fault_{d}']}" for d in ("up", "down") if values[f"mavlink_fault_{d}"]]
+    faults = parse_faults(items) if items else {}  # ConfigError names the bad item
+    if faults and not any(f.active for f in faults.values()):
+        faults = {}
     return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=specs, signing_key=c.signing_key,
-                control_hz=control_hz)
+                control_hz=control_hz, link_faults=faults)
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -398,12 +424,13 @@ class MocapCdr:
 class _Vehicle:
     """One vehicle's moving parts in the node: its core, socket, publishers and preallocated messages."""
 
-    __slots__ = ("core", "endpoint", "pose_pub", "twist_pub", "pose", "twist", "cdr", "tag")
+    __slots__ = ("core", "endpoint", "pose_pub", "twist_pub", "pose", "twist", "cdr", "tag", "link")
 
     def __init__(self, core: MockVehicleCore, endpoint: UdpAutopilotEndpoint, pose_pub: Publisher,
-                 twist_pub: Publisher, frame_id: str, tag: str) -> None:
+                 twist_pub: Publisher, frame_id: str, tag: str, link: SimulatedLink[Any] | None = None) -> None:
         self.core = core
         self.endpoint = endpoint
+        self.link = link  # MAVLink faults on the fleet's clock, or None
         self.pose_pub = pose_pub
         self.twist_pub = twist_pub
         # Scratch messages ros_io fills (frames converted there, the one boundary), then serialised by MocapCdr.
@@ -451,7 +478,9 @@ class MockFleetNode(Node):
                     raise ConfigError(f"pose_topic/twist_topic: invalid topic name {topics} "
                                       f"({str(exc).splitlines()[0]})") from None
                 core = MockVehicleCore(spec, now, log=log, signer=signer)
-                self.vehicles.append(_Vehicle(core, endpoint, pose_pub, twist_pub, prm.frame_id, tag))
+                link: SimulatedLink[Any] | None = (SimulatedLink(prm.link_faults, prm.mavlink_fault_seed, k)
+                                                   if prm.link_faults else None)
+                self.vehicles.append(_Vehicle(core, endpoint, pose_pub, twist_pub, prm.frame_id, tag, link))
                 m = spec.model
                 logger.info(
                     f"mock PX4 vehicle {k}: sysid {core.autopilot.system_id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
@@ -469,6 +498,10 @@ class MockFleetNode(Node):
                 self, Int64MultiArray, ACK_TOPIC, ros_io.LOCKSTEP_QOS, PolledGroup())
             logger.info(f"clock lockstep: /clock from 0 in {1e3 / prm.loop_hz:g} ms steps, waiting for every "
                         f"controller at each {prm.control_hz:g} Hz tick (bound {prm.lockstep_timeout_s:g} s wall)")
+        if prm.link_faults:
+            logger.info("MAVLink faults on the fleet's clock: " + "; ".join(
+                f"{d} [{spec.text() or 'none'}]" for d, spec in prm.link_faults.items())
+                + f", seed {prm.mavlink_fault_seed}")
         # One poll() per iteration tells which sockets have data: cheaper than a failing recvfrom() per vehicle.
         self._poll = select.poll()
         self._by_fd: dict[int, _Vehicle] = {}
@@ -494,8 +527,12 @@ class MockFleetNode(Node):
         info = None
         readable = {self._by_fd[fd] for fd, _ in self._poll.poll(0)}
         for veh in self.vehicles:
-            out = veh.core.step(now, veh.endpoint.receive() if veh in readable else ())
-            veh.endpoint.send(out.frames)
+            received = veh.endpoint.receive() if veh in readable else ()
+            link = veh.link
+            if link is not None:
+                received = link.down(now, received)
+            out = veh.core.step(now, received)
+            veh.endpoint.send(out.frames if link is None else link.up(now, out.frames))
             if out.events:
                 info = info or self.get_logger().info
                 for text in out.events:
@@ -542,7 +579,11 @@ class MockFleetNode(Node):
                 f"dropped; mavlink: {sum(v.endpoint.rx_datagrams for v in self.vehicles)} rx, "
                 f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams, "
                 f"{sum(v.endpoint.rx_junk for v in self.vehicles)} junk rx, "
-                f"{sum(v.endpoint.rx_rejected for v in self.vehicles)} rejected by signing")
+                f"{sum(v.endpoint.rx_rejected for v in self.vehicles)} rejected by signing"
+                + "".join(f"; link {d}: {sum(getattr(v.link, d + '_model').stats.lost for v in self.vehicles)} lost "
+                          f"of {sum(getattr(v.link, d + '_model').stats.received for v in self.vehicles)}"
+                          for d in ("up", "down") if all(v.link is not None for v in self.vehicles)
+                          and self.vehicles))
 
     def close(self) -> None:
         """Release the UDP sockets."""

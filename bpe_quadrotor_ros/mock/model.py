@@ -13,7 +13,10 @@ at ``t`` and a setpoint given at ``t`` acts from ``t``:
 - :class:`IdleSetpoint` (disarmed, or armed on the ground): zero thrust, zero rates.
 
 The normalised thrust ``u`` in [0, 1] becomes Newtons through the vehicle's thrust curve, scaled by
-``thrust_scale``; the true mass is ``mass * mass_scale``. The position controller believes the nominal
+``thrust_scale``; the true mass is ``mass * mass_scale``. The external force (:meth:`MockModel.external_force`) is the
+constant ``wind`` force plus the aerodynamic drag (``sim/aero.py``) in the air of ``sim/wind.py``, evaluated once per
+physics step from the state at its start (the steps are <= 4 ms, far below the drag's time constant m / k of about
+2 s). The position controller believes the nominal
 curve and mass (as PX4 believes its hover-thrust estimate), so the mismatch options test robustness.
 Time is always passed in; nothing here reads a clock, and nothing here logs: :meth:`MockModel.step` returns
 the names of the clamps it had to apply.
@@ -30,7 +33,9 @@ from bpe_quadrotor_ros.control.geometry import E3, GRAVITY, wrap_angle
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
 from bpe_quadrotor_ros.control.validate import FloatArray, check_array, check_positive
 from bpe_quadrotor_ros.errors import InputError
+from bpe_quadrotor_ros.sim.aero import AeroParams, aero_force_row
 from bpe_quadrotor_ros.sim.vehicle import STEP_TOL, VehicleParams, VehicleState, hover_state, step
+from bpe_quadrotor_ros.sim.wind import Wind, WindParams
 
 DEFAULT_MASS = 0.410  # [kg] the paper's Kopis CineWhoop 3" (docs/control.md#scenarios, flight experiment)
 MAX_CATCH_UP_S = 0.5  # [s] a stall of the caller up to this long is integrated (250 Hz: 125 steps, ~5 ms of CPU)
@@ -54,7 +59,14 @@ class MockModelParams:
         thrust_scale: true thrust = ``thrust_scale * thrust_curve.thrust(u)``, > 0.
         rate_tau: time constant [s] of the first-order body-rate loop (PX4's rate controller), >= 0.
         thrust_tau: time constant [s] of the first-order thrust (motor) response, >= 0.
-        wind: (3,) constant external force [N, NED] (wind, disturbance).
+        wind: (3,) constant external force [N, NED] (a disturbance; the moving air is ``wind_velocity``).
+        drag_rotor_xy: rotor drag in the body x-y plane at the nominal hover thrust ``mass * g`` [N/(m/s)], >= 0
+            (``sim/aero.py``; it scales with the square root of the thrust).
+        drag_rotor_z: rotor induced-inflow drag along the body z axis at the nominal hover thrust [N/(m/s)], >= 0.
+        drag_frame: (3,) parasitic drag along body x, y, z [N/(m/s)^2], >= 0.
+        wind_velocity: (3,) mean air velocity [m/s, NED] (``sim/wind.py``).
+        gust_std: (3,) gust standard deviation per NED axis [m/s], >= 0.
+        gust_tau_s: gust correlation time [s], > 0.
         floor_z: NED z [m] of the floor.
         ceiling: height [m] above the floor past which the state is clamped (never crash on thrust 1.0 forever).
         max_speed: speed [m/s] past which the velocity is clamped.
@@ -72,6 +84,12 @@ class MockModelParams:
     rate_tau: float = 0.02
     thrust_tau: float = 0.0
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    drag_rotor_xy: float = 0.0
+    drag_rotor_z: float = 0.0
+    drag_frame: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    wind_velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_tau_s: float = 2.0
     floor_z: float = 0.0
     ceiling: float = 100.0
     max_speed: float = 30.0
@@ -86,11 +104,27 @@ class MockModelParams:
             if not (math.isfinite(v) and v >= 0.0):
                 raise InputError(f"{name}: must be a finite number >= 0, got {v!r}")
         check_array("wind", self.wind, (3,))
+        for name in ("drag_frame", "wind_velocity", "gust_std"):
+            check_array(name, getattr(self, name), (3,))
+        self.aero()  # the records check their own ranges
+        self.air()
         check_array("floor_z", [self.floor_z], (1,))
         if self.integrator not in ("midpoint", "rk4", "euler"):
             raise InputError(f"integrator: 'midpoint', 'rk4' or 'euler', got {self.integrator!r}")
         if self.thrust_curve.thrust(1.0) * self.thrust_scale <= self.mass * self.mass_scale * GRAVITY:
             raise InputError("thrust_curve: full thrust cannot lift the (scaled) mass")
+
+    def aero(self) -> AeroParams:
+        """The drag coefficients as ``sim/aero.py`` takes them (reference thrust: the nominal hover thrust)."""
+        f = self.drag_frame
+        return AeroParams(float(self.drag_rotor_xy), float(self.drag_rotor_z),
+                          (float(f[0]), float(f[1]), float(f[2])), self.mass * GRAVITY)
+
+    def air(self) -> WindParams:
+        """The moving air as ``sim/wind.py`` takes it."""
+        m, g = self.wind_velocity, self.gust_std
+        return WindParams((float(m[0]), float(m[1]), float(m[2])), (float(g[0]), float(g[1]), float(g[2])),
+                          float(self.gust_tau_s))
 
 
 @dataclass(frozen=True)
@@ -197,7 +231,9 @@ class MockModel:
         dt: longest physics step [s] (1 / physics rate; >= 250 Hz is the design rate; :meth:`advance_to` divides
             each span it is asked to cover into equal steps no longer than this).
         gains: position-controller gains.
-        t0: time [s] of the initial state (any clock; only differences matter).
+        t0: time [s] of the initial state (any clock; only differences matter: the gusts are a function of the time
+            since ``t0``).
+        wind_seed: seed of the gusts (``sim/wind.Wind``), e.g. ``[seed, vehicle id, stream]``.
     """
 
     def __init__(
@@ -208,6 +244,7 @@ class MockModel:
         dt: float = 1.0 / 250.0,
         gains: PositionGains | None = None,
         t0: float = 0.0,
+        wind_seed: int | tuple[int, ...] = 0,
     ) -> None:
         self.params = params
         self.gains = gains or PositionGains()
@@ -219,6 +256,11 @@ class MockModel:
         )
         self._force = np.asarray(params.wind, dtype=np.float64).reshape(1, 3)
         self._force_or_none = self._force if np.any(self._force != 0.0) else None
+        self._aero = params.aero()
+        air = params.air()
+        self._wind: Wind | None = Wind(air, wind_seed) if air.active else None
+        self._aero_on = self._aero.active  # drag acts in still air too (the vehicle's own motion)
+        self._t0 = float(t0)
         x = hover_state(p0.reshape(1, 3), true_mass, yaw0)
         self.state: VehicleState = VehicleState(x.p, x.v, x.R, x.omega, np.zeros(1))
         self._last_good = self.state
@@ -276,6 +318,29 @@ class MockModel:
         R = x.R[0]
         return (R[2, 2] == 1.0 and R[0, 2] == 0.0 and R[1, 2] == 0.0 and R[2, 0] == 0.0 and R[2, 1] == 0.0
                 and not x.v[0].any() and not x.omega[0].any())
+
+    def air_velocity(self, t: float) -> FloatArray:
+        """(3,) air velocity [m/s, NED] at the vehicle at time ``t`` [s] (model clock)."""
+        if self._wind is None:
+            return np.zeros(3)
+        return self._wind.velocity(t - self._t0)
+
+    def external_force(self, t: float, state: VehicleState) -> FloatArray:
+        """(3,) external force [N, NED] on this vehicle at time ``t`` [s] (model clock) in ``state`` (one row): the
+        constant ``wind`` force plus the drag of ``sim/aero.py`` in the air of ``sim/wind.py``. A vehicle resting on the
+        floor (at or below it, its thrust not lifting it) feels no drag: the floor holds it.
+
+        The physics calls it once per step with the state at the step's start; the batched physics may call it per
+        row (it reads nothing but its arguments, the parameters and the seeded wind)."""
+        base = self._force[0]
+        if not self._aero_on:
+            return base.copy()
+        p, v, R, thrust = state.p[0], state.v[0], state.R[0], float(state.thrust[0])
+        if p[2] >= self.params.floor_z and thrust * R[2, 2] <= self._vparams.mass * GRAVITY:
+            return base.copy()
+        w = self.air_velocity(t).tolist()
+        fx, fy, fz = aero_force_row(v.tolist(), R.tolist(), w, self._aero, thrust)
+        return np.array([base[0] + fx, base[1] + fy, base[2] + fz])
 
     def reset_integrator(self) -> None:
         """Forget the position controller's integral (on mode changes that restart the controller)."""
@@ -351,8 +416,9 @@ class MockModel:
         rates, u = self.command_for(sp, h)
         self.last_rates_cmd, self.last_thrust_u = rates, u
         thrust_n = self.params.thrust_scale * self.params.thrust_curve.thrust(u) if u > 0.0 else 0.0
+        force = self.external_force(self.t, self.state).reshape(1, 3) if self._aero_on else self._force_or_none
         x = step(
-            self.state, rates.reshape(1, 3), np.array([thrust_n]), h, self._vparams, self._force_or_none,
+            self.state, rates.reshape(1, 3), np.array([thrust_n]), h, self._vparams, force,
             method=self.params.integrator,
         )
         self.t += h

@@ -33,6 +33,9 @@ PHYSICS_BEHIND = "physics fell behind real time; skipped time"
 # Tolerance [s] of the motion-capture schedule (sums of periods on a float clock): a sample due at t is taken at
 # now >= t - _TIME_TOL, a latency-queued one published once capture + latency <= now + _TIME_TOL.
 _TIME_TOL = 1e-6
+# The gusts of vehicle k draw from default_rng([seed, k, WIND_STREAM]), apart from its motion-capture noise
+# ([seed, k]), so turning the wind on leaves the noise of a seed as it was.
+WIND_STREAM = 1
 
 
 @dataclass(frozen=True)
@@ -78,7 +81,8 @@ class VehicleSpec:
             period is flown in the fewest equal steps no longer than that, landing on the loop time.
         mocap: the motion-capture model.
         seed: noise seed; the vehicle draws from ``numpy.random.default_rng([seed, vehicle_id])``, so vehicles
-            of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``.
+            of one seed have independent noise, and vehicle k draws the same in ``mock_vehicle`` and ``mock_fleet``;
+            its gusts from ``default_rng([seed, vehicle_id, WIND_STREAM])``.
         refuse_modes: fault injection for tests: PX4 mode names this vehicle refuses (``MockAutopilot.refused_modes``).
     """
 
@@ -163,7 +167,7 @@ class MockVehicleCore:
         self.spec = spec
         self.log = log if log is not None else LogOnce()
         self.model = MockModel(spec.model, np.array(spec.initial_position, dtype=np.float64), spec.initial_yaw,
-                               dt=1.0 / spec.physics_hz, t0=now)
+                               dt=1.0 / spec.physics_hz, t0=now, wind_seed=(spec.seed, spec.vehicle_id, WIND_STREAM))
         self.autopilot = MockAutopilot(px4.system_id_for(spec.vehicle_id), spec.px4, self.model, boot_time=now,
                                        log=self.log, signer=signer)
         self.autopilot.refused_modes = frozenset(spec.refuse_modes)
