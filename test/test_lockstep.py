@@ -297,10 +297,17 @@ def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None
     assert len(fleet.errors) == 1  # the faulted one is not waited for again
 
 
-def test_fly_refuses_lockstep_with_the_wall_clock_fault_relay(tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:
-    from bpe_quadrotor_ros.flight.fly_cli import main
+def test_fly_gives_the_link_faults_to_the_fleet_in_lockstep_and_to_the_relay_on_the_wall_clock() -> None:
+    from bpe_quadrotor_ros.flight.conditions import conditions_for
+    from bpe_quadrotor_ros.flight.fault_model import parse_faults
+    from bpe_quadrotor_ros.flight.fly_cli import ALL_VEHICLES, condition_mock_items
 
-    code = main(["paper_flight", "--out", str(tmp_path / "out"), "--clock", "lockstep", "--mavlink-fault", "loss=0.1"])
-    assert code == 2 and "--clock real" in capsys.readouterr().err
-    assert not (tmp_path / "out").exists()  # refused before anything started
+    arena = conditions_for("arena", 0.410)
+    faults = parse_faults([*arena.link_items(), "down:loss=0.1"])  # the command line's item after the arena's wins
+    lockstep = dict((name, value) for k, name, value in condition_mock_items(arena, faults, "lockstep", 3)
+                    if k == ALL_VEHICLES)
+    assert lockstep["mavlink_fault_down"] == "loss=0.1,delay_s=0.003,jitter_s=0.012"
+    assert lockstep["mavlink_fault_up"] == "loss=0.01,delay_s=0.003,jitter_s=0.012"
+    assert lockstep["mavlink_fault_seed"] == 3 and lockstep["thrust_tau"] == 0.03
+    real = {name for _k, name, _v in condition_mock_items(arena, faults, "real", 3)}
+    assert not {n for n in real if n.startswith("mavlink_fault")} and "drag_rotor_xy" in real  # the relay does it

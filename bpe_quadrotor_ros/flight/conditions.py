@@ -183,15 +183,15 @@ def conditions_for(text: str, mass: float) -> Conditions:
     Raises:
         ConfigError: an unknown set or part (naming the known ones).
     """
-    name, _, wanted = text.strip().partition(":")
+    name, sep, wanted = text.strip().partition(":")
     if name == "ideal":
-        if wanted:
+        if sep:
             raise ConfigError(f"--conditions {text!r}: 'ideal' has no parts")
         return Conditions("ideal", ())
     if name != "arena":
         raise ConfigError(f"--conditions {text!r}: one of {', '.join(CONDITION_NAMES)} (optionally arena:PART,...)")
     parts = arena_parts(mass)
-    if not wanted:
+    if not sep:
         return Conditions("arena", parts)
     by_name = {p.name: p for p in parts}
     names = [w.strip() for w in wanted.split(",") if w.strip()]

@@ -31,13 +31,15 @@ import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.flight.conditions import Conditions
+from bpe_quadrotor_ros.flight.fault_model import FaultSpec
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
 
@@ -108,6 +110,18 @@ def _grouped(items: Sequence[tuple[int, str, ParamValue]], ids: Sequence[int]) -
         for k in (ids if vid == ALL_VEHICLES else (vid,)):
             out.setdefault(k, {})[name] = value
     return out
+
+
+def condition_mock_items(conditions: Conditions, faults: Mapping[str, FaultSpec], clock: str,
+                         seed: int) -> list[tuple[int, str, ParamValue]]:
+    """The mock parameters (for every vehicle) of ``conditions``, and in lockstep those that make the fleet apply the
+    MAVLink ``faults`` on simulated time: the relay delays and drops on the wall clock, which lockstep does not
+    follow (a setpoint is in the vehicle's socket when its controller's answer arrives)."""
+    items: list[tuple[int, str, ParamValue]] = [(ALL_VEHICLES, name, value) for name, value in conditions.mock_items()]
+    if faults and clock == CLOCK_LOCKSTEP:
+        items += [(ALL_VEHICLES, f"mavlink_fault_{d}", faults[d].text()) for d in ("up", "down")]
+        items.append((ALL_VEHICLES, "mavlink_fault_seed", seed))
+    return items
 
 
 def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
@@ -188,13 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     python = sys.executable
     ids = [int(a.id) for a in config.agents]
-    mock_items = [(ALL_VEHICLES, name, value) for name, value in conditions.mock_items()]
-    if faults and args.clock == CLOCK_LOCKSTEP:
-        # The relay delays and drops on the wall clock, which lockstep does not follow (a setpoint is in the vehicle's
-        # socket when its controller's answer arrives): in lockstep the fleet applies the relay's model on simulated
-        # time instead.
-        mock_items += [(ALL_VEHICLES, f"mavlink_fault_{d}", faults[d].text()) for d in ("up", "down")]
-        mock_items.append((ALL_VEHICLES, "mavlink_fault_seed", args.mavlink_fault_seed))
+    mock_items = condition_mock_items(conditions, faults, args.clock, args.mavlink_fault_seed)
     try:
         kwargs: dict[str, Any] = dict(
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,

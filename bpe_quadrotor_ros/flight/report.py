@@ -17,7 +17,8 @@ Metrics per follower (``summary["followers"][str(id)]``), over the formation pha
 Per sensing edge i -> j (``summary["relative_errors"]["i-j"]``, follower i senses j), the paper's Fig. 11 in numbers:
 the relative position error ``|p~_ij| = |(p_j - p_i) - (p_j* - p_i*)|`` [m] and velocity error ``|v~_ij|`` [m/s] (mocap
 poses and twists against the trajectory), the quantities the law drives to zero: RMS over the RMS window, final (the
-median of the last ``FINAL_WINDOW_S``) and the largest over the formation phase. See :func:`relative_errors`.
+median of the last ``FINAL_WINDOW_S``), the largest over the formation phase (``max_*``, the initial convergence
+included) and the largest inside the RMS window (``window_max_*``). See :func:`relative_errors`.
 
 Per sensing edge i -> j (``summary["pairs"]["i-j"]``), the paper's Fig. 12 in numbers over the formation phase: the
 largest projection of the collision term on the bearing, ``-u_i^c . g_ij`` [m/s^2] (positive: pushing i away from
@@ -299,13 +300,15 @@ def relative_errors(rec: Recording, config: Any, duration_s: float) -> list[Edge
 def _window_figures(t: FloatArray, err: FloatArray, window_start: float, duration_s: float,
                     unit: str) -> dict[str, float | None]:
     """RMS over ``[window_start, duration]``, final (median of the last ``FINAL_WINDOW_S``) and max of ``err``
-    at times ``t`` [s, from t0]; keys ``rms_<unit>``, ``final_<unit>``, ``max_<unit>``."""
+    at times ``t`` [s, from t0], and the max inside the RMS window; keys ``rms_<unit>``, ``final_<unit>``,
+    ``max_<unit>``, ``window_max_<unit>``."""
     rms = err[t >= window_start]
     final = err[t >= duration_s - FINAL_WINDOW_S]
     return {
         f"rms_{unit}": float(np.sqrt(np.mean(rms**2))) if rms.size else None,
         f"final_{unit}": float(np.median(final)) if final.size else float(err[-1]),
         f"max_{unit}": float(err.max()),
+        f"window_max_{unit}": float(rms.max()) if rms.size else None,
     }
 
 
