@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -98,10 +99,21 @@ def fly(config: Path, f: Flight, out: Path, duration: float) -> tuple[int, float
     return proc.returncode, time.monotonic() - t
 
 
-def failsafe(summary: dict[str, Any]) -> str:
-    """'' when no failsafe acted, else what acted first (vehicle, time, phase or mode)."""
+SAFE_LINE = re.compile(r"\[(?:leader|follower)_(\d+)\]: \w+ -> (SAFE_\w+): (.*)$")
+
+
+def failsafe(summary: dict[str, Any], log: Path | None = None) -> str:
+    """'' when no failsafe acted, else what acted first (vehicle, time, phase or mode) and, from the controllers'
+    ``log``, why (the first ``-> SAFE_*`` transition)."""
     if not summary:
         return "no summary"
+    why = ""
+    if log is not None and log.exists():
+        for line in log.read_text(errors="replace").splitlines():
+            m = SAFE_LINE.search(line)
+            if m:
+                why = f": {m.group(3).strip()}"
+                break
     events = []
     for k, entry in {**(summary.get("followers") or {}), "1": summary.get("leader") or {}}.items():
         for e in entry.get("health_events") or []:
@@ -111,7 +123,7 @@ def failsafe(summary: dict[str, Any]) -> str:
             if not e.get("healthy", True) or e.get("mode") in ("HOLD", "LAND", "RTL") or "SAFE" in str(e.get("phase")):
                 events.append((t, f"v{k} {e.get('phase')}/{e.get('mode')} at t0 + {t:.1f} s"))
     if events:
-        return min(events)[1]
+        return min(events)[1] + why
     if not summary.get("ok", False):
         return "flight failed: " + str(summary.get("message", ""))[:60]
     return ""
@@ -122,7 +134,7 @@ def figures(folder: Path) -> dict[str, Any]:
     path = folder / "summary.json"
     s = json.loads(path.read_text()) if path.exists() else {}
     rel = s.get("relative_errors") or {}
-    row: dict[str, Any] = {"ok": bool(s.get("ok")), "failsafe": failsafe(s)}
+    row: dict[str, Any] = {"ok": bool(s.get("ok")), "failsafe": failsafe(s, folder / "logs" / "formation.log")}
     for e in EDGES:
         r = rel.get(e) or {}
         row[e] = {"rms": r.get("rms_position_error_m"), "worst": r.get("window_max_position_error_m")}
@@ -130,7 +142,29 @@ def figures(folder: Path) -> dict[str, Any]:
     row["rms_mean"] = sum(rms) / len(rms) if rms else None
     worst = [row[e]["worst"] for e in EDGES if row[e]["worst"] is not None]
     row["worst"] = max(worst) if worst else None
+    row["lowest_m"] = lowest_follower_altitude(folder, s)
     return row
+
+
+def lowest_follower_altitude(folder: Path, summary: dict[str, Any]) -> float | None:
+    """The lowest altitude [m] a follower reached inside the RMS window (motion capture of ``folder/flight.mcap``): 0
+    means it sat on the floor. None without a recording."""
+    path = folder / "flight.mcap"
+    if not path.exists() or not summary:
+        return None
+    from bpe_quadrotor_ros.flight.report import read_recording
+
+    rec = read_recording(path, node_time=summary.get("clock") == "lockstep")
+    if rec.t0 is None:
+        return None
+    start, end = rec.t0 + float(summary.get("rms_window_start_s", 0.0)), rec.t0 + float(summary["duration_s"])
+    lows = []
+    for k, track in rec.tracks.items():
+        if str(k) in (summary.get("followers") or {}):
+            inside = (track.t >= start) & (track.t <= end)
+            if inside.any():
+                lows.append(float(-track.p[inside, 2].max()))
+    return max(min(lows), 0.0) if lows else None
 
 
 def _cm(x: Any) -> str:
@@ -160,17 +194,19 @@ def gain_note(cfg: Any, mass_scale: float) -> str:
         ok, _bound = gain_condition(a.gains.kp / mass_scale, a.gains.kd / mass_scale, len(a.neighbours))
         if not ok:
             bad.append(str(a.id))
-    return "holds" if not bad else f"violated ({', '.join(bad)})"
+    return "holds" if not bad else f"followers {', '.join(bad)}"
 
 
 def sweep_table(rows: dict[str, dict[str, Any]], flights: list[Flight], cfg: Any) -> str:
     lines = ["| arena, with | RMS \\|p~_21\\| [cm] | RMS \\|p~_31\\| [cm] | RMS \\|p~_32\\| [cm] | mean [cm] | "
-             "worst in window [cm] | gain condition (followers) | failsafe |", "|---|" + "---|" * 7]
+             "worst in window [cm] | lowest follower altitude [m] | gain condition (violated for) | failsafe |",
+             "|---|" + "---|" * 8]
     for f in flights:
         r = rows[f.name]
         gain = gain_note(cfg, f.value if f.axis == "mass" else 1.0)
+        low = "n/a" if r.get("lowest_m") is None else f"{r['lowest_m']:.2f}"
         lines.append(f"| {f.label} | " + " | ".join(_cm(r[e]["rms"]) for e in EDGES)
-                     + f" | {_cm(r['rms_mean'])} | {_cm(r['worst'])} | {gain} | {r['failsafe'] or 'none'} |")
+                     + f" | {_cm(r['rms_mean'])} | {_cm(r['worst'])} | {low} | {gain} | {r['failsafe'] or 'none'} |")
     return "\n".join(lines)
 
 
@@ -217,25 +253,29 @@ def plot(rows: dict[str, dict[str, Any]], flights: list[Flight], cfg: Any, path:
                     label=f"worst |p~_{e.replace('-', '')}| in window")
             top = max([top, *[100 * v for v in w if v is not None]])
         for f, xv in zip(fs, x, strict=True):
-            if rows[f.name]["failsafe"]:
-                ax.axvline(xv, color="tab:red", lw=6, alpha=0.25)
-                ax.text(xv, 1.0, " failsafe", color="tab:red", rotation=90, va="bottom", ha="center",
-                        transform=ax.get_xaxis_transform(), fontsize=8)
+            r = rows[f.name]
+            mark = "failsafe" if r["failsafe"] else "on the floor" if r.get("lowest_m") == 0.0 else ""
+            if mark:
+                ax.axvline(xv, color="tab:red" if r["failsafe"] else "tab:purple", lw=6, alpha=0.2)
+                ax.text(xv, 0.03, mark, color="tab:red" if r["failsafe"] else "tab:purple", rotation=90,
+                        va="bottom", ha="center", transform=ax.get_xaxis_transform(), fontsize=8)
         if axis == "mass":
             thr = mass_threshold(cfg)
             text = "; ".join(f"follower {k}: from x{v:g}" if v else f"follower {k}: never below x10"
                              for k, v in thr.items())
-            ax.text(0.02, 0.97, "gain condition at k_p/m, k_d/m violated\nover the whole range\n(" + text + ")",
+            ax.text(0.02, 0.97, "gain condition at k_p/m, k_d/m: violated\nover this range (" + text + ")",
                     transform=ax.transAxes, va="top", fontsize=8)
         ax.set_xlabel(xlabel)
         ax.set_title(f"{axis}  ({note})", fontsize=10)
         ax.grid(True, alpha=0.3)
-    axs[0].set_ylabel("relative position error [cm]")
-    axs[0].set_ylim(0.0, max(35.0, 1.1 * top))
-    axs[0].legend(fontsize=7, loc="upper right")
+    axs[0].set_ylabel("relative position error [cm] (log)")
+    axs[0].set_yscale("log")
+    axs[0].set_ylim(3.0, max(100.0, 1.5 * top))
+    handles, labels = axs[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=7, frameon=False)
     fig.suptitle(f"{cfg.name} under the arena conditions (lockstep, formation {duration:g} s, RMS window from "
                  f"t0 + {cfg.mission.rms_window_start_s:g} s): one parameter varied at a time", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
