@@ -579,11 +579,16 @@ class MockFleetNode(Node):
                 f"dropped; mavlink: {sum(v.endpoint.rx_datagrams for v in self.vehicles)} rx, "
                 f"{sum(v.endpoint.tx_datagrams for v in self.vehicles)} tx datagrams, "
                 f"{sum(v.endpoint.rx_junk for v in self.vehicles)} junk rx, "
-                f"{sum(v.endpoint.rx_rejected for v in self.vehicles)} rejected by signing"
-                + "".join(f"; link {d}: {sum(getattr(v.link, d + '_model').stats.lost for v in self.vehicles)} lost "
-                          f"of {sum(getattr(v.link, d + '_model').stats.received for v in self.vehicles)}"
-                          for d in ("up", "down") if all(v.link is not None for v in self.vehicles)
-                          and self.vehicles))
+                f"{sum(v.endpoint.rx_rejected for v in self.vehicles)} rejected by signing{self._link_summary()}")
+
+    def _link_summary(self) -> str:
+        """``; link up: L lost of N; link down: ...`` over the vehicles when the fleet applies MAVLink faults."""
+        links = [v.link for v in self.vehicles if v.link is not None]
+        if not links:
+            return ""
+        up = (sum(k.up_model.stats.lost for k in links), sum(k.up_model.stats.received for k in links))
+        down = (sum(k.down_model.stats.lost for k in links), sum(k.down_model.stats.received for k in links))
+        return f"; link up: {up[0]} lost of {up[1]}; link down: {down[0]} lost of {down[1]}"
 
     def close(self) -> None:
         """Release the UDP sockets."""

@@ -64,7 +64,8 @@ class MockModelParams:
             (``sim/aero.py``; it scales with the square root of the thrust).
         drag_rotor_z: rotor induced-inflow drag along the body z axis at the nominal hover thrust [N/(m/s)], >= 0.
         drag_frame: (3,) parasitic drag along body x, y, z [N/(m/s)^2], >= 0.
-        wind_velocity: (3,) mean air velocity [m/s, NED] (``sim/wind.py``).
+        wind_velocity: (3,) mean air velocity [m/s, NED] (``sim/wind.py``); the moving air acts through the drag only,
+            so without drag coefficients it changes nothing.
         gust_std: (3,) gust standard deviation per NED axis [m/s], >= 0.
         gust_tau_s: gust correlation time [s], > 0.
         floor_z: NED z [m] of the floor.
