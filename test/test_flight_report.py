@@ -145,6 +145,7 @@ def test_relative_errors_per_edge(flight: tuple[Path, FormationConfig]) -> None:
         assert rel[edge]["rms_position_error_m"] == pytest.approx(expected_rms, rel=0.02)
         assert rel[edge]["final_position_error_m"] == pytest.approx(err3(7.5), abs=2e-3)
         assert rel[edge]["max_position_error_m"] == pytest.approx(err3(0.0), abs=2e-3)
+        assert rel[edge]["window_max_position_error_m"] == pytest.approx(err3(4.0), abs=2e-3)  # inside the window
         assert "rms_velocity_error_mps" not in rel[edge]  # no twists recorded
     assert "edge 3 -> 2: relative error" in format_summary(s)
 
