@@ -126,14 +126,21 @@ def test_shared_subscription_takes_each_sample_once_for_every_reader(ros_domain:
         rclpy.try_shutdown(context=ctx)
 
 
+# Drag and moving air with gusts (the arena conditions) on some rows: the batched step must take each row's force.
+_ARENA_AIR: dict[str, object] = {"drag_rotor_xy": 0.18, "drag_rotor_z": 0.36, "drag_frame": (0.004, 0.004, 0.009),
+                                 "wind_velocity": (0.3, -0.1, 0.0), "gust_std": (0.15, 0.15, 0.05)}
+
+
 def _fleet_models(rng: np.random.Generator) -> list[MockModel]:
-    """Vehicles that differ in everything the batched step takes per row, one on another integrator."""
+    """Vehicles that differ in everything the batched step takes per row, one on another integrator, some in the
+    arena's moving air."""
     out = []
     for k in range(10):  # >= VECTORISE_FROM: the array path
         prm = MockModelParams(mass=0.3 + 0.03 * k, mass_scale=1.0 + 0.03 * k, thrust_scale=1.0 - 0.02 * k,
                               rate_tau=(0.0, 0.02, 0.05)[k % 3], thrust_tau=(0.0, 0.03)[k % 2],
                               wind=(0.1 * k, -0.05 * k, 0.0) if k % 4 == 3 else (0.0, 0.0, 0.0),
-                              floor_z=(0.0, 0.5)[k % 2], integrator="rk4" if k == 6 else "midpoint")
+                              floor_z=(0.0, 0.5)[k % 2], integrator="rk4" if k == 6 else "midpoint",
+                              **(_ARENA_AIR if k % 3 == 1 else {}))
         out.append(MockModel(prm, np.array([k, -k, prm.floor_z], dtype=float), yaw0=0.3 * k, dt=1 / 250, t0=2.0))
     return out
 

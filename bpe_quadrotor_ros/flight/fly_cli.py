@@ -13,6 +13,11 @@ vehicle flew the formation for its duration and landed as planned, no land-all, 
 error within ``mission.max_rms_error_m``), 1 otherwise with the reasons on the last line (``[fly] FAILED: ...``),
 2 on a bad command line or config.
 
+Conditions: ``--conditions arena`` flies in the paper's arena (drag, wind with gusts, motor lag, OptiTrack noise and
+latency, a WiFi-like link; ``flight/conditions.py`` gives every value and its source); ``arena:aero,link`` flies only
+the parts named. The link faults go through the fault relay on the wall clock and through the fleet's own model of it
+in lockstep.
+
 Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavlink_signing.key``, mode 0600) and
 passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
 
@@ -30,7 +35,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -38,6 +43,8 @@ import yaml
 
 from bpe_quadrotor_ros.config.schema import MAX_DURATION_S, MAX_SEED
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
+from bpe_quadrotor_ros.flight.conditions import Conditions
+from bpe_quadrotor_ros.flight.fault_model import FaultSpec
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
 from bpe_quadrotor_ros.flight.live import LIVE_HOST, LIVE_PORT
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
@@ -98,13 +105,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
-                        "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01")
+                        "link -> vehicle, no prefix = both, e.g. loss=0.1 or down:delay=0.05,jitter=0.01; with --clock "
+                        "lockstep the fleet applies the relay's model on simulated time instead")
     p.add_argument("--mavlink-fault-seed", type=int, default=0, help="seed of the fault relay (default 0)")
     p.add_argument("--live", type=int, nargs="?", const=LIVE_PORT, default=None, metavar="PORT",
                    help=f"serve the flight to Foxglove over its WebSocket protocol on PORT (default {LIVE_PORT}; 0: "
                         "a free one): markers, states, terms, motion capture (flight/live.py)")
     p.add_argument("--live-host", default=LIVE_HOST,
                    help=f"address the live view binds (default {LIVE_HOST}: this machine only)")
+    p.add_argument("--conditions", default="ideal", metavar="ideal|arena[:PART,...]",
+                   help="flight conditions (flight/conditions.py, docs/flying.md): ideal (default, nothing added) or "
+                        "arena, the paper's: rotor and frame drag, wind with gusts, motor lag, OptiTrack noise and "
+                        "latency, a WiFi-like link (delay, jitter, loss); arena:aero,wind,motor,mocap,link flies only "
+                        "the parts named. --mock-param and --mavlink-fault items override its values")
     p.add_argument("--signing", action="store_true",
                    help="MAVLink 2 signing: a new random key in OUT/" + SIGNING_KEY_NAME + " (mode 0600) for every "
                         "mock and controller (docs/px4.md section 12)")
@@ -212,6 +225,18 @@ def _grouped(items: Sequence[tuple[int, str, ParamValue]], ids: Sequence[int]) -
     return out
 
 
+def condition_mock_items(conditions: Conditions, faults: Mapping[str, FaultSpec], clock: str,
+                         seed: int) -> list[tuple[int, str, ParamValue]]:
+    """The mock parameters (for every vehicle) of ``conditions``, and in lockstep those that make the fleet apply the
+    MAVLink ``faults`` on simulated time: the relay delays and drops on the wall clock, which lockstep does not
+    follow (a setpoint is in the vehicle's socket when its controller's answer arrives)."""
+    items: list[tuple[int, str, ParamValue]] = [(ALL_VEHICLES, name, value) for name, value in conditions.mock_items()]
+    if faults and clock == CLOCK_LOCKSTEP:
+        items += [(ALL_VEHICLES, f"mavlink_fault_{d}", faults[d].text()) for d in ("up", "down")]
+        items.append((ALL_VEHICLES, "mavlink_fault_seed", seed))
+    return items
+
+
 def child_environment(base: dict[str, str] | None = None) -> dict[str, str]:
     """The runner's environment with this package importable by ``python -m`` in the children."""
     env = dict(os.environ if base is None else base)
@@ -271,7 +296,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config.paths import resolve_config
     from bpe_quadrotor_ros.config.yaml_loader import load_config
+    from bpe_quadrotor_ros.flight.conditions import conditions_for
     from bpe_quadrotor_ros.flight.cpu import CpuSampler
+    from bpe_quadrotor_ros.flight.fault_model import parse_faults
     from bpe_quadrotor_ros.flight.report import format_summary, write_report
     from bpe_quadrotor_ros.flight.runner import ProcessGroup, child_summary, reserve_isolation, run_flight
     from bpe_quadrotor_ros.flight.verdict import flight_verdict, verdict_line
@@ -283,40 +310,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"fly: {exc}", file=sys.stderr)
         return 2
-    if args.clock == CLOCK_LOCKSTEP and args.mavlink_fault:
-        # The relay delays and drops on the wall clock, and lockstep assumes a setpoint is in the vehicle's socket
-        # when its controller's answer arrives: a fault sweep in lockstep would measure neither.
-        print("fly: --mavlink-fault needs --clock real (the fault relay works on the wall clock)", file=sys.stderr)
-        return 2
     try:
         path = resolve_config(args.config).resolve()
         config = load_config(path)
         check_against_config(args, config)
-        if args.mavlink_fault:
-            from bpe_quadrotor_ros.flight.relay import parse_faults
-
-            parse_faults(args.mavlink_fault)  # refused here, before a domain is reserved
+        conditions = conditions_for(args.conditions, float(config.agents[0].vehicle.mass))
+        fault_items = [*conditions.link_items(), *args.mavlink_fault]  # the command line's come last and win
+        faults = parse_faults(fault_items) if fault_items else {}
         iso = reserve_isolation(config.n, args.domain_id, args.port_offset)
     except ConfigError as exc:
         print(f"fly: {exc}", file=sys.stderr)
         return 2
     python = sys.executable
     ids = [int(a.id) for a in config.agents]
+    mock_items = condition_mock_items(conditions, faults, args.clock, args.mavlink_fault_seed)
     try:
         kwargs: dict[str, Any] = dict(
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
-            mock_parameters=_grouped(args.mock_param, ids), controller_parameters=_grouped(args.node_param, ids),
-            layout=args.layout, clock=args.clock)
+            mock_parameters=_grouped([*mock_items, *args.mock_param], ids),
+            controller_parameters=_grouped(args.node_param, ids), layout=args.layout, clock=args.clock)
         key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
         if key_path is not None:
             kwargs["signing_key_file"] = str(key_path)
-        if args.mavlink_fault:
-            from bpe_quadrotor_ros.flight.relay import parse_faults, plan_with_relay
-
-            faults = parse_faults(args.mavlink_fault)
-            plan = plan_with_relay(config, str(path), faults, seed=args.mavlink_fault_seed, **kwargs)
-            print(f"[fly] MAVLink faults: up [{faults['up'].text() or 'none'}], down "
+        if conditions.parts:
+            print(f"[fly] conditions {conditions.name}: " + "; ".join(p.description for p in conditions.parts))
+        if faults:
+            where = "the fleet, on simulated time" if args.clock == CLOCK_LOCKSTEP else "the relay"
+            print(f"[fly] MAVLink faults ({where}): up [{faults['up'].text() or 'none'}], down "
                   f"[{faults['down'].text() or 'none'}], seed {args.mavlink_fault_seed}")
+        if faults and args.clock != CLOCK_LOCKSTEP:
+            from bpe_quadrotor_ros.flight.relay import plan_with_relay
+
+            plan = plan_with_relay(config, str(path), faults, seed=args.mavlink_fault_seed, **kwargs)
         else:
             plan = plan_formation(config, str(path), **kwargs)
     except ConfigError as exc:
@@ -379,6 +404,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
         "domain_id": plan.domain_id, "port_offset": plan.port_offset,
         "processes": child_summary(result, plan.processes), "clock": plan.clock,
+        "conditions": conditions.to_json(),
     }
     lockstep: dict[str, Any] = {}
     if plan.clock == CLOCK_LOCKSTEP:

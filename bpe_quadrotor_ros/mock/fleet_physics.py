@@ -220,11 +220,14 @@ class FleetPhysics:
         X = np.empty((n, PACKED_SIZE))
         W = np.empty((n, 3))
         T = np.empty(n)
+        F = np.empty((n, 3))
         for i, k in enumerate(active):
             m = models[k]
             x = m.state
             X[i, 0:3], X[i, 3:6], X[i, 6:15], X[i, 15:18], X[i, 18] = x.p[0], x.v[0], x.R[0].reshape(9), \
                 x.omega[0], x.thrust[0]
+            # Wind and drag from the state at the step's start, as MockModel.step takes them.
+            F[i] = m.external_force(m.t, x) if m._aero_on else self._force[k]
             rates, u = m.command_for(setpoints[k], h)
             m.last_rates_cmd, m.last_thrust_u = rates, u
             W[i] = rates
@@ -232,7 +235,7 @@ class FleetPhysics:
             T[i] = prm.thrust_scale * prm.thrust_curve.thrust(u) if u > 0.0 else 0.0
         idx = np.array(active)
         rate_tau, thrust_tau = self._rate_tau[idx], self._thrust_tau[idx]
-        Xn = midpoint_rows(X, W, T, h, self._inv_m[idx], rate_tau, thrust_tau, self._force[idx])
+        Xn = midpoint_rows(X, W, T, h, self._inv_m[idx], rate_tau, thrust_tau, F)
         finish_rows(Xn, W, T, rate_tau, thrust_tau, self._mass[idx], self._floor[idx])
         # The models' clamps (MockModel._clamp), tested at once; a vehicle that needs one takes the model's own code.
         p0, p1, p2, v0, v1, v2 = Xn[:, 0], Xn[:, 1], Xn[:, 2], Xn[:, 3], Xn[:, 4], Xn[:, 5]
