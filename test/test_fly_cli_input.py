@@ -53,8 +53,7 @@ CASES = {
     # per vehicle on the wall clock the mocks are mock_vehicle processes: the fleet's ids is not theirs
     "mock param of the other mock": (["--layout", "per-vehicle", "--mock-param", "2:ids=[2]"],
                                      "mock_vehicle has no parameter 'ids'"),
-    "fault relay in lockstep": (["--clock", "lockstep", "--mavlink-fault", "loss=0.1"],
-                                "--mavlink-fault needs --clock real"),
+    "fault items past their caps": (["--clock", "lockstep", "--mavlink-fault", "delay_s=11"], "10"),
 }
 
 
