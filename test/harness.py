@@ -85,6 +85,23 @@ UDP_PORT_END = 65536
 LOCK_PREFIX = "bpe_quadrotor_ros-ports-"
 
 
+def finish_flight(fly: subprocess.Popen[str], timeout_s: float) -> tuple[str, bool]:
+    """Wait for a ``scripts/fly`` process started in a session of its own (``start_new_session=True``, output piped as
+    text); past ``timeout_s`` end it by its process group: SIGINT (fly lands the vehicles and stops its children), then
+    SIGKILL 30 s later. Returns (console, whether it timed out)."""
+    try:
+        text, _ = fly.communicate(timeout=timeout_s)
+        return text, False
+    except subprocess.TimeoutExpired:
+        os.killpg(fly.pid, signal.SIGINT)
+        try:
+            text, _ = fly.communicate(timeout=30.0)
+        except subprocess.TimeoutExpired:
+            os.killpg(fly.pid, signal.SIGKILL)
+            text, _ = fly.communicate()
+        return text, True
+
+
 def ephemeral_ports() -> tuple[int, int]:
     """The kernel's ephemeral UDP/TCP port range ``(first, last)`` (Linux's default if it cannot be read)."""
     try:

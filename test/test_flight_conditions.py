@@ -9,9 +9,7 @@ they start is ended by fly's runner, which the test ends by its process group if
 from __future__ import annotations
 
 import json
-import os
 import re
-import signal
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -19,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from harness import Allocator
+from harness import Allocator, finish_flight
 
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 
@@ -37,15 +35,8 @@ def _fly(out: Path, domain: int, offset: int) -> dict[str, Any]:
            "--port-offset", str(offset), "--no-plots"]
     fly = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True, start_new_session=True)
-    try:
-        text, _ = fly.communicate(timeout=FLIGHT_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(fly.pid, signal.SIGINT)  # fly's runner ends its children on SIGINT
-        try:
-            text, _ = fly.communicate(timeout=30.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(fly.pid, signal.SIGKILL)
-            text, _ = fly.communicate()
+    text, timed_out = finish_flight(fly, FLIGHT_TIMEOUT_S)
+    if timed_out:
         pytest.fail(f"arena flight timed out after {FLIGHT_TIMEOUT_S} s:\n{text[-3000:]}")
     (out / "fly.out").write_text(text)
     assert fly.returncode == 0, text[-3000:]

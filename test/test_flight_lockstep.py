@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 from collections.abc import Iterator, Sequence
@@ -30,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from harness import Allocator
+from harness import Allocator, finish_flight
 
 from bpe_quadrotor_ros.flight.fly_cli import child_environment
 
@@ -67,15 +66,9 @@ def _fly_on(out: Path, domain: int, offset: int, squeeze: bool, extra: Sequence[
     fly = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                            text=True, start_new_session=True)
     try:
-        text, _ = fly.communicate(timeout=FLIGHT_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(fly.pid, signal.SIGINT)  # fly's runner ends its children on SIGINT
-        try:
-            text, _ = fly.communicate(timeout=30.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(fly.pid, signal.SIGKILL)
-            text, _ = fly.communicate()
-        pytest.fail(f"lockstep flight timed out after {FLIGHT_TIMEOUT_S} s:\n{text[-3000:]}")
+        text, timed_out = finish_flight(fly, FLIGHT_TIMEOUT_S)
+        if timed_out:
+            pytest.fail(f"lockstep flight timed out after {FLIGHT_TIMEOUT_S} s:\n{text[-3000:]}")
     finally:
         if busy is not None:
             busy.kill()

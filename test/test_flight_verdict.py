@@ -9,8 +9,6 @@ exits 1 naming the follower. ROS domains and MAVLink port offsets leased from th
 from __future__ import annotations
 
 import copy
-import os
-import signal
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -19,7 +17,7 @@ from typing import Any
 
 import pytest
 import yaml
-from harness import Allocator
+from harness import Allocator, finish_flight
 
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.errors import ConfigError
@@ -153,15 +151,7 @@ def _start(config: str, out: Path, domain: int, offset: int, duration: float, ex
 
 def _finish(fly: subprocess.Popen[str], seen: str = "") -> tuple[int, str]:
     """Wait for fly; on a timeout end it (SIGINT lands and stops its children) by its PID. (exit code, console)."""
-    try:
-        text, _ = fly.communicate(timeout=FLIGHT_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(fly.pid, signal.SIGINT)
-        try:
-            text, _ = fly.communicate(timeout=30.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(fly.pid, signal.SIGKILL)
-            text, _ = fly.communicate()
+    text, _ = finish_flight(fly, FLIGHT_TIMEOUT_S)
     return int(fly.returncode), seen + text
 
 

@@ -12,8 +12,6 @@ ROS domains and MAVLink port offsets leased from the harness. One flight at a ti
 from __future__ import annotations
 
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -22,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fakes import load_script
-from harness import Allocator
+from harness import Allocator, finish_flight
 
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.geometry import GRAVITY
@@ -47,15 +45,8 @@ def fly(out: Path, *args: str, config: Path = CONFIG) -> tuple[int, str, dict[st
            *args]
     proc = subprocess.Popen(cmd, env=child_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True, cwd=ROOT)
-    try:
-        text, _ = proc.communicate(timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGINT)  # fly ends its children on SIGINT
-        try:
-            text, _ = proc.communicate(timeout=30.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            text, _ = proc.communicate()
+    text, timed_out = finish_flight(proc, TIMEOUT_S)
+    if timed_out:
         pytest.fail(f"flight timed out after {TIMEOUT_S} s:\n{text[-3000:]}")
     (out / "fly.out").write_text(text)
     return proc.returncode, text, json.loads((out / "summary.json").read_text())
