@@ -55,7 +55,10 @@ def fly(out: Path, *args: str, config: Path = CONFIG) -> tuple[int, str, dict[st
 def test_a_flight_losing_10_percent_warns_on_the_console_and_in_the_summary(tmp_path: Path, alloc: Allocator) -> None:
     code, text, summary = fly(tmp_path, "--duration", "8", "--mavlink-fault", "loss=0.1", "--domain-id",
                               str(alloc.domain()), "--port-offset", str(alloc.port_offset()))
-    assert code == 0, text[-3000:]
+    # A link losing 10 % of its datagrams can tip a follower into its geofence failsafe during the convergence from
+    # the spawn points on the wall clock (seen once in a full suite run): the test is about the warning, so either
+    # verdict passes; bad input (2), a crash or a timeout does not.
+    assert code in (0, 1) and "Traceback" not in text, text[-3000:]
     console = [ln for ln in text.splitlines() if "link health: WARN packet_loss" in ln]
     assert console and all(ln.startswith("[fly] vehicle ") for ln in console), text[-3000:]
     health = summary["link_health"]
