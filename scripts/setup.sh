@@ -27,9 +27,13 @@ if [ ! -f "$stamp" ]; then
   "$venv/bin/python" -m pip install -q -r "$req"
   touch "$stamp"
 fi
-# colcon build of this package (ament_python); executables land in install/bpe_quadrotor_ros/lib/bpe_quadrotor_ros/.
+# colcon build of the interface package (ament_cmake, rosidl: interfaces/bpe_quadrotor_interfaces) and of this
+# package (ament_python); executables land in install/bpe_quadrotor_ros/lib/bpe_quadrotor_ros/. The wheels install
+# their CMake and ament files under the environment's share/, which no setup file announces: name it here.
 # shellcheck disable=SC1091
 source "$venv/bin/activate"
-colcon build --base-paths "$root" --build-base "$root/build" --install-base "$root/install" \
+export AMENT_PREFIX_PATH="$venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
+export CMAKE_PREFIX_PATH="$venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}"
+colcon build --base-paths "$root" "$root/interfaces" --build-base "$root/build" --install-base "$root/install" \
   --event-handlers console_direct- >"$root/build.log" 2>&1 || { cat "$root/build.log" >&2; echo "setup: colcon build failed" >&2; exit 1; }
 echo "setup: ready (venv $venv; source $venv/bin/activate && source install/setup.bash)"
