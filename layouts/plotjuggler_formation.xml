@@ -8,30 +8,30 @@
       <plot style="Lines" mode="TimeSeries" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/vehicle1/control/terms/data[22]" color="#ff7f0e"/>
-       <curve name="/vehicle1/control/terms/data[23]" color="#9467bd"/>
-       <curve name="/vehicle1/control/terms/data[24]" color="#7f7f7f"/>
-       <curve name="/vehicle2/control/terms/data[22]" color="#2ca02c"/>
-       <curve name="/vehicle2/control/terms/data[23]" color="#8c564b"/>
-       <curve name="/vehicle2/control/terms/data[24]" color="#bcbd22"/>
-       <curve name="/vehicle3/control/terms/data[22]" color="#d62728"/>
-       <curve name="/vehicle3/control/terms/data[23]" color="#e377c2"/>
-       <curve name="/vehicle3/control/terms/data[24]" color="#17becf"/>
+       <curve name="/vehicle1/control/terms/e_p_x" color="#ff7f0e"/>
+       <curve name="/vehicle1/control/terms/e_p_y" color="#9467bd"/>
+       <curve name="/vehicle1/control/terms/e_p_z" color="#7f7f7f"/>
+       <curve name="/vehicle2/control/terms/e_p_x" color="#2ca02c"/>
+       <curve name="/vehicle2/control/terms/e_p_y" color="#8c564b"/>
+       <curve name="/vehicle2/control/terms/e_p_z" color="#bcbd22"/>
+       <curve name="/vehicle3/control/terms/e_p_x" color="#d62728"/>
+       <curve name="/vehicle3/control/terms/e_p_y" color="#e377c2"/>
+       <curve name="/vehicle3/control/terms/e_p_z" color="#17becf"/>
       </plot>
      </DockArea>
      <DockArea name="velocity error e_v = v - v* [m/s, NED]">
       <plot style="Lines" mode="TimeSeries" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/vehicle1/control/terms/data[25]" color="#ff7f0e"/>
-       <curve name="/vehicle1/control/terms/data[26]" color="#9467bd"/>
-       <curve name="/vehicle1/control/terms/data[27]" color="#7f7f7f"/>
-       <curve name="/vehicle2/control/terms/data[25]" color="#2ca02c"/>
-       <curve name="/vehicle2/control/terms/data[26]" color="#8c564b"/>
-       <curve name="/vehicle2/control/terms/data[27]" color="#bcbd22"/>
-       <curve name="/vehicle3/control/terms/data[25]" color="#d62728"/>
-       <curve name="/vehicle3/control/terms/data[26]" color="#e377c2"/>
-       <curve name="/vehicle3/control/terms/data[27]" color="#17becf"/>
+       <curve name="/vehicle1/control/terms/e_v_x" color="#ff7f0e"/>
+       <curve name="/vehicle1/control/terms/e_v_y" color="#9467bd"/>
+       <curve name="/vehicle1/control/terms/e_v_z" color="#7f7f7f"/>
+       <curve name="/vehicle2/control/terms/e_v_x" color="#2ca02c"/>
+       <curve name="/vehicle2/control/terms/e_v_y" color="#8c564b"/>
+       <curve name="/vehicle2/control/terms/e_v_z" color="#bcbd22"/>
+       <curve name="/vehicle3/control/terms/e_v_x" color="#d62728"/>
+       <curve name="/vehicle3/control/terms/e_v_y" color="#e377c2"/>
+       <curve name="/vehicle3/control/terms/e_v_z" color="#17becf"/>
       </plot>
      </DockArea>
     </DockSplitter>
@@ -44,20 +44,20 @@
       <plot style="Lines" mode="TimeSeries" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/vehicle2/control/terms/data[7]" color="#2ca02c"/>
-       <curve name="/vehicle2/control/terms/data[8]" color="#8c564b"/>
-       <curve name="/vehicle2/control/terms/data[9]" color="#bcbd22"/>
-       <curve name="/vehicle3/control/terms/data[7]" color="#d62728"/>
-       <curve name="/vehicle3/control/terms/data[8]" color="#e377c2"/>
-       <curve name="/vehicle3/control/terms/data[9]" color="#17becf"/>
+       <curve name="/vehicle2/control/terms/u_c_x" color="#2ca02c"/>
+       <curve name="/vehicle2/control/terms/u_c_y" color="#8c564b"/>
+       <curve name="/vehicle2/control/terms/u_c_z" color="#bcbd22"/>
+       <curve name="/vehicle3/control/terms/u_c_x" color="#d62728"/>
+       <curve name="/vehicle3/control/terms/u_c_y" color="#e377c2"/>
+       <curve name="/vehicle3/control/terms/u_c_z" color="#17becf"/>
       </plot>
      </DockArea>
      <DockArea name="smallest neighbour distance [m] (the term acts below r + eps1)">
       <plot style="Lines" mode="TimeSeries" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/vehicle2/control/terms/data[21]" color="#2ca02c"/>
-       <curve name="/vehicle3/control/terms/data[21]" color="#d62728"/>
+       <curve name="/vehicle2/control/terms/min_distance" color="#2ca02c"/>
+       <curve name="/vehicle3/control/terms/min_distance" color="#d62728"/>
       </plot>
      </DockArea>
     </DockSplitter>
@@ -70,9 +70,9 @@
       <plot style="Lines" mode="TimeSeries" flip_x="false" flip_y="false">
        <range left="0" right="1" top="1" bottom="-1"/>
        <limitY/>
-       <curve name="/vehicle1/control/terms/data[2]" color="#ff7f0e"/>
-       <curve name="/vehicle2/control/terms/data[2]" color="#2ca02c"/>
-       <curve name="/vehicle3/control/terms/data[2]" color="#d62728"/>
+       <curve name="/vehicle1/control/terms/phase" color="#ff7f0e"/>
+       <curve name="/vehicle2/control/terms/phase" color="#2ca02c"/>
+       <curve name="/vehicle3/control/terms/phase" color="#d62728"/>
       </plot>
      </DockArea>
     </DockSplitter>

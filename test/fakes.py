@@ -185,3 +185,22 @@ def load_script(path: Path, name: str | None = None) -> ModuleType:
     sys.modules[name] = mod  # dataclasses look their module up while the script executes
     spec.loader.exec_module(mod)
     return mod
+
+
+def state_msg(fields: dict[str, Any]) -> Any:
+    """A VehicleState from a dict of its fields (``id``, ``phase``, ... as ``ros.formation_msgs.state_dict`` gives
+    them; missing ones take a healthy default)."""
+    from bpe_quadrotor_ros.ros.formation_msgs import state_message
+
+    msg = state_message(
+        vid=int(fields["id"]), role=str(fields.get("role", "follower")), t=float(fields.get("t", 0.0)),
+        phase=str(fields["phase"]), ready=bool(fields.get("ready", False)), faults=list(fields.get("faults", [])),
+        failures=list(fields.get("failures", [])), link_alive=bool(fields.get("link_alive", True)),
+        armed=bool(fields.get("armed", True)), mode=str(fields.get("mode", "")), t0=fields.get("t0"),
+        finished=bool(fields.get("finished", False)), success=bool(fields.get("success", False)),
+        ticks=int(fields.get("ticks", 0)), late_ticks=int(fields.get("late_ticks", 0)),
+        rejected=dict(fields.get("rejected_samples", {})),
+    )
+    if "healthy" in fields:  # a state may claim health against its faults (a hostile or buggy sender)
+        msg.healthy = bool(fields["healthy"])
+    return msg

@@ -4,7 +4,6 @@ offset, conftest)."""
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import subprocess
@@ -17,32 +16,32 @@ from typing import Any
 import numpy as np
 import pytest
 import rclpy
-from builtin_interfaces.msg import Time as TimeMsg
-from fakes import FakeLink, sigterm_once_up
+from bpe_quadrotor_interfaces.msg import ControlTerms, FormationLand, FormationStart, VehicleState
+from fakes import FakeLink, sigterm_once_up, state_msg
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from harness import Reaper
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray, String
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired
 from bpe_quadrotor_ros.nodes.agent_node import TERMS_FIELDS, AgentNode, make_agent
-from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist, sec_to_stamp
+from bpe_quadrotor_ros.ros.formation_msgs import land_message, start_message, start_time, state_dict, terms_dict
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS, fill_pose, fill_twist
 from bpe_quadrotor_ros.supervision.mission import PHASE_CODES, Phase
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = resolve_config("paper_flight")
 CFG = load_config(CONFIG)
-FIELD = {name: k for k, name in enumerate(TERMS_FIELDS)}
+HOSTILE_PHASE = "X" * 100  # a typed state cannot be malformed, but its strings can be of any length
 
 
 class World:
     """Fake motion capture: static vehicles at given NED positions, level and facing north, at 100 Hz; and the
-    other vehicles' state topics at 10 Hz (``states[k]``: the JSON object, healthy in FORMATION by default;
+    other vehicles' state topics at 10 Hz (``states[k]``: the state's fields, healthy in FORMATION by default;
     ``silent_states``: not published)."""
 
     def __init__(self, node: Node, positions: dict[int, np.ndarray], own: int) -> None:
@@ -59,15 +58,15 @@ class World:
             k: {"id": k, "phase": "FORMATION", "ready": True, "healthy": True, "faults": [], "failures": []}
             for k in positions if k != own
         }
-        self.state_pubs = {k: node.create_publisher(String, f"/vehicle{k}/state", STATUS_QOS) for k in self.states}
+        self.state_pubs = {k: node.create_publisher(VehicleState, f"/vehicle{k}/state", STATUS_QOS)
+                           for k in self.states}
         node.create_timer(0.01, self.publish)
         node.create_timer(0.1, self.publish_states)
 
     def publish_states(self) -> None:
         for k, pub in self.state_pubs.items():
             if k not in self.silent_states:
-                state = self.states[k]
-                pub.publish(String(data=state if isinstance(state, str) else json.dumps(state)))
+                pub.publish(state_msg(self.states[k]))
 
     def publish(self) -> None:
         for k, (pose_pub, twist_pub) in self.pubs.items():
@@ -119,14 +118,14 @@ class Harness:
         self.positions = {k: p0[k - 1].copy() for k in (1, 2, 3)}
         self.positions[2] = self.positions[2] + np.array([0.2, -0.1, 0.05])  # off the formation: a non-trivial law
         self.world = World(self.aux, self.positions, vid)
-        self.terms: list[Float64MultiArray] = []
+        self.terms: list[ControlTerms] = []
         self.states: list[dict[str, Any]] = []
-        self.aux.create_subscription(Float64MultiArray, f"/vehicle{vid}/control/terms", self.terms.append, STATUS_QOS)
+        self.aux.create_subscription(ControlTerms, f"/vehicle{vid}/control/terms", self.terms.append, STATUS_QOS)
         self.aux.create_subscription(
-            String, f"/vehicle{vid}/state", lambda m: self.states.append(json.loads(m.data)), STATUS_QOS
+            VehicleState, f"/vehicle{vid}/state", lambda m: self.states.append(state_dict(m)), STATUS_QOS
         )
-        self.start_pub = self.aux.create_publisher(TimeMsg, "/formation/start", LATCHED_QOS)
-        self.land_pub = self.aux.create_publisher(String, "/formation/land", LATCHED_QOS)
+        self.start_pub = self.aux.create_publisher(FormationStart, "/formation/start", LATCHED_QOS)
+        self.land_pub = self.aux.create_publisher(FormationLand, "/formation/land", LATCHED_QOS)
         self.ex = SingleThreadedExecutor(context=ctx)
         self.ex.add_node(self.node)
         self.ex.add_node(self.aux)
@@ -143,7 +142,7 @@ class Harness:
     def fly_to_formation(self) -> float:
         assert self.until(lambda: self.phase() == "READY", 5.0), self.phase()
         t0 = self.now() + 0.2
-        self.start_pub.publish(sec_to_stamp(t0))
+        self.start_pub.publish(start_message(t0))
         assert self.until(lambda: self.phase() == "FORMATION", 3.0), self.phase()
         return t0
 
@@ -179,11 +178,11 @@ def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harne
     # every setpoint sent in formation is the law's output for the data the node had (static mocap here)
     checked = 0
     for msg in h.terms[-20:]:
-        d = msg.data
-        if d[FIELD["phase"]] != PHASE_CODES[Phase.FORMATION]:
+        d = terms_dict(msg)
+        if d["phase"] != PHASE_CODES[Phase.FORMATION]:
             continue
-        tau = d[FIELD["t_formation"]]
-        assert tau == pytest.approx(d[FIELD["t"]] - t0, abs=1e-6)
+        tau = d["t_formation"]
+        assert tau == pytest.approx(d["t"] - t0, abs=1e-6)
         p, v, a, j = CFG.trajectory.sample(tau)
         pij_s, vij_s = relative_desired(2, (1,), (1, 2, 3), p, v)
         p_ij = h.positions[1] - h.positions[2]
@@ -191,17 +190,18 @@ def test_follower_flies_the_mission_and_streams_the_law_at_33_hz(follower: Harne
             (p_ij / np.linalg.norm(p_ij))[None], np.zeros((1, 3)), np.array([np.linalg.norm(p_ij)]), np.eye(3),
             pij_s, vij_s, a[1], j[1], CFG.agent(2).gains, CFG.agent(2).vehicle.mass, CFG.collision, CFG.limits,
         )
-        omega = np.array([d[FIELD["omega_x"]], d[FIELD["omega_y"]], d[FIELD["omega_z"]]])
+        omega = np.array([d["omega_x"], d["omega_y"], d["omega_z"]])
         np.testing.assert_allclose(omega, out.omega, atol=1e-9)
-        assert d[FIELD["thrust"]] == pytest.approx(out.thrust, rel=1e-9)
-        np.testing.assert_allclose([d[FIELD["u_b_x"]], d[FIELD["u_b_y"]], d[FIELD["u_b_z"]]], out.u_b, atol=1e-9)
+        assert d["thrust"] == pytest.approx(out.thrust, rel=1e-9)
+        np.testing.assert_allclose([d["u_b_x"], d["u_b_y"], d["u_b_z"]], out.u_b, atol=1e-9)
         assert any(np.allclose(o, omega, atol=1e-12) and th == pytest.approx(out.thrust) for _, o, th in sent)
-        np.testing.assert_allclose(d[-3:], p_ij / np.linalg.norm(p_ij), atol=1e-9)  # bearing g_21, NED
-        assert d[FIELD["newest_pose_age_s"]] < 0.1
+        np.testing.assert_allclose([d["g_1_x"], d["g_1_y"], d["g_1_z"]], p_ij / np.linalg.norm(p_ij), atol=1e-9)  # g_21
+        assert d["newest_pose_age_s"] < 0.1
         checked += 1
     assert checked >= 10
-    labels = h.terms[-1].layout.dim[0].label.split(",")
+    labels = list(terms_dict(h.terms[-1]))
     assert labels[: len(TERMS_FIELDS)] == list(TERMS_FIELDS) and labels[-3:] == ["g_1_x", "g_1_y", "g_1_z"]
+    assert list(h.terms[-1].neighbours) == [1]
     assert h.states[-1]["phase"] == "FORMATION" and h.states[-1]["healthy"] is True
 
 
@@ -256,7 +256,7 @@ def test_one_motion_capture_glitch_is_no_fault(follower: Harness) -> None:
 def test_land_all_topic_lands(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
-    h.land_pub.publish(String(data="test: land-all"))
+    h.land_pub.publish(land_message("test: land-all"))
     assert h.until(lambda: h.node.finished, 2.0)
     assert h.fake.names()[-1] == "land" and h.node.exit_code == 0
 
@@ -292,14 +292,14 @@ def test_leader_announces_start_once_every_vehicle_is_ready(ctx: Context) -> Non
     h = Harness(ctx, role="leader", vid=1)
     try:
         starts: list[float] = []
-        h.aux.create_subscription(TimeMsg, "/formation/start", lambda m: starts.append(m.sec + 1e-9 * m.nanosec),
+        h.aux.create_subscription(FormationStart, "/formation/start", lambda m: starts.append(start_time(m)),
                                   LATCHED_QOS)
-        pubs = {k: h.aux.create_publisher(String, f"/vehicle{k}/state", STATUS_QOS) for k in (2, 3)}
+        pubs = {k: h.aux.create_publisher(VehicleState, f"/vehicle{k}/state", STATUS_QOS) for k in (2, 3)}
         ready = {2: True, 3: False}
 
         def publish_states() -> None:
             for k, pub in pubs.items():
-                pub.publish(String(data=json.dumps({"id": k, "phase": "READY", "ready": ready[k]})))
+                pub.publish(state_msg({"id": k, "phase": "READY", "ready": ready[k]}))
 
         h.world.silent_states = {2, 3}  # this test publishes them itself
         h.aux.create_timer(0.05, publish_states)
@@ -365,7 +365,7 @@ def test_follower_lands_with_a_leader_that_lands_as_planned(follower: Harness) -
 def test_a_malformed_neighbour_state_is_ignored_then_goes_stale(follower: Harness) -> None:
     h = follower
     h.fly_to_formation()
-    h.world.states[1] = "{not json"
+    h.world.states[1] = {**h.world.states[1], "phase": HOSTILE_PHASE}
     h.until(lambda: False, 0.2)
     assert h.phase() == "FORMATION"  # one bad message is no fault (the previous good state is still fresh) ...
     assert h.until(lambda: h.phase() == "SAFE_HOLD", 1.0)  # ... but only junk means the state is stale
@@ -379,8 +379,8 @@ def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
     the newest valid state, so the follower flies on."""
     h = follower
     h.fly_to_formation()
-    junk = h.aux.create_publisher(String, "/vehicle1/state", STATUS_QOS)
-    h.aux.create_timer(0.005, lambda: junk.publish(String(data='{"id": 1, "phase": 7}')))
+    junk = h.aux.create_publisher(VehicleState, "/vehicle1/state", STATUS_QOS)
+    h.aux.create_timer(0.005, lambda: junk.publish(state_msg({"id": 1, "phase": HOSTILE_PHASE})))
     h.until(lambda: False, 1.5)
     assert h.phase() == "FORMATION", h.states[-1]
 
@@ -390,13 +390,13 @@ def test_junk_between_good_states_hides_nothing(follower: Harness) -> None:
 def test_a_follower_takes_only_the_first_plausible_start(follower: Harness) -> None:
     h = follower
     assert h.until(lambda: h.phase() == "READY", 5.0), h.phase()
-    h.start_pub.publish(sec_to_stamp(h.now() + 3600.0))  # an hour ahead: ignored (would hover without a timeout)
+    h.start_pub.publish(start_message(h.now() + 3600.0))  # an hour ahead: ignored (would hover without a timeout)
     h.until(lambda: False, 0.3)
     assert h.node._t0 is None
     t0 = h.now() + 0.2
-    h.start_pub.publish(sec_to_stamp(t0))
+    h.start_pub.publish(start_message(t0))
     assert h.until(lambda: h.phase() == "FORMATION", 3.0), h.phase()
-    h.start_pub.publish(sec_to_stamp(h.now() - 100.0))  # a second start cannot end the formation
+    h.start_pub.publish(start_message(h.now() - 100.0))  # a second start cannot end the formation
     h.until(lambda: False, 0.5)
     assert h.phase() == "FORMATION" and h.node._t0 == pytest.approx(t0, abs=1e-6)
 
@@ -415,7 +415,7 @@ def test_leader_lands_everyone_when_a_follower_fails_before_the_start(ctx: Conte
 
 def _land_listener(h: Harness) -> list[str]:
     got: list[str] = []
-    h.aux.create_subscription(String, "/formation/land", lambda m: got.append(m.data), LATCHED_QOS)
+    h.aux.create_subscription(FormationLand, "/formation/land", lambda m: got.append(m.reason), LATCHED_QOS)
     return got
 
 

@@ -21,7 +21,8 @@ pytestmark = pytest.mark.unit
 
 PACKAGE = Path(__file__).resolve().parents[1] / "bpe_quadrotor_ros"
 ROS = frozenset({"rclpy", "rcl_interfaces", "builtin_interfaces", "geometry_msgs", "std_msgs", "std_srvs",
-                 "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "visualization_msgs", "sensor_msgs"})
+                 "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "visualization_msgs", "sensor_msgs",
+                 "bpe_quadrotor_interfaces"})
 ALL = frozenset({"*"})
 
 
@@ -59,7 +60,8 @@ RULES: dict[str, Rule] = {
                    _f("numpy", "yaml", "ament_index_python")),
     "mavlink": Rule("the real MAVLink edge; never the mock", _f("errors", "control", "supervision"),
                     _f("numpy", "pymavlink", "serial"), pure=_f("px4.py", "codec.py")),
-    "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink"),
+    # supervision.auth: the formation tags' pure rules, which ros/auth.py applies to messages.
+    "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink", "supervision.auth"),
                 ROS | _f("numpy"), pure=_f("lockstep.py", "marker_scene.py")),
     "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
                   ROS | _f("numpy")),

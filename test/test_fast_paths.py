@@ -12,9 +12,9 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from bpe_quadrotor_interfaces.msg import ControlTerms
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.serialization import deserialize_message, serialize_message
-from std_msgs.msg import Float64MultiArray
 
 from bpe_quadrotor_ros.control import geometry as geo
 from bpe_quadrotor_ros.mock.fleet_physics import FleetPhysics
@@ -29,6 +29,7 @@ from bpe_quadrotor_ros.mock.model import (
 )
 from bpe_quadrotor_ros.nodes.terms import TermsBuilder, terms_labels
 from bpe_quadrotor_ros.ros import io as ros_io
+from bpe_quadrotor_ros.ros.formation_msgs import terms_dict
 from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedSubscriptions
 
 FRAME_IDS = ("", "w", "world", "abcdefg", "abcdefgh", "a frame id of 22 chars")  # every padding length
@@ -81,14 +82,20 @@ def test_terms_serialized_deserialises_to_the_message(neighbours: tuple[int, ...
     rng = np.random.default_rng(len(neighbours))
     for name in terms_labels(neighbours)[::3]:
         b.set(name, float(rng.normal()))
+    b.set("phase", 6.0)
+    b.set("late", 1.0)
+    b.set("late_ticks", 12.0)
     ref = b.message()
-    got = deserialize_message(b.serialized(), Float64MultiArray)
-    assert got.layout.dim[0].label == ref.layout.dim[0].label
-    assert (got.layout.dim[0].size, got.layout.dim[0].stride, got.layout.data_offset) == (
-        ref.layout.dim[0].size, ref.layout.dim[0].stride, 0)
-    assert len(got.data) == len(ref.data)
-    for x, y in zip(got.data, ref.data, strict=True):
-        assert x == y or (math.isnan(x) and math.isnan(y))
+    got = deserialize_message(b.serialized(), ControlTerms)
+    for name, kind in ControlTerms.get_fields_and_field_types().items():
+        x, y = getattr(got, name), getattr(ref, name)
+        if kind.startswith("sequence"):
+            assert list(x) == list(y) or all(a == c or (math.isnan(a) and math.isnan(c)) for a, c in zip(x, y,
+                                                                                                        strict=True))
+        else:
+            assert x == y or (math.isnan(x) and math.isnan(y)), name
+    assert list(got.neighbours) == list(neighbours) and got.phase == 6 and got.late and got.late_ticks == 12
+    assert terms_dict(got).keys() == set(terms_labels(neighbours))
     assert len(b.serialized()) == len(serialize_message(ref))  # same layout (rclpy leaves padding uninitialised)
 
 

@@ -10,7 +10,8 @@ from typing import Any
 
 import pytest
 import rclpy
-from builtin_interfaces.msg import Time
+from bpe_quadrotor_interfaces.msg import FormationLand, FormationStart, VehicleState
+from fakes import state_msg
 from geometry_msgs.msg import PoseStamped
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -30,6 +31,7 @@ from bpe_quadrotor_ros.flight.recorder import (
     McapSink,
     message_definition,
 )
+from bpe_quadrotor_ros.ros.formation_msgs import land_message, start_message
 from bpe_quadrotor_ros.ros.io import LATCHED_QOS, SENSOR_QOS, STATUS_QOS
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
@@ -143,15 +145,15 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
     node, ex = fake_vehicle
     out = tmp_path / "flight.mcap"
     # Published before the monitor exists: recorded only if the discovered subscription mirrors the latching.
-    start_pub = node.create_publisher(Time, "/formation/start", LATCHED_QOS)
-    start_pub.publish(Time(sec=1234, nanosec=5))
+    start_pub = node.create_publisher(FormationStart, "/formation/start", LATCHED_QOS)
+    start_pub.publish(start_message(1234.000000005))
     monitor = FlightMonitor(out, [1], ros_domain, metadata={"config": "x.yaml"})
     try:
         assert monitor.node.executor is None  # polled by its own thread: no executor wakes per message
         got_land: list[object] = []
-        node.create_subscription(String, LAND_ALL_TOPIC, got_land.append, LATCHED_QOS)
+        node.create_subscription(FormationLand, LAND_ALL_TOPIC, got_land.append, LATCHED_QOS)
         pose_pub = node.create_publisher(PoseStamped, "/vehicle1/mocap/pose", SENSOR_QOS)
-        state_pub = node.create_publisher(String, "/vehicle1/state", STATUS_QOS)
+        state_pub = node.create_publisher(VehicleState, "/vehicle1/state", STATUS_QOS)
         extra_pub = node.create_publisher(String, "/vehicle1/extra", STATUS_QOS)
         deadline = time.monotonic() + 10.0
         sent = 0
@@ -160,7 +162,7 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
             msg.header.frame_id = "world"
             msg.pose.position.x = float(sent)
             pose_pub.publish(msg)
-            state_pub.publish(String(data='{"phase": "FORMATION", "id": 1}'))
+            state_pub.publish(state_msg({"phase": "FORMATION", "id": 1}))
             extra_pub.publish(String(data=f"n{sent}"))
             sent += 1
             ex.spin_once(timeout_sec=0.01)
@@ -175,8 +177,8 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
             ex.spin_once(timeout_sec=0.05)
         assert got_land, "land-all did not arrive"
         # A land-all from another node (the leader on a failure) is recorded too.
-        leader_land = node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
-        leader_land.publish(String(data="leader failed: x"))
+        leader_land = node.create_publisher(FormationLand, LAND_ALL_TOPIC, LATCHED_QOS)
+        leader_land.publish(land_message("leader failed: x"))
         deadline = time.monotonic() + 5.0
         while len(got_land) < 2 and time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
@@ -192,10 +194,11 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
     xs = [p.pose.position.x for p, _, _ in poses]  # type: ignore[attr-defined]
     assert xs == sorted(xs) and poses[0][0].header.frame_id == "world"  # type: ignore[attr-defined]
     assert all(pub_ns <= log_ns for _m, log_ns, pub_ns in poses)
-    assert "FORMATION" in data["/vehicle1/state"][-1][0].data  # type: ignore[attr-defined]
+    assert data["/vehicle1/state"][-1][0].phase == "FORMATION"  # type: ignore[attr-defined]
     assert len(data["/vehicle1/extra"]) >= 1  # discovered after the start
-    assert [(m.sec, m.nanosec) for m, _, _ in data["/formation/start"]] == [(1234, 5)]  # type: ignore[attr-defined]
-    assert [m.data for m, _, _ in data[LAND_ALL_TOPIC]] == ["fly: land-all", "leader failed: x"]  # type: ignore[attr-defined]
+    assert [m.t0_ns for m, _, _ in data["/formation/start"]] == [1234_000_000_005]  # type: ignore[attr-defined]
+    assert [m.reason for m, _, _ in data[LAND_ALL_TOPIC]] == ["fly: land-all", "leader failed: x"]  # type: ignore[attr-defined]
+    assert [m.auth.sender_id for m, _, _ in data[LAND_ALL_TOPIC]] == [0, 0]  # type: ignore[attr-defined]
     with open(out, "rb") as f:
         meta = list(make_reader(f).iter_metadata())
     assert meta[0].metadata == {"config": "x.yaml"}

@@ -9,15 +9,16 @@ from typing import Any
 
 import numpy as np
 import pytest
+from fakes import state_msg
 from geometry_msgs.msg import PoseStamped
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.config.yaml_loader import load_config
 from bpe_quadrotor_ros.flight.recorder import McapSink
 from bpe_quadrotor_ros.flight.report import compute_summary, format_summary, read_recording, write_report
+from bpe_quadrotor_ros.ros.formation_msgs import start_message, terms_message
 from bpe_quadrotor_ros.ros.io import fill_pose, sec_to_stamp
 
 pytestmark = pytest.mark.ros
@@ -69,10 +70,10 @@ def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
     sink = McapSink(out / "flight.mcap")
     for k in (1, 2, 3):
         sink.add_channel(f"/vehicle{k}/mocap/pose", "geometry_msgs/msg/PoseStamped")
-        sink.add_channel(f"/vehicle{k}/state", "std_msgs/msg/String")
-        sink.add_channel(f"/vehicle{k}/control/terms", "std_msgs/msg/Float64MultiArray")
-    sink.add_channel("/formation/start", "builtin_interfaces/msg/Time")
-    sink.write("/formation/start", serialize_message(sec_to_stamp(T0)), int((T0 - 1.0) * 1e9))
+        sink.add_channel(f"/vehicle{k}/state", "bpe_quadrotor_interfaces/msg/VehicleState")
+        sink.add_channel(f"/vehicle{k}/control/terms", "bpe_quadrotor_interfaces/msg/ControlTerms")
+    sink.add_channel("/formation/start", "bpe_quadrotor_interfaces/msg/FormationStart")
+    sink.write("/formation/start", serialize_message(start_message(T0)), int((T0 - 1.0) * 1e9))
     polled = _PolledWriter(sink, batch=10) if request.param == "polled" else None
     write = polled.write if polled is not None else sink.write
     for step in range(-100, int((DURATION + 1.0) * 100)):  # 100 Hz from 1 s before t0 to 1 s after the end
@@ -88,13 +89,12 @@ def flight(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
                 uc = 0.5 if (k == 3 and step == 201) else 0.1 * k
                 values = [T0 + tf, tf if tf >= 0 else math.nan, uc, 0.0, 0.0, 1.0, late, 0.0303 + 0.001 * (step % 2),
                           0.004]
-                terms = Float64MultiArray(data=values)
-                terms.layout.dim = [MultiArrayDimension(label=",".join(FIELDS), size=len(values), stride=len(values))]
+                terms = terms_message({**dict(zip(FIELDS, values, strict=True)), "stream": 2.0}, (), ())
                 write(f"/vehicle{k}/control/terms", serialize_message(terms), t_ns)
                 phase = "READY" if tf < 0 else ("FORMATION" if tf < 5.0 or k != 2 else "SAFE_HOLD")
                 state = {"id": k, "phase": phase, "healthy": phase != "SAFE_HOLD", "faults": [], "mode": "OFFBOARD",
                          "ticks": step // 3 + 34, "late_ticks": 2 if k == 2 and step > 303 else 0}
-                write(f"/vehicle{k}/state", serialize_message(String(data=json.dumps(state))), t_ns)
+                write(f"/vehicle{k}/state", serialize_message(state_msg(state)), t_ns)
         if polled is not None:
             polled.step()
     if polled is not None:

@@ -182,9 +182,10 @@ def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path, alloc: Allocat
 @pytest.mark.flight
 def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path, alloc: Allocator) -> None:
     import rclpy
+    from bpe_quadrotor_interfaces.msg import FormationLand
     from rclpy.context import Context
-    from std_msgs.msg import String
 
+    from bpe_quadrotor_ros.ros.formation_msgs import land_message
     from bpe_quadrotor_ros.ros.io import LATCHED_QOS
 
     domain = alloc.domain()
@@ -198,7 +199,8 @@ def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path, alloc: Allocator) ->
         for line in fly.stdout:  # the console's status lines: publish once the formation flies
             seen.append(line)
             if "v1 FORMATION" in line:
-                node.create_publisher(String, "/formation/land", LATCHED_QOS).publish(String(data="stranger"))
+                node.create_publisher(FormationLand, "/formation/land", LATCHED_QOS).publish(
+                    land_message("stranger"))
                 break
         code, text = _finish(fly, "".join(seen))
     finally:

@@ -17,11 +17,11 @@ from typing import Any
 
 import pytest
 import rclpy
+from bpe_quadrotor_interfaces.msg import FormationLand
 from fakes import FakeLink, sigterm_once_up
 from harness import Reaper
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import String
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink.link import CommandOutcome, CommandResult, PendingCommand
@@ -142,7 +142,7 @@ def _host_with_a_dead_link(
 
     h = FormationHost(ctx, with_dead)
     listener = rclpy.create_node("listener", context=ctx)
-    land = PolledSubscription(listener, String, "/formation/land", LATCHED_QOS, PolledGroup())
+    land = PolledSubscription(listener, FormationLand, "/formation/land", LATCHED_QOS, PolledGroup())
     executor = SingleThreadedExecutor(context=ctx)
     for node in (h, *h.agents, listener):
         executor.add_node(node)
@@ -166,7 +166,7 @@ def test_a_follower_that_fails_before_the_start_lands_the_formation(
     try:
         _spin(executor, 10.0, lambda: land.poll(time.time()))
         assert h.agents[2].mission.phase == Phase.FAILED
-        assert land.message is not None and land.message.data == "the formation cannot start: vehicle 3 FAILED"
+        assert land.message is not None and land.message.reason == "the formation cannot start: vehicle 3 FAILED"
     finally:
         executor.shutdown()
         h.close_agents()
@@ -180,7 +180,7 @@ def test_a_failed_leader_lands_everyone(monkeypatch: pytest.MonkeyPatch, tmp_pat
     h, ctx, land, executor = _host_with_a_dead_link(monkeypatch, tmp_path, fakes, dead=1, domain=ros_domain)
     try:
         _spin(executor, 10.0, lambda: land.poll(time.time()))
-        assert land.message is not None and land.message.data.startswith("leader failed"), land.message
+        assert land.message is not None and land.message.reason.startswith("leader failed"), land.message
         _spin(executor, 3.0, lambda: all(a.finished for a in h.agents))
         assert all(a.finished for a in h.agents), [a.mission.phase for a in h.agents]
         assert Command.OFFBOARD.value not in " ".join(fakes[2].names() + fakes[3].names())

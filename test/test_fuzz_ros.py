@@ -5,17 +5,18 @@ publishes hostile messages on the topics the nodes read.
 On the ground: hostile datagrams at every vehicle link's UDP port from another port (junk, corrupted frames, frames
 of other systems) and junk on the state topics; every vehicle must still arm, take off and fly the formation. In
 the formation, every ROS input: ``/vehicle{j}/mocap/pose`` (NaN, inf, huge, zero and unnormalised quaternions,
-extreme stamps), ``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (non-JSON, JSON of the
-wrong shape, deeply nested, huge strings, unknown phases), motion capture of vehicles nobody flies,
-``/formation/start`` times from 1901 to 2038 (only once the leader's own start is out: a t0 far ahead announced
-before it would keep READY vehicles holding with no timeout, as mission.py applies start_timeout_s only while no
-t0 is known), and at the end a junk ``/formation/land`` text (any text lands the formation, by design). Seeded
+extreme stamps), ``/vehicle{j}/mocap/twist`` (NaN, inf, huge), ``/vehicle{j}/state`` (typed VehicleState messages
+with hostile fields: another vehicle's id, huge strings, thousands of faults, unknown phases, NaN times, extreme
+counters and junk tags), motion capture of vehicles nobody flies, ``/formation/start`` times over the whole int64
+range (only once the leader's own start is out: a t0 far ahead announced before it would keep READY vehicles
+holding with no timeout, as mission.py applies start_timeout_s only while no t0 is known), and at the end a junk
+``/formation/land`` reason (an unsigned flight obeys any land-all, by design). Seeded
 (``BPE_FUZZ_SEED``), bounded (about 4 s of fuzz at ~400 messages/s). Pure tests of the state parser, the
-motion-capture conversions and the report's reading of junk states come first.
+motion-capture conversions and the report's reading of malformed samples come first.
 
 Passes only if: every process stays alive through the fuzz; no exception, raised or caught by a node's edge guard
 (``tick: ...Error``, ``input: ...Error`` lines); every vehicle's node keeps answering (its state
-message, valid JSON, keeps coming during and after the fuzz); no log holds a traceback or an "unexpected error";
+message keeps coming during and after the fuzz); no log holds a traceback or an "unexpected error";
 the mock never received a non-finite setpoint; and every vehicle ends safe: landed and disarmed after the land
 request, every controller exiting 0 or 1 (1: the safe path, which hostile motion capture may rightly cause).
 
@@ -24,7 +25,6 @@ The flight on a leased ROS domain and MAVLink port offset (conftest).
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import socket
@@ -61,11 +61,11 @@ class Hostile:
 
     def __init__(self, domain: int, offset: int) -> None:
         import rclpy
+        from bpe_quadrotor_interfaces.msg import FormationLand, FormationStart, VehicleState
         from geometry_msgs.msg import PoseStamped, TwistStamped
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
-        from std_msgs.msg import String
 
         from bpe_quadrotor_ros.ros import io as ros_io
 
@@ -73,33 +73,32 @@ class Hostile:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("fuzz_hostile", context=self.ctx, start_parameter_services=False)
-        self.PoseStamped, self.TwistStamped, self.String = PoseStamped, TwistStamped, String
+        self.PoseStamped, self.TwistStamped = PoseStamped, TwistStamped
         ids = (*IDS, 9)  # 9: a vehicle nobody flies
         self.pose = {k: self.node.create_publisher(PoseStamped, f"/vehicle{k}/mocap/pose", ros_io.SENSOR_QOS)
                      for k in ids}
         self.twist = {k: self.node.create_publisher(TwistStamped, f"/vehicle{k}/mocap/twist", ros_io.SENSOR_QOS)
                       for k in ids}
-        self.state = {k: self.node.create_publisher(String, f"/vehicle{k}/state", ros_io.STATUS_QOS) for k in IDS}
-        self.land = self.node.create_publisher(String, "/formation/land", ros_io.LATCHED_QOS)
-        from builtin_interfaces.msg import Time
-
-        self.Time = Time
-        self.start = self.node.create_publisher(Time, "/formation/start", ros_io.LATCHED_QOS)
+        self.state = {k: self.node.create_publisher(VehicleState, f"/vehicle{k}/state", ros_io.STATUS_QOS)
+                      for k in IDS}
+        self.land = self.node.create_publisher(FormationLand, "/formation/land", ros_io.LATCHED_QOS)
+        self.start = self.node.create_publisher(FormationStart, "/formation/start", ros_io.LATCHED_QOS)
+        self.FormationStart, self.FormationLand = FormationStart, FormationLand
         self.states: dict[int, list[tuple[float, dict[str, Any]]]] = {k: [] for k in IDS}
         self.bad_states: list[str] = []
         for k in IDS:
-            self.node.create_subscription(String, f"/vehicle{k}/state", self._on_state(k), ros_io.STATUS_QOS)
+            self.node.create_subscription(VehicleState, f"/vehicle{k}/state", self._on_state(k), ros_io.STATUS_QOS)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
     def _on_state(self, k: int) -> Callable[[Any], None]:
+        from bpe_quadrotor_ros.ros.formation_msgs import state_dict
+
         def cb(msg: Any) -> None:
-            try:
-                s = json.loads(msg.data)
-            except (ValueError, RecursionError):
-                return  # our own junk (the state topic is shared)
-            if isinstance(s, dict) and s.get("id") == k and "role" in s:  # the node's, not our junk
+            s = state_dict(msg)
+            # The node's own (its counter is a wall clock in ns), not our junk (the state topic is shared).
+            if s["id"] == k and s["sender"] == k and s["counter"] > JUNK_COUNTER_MAX:
                 self.states[k].append((time.monotonic(), s))
         return cb
 
@@ -116,8 +115,11 @@ class Hostile:
         ``mocap`` False: the state topics only)."""
         for _ in range(n):
             if start and rng.random() < 0.05:
-                sec = int(pick(rng, (0, -1, -(2**31), 2**31 - 1, int(time.time()) - 10**6, int(time.time()) + 10**6)))
-                self.start.publish(self.Time(sec=sec, nanosec=int(pick(rng, (0, 999_999_999, 2**32 - 1)))))
+                start = self.FormationStart()
+                start.t0_ns = int(pick(rng, (0, -1, -(2**63), 2**63 - 1, -(10**15), 10**18, 10**9)))
+                start.auth.sender_id = int(pick(rng, (0, 1, 2, 65535)))
+                start.auth.tag = bytes(rng.integers(0, 256, int(pick(rng, (0, 32, 33)))).astype(np.uint8))
+                self.start.publish(start)
                 continue
             k = int(pick(rng, (*IDS, 9)))
             kind = int(rng.integers(3)) if mocap else 2
@@ -140,13 +142,7 @@ class Hostile:
                 lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(pick(rng, DOUBLES)) for _ in range(6))
                 self.twist[k].publish(msg)
             elif k in self.state:
-                text = pick(rng, (
-                    "", "null", "[]", "{}", "{\"phase\": 1}", "not json", "{" * 10_000, "\x00\xff",
-                    json.dumps({"fuzz": 1, "phase": "READY", "id": 9999}), json.dumps({"phase": None, "fuzz": 1}),
-                    "x" * 200_000, json.dumps([1, 2, 3]), "1e999", "NaN", json.dumps({"fuzz": 1, "ready": "yes"}),
-                    "[" * 5000, '{"id": 2, "phase": "READY", "faults": ' + "[" * 3000 + "]" * 3000 + "}",
-                ))
-                self.state[k].publish(self.String(data=text))
+                self.state[k].publish(hostile_state(rng, k))
 
     def mavlink_burst(self, rng: np.random.Generator, n: int) -> None:
         """``n`` hostile datagrams at the vehicle links' UDP ports, from another port: junk, corrupted frames, and
@@ -175,73 +171,82 @@ class Hostile:
         rclpy.try_shutdown(context=self.ctx)
 
 
-def _random_json(rng: np.random.Generator, depth: int = 0) -> Any:
-    """A random JSON value: nested lists and objects, extreme numbers, odd strings."""
-    kind = int(rng.integers(7 if depth < 6 else 4))
-    if kind == 0:
-        return pick(rng, (None, True, False))
-    if kind == 1:
-        return pick(rng, (0, -1, 2**63, -(2**64), 10**400, 1e308, -0.0, 2, 3))
-    if kind == 2:
-        return float(pick(rng, DOUBLES)) if rng.random() < 0.5 else float(rng.normal())
-    if kind == 3:
-        return pick(rng, ("", "READY", "FORMATION", "\x00", "\u2603" * 50, "x" * 300))
-    if kind in (4, 5):
-        return [_random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 5)))]
-    keys = ("id", "phase", "healthy", "faults", "failures", "ready", "t0", "x")
-    return {pick(rng, keys): _random_json(rng, depth + 1) for _ in range(int(rng.integers(0, 6)))}
+JUNK_COUNTER_MAX = 10**15  # hostile states carry counters up to this; a node's counter is its wall clock [ns]
+HOSTILE_TEXT = ("", "READY", "FORMATION", "SAFE_HOLD", "\x00", "\u2603" * 50, "x" * 300, "Z" * 100, "x" * 200_000)
+
+
+def hostile_state(rng: np.random.Generator, k: int) -> Any:
+    """A VehicleState with hostile fields for the topic of vehicle ``k``: another id or its own, huge and odd
+    strings, many faults, NaN and extreme numbers, a junk tag and counter; never a well-formed state of vehicle ``k``
+    (that is a spoof, which only a formation key can refuse)."""
+    from bpe_quadrotor_interfaces.msg import VehicleState
+
+    msg = VehicleState()
+    msg.id = int(pick(rng, (k, k, 0, 9, 65535)))
+    msg.role = str(pick(rng, ("follower", "leader", "fuzz", "")))
+    msg.phase = str(pick(rng, HOSTILE_TEXT))
+    msg.t = float(pick(rng, DOUBLES))
+    msg.t0 = float(pick(rng, DOUBLES))
+    msg.ready, msg.healthy, msg.armed = (bool(rng.random() < 0.5) for _ in range(3))
+    msg.faults = [str(pick(rng, HOSTILE_TEXT[:7])) for _ in range(int(pick(rng, (0, 1, 8, 65, 3000))))]
+    msg.failures = [str(pick(rng, HOSTILE_TEXT))] * int(pick(rng, (0, 0, 1, 100)))
+    msg.ticks = int(pick(rng, (0, 2**64 - 1)))
+    msg.rejected_topics = ["/x"] * int(pick(rng, (0, 5)))
+    msg.auth.sender_id = int(pick(rng, (k, 0, 65535)))
+    msg.auth.counter = int(rng.integers(0, JUNK_COUNTER_MAX))
+    msg.auth.tag = bytes(rng.integers(0, 256, int(pick(rng, (0, 32, 1000)))).astype(np.uint8))
+    if msg.id == k and len(msg.phase) <= 32 and len(msg.faults) <= 64 and len(msg.failures) <= 64 and all(
+            len(x) <= 1000 for x in msg.failures):
+        # Well-formed and of the topic's vehicle: a spoof only a formation key refuses (test/test_spoof_flights.py);
+        # here every hostile state must be refusable on its own.
+        msg.phase = "Y" * 33
+    return msg
 
 
 @pytest.mark.unit
 def test_fuzz_state_parser() -> None:
-    """health.parse_state (every node's reading of /vehicle{j}/state): random JSON documents, random text, deep
-    nesting, extreme numbers. Only InputError or a well-typed PeerState may come out."""
+    """health.parse_state (every node's reading of /vehicle{j}/state) on typed messages with hostile fields: only
+    InputError (one line) or a bounded, well-typed PeerState may come out."""
     from bpe_quadrotor_ros.errors import InputError
-    from bpe_quadrotor_ros.supervision.health import MAX_STATE_BYTES, parse_state
+    from bpe_quadrotor_ros.supervision.health import parse_state
 
-    fixed = ["[" * 5000, '{"id": 2, "phase": "X", "faults": ' + "[" * 3000 + "]" * 3000 + "}", "1e999", "NaN",
-             '{"id": 1e400, "phase": "X"}', '{"id": true, "phase": "X"}', '{"id": 2, "phase": "X", "faults": "ab"}',
-             "\ud800", "x" * (MAX_STATE_BYTES + 1), '{"id": 2, "phase": "X", "faults": [' + "1," * 5000 + "1]}"]
+    refused = 0
     for case in range(1500):
         rng = case_rng("state", case)
-        if case < len(fixed):
-            text = fixed[case]
-        elif case % 3 == 0:
-            text = bytes(rng.integers(0, 256, int(rng.integers(0, 200))).astype(np.uint8)).decode("latin-1")
-        else:
-            doc = _random_json(rng)
-            if rng.random() < 0.7:
-                doc = {"id": pick(rng, (1, 2, -5, 2**70)), "phase": pick(rng, ("READY", "", "Z" * 100)),
-                       **(doc if isinstance(doc, dict) else {"faults": doc})}
-            text = json.dumps(doc)
+        msg = hostile_state(rng, 2)
         try:
-            st = parse_state(text, 1.0)
-        except InputError:
+            st = parse_state(msg, 1.0)
+        except InputError as exc:
+            assert "\n" not in str(exc) and len(str(exc)) < 200, exc
+            refused += 1
             continue
         except Exception as exc:  # noqa: BLE001 - the finding itself
-            pytest.fail(f"case state#{case} (BPE_FUZZ_SEED={SEED}): {type(exc).__name__}: {exc} from {text[:80]!r}")
+            pytest.fail(f"case state#{case} (BPE_FUZZ_SEED={SEED}): {type(exc).__name__}: {exc}")
         assert isinstance(st.id, int) and isinstance(st.phase, str) and len(st.phase) <= 32
         assert all(isinstance(f, str) and len(f) <= 200 for f in st.faults) and len(st.faults) <= 8
+    assert 0 < refused < 1500
 
 
 @pytest.mark.ros
-def test_a_recording_with_junk_states_still_reads(tmp_path: Path) -> None:
-    """The flight report reads every state message of a recording: junk and deeply nested JSON (published by anyone
-    on the domain during the flight) are kept as raw text, never an exception that loses the report."""
+def test_a_recording_with_malformed_states_still_reads(tmp_path: Path) -> None:
+    """The flight report reads every state message of a recording: a sample that does not decode (raw bytes on the
+    typed topic) is skipped and counted, never an exception that loses the report."""
+    from fakes import state_msg
     from rclpy.serialization import serialize_message
-    from std_msgs.msg import String
 
     from bpe_quadrotor_ros.flight.recorder import McapSink
     from bpe_quadrotor_ros.flight.report import read_recording
 
     sink = McapSink(tmp_path / "junk.mcap")
-    sink.add_channel("/vehicle2/state", "std_msgs/msg/String")
-    texts = ["[" * 5000, "not json", json.dumps({"id": 2, "phase": "READY"}), "1e999", "[1, 2]"]
-    for i, text in enumerate(texts):
-        sink.write("/vehicle2/state", serialize_message(String(data=text)), log_time_ns=10**9 * (i + 1))
+    sink.add_channel("/vehicle2/state", "bpe_quadrotor_interfaces/msg/VehicleState")
+    good = bytes(serialize_message(state_msg({"id": 2, "phase": "READY"})))
+    samples = [b"", b"\x00\x01\x00\x00" + b"\xff" * 40, good, good[:-7], b"\x00" * 3]
+    for i, data in enumerate(samples):
+        sink.write("/vehicle2/state", data, log_time_ns=10**9 * (i + 1))
     sink.close()
     rec = read_recording(tmp_path / "junk.mcap")
-    assert [s.get("phase") for _, s in rec.states[2]] == [None, None, "READY", None, None]
+    assert [s["phase"] for _, s in rec.states[2]] == ["READY"]
+    assert rec.malformed["/vehicle2/state"] >= 3
 
 
 @pytest.mark.unit
@@ -322,7 +327,7 @@ def test_fuzz_ros_inputs_of_a_flying_formation(tmp_path: Path, ros_domain: int, 
             t2 = time.monotonic()
             wait_while_alive(lambda: answering(t2), 5.0, "state after the flight fuzz", group)
             # 3. A junk land request lands everyone; every controller ends.
-            hostile.land.publish(hostile.String(data="\x00" * 3 + "fuzz " * 1000))
+            hostile.land.publish(hostile.FormationLand(reason="\x00" * 3 + "fuzz " * 1000))
             controllers = [s.name for s in plan.controllers]
             wait_while_alive(
                 lambda: (hostile.spin(0.05), all(group.child(n).returncode is not None for n in controllers))[1],

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
-import json
 import math
+from types import SimpleNamespace
 
 import pytest
 
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.supervision.health import (
-    MAX_STATE_BYTES,
+    MAX_PHASE_CHARS,
+    MAX_STATE_ITEMS,
+    MAX_STATE_TEXT,
     PeerState,
     Verdict,
     dependents,
@@ -28,34 +30,38 @@ def state(k: int, phase: str = "FORMATION", t: float = 10.0, healthy: bool = Tru
     return PeerState(id=k, phase=phase, healthy=healthy, failed=failed, faults=faults, ready=True, t=t, armed=armed)
 
 
+def msg(**fields: object) -> SimpleNamespace:
+    """A VehicleState-like object (the pure reader needs only its attributes)."""
+    base: dict[str, object] = {"id": 2, "phase": "READY", "ready": False, "healthy": False, "faults": [],
+                               "failures": [], "armed": True}
+    return SimpleNamespace(**{**base, **fields})
+
+
 def test_parse_state_reads_what_watchers_need() -> None:
-    text = json.dumps({"id": 2, "phase": "SAFE_HOLD", "ready": False, "healthy": False,
-                       "faults": ["vehicle 1 state stale (0.40 s)"], "failures": ["FORMATION: x"], "armed": True})
-    s = parse_state(text, 12.5)
+    s = parse_state(msg(phase="SAFE_HOLD", faults=["vehicle 1 state stale (0.40 s)"], failures=["FORMATION: x"]),
+                    12.5)
     assert s == PeerState(2, "SAFE_HOLD", False, True, ("vehicle 1 state stale (0.40 s)",), False, 12.5, True)
-    assert not parse_state(json.dumps({"id": 2, "phase": "WAIT_LINK", "armed": False}), 0.0).armed
-    assert parse_state(json.dumps({"id": 2, "phase": "WAIT_LINK"}), 0.0).armed  # unknown: may be armed
-    minimal = parse_state('{"id": 3, "phase": "READY"}', 1.0)
-    assert not minimal.healthy and not minimal.failed and not minimal.ready  # absent = not claimed
+    assert not parse_state(msg(phase="WAIT_LINK", armed=False), 0.0).armed
+    minimal = parse_state(msg(id=3), 1.0)
+    assert not minimal.healthy and not minimal.failed and not minimal.ready
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("{not json", "not JSON"),
-    ("[1, 2]", "JSON list"),
-    ('{"phase": "READY"}', "'id'"),
-    ('{"id": true, "phase": "READY"}', "'id'"),
-    ('{"id": 2, "phase": 7}', "'phase'"),
-    ('{"id": 2, "phase": "' + "x" * MAX_STATE_BYTES + '"}', "characters"),
+@pytest.mark.parametrize(("fields", "match"), [
+    ({"phase": "x" * (MAX_PHASE_CHARS + 1)}, "phase of 33 characters"),
+    ({"faults": ["f"] * (MAX_STATE_ITEMS + 1)}, "65 faults"),
+    ({"failures": ["y" * (MAX_STATE_TEXT + 1)]}, "a failure longer than"),
+    ({"id": "two"}, "ValueError"),
+    ({"phase": None, "faults": None}, "TypeError"),
 ])
-def test_parse_state_refuses_junk_with_a_reason(text: str, match: str) -> None:
+def test_parse_state_refuses_hostile_fields_with_a_reason(fields: dict[str, object], match: str) -> None:
     with pytest.raises(InputError, match=match):
-        parse_state(text, 0.0)
+        parse_state(msg(**fields), 0.0)
 
 
 def test_parse_state_bounds_what_it_keeps() -> None:
-    s = parse_state(json.dumps({"id": 2, "phase": "F" * 100, "faults": ["y" * 300] * 10, "failures": "yes"}), 0.0)
-    assert len(s.phase) == 32 and len(s.faults) == 8 and all(len(f) == 200 for f in s.faults)
-    assert s.failed  # a failures field of the wrong type is not a clean record
+    s = parse_state(msg(faults=["y" * 300] * 10, failures=["x"]), 0.0)
+    assert len(s.faults) == 8 and all(len(f) == 200 for f in s.faults)
+    assert s.failed
 
 
 def test_verdict_per_watched_vehicle() -> None:

@@ -14,13 +14,13 @@ from typing import Any
 import pytest
 
 from bpe_quadrotor_ros.analysis.layouts import FOXGLOVE_FILE, LAYOUT_DIR, PLOTJUGGLER_FILE, main, rendered
-from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS
+from bpe_quadrotor_ros.ros.formation_msgs import TERMS_FIELDS
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
 
 pytestmark = pytest.mark.unit
 
 ROOT = Path(__file__).resolve().parents[1]
-TERMS_PATH = re.compile(r"(/vehicle\d+/control/terms)[./]data\[(\d+)\]")
+TERMS_PATH = re.compile(r"(/vehicle\d+/control/terms)[./](\w+)")
 
 
 def foxglove() -> dict[str, Any]:
@@ -37,9 +37,9 @@ def foxglove_series(doc: dict[str, Any]) -> list[dict[str, Any]]:
             for s in cfg["paths"]]
 
 
-def terms_refs(paths: list[str]) -> set[tuple[str, int]]:
-    """(terms topic, data index) of every path naming a terms field."""
-    return {(m.group(1), int(m.group(2))) for p in paths if (m := TERMS_PATH.fullmatch(p))}
+def terms_refs(paths: list[str]) -> set[tuple[str, str]]:
+    """(terms topic, field name) of every path naming a terms field."""
+    return {(m.group(1), m.group(2)) for p in paths if (m := TERMS_PATH.fullmatch(p))}
 
 
 def test_shipped_layouts_are_the_generated_ones() -> None:
@@ -56,7 +56,7 @@ def test_foxglove_layout_has_the_3d_markers_plots_and_states() -> None:
     three_d = next(cfg for p, cfg in doc["configById"].items() if p.startswith("3D!"))
     assert three_d["topics"] == {MARKERS_TOPIC: {"visible": True}} and three_d["followTf"] == "world"
     states = {cfg["topicPath"] for p, cfg in doc["configById"].items() if p.startswith("RawMessages!")}
-    assert states == {f"/vehicle{k}/state.data" for k in (1, 2, 3)}
+    assert states == {f"/vehicle{k}/state" for k in (1, 2, 3)}
 
     def leaves(node: Any) -> list[str]:
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
@@ -64,14 +64,14 @@ def test_foxglove_layout_has_the_3d_markers_plots_and_states() -> None:
     assert sorted(leaves(doc["layout"])) == sorted(doc["configById"])  # every panel placed once
 
 
-def test_foxglove_labels_name_the_field_at_their_index() -> None:
+def test_foxglove_labels_name_the_field_they_plot() -> None:
     series = foxglove_series(foxglove())
     assert series
     for s in series:
         m = TERMS_PATH.fullmatch(s["value"])
         assert m is not None, s["value"]
         k, name = re.fullmatch(r"v(\d+) (\w+)", s["label"]).groups()  # type: ignore[union-attr]
-        assert m.group(1) == f"/vehicle{k}/control/terms" and TERMS_FIELDS[int(m.group(2))] == name
+        assert m.group(1) == f"/vehicle{k}/control/terms" and m.group(2) == name and name in TERMS_FIELDS
 
 
 def test_plotjuggler_layout_shows_the_same_terms_plots() -> None:

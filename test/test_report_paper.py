@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.serialization import serialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.schema import FormationConfig
@@ -34,6 +33,7 @@ from bpe_quadrotor_ros.flight.report import (
     snapshot_times,
     write_report,
 )
+from bpe_quadrotor_ros.ros.formation_msgs import start_message, terms_message
 from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, sec_to_stamp
 
 pytestmark = pytest.mark.ros
@@ -66,9 +66,9 @@ def _record(path: Path, cfg: FormationConfig, *, with_bearings: bool) -> None:
     for k in (1, 2, 3):
         sink.add_channel(f"/vehicle{k}/mocap/pose", "geometry_msgs/msg/PoseStamped")
         sink.add_channel(f"/vehicle{k}/mocap/twist", "geometry_msgs/msg/TwistStamped")
-        sink.add_channel(f"/vehicle{k}/control/terms", "std_msgs/msg/Float64MultiArray")
-    sink.add_channel("/formation/start", "builtin_interfaces/msg/Time")
-    sink.write("/formation/start", serialize_message(sec_to_stamp(T0)), int((T0 - 1.0) * 1e9))
+        sink.add_channel(f"/vehicle{k}/control/terms", "bpe_quadrotor_interfaces/msg/ControlTerms")
+    sink.add_channel("/formation/start", "bpe_quadrotor_interfaces/msg/FormationStart")
+    sink.write("/formation/start", serialize_message(start_message(T0)), int((T0 - 1.0) * 1e9))
     for step in range(-100, int(DURATION * 100) + 21):  # 100 Hz mocap from 1 s before t0 to 0.2 s after the end
         tf = step / 100.0
         t_ns = int(round((T0 + tf) * 1e9))
@@ -90,14 +90,14 @@ def _record(path: Path, cfg: FormationConfig, *, with_bearings: bool) -> None:
             if not law:  # before t0 the node computes a term but streams hover: never part of Fig. 12
                 uc = [50.0, 50.0, 50.0]
             values = [T0 + tf, tf if law else math.nan, 2.0 if law else 1.0, *uc]
+            bearings: list[list[float]] = []
             if with_bearings:
                 if k == 2:
-                    values += [-1.0, 0.0, 0.0]
+                    bearings = [[-1.0, 0.0, 0.0]]
                 else:  # the bearings the controller used: to 1 as from mocap, to 2 deliberately (0, 0, 1)
-                    values += [0.0, -1.0, 0.0, 0.0, 0.0, 1.0]
-            names = _fields(k, with_bearings)
-            msg = Float64MultiArray(data=values)
-            msg.layout.dim = [MultiArrayDimension(label=",".join(names), size=len(values), stride=len(values))]
+                    bearings = [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0]]
+            neighbours = {2: (1,), 3: (1, 2)}[k] if with_bearings else ()
+            msg = terms_message(dict(zip(_fields(k, False), values, strict=True)), neighbours, bearings)
             sink.write(f"/vehicle{k}/control/terms", serialize_message(msg), t_ns + 1_000_000)
     sink.close()
 

@@ -5,7 +5,7 @@
 - the recording holds ``/formation/markers`` MarkerArray messages for every vehicle and sensing edge, in ``world``,
   with the edges coloured as the vehicles fly;
 - the shipped layouts (``layouts/``) name only topics and fields that exist in that recording, and each terms
-  field at the index its name has in the recorded ``layout.dim[0].label``.
+  series plots the field its label names.
 
 A leased ROS domain and MAVLink port offset; the live view on a free port, read from fly's output.
 """
@@ -165,11 +165,10 @@ def test_live_view_serves_markers_states_terms_and_mocap(flight: Flight) -> None
     markers = [deserialize_message(m.data, types[MARKERS_TOPIC]) for m in flight.live[MARKERS_TOPIC]]
     assert any(mk.header.frame_id == WORLD_FRAME and mk.ns == "body" for msg in markers for mk in msg.markers)
     for k in (1, 2, 3):
-        state = json.loads(deserialize_message(flight.live[f"/vehicle{k}/state"][0].data, types[f"/vehicle{k}/state"])
-                           .data)
-        assert state["id"] == k and "phase" in state
+        state = deserialize_message(flight.live[f"/vehicle{k}/state"][0].data, types[f"/vehicle{k}/state"])
+        assert state.id == k and state.phase
     terms = deserialize_message(flight.live["/vehicle2/control/terms"][0].data, types["/vehicle2/control/terms"])
-    assert terms.layout.dim[0].label.split(",")[22] == "e_p_x"
+    assert list(terms.neighbours) == [1] and len(terms.g_x) == 1 and hasattr(terms, "e_p_x")
     pose = deserialize_message(flight.live["/vehicle3/mocap/pose"][0].data, types["/vehicle3/mocap/pose"])
     assert pose.header.frame_id == "world"
     assert all(m.log_time_ns > 0 for msgs in flight.live.values() for m in msgs)
@@ -242,13 +241,10 @@ def test_foxglove_layout_names_only_recorded_topics_and_fields(recording: dict[s
             msg = recording[topic][-1]
             _resolve(msg, field, ".")
             if topic.endswith("/control/terms"):
-                name = series["label"].split(" ", 1)[1]
-                index = int(FIELD.fullmatch(field).group(2))  # type: ignore[union-attr]
-                assert msg.layout.dim[0].label.split(",")[index] == name, series
+                assert field == series["label"].split(" ", 1)[1], series
             checked += 1
         if kind == "RawMessages":
-            topic, field = _split(cfg["topicPath"], topics, ".")
-            _resolve(recording[topic][-1], field, ".")
+            assert cfg["topicPath"] in topics, cfg
             checked += 1
     assert checked >= 30  # 29 plotted or state series, 3 state panels, the 3D panel's markers
 

@@ -1,15 +1,15 @@
 """The shipped Foxglove and PlotJuggler layouts (``layouts/``), generated from the topic tables, never by hand.
 
 Both show one experiment's vehicles (``paper_flight``: 1 leader, followers 2 and 3): the errors and the collision
-terms from ``/vehicle{k}/control/terms`` (std_msgs/Float64MultiArray: a field is ``data[i]`` at the position of its
-name in ``nodes.terms.TERMS_FIELDS``, which ``layout.dim[0].label`` carries), the mission phase of every vehicle,
+terms from ``/vehicle{k}/control/terms`` (bpe_quadrotor_interfaces/ControlTerms: a field by its name, one of
+``ros.formation_msgs.TERMS_FIELDS``), the mission phase of every vehicle,
 and the motion capture. The Foxglove layout adds a 3D panel with ``/formation/markers`` in the ``world`` frame and
 each vehicle's state message.
 
 Formats: Foxglove's layout file (``configById`` of panels keyed ``<Type>!<id>``, a ``layout`` tree of splits,
 ``globalVariables``, ``userNodes``, ``playbackConfig``: what Foxglove's "Import from file" reads); PlotJuggler's
 layout XML (``tabbed_widget`` of ``Tab`` > ``Container`` > ``DockSplitter`` > ``DockArea`` > ``plot`` > ``curve``
-named ``/topic/field/path`` with ``[i]`` for array elements, and the ``Plugins`` section naming the topics).
+named ``/topic/field``, and the ``Plugins`` section naming the topics).
 
     python -m bpe_quadrotor_ros.analysis.layouts            rewrite layouts/ (from the shipped paper_flight)
     python -m bpe_quadrotor_ros.analysis.layouts --check    exit 1 if layouts/ is out of date
@@ -29,7 +29,7 @@ from xml.sax.saxutils import quoteattr
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.config.yaml_loader import load_config
-from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS
+from bpe_quadrotor_ros.ros.formation_msgs import TERMS_FIELDS
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC, PALETTE, WORLD_FRAME
 from bpe_quadrotor_ros.supervision.mission import PHASE_CODES
 
@@ -52,14 +52,13 @@ class Series:
     k: int
     name: str
 
-    @property
-    def index(self) -> int:
-        """Its position in the message's ``data``."""
-        return TERMS_FIELDS.index(self.name)
+    def __post_init__(self) -> None:
+        if self.name not in TERMS_FIELDS:
+            raise ValueError(f"{self.name!r} is not a ControlTerms field")
 
     @property
     def label(self) -> str:
-        """``v<k> <name>``: what a reader checks against the recorded ``layout.dim[0].label``."""
+        """``v<k> <name>``: the series' name in the plot's legend."""
         return f"v{self.k} {self.name}"
 
 
@@ -97,7 +96,7 @@ def _hex(k: int, j: int = 0) -> str:
 
 
 def _foxglove_path(s: Series) -> str:
-    return f"{TERMS.format(k=s.k)}.data[{s.index}]"
+    return f"{TERMS.format(k=s.k)}.{s.name}"
 
 
 def _split(items: Sequence[Any], direction: str) -> Any:
@@ -143,7 +142,7 @@ def foxglove_layout(config: FormationConfig) -> dict[str, Any]:
                 "showXAxisLabels": True, "showYAxisLabels": True, "isSynced": True, "xAxisVal": "timestamp",
             }
     for k in ids:
-        panels[f"RawMessages!state{k}"] = {"topicPath": f"{STATE.format(k=k)}.data", "diffEnabled": False,
+        panels[f"RawMessages!state{k}"] = {"topicPath": f"{STATE.format(k=k)}", "diffEnabled": False,
                                            "expansion": "all", "fontSize": 11}
     plot_ids = [f"Plot!{p.id}" for p in plots(config) if p.id != "phase"]
     right = _split([_split(plot_ids, "column"),
@@ -185,7 +184,7 @@ def plotjuggler_layout(config: FormationConfig) -> str:
 
     def area(plot_id: str) -> list[str]:
         p = by_id[plot_id]
-        return _pj_area(p.title, [_pj_curve(f"{TERMS.format(k=s.k)}/data[{s.index}]",
+        return _pj_area(p.title, [_pj_curve(f"{TERMS.format(k=s.k)}/{s.name}",
                                             _hex(s.k, AXES.index(s.name[-1]) if s.name[-2:] in ("_x", "_y", "_z")
                                                  else 0)) for s in p.series])
 

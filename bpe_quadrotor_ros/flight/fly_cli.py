@@ -292,6 +292,15 @@ def format_lockstep(ls: dict[str, Any]) -> str:
             f"for controllers); " + (f"FAULTS: {'; '.join(faults)}" if faults else "no lockstep fault"))
 
 
+def formation_key_of(key_path: Path | None) -> bytes | None:
+    """The formation's message key derived from the flight's MAVLink key file (None: unsigned flight)."""
+    if key_path is None:
+        return None
+    from bpe_quadrotor_ros.ros.auth import formation_key_from_file
+
+    return formation_key_from_file(str(key_path))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fly`` / ``scripts/fly``; returns the exit code."""
     from bpe_quadrotor_ros.config.paths import resolve_config
@@ -383,7 +392,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
                                       "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)},
-                            live=live)
+                            live=live, formation_key=formation_key_of(key_path))
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:
@@ -416,8 +425,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         summary = write_report(out, recording, config, duration_s=plan.duration_s,
                                rms_window_start_s=args.rms_window_start, extra=extra, plots=not args.no_plots,
-                               cpu=cpu.result(), node_time=plan.clock == CLOCK_LOCKSTEP)
+                               cpu=cpu.result(), node_time=plan.clock == CLOCK_LOCKSTEP,
+                               formation_key=formation_key_of(key_path))
         print(format_summary(summary))
+        for what, n in summary.get("refused_messages", {}).items():
+            print(f"[fly] refused formation messages: {what} x{n}")
     except (BpeError, OSError, ValueError) as exc:
         (out / "summary.json").write_text(
             json.dumps({**extra, "cpu": cpu.result().to_json(), "report_error": str(exc)}, indent=2) + "\n")

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import math
 import os
 import re
@@ -52,12 +51,14 @@ HISTORY_DEPTH = 200
 CLOSE_TIMEOUT_S = 3.0
 # Topics never worth recording (parameter chatter of every node).
 IGNORED_TOPICS = frozenset({"/parameter_events"})
-# Land-all request the controllers obey (node_params land_topic): std_msgs/String with the reason, reliable and
+# Land-all request the controllers obey (node_params land_topic): FormationLand with the reason, reliable and
 # latched (ros_io.LATCHED_QOS) so a late joiner still lands.
 LAND_ALL_TOPIC = "/formation/land"
+LAND_ALL_TYPE = "bpe_quadrotor_interfaces/msg/FormationLand"
 MARKERS_TYPE = "visualization_msgs/msg/MarkerArray"  # of ros.marker_scene.MARKERS_TOPIC
-# Per-vehicle health/mission state (node_params state_topic): std_msgs/String holding a JSON object with "phase".
+# Per-vehicle health/mission state (node_params state_topic).
 STATE_TOPIC = "/vehicle{id}/state"
+STATE_TYPE = "bpe_quadrotor_interfaces/msg/VehicleState"
 # The controllers' diagnostics (diagnostic_msgs/DiagnosticArray, one status per vehicle, with its link health).
 DIAGNOSTICS_TOPIC = "/diagnostics"
 LINK_REMINDER_S = 10.0  # [s] a link out of band is reported again this often
@@ -417,13 +418,14 @@ class FlightMonitor:
 
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
                  *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print,
-                 live: Sink | None = None) -> None:
+                 live: Sink | None = None, formation_key: bytes | None = None) -> None:
         import rclpy
+        from bpe_quadrotor_interfaces.msg import FormationLand
         from rclpy.context import Context
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.signals import SignalHandlerOptions
-        from std_msgs.msg import String
 
+        from bpe_quadrotor_ros.ros.auth import FormationAuth
         from bpe_quadrotor_ros.ros.io import LATCHED_QOS, topic_for
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -448,13 +450,13 @@ class FlightMonitor:
                                reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
         for k in self.ids:
             topic = topic_for(STATE_TOPIC, k)
-            self.recorder.subscribe(topic, "std_msgs/msg/String", state_qos)
+            self.recorder.subscribe(topic, STATE_TYPE, state_qos)
             self.recorder.watch(topic, self._on_state(k))
         # Every land-all, whoever sends it (the leader on a failure, this monitor, a user): recorded from the topic,
         # this monitor's own included (DDS hands a process its own samples).
         land_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,  # several between two polls
                               reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.recorder.subscribe(LAND_ALL_TOPIC, "std_msgs/msg/String", land_qos)
+        self.recorder.subscribe(LAND_ALL_TOPIC, LAND_ALL_TYPE, land_qos)
         # Link health of every controller (/diagnostics, supervision/link_health.py): a line on the console when a
         # vehicle's link leaves its band or comes back.
         self._link_health: dict[int, tuple[tuple[str, ...], float]] = {}
@@ -462,7 +464,9 @@ class FlightMonitor:
         self.recorder.watch(DIAGNOSTICS_TOPIC, self._on_diagnostics)
         # The markers from their first message (the controllers publish them reliably, a few a second).
         self.recorder.subscribe(MARKERS_TOPIC, MARKERS_TYPE, state_qos)
-        self._land_pub = self.node.create_publisher(String, LAND_ALL_TOPIC, LATCHED_QOS)
+        self._land_pub = self.node.create_publisher(FormationLand, LAND_ALL_TOPIC, LATCHED_QOS)
+        # The flight tool is sender 0 of the formation's messages (its land-all is tagged like the leader's).
+        self._auth = FormationAuth(formation_key, 0)
         self._ack_pub: Any = None  # lockstep releases (release_lockstep), made on first use
         self._stop = threading.Event()
         self._close_lock = threading.Lock()
@@ -471,16 +475,14 @@ class FlightMonitor:
         self._thread.start()
 
     def _on_state(self, k: int) -> Callable[[bytes, int], None]:
+        from bpe_quadrotor_interfaces.msg import VehicleState
         from rclpy.serialization import deserialize_message
-        from std_msgs.msg import String
 
         def on_state(data: bytes, _t_ns: int) -> None:
-            text = str(deserialize_message(data, String).data)
             try:
-                state = json.loads(text)
-                phase = str(state.get("phase", "?")) if isinstance(state, dict) else str(state)
-            except (ValueError, RecursionError):  # junk, or nested deeper than the interpreter's stack
-                phase = text[:20]
+                phase = str(deserialize_message(data, VehicleState).phase)[:20]
+            except Exception:  # noqa: BLE001 - a malformed sample: the console shows it, the recording keeps it
+                phase = "?"
             self.phases[k] = phase
 
         return on_state
@@ -527,9 +529,9 @@ class FlightMonitor:
 
     def land_all(self, reason: str = "fly: land-all") -> None:
         """Publish land-all (latched) with ``reason`` (recorded from the topic). Not after ``close()``."""
-        from std_msgs.msg import String
+        from bpe_quadrotor_ros.ros.formation_msgs import land_message
 
-        self._land_pub.publish(String(data=reason))
+        self._land_pub.publish(self._auth.seal(land_message(reason), LAND_ALL_TOPIC))
 
     def release_lockstep(self, ids: Sequence[int]) -> None:
         """Lockstep: tell the clock owner not to wait for the controllers of ``ids`` (their process ended), on

@@ -63,6 +63,7 @@ import numpy as np
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.flight.cpu import SATURATED_IDLE_PCT, CpuResult
 from bpe_quadrotor_ros.flight.verdict import flight_verdict
+from bpe_quadrotor_ros.ros.formation_msgs import start_time, state_dict, terms_dict
 from bpe_quadrotor_ros.ros.io import pose_to_ned, stamp_to_sec, topic_for, twist_to_ned
 from bpe_quadrotor_ros.supervision.link_health import (
     DIAGNOSTIC_KEYS,
@@ -120,7 +121,7 @@ class Recording:
         t0: formation start [s, UNIX]; None if never announced.
         states: vehicle id -> [(time [s, UNIX], parsed state JSON object)] in order.
         terms: vehicle id -> per-tick terms.
-        land: [(time [s, UNIX], reason)] land-all requests.
+        land: [(time [s, UNIX], reason)] land-all requests (with a formation key: only those with a valid tag).
         counts: topic -> number of messages in the file.
         diagnostics: vehicle id -> [(time [s], the controller's diagnostic key/values)] in order (``/diagnostics``,
             the status whose hardware_id is ``vehicle<k>``).
@@ -133,6 +134,8 @@ class Recording:
     land: list[tuple[float, str]]
     counts: Mapping[str, int] = field(default_factory=dict)
     diagnostics: Mapping[int, list[tuple[float, dict[str, str]]]] = field(default_factory=dict)
+    refused: Mapping[str, int] = field(default_factory=dict)  # "topic: cause" -> land-all requests refused
+    malformed: Mapping[str, int] = field(default_factory=dict)  # topic -> messages that do not decode (skipped)
 
 
 def _vehicle_of(topic: str, pattern: str) -> int | None:
@@ -145,20 +148,8 @@ def _vehicle_of(topic: str, pattern: str) -> int | None:
 
 
 def parse_terms(msg: Any) -> dict[str, float]:
-    """One ``/vehicle{id}/control/terms`` Float64MultiArray -> field name -> value.
-
-    The node labels its layout: ``layout.dim[k].label`` names entry k when there is one dim per entry, or a single
-    dim's label holds the comma-separated names. Unlabelled arrays come back as ``"0"``, ``"1"``, ...
-    """
-    data = [float(x) for x in msg.data]
-    dims = list(msg.layout.dim)
-    if len(dims) == 1 and "," in dims[0].label:
-        names = [s.strip() for s in dims[0].label.split(",")]
-    elif len(dims) == len(data) and all(d.label for d in dims):
-        names = [d.label for d in dims]
-    else:
-        names = [str(k) for k in range(len(data))]
-    return dict(zip(names, data, strict=False))
+    """One ``/vehicle{id}/control/terms`` ControlTerms -> field name -> value (``ros.formation_msgs.terms_dict``)."""
+    return terms_dict(msg)
 
 
 def _node_time(value: Any, fallback: float) -> float:
@@ -170,13 +161,20 @@ def _node_time(value: Any, fallback: float) -> float:
     return t if math.isfinite(t) else fallback
 
 
-def read_recording(path: Path, node_time: bool = False) -> Recording:
+def read_recording(path: Path, node_time: bool = False, formation_key: bytes | None = None) -> Recording:
     """Read the flight topics of an MCAP recording (poses, twists, states, terms, start, land-all).
 
     ``node_time``: date states and terms by the node clock they carry (their ``t``), and land-all by the node time
     of the states around it, instead of the MCAP log time (the recorder's wall clock). A lockstep flight needs it:
     its stamps and node clocks are simulated time, its log times are not.
+
+    ``formation_key``: the flight's formation key (``supervision.auth``): a land-all without a valid tag was refused
+    by the vehicles, and is counted in ``refused`` instead of ``land`` (the new-sender window does not apply: the
+    recording is read after the flight).
     """
+    from bpe_quadrotor_ros.ros.auth import FormationAuth
+
+    auth = FormationAuth(formation_key, 0, wall_ns=lambda: 0) if formation_key is not None else None
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -199,13 +197,28 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
                   if c.topic in (START_TOPIC, LAND_TOPIC, DIAGNOSTICS_TOPIC) or any(
                       _vehicle_of(c.topic, pat) is not None
                       for pat in (POSE_TOPIC, TWIST_TOPIC, STATE_TOPIC, TERMS_TOPIC))]
-        for _schema, channel, message, msg in reader.iter_decoded_messages(topics=wanted):
+        decoders: dict[int, Any] = {}
+        factory = DecoderFactory()
+        malformed: dict[str, int] = {}
+        for schema, channel, message in reader.iter_messages(topics=wanted):
             topic = channel.topic
+            # Decoded one by one: a malformed sample (anyone on the domain can publish one) is skipped and counted.
+            decoder = decoders.get(channel.schema_id)
+            if decoder is None and schema is not None:
+                decoder = decoders[channel.schema_id] = factory.decoder_for(channel.message_encoding, schema)
+            try:
+                msg = decoder(message.data) if decoder is not None else None
+            except Exception:  # noqa: BLE001 - the decoder's errors are of many kinds
+                msg = None
+            if msg is None:
+                malformed[topic] = malformed.get(topic, 0) + 1
+                continue
             t_log = message.log_time * 1e-9
             if topic == START_TOPIC:
-                t0 = stamp_to_sec(msg)
+                t0 = start_time(msg)
             elif topic == LAND_TOPIC:
-                land.append((t_log, str(msg.data)))
+                if auth is None or _authentic_land(auth, message.data):
+                    land.append((t_log, str(msg.reason)))
             elif topic == DIAGNOSTICS_TOPIC:
                 t_diag = stamp_to_sec(msg.header.stamp) if node_time else t_log
                 for status in msg.status:
@@ -223,11 +236,7 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
                 ts.append(stamp_to_sec(msg.header.stamp))
                 vs.append(twist_to_ned(msg))
             elif (k := _vehicle_of(topic, STATE_TOPIC)) is not None:
-                try:
-                    state = json.loads(msg.data)
-                except (ValueError, RecursionError):  # junk, or nested deeper than the interpreter's stack
-                    state = {"raw": str(msg.data)}
-                state = state if isinstance(state, dict) else {"value": state}
+                state = state_dict(msg)
                 if node_time:
                     clock_pairs.append((t_log, _node_time(state.get("t"), math.nan)))
                 states.setdefault(k, []).append((_node_time(state.get("t"), t_log) if node_time else t_log, state))
@@ -256,7 +265,20 @@ def read_recording(path: Path, node_time: bool = False) -> Recording:
         terms[k] = Terms(np.asarray(ts), {n: np.array([r.get(n, math.nan) for r in rows]) for n in names})
     for diag in diagnostics.values():
         diag.sort(key=lambda item: item[0])
-    return Recording(tracks, t0, states, terms, land, counts, diagnostics)
+    return Recording(tracks, t0, states, terms, land, counts, diagnostics, {} if auth is None else auth.refused(),
+                     malformed)
+
+
+def _authentic_land(auth: Any, data: bytes) -> bool:
+    """A recorded land-all's tag is valid (``auth``: a ``ros.auth.FormationAuth`` with the flight's key)."""
+    from bpe_quadrotor_interfaces.msg import FormationLand
+    from rclpy.serialization import deserialize_message
+
+    try:
+        msg = deserialize_message(data, FormationLand)
+    except Exception:  # noqa: BLE001 - a malformed sample is not a land-all the vehicles obeyed
+        return False
+    return bool(auth.check(msg, LAND_TOPIC).accepted)
 
 
 def _interp(track: Track, t: FloatArray) -> FloatArray:
@@ -783,20 +805,25 @@ def write_plots(out_dir: Path, rec: Recording, config: Any, duration_s: float,
 def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: float,
                  rms_window_start_s: float | None = None,
                  extra: Mapping[str, Any] | None = None, plots: bool = True,
-                 cpu: CpuResult | Mapping[str, Any] | None = None, node_time: bool = False) -> dict[str, Any]:
+                 cpu: CpuResult | Mapping[str, Any] | None = None, node_time: bool = False,
+                 formation_key: bytes | None = None) -> dict[str, Any]:
     """Read ``recording``, write ``out_dir/summary.json`` (plus ``extra`` keys, then the ``verdict`` of
     :func:`~bpe_quadrotor_ros.flight.verdict.flight_verdict` over both) and the plots; returns the summary.
 
     Args:
         node_time: date states, terms and land-all on the nodes' clock (:func:`read_recording`; lockstep flights).
+        formation_key: the flight's formation key: land-all requests without a valid tag are not counted as
+            land-all but under ``refused_messages``.
         cpu: ``CpuSampler.result()`` of the flight, written as the ``cpu`` section (a ``"cpu"`` key of ``extra``
             is taken the same way).
     """
     extra = dict(extra or {})
     extra_cpu = extra.pop("cpu", None)  # a CpuResult is not JSON: it goes through compute_summary
     cpu = extra_cpu if cpu is None else cpu
-    rec = read_recording(recording, node_time=node_time)
+    rec = read_recording(recording, node_time=node_time, formation_key=formation_key)
     summary = compute_summary(rec, config, duration_s=duration_s, rms_window_start_s=rms_window_start_s, cpu=cpu)
+    if rec.refused:
+        summary["refused_messages"] = dict(rec.refused)
     summary["recording"] = str(recording)
     summary["topics"] = dict(sorted(rec.counts.items()))
     summary.update(extra)

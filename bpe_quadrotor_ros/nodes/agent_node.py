@@ -17,23 +17,27 @@ Topics (all per vehicle k unless formation-wide; names are parameters, see ``ros
 - in  ``/vehicle{j}/mocap/pose``   geometry_msgs/PoseStamped, ENU/FLU (own and neighbours), SENSOR_QOS
 - in  ``/vehicle{j}/mocap/twist``  geometry_msgs/TwistStamped, linear ENU, SENSOR_QOS
 - in  ``/vehicle{k}/bearing/vehicle{j}`` geometry_msgs/Vector3Stamped unit ENU (``bearing_source: topic``)
-- in  ``/formation/start``         builtin_interfaces/Time, t0 on the node clock, LATCHED_QOS
-- in  ``/formation/land``          std_msgs/String (reason), LATCHED_QOS: every node lands
+- in  ``/formation/start``         bpe_quadrotor_interfaces/FormationStart, t0 on the node clock, LATCHED_QOS; taken
+  from the leader only
+- in  ``/formation/land``          bpe_quadrotor_interfaces/FormationLand (reason), LATCHED_QOS: every node lands
 - in  ``/vehicle{j}/state``        of the vehicles it watches (``health.watched_ids``: a follower its neighbours and
   the leader): a failed one is a fault, so the failure follows the sensing graph (``health``, docs/safety.md)
-- out ``/vehicle{k}/state``        std_msgs/String JSON (see ``state_json``), STATUS_QOS, at once on a change
-- out ``/vehicle{k}/control/terms`` std_msgs/Float64MultiArray, layout ``nodes.terms.TERMS_FIELDS`` (+ bearings),
-  control rate, STATUS_QOS; ``layout.dim[0].label`` carries the field names
+- out ``/vehicle{k}/state``        bpe_quadrotor_interfaces/VehicleState (see ``state_fields``), STATUS_QOS, at once
+  on a change
+- out ``/vehicle{k}/control/terms`` bpe_quadrotor_interfaces/ControlTerms (``nodes.terms``), control rate, STATUS_QOS
 - out ``/diagnostics``             diagnostic_msgs/DiagnosticArray, 1 Hz
 - leader only: out ``/formation/start`` (once every vehicle is ready), out ``/formation/land`` (on the service,
   when the leader's own mission fails, or with ``safety.on_failure: all`` when any vehicle fails), service
   ``/formation/land_all`` std_srvs/Trigger, in ``/vehicle{j}/state`` of every vehicle.
+
+With a MAVLink signing key (``signing_key_file``), start, land-all and states carry an HMAC tag over their content,
+sender id and counter (``ros.auth``, ``supervision.auth``); one without a valid tag, from the wrong sender or
+replayed is refused, counted (``/diagnostics``: ``auth_refused``) and logged with its topic.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -41,13 +45,12 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
-from builtin_interfaces.msg import Time as TimeMsg
+from bpe_quadrotor_interfaces.msg import ControlTerms, FormationLand, FormationStart, VehicleState
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from bpe_quadrotor_ros.config.schema import AgentConfig, FormationConfig
@@ -74,9 +77,12 @@ from bpe_quadrotor_ros.nodes.lockstep_answer import LockstepAnswer, tick_and_ans
 from bpe_quadrotor_ros.nodes.markers import MarkerPublisher
 from bpe_quadrotor_ros.nodes.measurements import MeasurementStore
 from bpe_quadrotor_ros.nodes.terms import TERMS_FIELDS, TermsBuilder
-from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS, sec_to_stamp, stamp_to_sec
+from bpe_quadrotor_ros.ros.auth import FormationAuth
+from bpe_quadrotor_ros.ros.formation_msgs import land_message, start_message, start_time, state_message
+from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS
 from bpe_quadrotor_ros.ros.params import NodeParams, expand, read_params, updated_gains
 from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription, SharedSubscriptions
+from bpe_quadrotor_ros.supervision.auth import formation_key
 from bpe_quadrotor_ros.supervision.health import (
     STATE_PERIOD_S,
     PeerState,
@@ -214,6 +220,8 @@ class AgentNode(Node):
         self._rejected: dict[str, str] = {}  # topic -> why its last refused motion-capture sample was refused
         self._throttle: dict[str, float] = {}
         self._next_diag = 0.0
+        # Formation message tags: keyed by the MAVLink signing key, else no tags (every message accepted).
+        self.auth = FormationAuth(formation_key(p.signing_key) if p.signing_key else None, self.vid)
         self.finished = False
         self.exit_code = EXIT_OK
 
@@ -233,16 +241,17 @@ class AgentNode(Node):
         self.measurements = MeasurementStore(self, self.vid, self.neighbours, p, self._polled,
                                              on_system_clock=on_system_clock, shared=self._shared)
         self._start_sub: PolledSubscription[Any] = PolledSubscription(
-            self, TimeMsg, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
+            self, FormationStart, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
-            self, String, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
+            self, FormationLand, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._state_subs: dict[int, PolledSubscription[Any]] = {
-            k: PolledSubscription(self, String, expand(p.state_topic, k), STATUS_QOS, self._polled,
+            k: PolledSubscription(self, VehicleState, expand(p.state_topic, k), STATUS_QOS, self._polled,
                                   on_system_clock=on_system_clock)
             for k in self._state_ids()
         }
-        self._state_pub = self.create_publisher(String, expand(p.state_topic, self.vid), STATUS_QOS)
-        self._terms_pub = self.create_publisher(Float64MultiArray, expand(p.terms_topic, self.vid), STATUS_QOS)
+        self._state_topic = expand(p.state_topic, self.vid)
+        self._state_pub = self.create_publisher(VehicleState, self._state_topic, STATUS_QOS)
+        self._terms_pub = self.create_publisher(ControlTerms, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", STATUS_QOS)
         # Link health on /diagnostics and the console (supervision/link_health.py); ages and round trips only on the
@@ -309,28 +318,46 @@ class AgentNode(Node):
             self._rejected = rejected
             self._log_throttled("rejected", "motion capture refused (the last good sample is kept): " + "; ".join(
                 f"{topic}: {why}" for topic, why in sorted(rejected.items())))
-        if self._start_sub.poll(now) and self.role != "leader":  # the leader is the start's only source
-            t0 = stamp_to_sec(self._start_sub.message)
-            why = accept_start(t0, self._t0, now)
-            if why is not None:
-                self._log_throttled("start", f"{why}: ignored")
-            elif self._t0 is None:
-                self.get_logger().info(f"formation start t0 = {t0:.3f} s (now {now:.3f} s)")
-                self._t0 = t0
-        if self._land_sub.poll(now):
-            reason = str(self._land_sub.message.data) or "land-all"
+        if self.role != "leader":  # the leader is the start's only source
+            for msg, _t_rx in self._start_sub.take_dated(now):
+                if not self._authentic(msg, self.params.start_topic, frozenset({self.leader_id})):
+                    continue
+                t0 = start_time(msg)
+                why = accept_start(t0, self._t0, now)
+                if why is not None:
+                    self._log_throttled("start", f"{why}: ignored")
+                elif self._t0 is None:
+                    self.get_logger().info(f"formation start t0 = {t0:.3f} s (now {now:.3f} s)")
+                    self._t0 = t0
+        for msg, _t_rx in self._land_sub.take_dated(now):
+            # The leader, or the flight tool (sender 0), which lands everyone on Ctrl-C or a stalled vehicle.
+            if not self._authentic(msg, self.params.land_topic, frozenset({self.leader_id, 0})):
+                continue
+            reason = str(msg.reason)[:200] or "land-all"
             if self._land_reason is None:
                 self.get_logger().warning(f"land-all: {reason}")
             self._land_reason = reason
         for k, sub in self._state_subs.items():
             self._take_states(k, sub, now)
 
+    def _authentic(self, msg: Any, topic: str, allowed: frozenset[int]) -> bool:
+        """Check a formation message's tag (always True without a key); a refused one is counted and logged."""
+        verdict = self.auth.check(msg, topic, allowed)
+        if verdict.accepted:
+            return True
+        refused = self.auth.refused()
+        self._log_throttled(f"auth-{topic}", f"{topic}: message refused ({verdict.value}, sender "
+                                             f"{int(msg.auth.sender_id)}; {sum(refused.values())} refused so far)")
+        return False
+
     def _take_states(self, k: int, sub: PolledSubscription[Any], now: float) -> None:
         """Keep vehicle k's newest *valid* state of those that arrived: junk (malformed, another id) is skipped and
         logged, and cannot hide a good state that came just before it; only junk means the state goes stale."""
         for msg, t_rx in sub.take_dated(now):
             try:
-                state = parse_state(str(msg.data), t_rx)
+                if not self._authentic(msg, expand(self.params.state_topic, k), frozenset({k})):
+                    continue
+                state = parse_state(msg, t_rx)
             except BpeError as exc:
                 self._log_throttled(f"state-{k}", f"vehicle {k} state ignored: {exc}")
                 continue
@@ -557,26 +584,26 @@ class AgentNode(Node):
             b.set3(f"g_{j}", m.bearing_of(j))
         self._terms_pub.publish(b.serialized())
 
-    def state_json(self, now: float, step: Step, status: VehicleStatus) -> dict[str, Any]:
-        """The state topic's JSON object."""
+    def state_fields(self, now: float, step: Step, status: VehicleStatus) -> dict[str, Any]:
+        """The state message's fields (``ros.formation_msgs.state_message``)."""
         return {
-            "id": self.vid, "role": self.role, "t": round(now, 3), "phase": step.phase.value, "ready": step.ready,
-            "healthy": not step.faults, "faults": list(step.faults), "failures": list(self.mission.failures),
+            "vid": self.vid, "role": self.role, "t": now, "phase": step.phase.value, "ready": step.ready,
+            "faults": tuple(step.faults), "failures": tuple(self.mission.failures),
             "link_alive": status.alive, "armed": status.armed, "mode": status.mode, "t0": self._t0,
             "finished": step.finished, "success": step.success, "ticks": self.tick_clock.ticks,
-            "late_ticks": self.tick_clock.late_ticks, "rejected_samples": self._rejected,
+            "late_ticks": self.tick_clock.late_ticks, "rejected": self._rejected,
         }
 
     def _publish_state(self, now: float, step: Step, status: VehicleStatus) -> None:
-        """Publish the state at once when it changes, else every STATE_PERIOD_S (it is JSON, read by every node)."""
-        state = self.state_json(now, step, status)
-        # Compared as values, not as JSON text: serialising the state on every tick to find it unchanged cost more
-        # than sending it at its rate.
+        """Publish the state at once when it changes, else every STATE_PERIOD_S (read by every node)."""
+        state = self.state_fields(now, step, status)
+        # Compared as values, not as messages: building (and tagging) the state on every tick to find it unchanged
+        # cost more than sending it at its rate.
         key = [v for k, v in state.items() if k not in _STATE_VOLATILE]
         if key == self._state_key and now < self._next_state:
             return
         self._state_key, self._next_state = key, now + STATE_PERIOD_S
-        self._state_pub.publish(String(data=json.dumps(state)))
+        self._state_pub.publish(self.auth.seal(state_message(**state), self._state_topic))
 
     def _publish_diagnostics(self, step: Step, status: VehicleStatus) -> None:
         st = DiagnosticStatus()
@@ -607,12 +634,20 @@ class AgentNode(Node):
             "min_distance_m": "nan" if out is None else f"{out.min_distance:.3f}",
             "gains": " ".join(f"{k}={v}" for k, v in dataclasses.asdict(self.gains).items()),
             **link_kv,
+            **self._auth_kv(),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [st]
         self._diag_pub.publish(arr)
+
+    def _auth_kv(self) -> dict[str, str]:
+        """The diagnostics of the formation tags: on or off, and what was refused (``auth_refused``)."""
+        if not self.auth.enabled:
+            return {"auth": "off (no signing_key_file)"}
+        refused = self.auth.refused()
+        return {"auth": "on", "auth_refused": "; ".join(f"{k} x{n}" for k, n in refused.items()) or "none"}
 
     def _service_link(self, link: Any = None) -> None:
         """Run a driven link's step (``VehicleLink.service``): nothing for a link with its own threads."""
@@ -739,8 +774,8 @@ class LeaderNode(AgentNode):
 
     def _setup_role(self, on_system_clock: bool) -> None:
         p = self.params
-        self._start_pub = self.create_publisher(TimeMsg, p.start_topic, LATCHED_QOS)
-        self._land_pub = self.create_publisher(String, p.land_topic, LATCHED_QOS)
+        self._start_pub = self.create_publisher(FormationStart, p.start_topic, LATCHED_QOS)
+        self._land_pub = self.create_publisher(FormationLand, p.land_topic, LATCHED_QOS)
         self.create_service(Trigger, p.land_service, self._on_land_all)
         self._land_announced = False
         self._prestart = Verdict()
@@ -780,7 +815,7 @@ class LeaderNode(AgentNode):
         t0 = formation_start(now, ready, self.ids, self.params.start_delay_s)
         if t0 is not None:
             self._t0 = t0
-            self._start_pub.publish(sec_to_stamp(t0))
+            self._start_pub.publish(self.auth.seal(start_message(t0), self.params.start_topic))
             self.get_logger().info(f"every vehicle ready: formation start t0 = {t0:.3f} s (in "
                                    f"{self.params.start_delay_s:g} s)")
 
@@ -795,7 +830,7 @@ class LeaderNode(AgentNode):
     def land_all(self, reason: str) -> None:
         """Publish the latched land-all request (every node obeys it, this one included)."""
         self._land_reason = reason
-        self._land_pub.publish(String(data=reason))
+        self._land_pub.publish(self.auth.seal(land_message(reason), self.params.land_topic))
 
 
 ROLES: dict[str, type[AgentNode]] = {"follower": FollowerNode, "leader": LeaderNode}

@@ -1,9 +1,8 @@
-"""The per-tick control terms message (``/vehicle{k}/control/terms``, std_msgs/Float64MultiArray).
+"""The per-tick control terms message (``/vehicle{k}/control/terms``, bpe_quadrotor_interfaces/ControlTerms).
 
-The layout is :data:`TERMS_FIELDS` followed by three entries per neighbour (bearing g_ij, NED), in the order of the
-agent's neighbour list; ``layout.dim[0].label`` carries the comma-separated field names, so a reader (the flight
-report, PlotJuggler) never depends on positions. :class:`TermsBuilder` fills values by name from that one table:
-the positions are generated from it, never kept in step by hand.
+The scalar fields are :data:`ros.formation_msgs.TERMS_FIELDS`, in the message's order, then the neighbour ids and
+one NED bearing per neighbour, in the order of the agent's neighbour list. :class:`TermsBuilder` fills values by
+name and serialises them straight to CDR (``Publisher.publish(bytes)``): a tick converts no message through rclpy.
 """
 
 from __future__ import annotations
@@ -13,54 +12,56 @@ import math
 import struct
 import sys
 from collections.abc import Iterable, Sequence
+from typing import Any
 
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
-
-# NED [m, m/s, m/s^2], FRD [rad/s], N, s. Flags are 0.0/1.0; unknown values are NaN.
-TERMS_FIELDS: tuple[str, ...] = (
-    "t",  # node clock [s]
-    "t_formation",  # t - t0 [s], NaN before the start
-    "phase",  # mission.PHASE_CODES
-    "stream",  # 0 none, 1 hover, 2 law
-    "u_b_x", "u_b_y", "u_b_z",  # bearing (leader: PD) term incl. u* [m/s^2, NED]
-    "u_c_x", "u_c_y", "u_c_z",  # collision term [m/s^2, NED]
-    "u_x", "u_y", "u_z",  # virtual acceleration used, after saturation [m/s^2, NED]
-    "omega_x", "omega_y", "omega_z",  # body-rate setpoint sent [rad/s, FRD]
-    "thrust",  # collective thrust setpoint sent [N]
-    "thrust_clipped",  # the thrust curve clipped the request
-    "accel_saturated", "tilt_saturated", "inside_safety_radius",
-    "min_distance",  # smallest neighbour distance [m] (inf: unknown / none)
-    "e_p_x", "e_p_y", "e_p_z",  # p - p* from motion capture [m, NED] (followers: analysis only, not the law's)
-    "e_v_x", "e_v_y", "e_v_z",  # v - v* [m/s, NED]
-    "tick_lateness_s",  # tick start minus its due time [s, steady clock]
-    "late",  # tick started more than half a period late
-    "late_ticks",  # late ticks so far
-    "tick_period_s",  # time since the previous tick [s] (jitter)
-    "newest_pose_age_s",  # age of the newest neighbour pose when the setpoint left [s] (own pose for the leader)
-    "oldest_pose_age_s",  # age of the oldest neighbour pose used [s]
+from bpe_quadrotor_ros.ros.formation_msgs import (
+    BOOL_TERMS,
+    INT_TERMS,
+    TERMS_FIELDS,
+    terms_labels,
+    terms_message,
 )
-AXES = ("x", "y", "z")
 
+__all__ = ["TERMS_FIELDS", "TermsBuilder", "terms_labels"]
 
-def terms_labels(neighbours: Sequence[int]) -> tuple[str, ...]:
-    """Field names of one agent's terms message: :data:`TERMS_FIELDS`, then ``g_<j>_x/y/z`` per neighbour j."""
-    return TERMS_FIELDS + tuple(f"g_{j}_{a}" for j in neighbours for a in AXES)
+# XCDR1 little-endian layout of ControlTerms' scalar part, offsets from the payload start (natural alignment):
+# t, t_formation; phase, stream; pad to 24; u_b, u_c, u, omega (12), thrust; the 4 saturation flags; pad to 136;
+# min_distance; e_p, e_v; tick_lateness_s; late; pad to 208; late_ticks; tick_period_s and the two pose ages.
+_SCALARS = struct.Struct("<ddBB6x13d????4xd6dd?7xQ3d")
+_ENCAPSULATION_LE = b"\x00\x01\x00\x00"
 
 
 class TermsBuilder:
-    """Values by field name -> one Float64MultiArray per tick. Unset fields are NaN.
+    """Values by field name -> one ControlTerms per tick. Unset fields are NaN (flags False).
 
     Args:
         neighbours: the agent's neighbour ids, in the order of its neighbour list.
     """
 
     def __init__(self, neighbours: Sequence[int]) -> None:
-        self.labels = terms_labels(neighbours)
+        self.neighbours = tuple(int(j) for j in neighbours)
+        self.labels = terms_labels(self.neighbours)
         self._index = {name: k for k, name in enumerate(self.labels)}
         self._nan = array.array("d", [math.nan]) * len(self.labels)
         self.values = array.array("d", self._nan)
-        self._dim = MultiArrayDimension(label=",".join(self.labels), size=len(self.labels), stride=len(self.labels))
-        self._cdr_head = _cdr_head(self._dim.label, len(self.labels))
+        n = len(self.neighbours)
+        self._ns = len(TERMS_FIELDS)
+        self._flags = tuple(k for k, name in enumerate(TERMS_FIELDS) if name in BOOL_TERMS)
+        self._ints = tuple(k for k, name in enumerate(TERMS_FIELDS) if name in INT_TERMS)
+        # The sequences after the scalars (offset 240, 4-aligned): count + uint16 ids, then per axis a count
+        # (4-aligned) and the doubles (8-aligned).
+        off = _SCALARS.size + 4 + 2 * n
+        tail = struct.pack(f"<I{n}H", n, *self.neighbours)
+        self._axes: list[tuple[bytes, int]] = []
+        for _ in range(3):
+            pad4 = -off % 4
+            off += pad4 + 4
+            pad8 = -off % 8  # fastcdr aligns an empty sequence of doubles too
+            off += pad8
+            self._axes.append((b"\x00" * pad4 + struct.pack("<I", n) + b"\x00" * pad8, off))
+            off += 8 * n
+        self._ids = tail
+        self._native = sys.byteorder == "little"
 
     def reset(self) -> None:
         """Every field back to NaN (start of a tick)."""
@@ -76,28 +77,29 @@ class TermsBuilder:
         x, y, z = vec
         self.values[k], self.values[k + 1], self.values[k + 2] = x, y, z
 
-    def message(self) -> Float64MultiArray:
-        """The message of the current values (array('d') is taken as is by rclpy; a list is checked per item)."""
-        msg = Float64MultiArray()
-        msg.layout.dim = [self._dim]
-        msg.data = array.array("d", self.values)
-        return msg
+    def _scalars(self) -> list[Any]:
+        v: list[Any] = list(self.values[: self._ns])
+        for k in self._flags:
+            v[k] = v[k] == 1.0
+        for k in self._ints:
+            v[k] = int(v[k]) if math.isfinite(v[k]) else 0
+        return v
+
+    def message(self) -> Any:
+        """The message of the current values."""
+        values = dict(zip(TERMS_FIELDS, self.values[: self._ns], strict=True))
+        g = self.values[self._ns:]
+        return terms_message(values, self.neighbours, [g[3 * i:3 * i + 3] for i in range(len(self.neighbours))])
 
     def serialized(self) -> bytes:
-        """:meth:`message` serialised (CDR, for ``Publisher.publish(bytes)``): the layout's bytes are built once,
-        the values appended as they are in memory, so a tick converts no message (rclpy's Python -> C conversion
-        of this message cost as much as the law)."""
-        return self._cdr_head + self.values.tobytes()
+        """:meth:`message` serialised (CDR, for ``Publisher.publish(bytes)``), packed from the values."""
+        if not self._native:  # pragma: no cover - big-endian hosts: rclpy's own serialiser
+            from rclpy.serialization import serialize_message
 
-
-def _cdr_head(label: str, n: int) -> bytes:
-    """Everything of a serialised Float64MultiArray with one dimension (``label``, size = stride = ``n``) and ``n``
-    values up to the values (XCDR1 in this machine's byte order: encapsulation, dim count, label length with the
-    NUL, label, padding to 4, size, stride, data_offset 0, data count, padding to 8 from the payload start)."""
-    order = "<" if sys.byteorder == "little" else ">"
-    text = label.encode() + b"\x00"
-    head = struct.pack(order + "I", 1) + struct.pack(order + "I", len(text)) + text
-    head += b"\x00" * (-len(head) % 4)
-    head += struct.pack(order + "IIII", n, n, 0, n)
-    head += b"\x00" * (-len(head) % 8)
-    return (b"\x00\x01\x00\x00" if order == "<" else b"\x00\x00\x00\x00") + head
+            return bytes(serialize_message(self.message()))
+        g = self.values[self._ns:]
+        parts = [_ENCAPSULATION_LE, _SCALARS.pack(*self._scalars()), self._ids]
+        for axis, (head, _) in enumerate(self._axes):
+            parts.append(head)
+            parts.append(g[axis::3].tobytes())
+        return b"".join(parts)

@@ -66,13 +66,14 @@ PARAMETERS = Schema("follower / leader", "one vehicle of the bearing-based forma
           "bearings, distances unknown, collision term off)", choices=BEARING_SOURCES),
     Param("bearing_topic", "str", "/vehicle{id}/bearing/vehicle{j}", "bearing topic pattern, {id} = this vehicle, "
           "{j} = neighbour (geometry_msgs/Vector3Stamped, unit vector ENU)", contains=("{id}", "{j}")),
-    Param("state_topic", "str", "/vehicle{id}/state", "health/mission state topic pattern (std_msgs/String, JSON)",
-          contains=("{id}",)),
+    Param("state_topic", "str", "/vehicle{id}/state", "health/mission state topic pattern "
+          "(bpe_quadrotor_interfaces/VehicleState)", contains=("{id}",)),
     Param("terms_topic", "str", "/vehicle{id}/control/terms", "per-tick control terms topic pattern "
-          "(std_msgs/Float64MultiArray)", contains=("{id}",)),
-    Param("start_topic", "str", "/formation/start", "shared formation start t0 (builtin_interfaces/Time, latched)"),
-    Param("land_topic", "str", "/formation/land", "land-all request (std_msgs/String reason, latched); every node "
-          "obeys"),
+          "(bpe_quadrotor_interfaces/ControlTerms)", contains=("{id}",)),
+    Param("start_topic", "str", "/formation/start", "shared formation start t0 "
+          "(bpe_quadrotor_interfaces/FormationStart, latched)"),
+    Param("land_topic", "str", "/formation/land", "land-all request (bpe_quadrotor_interfaces/FormationLand, latched); "
+          "every node obeys"),
     Param("land_service", "str", "/formation/land_all", "leader: std_srvs/Trigger service that lands every vehicle"),
     Param("duration_s", "float", FromConfig("mission.duration_s"), "formation phase length", unit="s",
           range=above(0.0)),

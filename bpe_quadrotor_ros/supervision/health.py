@@ -1,9 +1,9 @@
 """How a failed vehicle propagates through the formation (pure: no rclpy, no clock; times are passed in).
 
-Every vehicle publishes its state (``/vehicle{k}/state``, JSON, see ``AgentNode.state_json``) at once on a change and
-at least every ``STATE_PERIOD_S``. Each vehicle *watches* some others' states (:func:`watched_ids`) and turns them into
-faults for its own mission (:func:`peer_verdict`); the mission then leaves the formation as for any fault (HOLD, then
-LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation"):
+Every vehicle publishes its state (``/vehicle{k}/state``, ``bpe_quadrotor_interfaces/VehicleState``) at once on a
+change and at least every ``STATE_PERIOD_S``. Each vehicle *watches* some others' states (:func:`watched_ids`) and
+turns them into faults for its own mission (:func:`peer_verdict`); the mission then leaves the formation as for any
+fault (HOLD, then LAND). The policy, ``safety.on_failure`` (docs/safety.md, "Failure propagation"):
 
 - ``dependents`` (default): a follower watches its neighbours and the leader. A watched vehicle counts as failed
   when its state is stale (older than the staleness bound), when it is in SAFE_HOLD, EXTERNAL or FAILED, when it is
@@ -28,10 +28,10 @@ land-all reached it) is not a failure - the watcher's formation is over too, and
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from bpe_quadrotor_ros.errors import InputError
 from bpe_quadrotor_ros.supervision.mission import Phase
@@ -48,7 +48,9 @@ STATE_PERIOD_S = 0.1  # [s] a vehicle's state is published at least this often (
 # 5 periods tolerate 0.4 s of silence (a GC pause, a starved slice, one repaired reliable sample over a radio) and a
 # dead controller is still found within 0.5-0.6 s, well inside the link's 1.5 s dead-heartbeat bound.
 MIN_STATE_PERIODS = 5.0
-MAX_STATE_BYTES = 16_384  # a longer state message is not parsed (a real one is about 400 bytes)
+MAX_PHASE_CHARS = 32  # a phase name is at most this long (the longest is 11)
+MAX_STATE_ITEMS = 64  # faults or failures a state may list (a real one has a few)
+MAX_STATE_TEXT = 1000  # characters of one fault or failure
 
 KNOWN_PHASES = frozenset(p.value for p in Phase)
 FAILED_PHASES = frozenset({"SAFE_HOLD", "EXTERNAL", "FAILED"})
@@ -83,30 +85,31 @@ class PeerState:
     armed: bool = True
 
 
-def parse_state(data: str, t: float) -> PeerState:
-    """Parse a state message (JSON object) received at ``t`` [s].
+def parse_state(msg: Any, t: float) -> PeerState:
+    """Read a state message (``VehicleState``: any object with its fields) received at ``t`` [s].
+
+    A typed message cannot be malformed, but it can be hostile: strings and lists of any length. What a watcher
+    keeps is bounded, and a message past the bounds is refused whole.
 
     Raises:
-        InputError: not a JSON object, or ``id``/``phase`` missing or of the wrong type (the message says which).
+        InputError: a field out of its bounds (the message says which).
     """
-    if len(data) > MAX_STATE_BYTES:
-        raise InputError(f"state message of {len(data)} characters (at most {MAX_STATE_BYTES})")
     try:
-        obj = json.loads(data)
-    except (ValueError, RecursionError) as exc:  # RecursionError: nested deeper than the interpreter's stack
-        raise InputError(f"state message is not JSON: {exc}") from None
-    if not isinstance(obj, dict):
-        raise InputError(f"state message is a JSON {type(obj).__name__}, not an object")
-    vid, phase = obj.get("id"), obj.get("phase")
-    if isinstance(vid, bool) or not isinstance(vid, int) or not isinstance(phase, str):
-        raise InputError("state message: 'id' (integer) and 'phase' (string) are required")
-    faults = obj.get("faults", [])
-    failures = obj.get("failures", [])
+        vid, phase = int(msg.id), str(msg.phase)
+        faults, failures = list(msg.faults), list(msg.failures)
+        ready, healthy, armed = bool(msg.ready), bool(msg.healthy), bool(msg.armed)
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise InputError(f"state message: {type(exc).__name__}: {exc}") from None
+    if len(phase) > MAX_PHASE_CHARS:
+        raise InputError(f"state message: phase of {len(phase)} characters (at most {MAX_PHASE_CHARS})")
+    for name, items in (("faults", faults), ("failures", failures)):
+        if len(items) > MAX_STATE_ITEMS:
+            raise InputError(f"state message: {len(items)} {name} (at most {MAX_STATE_ITEMS})")
+        if any(len(str(x)) > MAX_STATE_TEXT for x in items):
+            raise InputError(f"state message: a {name[:-1]} longer than {MAX_STATE_TEXT} characters")
     return PeerState(
-        id=vid, phase=phase[:32], healthy=obj.get("healthy") is True,
-        failed=bool(failures) if isinstance(failures, list) else True,
-        faults=tuple(str(f)[:200] for f in faults[:8]) if isinstance(faults, list) else (),
-        ready=obj.get("ready") is True, t=float(t), armed=obj.get("armed") is not False,
+        id=vid, phase=phase, healthy=healthy, failed=bool(failures),
+        faults=tuple(str(f)[:200] for f in faults[:8]), ready=ready, t=float(t), armed=armed,
     )
 
 
