@@ -18,7 +18,6 @@ from bpe_quadrotor_ros.supervision.auth import (
     tag,
 )
 
-
 NOW = 1_797_000_000 * 10**9  # a wall clock [ns since 1970]
 KEY = formation_key(bytes(range(32)))
 
@@ -101,7 +100,29 @@ def test_counter_never_goes_backwards() -> None:
 
 
 @pytest.mark.ros
+def test_the_tag_survives_serialisation_whatever_the_padding() -> None:
+    """rclpy leaves CDR padding uninitialised: the tag is over canonical field bytes, so a state serialised,
+    received and checked by another process verifies."""
+    from bpe_quadrotor_interfaces.msg import VehicleState
+    from fakes import state_msg
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from bpe_quadrotor_ros.ros.auth import FormationAuth, canonical
+
+    sender, receiver = FormationAuth(KEY, 2), FormationAuth(KEY, 3)
+    for k in range(20):
+        msg = sender.seal(state_msg({"id": 2, "phase": "FORMATION", "faults": ["x" * k], "t": 0.1 * k,
+                                     "rejected_samples": {"/a": "b"}}), "/vehicle2/state")
+        got = deserialize_message(serialize_message(msg), VehicleState)
+        assert canonical(got) == canonical(msg)
+        assert receiver.check(got, "/vehicle2/state", frozenset({2})).accepted, k
+
+
+@pytest.mark.ros
 def test_sealed_typed_messages_verify_and_tampering_is_refused() -> None:
+    from bpe_quadrotor_interfaces.msg import FormationStart
+    from rclpy.serialization import deserialize_message, serialize_message
+
     from bpe_quadrotor_ros.ros.auth import FormationAuth
     from bpe_quadrotor_ros.ros.formation_msgs import land_message, start_message
 
@@ -110,7 +131,8 @@ def test_sealed_typed_messages_verify_and_tampering_is_refused() -> None:
     follower = FormationAuth(KEY, 2, wall_ns=lambda: clock[0])
     msg = leader.seal(start_message(12.5), "/formation/start")
     assert msg.auth.sender_id == 1 and msg.auth.counter == NOW and len(msg.auth.tag) == 32
-    assert follower.check(msg, "/formation/start", frozenset({1})).accepted
+    received = deserialize_message(serialize_message(msg), FormationStart)  # as a subscriber gets it
+    assert follower.check(received, "/formation/start", frozenset({1})).accepted
     assert len(msg.auth.tag) == 32  # the check leaves the message as it was
     assert follower.check(msg, "/formation/start", frozenset({1})) is TagVerdict.REPLAY
     clock[0] += 1

@@ -31,6 +31,8 @@ WALL_CLOCK = {"time", "monotonic", "perf_counter", "time_ns", "monotonic_ns", "p
 # decision on ROS time. Anything else fails the scan: a new wall-clock read must say here why it may be one.
 ALLOWED: dict[tuple[str, str, str], str] = {
     ("flight/cpu.py", "CpuSampler.__init__", "monotonic"): "CPU measurement (default clock of the sampler)",
+    ("ros/auth.py", "FormationAuth.__init__", "time_ns"): "the formation tags' counters start at the wall clock, as "
+                                                           "MAVLink signing timestamps do (a restart is no replay)",
     ("flight/fly_cli.py", "main", "time"): "the flight's start, written to summary.json",
     ("flight/recorder.py", "FlightRecorder.poll", "monotonic"): "topic discovery period of the recorder",
     ("flight/recorder.py", "FlightRecorder.poll", "time_ns"): "MCAP log time of the recording",

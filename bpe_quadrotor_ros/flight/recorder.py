@@ -536,14 +536,16 @@ class FlightMonitor:
     def release_lockstep(self, ids: Sequence[int]) -> None:
         """Lockstep: tell the clock owner not to wait for the controllers of ``ids`` (their process ended), on
         ``/lockstep/ack`` as a controller that stops does (ros/lockstep.py). Not after ``close()``."""
-        from std_msgs.msg import Int64MultiArray
+        from bpe_quadrotor_interfaces.msg import LockstepAnswer
 
         from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
-        from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC, encode_ack
+        from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC
 
         if self._ack_pub is None:
-            self._ack_pub = self.node.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)
-        self._ack_pub.publish(Int64MultiArray(data=encode_ack(0, (), ids)))
+            self._ack_pub = self.node.create_publisher(LockstepAnswer, ACK_TOPIC, LOCKSTEP_QOS)
+        msg = LockstepAnswer()
+        msg.finished = [int(k) for k in ids]
+        self._ack_pub.publish(self._auth.seal(msg, ACK_TOPIC))
 
     def close(self) -> None:
         """Stop polling, record what is still queued, finish the MCAP file, shut the context down. Idempotent.

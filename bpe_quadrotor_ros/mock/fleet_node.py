@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
+from bpe_quadrotor_interfaces.msg import LockstepAnswer
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
@@ -43,7 +44,6 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Int64MultiArray
 
 from bpe_quadrotor_ros.config.schema import FormationConfig
 from bpe_quadrotor_ros.control.thrust_curve import ArctanThrustCurve, ThrustCurve
@@ -64,6 +64,7 @@ from bpe_quadrotor_ros.mock.vehicle_core import (
     parse_mocap_faults,
 )
 from bpe_quadrotor_ros.ros import io as ros_io
+from bpe_quadrotor_ros.ros.auth import FormationAuth
 from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, StopWatchdog
 from bpe_quadrotor_ros.ros.lockstep import (
     ACK_TOPIC,
@@ -75,6 +76,7 @@ from bpe_quadrotor_ros.ros.lockstep import (
     SUMMARY_TAG,
     AckTracker,
     TickSchedule,
+    encode_ack,
     timer_period_ns,
 )
 from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, above, at_least, fill, wants_help, within
@@ -505,11 +507,15 @@ class MockFleetNode(Node):
             raise
         self._physics = FleetPhysics([v.core.model for v in self.vehicles])
         self.acks = AckTracker(prm.ids)
+        # With signing, only tagged answers of the flight's controllers (or fly, sender 0) step the clock.
+        self._ack_auth = FormationAuth.from_signing_key(prm.signing_key, 0)
+        self._ack_senders = frozenset((0, *prm.ids))
         if self.lockstep:
             self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, ros_io.LATCHED_QOS)
             self._clock_msg = Clock()
-            self._ack_sub: PolledSubscription[Int64MultiArray] = PolledSubscription(
-                self, Int64MultiArray, ACK_TOPIC, ros_io.LOCKSTEP_QOS, PolledGroup())
+            self._ack_sub: PolledSubscription[LockstepAnswer] = PolledSubscription(
+                self, LockstepAnswer, ACK_TOPIC, ros_io.LOCKSTEP_QOS, PolledGroup())
+
             logger.info(f"clock lockstep: /clock from 0 in {1e3 / prm.loop_hz:g} ms steps, waiting for every "
                         f"controller at each {prm.control_hz:g} Hz tick (bound {prm.lockstep_timeout_s:g} s wall)")
         if prm.link_faults:
@@ -532,7 +538,14 @@ class MockFleetNode(Node):
     def take_acks(self) -> None:
         """Lockstep: account for every controller answer that arrived."""
         for msg, _rx in self._ack_sub.take_all():
-            self.acks.take(msg.data)
+            verdict = self._ack_auth.check(msg, ACK_TOPIC, self._ack_senders)
+            if not verdict.accepted:
+                refused = sum(self._ack_auth.refused().values())
+                if refused == 1 or refused % 100 == 0:  # the first, then every 100th: a flood cannot flood the log
+                    self.get_logger().error(f"{ACK_TOPIC}: answer refused ({verdict.value}, sender "
+                                            f"{int(msg.auth.sender_id)}; {refused} refused so far)")
+                continue
+            self.acks.take(encode_ack(msg.t_ns, msg.ticked, msg.finished))
 
     def step(self, now: float, ros_now_ns: int | None = None) -> None:
         """One loop iteration at ``now`` [s, monotonic or simulated]: every vehicle's MAVLink in, step, MAVLink out,
@@ -578,7 +591,7 @@ class MockFleetNode(Node):
                 "real_time_factor": round(sim_s / max(wall_s, 1e-9), 3), "control_ticks": ticks,
                 "wait_wall_s": round(wait_s, 3), "vehicles": len(self.vehicles),
                 "faults": [{"vehicle": k, "t_s": t * 1e-9} for k, t in self.acks.faulted],
-                "released": sorted(self.acks.released)}
+                "released": sorted(self.acks.released), "refused_answers": self._ack_auth.refused()}
 
     def summary(self) -> str:
         """One line of run statistics (the bench parses it); physics figures are the slowest vehicle's."""

@@ -264,7 +264,7 @@ class AgentNode(Node):
         if own_timer:
             # Lockstep (use_sim_time): this process answers the clock owner for its vehicle after each tick; the
             # timer exists from here, at simulated time 0 (nodes/lockstep_answer.py).
-            self._answer = answer = LockstepAnswer(self, (self.vid,)) if not on_system_clock else None
+            self._answer = answer = LockstepAnswer(self, (self.vid,), self.auth.key) if not on_system_clock else None
             markers = MarkerPublisher(self, (self,), p.markers_hz)
             self._timer = self.create_timer(1.0 / p.control_hz,
                                             markers.following(lambda: tick_and_answer((self,), answer)))

@@ -137,7 +137,7 @@ class FormationHost(Node):
             if isinstance(agent_clock, ROSClock):  # always: a node's clock is ROS time
                 a._time_source.detach_node()
                 self._time_source.attach_clock(agent_clock)
-        self._answer = LockstepAnswer(self, self.ids)
+        self._answer = LockstepAnswer(self, self.ids, self.agents[0].auth.key)  # one key for the whole flight
 
     def release_lockstep(self) -> None:
         """Lockstep: tell the clock owner none of the hosted vehicles will tick again (before making them safe)."""

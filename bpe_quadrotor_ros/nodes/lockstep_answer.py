@@ -6,7 +6,9 @@ A process with ``use_sim_time:=true`` builds a :class:`LockstepAnswer` with its 
 :meth:`~LockstepAnswer.ready` once the timer exists (at simulated time 0: the clock owner holds the clock there
 until every vehicle has said so). Every timer callback is :func:`tick_and_answer`: each vehicle ticks (a finished
 one whose process lets it go is released), then one ``/lockstep/ack`` message says which vehicles ticked at the
-tick's time. A process that stops (a signal, the end of every mission) releases its vehicles first
+tick's time (a ``bpe_quadrotor_interfaces/LockstepAnswer``, tagged with the formation key when the flight has one:
+the clock owner refuses an answer without a valid tag, so a stranger on the domain cannot step the simulation on a
+vehicle's behalf). A process that stops (a signal, the end of every mission) releases its vehicles first
 (:meth:`~LockstepAnswer.release`), so the clock moves on while it makes them safe (HOLD, then LAND, which need the
 vehicle to be simulated), and waits a moment for its last messages to be delivered (:meth:`~LockstepAnswer.flush`).
 A vehicle kept up after its mission (``exit_when_done`` false) keeps answering: the clock owner keeps waiting for it.
@@ -17,12 +19,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
+from bpe_quadrotor_interfaces.msg import LockstepAnswer as AnswerMsg
 from rclpy.duration import Duration
 from rclpy.node import Node
-from std_msgs.msg import Int64MultiArray
 
+from bpe_quadrotor_ros.ros.auth import FormationAuth
 from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
-from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC, encode_ack
+from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC
 
 
 class _Params(Protocol):
@@ -48,12 +51,14 @@ class LockstepAnswer:
     Args:
         node: the node that owns the control timer (its ROS clock is the tick's time).
         ids: the vehicles this process answers for; :meth:`ready` names them all at simulated time 0.
+        key: the formation key (``supervision.auth.formation_key``), or None: untagged answers.
     """
 
-    def __init__(self, node: Node, ids: Sequence[int]) -> None:
+    def __init__(self, node: Node, ids: Sequence[int], key: bytes | None = None) -> None:
         self._node = node
         self._ids = tuple(int(k) for k in ids)
-        self._pub = node.create_publisher(Int64MultiArray, ACK_TOPIC, LOCKSTEP_QOS)
+        self._pub = node.create_publisher(AnswerMsg, ACK_TOPIC, LOCKSTEP_QOS)
+        self._auth = FormationAuth(key, min(self._ids))  # the process speaks as its lowest vehicle id
 
     def now_ns(self) -> int:
         """The node's ROS time [ns, simulated]."""
@@ -61,11 +66,11 @@ class LockstepAnswer:
 
     def ready(self) -> None:
         """Say that the control timer exists (call right after creating it, at simulated time 0)."""
-        self._pub.publish(Int64MultiArray(data=encode_ack(self.now_ns(), self._ids)))
+        self.answer(self.now_ns(), self._ids)
 
     def answer(self, t_ns: int, ticked: Sequence[int], released: Sequence[int] = ()) -> None:
         """Say that ``ticked`` ran the tick at ``t_ns`` and sent what it sends; ``released`` will not tick again."""
-        self._pub.publish(Int64MultiArray(data=encode_ack(t_ns, ticked, released)))
+        self._pub.publish(self._auth.seal(answer_message(t_ns, ticked, released), ACK_TOPIC))
 
     def release(self) -> None:
         """Say that none of this process's vehicles will tick again (the process stops)."""
@@ -74,6 +79,15 @@ class LockstepAnswer:
     def flush(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` [s, wall] until every reader has the answers (before the node is destroyed)."""
         self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+
+
+def answer_message(t_ns: int, ticked: Sequence[int], released: Sequence[int] = ()) -> AnswerMsg:
+    """The answer for simulated time ``t_ns`` [ns]: vehicles ``ticked``, and ``released`` ones (untagged)."""
+    msg = AnswerMsg()
+    msg.t_ns = int(t_ns)
+    msg.ticked = [int(k) for k in ticked]
+    msg.finished = [int(k) for k in released]
+    return msg
 
 
 def tick_and_answer(group: Sequence[Tickable], answer: LockstepAnswer | None) -> None:

@@ -5,12 +5,16 @@ steps, publishes ``/clock`` after each step, and at every control period stops u
 formation has answered that period's motion capture. Pure: no rclpy, no clock, no socket; times are integer
 nanoseconds of simulated time so that the fleet and rcl's timers agree exactly on which step a tick falls on.
 
-The protocol (topic :data:`ACK_TOPIC`, ``std_msgs/Int64MultiArray``, reliable, transient local):
+The protocol (topic :data:`ACK_TOPIC`, ``bpe_quadrotor_interfaces/LockstepAnswer``, reliable, transient local;
+tagged with the formation key when the flight is signed, and the fleet then takes only answers with a valid tag;
+here as the list :func:`encode_ack` makes of one):
 
-- ``data = [t_ns, k1, k2, ...]``: the controllers of vehicles ``k1, k2, ...`` ran their control tick at simulated
-  time ``t_ns`` and have sent what that tick sends (the setpoint, a command, or nothing while they do not stream
-  yet: WAIT_LINK, PRESTREAM). A negative id ``-k`` releases vehicle k: its mission is over and its controller
-  will not tick again, so the fleet stops waiting for it.
+- ``[t_ns, k1, k2, ...]``: the controllers of vehicles ``k1, k2, ...`` (``ticked``) ran their control tick at
+  simulated time ``t_ns`` and have sent what that tick sends (the setpoint, a command, or nothing while they do not
+  stream yet: WAIT_LINK, PRESTREAM). A negative id ``-k`` (``finished``) releases vehicle k: its mission is over
+  and its controller will not tick again, so the fleet stops waiting for it.
+- ``/clock`` stays ``rosgraph_msgs/Clock`` (what every ROS tool reads) and carries no tag: the controllers follow
+  it; a foreign clock is a second publisher on a topic that must have one (docs/security.md).
 - Every controller process (the ``formation`` host for the vehicles it hosts, a ``follower`` / ``leader`` process
   for its one; nodes/lockstep_answer.py) publishes ``[0, ids...]`` once its control timer exists (it was created
   at simulated time 0: the fleet holds the clock at 0 until every vehicle has said so), then one message per tick
