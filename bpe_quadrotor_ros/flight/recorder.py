@@ -434,6 +434,9 @@ class FlightMonitor:
         self.ids = list(ids)
         self._console = console
         self.phases: dict[int, str] = {}
+        # The flight tool is sender 0 of the formation's messages (its land-all is tagged like the leader's); with a
+        # key the console shows only states with a valid tag.
+        self._auth = FormationAuth(formation_key, 0)
         self.error: str | None = None
         self._period_s = float(poll_period_s)
         self._context = Context()
@@ -465,8 +468,6 @@ class FlightMonitor:
         # The markers from their first message (the controllers publish them reliably, a few a second).
         self.recorder.subscribe(MARKERS_TOPIC, MARKERS_TYPE, state_qos)
         self._land_pub = self.node.create_publisher(FormationLand, LAND_ALL_TOPIC, LATCHED_QOS)
-        # The flight tool is sender 0 of the formation's messages (its land-all is tagged like the leader's).
-        self._auth = FormationAuth(formation_key, 0)
         self._ack_pub: Any = None  # lockstep releases (release_lockstep), made on first use
         self._stop = threading.Event()
         self._close_lock = threading.Lock()
@@ -478,12 +479,17 @@ class FlightMonitor:
         from bpe_quadrotor_interfaces.msg import VehicleState
         from rclpy.serialization import deserialize_message
 
+        from bpe_quadrotor_ros.ros.io import topic_for
+
+        topic = topic_for(STATE_TOPIC, k)
+
         def on_state(data: bytes, _t_ns: int) -> None:
             try:
-                phase = str(deserialize_message(data, VehicleState).phase)[:20]
-            except Exception:  # noqa: BLE001 - a malformed sample: the console shows it, the recording keeps it
-                phase = "?"
-            self.phases[k] = phase
+                msg = deserialize_message(data, VehicleState)
+            except Exception:  # noqa: BLE001 - a malformed sample: the recording keeps it, the console does not
+                return
+            if self._auth.check(msg, topic, frozenset({k})).accepted:  # a spoofed state is not shown either
+                self.phases[k] = str(msg.phase)[:20]
 
         return on_state
 

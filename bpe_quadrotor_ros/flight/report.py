@@ -168,9 +168,9 @@ def read_recording(path: Path, node_time: bool = False, formation_key: bytes | N
     of the states around it, instead of the MCAP log time (the recorder's wall clock). A lockstep flight needs it:
     its stamps and node clocks are simulated time, its log times are not.
 
-    ``formation_key``: the flight's formation key (``supervision.auth``): a land-all without a valid tag was refused
-    by the vehicles, and is counted in ``refused`` instead of ``land`` (the new-sender window does not apply: the
-    recording is read after the flight).
+    ``formation_key``: the flight's formation key (``supervision.auth``): a land-all or a vehicle state without a
+    valid tag was refused by the vehicles, and is counted in ``refused`` instead of read (the new-sender window does
+    not apply: the recording is read after the flight).
     """
     from bpe_quadrotor_ros.ros.auth import FormationAuth
 
@@ -217,7 +217,7 @@ def read_recording(path: Path, node_time: bool = False, formation_key: bytes | N
             if topic == START_TOPIC:
                 t0 = start_time(msg)
             elif topic == LAND_TOPIC:
-                if auth is None or _authentic_land(auth, message.data):
+                if auth is None or _authentic(auth, message.data, "FormationLand", topic, None):
                     land.append((t_log, str(msg.reason)))
             elif topic == DIAGNOSTICS_TOPIC:
                 t_diag = stamp_to_sec(msg.header.stamp) if node_time else t_log
@@ -236,6 +236,8 @@ def read_recording(path: Path, node_time: bool = False, formation_key: bytes | N
                 ts.append(stamp_to_sec(msg.header.stamp))
                 vs.append(twist_to_ned(msg))
             elif (k := _vehicle_of(topic, STATE_TOPIC)) is not None:
+                if auth is not None and not _authentic(auth, message.data, "VehicleState", topic, frozenset({k})):
+                    continue
                 state = state_dict(msg)
                 if node_time:
                     clock_pairs.append((t_log, _node_time(state.get("t"), math.nan)))
@@ -269,16 +271,17 @@ def read_recording(path: Path, node_time: bool = False, formation_key: bytes | N
                      malformed)
 
 
-def _authentic_land(auth: Any, data: bytes) -> bool:
-    """A recorded land-all's tag is valid (``auth``: a ``ros.auth.FormationAuth`` with the flight's key)."""
-    from bpe_quadrotor_interfaces.msg import FormationLand
+def _authentic(auth: Any, data: bytes, type_name: str, topic: str, allowed: frozenset[int] | None) -> bool:
+    """A recorded formation message's tag is valid (``auth``: a ``ros.auth.FormationAuth`` with the flight's key;
+    ``allowed``: its possible senders, None: any)."""
+    from bpe_quadrotor_interfaces import msg as messages
     from rclpy.serialization import deserialize_message
 
     try:
-        msg = deserialize_message(data, FormationLand)
-    except Exception:  # noqa: BLE001 - a malformed sample is not a land-all the vehicles obeyed
+        msg = deserialize_message(data, getattr(messages, type_name))
+    except Exception:  # noqa: BLE001 - a malformed sample is not one the vehicles obeyed
         return False
-    return bool(auth.check(msg, LAND_TOPIC).accepted)
+    return bool(auth.check(msg, topic, allowed).accepted)
 
 
 def _interp(track: Track, t: FloatArray) -> FloatArray:
@@ -812,8 +815,8 @@ def write_report(out_dir: Path, recording: Path, config: Any, *, duration_s: flo
 
     Args:
         node_time: date states, terms and land-all on the nodes' clock (:func:`read_recording`; lockstep flights).
-        formation_key: the flight's formation key: land-all requests without a valid tag are not counted as
-            land-all but under ``refused_messages``.
+        formation_key: the flight's formation key: land-all requests and states without a valid tag are not read
+            but counted under ``refused_messages``.
         cpu: ``CpuSampler.result()`` of the flight, written as the ``cpu`` section (a ``"cpu"`` key of ``extra``
             is taken the same way).
     """
