@@ -22,7 +22,7 @@ from bpe_quadrotor_interfaces.msg import ControlTerms, FormationLand, FormationS
 
 __all__ = [
     "AXES", "BOOL_TERMS", "INT_TERMS", "TERMS_FIELDS", "land_message", "start_message", "start_time", "state_dict",
-    "state_message", "terms_dict", "terms_labels",
+    "state_message", "terms_dict", "terms_labels", "terms_message",
 ]
 
 # The scalar fields of ControlTerms, in the message's order. NED [m, m/s, m/s^2], FRD [rad/s], N, s.
@@ -36,7 +36,6 @@ TERMS_FIELDS: tuple[str, ...] = (
 BOOL_TERMS = frozenset({"thrust_clipped", "accel_saturated", "tilt_saturated", "inside_safety_radius", "late"})
 INT_TERMS = frozenset({"phase", "stream", "late_ticks"})
 AXES = ("x", "y", "z")
-_UINT16_MAX = 65535
 
 
 def terms_labels(neighbours: Sequence[int]) -> tuple[str, ...]:
@@ -133,8 +132,3 @@ def land_message(reason: str) -> Any:
     msg = FormationLand()
     msg.reason = str(reason)
     return msg
-
-
-def valid_vehicle_id(k: int) -> bool:
-    """``k`` fits a message's vehicle id field (uint16)."""
-    return 0 <= int(k) <= _UINT16_MAX
