@@ -8,6 +8,8 @@ attacker on the same domain who has no key:
   follower 3 flies on, exit 0;
 - a fake ``/formation/land`` once the formation flies: refused by every vehicle and by the report, exit 0 (without
   a key every vehicle obeys it and the verdict says FAILED: test_flight_verdict.py).
+- a fake ``/lockstep/ack`` releasing every vehicle, at 20 Hz once the formation flies: refused by the clock owner
+  (``mock_fleet``), exit 0.
 
 Each prints its outcome. ROS domains and MAVLink port offsets leased from the harness.
 """
@@ -155,4 +157,30 @@ def test_a_fake_land_all_is_refused_with_the_key(tmp_path: Path, alloc: Allocato
     print(f"fake land-all: {len(refused)} refusal line(s) logged; {line}")
     assert refused, logs[-3000:]
     assert "[fly] refused formation messages: /formation/land: bad tag x1" in text, text[-3000:]
+    assert code == 0 and line.startswith("[fly] OK: all 3 vehicles flew the formation"), text[-3000:]
+
+
+def test_a_fake_lockstep_release_is_refused(tmp_path: Path, alloc: Allocator) -> None:
+    """A forged answer releasing every vehicle (the fleet would stop waiting for the controllers and run the
+    simulation ahead of them): refused by the clock owner, the flight exits 0."""
+    from bpe_quadrotor_interfaces.msg import LockstepAnswer
+
+    from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
+    from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC
+
+    def attack(node: Any) -> Callable[[], None]:
+        pub = node.create_publisher(LockstepAnswer, ACK_TOPIC, LOCKSTEP_QOS)
+
+        def send() -> None:
+            msg = LockstepAnswer()
+            msg.finished = [1, 2, 3]
+            pub.publish(_forged(msg, sender=1))
+
+        return send
+
+    code, text, logs = _fly_attacked(tmp_path, alloc, "v1 FORMATION", attack)
+    line = _last_line(text)
+    refused = [x for x in logs.splitlines() if "/lockstep/ack: answer refused (bad tag, sender 1" in x]
+    print(f"fake lockstep release: {len(refused)} refusal line(s) logged; {line}")
+    assert refused, logs[-3000:]
     assert code == 0 and line.startswith("[fly] OK: all 3 vehicles flew the formation"), text[-3000:]
