@@ -26,9 +26,12 @@ from bpe_quadrotor_ros.config.schema import (
     MAX_DISTANCE_M,
     MAX_DT_S,
     MAX_DURATION_S,
+    MAX_MOCAP_ACCEL,
+    MAX_MOCAP_SPEED,
     MAX_RATE_HZ,
     MAX_SEED,
     MAX_STALENESS_S,
+    MAX_STOP_TIME_S,
     MAX_TAU_S,
     MAX_WAIT_S,
     MIN_DT_S,
@@ -252,7 +255,9 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
     )
 
     s = _section(data, "safety", where, (),
-                 ("staleness_s", "geofence_min", "geofence_max", "hold_before_land_s", "on_failure"))
+                 ("staleness_s", "geofence_min", "geofence_max", "hold_before_land_s", "on_failure",
+                  "geofence_stop_time_s", "mocap_max_speed", "mocap_max_accel", "mocap_max_velocity_error",
+                  "mocap_max_attitude_error_deg"))
     sw = f"{where}safety"
     ds = SafetyConfig()
     safety = SafetyConfig(
@@ -263,6 +268,15 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
             s, "hold_before_land_s", sw, ds.hold_before_land_s, lo=0.0, lo_strict=False, hi=MAX_WAIT_S, unit="s"
         ),
         on_failure=_choice(s, "on_failure", sw, ds.on_failure, ON_FAILURE_CHOICES),
+        geofence_stop_time_s=_num(s, "geofence_stop_time_s", sw, ds.geofence_stop_time_s, lo=0.0, lo_strict=False,
+                                  hi=MAX_STOP_TIME_S, unit="s"),
+        mocap_max_speed=_num(s, "mocap_max_speed", sw, ds.mocap_max_speed, lo=0.0, hi=MAX_MOCAP_SPEED, unit="m/s"),
+        mocap_max_accel=_num(s, "mocap_max_accel", sw, ds.mocap_max_accel, lo=0.0, hi=MAX_MOCAP_ACCEL,
+                             unit="m/s^2"),
+        mocap_max_velocity_error=_num(s, "mocap_max_velocity_error", sw, ds.mocap_max_velocity_error, lo=0.0,
+                                      hi=MAX_MOCAP_SPEED, unit="m/s"),
+        mocap_max_attitude_error_deg=_num(s, "mocap_max_attitude_error_deg", sw, ds.mocap_max_attitude_error_deg,
+                                          lo=0.0, hi=180.0, unit="deg"),
     )
     for axis, lo, hi in zip("xyz", safety.geofence_min, safety.geofence_max, strict=False):
         if not lo < hi:

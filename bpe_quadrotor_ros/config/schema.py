@@ -19,7 +19,10 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     limits: {max_accel: 19.62, max_tilt_deg: 45.0}                  # [m/s^2], [deg]
     rates: {control_hz: 33.0, mocap_hz: 100.0}
     safety: {staleness_s: 0.3, geofence_min: [x, y, z], geofence_max: [x, y, z], hold_before_land_s: 2.0,
-             on_failure: dependents}                  # or all
+             on_failure: dependents,                  # or all
+             geofence_stop_time_s: 0.3,               # [s] the fence acts on p + v * this
+             mocap_max_speed: 10.0, mocap_max_accel: 40.0,                     # [m/s], [m/s^2]
+             mocap_max_velocity_error: 3.0, mocap_max_attitude_error_deg: 60.0}  # vs PX4's own estimate
     mission: {duration_s: 130.0, start_tolerance_m: 0.3, rms_window_start_s: 10.0, max_rms_error_m: 0.25}
     preflight: {min_battery_pct: 60.0}        # what preflight wants of the vehicles (docs/hardware.md)
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
@@ -59,6 +62,9 @@ MAX_DURATION_S = 86_400.0  # mission.duration_s in (0, one day]
 MAX_WAIT_S = 3_600.0  # mission.rms_window_start_s, safety.hold_before_land_s in [0, 1 h]
 ON_FAILURE_CHOICES = ("dependents", "all")  # safety.on_failure
 MAX_STALENESS_S = 60.0  # safety.staleness_s in (0, 60] s
+MAX_STOP_TIME_S = 5.0  # safety.geofence_stop_time_s in [0, 5] s
+MAX_MOCAP_SPEED = 100.0  # safety.mocap_max_speed, mocap_max_velocity_error in (0, 100] m/s
+MAX_MOCAP_ACCEL = 1000.0  # safety.mocap_max_accel in (0, 1000] m/s^2
 MAX_DISTANCE_M = 1_000.0  # start tolerance, initial offsets [m] (or [m/s])
 # Closest two vehicles may stand on the floor before the flight [m]: a 3" quadrotor spans about 0.15 m, so 0.3 m
 # leaves a vehicle's width between the propellers of two neighbours (a larger collision.r raises it).
@@ -132,6 +138,12 @@ class SafetyConfig:
         on_failure: how the formation answers a failed vehicle (docs/safety.md, failure propagation):
             "dependents" (default): every vehicle that senses it, directly or through a chain, leaves the
             formation; a failed leader lands everyone. "all": any failed vehicle lands everyone.
+        geofence_stop_time_s: the geofence judges the predicted position p + v * this [s]: the time from the
+            decision until PX4 holds (command latency and braking).
+        mocap_max_speed: a motion-capture sample implying a faster motion is refused [m/s].
+        mocap_max_accel: ... or a larger acceleration [m/s^2].
+        mocap_max_velocity_error: the own motion-capture velocity may differ from PX4's by this much [m/s].
+        mocap_max_attitude_error_deg: ... and the own attitude from PX4's by this angle [deg].
     """
 
     staleness_s: float = 0.3
@@ -139,6 +151,11 @@ class SafetyConfig:
     geofence_max: tuple[float, float, float] = (50.0, 50.0, 1.0)
     hold_before_land_s: float = 2.0
     on_failure: str = "dependents"
+    geofence_stop_time_s: float = 0.3
+    mocap_max_speed: float = 10.0
+    mocap_max_accel: float = 40.0
+    mocap_max_velocity_error: float = 3.0
+    mocap_max_attitude_error_deg: float = 60.0
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,7 @@ from bpe_quadrotor_ros.flight.fault_model import FaultSpec
 from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
 from bpe_quadrotor_ros.flight.live import LIVE_HOST, LIVE_PORT
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
+from bpe_quadrotor_ros.supervision.publishers import SECOND_PUBLISHER
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
@@ -282,6 +283,20 @@ def lockstep_result(log_path: Path) -> dict[str, Any]:
     return summary
 
 
+def second_publishers(log_dir: Path) -> list[str]:
+    """Every distinct second-publisher warning the controllers logged (``nodes/input_trust.py``), in order."""
+    seen: dict[str, None] = {}
+    for path in sorted(log_dir.glob("*.log")):
+        try:
+            lines = path.read_text(errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in lines:
+            if SECOND_PUBLISHER + " on " in line:
+                seen.setdefault(SECOND_PUBLISHER + line.split(SECOND_PUBLISHER, 1)[1].rstrip(), None)
+    return list(seen)
+
+
 def format_lockstep(ls: dict[str, Any]) -> str:
     """One console line of the lockstep figures."""
     if "real_time_factor" not in ls:
@@ -348,6 +363,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         iso.release()
         print(f"fly: {exc}", file=sys.stderr)
         return 2
+    from bpe_quadrotor_ros.flight.domain_check import busy_reason, formation_topics
+
+    busy = formation_topics(iso.domain_id)
+    if busy:
+        iso.release()
+        print(f"fly: {busy_reason(iso.domain_id, busy)}", file=sys.stderr)
+        return 2
     out: Path = args.out
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -399,12 +421,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             live.close()
         iso.release()
     print(f"[fly] processes: {result.message} ({result.elapsed_s:.1f} s)")
+    others = second_publishers(out / "logs")
+    for line in others:
+        print(f"[fly] WARNING: {line}")
     extra = {
         "ok": result.ok, "message": result.message, "failed": list(result.failed),
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
         "domain_id": plan.domain_id, "port_offset": plan.port_offset,
         "processes": child_summary(result, plan.processes), "clock": plan.clock,
         "conditions": conditions.to_json(),
+        "second_publishers": others,
     }
     lockstep: dict[str, Any] = {}
     if plan.clock == CLOCK_LOCKSTEP:

@@ -63,6 +63,7 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.nodes.input_trust import InputTrust, latched, mocap_limits, px4_estimate
 from bpe_quadrotor_ros.nodes.link_protocol import (
     FailedCommand,
     LinkFactory,
@@ -103,6 +104,7 @@ from bpe_quadrotor_ros.supervision.mission import (
     accept_start,
     formation_start,
     inside_box,
+    predicted_in_box,
     shutdown_command,
 )
 
@@ -198,6 +200,7 @@ class AgentNode(Node):
         self._next_state = -math.inf
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
+        self.stop_time_s = float(safety.geofence_stop_time_s)
         self.mission = Mission(MissionSettings(
             duration_s=p.duration_s, hold_before_land_s=float(safety.hold_before_land_s),
             start_tolerance_m=float(self.config.mission.start_tolerance_m), ready_hold_s=p.ready_hold_s,
@@ -231,16 +234,25 @@ class AgentNode(Node):
         self._polled = PolledGroup()
         on_system_clock = not bool(self.get_parameter("use_sim_time").value)
         self.measurements = MeasurementStore(self, self.vid, self.neighbours, p, self._polled,
-                                             on_system_clock=on_system_clock, shared=self._shared)
+                                             on_system_clock=on_system_clock, shared=self._shared,
+                                             mocap_hz=float(self.config.rates.mocap_hz),
+                                             limits=mocap_limits(self.config.safety))
+        link_clock = self._now if not on_system_clock else time.monotonic
+        self.measurements.compare_own_with(px4_estimate(lambda: self._link, link_clock))
+        # Each input latches onto its first publisher (nodes/input_trust.py); land-all is taken from anyone.
         self._start_sub: PolledSubscription[Any] = PolledSubscription(
-            self, TimeMsg, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
+            self, TimeMsg, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock,
+            latch_rate_hz=1.0)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
             self, String, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._state_subs: dict[int, PolledSubscription[Any]] = {
             k: PolledSubscription(self, String, expand(p.state_topic, k), STATUS_QOS, self._polled,
-                                  on_system_clock=on_system_clock)
+                                  on_system_clock=on_system_clock, latch_rate_hz=p.control_hz)
             for k in self._state_ids()
         }
+        self._trust = InputTrust(
+            self, {**self.measurements.latches(), **latched([self._start_sub, *self._state_subs.values()])},
+            p.land_topic, not on_system_clock, self.get_logger().warning)
         self._state_pub = self.create_publisher(String, expand(p.state_topic, self.vid), STATUS_QOS)
         self._terms_pub = self.create_publisher(Float64MultiArray, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
@@ -302,6 +314,7 @@ class AgentNode(Node):
 
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""
+        self._trust.check()
         self.measurements.poll(now)
         self.link_watch.mocap.update(now, *self.measurements.own_pose_receipt())
         rejected = self.measurements.rejected()
@@ -374,9 +387,13 @@ class AgentNode(Node):
         m = self.measurements
         p_own = m.own_position()
         self._before_step(now)
-        in_fence = True if p_own is None else inside_box(p_own.tolist(), *self.geofence)
+        v_own = m.own_velocity()
+        outside = p_own is not None and not inside_box(p_own.tolist(), *self.geofence)
+        in_fence = p_own is None or predicted_in_box(
+            p_own.tolist(), None if v_own is None else v_own.tolist(), self.stop_time_s, *self.geofence)
         if p_own is not None and not in_fence:
-            self._log_throttled("geofence", f"outside the geofence {self.geofence} at p = {np.round(p_own, 3)} m NED")
+            where = "outside the geofence" if outside else f"predicted outside the geofence in {self.stop_time_s:g} s"
+            self._log_throttled("geofence", f"{where} {self.geofence} at p = {np.round(p_own, 3)} m NED")
         started = self._t0 is not None and now >= self._t0
         self.verdict = peer_verdict(now, self.watched, self.peer_states, self.params.staleness_s, started)
         own_verdict = self.verdict if self.role != "leader" else Verdict()  # the leader answers by land-all
@@ -387,6 +404,7 @@ class AgentNode(Node):
             stale=m.stale_neighbours(now, self.params.staleness_s),
             altitude_error=None if p_own is None else abs(float(p_own[2]) - float(self.p0_star[2])),
             in_geofence=in_fence,
+            outside_geofence=outside,
             t0=self._t0,
             land_requested=self._land_reason is not None,
             command_fault=fault or self._edge_fault,
@@ -599,6 +617,10 @@ class AgentNode(Node):
         if out_of_band:
             st.level = max(st.level, DiagnosticStatus.WARN)
             st.message += "; link: " + out_of_band
+        trust_kv = self._trust.diagnostics()
+        if trust_kv:
+            st.level = max(st.level, DiagnosticStatus.WARN)
+            st.message += "; " + "; ".join(trust_kv.values())
         out = self._last_out
         kv = {
             "phase": step.phase.value, "ready": str(step.ready), "armed": str(status.armed), "mode": status.mode,
@@ -606,7 +628,7 @@ class AgentNode(Node):
             "late_ticks": str(self.tick_clock.late_ticks), "failures": "; ".join(self.mission.failures),
             "min_distance_m": "nan" if out is None else f"{out.min_distance:.3f}",
             "gains": " ".join(f"{k}={v}" for k, v in dataclasses.asdict(self.gains).items()),
-            **link_kv,
+            **link_kv, **trust_kv,
         }
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
         arr = DiagnosticArray()
@@ -661,7 +683,7 @@ class AgentNode(Node):
             pending = last[0] if last is not None else None
             phase = self.mission.phase if hasattr(self, "mission") else None
             requested = phase in (Phase.OFFBOARD, Phase.FORMATION) or pending == Command.OFFBOARD
-            cmd = shutdown_command(status, offboard_requested=requested)
+            cmd = shutdown_command(status, offboard_requested=requested, external=phase == Phase.EXTERNAL)
             if cmd is not None:
                 self.get_logger().warning(f"shutdown while armed in {status.mode}: commanding {cmd.value}")
                 ok = self._wait_streaming(link, link.set_mode(cmd.value), timeout)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,10 +21,12 @@ from rclpy.qos import QoSProfile
 
 from bpe_quadrotor_ros.control.geometry import bearing
 from bpe_quadrotor_ros.control.validate import FloatArray
+from bpe_quadrotor_ros.nodes.input_trust import latched
 from bpe_quadrotor_ros.ros.io import SENSOR_QOS, bearing_to_ned, pose_cdr_to_ned, stamp_of_cdr, twist_cdr_to_ned
 from bpe_quadrotor_ros.ros.params import NodeParams, expand
 from bpe_quadrotor_ros.ros.polled import PolledGroup, SharedPolled, SharedSubscriptions
 from bpe_quadrotor_ros.supervision.mission import stale_ids
+from bpe_quadrotor_ros.supervision.plausibility import MocapLimits, PoseJudge, Reference, TwistJudge
 
 Pose = tuple[FloatArray, FloatArray]  # (position (3,) [m, NED], attitude (3, 3) FRD -> NED)
 # A pose topic keeps a few samples between ticks, so that every one of the own pose is counted (the motion-capture
@@ -47,6 +50,42 @@ def _finite_vector(v: FloatArray) -> str | None:
     return None if np.isfinite(v).all() else "non-finite vector"
 
 
+class _CdrPoseJudge:
+    """A :class:`PoseJudge` on a serialised PoseStamped (the stamp read from its header)."""
+
+    __slots__ = ("judge",)
+
+    def __init__(self, limits: MocapLimits) -> None:
+        self.judge = PoseJudge(limits)
+
+    def __call__(self, msg: bytes, pose: Pose, now: float) -> str | None:
+        return self.judge(pose[0], pose[1], stamp_of_cdr(msg), now)
+
+
+class _CdrTwistJudge:
+    """A :class:`TwistJudge` on a serialised TwistStamped."""
+
+    __slots__ = ("judge",)
+
+    def __init__(self, limits: MocapLimits) -> None:
+        self.judge = TwistJudge(limits)
+
+    def __call__(self, msg: bytes, v: FloatArray, now: float) -> str | None:
+        return self.judge(v, stamp_of_cdr(msg), now)
+
+
+@dataclass(frozen=True)
+class _Judges:
+    """Factory of one topic's plausibility judge; equal by value, so that every node of a process sharing the
+    topic asks for the same (``SharedSubscriptions`` compares the specs)."""
+
+    kind: str
+    limits: MocapLimits
+
+    def __call__(self) -> _CdrPoseJudge | _CdrTwistJudge:
+        return _CdrPoseJudge(self.limits) if self.kind == "pose" else _CdrTwistJudge(self.limits)
+
+
 class MeasurementStore:
     """Newest motion-capture pose and twist of this vehicle and its neighbours (and measured bearings).
 
@@ -57,13 +96,17 @@ class MeasurementStore:
         params: topic patterns and the bearing source.
         group: the node's :class:`PolledGroup`.
         on_system_clock: the node runs on the system clock (DDS reception stamps then date the samples).
+        mocap_hz: the motion-capture rate [Hz]: each pose and twist topic latches onto its first publisher by its
+            publication sequence (``supervision/publishers.py``); None: no latch.
+        limits: plausibility bounds of motion capture (``supervision/plausibility.py``); None: finiteness only.
         shared: the process's subscriptions, shared by its nodes (the ``formation`` host gives every agent the
             same); None: this store's own.
     """
 
     def __init__(
         self, node: Node, vid: int, neighbours: Sequence[int], params: NodeParams, group: PolledGroup, *,
-        on_system_clock: bool = True, shared: SharedSubscriptions | None = None,
+        on_system_clock: bool = True, shared: SharedSubscriptions | None = None, mocap_hz: float | None = None,
+        limits: MocapLimits | None = None,
     ) -> None:
         self.vid = vid
         self.neighbours = tuple(neighbours)
@@ -74,18 +117,24 @@ class MeasurementStore:
         subs = shared if shared is not None else SharedSubscriptions()
 
         def sub(msg_type: object, topic: str, convert: Any, validate: Any, raw: bool,
-                qos: QoSProfile = SENSOR_QOS) -> SharedPolled[Any]:
+                qos: QoSProfile = SENSOR_QOS, judge: Any = None) -> SharedPolled[Any]:
             return subs.subscribe(node, msg_type, topic, qos, group, on_system_clock=on_system_clock,
-                                  convert=convert, validate=validate, raw=raw)
+                                  convert=convert, validate=validate, raw=raw, latch_rate_hz=mocap_hz, judge=judge)
 
         # A sample that is not finite (a motion-capture glitch: lost tracking, a zero quaternion) is refused at the
         # edge and the last good one kept; only a stream of them faults the vehicle, as stale data (``rejected``).
         # Motion capture is taken serialised and decoded in one struct call (ros_io.pose_cdr_to_ned).
+        # A sample that implies an impossible motion (a jump, a replayed stamp, an own attitude or velocity far from
+        # PX4's) is refused the same way.
+        pose_judge = None if limits is None else _Judges("pose", limits)
+        twist_judge = None if limits is None else _Judges("twist", limits)
         self.pose: dict[int, SharedPolled[Pose]] = {
-            j: sub(PoseStamped, expand(params.pose_topic, j), pose_cdr_to_ned, _finite_pose, True, POSE_QOS)
+            j: sub(PoseStamped, expand(params.pose_topic, j), pose_cdr_to_ned, _finite_pose, True, POSE_QOS,
+                   pose_judge)
             for j in ids}
         self.twist: dict[int, SharedPolled[FloatArray]] = {
-            j: sub(TwistStamped, expand(params.twist_topic, j), twist_cdr_to_ned, _finite_vector, True)
+            j: sub(TwistStamped, expand(params.twist_topic, j), twist_cdr_to_ned, _finite_vector, True,
+                   judge=twist_judge)
             for j in ids}
         self.bearing: dict[int, SharedPolled[FloatArray]] = {
             j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector, False)
@@ -103,6 +152,16 @@ class MeasurementStore:
     def rejected(self) -> dict[str, str]:
         """Topic -> why its last refused sample was refused, for the subscriptions that refused any."""
         return {s.topic: str(s.reject_reason) for s in self._all if s.rejected}
+
+    def latches(self) -> dict[str, Any]:
+        """Topic -> a getter of its sequence latch (for ``ros.publisher_watch.PublisherWatch``)."""
+        return latched(self._all)
+
+    def compare_own_with(self, reference: Reference) -> None:
+        """Cross-check the own pose and twist with ``reference`` (PX4's attitude and velocity) from now on."""
+        for s in (self.pose[self.vid], self.twist[self.vid]):
+            if s.judge is not None:
+                s.judge.judge.reference = reference
 
     def complete(self) -> bool:
         """Every sample the law needs has arrived at least once."""

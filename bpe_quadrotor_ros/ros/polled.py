@@ -22,6 +22,8 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from bpe_quadrotor_ros.supervision.publishers import SequenceLatch
+
 T = TypeVar("T")
 
 
@@ -64,6 +66,21 @@ def take_all(sub: Any) -> list[tuple[Any, int | None, int | None]]:
     return out
 
 
+def take_sequenced(sub: Any) -> list[tuple[Any, int | None, int | None]]:
+    """Every sample queued on a subscription, oldest first: ``(message, received_ns, publication_sequence)``.
+
+    The sequence is the writer's own DDS counter (None where the rmw does not say); see
+    ``supervision/publishers.py`` for what it can and cannot tell.
+    """
+    out: list[tuple[Any, int | None, int | None]] = []
+    with sub.handle:
+        take = sub.handle.take_message
+        while (got := take(sub.msg_type, sub.raw)) is not None:
+            info = got[1]
+            out.append((got[0], info.get("received_timestamp"), info.get("publication_sequence_number")))
+    return out
+
+
 def _ignore(msg: Any) -> None:  # never called: the group keeps the subscription out of every wait set
     return None
 
@@ -88,12 +105,13 @@ class PolledSubscription(Generic[T]):
     """
 
     __slots__ = ("_sub", "_convert", "_validate", "_raw", "_value", "_converted", "_system", "_last_poll", "count",
-                 "t_rx", "rejected", "reject_reason")
+                 "t_rx", "rejected", "reject_reason", "latch", "judge")
 
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
-        validate: Callable[[T], str | None] | None = None, raw: bool = False,
+        validate: Callable[[T], str | None] | None = None, raw: bool = False, latch_rate_hz: float | None = None,
+        judge: Callable[[], Callable[[Any, T, float], str | None]] | None = None,
     ) -> None:
         # No QoS event handlers: in this group they could never run, and every executor that has the node walks
         # each of its event handlers on every wake-up (rclpy checks each against the whole wait set: quadratic).
@@ -111,6 +129,12 @@ class PolledSubscription(Generic[T]):
         self.t_rx: float | None = None
         self.rejected = 0  # samples refused by ``validate`` (or whose conversion raised)
         self.reject_reason: str | None = None  # why the last one was refused
+        # Samples that break the first writer's publication sequence are dropped before anything else looks at them
+        # (another publisher on the topic); None: every sample is taken.
+        self.latch: SequenceLatch | None = None if latch_rate_hz is None else SequenceLatch(latch_rate_hz)
+        # A stateful check of each valid sample against the last accepted one (motion-capture plausibility); made
+        # here from its factory, one per subscription.
+        self.judge: Callable[[Any, T, float], str | None] | None = None if judge is None else judge()
 
     def take_all(self) -> list[tuple[Any, float | None]]:
         """Every message waiting (oldest first) with its DDS reception time [s, system clock] or None.
@@ -118,11 +142,16 @@ class PolledSubscription(Generic[T]):
         Does not change the newest sample kept by :meth:`poll`; for readers that want each message (state
         topics, recorders). A closed subscription (node destroyed) gives an empty list.
         """
+        latch = self.latch
         try:
-            taken = take_all(self._sub)
+            taken = take_all(self._sub) if latch is None else take_sequenced(self._sub)
         except Exception:  # noqa: BLE001 - InvalidHandle after destroy_node: nothing to take
             return []
-        return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
+        if latch is None or not taken:
+            return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
+        now = self._last_poll if self._last_poll is not None else 0.0
+        limit = latch.limit(now) if latch.last is not None else None
+        return [(msg, rx * 1e-9 if rx else None) for msg, rx, seq in taken if latch.accept(seq, now, limit)]
 
     def take_dated(self, now: float) -> list[tuple[Any, float]]:
         """Every message waiting (oldest first), each dated on the node clock as :meth:`poll` dates the newest.
@@ -148,7 +177,7 @@ class PolledSubscription(Generic[T]):
             # Newest valid sample first; a glitch (NaN, a zero quaternion, ...) is refused and counted, and the last
             # good sample stays: one bad sample is not a fault, a stream of them makes the data stale.
             for msg, rx in reversed(taken):  # noqa: B007 - rx of the one kept is used below
-                why = self._check(msg)
+                why = self._check(msg, now)
                 if why is None:
                     break
                 self.rejected += 1
@@ -164,7 +193,7 @@ class PolledSubscription(Generic[T]):
             self.t_rx = now if previous is None else previous
         return True
 
-    def _check(self, msg: Any) -> str | None:
+    def _check(self, msg: Any, now: float) -> str | None:
         """Convert ``msg`` and validate it (keeping the value); the reason it is refused, or None."""
         try:
             value = msg if self._convert is None else self._convert(msg)
@@ -172,6 +201,11 @@ class PolledSubscription(Generic[T]):
             return f"{type(exc).__name__}: {exc}"
         assert self._validate is not None
         why = self._validate(value)
+        if why is None and self.judge is not None:
+            try:
+                why = self.judge(msg, value, now)
+            except (ArithmeticError, ValueError, TypeError) as exc:
+                why = f"{type(exc).__name__}: {exc}"
         if why is None:
             self._value = value
         return why
@@ -259,6 +293,14 @@ class SharedPolled(Generic[T]):
     def reject_reason(self) -> str | None:
         return self._shared.sub.reject_reason
 
+    @property
+    def latch(self) -> SequenceLatch | None:
+        return self._shared.sub.latch
+
+    @property
+    def judge(self) -> Any:
+        return self._shared.sub.judge
+
 
 class _Shared:
     __slots__ = ("sub", "seq", "spec")
@@ -282,19 +324,20 @@ class SharedSubscriptions:
     def subscribe(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
-        validate: Callable[[T], str | None] | None = None, raw: bool = False,
+        validate: Callable[[T], str | None] | None = None, raw: bool = False, latch_rate_hz: float | None = None,
+        judge: Callable[[], Callable[[Any, T, float], str | None]] | None = None,
     ) -> SharedPolled[T]:
         """A view of ``topic`` (arguments as for :class:`PolledSubscription`; the first caller's node owns it).
 
         Raises:
             ValueError: the topic is already shared with another type, QoS, clock or conversion.
         """
-        spec = (msg_type, qos, on_system_clock, convert, validate, raw)
+        spec = (msg_type, qos, on_system_clock, convert, validate, raw, latch_rate_hz, judge)
         shared = self._by_topic.get(topic)
         if shared is None:
             sub: PolledSubscription[T] = PolledSubscription(
                 node, msg_type, topic, qos, group, on_system_clock=on_system_clock, convert=convert,
-                validate=validate, raw=raw)
+                validate=validate, raw=raw, latch_rate_hz=latch_rate_hz, judge=judge)
             shared = self._by_topic[topic] = _Shared(sub, spec)
         elif shared.spec != spec:
             raise ValueError(f"{topic}: shared with another type, QoS, clock or conversion")

@@ -32,7 +32,14 @@ formation's end time (or ``max_hold_s``) and then lands, because a neighbour tha
 formation's other vehicles may already be on their own safe path. Failures before take-off end in FAILED (after a
 LAND if the vehicle got armed, which lands/disarms it on the ground). A land-all request lands from any phase.
 If the autopilot leaves OFFBOARD on its own (failsafe, pilot), the machine stops commanding (EXTERNAL) and waits
-for the disarm: it never fights the autopilot or a pilot, not even on a land-all.
+for the disarm: it never fights the autopilot or a pilot, not even on a land-all. A setpoint stream that stopped
+for ``stream_gap_s`` while PX4 may still count on it (the controller was stalled: a stop signal, a frozen machine)
+is taken the same way: PX4's offboard-loss failsafe may have taken over, and a resumed stream would pull it back
+into OFFBOARD, so the machine goes to EXTERNAL without streaming again.
+
+The geofence is judged on the position predicted ``stop_time_s`` ahead (:func:`predicted_in_box`), so that
+the vehicle holds inside the fence; a vehicle outside the fence when it must land returns to its launch point
+(RTL) and lands there instead of landing outside.
 """
 
 from __future__ import annotations
@@ -84,6 +91,7 @@ class Command(StrEnum):
     OFFBOARD = "OFFBOARD"
     HOLD = "HOLD"
     LAND = "LAND"
+    RTL = "RTL"
 
 
 @dataclass(frozen=True)
@@ -101,6 +109,8 @@ class MissionSettings:
         start_timeout_s: READY limit without a shared start (> 0).
         max_hold_s: longest SAFE_HOLD without a known formation end time before landing (> 0).
         land_retry_s: period of LAND re-sends while landing is not confirmed (> 0).
+        stream_gap_s: a setpoint stream interrupted this long while PX4 may count on it ends the mission's
+            commanding (EXTERNAL) (> 0; half of PX4's COM_OF_LOSS_T default of 1 s).
     """
 
     duration_s: float
@@ -116,6 +126,7 @@ class MissionSettings:
     land_timeout_s: float = 60.0
     max_hold_s: float = 30.0
     land_retry_s: float = 3.0
+    stream_gap_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("hold_before_land_s", "ready_hold_s", "prestream_s"):
@@ -124,7 +135,7 @@ class MissionSettings:
                 raise ConfigError(f"mission: {name}: must be a finite number >= 0, got {value!r}")
         for name in (
             "duration_s", "start_tolerance_m", "link_timeout_s", "arm_timeout_s", "takeoff_timeout_s",
-            "start_timeout_s", "mode_timeout_s", "land_timeout_s", "max_hold_s", "land_retry_s",
+            "start_timeout_s", "mode_timeout_s", "land_timeout_s", "max_hold_s", "land_retry_s", "stream_gap_s",
         ):
             value = getattr(self, name)
             if not math.isfinite(value) or value <= 0.0:
@@ -168,7 +179,9 @@ class Observation:
         own_fresh: own motion-capture data is fresh.
         stale: ids of neighbours whose data is stale (or never arrived).
         altitude_error: |z - z*(0)| [m] from own motion capture, None if unknown.
-        in_geofence: own position inside the geofence box (True when unknown: staleness covers that).
+        in_geofence: own position, and the position predicted a stop time ahead, inside the geofence box (True
+            when unknown: staleness covers that).
+        outside_geofence: the own position itself is outside the box: a landing then returns home first (RTL).
         t0: shared formation start time [s, node clock], None until announced.
         land_requested: a land-all request arrived.
         command_fault: why the law's command could not be computed this tick (e.g. non-finite input), or None.
@@ -184,6 +197,7 @@ class Observation:
     stale: tuple[int, ...] = ()
     altitude_error: float | None = None
     in_geofence: bool = True
+    outside_geofence: bool = False
     t0: float | None = None
     land_requested: bool = False
     command_fault: str | None = None
@@ -227,6 +241,8 @@ class _State:
     failures: list[str] = field(default_factory=list)
     landing_requested_by_user: bool = False
     seen_takeoff: bool = False
+    last_stream: float | None = None  # time of the last step that streamed setpoints
+    land_mode: str = "LAND"  # the mode LANDING waits for (RTL when it had to return into the fence)
 
 
 _STREAM: dict[Phase, Stream] = {
@@ -277,6 +293,12 @@ class Mission:
 
         def go(phase: Phase, why: str, cmd: Command | None = None, failure: bool = False) -> None:
             nonlocal command
+            if cmd == Command.LAND and obs.outside_geofence:
+                # Landing here would put the vehicle down outside the fence: PX4's RTL flies it back to its launch
+                # point (inside, config.parse checks the spawn points) and lands there.
+                cmd, why = Command.RTL, why + " (outside the geofence: returning to launch)"
+            if phase == Phase.LANDING:
+                s.land_mode = "RTL" if cmd == Command.RTL else "LAND"
             events.append(f"{s.phase.value} -> {phase.value}: {why}")
             if failure:
                 s.failures.append(f"{s.phase.value}: {why}")
@@ -292,9 +314,14 @@ class Mission:
         accepted = ack is not None and ack.done and ack.ok
         elapsed = obs.t - s.entered
 
+        gap = None if s.last_stream is None else obs.t - s.last_stream
         # EXTERNAL is left alone: PX4 or a pilot flies the vehicle; a LAND (and the stream that comes with LANDING)
         # would fight them and pull PX4 back into OFFBOARD.
-        if obs.land_requested and s.phase not in FINAL_PHASES and s.phase not in (Phase.LANDING, Phase.EXTERNAL):
+        if (gap is not None and gap >= self.settings.stream_gap_s and _STREAM[s.phase] == Stream.LAW
+                and obs.link.mode not in ("HOLD", "LAND", s.land_mode)):
+            go(Phase.EXTERNAL, f"setpoint stream interrupted for {gap:.2f} s: PX4's offboard-loss failsafe may have "
+               "taken over; not streaming again", failure=True)
+        elif obs.land_requested and s.phase not in FINAL_PHASES and s.phase not in (Phase.LANDING, Phase.EXTERNAL):
             s.landing_requested_by_user = True
             if obs.link.armed or s.phase in AIRBORNE_PHASES:
                 go(Phase.LANDING, "land-all requested", Command.LAND)
@@ -393,15 +420,20 @@ class Mission:
                 go(Phase.DONE if ok else Phase.FAILED, "landed and disarmed")
             elif elapsed >= self.settings.land_timeout_s:
                 go(Phase.FAILED, "landing not confirmed in time", failure=True)
-            elif obs.t - s.issued_at >= self.settings.land_retry_s and (rejected or obs.link.mode != "LAND"):
-                command = Command.LAND  # re-send until PX4 shows LAND (the link acknowledges each attempt)
-                s.pending, s.issued_at = Command.LAND, obs.t
-                events.append("LANDING: LAND re-sent" + (f" ({ack.reason})" if rejected and ack else ""))
+            elif obs.t - s.issued_at >= self.settings.land_retry_s and (rejected or obs.link.mode != s.land_mode):
+                # re-send until PX4 shows LAND (or RTL) (the link acknowledges each attempt)
+                command = Command.RTL if s.land_mode == "RTL" else Command.LAND
+                s.pending, s.issued_at = command, obs.t
+                events.append(f"LANDING: {command.value} re-sent" + (f" ({ack.reason})" if rejected and ack else ""))
         elif s.phase == Phase.EXTERNAL and not obs.link.armed:
             go(Phase.FAILED, "disarmed after an external mode change")
 
         if s.phase not in (Phase.SAFE_HOLD, Phase.READY):
             s.fault_since = None
+        if _STREAM[s.phase] != Stream.NONE:
+            s.last_stream = obs.t
+        elif s.phase in (Phase.EXTERNAL, *FINAL_PHASES):
+            s.last_stream = None
         ready = (
             s.phase == Phase.READY and not faults and not obs.peers_missing
             and obs.t - (s.entered or obs.t) >= self.settings.ready_hold_s
@@ -440,14 +472,19 @@ def _ended(ids: tuple[int, ...]) -> str:
     return "vehicle " + ", ".join(str(k) for k in ids) + " landed as planned: formation over"
 
 
-def shutdown_command(status: VehicleStatus, offboard_requested: bool = False) -> Command | None:
+def shutdown_command(status: VehicleStatus, offboard_requested: bool = False,
+                     external: bool = False) -> Command | None:
     """Command to issue when the node leaves (Ctrl-C, SIGTERM, exception) before closing the link.
 
     Armed in OFFBOARD, the vehicle would lose its setpoint stream: HOLD it (PX4 holds without a stream; the
     node waits for the acknowledgement with a bounded wait and falls back to LAND). ``offboard_requested``: the
     mission asked for OFFBOARD or flies it, and the vehicle may be there before a heartbeat (1 Hz) shows it: armed,
-    HOLD it too. In any other mode PX4 flies on its own (HOLD, TAKEOFF, LAND, RTL) and nothing is sent.
+    HOLD it too. In any other mode PX4 flies on its own (HOLD, TAKEOFF, LAND, RTL) and nothing is sent; nor is
+    anything when the mission handed the vehicle to the autopilot (``external``: EXTERNAL, after a failsafe or a
+    stalled stream), since the HOLD's setpoint stream would pull PX4 back into OFFBOARD.
     """
+    if external:
+        return None
     if status.armed and (status.mode == "OFFBOARD" or offboard_requested):
         return Command.HOLD
     return None
@@ -483,6 +520,18 @@ def accept_start(t0: float, current: float | None, now: float) -> str | None:
 def inside_box(p: Sequence[float], lo: Sequence[float], hi: Sequence[float]) -> bool:
     """Whether position ``p`` (3,) [m, NED] lies in the axis-aligned box ``lo``..``hi`` (3,) [m, NED]."""
     return all(a <= x <= b for x, a, b in zip(p, lo, hi, strict=True))
+
+
+def predicted_in_box(p: Sequence[float], v: Sequence[float] | None, stop_time_s: float, lo: Sequence[float],
+                     hi: Sequence[float]) -> bool:
+    """Whether ``p`` (3,) [m, NED] and the position it reaches ``stop_time_s`` [s] ahead at velocity ``v`` (3,)
+    [m/s, NED] (None: unknown) both lie in the box ``lo``..``hi``: the fence must act before the vehicle crosses it,
+    since PX4 needs that long (command latency and braking) to hold."""
+    if not inside_box(p, lo, hi):
+        return False
+    if v is None:
+        return True
+    return inside_box([x + u * stop_time_s for x, u in zip(p, v, strict=True)], lo, hi)
 
 
 def formation_start(

@@ -1,0 +1,55 @@
+"""Whether a ROS domain is free of another formation before ``fly`` starts one on it.
+
+Two flights on one domain take each other's start time, states and land-all (the formation's topics carry no
+flight id). ``fly`` leases its domain under a host-wide lock, which keeps its own flights apart, but a flight
+started by hand (``--domain-id``), on another machine of the network, or by a ROS install that does not take the
+lock is seen only on the graph: this module joins the domain for a discovery period and lists the formation
+topics already there. Discovery on one machine takes well under a second; across a lab network it can take longer
+(docs/security.md).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+import rclpy
+from rclpy.context import Context
+
+DISCOVERY_S = 1.0  # [s, wall] how long the graph is watched
+# Topics of a formation (a flight's own, whatever its layout) and of its lockstep clock.
+FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(state|mocap/.*|control/terms))$")
+
+
+def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S) -> list[str]:
+    """The formation topics that some participant of ``domain_id`` has, seen within ``wait_s`` [s] (sorted).
+
+    Returns early once one is seen. Never raises: a domain that cannot be joined gives an empty list (the flight
+    then fails at its own start with the middleware's reason).
+    """
+    context = Context()
+    found: set[str] = set()
+    try:
+        rclpy.init(context=context, domain_id=domain_id)
+        node = rclpy.create_node("fly_domain_check", context=context, start_parameter_services=False,
+                                 enable_rosout=False)
+        try:
+            deadline = time.monotonic() + wait_s
+            while not found and time.monotonic() < deadline:
+                found = {name for name, _ in node.get_topic_names_and_types() if FORMATION_TOPIC.match(name)}
+                if not found:
+                    time.sleep(0.05)
+        finally:
+            node.destroy_node()
+    except Exception:  # noqa: BLE001 - a check, not the flight: the flight reports a middleware failure itself
+        return sorted(found)
+    finally:
+        rclpy.try_shutdown(context=context)
+    return sorted(found)
+
+
+def busy_reason(domain_id: int, topics: list[str]) -> str:
+    """The one-line refusal naming the topics found."""
+    shown = ", ".join(topics[:5]) + (f" and {len(topics) - 5} more" if len(topics) > 5 else "")
+    return (f"ROS domain {domain_id} is in use by another formation ({shown}): two flights on one domain take "
+            f"each other's start, states and land-all; stop that flight or pick another --domain-id")
