@@ -59,6 +59,12 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("mavlink/signing.py", "Throttle.__init__", "monotonic"): "log throttle",
     ("nodes/agent_node.py", "AgentNode._log_throttled", "monotonic"): "log throttle",
     ("nodes/markers.py", "MarkerPublisher.after_tick", "monotonic"): "log throttle (the rate is on node time)",
+    ("nodes/agent_node.py", "AgentNode._setup", "monotonic"): "clock real: the link dates PX4's telemetry on the "
+                                                              "monotonic clock (the motion-capture cross-check)",
+    ("nodes/input_trust.py", "InputTrust.check", "monotonic"): "the rate of the graph look-ups (a cost bound, "
+                                                               "no flight decision)",
+    ("flight/domain_check.py", "formation_topics", "monotonic"): "fly's discovery period before any process starts",
+    ("flight/domain_check.py", "formation_topics", "sleep"): "fly's discovery period before any process starts",
     ("nodes/agent_node.py", "AgentNode._tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "monotonic"): "shutdown bound: must end if the clock "
                                                                        "owner is gone",

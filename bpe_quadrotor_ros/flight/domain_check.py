@@ -16,7 +16,7 @@ import time
 import rclpy
 from rclpy.context import Context
 
-DISCOVERY_S = 1.0  # [s, wall] how long the graph is watched
+DISCOVERY_S = 2.0  # [s, wall] how long the graph is watched (a loaded machine discovers slowly)
 # Topics of a formation (a flight's own, whatever its layout) and of its lockstep clock.
 FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(state|mocap/.*|control/terms))$")
 
