@@ -81,11 +81,12 @@ def test_the_graph_is_asked_for_one_topic_per_call_and_each_topic_once_a_period(
 
 
 def test_a_second_publisher_is_a_named_warning_once() -> None:
-    topic = WatchedTopic("/formation/land", 1, ("fly_monitor",))
+    topic = WatchedTopic("/formation/land", 1, ("fly_monitor",), latched=False)
     sched = GraphSchedule([topic], 1.0)
     assert sched.report(topic, ["leader_1", "fly_monitor"]) is None  # the flight tool may land everyone
     line = sched.report(topic, ["leader_1", "fly_monitor", "intruder"])
     assert line is not None and line.startswith(f"{SECOND_PUBLISHER} on /formation/land") and "intruder" in line
+    assert line.endswith("every sample is taken")  # land-all is obeyed whoever sends it
     assert sched.report(topic, ["leader_1", "fly_monitor", "intruder"]) is None  # said once
     assert sched.warnings
     sched.report(topic, ["leader_1"])

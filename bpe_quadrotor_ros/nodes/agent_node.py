@@ -212,6 +212,7 @@ class AgentNode(Node):
         self._land_reason: str | None = None
         self._pending: tuple[Command, PendingLike] | None = None
         self._last_step: Step | None = None
+        self._last_t = -math.inf  # node time [s] of the last step
         self._last_out: ControlOutput | None = None
         self._edge_fault: str | None = None
         self._rejected: dict[str, str] = {}  # topic -> why its last refused motion-capture sample was refused
@@ -420,8 +421,8 @@ class AgentNode(Node):
         for event in step.events:
             self._log_event(event)
         self._after_step(step)
-        omega, thrust, clipped = self._stream(step.stream, out)
-        self._last_step = step
+        omega, thrust, clipped = self._stream(step.stream, out, now)
+        self._last_step, self._last_t = step, now
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
         self._publish_state(now, step, status)
         if now >= self._next_diag:
@@ -517,8 +518,19 @@ class AgentNode(Node):
         self.get_logger().info(f"command {cmd.value}")
         self._pending = (cmd, pending)
 
-    def _stream(self, stream: Stream, out: ControlOutput | None) -> tuple[FloatArray | None, float, bool]:
-        if stream == Stream.NONE:
+    def _stale_tick(self, now: float) -> bool:
+        """The tick that began at ``now`` [s, node clock] is ``stream_gap_s`` old already: the process was stopped
+        inside it (SIGSTOP, a frozen machine), PX4 may have failed safe meanwhile, and a setpoint now would pull it
+        back into OFFBOARD (docs/safety.md section 4). The next step sees the gap and stops streaming."""
+        late = self._now() - now
+        if late <= self.mission.settings.stream_gap_s:
+            return False
+        self._log_throttled("stale-tick", f"setpoint not sent: the tick is {late:.2f} s old")
+        return True
+
+    def _stream(self, stream: Stream, out: ControlOutput | None,
+                now: float) -> tuple[FloatArray | None, float, bool]:
+        if stream == Stream.NONE or self._stale_tick(now):
             return None, math.nan, False
         if stream == Stream.LAW and out is not None:
             omega, thrust = out.omega, out.thrust
@@ -529,7 +541,9 @@ class AgentNode(Node):
 
     def _send_hover_if_streaming(self) -> None:
         try:
-            if self._link is not None and self._last_step is not None and self._last_step.stream != Stream.NONE:
+            last = self._last_step
+            if self._link is not None and last is not None and last.stream != Stream.NONE and not self._stale_tick(
+                    self._last_t):
                 self._link.send_rates_thrust(*hover_setpoint(self.mass))
         except Exception as exc:  # noqa: BLE001 - node edge
             self._log_throttled("hover", f"hover setpoint failed: {exc}")

@@ -66,9 +66,9 @@ class InputTrust:
     def __init__(self, node: Node, topics: Mapping[str, Callable[[], SequenceLatch | None]], land_topic: str,
                  lockstep: bool, warn: Callable[[str], None]) -> None:
         watched = [WatchedTopic(t) for t in topics]
-        watched.append(WatchedTopic(land_topic, 1, (FLY_MONITOR_NODE,)))
+        watched.append(WatchedTopic(land_topic, 1, (FLY_MONITOR_NODE,), latched=False))
         if lockstep:
-            watched.append(WatchedTopic(CLOCK_TOPIC))
+            watched.append(WatchedTopic(CLOCK_TOPIC, latched=False))
         self._watch = PublisherWatch(node, watched, dict(topics))
         self._latches = dict(topics)
         self._warn = warn

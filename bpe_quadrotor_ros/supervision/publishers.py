@@ -94,12 +94,14 @@ class WatchedTopic:
     """A topic whose publishers are counted: at most ``expected`` may publish on it.
 
     ``extra_ok``: node names that may publish beyond ``expected`` without a warning (the flight tool's monitor
-    on the land-all topic).
+    on the land-all topic). ``latched``: the subscription refuses samples that break the first publisher's sequence
+    (False: every sample is taken, the warning says so).
     """
 
     topic: str
     expected: int = 1
     extra_ok: tuple[str, ...] = ()
+    latched: bool = True
 
 
 class GraphSchedule:
@@ -137,18 +139,19 @@ class GraphSchedule:
         if len(foreign) <= topic.expected:
             self.warnings.pop(topic.topic, None)
             return None
-        line = second_publisher_line(topic.topic, nodes, topic.expected)
+        line = second_publisher_line(topic.topic, nodes, topic.expected, topic.latched)
         if self.warnings.get(topic.topic) == line:
             return None
         self.warnings[topic.topic] = line
         return line
 
 
-def second_publisher_line(topic: str, nodes: Sequence[str], expected: int) -> str:
-    """The named warning: ``second publisher on /t: 2 publishers (nodes a, b), 1 expected``."""
+def second_publisher_line(topic: str, nodes: Sequence[str], expected: int, latched: bool = True) -> str:
+    """The named warning: ``second publisher on /t: 2 publishers (nodes a, b), 1 expected; ...``."""
     names = ", ".join(n or "?" for n in nodes)
-    return (f"{SECOND_PUBLISHER} on {topic}: {len(nodes)} publishers (nodes {names}), {expected} expected; "
-            f"samples that break the first publisher's sequence are refused")
+    what = ("samples that break the first publisher's sequence are refused" if latched
+            else "every sample is taken")
+    return f"{SECOND_PUBLISHER} on {topic}: {len(nodes)} publishers (nodes {names}), {expected} expected; {what}"
 
 
 def refusal_summary(refused: Mapping[str, tuple[int, str | None]]) -> str:
