@@ -264,6 +264,7 @@ def test_finding_4_a_forged_failed_state_is_refused_and_named(attacked: tuple[In
     _, summary, text = attacked
     f3 = summary["followers"]["3"]
     phases = [e.get("phase") for e in f3.get("health_events", [])]
+    phases = [ph for i, ph in enumerate(phases) if i == 0 or ph != phases[i - 1]]
     warning = _warned(summary, "/vehicle2/state")
     print(f"finding 4 (a forged FAILED state of vehicle 2): follower 3 went {' -> '.join(map(str, phases))}; "
           f"warning: {warning}")

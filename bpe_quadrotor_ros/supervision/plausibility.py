@@ -52,8 +52,15 @@ class MocapLimits:
 
 def attitude_error_deg(R_a: FloatArray, R_b: FloatArray) -> float:
     """Angle [deg] of the rotation between two attitudes (3, 3)."""
-    c = (float(np.trace(R_a.T @ R_b)) - 1.0) * 0.5
+    c = (float(np.vdot(R_a, R_b)) - 1.0) * 0.5  # trace(R_a^T R_b) = sum of the elementwise products
     return math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
+def _dist(a: FloatArray, b: FloatArray) -> float:
+    # per tick and topic: a few scalar operations cost less than numpy's norm of a (3,) array
+    ax, ay, az = a.tolist()
+    bx, by, bz = b.tolist()
+    return math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2)
 
 
 class _Judge:
@@ -88,7 +95,7 @@ class PoseJudge(_Judge):
         lim = self.limits
         if self.last is not None:
             dt = stamp - self.t_last
-            jump = float(np.linalg.norm(p - self.last))
+            jump = _dist(p, self.last)
             if jump > lim.max_speed * dt + lim.position_slack:
                 return f"a {jump:.2f} m jump in {dt * 1e3:.0f} ms (more than {lim.max_speed:g} m/s)"
         if self.reference is not None:
@@ -112,18 +119,19 @@ class TwistJudge(_Judge):
         if why is not None:
             return why
         lim = self.limits
-        speed = float(np.linalg.norm(v))
+        vx, vy, vz = v.tolist()
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed > lim.max_speed + lim.velocity_slack:
             return f"speed {speed:.1f} m/s (more than {lim.max_speed:g} m/s)"
         if self.last is not None:
             dt = stamp - self.t_last
-            dv = float(np.linalg.norm(v - self.last))
+            dv = _dist(v, self.last)
             if dv > lim.max_accel * dt + lim.velocity_slack:
                 return f"a {dv:.2f} m/s change in {dt * 1e3:.0f} ms (more than {lim.max_accel:g} m/s^2)"
         if self.reference is not None:
             _, v_px4 = self.reference()
             if v_px4 is not None:
-                err = float(np.linalg.norm(v - v_px4))
+                err = _dist(v, v_px4)
                 if err > lim.max_velocity_error:
                     return f"velocity {err:.2f} m/s from PX4's (more than {lim.max_velocity_error:g} m/s)"
         self.last, self.t_last = v, stamp
