@@ -17,6 +17,7 @@ import rclpy
 from rclpy.context import Context
 
 DISCOVERY_S = 2.0  # [s, wall] how long the graph is watched (a loaded machine discovers slowly)
+ENDPOINTS_S = 3.0  # [s, wall] more, once another node is seen: its topics come after it (the endpoint discovery)
 # Topics of a formation (a flight's own, whatever its layout) and of its lockstep clock.
 FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(state|mocap/.*|control/terms))$")
 
@@ -24,8 +25,9 @@ FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(sta
 def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S) -> list[str]:
     """The formation topics that some participant of ``domain_id`` has, seen within ``wait_s`` [s] (sorted).
 
-    Returns early once one is seen. Never raises: a domain that cannot be joined gives an empty list (the flight
-    then fails at its own start with the middleware's reason).
+    A node seen without topics gets :data:`ENDPOINTS_S` more (DDS announces a participant before its endpoints, and
+    a loaded machine can take seconds between the two). Returns early once a topic is seen. Never raises: a domain
+    that cannot be joined gives an empty list (the flight then fails at its own start with the middleware's reason).
     """
     context = Context()
     found: set[str] = set()
@@ -35,8 +37,12 @@ def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S) -> list[str]:
                                  enable_rosout=False)
         try:
             deadline = time.monotonic() + wait_s
+            extended = False
             while not found and time.monotonic() < deadline:
                 found = {name for name, _ in node.get_topic_names_and_types() if FORMATION_TOPIC.match(name)}
+                if not found and not extended and any(
+                        name != node.get_name() for name, _ in node.get_node_names_and_namespaces()):
+                    extended, deadline = True, deadline + ENDPOINTS_S
                 if not found:
                     time.sleep(0.05)
         finally:

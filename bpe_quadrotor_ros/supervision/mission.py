@@ -110,7 +110,8 @@ class MissionSettings:
         max_hold_s: longest SAFE_HOLD without a known formation end time before landing (> 0).
         land_retry_s: period of LAND re-sends while landing is not confirmed (> 0).
         stream_gap_s: a setpoint stream interrupted this long while PX4 may count on it ends the mission's
-            commanding (EXTERNAL) (> 0; half of PX4's COM_OF_LOSS_T default of 1 s).
+            commanding (EXTERNAL) (> 0; below PX4's COM_OF_LOSS_T default of 1 s, above the stalls of a loaded
+            machine).
     """
 
     duration_s: float
@@ -126,7 +127,7 @@ class MissionSettings:
     land_timeout_s: float = 60.0
     max_hold_s: float = 30.0
     land_retry_s: float = 3.0
-    stream_gap_s: float = 0.5
+    stream_gap_s: float = 0.8
 
     def __post_init__(self) -> None:
         for name in ("hold_before_land_s", "ready_hold_s", "prestream_s"):
