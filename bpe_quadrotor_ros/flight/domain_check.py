@@ -10,13 +10,17 @@ topics already there. Discovery on one machine takes well under a second; across
 
 from __future__ import annotations
 
+import os
 import re
 import time
 
 import rclpy
 from rclpy.context import Context
 
-DISCOVERY_S = 2.0  # [s, wall] how long the graph is watched (a loaded machine discovers slowly)
+from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
+
+DISCOVERY_S = 3.2  # [s, wall] how long the graph is watched: past one Fast DDS participant announcement period
+# (3 s), since a loaded machine can miss the first announcements and then discovers a peer only at the next
 ENDPOINTS_S = 3.0  # [s, wall] more, once another node is seen: its topics come after it (the endpoint discovery)
 # Topics of a formation (a flight's own, whatever its layout) and of its lockstep clock.
 FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(state|mocap/.*|control/terms))$")
@@ -29,6 +33,11 @@ def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S) -> list[str]:
     a loaded machine can take seconds between the two). Returns early once a topic is seen. Never raises: a domain
     that cannot be joined gives an empty list (the flight then fails at its own start with the middleware's reason).
     """
+    # Discover as the flight's processes will (read when the participant is made; fly's monitor sets the same): a
+    # formation they cannot reach is none of theirs, and localhost peers are found at once, not at the next
+    # multicast announcement.
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]
     context = Context()
     found: set[str] = set()
     try:
