@@ -60,8 +60,10 @@ RULES: dict[str, Rule] = {
                    _f("numpy", "yaml", "ament_index_python")),
     "mavlink": Rule("the real MAVLink edge; never the mock", _f("errors", "control", "supervision"),
                     _f("numpy", "pymavlink", "serial"), pure=_f("px4.py", "codec.py")),
-    # supervision.auth: the formation tags' pure rules, which ros/auth.py applies to messages.
-    "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink", "supervision.auth"),
+    # supervision.auth: the formation tags' pure rules, which ros/auth.py applies to messages; supervision.publishers:
+    # the pure publisher-sequence latch that ros.polled applies to each taken sample.
+    "ros": Rule("the ROS edge shared by every node", _f("errors", "control", "config", "mavlink", "supervision.auth",
+                                                         "supervision.publishers"),
                 ROS | _f("numpy"), pure=_f("lockstep.py", "marker_scene.py")),
     "nodes": Rule("the controller executables", _f("errors", "control", "config", "mavlink", "supervision", "ros"),
                   ROS | _f("numpy")),

@@ -66,6 +66,7 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.nodes.input_trust import InputTrust, latched, mocap_limits, px4_estimate
 from bpe_quadrotor_ros.nodes.link_protocol import (
     FailedCommand,
     LinkFactory,
@@ -109,6 +110,7 @@ from bpe_quadrotor_ros.supervision.mission import (
     accept_start,
     formation_start,
     inside_box,
+    predicted_in_box,
     shutdown_command,
 )
 
@@ -204,6 +206,7 @@ class AgentNode(Node):
         self._next_state = -math.inf
         safety = self.config.safety
         self.geofence = (tuple(safety.geofence_min), tuple(safety.geofence_max))
+        self.stop_time_s = float(safety.geofence_stop_time_s)
         self.mission = Mission(MissionSettings(
             duration_s=p.duration_s, hold_before_land_s=float(safety.hold_before_land_s),
             start_tolerance_m=float(self.config.mission.start_tolerance_m), ready_hold_s=p.ready_hold_s,
@@ -215,6 +218,7 @@ class AgentNode(Node):
         self._land_reason: str | None = None
         self._pending: tuple[Command, PendingLike] | None = None
         self._last_step: Step | None = None
+        self._last_t = -math.inf  # node time [s] of the last step
         self._last_out: ControlOutput | None = None
         self._edge_fault: str | None = None
         self._rejected: dict[str, str] = {}  # topic -> why its last refused motion-capture sample was refused
@@ -239,16 +243,25 @@ class AgentNode(Node):
         self._polled = PolledGroup()
         on_system_clock = not bool(self.get_parameter("use_sim_time").value)
         self.measurements = MeasurementStore(self, self.vid, self.neighbours, p, self._polled,
-                                             on_system_clock=on_system_clock, shared=self._shared)
+                                             on_system_clock=on_system_clock, shared=self._shared,
+                                             mocap_hz=float(self.config.rates.mocap_hz),
+                                             limits=mocap_limits(self.config.safety))
+        link_clock = self._now if not on_system_clock else time.monotonic
+        self.measurements.compare_own_with(px4_estimate(lambda: self._link, link_clock))
+        # Each input latches onto its first publisher (nodes/input_trust.py); land-all is taken from anyone.
         self._start_sub: PolledSubscription[Any] = PolledSubscription(
-            self, FormationStart, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
+            self, FormationStart, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock,
+            latch_rate_hz=1.0)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
             self, FormationLand, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._state_subs: dict[int, PolledSubscription[Any]] = {
             k: PolledSubscription(self, VehicleState, expand(p.state_topic, k), STATUS_QOS, self._polled,
-                                  on_system_clock=on_system_clock)
+                                  on_system_clock=on_system_clock, latch_rate_hz=p.control_hz)
             for k in self._state_ids()
         }
+        self._trust = InputTrust(
+            self, {**self.measurements.latches(), **latched([self._start_sub, *self._state_subs.values()])},
+            p.land_topic, not on_system_clock, self.get_logger().warning)
         self._state_topic = expand(p.state_topic, self.vid)
         self._state_pub = self.create_publisher(VehicleState, self._state_topic, STATUS_QOS)
         self._terms_pub = self.create_publisher(ControlTerms, expand(p.terms_topic, self.vid), STATUS_QOS)
@@ -311,6 +324,7 @@ class AgentNode(Node):
 
     def _poll_inputs(self, now: float) -> None:
         """Take every input that arrived since the last tick (motion capture, start, land-all, ...)."""
+        self._trust.check()
         self.measurements.poll(now)
         self.link_watch.mocap.update(now, *self.measurements.own_pose_receipt())
         rejected = self.measurements.rejected()
@@ -401,9 +415,13 @@ class AgentNode(Node):
         m = self.measurements
         p_own = m.own_position()
         self._before_step(now)
-        in_fence = True if p_own is None else inside_box(p_own.tolist(), *self.geofence)
+        v_own = m.own_velocity()
+        outside = p_own is not None and not inside_box(p_own.tolist(), *self.geofence)
+        in_fence = p_own is None or predicted_in_box(
+            p_own.tolist(), None if v_own is None else v_own.tolist(), self.stop_time_s, *self.geofence)
         if p_own is not None and not in_fence:
-            self._log_throttled("geofence", f"outside the geofence {self.geofence} at p = {np.round(p_own, 3)} m NED")
+            where = "outside the geofence" if outside else f"predicted outside the geofence in {self.stop_time_s:g} s"
+            self._log_throttled("geofence", f"{where} {self.geofence} at p = {np.round(p_own, 3)} m NED")
         started = self._t0 is not None and now >= self._t0
         self.verdict = peer_verdict(now, self.watched, self.peer_states, self.params.staleness_s, started)
         own_verdict = self.verdict if self.role != "leader" else Verdict()  # the leader answers by land-all
@@ -414,6 +432,7 @@ class AgentNode(Node):
             stale=m.stale_neighbours(now, self.params.staleness_s),
             altitude_error=None if p_own is None else abs(float(p_own[2]) - float(self.p0_star[2])),
             in_geofence=in_fence,
+            outside_geofence=outside,
             t0=self._t0,
             land_requested=self._land_reason is not None,
             command_fault=fault or self._edge_fault,
@@ -429,8 +448,8 @@ class AgentNode(Node):
         for event in step.events:
             self._log_event(event)
         self._after_step(step)
-        omega, thrust, clipped = self._stream(step.stream, out)
-        self._last_step = step
+        omega, thrust, clipped = self._stream(step.stream, out, now)
+        self._last_step, self._last_t = step, now
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
         self._publish_state(now, step, status)
         if now >= self._next_diag:
@@ -526,8 +545,19 @@ class AgentNode(Node):
         self.get_logger().info(f"command {cmd.value}")
         self._pending = (cmd, pending)
 
-    def _stream(self, stream: Stream, out: ControlOutput | None) -> tuple[FloatArray | None, float, bool]:
-        if stream == Stream.NONE:
+    def _stale_tick(self, now: float) -> bool:
+        """The tick that began at ``now`` [s, node clock] is ``stream_gap_s`` old already: the process was stopped
+        inside it (SIGSTOP, a frozen machine), PX4 may have failed safe meanwhile, and a setpoint now would pull it
+        back into OFFBOARD (docs/safety.md section 4). The next step sees the gap and stops streaming."""
+        late = self._now() - now
+        if late <= self.mission.settings.stream_gap_s:
+            return False
+        self._log_throttled("stale-tick", f"setpoint not sent: the tick is {late:.2f} s old")
+        return True
+
+    def _stream(self, stream: Stream, out: ControlOutput | None,
+                now: float) -> tuple[FloatArray | None, float, bool]:
+        if stream == Stream.NONE or self._stale_tick(now):
             return None, math.nan, False
         if stream == Stream.LAW and out is not None:
             omega, thrust = out.omega, out.thrust
@@ -538,7 +568,9 @@ class AgentNode(Node):
 
     def _send_hover_if_streaming(self) -> None:
         try:
-            if self._link is not None and self._last_step is not None and self._last_step.stream != Stream.NONE:
+            last = self._last_step
+            if self._link is not None and last is not None and last.stream != Stream.NONE and not self._stale_tick(
+                    self._last_t):
                 self._link.send_rates_thrust(*hover_setpoint(self.mass))
         except Exception as exc:  # noqa: BLE001 - node edge
             self._log_throttled("hover", f"hover setpoint failed: {exc}")
@@ -626,6 +658,10 @@ class AgentNode(Node):
         if out_of_band:
             st.level = max(st.level, DiagnosticStatus.WARN)
             st.message += "; link: " + out_of_band
+        trust_kv = self._trust.diagnostics()
+        if trust_kv:
+            st.level = max(st.level, DiagnosticStatus.WARN)
+            st.message += "; " + "; ".join(trust_kv.values())
         out = self._last_out
         kv = {
             "phase": step.phase.value, "ready": str(step.ready), "armed": str(status.armed), "mode": status.mode,
@@ -633,7 +669,7 @@ class AgentNode(Node):
             "late_ticks": str(self.tick_clock.late_ticks), "failures": "; ".join(self.mission.failures),
             "min_distance_m": "nan" if out is None else f"{out.min_distance:.3f}",
             "gains": " ".join(f"{k}={v}" for k, v in dataclasses.asdict(self.gains).items()),
-            **link_kv,
+            **link_kv, **trust_kv,
             **self._auth_kv(),
         }
         st.values = [KeyValue(key=k, value=v) for k, v in kv.items()]
@@ -696,7 +732,7 @@ class AgentNode(Node):
             pending = last[0] if last is not None else None
             phase = self.mission.phase if hasattr(self, "mission") else None
             requested = phase in (Phase.OFFBOARD, Phase.FORMATION) or pending == Command.OFFBOARD
-            cmd = shutdown_command(status, offboard_requested=requested)
+            cmd = shutdown_command(status, offboard_requested=requested, external=phase == Phase.EXTERNAL)
             if cmd is not None:
                 self.get_logger().warning(f"shutdown while armed in {status.mode}: commanding {cmd.value}")
                 ok = self._wait_streaming(link, link.set_mode(cmd.value), timeout)
