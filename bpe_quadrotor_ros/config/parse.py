@@ -35,7 +35,13 @@ from bpe_quadrotor_ros.config.schema import (
     MIN_SPAWN_SEPARATION_M,
     ON_FAILURE_CHOICES,
     ROLES,
+    BEARING_SOURCES,
+    MAX_CAMERA_RANGE_M,
+    MAX_CAMERAS,
+    MAX_PIXELS,
+    MAX_YAW_GAIN,
     AgentConfig,
+    CameraConfig,
     FormationConfig,
     MissionConfig,
     PreflightConfig,
@@ -54,7 +60,9 @@ MAX_MESSAGE_CHARS = 400  # a whole error message (the geofence one, the longest,
 
 
 _TOP_REQUIRED = ("name", "agents", "mission", "trajectory")
-_TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim", "preflight")
+_TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim", "preflight", "cameras")
+_CAMERA_KEYS = ("mounts", "hfov_deg", "vfov_deg", "range_m", "rate_hz", "width_px", "pixel_std_px", "latency_s",
+                "dropout", "body_radius_m", "bearing_source", "yaw_gain", "yaw_margin_deg")
 _AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn")
 
 
@@ -175,6 +183,51 @@ def _check_geofence(traj: FormationTrajectory, safety: SafetyConfig, duration_s:
             f"(p* = {p_out} m NED); desired extent over the mission: "
             f"min {np.round(p_min, 3).tolist()}, max {np.round(p_max, 3).tolist()}"
         )
+
+
+def _cameras(data: Mapping[str, Any], where: str, staleness_s: float) -> CameraConfig:
+    """The ``cameras`` section (absent: no cameras)."""
+    if "cameras" not in data:
+        return CameraConfig()
+    c = _section(data, "cameras", where, (), _CAMERA_KEYS)
+    cw = f"{where}cameras"
+    d = CameraConfig()
+    mounts_spec = c.get("mounts", [{"yaw_deg": 0.0, "pitch_deg": 0.0}])
+    if not isinstance(mounts_spec, list) or not 1 <= len(mounts_spec) <= MAX_CAMERAS:
+        raise ConfigError(f"{cw}.mounts: expected a list of 1 to {MAX_CAMERAS} mappings "
+                          f"{{yaw_deg, pitch_deg}}, got {short(mounts_spec)}")
+    mounts = []
+    for k, m in enumerate(mounts_spec):
+        mw = f"{cw}.mounts[{k}]"
+        mm = check_keys(m, mw, (), ("yaw_deg", "pitch_deg"))
+        mounts.append((_num(mm, "yaw_deg", mw, 0.0, lo=-180.0, lo_strict=False, hi=180.0, unit="deg"),
+                       _num(mm, "pitch_deg", mw, 0.0, lo=-90.0, lo_strict=False, hi=90.0, unit="deg")))
+    hfov = _num(c, "hfov_deg", cw, d.hfov_deg, lo=0.0, hi=179.0, unit="deg")
+    margin = _num(c, "yaw_margin_deg", cw, d.yaw_margin_deg, lo=0.0, lo_strict=False, hi=90.0, unit="deg")
+    if not margin < hfov / 2.0:
+        raise ConfigError(f"{cw}.yaw_margin_deg: must be below half the horizontal field of view "
+                          f"({hfov / 2.0:g} deg), got {margin:g}")
+    cams = CameraConfig(
+        enabled=True,
+        mounts=tuple(mounts),
+        hfov_deg=hfov,
+        vfov_deg=_num(c, "vfov_deg", cw, d.vfov_deg, lo=0.0, hi=179.0, unit="deg"),
+        range_m=_num(c, "range_m", cw, d.range_m, lo=0.0, hi=MAX_CAMERA_RANGE_M, unit="m"),
+        rate_hz=_num(c, "rate_hz", cw, d.rate_hz, lo=0.0, hi=MAX_RATE_HZ, unit="Hz"),
+        width_px=_num(c, "width_px", cw, d.width_px, lo=0.0, hi=MAX_PIXELS, unit="px"),
+        pixel_std_px=_num(c, "pixel_std_px", cw, d.pixel_std_px, lo=0.0, lo_strict=False, hi=MAX_PIXELS, unit="px"),
+        latency_s=_num(c, "latency_s", cw, d.latency_s, lo=0.0, lo_strict=False, hi=MAX_STALENESS_S, unit="s"),
+        dropout=_num(c, "dropout", cw, d.dropout, lo=0.0, lo_strict=False, hi=0.99),
+        body_radius_m=_num(c, "body_radius_m", cw, d.body_radius_m, lo=0.0, lo_strict=False, hi=MAX_DISTANCE_M,
+                           unit="m"),
+        bearing_source=_choice(c, "bearing_source", cw, "topic", BEARING_SOURCES),
+        yaw_gain=_num(c, "yaw_gain", cw, d.yaw_gain, lo=0.0, lo_strict=False, hi=MAX_YAW_GAIN, unit="1/s"),
+        yaw_margin_deg=margin,
+    )
+    if cams.bearing_source == "topic" and cams.latency_s >= staleness_s:
+        raise ConfigError(f"{cw}.latency_s: {cams.latency_s:g} s is not below safety.staleness_s "
+                          f"({staleness_s:g} s): every camera bearing would be stale")
+    return cams
 
 
 def parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
@@ -327,6 +380,8 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
                                                      PreflightConfig.min_battery_pct, lo=0.0, lo_strict=False,
                                                      hi=100.0, unit="%"))
 
+    cameras = _cameras(data, where, safety.staleness_s)
+
     tw = f"{where}trajectory"
     trajectory = build_formation_trajectory(data["trajectory"], tw)
     want = tuple(a.id for a in agents)
@@ -351,4 +406,5 @@ def _parse_config(data: Mapping[str, Any], source: str) -> FormationConfig:
         sim=sim,
         raw=data,
         preflight=preflight,
+        cameras=cameras,
     )

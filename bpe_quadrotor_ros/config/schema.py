@@ -25,6 +25,9 @@ Layout (every section but ``name``, ``agents``, ``mission`` and ``trajectory`` o
     sim: {dt: 0.01, initial_position_offset_m: 1.5, initial_velocity_offset_mps: 1.0, seed: 0,
           rate_tau: 0.0, thrust_tau: 0.0}
     trajectory: {scenario: paper_flight}      # or {agents: {1: <block>, ...}}, see config.trajectory_specs
+    cameras: {hfov_deg: 90.0, vfov_deg: 60.0, range_m: 10.0, rate_hz: 30.0, width_px: 640.0, pixel_std_px: 1.0,
+              latency_s: 0.03, dropout: 0.0, body_radius_m: 0.1, mounts: [{yaw_deg: 0.0, pitch_deg: 0.0}],
+              bearing_source: topic, yaw_gain: 3.0, yaw_margin_deg: 10.0}   # simulated cameras (docs/cameras.md)
 
 Thrust curves: ``{type: linear, hover_throttle: u}`` (hover thrust = mass g), ``{type: quadratic,
 max_thrust_n: T}``, ``{type: arctan, a, b, c, d}`` (``T = a atan(b x + c) + d``, x in %; missing coefficients
@@ -66,6 +69,11 @@ MIN_SPAWN_SEPARATION_M = 0.3
 MIN_DT_S, MAX_DT_S = 1e-5, 1.0  # sim.dt in [1e-5, 1] s
 MAX_TAU_S = 10.0  # sim.rate_tau, sim.thrust_tau in [0, 10] s
 MAX_SEED = 2**63 - 1
+BEARING_SOURCES = ("mocap", "topic")  # cameras.bearing_source (the follower's parameter of the same name)
+MAX_CAMERAS = 8  # cameras.mounts: at most this many cameras per vehicle
+MAX_CAMERA_RANGE_M = 1_000.0
+MAX_PIXELS = 100_000.0  # cameras.width_px, pixel_std_px
+MAX_YAW_GAIN = 50.0  # cameras.yaw_gain [1/s]
 
 
 @dataclass(frozen=True)
@@ -193,6 +201,38 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class CameraConfig:
+    """The simulated onboard cameras of every vehicle, and how the followers use them (docs/cameras.md).
+
+    Attributes:
+        enabled: the experiment has a ``cameras`` section (the mock simulates cameras and publishes bearings).
+        mounts: (yaw_deg, pitch_deg) of each camera on the body FRD [deg]; (0, 0) looks forward.
+        hfov_deg, vfov_deg: full horizontal and vertical field of view [deg].
+        range_m: farthest detection [m]. rate_hz: frame rate [Hz]. width_px: image width [px] (focal length).
+        pixel_std_px: detection noise per image axis [px]. latency_s: image to publication [s].
+        dropout: probability a visible target is not detected. body_radius_m: vehicle radius as an occluder [m].
+        bearing_source: what the followers fly on: ``"topic"`` (the cameras' bearings) or ``"mocap"``.
+        yaw_gain: gain [1/s] of the yaw policy that keeps the neighbours in view; 0: off (yaw held at yaw_deg).
+        yaw_margin_deg: the policy turns once a neighbour is closer than this [deg] to the edge of the view.
+    """
+
+    enabled: bool = False
+    mounts: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    hfov_deg: float = 90.0
+    vfov_deg: float = 60.0
+    range_m: float = 10.0
+    rate_hz: float = 30.0
+    width_px: float = 640.0
+    pixel_std_px: float = 1.0
+    latency_s: float = 0.03
+    dropout: float = 0.0
+    body_radius_m: float = 0.1
+    bearing_source: str = "mocap"
+    yaw_gain: float = 0.0
+    yaw_margin_deg: float = 10.0
+
+
+@dataclass(frozen=True)
 class FormationConfig:
     """A whole experiment: agents, graph, gains, trajectories, limits, rates, safety, mission, simulator.
 
@@ -202,7 +242,7 @@ class FormationConfig:
             :func:`~bpe_quadrotor_ros.config.parse.parse_config`).
         agents: agents sorted by id, ids exactly 1..n.
         trajectory: desired trajectories of all agents.
-        collision, limits, rates, safety, mission, sim, preflight: the sections of the same names.
+        collision, limits, rates, safety, mission, sim, preflight, cameras: the sections of the same names.
         raw: the parsed YAML.
     """
 
@@ -218,6 +258,12 @@ class FormationConfig:
     sim: SimConfig
     raw: Mapping[str, Any]
     preflight: PreflightConfig = PreflightConfig()
+    cameras: CameraConfig = CameraConfig()
+
+    @property
+    def bearing_source(self) -> str:
+        """What the followers fly on: ``"topic"`` with cameras flying on their bearings, else ``"mocap"``."""
+        return self.cameras.bearing_source if self.cameras.enabled else "mocap"
 
     def start_xy(self, agent_id: int) -> tuple[float, float]:
         """Where vehicle ``agent_id`` stands before the flight, (x, y) [m, NED]: its spawn point, else its slot
