@@ -52,6 +52,16 @@ def test_mount_and_attitude_turn_the_view():
     np.testing.assert_allclose(g, [0.0, 1.0, 0.0], atol=1e-12)
 
 
+def test_pitched_camera_looks_up():
+    from bpe_quadrotor_ros.sim.camera import mount_rotation
+
+    np.testing.assert_allclose(mount_rotation(0.0, 30.0)[:, 0], [math.cos(math.pi / 6), 0.0, -0.5], atol=1e-12)
+    above = {1: np.zeros(3), 2: np.array([1.0, 0.0, -1.0])}  # 45 deg above, ahead (NED: z up is negative)
+    up = CameraSet(1, [CameraSpec(pitch_deg=30.0, vfov_deg=60.0, pixel_std_px=0.0, latency_s=0.0)], [2], 0, 0.1)
+    level = CameraSet(1, [CameraSpec(pitch_deg=0.0, vfov_deg=60.0, pixel_std_px=0.0, latency_s=0.0)], [2], 0, 0.1)
+    assert 2 in frame(up, above, np.eye(3)) and 2 not in frame(level, above, np.eye(3))
+
+
 def test_occlusion_by_a_vehicle_on_the_line_of_sight():
     p = {1: np.zeros(3), 2: np.array([3.0, 0.0, 0.0]), 3: np.array([1.5, 0.05, 0.0])}
     assert occluded(p[1], p[2], np.array([p[3]]), 0.1)

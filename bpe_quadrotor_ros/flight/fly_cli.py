@@ -102,6 +102,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "the flight runs as fast as the machine allows and does not depend on its load (the "
                         "vehicles in one mock_fleet, in either layout); the report gives the real-time factor")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
+    p.add_argument("--reference", default=None, metavar="DIR|none",
+                   help="an experiment flying on camera bearings is compared with the same flight on motion-capture "
+                        "bearings: by default fly flies that reference after it, into OUT/reference (same options); "
+                        "DIR: a finished reference flight's folder instead; none: no reference")
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
@@ -424,10 +428,73 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[fly] report failed: {exc}", file=sys.stderr)
         print(f"[fly] FAILED: no report ({exc})")
         return 1
+    if config.cameras.enabled:
+        summary = _camera_summary(args, argv, out, recording, config, summary, plan.duration_s)
     print(f"[fly] wrote {out / 'summary.json'}")
     verdict = flight_verdict(summary)
     print(verdict_line(verdict, config.n))  # the last line: why the exit code is what it is
     return 0 if verdict.ok else 1
+
+
+def _reference_argv(args: argparse.Namespace, argv: Sequence[str] | None, ref_out: Path) -> list[str]:
+    """The command line of the reference flight: this one's, on motion-capture bearings, into ``ref_out``."""
+    items = list(sys.argv[1:] if argv is None else argv)
+    keep: list[str] = []
+    skip = False
+    for k, item in enumerate(items):
+        if skip:
+            skip = False
+            continue
+        if item in ("--out", "--reference") and k + 1 < len(items):
+            skip = True
+            continue
+        if item.startswith(("--out=", "--reference=")):
+            continue
+        keep.append(item)
+    return [*keep, "--out", str(ref_out), "--reference", "none", "--node-param", "all:bearing_source=mocap"]
+
+
+def _camera_summary(args: argparse.Namespace, argv: Sequence[str] | None, out: Path, recording: Path,
+                    config: Any, summary: dict[str, Any], duration_s: float) -> dict[str, Any]:
+    """Add the ``cameras`` section (flight/camera_report.py) to ``summary`` and ``summary.json``, flying the
+    motion-capture reference first unless ``--reference`` names one (or ``none``)."""
+    import subprocess
+
+    from bpe_quadrotor_ros.flight.camera_report import (
+        camera_section,
+        format_camera_section,
+        load_reference,
+        read_bearing_stamps,
+    )
+
+    reference: dict[str, Any] | None = None
+    source = ""
+    if config.bearing_source == "topic" and args.reference != "none":
+        if args.reference is None:
+            ref_out = out / "reference"
+            print(f"[fly] reference: the same flight on motion-capture bearings, into {ref_out}")
+            cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", *_reference_argv(args, argv, ref_out)]
+            rc = subprocess.run(cmd, check=False, stdout=subprocess.DEVNULL).returncode
+            print(f"[fly] reference flight exit code {rc} ({ref_out / 'summary.json'})")
+        else:
+            ref_out = Path(args.reference)
+        reference, source = load_reference(ref_out), str(ref_out)
+    edges = [(int(a.id), int(j)) for a in config.agents for j in a.neighbours]
+    try:
+        stamps = read_bearing_stamps(recording, edges)
+    except (OSError, ValueError) as exc:
+        print(f"[fly] cameras: cannot read the bearings ({exc})", file=sys.stderr)
+        return summary
+    t0 = summary.get("t0_unix_s")
+    summary["cameras"] = camera_section(config, stamps, t0 if isinstance(t0, float) else None, duration_s, summary,
+                                        reference, source)
+    print(format_camera_section(summary["cameras"]))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_nan_none) + "\n")
+    return summary
+
+
+def _nan_none(x: Any) -> Any:
+    return None if isinstance(x, float) and not math.isfinite(x) else str(x)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@ vehicle. One node (``mock_fleet``) publishes every vehicle's motion capture, as 
 Topics out, per vehicle id k:
     ``/vehicle{k}/mocap/pose``  geometry_msgs/PoseStamped   position ENU [m], orientation FLU->ENU, SENSOR_QOS
     ``/vehicle{k}/mocap/twist`` geometry_msgs/TwistStamped  linear ENU [m/s], angular FLU body [rad/s], SENSOR_QOS
+    ``/vehicle{k}/bearing/vehicle{j}`` geometry_msgs/Vector3Stamped  unit bearing ENU, stamped with the image time,
+        only with the experiment's ``cameras`` section and only while vehicle k's cameras see j (mock/cameras.py)
 
 The loop is a plain deadline loop at ``loop_hz``, no executor per iteration (an rclpy executor wake-up costs about
 a millisecond; seven rclpy processes saturated two cores): sleep to the next deadline, then for every vehicle read
@@ -36,7 +38,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rclpy
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.exceptions import NameValidationException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -52,6 +54,7 @@ from bpe_quadrotor_ros.flight.fault_model import FaultSpec, SimulatedLink, parse
 from bpe_quadrotor_ros.mavlink import px4
 from bpe_quadrotor_ros.mavlink.signing import Signer, read_key_file
 from bpe_quadrotor_ros.mock.autopilot import LogOnce
+from bpe_quadrotor_ros.mock.cameras import CameraPlan, FleetCameras, camera_plan
 from bpe_quadrotor_ros.mock.fleet_physics import FleetPhysics
 from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import OFFBOARD_LOSS_ACTIONS, Px4Params
@@ -216,6 +219,7 @@ class MockFleetParams:
     lockstep_settle_s: float = 4.0  # lockstep: wall time the clock stays at 0 once everyone is ready [s]
     link_faults: dict[str, FaultSpec] = field(default_factory=dict)  # MAVLink faults per direction ({}: none)
     mavlink_fault_seed: int = 0  # seed of the MAVLink faults
+    cameras: CameraPlan | None = None  # the experiment's simulated cameras (None: none)
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -393,7 +397,8 @@ def read_fleet_parameters(node: Node) -> MockFleetParams:
     if faults and not any(f.active for f in faults.values()):
         faults = {}
     return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=specs, signing_key=c.signing_key,
-                control_hz=control_hz, link_faults=faults)
+                control_hz=control_hz, link_faults=faults,
+                cameras=camera_plan(cfg, [s.vehicle_id for s in specs], c.seed))
 
 
 def _tagged(sink: Callable[[str], Any], tag: str) -> Callable[[str], Any]:
@@ -504,6 +509,19 @@ class MockFleetNode(Node):
             self.close()
             raise
         self._physics = FleetPhysics([v.core.model for v in self.vehicles])
+        self._cameras: FleetCameras | None = None
+        self._bearing_pubs: dict[tuple[int, int], Publisher] = {}
+        if prm.cameras is not None:
+            self._cameras = FleetCameras(prm.cameras, prm.ids)
+            self._bearing_msg = Vector3Stamped()
+            self._bearing_msg.header.frame_id = prm.frame_id
+            for i, j in prm.cameras.edges:
+                topic = ros_io.BEARING_TOPIC.replace("{id}", str(i)).replace("{j}", str(j))
+                self._bearing_pubs[(i, j)] = self.create_publisher(Vector3Stamped, topic, ros_io.SENSOR_QOS)
+            cam = prm.cameras.specs[0]
+            logger.info(f"cameras: {len(prm.cameras.specs)} per vehicle, {cam.hfov_deg:g} x {cam.vfov_deg:g} deg, "
+                        f"{cam.rate_hz:g} Hz, {cam.pixel_std_px:g} px noise, latency {cam.latency_s:g} s; "
+                        f"bearings on {len(self._bearing_pubs)} edge(s)")
         self.acks = AckTracker(prm.ids)
         if self.lockstep:
             self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, ros_io.LATCHED_QOS)
@@ -565,7 +583,23 @@ class MockFleetNode(Node):
                 # message conversion and serialisation (2.4x cheaper per sample, measured; see MocapCdr).
                 pose_pub.publish(cdr.pose(sec, nsec, ros_io.fill_pose(pose, s.p, s.R)))
                 twist_pub.publish(cdr.twist(sec, nsec, ros_io.fill_twist(twist, s.v, s.omega)))
+        if self._cameras is not None:
+            self._publish_bearings(now, ros_now_ns)
         self.stats["iterations"] += 1
+
+    def _publish_bearings(self, now: float, ros_now_ns: int | None) -> None:
+        """The camera detections due by ``now``, each stamped with its image time."""
+        assert self._cameras is not None
+        found = self._cameras.step(now, {v.core.vehicle_id: (v.core.model.p, v.core.model.R) for v in self.vehicles})
+        if not found:
+            return
+        if ros_now_ns is None:
+            ros_now_ns = self.get_clock().now().nanoseconds
+        msg = self._bearing_msg
+        for d in found:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
+                ros_now_ns - round((now - d.image_time) * 1e9), 1_000_000_000)
+            self._bearing_pubs[(d.observer, d.target)].publish(ros_io.fill_bearing(msg, d.g))
 
     def fell_behind(self, periods: int, late_s: float) -> None:
         """The loop missed ``periods`` deadlines (it was ``late_s`` [s] late): count, log once."""

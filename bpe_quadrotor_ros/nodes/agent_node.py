@@ -63,6 +63,7 @@ from bpe_quadrotor_ros.control.params import Gains
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.mavlink import px4
+from bpe_quadrotor_ros.nodes.camera_follower import BEARING_PHASES, VelocityBroadcast, ViewYawPolicy
 from bpe_quadrotor_ros.nodes.link_protocol import (
     FailedCommand,
     LinkFactory,
@@ -244,6 +245,7 @@ class AgentNode(Node):
         self._state_pub = self.create_publisher(String, expand(p.state_topic, self.vid), STATUS_QOS)
         self._terms_pub = self.create_publisher(Float64MultiArray, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
+        self._velocity = VelocityBroadcast(self, expand(p.velocity_topic, self.vid))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", STATUS_QOS)
         # Link health on /diagnostics and the console (supervision/link_health.py); ages and round trips only on the
         # system clock (simulated time dates receptions by the tick).
@@ -384,7 +386,8 @@ class AgentNode(Node):
             t=now,
             link=status,
             own_fresh=not m.own_stale(now, self.params.staleness_s),
-            stale=m.stale_neighbours(now, self.params.staleness_s),
+            stale=m.stale_neighbours(now, self.params.staleness_s, bearings=self._last_step is not None
+                                     and self._last_step.phase in BEARING_PHASES),
             altitude_error=None if p_own is None else abs(float(p_own[2]) - float(self.p0_star[2])),
             in_geofence=in_fence,
             t0=self._t0,
@@ -406,6 +409,7 @@ class AgentNode(Node):
         self._last_step = step
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
         self._publish_state(now, step, status)
+        self._velocity.publish(now, m.own_velocity())
         if now >= self._next_diag:
             self._next_diag = now + DIAGNOSTICS_PERIOD_S
             self._publish_diagnostics(step, status)
@@ -710,6 +714,7 @@ class FollowerNode(AgentNode):
         return tuple(self.agent.neighbours)
 
     def _setup_role(self, on_system_clock: bool) -> None:
+        self.view_yaw = ViewYawPolicy(self.config.cameras)
         if self.measurements.use_bearing_topic:
             self.get_logger().warning(
                 "bearing_source: topic: distances are unknown, the collision term is OFF for this follower"
@@ -726,9 +731,11 @@ class FollowerNode(AgentNode):
         p_i, R_i, v_i = self.measurements.own()
         g, v_ij, d = self.measurements.relative(p_i, v_i)  # own p only forms bearings
         p_ij_s, v_ij_s = relative_desired(self.vid, self.neighbours, self.sampled, p_star, v_star)
+        yaw_ref, gains = self.view_yaw.apply(  # off: unchanged
+            R_i, g, self.yaw_ref, self.gains, self.measurements.bearing_ages(self._now()), v_ij, p_ij_s)
         return follower_command(
-            g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], self.gains, self.mass,
-            self.config.collision, self.config.limits, self.yaw_ref,
+            g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], gains, self.mass,
+            self.config.collision, self.config.limits, yaw_ref,
         )
 
 

@@ -84,9 +84,14 @@ class MeasurementStore:
         self.pose: dict[int, SharedPolled[Pose]] = {
             j: sub(PoseStamped, expand(params.pose_topic, j), pose_cdr_to_ned, _finite_pose, True, POSE_QOS)
             for j in ids}
+        # With measured bearings a neighbour's velocity is its own broadcast (velocity_topic), never its motion
+        # capture: what a vehicle without an arena would have (docs/cameras.md, which quantity comes from where).
+        def twist_topic(j: int) -> str:
+            pattern = params.velocity_topic if self.use_bearing_topic and j != vid else params.twist_topic
+            return expand(pattern, j)
+
         self.twist: dict[int, SharedPolled[FloatArray]] = {
-            j: sub(TwistStamped, expand(params.twist_topic, j), twist_cdr_to_ned, _finite_vector, True)
-            for j in ids}
+            j: sub(TwistStamped, twist_topic(j), twist_cdr_to_ned, _finite_vector, True) for j in ids}
         self.bearing: dict[int, SharedPolled[FloatArray]] = {
             j: sub(Vector3Stamped, expand(params.bearing_topic, vid, j), bearing_to_ned, _finite_vector, False)
             for j in (self.neighbours if self.use_bearing_topic else ())}
@@ -146,13 +151,21 @@ class MeasurementStore:
         last = {0: self.pose[self.vid].t_rx, 1: self.twist[self.vid].t_rx}
         return bool(stale_ids(now, last, staleness_s))
 
-    def stale_neighbours(self, now: float, staleness_s: float) -> tuple[int, ...]:
-        """Neighbours whose bearing source or twist is older than ``staleness_s`` [s] (or never seen)."""
+    def stale_neighbours(self, now: float, staleness_s: float, bearings: bool = True) -> tuple[int, ...]:
+        """Neighbours whose bearing source or twist is older than ``staleness_s`` [s] (or never seen); with
+        ``bearings`` False, measured bearings do not count (only the twist): cameras on the floor."""
         last: dict[int, float | None] = {}
         for j in self.neighbours:
-            times = (self.twist[j].t_rx, self._bearing_src[j].t_rx)
+            use_bearing = bearings or not self.use_bearing_topic
+            times = (self.twist[j].t_rx, self._bearing_src[j].t_rx if use_bearing else self.twist[j].t_rx)
             last[j] = None if None in times else min(t for t in times if t is not None)
         return stale_ids(now, last, staleness_s)
+
+    def bearing_ages(self, now: float) -> FloatArray | None:
+        """(N,) age [s] of each neighbour's measured bearing (inf if never seen); None with motion-capture bearings."""
+        if not self.use_bearing_topic:
+            return None
+        return np.array([math.inf if (t := self.bearing[j].t_rx) is None else now - t for j in self.neighbours])
 
     def pose_ages(self, now: float) -> tuple[float, float]:
         """(newest, oldest) age [s] of the neighbour bearings used (own pose for the leader); NaN if none."""

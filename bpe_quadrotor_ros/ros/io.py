@@ -25,6 +25,8 @@ WORLD_FRAME = "world"  # REP 103 ENU world frame id of the motion-capture topics
 # Motion-capture topics, one pair per vehicle id (the mock vehicle publishes them, as a real arena would).
 POSE_TOPIC = "/vehicle{id}/mocap/pose"  # geometry_msgs/PoseStamped, ENU world / FLU body
 TWIST_TOPIC = "/vehicle{id}/mocap/twist"  # geometry_msgs/TwistStamped, linear: ENU world, angular: FLU body
+BEARING_TOPIC = "/vehicle{id}/bearing/vehicle{j}"  # geometry_msgs/Vector3Stamped, unit vector ENU world
+VELOCITY_TOPIC = "/vehicle{id}/velocity"  # geometry_msgs/TwistStamped: a vehicle's own velocity broadcast, ENU
 
 # Sensor data: newest sample wins, losing one is fine; depth 1 keeps latency low.
 SENSOR_QOS = QoSProfile(
@@ -166,6 +168,15 @@ def fill_pose(msg: PoseStamped, p_ned: FloatArray, R_ned_frd: FloatArray) -> Pos
     pos.x, pos.y, pos.z = y, x, -z
     o = msg.pose.orientation
     o.w, o.x, o.y, o.z = qw, qx, qy, qz
+    return msg
+
+
+def fill_bearing(msg: Vector3Stamped, g_ned: FloatArray) -> Vector3Stamped:
+    """Write a unit bearing (3,) [NED] into a Vector3Stamped in ENU world (its header is the caller's); returns
+    ``msg``."""
+    x, y, z = np.asarray(g_ned, dtype=np.float64).tolist()
+    v = msg.vector
+    v.x, v.y, v.z = y, x, -z
     return msg
 
 

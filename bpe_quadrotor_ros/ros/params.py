@@ -62,10 +62,15 @@ PARAMETERS = Schema("follower / leader", "one vehicle of the bearing-based forma
           "(geometry_msgs/PoseStamped, ENU/FLU, REP 103)", contains=("{id}",)),
     Param("twist_topic", "str", "/vehicle{id}/mocap/twist", "motion-capture twist topic pattern "
           "(geometry_msgs/TwistStamped, linear ENU world, angular FLU body)", contains=("{id}",)),
-    Param("bearing_source", "str", "mocap", "follower: 'mocap' (bearings from poses) or 'topic' (measured unit "
-          "bearings, distances unknown, collision term off)", choices=BEARING_SOURCES),
+    Param("bearing_source", "str", FromConfig("bearing_source"), "follower: 'mocap' (bearings from poses) or "
+          "'topic' (measured unit bearings, distances unknown, collision term off; the neighbours' velocities from "
+          "their velocity broadcasts); default: 'topic' when the experiment file has cameras flying on their "
+          "bearings (cameras.bearing_source), else 'mocap'", choices=BEARING_SOURCES),
     Param("bearing_topic", "str", "/vehicle{id}/bearing/vehicle{j}", "bearing topic pattern, {id} = this vehicle, "
           "{j} = neighbour (geometry_msgs/Vector3Stamped, unit vector ENU)", contains=("{id}", "{j}")),
+    Param("velocity_topic", "str", "/vehicle{id}/velocity", "own velocity broadcast, published every tick (the "
+          "velocity this node flies on; geometry_msgs/TwistStamped, linear ENU); a follower with bearing_source "
+          "'topic' takes its neighbours' velocities from theirs", contains=("{id}",)),
     Param("state_topic", "str", "/vehicle{id}/state", "health/mission state topic pattern (std_msgs/String, JSON)",
           contains=("{id}",)),
     Param("terms_topic", "str", "/vehicle{id}/control/terms", "per-tick control terms topic pattern "
@@ -123,6 +128,7 @@ class NodeParams:
     twist_topic: str
     bearing_source: str
     bearing_topic: str
+    velocity_topic: str
     state_topic: str
     terms_topic: str
     start_topic: str

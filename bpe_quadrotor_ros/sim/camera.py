@@ -1,4 +1,4 @@
-"""Onboard cameras that detect the other vehicles: pinhole projection, field of view, noise, latency, dropout, occlusion.
+"""Onboard cameras that detect the other vehicles: pinhole projection, field of view, noise, latency, occlusion.
 
 A vehicle carries a camera set (:class:`CameraSpec` each, mounted on the body FRD). At every frame (``rate_hz``) each
 camera detects the vehicles inside its view: in front of it, inside the horizontal and vertical field of view, within
@@ -38,8 +38,8 @@ def mount_rotation(yaw_deg: float, pitch_deg: float = 0.0) -> FloatArray:
     """Camera -> body FRD rotation of a camera turned ``yaw_deg`` to the right and ``pitch_deg`` up [deg]."""
     y, p = math.radians(yaw_deg), math.radians(pitch_deg)
     Rz = np.array([[math.cos(y), -math.sin(y), 0.0], [math.sin(y), math.cos(y), 0.0], [0.0, 0.0, 1.0]])
-    # pitch up: the optical axis rises, i.e. rotates towards -z (FRD)
-    Ry = np.array([[math.cos(p), 0.0, -math.sin(p)], [0.0, 1.0, 0.0], [math.sin(p), 0.0, math.cos(p)]])
+    # pitch up: the optical axis (first column) rises, towards -z (FRD): a positive rotation about body y
+    Ry = np.array([[math.cos(p), 0.0, math.sin(p)], [0.0, 1.0, 0.0], [-math.sin(p), 0.0, math.cos(p)]])
     out: FloatArray = Rz @ Ry
     return out
 
