@@ -159,3 +159,54 @@ def test_thrust_direction_does_not_depend_on_the_yaw_reference(rng):
         np.testing.assert_array_equal(o.r3_star, outs[0].r3_star)
         np.testing.assert_array_equal(o.omega[:2], outs[0].omega[:2])  # roll/pitch rates: the thrust axis
     assert len({round(float(o.omega[2]), 9) for o in outs}) == len(outs)  # only the yaw rate differs
+
+
+# ------------------------------------------------------------------------------------------- experiment file
+
+def _camera_file(**cams: object) -> dict:
+    import yaml
+
+    from bpe_quadrotor_ros.config.paths import config_dir
+
+    data = yaml.safe_load((config_dir() / "paper_flight_camera.yaml").read_text())
+    data["cameras"].update(cams)
+    return data
+
+
+def test_camera_file_loads_and_flies_on_cameras():
+    from bpe_quadrotor_ros.config.parse import parse_config
+    from bpe_quadrotor_ros.mock.cameras import camera_plan
+
+    cfg = parse_config(_camera_file(), "cam.yaml")
+    assert cfg.cameras.enabled and cfg.bearing_source == "topic" and cfg.cameras.hfov_deg == 90.0
+    plan = camera_plan(cfg, [1, 2, 3], 0)
+    assert plan is not None and plan.edges == ((2, 1), (3, 1), (3, 2)) and plan.observers == (2, 3)
+    no_cams = dict(_camera_file())
+    del no_cams["cameras"]
+    cfg2 = parse_config(no_cams, "nocam.yaml")
+    assert not cfg2.cameras.enabled and cfg2.bearing_source == "mocap" and camera_plan(cfg2, [1, 2, 3], 0) is None
+
+
+@pytest.mark.parametrize("cams, pattern", [
+    ({"hfov_deg": 200.0}, r"cameras\.hfov_deg: must be <= 179"),
+    ({"hfov_deg": float("nan")}, r"cameras\.hfov_deg"),
+    ({"vfov_deg": True}, r"cameras\.vfov_deg"),
+    ({"rate_hz": 0.0}, r"cameras\.rate_hz: must be > 0"),
+    ({"dropout": 1.0}, r"cameras\.dropout: must be <= 0\.99"),
+    ({"pixel_std_px": -1.0}, r"cameras\.pixel_std_px: must be >= 0"),
+    ({"bearing_source": "lidar"}, r"cameras\.bearing_source: must be one of mocap, topic"),
+    ({"yaw_margin_deg": 45.0}, r"cameras\.yaw_margin_deg: must be below half"),
+    ({"latency_s": 0.6}, r"cameras\.latency_s: 0\.6 s is not below safety\.staleness_s"),
+    ({"mounts": []}, r"cameras\.mounts: expected a list of 1 to 8"),
+    ({"mounts": [{"yaw_deg": 0.0}] * 9}, r"cameras\.mounts: expected a list of 1 to 8"),
+    ({"mounts": [{"roll_deg": 0.0}]}, r"cameras\.mounts\[0\]\.roll_deg: unknown key"),
+    ({"mounts": [{"pitch_deg": 120.0}]}, r"cameras\.mounts\[0\]\.pitch_deg: must be <= 90"),
+    ({"fov": 90.0}, r"cameras\.fov: unknown key"),
+])
+def test_hostile_camera_values_are_refused_in_one_line(cams, pattern):
+    from bpe_quadrotor_ros.config.parse import parse_config
+    from bpe_quadrotor_ros.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=pattern) as info:
+        parse_config(_camera_file(**cams), "cam.yaml")
+    assert "\n" not in str(info.value) and str(info.value).startswith("cam.yaml: cameras")
