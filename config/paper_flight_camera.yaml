@@ -4,17 +4,19 @@
 #            with the bearings measured by one camera per vehicle instead of derived from motion capture: the
 #            future work the paper's conclusion names ("onboard vision systems ... a limited field of view").
 #            Compare with paper_flight.yaml flown the same way (docs/cameras.md; scripts/camera_sweep.py).
-# Vehicles:  3 x Kopis CineWhoop 3" (paper_flight.yaml), each with one forward-looking camera: 90 deg horizontal,
-#            73.7 deg vertical field of view (4:3, 640 px wide: f = 320 px), pitched up 25 deg because the leader
-#            flies 34 to 60 deg above follower 2 (desired geometry), 30 Hz, 1 px noise (about 0.18 deg at the centre),
-#            30 ms latency, 2 % of detections lost, 0.08 m body radius as an occluder.
+# Vehicles:  3 x Kopis CineWhoop 3" (paper_flight.yaml), each with one forward-looking camera: 90 deg horizontal and
+#            90 deg vertical field of view, 640 px wide (f = 320 px), pitched up 30 deg because the leader flies 34 to
+#            60 deg above follower 2 (desired geometry), 30 Hz, 1 px noise (about 0.18 deg at the centre), 30 ms
+#            latency (compensated by the follower: each bearing is carried from its image time to the tick by the
+#            relative velocity over the desired distance), 2 % of detections lost, 0.08 m body radius as an occluder.
 # Frames:    NED world (x north, y east, z down), FRD body, metres, seconds. Altitude h = -z.
 # Sensing:   followers fly on /vehicle{k}/bearing/vehicle{j} (published by the mock only while j is in view); a
 #            neighbour's velocity is its own broadcast (/vehicle{j}/velocity), never its motion capture. Distances are
 #            unknown, so the collision term is off (docs/cameras.md#collision).
-# Yaw:       the cameras' yaw policy (cameras.yaw_gain) points each follower's camera at its neighbours: a follower
-#            turns once a neighbour is within 10 deg of the edge of the view. The spawn headings face the neighbours:
-#            follower 2 (south end of the row) north, follower 3 (north end) south.
+# Yaw:       the cameras' yaw policy (cameras.yaw_gain 6/s) points each follower's camera at its neighbours: a
+#            follower turns once a neighbour is within 10 deg of the edge of the view. The spawn headings face the
+#            neighbours: follower 2 (south end of the row) north, follower 3 (north end) south.
+# Staleness: 0.5 s (paper_flight.yaml: 0.3 s): a camera bearing is older by its latency and frame period.
 name: paper_flight_camera
 description: "Paper flight experiment on onboard-camera bearings (90 deg FOV): 3 Kopis CineWhoop 3in, 130 s."
 defaults:
@@ -29,7 +31,7 @@ agents:
 # r (and k_o above) are the paper's; eps1 and eps2 are this project's choice, the paper gives none (its flight code
 # has no threshold at all): docs/control.md#collision-settings.
 collision: {r: 0.10, eps1: 0.5, eps2: 0.1}
-limits: {max_accel: 19.62, max_tilt_deg: 25.0}
+limits: {max_accel: 19.62, max_tilt_deg: 45.0}
 # control at the paper's 33 Hz. mocap_hz is the motion-capture rate the mock vehicles publish (scripts/fly passes it):
 # 100 Hz, an OptiTrack/Vicon-class arena rate.
 rates: {control_hz: 33.0, mocap_hz: 100.0}
@@ -55,3 +57,4 @@ cameras:
   bearing_source: topic
   yaw_gain: 6.0
   yaw_margin_deg: 10.0
+  latency_compensation: true

@@ -62,7 +62,8 @@ MAX_MESSAGE_CHARS = 400  # a whole error message (the geofence one, the longest,
 _TOP_REQUIRED = ("name", "agents", "mission", "trajectory")
 _TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim", "preflight", "cameras")
 _CAMERA_KEYS = ("mounts", "hfov_deg", "vfov_deg", "range_m", "rate_hz", "width_px", "pixel_std_px", "latency_s",
-                "dropout", "body_radius_m", "bearing_source", "yaw_gain", "yaw_margin_deg")
+                "dropout", "body_radius_m", "bearing_source", "yaw_gain", "yaw_margin_deg",
+                "latency_compensation")
 _AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn")
 
 
@@ -185,6 +186,13 @@ def _check_geofence(traj: FormationTrajectory, safety: SafetyConfig, duration_s:
         )
 
 
+def _bool(section: Mapping[str, Any], key: str, where: str, default: bool) -> bool:
+    value = section.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}.{key}: expected true or false, got {short(value)}")
+    return value
+
+
 def _cameras(data: Mapping[str, Any], where: str, staleness_s: float) -> CameraConfig:
     """The ``cameras`` section (absent: no cameras)."""
     if "cameras" not in data:
@@ -223,6 +231,7 @@ def _cameras(data: Mapping[str, Any], where: str, staleness_s: float) -> CameraC
         bearing_source=_choice(c, "bearing_source", cw, "topic", BEARING_SOURCES),
         yaw_gain=_num(c, "yaw_gain", cw, d.yaw_gain, lo=0.0, lo_strict=False, hi=MAX_YAW_GAIN, unit="1/s"),
         yaw_margin_deg=margin,
+        latency_compensation=_bool(c, "latency_compensation", cw, d.latency_compensation),
     )
     if cams.bearing_source == "topic" and cams.latency_s >= staleness_s:
         raise ConfigError(f"{cw}.latency_s: {cams.latency_s:g} s is not below safety.staleness_s "

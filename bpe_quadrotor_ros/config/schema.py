@@ -214,6 +214,8 @@ class CameraConfig:
         bearing_source: what the followers fly on: ``"topic"`` (the cameras' bearings) or ``"mocap"``.
         yaw_gain: gain [1/s] of the yaw policy that keeps the neighbours in view; 0: off (yaw held at yaw_deg).
         yaw_margin_deg: the policy turns once a neighbour is closer than this [deg] to the edge of the view.
+        latency_compensation: the follower carries each bearing from its image time to now by the relative
+            velocity over the desired distance (nodes/camera_follower.py) before the law uses it.
     """
 
     enabled: bool = False
@@ -230,6 +232,7 @@ class CameraConfig:
     bearing_source: str = "mocap"
     yaw_gain: float = 0.0
     yaw_margin_deg: float = 10.0
+    latency_compensation: bool = False
 
 
 @dataclass(frozen=True)

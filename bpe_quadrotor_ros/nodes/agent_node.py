@@ -731,8 +731,9 @@ class FollowerNode(AgentNode):
         p_i, R_i, v_i = self.measurements.own()
         g, v_ij, d = self.measurements.relative(p_i, v_i)  # own p only forms bearings
         p_ij_s, v_ij_s = relative_desired(self.vid, self.neighbours, self.sampled, p_star, v_star)
-        yaw_ref, gains = self.view_yaw.apply(  # off: unchanged
-            R_i, g, self.yaw_ref, self.gains, self.measurements.bearing_ages(self._now()), v_ij, p_ij_s)
+        ages = self.measurements.bearing_ages(self._now())  # None with motion-capture bearings
+        yaw_ref, gains = self.view_yaw.apply(R_i, g, self.yaw_ref, self.gains, ages, v_ij, p_ij_s)  # off: unchanged
+        g = self.view_yaw.law_bearings(g, ages, v_ij, p_ij_s)
         return follower_command(
             g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], gains, self.mass,
             self.config.collision, self.config.limits, yaw_ref,

@@ -52,10 +52,21 @@ class ViewYawPolicy:
 
     def __init__(self, cameras: CameraConfig) -> None:
         self.on = cameras.enabled and cameras.yaw_gain > 0.0
+        self.compensate = cameras.enabled and cameras.latency_compensation
         self.gain = float(cameras.yaw_gain)
         self._camera_yaw = math.radians(cameras.mounts[0][0])
         self._hfov = math.radians(cameras.hfov_deg)
         self._margin = math.radians(cameras.yaw_margin_deg)
+
+    def law_bearings(self, g: FloatArray, ages: FloatArray | None, v_ij: FloatArray,
+                     p_ij_star: FloatArray) -> FloatArray:
+        """The bearings the law flies on: the measured ones carried forward from their image time to now
+        (:func:`predicted_bearings` with ``after_s`` 0) while :attr:`compensate`, else as measured. Only bearings
+        younger than :data:`COMPENSATE_MAX_S` are moved: an older one is the neighbour out of view."""
+        if not self.compensate or ages is None:
+            return g
+        young = np.where(ages <= COMPENSATE_MAX_S, ages, 0.0)
+        return predicted_bearings(g, young, v_ij, p_ij_star, after_s=0.0)
 
     def apply(self, R: FloatArray, g: FloatArray, yaw_ref: float, gains: Gains, ages: FloatArray | None = None,
               v_ij: FloatArray | None = None, p_ij_star: FloatArray | None = None) -> tuple[float, Gains]:
@@ -74,21 +85,24 @@ class ViewYawPolicy:
         return ref, gains if gains.k_yaw == self.gain else dataclasses.replace(gains, k_yaw=self.gain)
 
 
+COMPENSATE_MAX_S = 0.2  # [s] the law's bearings are carried to now only when younger than this
 PREDICT_AFTER_S = 0.1  # [s] a bearing older than this (three frames at 30 Hz) is carried forward for the yaw policy
 
 
-def predicted_bearings(g: FloatArray, ages: FloatArray, v_ij: FloatArray, p_ij_star: FloatArray) -> FloatArray:
+def predicted_bearings(g: FloatArray, ages: FloatArray, v_ij: FloatArray, p_ij_star: FloatArray,
+                       after_s: float = PREDICT_AFTER_S) -> FloatArray:
     """Bearings carried forward while their neighbours are out of view: ``g + v_ij age / |p_ij*|``, normalised.
 
     A camera gives no distance; the desired distance ``|p_ij*|`` stands in for it, and the relative velocity (the
     neighbour's broadcast minus the own estimate) moves the last seen position. Fresh bearings are returned as
-    they are. Shapes: (N, 3) unit bearings [NED], (N,) ages [s], (N, 3) [m/s, NED], (N, 3) [m, NED].
+    they are (younger than ``after_s`` [s]). Shapes: (N, 3) unit bearings [NED], (N,) ages [s], (N, 3) [m/s, NED],
+    (N, 3) [m, NED]. With ``after_s`` 0 and ages since the image time it compensates the camera's latency.
     """
     out = np.array(g, dtype=np.float64)
     for k in range(len(out)):
         age = float(ages[k])
         d = float(np.linalg.norm(p_ij_star[k]))
-        if not (age > PREDICT_AFTER_S and math.isfinite(age) and d > 0.0):
+        if not (age > after_s and math.isfinite(age) and d > 0.0):
             continue
         q = out[k] * d + np.asarray(v_ij[k]) * age
         n = float(np.linalg.norm(q))

@@ -162,10 +162,17 @@ class MeasurementStore:
         return stale_ids(now, last, staleness_s)
 
     def bearing_ages(self, now: float) -> FloatArray | None:
-        """(N,) age [s] of each neighbour's measured bearing (inf if never seen); None with motion-capture bearings."""
+        """(N,) age [s] of each neighbour's measured bearing since its image time (its stamp; inf if never seen);
+        None with motion-capture bearings."""
         if not self.use_bearing_topic:
             return None
-        return np.array([math.inf if (t := self.bearing[j].t_rx) is None else now - t for j in self.neighbours])
+        out = np.full(len(self.neighbours), math.inf)
+        for k, j in enumerate(self.neighbours):
+            msg = self.bearing[j].message
+            if msg is not None:
+                st = msg.header.stamp
+                out[k] = now - (st.sec + 1e-9 * st.nanosec)
+        return out
 
     def pose_ages(self, now: float) -> tuple[float, float]:
         """(newest, oldest) age [s] of the neighbour bearings used (own pose for the leader); NaN if none."""
