@@ -210,3 +210,17 @@ def test_hostile_camera_values_are_refused_in_one_line(cams, pattern):
     with pytest.raises(ConfigError, match=pattern) as info:
         parse_config(_camera_file(**cams), "cam.yaml")
     assert "\n" not in str(info.value) and str(info.value).startswith("cam.yaml: cameras")
+
+
+def test_fleet_cameras_see_a_vehicle_simulated_elsewhere():
+    from bpe_quadrotor_ros.mock.cameras import CameraPlan, FleetCameras
+
+    plan = CameraPlan(((2, 1),), (CameraSpec(latency_s=0.0),), 0.1, 0, (1, 2))
+    assert plan.others([2]) == (1,)
+    cams = FleetCameras(plan, [2])
+    states = {2: (np.array([-1.0, 0.0, -0.5]), np.eye(3))}
+    assert cams.step(0.0, states) == []  # vehicle 1 unknown yet: never seen
+    cams.set_remote(1, np.array([0.0, 0.0, -0.5]))
+    found = cams.step(1.0, states)
+    assert [(d.observer, d.target) for d in found] == [(2, 1)]
+    np.testing.assert_allclose(found[0].g, [1.0, 0.0, 0.0], atol=0.02)

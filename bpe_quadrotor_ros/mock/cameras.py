@@ -44,6 +44,11 @@ class CameraPlan:
     specs: tuple[CameraSpec, ...]
     body_radius_m: float
     seed: int
+    all_ids: tuple[int, ...] = ()  # every vehicle of the experiment (occluders and targets)
+
+    def others(self, ids: Sequence[int]) -> tuple[int, ...]:
+        """Every vehicle of the experiment not among ``ids`` (simulated elsewhere), sorted."""
+        return tuple(sorted(set(self.all_ids) - set(ids)))
 
     @property
     def observers(self) -> tuple[int, ...]:
@@ -56,7 +61,8 @@ def camera_plan(cfg: FormationConfig | None, ids: Sequence[int], seed: int) -> C
     if cfg is None or not cfg.cameras.enabled:
         return None
     edges = tuple((int(a.id), int(j)) for a in cfg.agents if int(a.id) in ids for j in a.neighbours)
-    return CameraPlan(edges, camera_specs(cfg.cameras), float(cfg.cameras.body_radius_m), seed)
+    return CameraPlan(edges, camera_specs(cfg.cameras), float(cfg.cameras.body_radius_m), seed,
+                      tuple(int(a.id) for a in cfg.agents))
 
 
 class FleetCameras:

@@ -510,6 +510,7 @@ class MockFleetNode(Node):
             raise
         self._physics = FleetPhysics([v.core.model for v in self.vehicles])
         self._cameras: FleetCameras | None = None
+        self._remote_poses: dict[int, PolledSubscription[Any]] = {}
         self._bearing_pubs: dict[tuple[int, int], Publisher] = {}
         if prm.cameras is not None:
             self._cameras = FleetCameras(prm.cameras, prm.ids)
@@ -518,6 +519,11 @@ class MockFleetNode(Node):
             for i, j in prm.cameras.edges:
                 topic = ros_io.BEARING_TOPIC.replace("{id}", str(i)).replace("{j}", str(j))
                 self._bearing_pubs[(i, j)] = self.create_publisher(Vector3Stamped, topic, ros_io.SENSOR_QOS)
+            # Vehicles simulated elsewhere (mock_vehicle: all but its own) are seen where their motion capture is.
+            self._remote_poses = {
+                j: PolledSubscription(self, PoseStamped, ros_io.topic_for(prm.pose_topic, j), ros_io.SENSOR_QOS,
+                                      PolledGroup(), convert=ros_io.pose_to_ned)
+                for j in prm.cameras.others(prm.ids)}
             cam = prm.cameras.specs[0]
             logger.info(f"cameras: {len(prm.cameras.specs)} per vehicle, {cam.hfov_deg:g} x {cam.vfov_deg:g} deg, "
                         f"{cam.rate_hz:g} Hz, {cam.pixel_std_px:g} px noise, latency {cam.latency_s:g} s; "
@@ -590,6 +596,9 @@ class MockFleetNode(Node):
     def _publish_bearings(self, now: float, ros_now_ns: int | None) -> None:
         """The camera detections due by ``now``, each stamped with its image time."""
         assert self._cameras is not None
+        for j, sub in self._remote_poses.items():
+            if sub.poll(now) and sub.has_value:
+                self._cameras.set_remote(j, sub.value[0])
         found = self._cameras.step(now, {v.core.vehicle_id: (v.core.model.p, v.core.model.R) for v in self.vehicles})
         if not found:
             return

@@ -10,6 +10,8 @@ parameters differ (``id``, and this vehicle's ``initial_position`` / ``initial_y
 Topics out:
     ``/vehicle{id}/mocap/pose``  geometry_msgs/PoseStamped   position ENU [m], orientation FLU->ENU, SENSOR_QOS
     ``/vehicle{id}/mocap/twist`` geometry_msgs/TwistStamped  linear ENU [m/s], angular FLU body [rad/s], SENSOR_QOS
+    ``/vehicle{id}/bearing/vehicle{j}`` geometry_msgs/Vector3Stamped  with the experiment's ``cameras``: the other
+        vehicles' positions come from their motion capture (``/vehicle{j}/mocap/pose``, the arena's view of them)
 
 Run: ``python -m bpe_quadrotor_ros.mock.vehicle_node --ros-args -p id:=1`` (installed as ``mock_vehicle``).
 SIGINT / SIGTERM end it cleanly with exit code 0. Parameters: see :data:`PARAMETERS`.
@@ -23,6 +25,7 @@ from collections.abc import Sequence
 
 from rclpy.node import Node
 
+from bpe_quadrotor_ros.mock.cameras import camera_plan
 from bpe_quadrotor_ros.mock.fleet_node import (
     COMMON_PARAMETERS,
     MockFleetNode,
@@ -69,12 +72,14 @@ def read_parameters(node: Node) -> MockFleetParams:
     values = PARAMETERS.read(node)
     vid = int(values["id"])
     c = read_common(values)
-    entry = config_entries(load_experiment(c.config_file), [vid])[vid] if c.config_file else None
+    cfg = load_experiment(c.config_file) if c.config_file else None
+    entry = config_entries(cfg, [vid])[vid] if cfg is not None else None
     ip: list[float] | None = values["initial_position"]
     xy = None if ip is None else (float(ip[0]), float(ip[1]))
     spec = vehicle_spec(c, vid, entry, xy, float(values["initial_yaw_deg"]))
     check_fault_ids(c, [vid])
-    return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=(spec,), signing_key=c.signing_key)
+    return fill(MockFleetParams, values, loop_hz=c.loop_hz, vehicles=(spec,), signing_key=c.signing_key,
+                cameras=camera_plan(cfg, [vid], c.seed))
 
 
 class MockVehicleNode(MockFleetNode):
