@@ -16,6 +16,8 @@
 # Yaw:       the cameras' yaw policy (cameras.yaw_gain 6/s) points each follower's camera at its neighbours: a
 #            follower turns once a neighbour is within 10 deg of the edge of the view. The spawn headings face the
 #            neighbours: follower 2 (south end of the row) north, follower 3 (north end) south.
+# Gains:     paper_flight.yaml's (followers k_p 5.5, k_d 5.2, n 5.0; leader PD 2.0 / 3.0); k_o is ignored on camera
+#            bearings (no distances). Limits as paper_flight.yaml.
 # Staleness: 0.5 s (paper_flight.yaml: 0.3 s): a camera bearing is older by its latency and frame period.
 name: paper_flight_camera
 description: "Paper flight experiment on onboard-camera bearings (90 deg FOV): 3 Kopis CineWhoop 3in, 130 s."

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""The paper's flight on onboard-camera bearings: horizontal field of view 120, 90 and 60 deg, and the yaw policy off.
+"""The paper's flight on onboard-camera bearings: horizontal field of view 120, 90, 60, 40 deg, yaw policy on and off.
 
-Each case is ``config/paper_flight_camera.yaml`` with ``cameras.hfov_deg`` (and ``cameras.yaw_gain``) changed, flown
+Each case (120, 90, 60 and 40 deg with the yaw policy, 90 deg without) is ``config/paper_flight_camera.yaml`` with
+``cameras.hfov_deg`` (and ``cameras.yaw_gain``) changed, flown
 with ``fly --clock lockstep`` for ``--duration`` s, beside one reference flight of the same file on motion-capture
 bearings (``--node-param all:bearing_source=mocap``). ``--start slots`` (the default) removes the spawn points, so
 every vehicle starts under its slot: the paper's spawn row makes follower 3 pass beneath its leader in the initial
@@ -32,7 +33,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 BASE = ROOT / "config" / "paper_flight_camera.yaml"
 CASES: list[tuple[str, float, bool]] = [("120 deg", 120.0, True), ("90 deg", 90.0, True), ("60 deg", 60.0, True),
-                                        ("90 deg, yaw policy off", 90.0, False)]
+                                        ("90 deg, yaw policy off", 90.0, False), ("40 deg", 40.0, True)]
 REFERENCE = "motion capture"
 
 
@@ -73,8 +74,19 @@ def slot_headings() -> dict[int, float]:
     return out
 
 
-def fly(config: Path, out: Path, duration: float, extra: list[str]) -> dict[str, Any]:
-    """Fly one case; its summary.json (a flight that did not finish still has one)."""
+def fly(config: Path, out: Path, duration: float, extra: list[str], reuse: bool = False) -> dict[str, Any]:
+    """Fly one case; its summary.json (a flight that did not finish still has one). ``reuse``: take the summary of
+    an earlier flight of the same case in ``out`` instead (same config file, same duration)."""
+    if reuse and (out / "summary.json").exists() and (out / "case.yaml").exists() \
+            and (out / "case.yaml").read_text() == config.read_text():
+        old: dict[str, Any] = json.loads((out / "summary.json").read_text())
+        if old.get("duration_s") == duration:
+            print(f"[sweep] reusing {out}", flush=True)
+            return old
+    if out.exists():
+        import shutil
+
+        shutil.rmtree(out)
     cmd = [str(ROOT / "scripts" / "fly"), str(config), "--out", str(out), "--duration", f"{duration:g}",
            "--clock", "lockstep", "--no-plots", "--reference", "none", *extra]
     print("[sweep] " + " ".join(cmd[1:]), flush=True)
@@ -84,6 +96,7 @@ def fly(config: Path, out: Path, duration: float, extra: list[str]) -> dict[str,
     except (OSError, ValueError):
         summary = {}
     summary["exit_code"] = rc
+    (out / "case.yaml").write_text(config.read_text())
     return summary
 
 
@@ -145,7 +158,7 @@ def draw(results: dict[str, dict[str, Any]], path: Path, title: str) -> None:
     a.set_ylabel("RMS position error [m] (log)")
     a.set_title("tracking error (\"left\": the follower left the formation)")
     a.grid(True, axis="y", which="both", alpha=0.3)
-    a.legend()
+    a.legend(loc="upper left")
     cam_cases = [c for c in cases if c != REFERENCE]
     x2 = np.arange(len(cam_cases))
     w2 = 0.8 / max(1, len(edges))
@@ -154,11 +167,12 @@ def draw(results: dict[str, dict[str, Any]], path: Path, title: str) -> None:
              for c in cam_cases]
         b.bar(x2 + (n - (len(edges) - 1) / 2) * w2, [100 * v for v in h], w2, label=f"edge {e.replace('-', ' -> ')}")
     b.set_xticks(x2, cam_cases, rotation=20, ha="right")
-    b.set_ylim(0, 105)
+    b.set_ylim(0, 125)
+    b.set_yticks(range(0, 101, 20))
     b.set_ylabel("control ticks with the neighbour in view [%]")
     b.set_title("in-view fraction over the formation")
     b.grid(True, axis="y", alpha=0.3)
-    b.legend(loc="lower left")
+    b.legend(loc="upper center", ncol=3, fontsize=9)
     fig.suptitle(title)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -175,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "camera_sweep.png")
     p.add_argument("--write-docs", nargs="?", const=str(ROOT / "docs" / "measurements.md"), default=None,
                    metavar="PATH", help="write the table into docs/measurements.md (section camera_sweep)")
+    p.add_argument("--reuse", action="store_true", help="reuse the flights of an earlier sweep in --out (same case "
+                   "file and duration)")
     args = p.parse_args(argv)
     if not 1.0 <= args.duration <= 130.0:
         print(f"camera_sweep: --duration must be in [1, 130] s, got {args.duration:g}", file=sys.stderr)
@@ -185,11 +201,11 @@ def main(argv: list[str] | None = None) -> int:
     ref_cfg = args.out / "reference.yaml"
     ref_cfg.write_text(yaml.safe_dump(variant(base, 90.0, True, args.start), sort_keys=False))
     results[REFERENCE] = fly(ref_cfg, args.out / "reference", args.duration,
-                             ["--node-param", "all:bearing_source=mocap"])
+                             ["--node-param", "all:bearing_source=mocap"], args.reuse)
     for n, (name, hfov, yaw) in enumerate(CASES):
         cfg = args.out / f"case{n}.yaml"
         cfg.write_text(yaml.safe_dump(variant(base, hfov, yaw, args.start), sort_keys=False))
-        results[name] = fly(cfg, args.out / f"case{n}", args.duration, [])
+        results[name] = fly(cfg, args.out / f"case{n}", args.duration, [], args.reuse)
     (args.out / "sweep.json").write_text(json.dumps(results, indent=2, default=str) + "\n")
     title = (f"paper flight on camera bearings, {args.duration:g} s, start "
              f"{'under the slots' if args.start == 'slots' else 'on the spawn row'} (lockstep)")

@@ -63,7 +63,7 @@ _TOP_REQUIRED = ("name", "agents", "mission", "trajectory")
 _TOP_OPTIONAL = ("description", "defaults", "collision", "limits", "rates", "safety", "sim", "preflight", "cameras")
 _CAMERA_KEYS = ("mounts", "hfov_deg", "vfov_deg", "range_m", "rate_hz", "width_px", "pixel_std_px", "latency_s",
                 "dropout", "body_radius_m", "bearing_source", "yaw_gain", "yaw_margin_deg",
-                "latency_compensation")
+                "latency_compensation", "predict_max_s")
 _AGENT_KEYS = ("id", "role", "neighbours", "gains", "vehicle", "yaw_deg", "spawn")
 
 
@@ -232,6 +232,8 @@ def _cameras(data: Mapping[str, Any], where: str, staleness_s: float) -> CameraC
         yaw_gain=_num(c, "yaw_gain", cw, d.yaw_gain, lo=0.0, lo_strict=False, hi=MAX_YAW_GAIN, unit="1/s"),
         yaw_margin_deg=margin,
         latency_compensation=_bool(c, "latency_compensation", cw, d.latency_compensation),
+        predict_max_s=_num(c, "predict_max_s", cw, d.predict_max_s, lo=0.0, lo_strict=False, hi=MAX_STALENESS_S,
+                           unit="s"),
     )
     if cams.bearing_source == "topic" and cams.latency_s >= staleness_s:
         raise ConfigError(f"{cw}.latency_s: {cams.latency_s:g} s is not below safety.staleness_s "

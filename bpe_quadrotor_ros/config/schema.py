@@ -216,6 +216,8 @@ class CameraConfig:
         yaw_margin_deg: the policy turns once a neighbour is closer than this [deg] to the edge of the view.
         latency_compensation: the follower carries each bearing from its image time to now by the relative
             velocity over the desired distance (nodes/camera_follower.py) before the law uses it.
+        predict_max_s: with the compensation, bearings up to this old [s] are carried forward (a neighbour briefly
+            out of view is flown on its predicted bearing); older ones are used as measured.
     """
 
     enabled: bool = False
@@ -233,6 +235,7 @@ class CameraConfig:
     yaw_gain: float = 0.0
     yaw_margin_deg: float = 10.0
     latency_compensation: bool = False
+    predict_max_s: float = 0.2
 
 
 @dataclass(frozen=True)

@@ -53,6 +53,7 @@ class ViewYawPolicy:
     def __init__(self, cameras: CameraConfig) -> None:
         self.on = cameras.enabled and cameras.yaw_gain > 0.0
         self.compensate = cameras.enabled and cameras.latency_compensation
+        self.predict_max_s = float(cameras.predict_max_s)
         self.gain = float(cameras.yaw_gain)
         self._camera_yaw = math.radians(cameras.mounts[0][0])
         self._hfov = math.radians(cameras.hfov_deg)
@@ -62,10 +63,10 @@ class ViewYawPolicy:
                      p_ij_star: FloatArray) -> FloatArray:
         """The bearings the law flies on: the measured ones carried forward from their image time to now
         (:func:`predicted_bearings` with ``after_s`` 0) while :attr:`compensate`, else as measured. Only bearings
-        younger than :data:`COMPENSATE_MAX_S` are moved: an older one is the neighbour out of view."""
+        up to ``cameras.predict_max_s`` old are moved; an older one is used as measured."""
         if not self.compensate or ages is None:
             return g
-        young = np.where(ages <= COMPENSATE_MAX_S, ages, 0.0)
+        young = np.where(ages <= self.predict_max_s, ages, 0.0)
         return predicted_bearings(g, young, v_ij, p_ij_star, after_s=0.0)
 
     def apply(self, R: FloatArray, g: FloatArray, yaw_ref: float, gains: Gains, ages: FloatArray | None = None,
@@ -85,7 +86,6 @@ class ViewYawPolicy:
         return ref, gains if gains.k_yaw == self.gain else dataclasses.replace(gains, k_yaw=self.gain)
 
 
-COMPENSATE_MAX_S = 0.2  # [s] the law's bearings are carried to now only when younger than this
 PREDICT_AFTER_S = 0.1  # [s] a bearing older than this (three frames at 30 Hz) is carried forward for the yaw policy
 
 
