@@ -18,7 +18,10 @@
 #            neighbours: follower 2 (south end of the row) north, follower 3 (north end) south.
 # Gains:     paper_flight.yaml's (followers k_p 5.5, k_d 5.2, n 5.0; leader PD 2.0 / 3.0); k_o is ignored on camera
 #            bearings (no distances). Limits as paper_flight.yaml.
-# Staleness: 0.5 s (paper_flight.yaml: 0.3 s): a camera bearing is older by its latency and frame period.
+# Staleness: 1.5 s (paper_flight.yaml: 0.3 s). A follower flies a neighbour that is out of view on its predicted
+#            bearing (the last one carried forward by the relative velocity over the desired distance) for up to
+#            cameras.predict_max_s = 1.5 s: in the spawn row's crossing follower 3 passes beneath its leader and loses
+#            it for about 0.8 s.
 name: paper_flight_camera
 description: "Paper flight experiment on onboard-camera bearings (90 deg FOV): 3 Kopis CineWhoop 3in, 130 s."
 defaults:
@@ -38,7 +41,7 @@ limits: {max_accel: 19.62, max_tilt_deg: 45.0}
 # 100 Hz, an OptiTrack/Vicon-class arena rate.
 rates: {control_hz: 33.0, mocap_hz: 100.0}
 safety:
-  staleness_s: 0.5
+  staleness_s: 1.5
   geofence_min: [-2.0, -3.0, -2.6]
   geofence_max: [2.0, 3.0, 0.5]
   hold_before_land_s: 2.0
@@ -60,3 +63,4 @@ cameras:
   yaw_gain: 6.0
   yaw_margin_deg: 10.0
   latency_compensation: true
+  predict_max_s: 1.5

@@ -4,10 +4,9 @@
 Each case (120, 90, 60 and 40 deg with the yaw policy, 90 deg without) is ``config/paper_flight_camera.yaml`` with
 ``cameras.hfov_deg`` (and ``cameras.yaw_gain``) changed, flown
 with ``fly --clock lockstep`` for ``--duration`` s, beside one reference flight of the same file on motion-capture
-bearings (``--node-param all:bearing_source=mocap``). ``--start slots`` (the default) removes the spawn points, so
-every vehicle starts under its slot: the paper's spawn row makes follower 3 pass beneath its leader in the initial
-convergence, where no forward camera sees it (docs/cameras.md), and the sweep is about the formation in flight, not
-that start; ``--start spawn`` keeps the row.
+bearings (``--node-param all:bearing_source=mocap``). ``--start spawn`` (the default) keeps the paper's spawn row
+(follower 3 passes beneath its leader in the initial convergence, docs/cameras.md); ``--start slots`` removes the
+spawn points, every vehicle starting under its slot facing its neighbours: the formation in flight without that start.
 
 Per case and follower: the RMS position error over the RMS window (and whether the follower flew the whole formation
 or left it on the safe path); per sensing edge: the fraction of control ticks with a bearing from the last frames
@@ -183,8 +182,8 @@ def draw(results: dict[str, dict[str, Any]], path: Path, title: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     p.add_argument("--duration", type=float, default=60.0, help="formation phase of every flight [s] (default 60)")
-    p.add_argument("--start", choices=("slots", "spawn"), default="slots", help="start under the slots (default) "
-                   "or on the paper's spawn row")
+    p.add_argument("--start", choices=("spawn", "slots"), default="spawn", help="start on the paper's spawn row "
+                   "(default) or under the slots")
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "camera_sweep", help="output folder")
     p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "camera_sweep.png")
     p.add_argument("--write-docs", nargs="?", const=str(ROOT / "docs" / "measurements.md"), default=None,

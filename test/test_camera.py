@@ -196,7 +196,7 @@ def test_camera_file_loads_and_flies_on_cameras():
     ({"pixel_std_px": -1.0}, r"cameras\.pixel_std_px: must be >= 0"),
     ({"bearing_source": "lidar"}, r"cameras\.bearing_source: must be one of mocap, topic"),
     ({"yaw_margin_deg": 45.0}, r"cameras\.yaw_margin_deg: must be below half"),
-    ({"latency_s": 0.6}, r"cameras\.latency_s: 0\.6 s is not below safety\.staleness_s"),
+    ({"latency_s": 1.6}, r"cameras\.latency_s: 1\.6 s is not below safety\.staleness_s"),
     ({"mounts": []}, r"cameras\.mounts: expected a list of 1 to 8"),
     ({"mounts": [{"yaw_deg": 0.0}] * 9}, r"cameras\.mounts: expected a list of 1 to 8"),
     ({"mounts": [{"roll_deg": 0.0}]}, r"cameras\.mounts\[0\]\.roll_deg: unknown key"),
@@ -224,3 +224,18 @@ def test_fleet_cameras_see_a_vehicle_simulated_elsewhere():
     found = cams.step(1.0, states)
     assert [(d.observer, d.target) for d in found] == [(2, 1)]
     np.testing.assert_allclose(found[0].g, [1.0, 0.0, 0.0], atol=0.02)
+
+
+def test_predicted_bearings_carry_a_lost_neighbour_forward():
+    from bpe_quadrotor_ros.nodes.camera_follower import predicted_bearings
+
+    g = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    p_star = np.array([[2.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    v = np.array([[0.0, 2.0, 0.0], [5.0, 0.0, 0.0]])
+    out = predicted_bearings(g, np.array([0.5, 0.05]), v, p_star)
+    # neighbour 1: 2 m ahead (desired distance), moving 2 m/s to the right for 0.5 s -> 1 m to the right
+    np.testing.assert_allclose(out[0], np.array([2.0, 1.0, 0.0]) / math.sqrt(5.0), atol=1e-12)
+    np.testing.assert_array_equal(out[1], g[1])  # fresh (younger than the threshold): as measured
+    comp = predicted_bearings(g, np.array([0.5, 0.05]), v, p_star, after_s=0.0)
+    assert comp[1][0] > 0.2  # with no threshold (latency compensation) the young one moves too
+    assert np.allclose(np.linalg.norm(comp, axis=1), 1.0)
