@@ -11,8 +11,8 @@ spawn points, every vehicle starting under its slot facing its neighbours: the f
 Per case and follower: the RMS position error over the RMS window (and whether the follower flew the whole formation
 or left it on the safe path); per sensing edge: the fraction of control ticks with a bearing from the last frames
 (in view) and with a fresh one (not stale), and the longest gap. Draws both to ``--figure`` (default
-docs/img/camera_sweep.png) and prints a table; ``--write-docs [PATH]`` writes it into its section of
-docs/measurements.md (``camera_sweep``).
+docs/img/camera_sweep.png, camera_sweep_slots.png with ``--start slots``) and prints a table; ``--write-docs [PATH]``
+writes it into its section of docs/measurements.md (``camera_sweep``, ``camera_sweep_slots``).
 
     python scripts/camera_sweep.py [--duration 60] [--start slots|spawn] [--out runs/camera_sweep]
         [--figure docs/img/camera_sweep.png] [--write-docs [PATH]]
@@ -185,12 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--start", choices=("spawn", "slots"), default="spawn", help="start on the paper's spawn row "
                    "(default) or under the slots")
     p.add_argument("--out", type=Path, default=ROOT / "runs" / "camera_sweep", help="output folder")
-    p.add_argument("--figure", type=Path, default=ROOT / "docs" / "img" / "camera_sweep.png")
+    p.add_argument("--figure", type=Path, default=None,
+                   help="default docs/img/camera_sweep.png (camera_sweep_slots.png with --start slots)")
     p.add_argument("--write-docs", nargs="?", const=str(ROOT / "docs" / "measurements.md"), default=None,
                    metavar="PATH", help="write the table into docs/measurements.md (section camera_sweep)")
     p.add_argument("--reuse", action="store_true", help="reuse the flights of an earlier sweep in --out (same case "
                    "file and duration)")
     args = p.parse_args(argv)
+    section = "camera_sweep" if args.start == "spawn" else "camera_sweep_slots"
+    if args.figure is None:
+        args.figure = ROOT / "docs" / "img" / f"{section}.png"
     if not 1.0 <= args.duration <= 130.0:
         print(f"camera_sweep: --duration must be in [1, 130] s, got {args.duration:g}", file=sys.stderr)
         return 2
@@ -216,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.path.insert(0, str(ROOT))
         from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
 
-        write_measurement(args.write_docs, "camera_sweep", md, command_line())
+        write_measurement(args.write_docs, section, md, command_line())
     return 0
 
 
