@@ -239,3 +239,18 @@ def test_predicted_bearings_carry_a_lost_neighbour_forward():
     comp = predicted_bearings(g, np.array([0.5, 0.05]), v, p_star, after_s=0.0)
     assert comp[1][0] > 0.2  # with no threshold (latency compensation) the young one moves too
     assert np.allclose(np.linalg.norm(comp, axis=1), 1.0)
+
+
+def test_edge_freshness_counts_fresh_and_in_view_ticks_and_the_longest_gap():
+    from bpe_quadrotor_ros.flight.camera_report import edge_freshness
+
+    ticks = np.arange(0.0, 10.0 + 1e-9, 0.1)  # 101 ticks over [0, 10] s
+    stamps = np.concatenate([np.arange(0.0, 4.0, 0.05), np.arange(6.0, 10.0, 0.05)])  # out of view 4..6 s
+    f = edge_freshness(stamps, ticks, fresh_s=0.5, in_view_s=0.1, t0=0.0, t_end=10.0)
+    assert f["longest_gap_s"] == pytest.approx(2.05) and f["longest_gap_at_s"] == pytest.approx(3.95)
+    # not in view: the ticks 4.1 .. 5.9 (19); not fresh: 4.5 .. 5.9 (15)
+    assert f["in_view_fraction"] == pytest.approx(1 - 19 / 101)
+    assert f["fresh_fraction"] == pytest.approx(1 - 15 / 101)
+    assert f["bearings"] == len(stamps)
+    never = edge_freshness(np.zeros(0), ticks, 0.5, 0.1, 0.0, 10.0)
+    assert never["fresh_fraction"] == 0.0 and never["longest_gap_s"] == pytest.approx(10.0)

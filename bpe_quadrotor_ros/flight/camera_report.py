@@ -51,8 +51,11 @@ def read_bearing_stamps(path: Path, edges: list[tuple[int, int]]) -> dict[tuple[
 def edge_freshness(stamps: FloatArray, ticks: FloatArray, fresh_s: float, in_view_s: float,
                    t0: float, t_end: float) -> dict[str, Any]:
     """The figures of one edge: image ``stamps`` (sorted) [s] against the control ``ticks`` [s] of ``[t0, t_end]``."""
-    idx = np.searchsorted(stamps, ticks, side="right") - 1
-    age = np.where(idx >= 0, ticks - stamps[np.maximum(idx, 0)], math.inf)
+    if len(stamps):
+        idx = np.searchsorted(stamps, ticks, side="right") - 1
+        age = np.where(idx >= 0, ticks - stamps[np.maximum(idx, 0)], math.inf)
+    else:  # never seen
+        age = np.full(len(ticks), math.inf)
     inside = stamps[(stamps >= t0) & (stamps <= t_end)]
     edges = np.concatenate(([t0], inside, [t_end]))
     gaps = np.diff(edges)
