@@ -199,3 +199,52 @@ def test_monitor_records_known_and_discovered_topics_and_lands(
     with open(out, "rb") as f:
         meta = list(make_reader(f).iter_metadata())
     assert meta[0].metadata == {"config": "x.yaml"}
+
+
+def test_decimating_recorder_keeps_one_stream_message_in_n_and_every_event(
+        tmp_path: Path, fake_vehicle: tuple[Node, SingleThreadedExecutor]) -> None:
+    """``record_every=4``: the motion capture keeps messages 0, 4, 8, ... of its run, the vehicle state every one;
+    a watcher still sees every message of both."""
+    node, ex = fake_vehicle
+    sink = McapSink(tmp_path / "r.mcap")
+    recorder = FlightRecorder(node, sink, [("/vehicle1/mocap/pose", "geometry_msgs/msg/PoseStamped"),
+                                           ("/vehicle1/state", "std_msgs/msg/String")],
+                              discover=False, poll_period_s=None, record_every=4, depth=100)
+    watched = {"/vehicle1/mocap/pose": 0, "/vehicle1/state": 0}
+
+    def watcher(topic: str) -> Any:
+        def count(_data: bytes, _t: int) -> None:
+            watched[topic] += 1
+        return count
+
+    for topic in watched:
+        recorder.watch(topic, watcher(topic))
+    pose_pub = node.create_publisher(PoseStamped, "/vehicle1/mocap/pose", STATUS_QOS)
+    state_pub = node.create_publisher(String, "/vehicle1/state", STATUS_QOS)
+    deadline = time.monotonic() + 5.0
+    while (pose_pub.get_subscription_count() < 1 or state_pub.get_subscription_count() < 1) \
+            and time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.01)
+    for k in range(30):
+        msg = PoseStamped()
+        msg.pose.position.x = float(k)
+        pose_pub.publish(msg)
+        if k % 6 == 0:
+            state_pub.publish(String(data=f'{{"phase": "P{k}"}}'))
+    deadline = time.monotonic() + 5.0
+    while watched != {"/vehicle1/mocap/pose": 30, "/vehicle1/state": 5} and time.monotonic() < deadline:
+        recorder.poll()
+    sink.close()
+    assert watched == {"/vehicle1/mocap/pose": 30, "/vehicle1/state": 5}
+    got = _read(tmp_path / "r.mcap")
+    assert [m.pose.position.x for m, _, _ in got["/vehicle1/mocap/pose"]] == [  # type: ignore[attr-defined]
+        float(k) for k in range(0, 30, 4)]
+    assert [m.data for m, _, _ in got["/vehicle1/state"]] == [  # type: ignore[attr-defined]
+        f'{{"phase": "P{k}"}}' for k in range(0, 30, 6)]
+
+
+def test_recorder_refuses_a_decimation_below_one(fake_vehicle: tuple[Node, SingleThreadedExecutor],
+                                                 tmp_path: Path) -> None:
+    node, _ex = fake_vehicle
+    with pytest.raises(ConfigError, match="record_every must be >= 1, got 0"):
+        FlightRecorder(node, McapSink(tmp_path / "r.mcap"), discover=False, poll_period_s=None, record_every=0)

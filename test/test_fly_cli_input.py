@@ -38,6 +38,8 @@ CASES = {
     "domain id negative": (["--domain-id", "-1"], "--domain-id: must be a finite number in [0, 232]"),
     "domain id too large": (["--domain-id", "300"], "--domain-id: must be a finite number in [0, 232]"),
     "live port past UDP": (["--live", "70000"], "--live: must be a finite number in [0, 65535]"),
+    "record every zero": (["--record-every", "0"], "--record-every: must be a finite number in [1, 1000]"),
+    "record every text": (["--record-every", "1.5"], "argument --record-every: invalid int value: '1.5'"),
     "out an existing file": (["--out", FILE], "exists and is not a folder"),
     "out /dev/null": (["--out", "/dev/null"], "--out /dev/null: exists and is not a folder"),
     "out under a file": (["--out", UNDER_FILE], "is not a folder"),
@@ -98,7 +100,7 @@ def test_the_documented_examples_pass_the_checks(tmp_path: Path) -> None:
     config = load_config(Path(__file__).resolve().parents[1] / "config" / "paper_flight.yaml")
     for argv in (["--node-param", "3:kp=0.5", "--node-param", "all:staleness_s=0.5", "--mock-param",
                   "all:mocap_pos_std=0.002", "--timeout", "30", "--rms-window-start", "2", "--duration", "8",
-                  "--port-offset", "4400", "--mavlink-fault-seed", "3", "--live", "0"],
+                  "--port-offset", "4400", "--mavlink-fault-seed", "3", "--live", "0", "--record-every", "10"],
                  ["--layout", "per-vehicle", "--mock-param", "2:initial_yaw_deg=10.0", "--node-param",
                   "2:use_sim_time=false"]):
         args = build_parser().parse_args(["paper_flight", "--out", str(tmp_path), *argv])

@@ -56,6 +56,7 @@ ALL_VEHICLES = 0  # the ID of ``all:NAME=VALUE``
 SIGNING_KEY_NAME = "mavlink_signing.key"  # fly --signing writes the key here, in the output folder
 MAX_PORT = 65_535  # UDP
 MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID DDS accepts (101 is the largest free of ephemeral ports on Linux)
+MAX_RECORD_EVERY = 1000  # --record-every: 100 Hz motion capture down to one sample per 10 s
 MAX_TIMEOUT_S = 7 * 86_400.0  # --timeout: a week bounds a day-long mission in lockstep on a slow machine
 
 
@@ -102,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "the flight runs as fast as the machine allows and does not depend on its load (the "
                         "vehicles in one mock_fleet, in either layout); the report gives the real-time factor")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
+    p.add_argument("--record-every", type=int, default=1, metavar="N",
+                   help="record one message in N of every stream (motion capture, terms, markers, clock), the "
+                        "vehicle states, start, land-all and diagnostics whole: a long flight's recording at about "
+                        "1/N of its size (default 1: everything; docs/flying.md)")
     p.add_argument("--mavlink-fault", action="append", default=[], metavar="[up:|down:]NAME=VALUE,...",
                    help="put the UDP fault relay (flight/relay.py) between every link and its vehicle (repeatable): "
                         "loss, delay_s, jitter_s, duplicate, reorder, reorder_s; up = vehicle -> link, down = "
@@ -150,6 +155,7 @@ def check_numbers(args: argparse.Namespace) -> None:
     _number("--port-offset", args.port_offset, 0, MAX_PORT)
     _number("--mavlink-fault-seed", args.mavlink_fault_seed, 0, MAX_SEED)
     _number("--live", args.live, 0, MAX_PORT)
+    _number("--record-every", args.record_every, 1, MAX_RECORD_EVERY)
 
 
 def check_against_config(args: argparse.Namespace, config: Any) -> None:
@@ -383,7 +389,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
                                       "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)},
-                            live=live)
+                            live=live, record_every=args.record_every)
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:
@@ -404,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,
         "domain_id": plan.domain_id, "port_offset": plan.port_offset,
         "processes": child_summary(result, plan.processes), "clock": plan.clock,
-        "conditions": conditions.to_json(),
+        "conditions": conditions.to_json(), "record_every": args.record_every,
     }
     lockstep: dict[str, Any] = {}
     if plan.clock == CLOCK_LOCKSTEP:

@@ -61,6 +61,9 @@ STATE_TOPIC = "/vehicle{id}/state"
 # The controllers' diagnostics (diagnostic_msgs/DiagnosticArray, one status per vehicle, with its link health).
 DIAGNOSTICS_TOPIC = "/diagnostics"
 LINK_REMINDER_S = 10.0  # [s] a link out of band is reported again this often
+# Topics a decimating recorder (``record_every`` > 1) still keeps whole: the events the report reads phase changes,
+# land-alls, the start time and the link health from, and the log.
+EVENT_TOPICS = re.compile(r"^(/vehicle\d+/state|/formation/start|/formation/land|/diagnostics|/rosout)$")
 
 _PRIMITIVES = frozenset({
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
@@ -267,6 +270,9 @@ class FlightRecorder:
         poll_period_s: period [s] of a node timer that calls ``poll()`` (the caller then spins the node; the
             executor wakes only for the timer); None: no timer, the caller calls ``poll()`` itself.
         depth: samples DDS keeps per topic between two polls (KEEP_LAST).
+        record_every: write one message in this many of every stream (motion capture, terms, markers, clock, ...),
+            the first of each run; the event topics (``EVENT_TOPICS``) are kept whole, and watchers see every
+            message. 1 (default): everything. It caps a long flight's recording at a fraction of its growth.
 
     ``poll()``, ``subscribe()`` and ``discover()`` are meant for one thread at a time (the timer's or the
     caller's loop); ``topics`` may be read from any thread.
@@ -275,8 +281,13 @@ class FlightRecorder:
     def __init__(self, node: Any, sink: Sink, topics: Iterable[tuple[str, str]] = (), *,
                  discover: bool = True, discovery_period_s: float = 0.5,
                  include: Callable[[str], bool] | None = None,
-                 poll_period_s: float | None = POLL_PERIOD_S, depth: int = HISTORY_DEPTH) -> None:
+                 poll_period_s: float | None = POLL_PERIOD_S, depth: int = HISTORY_DEPTH,
+                 record_every: int = 1) -> None:
+        if record_every < 1:
+            raise ConfigError(f"recorder: record_every must be >= 1, got {record_every}")
         self.node = node
+        self._every = int(record_every)
+        self._seen: dict[str, int] = {}  # messages taken per decimated topic
         self.sink = sink
         self.group = PolledGroup()
         self._include = include or (lambda t: t not in IGNORED_TOPICS)
@@ -344,7 +355,8 @@ class FlightRecorder:
                 self.subscribe(topic, types[0])
 
     def poll(self, *, discover: bool = True) -> int:
-        """Write every queued sample of every recorded topic; discover new topics when due. Returns the count.
+        """Write every queued sample of every recorded topic; discover new topics when due. Returns the count
+        written (a decimating recorder takes more).
 
         Log time is the DDS receive time, publish time the publisher's source time (now if unknown), so a
         sample written up to a poll period late keeps its exact timing.
@@ -362,12 +374,17 @@ class FlightRecorder:
                 continue
             now = time.time_ns()
             watchers = self._watchers.get(topic, ())
+            every = 1 if self._every == 1 or EVENT_TOPICS.match(topic) else self._every
+            seen = self._seen.get(topic, 0)
             for data, received, source in samples:
                 log_ns = received or now
-                write(topic, data, log_ns, source or log_ns)
+                if seen % every == 0:
+                    write(topic, data, log_ns, source or log_ns)
+                    written += 1
+                seen += 1
                 for fn in watchers:
                     fn(data, log_ns)
-            written += len(samples)
+            self._seen[topic] = seen
         return written
 
     @property
@@ -406,6 +423,7 @@ class FlightMonitor:
             left alone).
         metadata: key/values stored in the MCAP ``flight`` metadata record.
         poll_period_s: recorder poll period [s].
+        record_every: keep one message in this many of every stream, the events whole (``FlightRecorder``).
         console: where the link-health lines go (from the polling thread), one line each.
         live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
             the caller closes it.
@@ -417,7 +435,7 @@ class FlightMonitor:
 
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
                  *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print,
-                 live: Sink | None = None) -> None:
+                 live: Sink | None = None, record_every: int = 1) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -441,7 +459,8 @@ class FlightMonitor:
         self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
         self.sink = McapSink(out, metadata)
         sink: Sink = self.sink if live is None else TeeSink(self.sink, live)
-        self.recorder = FlightRecorder(self.node, sink, mocap_topics(self.ids), poll_period_s=None)
+        self.recorder = FlightRecorder(self.node, sink, mocap_topics(self.ids), poll_period_s=None,
+                                       record_every=record_every)
         # Vehicle states from the start, reliable like the controllers' STATUS_QOS, so no phase change is lost
         # before discovery would have found the topic.
         state_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
