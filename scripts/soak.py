@@ -133,6 +133,17 @@ def process_name(cmdline: bytes) -> str:
     return EXECUTABLES.get(name, name)
 
 
+def peak_rss_mb(pid: int) -> float | None:
+    """The peak resident memory of ``pid`` so far [MB] (VmHWM), None if it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
+
+
 def sample(pid: int) -> tuple[float, int, int] | None:
     """(resident memory [MB], open descriptors, threads) of ``pid``, None if it is gone."""
     try:
@@ -178,10 +189,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     tracks: dict[str, Track] = {}
     keys: dict[int, str] = {}  # pid -> its track's name
     t_formation: float | None = None  # wall time [s] the console first showed every vehicle in FORMATION
+    fly_peak = 0.0  # fly's peak resident memory [MB]: its report reads the whole recording
     rec_size: list[tuple[float, int]] = []  # (wall s, bytes of the recording)
     with open(log, "w") as console:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=console, stderr=subprocess.STDOUT, start_new_session=True)
         t0 = time.monotonic()
+        t_end = t0
         try:
             while proc.poll() is None:
                 now = time.monotonic() - t0
@@ -200,10 +213,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 rec_size.append((now, recording_bytes(out)))
                 if t_formation is None and in_formation(log):
                     t_formation = now
+                fly_peak = max(fly_peak, peak_rss_mb(proc.pid) or 0.0)
                 try:
                     proc.wait(timeout=args.sample_s)
                 except subprocess.TimeoutExpired:
                     pass
+            t_end = time.monotonic()
         finally:
             if proc.poll() is None:  # interrupted: end the whole flight, by its process group
                 os.killpg(proc.pid, signal.SIGINT)
@@ -229,7 +244,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "message": summary.get("message", f"no summary.json (console: {log})"), "sim_s": sim_s,
             "wall_s": wall_s, "rtf": rtf, "processes": verdicts,
             "recording_mb": rec_bytes / 1e6, "recording_kb_per_sim_s": rec_bytes / 1e3 / sim_s if sim_s else None,
-            "record_every": args.record_every}
+            "record_every": args.record_every, "fly_peak_rss_mb": fly_peak,
+            "report_wall_s": (t_end - t0) - window[1] if window is not None else None}
 
 
 def table(fig: dict[str, Any], args: argparse.Namespace) -> str:
@@ -253,6 +269,9 @@ def table(fig: dict[str, Any], args: argparse.Namespace) -> str:
         f"Recording (one stream message in {fig['record_every']}): {fig['recording_mb']:.1f} MB, "
         + (f"{rec:.1f} kB per simulated second ({rec * 3.6:.0f} MB per hour)." if rec else "no growth figure."),
     ]
+    if fig["report_wall_s"] is not None:
+        notes.append(f"The report after the flight (fly reads the whole recording): {fig['report_wall_s']:.0f} s wall, "
+                     f"fly's peak memory {fig['fly_peak_rss_mb']:.0f} MB.")
     return "\n".join(rows + notes)
 
 
