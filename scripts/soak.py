@@ -297,7 +297,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.write_docs:
         sys.path.insert(0, str(ROOT))
         from bpe_quadrotor_ros.analysis.doc_sections import write_measurement
-        cmd = f"python scripts/soak.py {args.config} --duration {args.duration:g}"
+        cmd = (f"python scripts/soak.py {args.config} --duration {args.duration:g} --sample-s {args.sample_s:g} "
+               "--write-docs")
         if args.record_every > 1:
             cmd += f" --record-every {args.record_every}"
         write_measurement(args.write_docs, f"soak_{args.duration:g}s", text, cmd)
