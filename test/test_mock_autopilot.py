@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.codec import frame_v2, parse_datagram
+from bpe_quadrotor_ros.mavlink.codec import Outgoing, frame_v2, parse_datagram
 from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot, as_uint8, decode_set_mode
 from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import PARAM_TABLE, Px4Params
@@ -424,9 +424,11 @@ def test_log_once_and_params() -> None:
     assert [m.param_id for m in listed] == list(PARAM_TABLE) and {m.param_count for m in listed} == {len(PARAM_TABLE)}
 
 
-def _reference_frame(msg: mavlink2.MAVLink_message, seq: int, sysid: int) -> bytes:
+def _reference_frame(msg: mavlink2.MAVLink_message | Outgoing, seq: int, sysid: int) -> bytes:
     mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
     mav.seq = seq
+    if isinstance(msg, Outgoing):  # a stream's pre-compiled message: as pymavlink's object of the same fields
+        msg = msg.hot.cls(*msg.fields)
     return bytes(msg.pack(mav))
 
 

@@ -5,7 +5,9 @@ VISION_POSITION_ESTIMATE) and parses what it receives, robustly (malformed bytes
 never exceptions). The helpers decode a PX4 HEARTBEAT, look PX4 modes up by name, check a rate/thrust setpoint
 and map message names to ids; they are pure and tested without sockets.
 The framing functions (:func:`frame_v2`, :func:`parse_datagram`, :func:`well_formed`) are shared by the link, the
-signing gateway and the mock autopilot. pymavlink's PyPI definitions lag upstream MAVLink (docs/px4.md section
+signing gateway and the mock autopilot. The messages of the setpoint, motion-capture and telemetry streams
+(:data:`HOT`) are framed and parsed with pre-compiled ``struct`` layouts, byte for byte pymavlink's; every other
+message, and any datagram the fast parser does not take whole, goes through pymavlink. pymavlink's PyPI definitions lag upstream MAVLink (docs/px4.md section
 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
 """
 
@@ -16,9 +18,8 @@ import re
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeAlias
+from typing import Any, NamedTuple, TypeAlias
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.geometry import euler_zyx, rotmat_to_quat_wxyz
@@ -36,6 +37,8 @@ MAV_FRAME_BODY_FRD = 12
 MAV_ESTIMATOR_TYPE_MOCAP = 6
 MOCAP_MESSAGES = ("ODOMETRY", "VISION_POSITION_ESTIMATE")
 STATUSTEXT_CHUNK_LEN = 50  # STATUSTEXT.text is char[50]
+_IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+_UNKNOWN_COV = (math.nan,) + (0.0,) * 20
 
 _MODE_ALIASES = {
     "AUTO.LOITER": "HOLD",
@@ -174,19 +177,24 @@ class MavlinkCodec:
         return rx
 
     def _pack(self, msg: MavMessage) -> bytes:
+        """A message without a pre-compiled layout, through pymavlink."""
         if self._signer is not None:
             self._tx.signing.timestamp = self._signer.next_timestamp()
         buf = bytes(msg.pack(self._tx))
         self._tx.seq = (self._tx.seq + 1) % 256
         return buf
 
+    def _frame(self, hot: HotMessage, fields: Sequence[Any]) -> bytes:
+        """A hot message (pre-compiled layout): pymavlink's bytes at a fraction of the cost."""
+        tx = self._tx
+        buf = hot.frame(fields, tx.seq, tx.srcSystem, tx.srcComponent, self._signer)
+        tx.seq = (tx.seq + 1) % 256
+        return buf
+
     def heartbeat(self) -> bytes:
         """Our HEARTBEAT: an onboard controller (type 18), no autopilot (8), active."""
-        return self._pack(
-            self._tx.heartbeat_encode(
-                px4.MAV_TYPE_ONBOARD_CONTROLLER, px4.MAV_AUTOPILOT_INVALID, 0, 0, px4.MAV_STATE_ACTIVE
-            )
-        )
+        return self._frame(HOT["HEARTBEAT"], (px4.MAV_TYPE_ONBOARD_CONTROLLER, px4.MAV_AUTOPILOT_INVALID, 0, 0,
+                                              px4.MAV_STATE_ACTIVE, 3))
 
     def rates_thrust(
         self, time_boot_ms: int, target_system: int, target_component: int, omega_frd: FloatArray, u: float
@@ -195,33 +203,22 @@ class MavlinkCodec:
 
         q is sent as identity (ignored by PX4 under mask 128, docs/px4.md section 3).
         """
-        return self._pack(
-            self._tx.set_attitude_target_encode(
-                time_boot_ms & 0xFFFFFFFF,
-                target_system,
-                target_component,
-                px4.RATES_THRUST_TYPE_MASK,
-                [1.0, 0.0, 0.0, 0.0],
-                float(omega_frd[0]),
-                float(omega_frd[1]),
-                float(omega_frd[2]),
-                float(u),
-            )
-        )
+        w0, w1, w2 = omega_frd.tolist()
+        return self._frame(HOT["SET_ATTITUDE_TARGET"], (
+            time_boot_ms & 0xFFFFFFFF, target_system, target_component, px4.RATES_THRUST_TYPE_MASK, _IDENTITY_Q,
+            w0, w1, w2, float(u)))
 
     def command_long(
         self, target_system: int, target_component: int, command: int, confirmation: int, params: Sequence[float]
     ) -> bytes:
         """COMMAND_LONG with 7 params (unset ones NaN, as MAVSDK sends to PX4)."""
         p = list(params) + [math.nan] * (7 - len(params))
-        return self._pack(
-            self._tx.command_long_encode(target_system, target_component, command, confirmation & 0xFF, *p[:7])
-        )
+        return self._frame(HOT["COMMAND_LONG"], (target_system, target_component, command, confirmation & 0xFF, *p[:7]))
 
     def timesync_request(self, ts1: int) -> bytes:
         """TIMESYNC request: ``tc1`` 0, ``ts1`` our time [ns]; PX4 answers with its time in ``tc1`` and ``ts1``
         echoed (docs/px4.md section 13)."""
-        return self._pack(self._tx.timesync_encode(0, int(ts1)))
+        return self._frame(HOT["TIMESYNC"], (0, int(ts1)))
 
     def param_request_read(self, target_system: int, target_component: int, name: str) -> bytes:
         """PARAM_REQUEST_READ of ``name`` (param_index -1: by name); PX4 answers with PARAM_VALUE."""
@@ -232,40 +229,19 @@ class MavlinkCodec:
 
         Unknown velocity/rates are NaN; covariances unknown (first element NaN, as the MAVLink spec says).
         """
-        q = rotmat_to_quat_wxyz(R_ned_frd)
-        v_body = R_ned_frd.T @ v_ned if v_ned is not None else np.full(3, math.nan)
-        unknown_cov = [math.nan] + [0.0] * 20
-        return self._pack(
-            self._tx.odometry_encode(
-                t_usec,
-                MAV_FRAME_LOCAL_NED,
-                MAV_FRAME_BODY_FRD,
-                float(p_ned[0]),
-                float(p_ned[1]),
-                float(p_ned[2]),
-                [float(x) for x in q],
-                float(v_body[0]),
-                float(v_body[1]),
-                float(v_body[2]),
-                math.nan,
-                math.nan,
-                math.nan,
-                unknown_cov,
-                unknown_cov,
-                0,
-                MAV_ESTIMATOR_TYPE_MOCAP,
-                0,
-            )
-        )
+        q = rotmat_to_quat_wxyz(R_ned_frd).tolist()
+        v0, v1, v2 = (R_ned_frd.T @ v_ned).tolist() if v_ned is not None else (math.nan,) * 3
+        p0, p1, p2 = p_ned.tolist()
+        return self._frame(HOT["ODOMETRY"], (
+            t_usec, MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, p0, p1, p2, q, v0, v1, v2, math.nan, math.nan,
+            math.nan, _UNKNOWN_COV, _UNKNOWN_COV, 0, MAV_ESTIMATOR_TYPE_MOCAP, 0))
 
     def vision_position_estimate(self, t_usec: int, p_ned: FloatArray, R_ned_frd: FloatArray) -> bytes:
         """VISION_POSITION_ESTIMATE: position [m, NED] and ZYX Euler angles of FRD in NED."""
         roll, pitch, yaw = euler_zyx(R_ned_frd)
-        return self._pack(
-            self._tx.vision_position_estimate_encode(
-                t_usec, float(p_ned[0]), float(p_ned[1]), float(p_ned[2]), roll, pitch, yaw, [math.nan] + [0.0] * 20
-            )
-        )
+        p0, p1, p2 = p_ned.tolist()
+        return self._frame(HOT["VISION_POSITION_ESTIMATE"], (
+            t_usec, p0, p1, p2, roll, pitch, yaw, _UNKNOWN_COV, 0))
 
     def parse(self, data: bytes, *, datagram: bool = False) -> list[MavMessage]:
         """Messages in ``data`` (may include ``MAVLink_bad_data`` / ``MAVLink_unknown`` objects); never raises
@@ -277,6 +253,9 @@ class MavlinkCodec:
         its state).
         """
         if datagram:
+            hot = parse_hot(data)
+            if hot is not None:
+                return hot
             self._rx = self._new_parser()
         try:
             out = self._rx.parse_buffer(data)
@@ -301,8 +280,9 @@ def _payload_only(mav: Any, crc_extra: int, payload: bytes, force_mavlink1: bool
     return payload
 
 
-def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int, signer: Signer | None = None) -> bytes:
-    """MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost.
+def frame_v2(msg: Sendable, seq: int, system_id: int, component_id: int, signer: Signer | None = None) -> bytes:
+    """MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``msg.pack(mav)`` gives, at ~1/4 the cost (an
+    :class:`Outgoing` hot message: its pre-compiled layout, ~1/8).
 
     pymavlink's generated ``pack()`` of each message builds the payload and hands it to ``_pack``, which then
     spends most of the time on header objects and copies; here the payload comes from the generated code (the field
@@ -319,6 +299,8 @@ def frame_v2(msg: MAVLinkMessage, seq: int, system_id: int, component_id: int, s
     Raises:
         struct.error: a field does not fit its wire type (the caller guards).
     """
+    if isinstance(msg, Outgoing):
+        return msg.hot.frame(msg.fields, seq, system_id, component_id, signer)
     msg._pack = _payload_only  # an instance attribute shadows the method
     try:
         payload: bytes = msg.pack(None)
@@ -345,6 +327,9 @@ def new_parser() -> mavlink2.MAVLink:
 def parse_datagram(data: bytes) -> list[MAVLinkMessage]:
     """Messages of one UDP datagram. A fresh parser per datagram: UDP MAVLink carries whole frames, and a
     garbage prefix (e.g. a stray 0xFD with a long length) must not swallow the next datagram's frames."""
+    hot = parse_hot(data)
+    if hot is not None:
+        return hot
     out = new_parser().parse_buffer(data)
     return list(out) if out else []
 
@@ -358,3 +343,156 @@ def well_formed(msgs: list[MAVLinkMessage]) -> bool:
         if kind != "BAD_DATA" and not kind.startswith("UNKNOWN"):
             return True
     return False
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Pre-compiled hot messages
+
+# The messages of the 33 Hz setpoint stream, the motion-capture forward and the mock's telemetry streams: framed and
+# parsed here with one pre-built ``struct`` each (about a tenth of pymavlink's per-call cost); every other message
+# goes through pymavlink. The layouts are read from pymavlink's generated classes at import, so the wire format is
+# pymavlink's by construction; test_link_codec.py compares the bytes and the parsed fields on random values.
+HOT_MESSAGES = (
+    "HEARTBEAT", "SYS_STATUS", "SET_ATTITUDE_TARGET", "ATTITUDE_TARGET", "ATTITUDE", "ATTITUDE_QUATERNION",
+    "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ODOMETRY", "VISION_POSITION_ESTIMATE", "EXTENDED_SYS_STATE",
+    "TIMESYNC", "COMMAND_LONG", "COMMAND_ACK", "ALTITUDE", "HOME_POSITION", "BATTERY_STATUS",
+)
+_V2_HEADER_LEN = 10
+_SIGNATURE_LEN = 13
+_V2_MAGIC = 0xFD
+
+
+class HotMessage:
+    """One message's wire layout, pre-compiled: fields (declaration order, as pymavlink's ``*_encode`` takes them)
+    to a framed MAVLink 2 datagram, and a frame back to pymavlink's message object.
+
+    Args:
+        cls: the pymavlink message class (no ``char`` fields: text goes through pymavlink).
+    """
+
+    __slots__ = ("name", "msgid", "cls", "size", "n_fields", "_struct", "_extra", "_to_wire", "_from_wire")
+
+    def __init__(self, cls: type[MAVLinkMessage]) -> None:
+        if any(t == "char" for t in cls.fieldtypes):
+            raise ValueError(f"{cls.msgname}: char fields are left to pymavlink")
+        self.name: str = cls.msgname
+        self.msgid: int = cls.id
+        self.cls = cls
+        self._struct: struct.Struct = cls.unpacker  # wire order (largest types first), extensions last
+        self.size: int = self._struct.size
+        self._extra = bytes((cls.crc_extra,))
+        decl: list[str] = list(cls.fieldnames)
+        self.n_fields = len(decl)
+        wire: list[str] = list(cls.ordered_fieldnames)
+        lengths = [max(int(n), 1) for n in cls.array_lengths]  # per wire field; 0 means a scalar
+        # fields (declaration order) -> flat wire tuple
+        parts = [f"*a[{decl.index(f)}]" if n > 1 else f"a[{decl.index(f)}]" for f, n in zip(wire, lengths, strict=True)]
+        self._to_wire: Callable[[Sequence[Any]], tuple[Any, ...]] = eval(  # noqa: S307 - built from pymavlink's names
+            f"lambda a: ({', '.join(parts)},)")
+        # flat wire tuple -> fields (declaration order); arrays as lists, as pymavlink gives them
+        offset = {}
+        at = 0
+        for f, n in zip(wire, lengths, strict=True):
+            offset[f] = (at, n)
+            at += n
+        items = []
+        for f in decl:
+            o, n = offset[f]
+            items.append(f"t[{o}]" if n == 1 else f"list(t[{o}:{o + n}])")
+        self._from_wire: Callable[[tuple[Any, ...]], tuple[Any, ...]] = eval(  # noqa: S307 - as above
+            f"lambda t: ({', '.join(items)},)")
+
+    def payload(self, fields: Sequence[Any]) -> bytes:
+        """The payload of ``fields`` (declaration order, extensions included), MAVLink 2's trailing zeros cut.
+
+        Raises:
+            struct.error: a value does not fit its wire type, or not one value per field.
+        """
+        if len(fields) != self.n_fields:
+            raise struct.error(f"{self.name}: {len(fields)} values for {self.n_fields} fields")
+        payload = self._struct.pack(*self._to_wire(fields))
+        return payload.rstrip(b"\x00") or b"\x00"
+
+    def frame(self, fields: Sequence[Any], seq: int, system_id: int, component_id: int,
+              signer: Signer | None = None) -> bytes:
+        """The MAVLink 2 frame of ``fields``: what pymavlink's ``<name>_encode(*fields).pack(mav)`` gives, byte for byte
+        (header, payload with trailing zeros cut, CRC-16/MCRF4XX with CRC_EXTRA, and the signature with a signer).
+
+        Raises:
+            struct.error: a value does not fit its wire type.
+        """
+        payload = self.payload(fields)
+        mid = self.msgid
+        frame = _V2_HEADER.pack(_V2_MAGIC, len(payload), IFLAG_SIGNED if signer is not None else 0, 0, seq,
+                                system_id, component_id, mid & 0xFFFF, mid >> 16) + payload
+        frame += _CRC.pack(_crc(frame[1:] + self._extra))
+        return frame if signer is None else frame + signer.signature(frame)
+
+    def decode(self, frame: bytearray, plen: int, flags: int, seq: int, system_id: int, component_id: int,
+               crc: int) -> MAVLinkMessage:
+        """pymavlink's message object of one checked frame (its fields, header, raw bytes and CRC as
+        ``MAVLink.decode`` sets them; the parser holds no key, so ``_signed`` is False)."""
+        mbuf = bytes(frame[_V2_HEADER_LEN:_V2_HEADER_LEN + plen])
+        if plen < self.size:
+            mbuf += bytes(self.size - plen)  # MAVLink 2: the cut trailing zeros
+        m = self.cls(*self._from_wire(self._struct.unpack(mbuf)))
+        m._signed = False
+        m._msgbuf = frame
+        m._payload = frame[6:len(frame) - 2 - (_SIGNATURE_LEN if flags & IFLAG_SIGNED else 0)]
+        m._crc = crc
+        m._header = mavlink2.MAVLink_header(self.msgid, flags, 0, plen, seq, system_id, component_id)
+        return m
+
+
+class Outgoing(NamedTuple):
+    """A hot message to send, not yet framed: its layout and its fields (declaration order), without building
+    pymavlink's message object. ``get_type`` as a pymavlink message has it."""
+
+    hot: HotMessage
+    fields: tuple[Any, ...]
+
+    def get_type(self) -> str:
+        return self.hot.name
+
+
+Sendable: TypeAlias = "MAVLinkMessage | Outgoing"  # what an autopilot hands to its framing
+
+
+def _crc(data: bytes) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of ``data``."""
+    return _MCRF4XX(data, 0xFFFF) if _MCRF4XX is not None else int(mavlink2.x25crc(data).crc)
+
+
+HOT: dict[str, HotMessage] = {
+    name: HotMessage(mavlink2.mavlink_map[getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")]) for name in HOT_MESSAGES
+}
+_HOT_BY_ID: dict[int, HotMessage] = {h.msgid: h for h in HOT.values()}
+
+
+def parse_hot(data: bytes) -> list[MAVLinkMessage] | None:
+    """The messages of one datagram made only of well-formed MAVLink 2 frames of :data:`HOT` messages (CRC checked,
+    signed or not), as pymavlink's parser gives them; None for anything else (another message, MAVLink 1, a bad
+    CRC, junk, unknown flags, a cut frame), which the caller hands to pymavlink's parser, so that every odd case keeps
+    pymavlink's handling."""
+    out = []
+    n = len(data)
+    i = 0
+    while i < n:
+        if n - i < _V2_HEADER_LEN + 2 or data[i] != _V2_MAGIC:
+            return None
+        plen, flags, compat, seq, sysid, compid, mid_lo, mid_hi = _V2_HEADER.unpack_from(data, i)[1:]
+        if flags & ~IFLAG_SIGNED or compat:
+            return None
+        hot = _HOT_BY_ID.get(mid_lo | mid_hi << 16)
+        if hot is None or plen > hot.size:
+            return None
+        crc_at = i + _V2_HEADER_LEN + plen
+        end = crc_at + 2 + (_SIGNATURE_LEN if flags & IFLAG_SIGNED else 0)
+        if end > n:
+            return None
+        crc = data[crc_at] | data[crc_at + 1] << 8
+        if _crc(bytes(data[i + 1:crc_at]) + hot._extra) != crc:
+            return None
+        out.append(hot.decode(bytearray(data[i:end]), plen, flags, seq, sysid, compid, crc))
+        i = end
+    return out

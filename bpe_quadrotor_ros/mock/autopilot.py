@@ -25,7 +25,7 @@ from bpe_quadrotor_ros.control.geometry import euler_zyx, quat_wxyz_to_rotmat, r
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage, frame_v2
+from bpe_quadrotor_ros.mavlink.codec import HOT, MAVLinkMessage, Outgoing, Sendable, frame_v2
 from bpe_quadrotor_ros.mavlink.px4 import MODES, Px4Mode
 from bpe_quadrotor_ros.mavlink.signing import Signer
 from bpe_quadrotor_ros.mock.model import (
@@ -75,6 +75,12 @@ DEFAULT_RATES: dict[int, float] = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
 }
 # Messages sent only on request (REQUEST_MESSAGE) or as a stream created by SET_MESSAGE_INTERVAL.
+# Pre-compiled layouts of the streamed messages (builders return codec.Outgoing, framed without pymavlink objects).
+_HEARTBEAT, _SYS_STATUS, _ATTITUDE, _ATTITUDE_QUATERNION = (
+    HOT["HEARTBEAT"], HOT["SYS_STATUS"], HOT["ATTITUDE"], HOT["ATTITUDE_QUATERNION"])
+_LOCAL_POSITION_NED, _GLOBAL_POSITION_INT, _EXTENDED_SYS_STATE, _ALTITUDE = (
+    HOT["LOCAL_POSITION_NED"], HOT["GLOBAL_POSITION_INT"], HOT["EXTENDED_SYS_STATE"], HOT["ALTITUDE"])
+_NO_OFFSET_Q = (0.0, 0.0, 0.0, 0.0)  # ATTITUDE_QUATERNION.repr_offset_q (extension): none
 _REQUEST_ONLY = (mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
 
 # Mocap / vision inputs real PX4 fuses (section 9); the mock knows its true state and ignores them.
@@ -239,7 +245,7 @@ class MockAutopilot:
         # Streams: interval [s] per message id (None: off) and next due time.
         self._interval: dict[int, float | None] = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES.items()}
         self._due: dict[int, float] = {mid: self.boot_time for mid in DEFAULT_RATES}
-        self._builders: dict[int, Callable[[float], MAVLinkMessage | None]] = {
+        self._builders: dict[int, Callable[[float], Sendable | None]] = {
             mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
             mavlink2.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
             mavlink2.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
@@ -263,7 +269,7 @@ class MockAutopilot:
         """The mock's land detector: resting on the floor."""
         return self.model.on_ground()
 
-    def handle(self, msg: MAVLinkMessage, now: float) -> list[MAVLinkMessage]:
+    def handle(self, msg: MAVLinkMessage, now: float) -> list[Sendable]:
         """React to one received message at time ``now`` [s]; returns the replies (ACKs, requested messages).
 
         Never raises: a message it cannot use is ignored (as PX4 would) and logged once per cause.
@@ -274,10 +280,10 @@ class MockAutopilot:
             self.log(f"error handling {msg.get_type()}", repr(exc))
             return []
 
-    def tick(self, now: float) -> list[MAVLinkMessage]:
+    def tick(self, now: float) -> list[Sendable]:
         """Run the state machine (failsafe, takeoff/land/RTL progress, auto-disarm) and return due telemetry."""
         self._update(now)
-        out: list[MAVLinkMessage] = []
+        out: list[Sendable] = []
         for mid, interval in self._interval.items():
             if interval is None or now < self._due[mid]:
                 continue
@@ -324,7 +330,7 @@ class MockAutopilot:
             return IdleSetpoint()
         return PositionSetpoint(self._hold_p.copy(), self._hold_yaw)
 
-    def pack(self, msgs: list[MAVLinkMessage]) -> list[bytes]:
+    def pack(self, msgs: list[Sendable]) -> list[bytes]:
         """MAVLink 2 frames of ``msgs`` from this system (sysid, compid 1), with the sequence counter; signed when the
         autopilot has a signer.
 
@@ -481,7 +487,7 @@ class MockAutopilot:
             self._disarm(now, "auto preflight disarming")
 
     # --- receiving --------------------------------------------------------------------------------------
-    def _handle(self, msg: MAVLinkMessage, now: float) -> list[MAVLinkMessage]:
+    def _handle(self, msg: MAVLinkMessage, now: float) -> list[Sendable]:
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.log("bad MAVLink data ignored", str(getattr(msg, "reason", "")))
@@ -519,7 +525,7 @@ class MockAutopilot:
         self.log(f"{kind} ignored (not handled by the mock)")
         return []
 
-    def _on_command(self, msg: MAVLinkMessage, now: float) -> list[MAVLinkMessage]:
+    def _on_command(self, msg: MAVLinkMessage, now: float) -> list[Sendable]:
         cmd = int(msg.command)
         broadcast_ok = cmd in (px4.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 519)
         if not (msg.target_system == self.system_id or (msg.target_system == 0 and broadcast_ok)) or \
@@ -533,7 +539,7 @@ class MockAutopilot:
         else:
             p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         p = [float(v) for v in p]
-        replies: list[MAVLinkMessage] = []
+        replies: list[Sendable] = []
         if msg.get_type() == "COMMAND_LONG" and abs(p[4] - INT32_MAX) < 1.0 and abs(p[5] - INT32_MAX) < 1.0:
             result = px4.MAV_RESULT_DENIED
         else:
@@ -541,7 +547,7 @@ class MockAutopilot:
         ack = self.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         return replies + [ack]  # a requested message goes out before the ACK (section 6)
 
-    def _command(self, cmd: int, p: list[float], now: float, replies: list[MAVLinkMessage]) -> int:
+    def _command(self, cmd: int, p: list[float], now: float, replies: list[Sendable]) -> int:
         if cmd == px4.MAV_CMD_DO_SET_MODE:
             return self._do_set_mode(p[0], p[1], p[2], now)
         if cmd == px4.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -763,7 +769,7 @@ class MockAutopilot:
             target = self._entry_p.copy()
         self._offboard_sp = PositionSetpoint(target, yaw)
 
-    def _on_param(self, msg: MAVLinkMessage) -> list[MAVLinkMessage]:
+    def _on_param(self, msg: MAVLinkMessage) -> list[Sendable]:
         # PX4's parameter manager answers only its own system and component, or MAV_COMP_ID_ALL (0)
         # (mavlink_parameters.cpp): a PARAM_SET for a camera or another vehicle must not change this one.
         if msg.target_system != self.system_id or msg.target_component not in (0, px4.MAV_COMP_ID_AUTOPILOT1):
@@ -811,34 +817,34 @@ class MockAutopilot:
             return px4.MAV_STATE_STANDBY
         return px4.MAV_STATE_CRITICAL if self.failsafe else px4.MAV_STATE_ACTIVE
 
-    def _heartbeat(self, now: float) -> MAVLinkMessage:
+    def _heartbeat(self, now: float) -> Sendable:
         rates_only = self._ocm_rates_only
         base = px4.base_mode_for(self.nav, self.armed, rates_only_offboard=rates_only)
-        return self.mav.heartbeat_encode(px4.MAV_TYPE_QUADROTOR, px4.MAV_AUTOPILOT_PX4, base, self.nav.custom_mode,
-                                         self._system_status(), 3)
+        return Outgoing(_HEARTBEAT, (px4.MAV_TYPE_QUADROTOR, px4.MAV_AUTOPILOT_PX4, base, self.nav.custom_mode,
+                                     self._system_status(), 3))
 
-    def _sys_status(self, now: float) -> MAVLinkMessage:
+    def _sys_status(self, now: float) -> Sendable:
         health = _SENSORS
         if self.armed or self._can_arm(self.intention, now):
             health |= _PREARM
-        return self.mav.sys_status_encode(_SENSORS | _PREARM, _SENSORS | _PREARM, health, 200, 16200, -1, 100,
-                                          0, 0, 0, 0, 0, 0)
+        return Outgoing(_SYS_STATUS, (_SENSORS | _PREARM, _SENSORS | _PREARM, health, 200, 16200, -1, 100,
+                                      0, 0, 0, 0, 0, 0, 0, 0, 0))
 
     # The builders read the state as plain floats (tolist): ~260 messages/s/vehicle, and numpy scalars cost more.
-    def _attitude(self, now: float) -> MAVLinkMessage:
+    def _attitude(self, now: float) -> Sendable:
         roll, pitch, yaw = euler_zyx(self.model.R)
         w0, w1, w2 = self.model.omega.tolist()
-        return self.mav.attitude_encode(self._time_boot_ms(now), roll, pitch, yaw, w0, w1, w2)
+        return Outgoing(_ATTITUDE, (self._time_boot_ms(now), roll, pitch, yaw, w0, w1, w2))
 
-    def _attitude_quaternion(self, now: float) -> MAVLinkMessage:
+    def _attitude_quaternion(self, now: float) -> Sendable:
         q0, q1, q2, q3 = rotmat_to_quat_wxyz(self.model.R).tolist()
         w0, w1, w2 = self.model.omega.tolist()
-        return self.mav.attitude_quaternion_encode(self._time_boot_ms(now), q0, q1, q2, q3, w0, w1, w2)
+        return Outgoing(_ATTITUDE_QUATERNION, (self._time_boot_ms(now), q0, q1, q2, q3, w0, w1, w2, _NO_OFFSET_Q))
 
-    def _local_position(self, now: float) -> MAVLinkMessage:
+    def _local_position(self, now: float) -> Sendable:
         p0, p1, p2 = self.model.p.tolist()
         v0, v1, v2 = self.model.v.tolist()
-        return self.mav.local_position_ned_encode(self._time_boot_ms(now), p0, p1, p2, v0, v1, v2)
+        return Outgoing(_LOCAL_POSITION_NED, (self._time_boot_ms(now), p0, p1, p2, v0, v1, v2))
 
     def _geodetic(self, p: FloatArray | list[float]) -> tuple[int, int, int]:
         """(lat degE7, lon degE7, alt mm AMSL) of a local NED point (flat earth around the fixed origin)."""
@@ -847,13 +853,13 @@ class MockAutopilot:
         lon = self.params.origin_lon_deg + math.degrees(p[1] / (EARTH_RADIUS * math.cos(math.radians(lat0))))
         return round(lat * 1e7), round(lon * 1e7), round((self.params.origin_alt_m - p[2]) * 1000.0)
 
-    def _global_position(self, now: float) -> MAVLinkMessage:
+    def _global_position(self, now: float) -> Sendable:
         p, v = self.model.p.tolist(), self.model.v.tolist()
         lat, lon, alt = self._geodetic(p)
         hdg = round(math.degrees(self._yaw()) * 100.0) % 36000
-        return self.mav.global_position_int_encode(
+        return Outgoing(_GLOBAL_POSITION_INT, (
             self._time_boot_ms(now), lat, lon, alt, round((float(self.home[2]) - p[2]) * 1000.0),
-            round(v[0] * 100.0), round(v[1] * 100.0), round(v[2] * 100.0), hdg)
+            round(v[0] * 100.0), round(v[1] * 100.0), round(v[2] * 100.0), hdg))
 
     def _landed_state(self) -> int:
         if not self.armed or self.landed():
@@ -864,31 +870,31 @@ class MockAutopilot:
             return px4.MAV_LANDED_STATE_LANDING
         return px4.MAV_LANDED_STATE_IN_AIR
 
-    def _extended_sys_state(self, now: float) -> MAVLinkMessage:
-        return self.mav.extended_sys_state_encode(0, self._landed_state())
+    def _extended_sys_state(self, now: float) -> Sendable:
+        return Outgoing(_EXTENDED_SYS_STATE, (0, self._landed_state()))
 
-    def _home_position(self, now: float) -> MAVLinkMessage:
+    def _home_position(self, now: float) -> Sendable:
         h = self.home
         lat, lon, alt = self._geodetic(h)
         return self.mav.home_position_encode(lat, lon, alt, h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
                                              int((now - self.boot_time) * 1e6))
 
-    def _altitude(self, now: float) -> MAVLinkMessage:
+    def _altitude(self, now: float) -> Sendable:
         z = float(self.model.p[2])
         amsl = self.params.origin_alt_m - z
-        return self.mav.altitude_encode(int((now - self.boot_time) * 1e6), amsl, amsl, -z, float(self.home[2] - z),
-                                        math.nan, self.model.height)
+        return Outgoing(_ALTITUDE, (int((now - self.boot_time) * 1e6), amsl, amsl, -z, float(self.home[2] - z),
+                                    math.nan, self.model.height))
 
-    def _battery(self, now: float) -> MAVLinkMessage:
+    def _battery(self, now: float) -> Sendable:
         cells = [4050] * 4 + [65535] * 6
         return self.mav.battery_status_encode(0, 1, 3, 32767, cells, -1, -1, -1, 100)
 
-    def _attitude_target(self, now: float) -> MAVLinkMessage | None:
+    def _attitude_target(self, now: float) -> Sendable | None:
         if self.nav.name != "OFFBOARD" or self._att_target is None:
             return None
         m, q, rates, thrust = self._att_target
         return self.mav.attitude_target_encode(self._time_boot_ms(now), m, q, rates[0], rates[1], rates[2], thrust)
 
-    def _autopilot_version(self, now: float) -> MAVLinkMessage:
+    def _autopilot_version(self, now: float) -> Sendable:
         return self.mav.autopilot_version_encode(_CAPABILITIES, _SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                  0, 0, self.system_id)

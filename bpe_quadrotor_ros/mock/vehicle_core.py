@@ -23,7 +23,7 @@ from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.validate import FloatArray
 from bpe_quadrotor_ros.errors import ConfigError
 from bpe_quadrotor_ros.mavlink import px4
-from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage
+from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage, Sendable
 from bpe_quadrotor_ros.mavlink.signing import Signer
 from bpe_quadrotor_ros.mock.autopilot import LogOnce, MockAutopilot
 from bpe_quadrotor_ros.mock.model import MockModel, MockModelParams, Setpoint
@@ -263,7 +263,7 @@ class MockVehicleCore:
         under :meth:`setpoint`): ``steps``, ``skipped`` [s] and ``clamps`` as ``MockModel.advance_to`` returns
         them."""
         ap = self.autopilot
-        replies: list[MAVLinkMessage] = []
+        replies: list[Sendable] = []
         n_rx = 0
         for msg in received:
             replies.extend(ap.handle(msg, now))
