@@ -59,7 +59,7 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("mavlink/signing.py", "Throttle.__init__", "monotonic"): "log throttle",
     ("nodes/agent_node.py", "AgentNode._log_throttled", "monotonic"): "log throttle",
     ("nodes/markers.py", "MarkerPublisher.after_tick", "monotonic"): "log throttle (the rate is on node time)",
-    ("nodes/agent_node.py", "AgentNode._tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
+    ("nodes/agent_node.py", "AgentNode.begin_tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "monotonic"): "shutdown bound: must end if the clock "
                                                                        "owner is gone",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "sleep"): "shutdown bound: must end if the clock owner "

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -595,3 +596,196 @@ def leader_command(
         u_s[2] - kp * (p[2] - p_s[2]) - kd * (v[2] - v_s[2]),
     )
     return _finish(u_b, (0.0, 0.0, 0.0), R_rows, j_s, gains, mass, limits, yaw_ref, False, math.inf)
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Many followers at once, validated
+# --------------------------------------------------------------------------------------------------------------------
+class FollowerInputs(NamedTuple):
+    """The arguments of one :func:`follower_command` call, in its order."""
+
+    bearings: FloatArray
+    rel_velocities: FloatArray
+    distances: FloatArray | None
+    R: FloatArray
+    p_ij_star: FloatArray
+    v_ij_star: FloatArray
+    u_star: FloatArray
+    j_star: FloatArray
+    gains: Gains
+    mass: float
+    collision: CollisionParams
+    limits: Limits
+    yaw_ref: float = 0.0
+
+
+def _batchable(x: FollowerInputs) -> bool:
+    """Arguments :func:`follower_commands` takes into its arrays: float64 arrays of the shapes the law expects, finite
+    scalars (anything else takes the one-agent path, which gives the error)."""
+    g = x.bearings
+    if type(g) is not np.ndarray or g.dtype != np.float64 or g.ndim != 2 or g.shape[1] != 3 or g.shape[0] == 0:
+        return False
+    k = g.shape[0]
+    for a, shape in ((x.rel_velocities, (k, 3)), (x.p_ij_star, (k, 3)), (x.v_ij_star, (k, 3)), (x.R, (3, 3)),
+                     (x.u_star, (3,)), (x.j_star, (3,))):
+        if type(a) is not np.ndarray or a.dtype != np.float64 or a.shape != shape:
+            return False
+    d = x.distances
+    if d is not None and (type(d) is not np.ndarray or d.dtype != np.float64 or d.shape != (k,)):
+        return False
+    return (isinstance(x.mass, float) and math.isfinite(x.mass) and x.mass > 0.0 and isinstance(x.yaw_ref, float)
+            and math.isfinite(x.yaw_ref))
+
+
+def follower_commands(rows: Sequence[FollowerInputs]) -> list[ControlOutput | InputError]:
+    """:func:`follower_command` of many followers in one evaluation over stacked arrays: the same operations in the
+    same order, so each result equals the one-agent call's (test_control_law.py holds them equal bit for bit).
+
+    Args:
+        rows: each follower's arguments (neighbour counts may differ).
+
+    Returns:
+        Per row its :class:`ControlOutput`, or the :class:`InputError` the one-agent call raises for it (a bad row
+        never affects the others: rows that fail a check are evaluated alone, by :func:`follower_command`).
+    """
+    out: list[ControlOutput | InputError | None] = [None] * len(rows)
+    take = [i for i, x in enumerate(rows) if _batchable(x)]
+    alone = set(range(len(rows))) - set(take)
+    if take:
+        for i, res in zip(take, _follower_batch([rows[i] for i in take]), strict=True):
+            if res is None:
+                alone.add(i)
+            else:
+                out[i] = res
+    for i in sorted(alone):
+        try:
+            out[i] = follower_command(*rows[i])
+        except InputError as exc:
+            out[i] = exc
+    return out  # type: ignore[return-value]  # every row filled above
+
+
+_PAIRS_P = np.array([0, 1, 2, 0, 0, 1])  # the column pairs of _check_rotation's R^T R entries, in its order
+_PAIRS_Q = np.array([0, 1, 2, 1, 2, 2])
+_EYE6 = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+
+
+def _sum3(x: FloatArray) -> FloatArray:
+    """``x[..., 0] + x[..., 1] + x[..., 2]``, in that order (as the one-agent path adds)."""
+    out: FloatArray = x[..., 0] + x[..., 1] + x[..., 2]
+    return out
+
+
+def _follower_batch(rows: list[FollowerInputs]) -> list[ControlOutput | None]:
+    """The batched evaluation of :func:`follower_commands` on batchable rows; None for a row failing a check.
+
+    Every value is computed with the one-agent path's operations in its order (numpy applies each operation
+    elementwise with the same IEEE rounding), edges padded to the largest neighbour count with zero terms.
+    """
+    m = len(rows)
+    ks = [x.bearings.shape[0] for x in rows]
+    K = max(ks)
+    slot = np.arange(K)[None, :] < np.array(ks)[:, None]  # (m, K): real edges
+    flat = np.flatnonzero(slot.ravel())
+
+    def padded(arrays: list[FloatArray]) -> FloatArray:
+        a = np.zeros((m * K, 3))
+        a[flat] = np.concatenate(arrays)
+        return a.reshape(m, K, 3)
+
+    G = padded([x.bearings for x in rows])
+    V = padded([x.rel_velocities for x in rows])
+    S = padded([x.p_ij_star for x in rows])
+    VS = padded([x.v_ij_star for x in rows])
+    R = np.stack([x.R for x in rows])
+    U = np.stack([x.u_star for x in rows])
+    J = np.stack([x.j_star for x in rows])
+    has_d = np.array([x.distances is not None for x in rows])
+    D = np.full(m * K, math.inf)
+    if has_d.any():
+        D[flat] = np.concatenate([x.distances if x.distances is not None else np.full(k, math.inf)
+                                  for x, k in zip(rows, ks, strict=True)])
+    D = D.reshape(m, K)
+    real_d = slot & has_d[:, None]
+    gains = np.array([(x.gains.kp, x.gains.kd, x.gains.n, x.gains.ko, x.gains.k_yaw, x.mass, x.collision.r,
+                       x.collision.z_floor, x.collision.eps1, x.limits.max_accel,
+                       math.tan(math.radians(x.limits.max_tilt_deg))) for x in rows])
+    kp, kd, n, ko, k_yaw, mass, r_safe, z_floor, eps1, a_max, tan_max = gains.T
+    with np.errstate(all="ignore"):  # padding and rows that fail a check; their values are never used
+        # the one-agent path's checks: finite inputs (a finite sum proves it), non-zero bearings, a rotation,
+        # distances >= 0
+        total = (G.sum(axis=(1, 2)) + V.sum(axis=(1, 2)) + S.sum(axis=(1, 2)) + VS.sum(axis=(1, 2))
+                 + R.sum(axis=(1, 2)) + U.sum(axis=1) + J.sum(axis=1) + np.where(real_d, D, 0.0).sum(axis=1))
+        gn = np.sqrt(_sum3(G * G))
+        P = R[:, :, _PAIRS_P] * R[:, :, _PAIRS_Q]
+        dev = np.abs(P[:, 0] + P[:, 1] + P[:, 2] - _EYE6).max(axis=1)
+        a, b, c = R[:, 0, 0], R[:, 0, 1], R[:, 0, 2]
+        d, e, f = R[:, 1, 0], R[:, 1, 1], R[:, 1, 2]
+        g, h, i = R[:, 2, 0], R[:, 2, 1], R[:, 2, 2]
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        bad = (~np.isfinite(total) | ((gn < 1e-6) & slot).any(axis=1) | (dev > 1e-3) | (det <= 0.0)
+               | ((D < 0.0) & real_d).any(axis=1))
+        # bearing terms -k_p P(g) p_ij* + k_d (v_ij - v_ij*), summed in edge order (padding adds zeros)
+        Gu = G / gn[..., None]
+        gs = _sum3(Gu * S)
+        t = kd[:, None, None] * (V - VS) - kp[:, None, None] * (S - Gu * gs[..., None])
+        t = np.where(slot[..., None], t, 0.0)
+        acc_b = t[:, 0]
+        for j in range(1, K):
+            acc_b = acc_b + t[:, j]
+        u_b = U + acc_b
+        # collision terms: gamma only on the edges within eps1 of contact (plain floats, as the one-agent path)
+        margin = D - r_safe[:, None]
+        inside = ((margin <= 0.0) & real_d).any(axis=1)
+        off = real_d & (ko <= 0.0)[:, None]  # collision gain 0: inside means d <= r
+        inside = np.where((ko <= 0.0), ((D <= r_safe[:, None]) & off).any(axis=1), inside)
+        dmin = np.where(real_d, D, math.inf).min(axis=1)
+        u_c = np.zeros((m, 3))
+        near = real_d & (np.maximum(margin, z_floor[:, None]) <= eps1[:, None]) & (ko > 0.0)[:, None]
+        if near.any():
+            dot = _sum3(Gu * V).tolist()
+            Gl, M = Gu.tolist(), margin.tolist()
+            for r in np.flatnonzero(near.any(axis=1)).tolist():
+                col, kor = rows[r].collision, rows[r].gains.ko
+                cx = cy = cz = 0.0
+                for j in range(ks[r]):
+                    w = kor * _gamma1(max(M[r][j], col.z_floor), col.eps1, col.eps2) * dot[r][j]
+                    g0, g1, g2 = Gl[r][j]
+                    cx, cy, cz = (w * g0, w * g1, w * g2) if j == 0 else (cx + w * g0, cy + w * g1, cz + w * g2)
+                u_c[r] = (cx, cy, cz)
+        # _finish: saturation, thrust, desired axis, body rates
+        u = u_b + u_c
+        n2 = _sum3(u * u)
+        acc = n2 > a_max * a_max
+        u = np.where(acc[:, None], u * (a_max / np.sqrt(n2))[:, None], u)
+        uz = u[:, 2]
+        fz = GRAVITY - uz
+        fz_new = np.where(MIN_VERTICAL_SPECIFIC_FORCE > fz, MIN_VERTICAL_SPECIFIC_FORCE, fz)  # max(fz, MIN)
+        max_xy = fz_new * tan_max
+        uxy = u[:, :2]
+        fxy = np.sqrt(uxy[:, 0] * uxy[:, 0] + uxy[:, 1] * uxy[:, 1])
+        over = fxy > max_xy
+        tilt = (fz < MIN_VERTICAL_SPECIFIC_FORCE) | over
+        uxy = np.where(tilt[:, None], uxy * np.where(over, max_xy / fxy, 1.0)[:, None], uxy)
+        u = np.concatenate([uxy, np.where(tilt, GRAVITY - fz_new, uz)[:, None]], axis=1)
+        fvec = -u
+        fvec[:, 2] = GRAVITY - u[:, 2]
+        fn = np.sqrt(_sum3(fvec * fvec))
+        T = mass * fn
+        r3 = fvec / fn[:, None]
+        # b = R^T r3*, q = R^T du: rows of R weighted by the vector's entries, added in _finish's order
+        X = np.stack([r3, J], axis=1)  # (m, 2, 3)
+        BQ = R[:, None, 0, :] * X[:, :, 0:1] + R[:, None, 1, :] * X[:, :, 1:2] + R[:, None, 2, :] * X[:, :, 2:3]
+        b0, b1, b2 = BQ[:, 0, 0], BQ[:, 0, 1], BQ[:, 0, 2]
+        q0, q1, q2 = BQ[:, 1, 0], BQ[:, 1, 1], BQ[:, 1, 2]
+        s = mass / T
+        # yaw error with math.atan2 and Python's float modulo, row by row: exactly the one-agent path's
+        yaw_error = np.array([(math.atan2(cc, aa) - x.yaw_ref + math.pi) % (2.0 * math.pi) - math.pi
+                              for cc, aa, x in zip(d.tolist(), a.tolist(), rows, strict=True)])
+        omega = np.stack([-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -k_yaw * yaw_error],
+                         axis=1)
+    thrust, acc_l, tilt_l, bad_l = T.tolist(), acc.tolist(), tilt.tolist(), bad.tolist()
+    inside_l, dmin_l = inside.tolist(), dmin.tolist()
+    return [None if bad_l[r] else ControlOutput(
+        omega=omega[r], thrust=thrust[r], u=u[r], u_b=u_b[r], u_c=u_c[r], r3_star=r3[r], accel_saturated=acc_l[r],
+        tilt_saturated=tilt_l[r], inside_safety_radius=inside_l[r], min_distance=dmin_l[r]) for r in range(m)]

@@ -7,8 +7,8 @@ and map message names to ids; they are pure and tested without sockets.
 The framing functions (:func:`frame_v2`, :func:`parse_datagram`, :func:`well_formed`) are shared by the link, the
 signing gateway and the mock autopilot. The messages of the setpoint, motion-capture and telemetry streams
 (:data:`HOT`) are framed and parsed with pre-compiled ``struct`` layouts, byte for byte pymavlink's; every other
-message, and any datagram the fast parser does not take whole, goes through pymavlink. pymavlink's PyPI definitions lag upstream MAVLink (docs/px4.md section
-10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
+message, and any datagram the fast parser does not take whole, goes through pymavlink. pymavlink's PyPI definitions
+lag upstream MAVLink (docs/px4.md section 10): ``thrust_body`` and CURRENT_MODE are absent, which is harmless here.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
@@ -54,6 +54,7 @@ from bpe_quadrotor_ros.config.schema import AgentConfig, FormationConfig
 from bpe_quadrotor_ros.control.geometry import GRAVITY
 from bpe_quadrotor_ros.control.law import (
     ControlOutput,
+    FollowerInputs,
     follower_command,
     gain_condition,
     leader_command,
@@ -120,6 +121,14 @@ DIAGNOSTICS_PERIOD_S = 1.0
 FLUSH_TIMEOUT_S = 0.5  # [s, wall] at the end, how long the last state may take to reach its readers
 _STATE_VOLATILE = frozenset({"t", "ticks", "late_ticks"})  # fields that change every tick
 STREAM_CODES = {Stream.NONE: 0.0, Stream.HOVER: 1.0, Stream.LAW: 2.0}
+
+
+class TickStart(NamedTuple):
+    """What the first half of a tick read (:meth:`AgentNode.begin_tick`)."""
+
+    timing: TickTiming
+    now: float
+    status: VehicleStatus
 
 
 def hover_setpoint(mass: float) -> tuple[FloatArray, float]:
@@ -353,24 +362,55 @@ class AgentNode(Node):
 
     def tick(self) -> None:
         """One control tick; never raises (a fault goes to the safe path at the next tick)."""
+        start = self.begin_tick()
+        if start is not None:
+            self.finish_tick(start)
+
+    def begin_tick(self) -> TickStart | None:
+        """The first half of :meth:`tick`: read the vehicle and the newest inputs. None: the tick failed (handled
+        as in :meth:`tick`). The ``formation`` host runs this for every vehicle, evaluates the followers' laws in one
+        batched call (:meth:`law_inputs`), then :meth:`finish_tick` of each; never raises."""
         try:
             self._service_link()  # a driven link (simulated time) reads the vehicle here, in the tick's thread
-            self._tick()
-        except Exception as exc:  # noqa: BLE001 - node edge: never a traceback in flight; the next tick sees the fault
-            self._edge_fault = f"tick: {type(exc).__name__}: {exc}"
-            self._log_throttled("tick", self._edge_fault)
-            self._send_hover_if_streaming()
+            timing = self.tick_clock.tick(time.monotonic())
+            now = self._now()
+            try:
+                self._poll_inputs(now)
+            except Exception as exc:  # noqa: BLE001 - a bad input message is a fault, not a crash
+                self._edge_fault = f"input: {type(exc).__name__}: {exc}"
+                self._log_throttled("input", self._edge_fault)
+            return TickStart(timing, now, self._vehicle_status())
+        except Exception as exc:  # noqa: BLE001 - node edge: never a traceback in flight
+            self._tick_failed(exc)
+            return None
 
-    def _tick(self) -> None:
-        timing = self.tick_clock.tick(time.monotonic())
-        now = self._now()
+    def finish_tick(self, start: TickStart, computed: tuple[ControlOutput | None, str | None] | None = None) -> None:
+        """The rest of :meth:`tick` after :meth:`begin_tick`, with the law's result (``computed``: the host's
+        batched result for this vehicle; None: computed here); never raises."""
         try:
-            self._poll_inputs(now)
-        except Exception as exc:  # noqa: BLE001 - a bad input message is a fault, not a crash
-            self._edge_fault = f"input: {type(exc).__name__}: {exc}"
-            self._log_throttled("input", self._edge_fault)
-        status = self._vehicle_status()
-        out, fault = self._compute(now)
+            self._tick(start, computed)
+        except Exception as exc:  # noqa: BLE001 - node edge: never a traceback in flight; the next tick sees the fault
+            self._tick_failed(exc)
+
+    def _tick_failed(self, exc: Exception) -> None:
+        self._edge_fault = f"tick: {type(exc).__name__}: {exc}"
+        self._log_throttled("tick", self._edge_fault)
+        self._send_hover_if_streaming()
+
+    def law_inputs(self, now: float) -> FollowerInputs | None:
+        """The law's arguments at ``now`` for a batched evaluation (a follower with complete measurements); None:
+        the tick computes its own command (the leader, missing data, or an input the law refuses, which the tick
+        then reports)."""
+        return None
+
+    def take_output(self, out: ControlOutput) -> tuple[ControlOutput | None, str | None]:
+        """A batched law's result for this vehicle, as :meth:`_compute` would return it."""
+        self._last_out = out
+        return out, None
+
+    def _tick(self, start: TickStart, computed: tuple[ControlOutput | None, str | None] | None) -> None:
+        timing, now, status = start
+        out, fault = self._compute(now) if computed is None else computed
         m = self.measurements
         p_own = m.own_position()
         self._before_step(now)
@@ -722,14 +762,23 @@ class FollowerNode(AgentNode):
             )
 
     def _law(self, desired: tuple[FloatArray, FloatArray, FloatArray, FloatArray]) -> ControlOutput:
+        return follower_command(*self._inputs(desired))
+
+    def _inputs(self, desired: tuple[FloatArray, FloatArray, FloatArray, FloatArray]) -> FollowerInputs:
         p_star, v_star, a_star, j_star = desired
         p_i, R_i, v_i = self.measurements.own()
         g, v_ij, d = self.measurements.relative(p_i, v_i)  # own p only forms bearings
         p_ij_s, v_ij_s = relative_desired(self.vid, self.neighbours, self.sampled, p_star, v_star)
-        return follower_command(
-            g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], self.gains, self.mass,
-            self.config.collision, self.config.limits, self.yaw_ref,
-        )
+        return FollowerInputs(g, v_ij, d, R_i, p_ij_s, v_ij_s, a_star[0], j_star[0], self.gains, self.mass,
+                              self.config.collision, self.config.limits, self.yaw_ref)
+
+    def law_inputs(self, now: float) -> FollowerInputs | None:
+        if not self.measurements.complete():
+            return None
+        try:
+            return self._inputs(self._desired(now))
+        except (BpeError, ValueError):  # the tick's own _compute reports it
+            return None
 
 
 class LeaderNode(AgentNode):

@@ -46,6 +46,10 @@ from bpe_quadrotor_ros.ros.param_schema import UNSET, Param, Schema, wants_help
 from bpe_quadrotor_ros.ros.polled import SharedSubscriptions
 
 HOST_NAME = "formation"
+# From this many vehicles on a timer, the followers' laws are evaluated in one batched call (equal, bit for bit, to
+# each vehicle's own): below it numpy's fixed cost per call is more than the per-vehicle float math it replaces
+# (docs/measurements.md, tick_cost).
+BATCH_FROM = 16
 # The host node's own parameters (every agent node of the process has the follower / leader ones).
 PARAMETERS = Schema(HOST_NAME, "every vehicle's controller in one process (one node per vehicle, one executor, one "
                     "control clock)", (
@@ -99,7 +103,7 @@ class FormationHost(Node):
             self._start_lockstep(by_period)
         markers = MarkerPublisher(self, self.agents, max(a.params.markers_hz for a in self.agents))
         for period, group in by_period.items():
-            self.create_timer(period, markers.following(partial(tick_and_answer, group, self._answer)))
+            self.create_timer(period, markers.following(partial(tick_and_answer, group, self._answer, BATCH_FROM)))
         if self._answer is not None:  # the timer exists (created at simulated time 0): the clock may start
             self._answer.ready()
         self.get_logger().info(

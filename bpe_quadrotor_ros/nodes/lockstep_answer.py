@@ -15,12 +15,13 @@ A vehicle kept up after its mission (``exit_when_done`` false) keeps answering: 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Int64MultiArray
 
+from bpe_quadrotor_ros.control.law import ControlOutput, FollowerInputs, follower_commands
 from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
 from bpe_quadrotor_ros.ros.lockstep import ACK_TOPIC, encode_ack
 
@@ -40,6 +41,14 @@ class Tickable(Protocol):
     def params(self) -> _Params: ...
 
     def tick(self) -> None: ...
+
+    def begin_tick(self) -> Any: ...
+
+    def law_inputs(self, now: float) -> FollowerInputs | None: ...
+
+    def take_output(self, out: ControlOutput) -> tuple[ControlOutput | None, str | None]: ...
+
+    def finish_tick(self, start: Any, computed: tuple[ControlOutput | None, str | None] | None = None) -> None: ...
 
 
 class LockstepAnswer:
@@ -76,17 +85,46 @@ class LockstepAnswer:
         self._pub.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
 
 
-def tick_and_answer(group: Sequence[Tickable], answer: LockstepAnswer | None) -> None:
+def tick_batched(group: Sequence[Tickable]) -> None:
+    """One control tick of ``group`` with one batched law: every vehicle reads its inputs (``begin_tick``), the
+    followers' laws are evaluated in one call (``control.law.follower_commands``, equal to each one-agent call),
+    then every vehicle steps its mission and sends (``finish_tick``), in order. Never raises."""
+    starts = [a.begin_tick() for a in group]
+    rows, owners = [], []
+    for k, (a, start) in enumerate(zip(group, starts, strict=True)):
+        if start is not None:
+            x = a.law_inputs(start.now)
+            if x is not None:
+                rows.append(x)
+                owners.append(k)
+    try:
+        results = dict(zip(owners, follower_commands(rows), strict=True))
+    except Exception:  # noqa: BLE001 - never expected; each vehicle then computes its own command
+        results = {}
+    for k, (a, start) in enumerate(zip(group, starts, strict=True)):
+        if start is None:
+            continue
+        r = results.get(k)
+        a.finish_tick(start, None if r is None else a.take_output(r) if isinstance(r, ControlOutput)
+                      else (None, str(r)))
+
+
+def tick_and_answer(group: Sequence[Tickable], answer: LockstepAnswer | None, batch_from: int | None = None) -> None:
     """One control tick of ``group`` (in order), then the answer (lockstep only, ``answer`` not None).
 
     A vehicle whose mission is over and whose process lets it go (``exit_when_done``) no longer ticks and is
-    released; the others tick whatever their phase (``AgentNode.tick`` never raises).
+    released; the others tick whatever their phase (``AgentNode.tick`` never raises). ``batch_from``: with at least
+    that many vehicles ticking, one batched law for all (:func:`tick_batched`); None: each vehicle on its own.
     """
     t_ns = answer.now_ns() if answer is not None else 0  # before the ticks: the tick's time, whatever comes meanwhile
+    ticking = [a for a in group if not (a.finished and a.params.exit_when_done)]
+    if batch_from is not None and len(ticking) >= batch_from:
+        tick_batched(ticking)
+    else:
+        for a in ticking:
+            a.tick()
     ticked, released = [], []
     for a in group:
-        if not (a.finished and a.params.exit_when_done):
-            a.tick()
         if a.finished and a.params.exit_when_done:
             released.append(a.vid)
         else:
