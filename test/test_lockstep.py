@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import threading
+import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
@@ -67,7 +68,10 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("mock/fleet_node.py", "MockFleetNode.__init__", "monotonic"): "clock real: the mock runs on the wall clock",
     ("mock/fleet_node.py", "MockFleetNode.summary", "monotonic"): "exit statistics",
     ("mock/fleet_node.py", "_wait_for", "monotonic"): "lockstep: the wall-time bound of an answer",
-    ("mock/fleet_node.py", "_wait_for", "sleep"): "lockstep: polling for answers",
+    ("nodes/agent_host.py", "run_agents", "monotonic"): "the hosted nodes' services: at least once a wall second",
+    ("nodes/agent_host.py", "run_agents.spin_once", "monotonic"): "the hosted nodes' services: at least once a wall "
+                                                                  "second",
+    ("ros/polled.py", "PolledSubscription.wait", "sleep"): "a closed subscription: the wait's wall-time bound",
     ("mock/fleet_node.py", "spin", "monotonic"): "clock real: the deadline loop on the wall clock",
     ("mock/fleet_node.py", "spin", "sleep"): "clock real: the deadline loop on the wall clock",
     ("mock/fleet_node.py", "spin_lockstep", "monotonic"): "lockstep: real-time factor and service period",
@@ -279,6 +283,7 @@ class _FakeFleet:
         self.clocks: list[int] = []
         self.steps: list[float] = []
         self.errors: list[str] = []
+        self.waits: list[float] = []
 
     def take_acks(self) -> None:
         for data in self.inbox:
@@ -287,6 +292,10 @@ class _FakeFleet:
 
     def publish_clock(self, t_ns: int) -> None:
         self.clocks.append(t_ns)
+
+    def wait_acks(self, timeout_s: float) -> None:  # nothing arrives meanwhile: the wait runs its bound
+        self.waits.append(timeout_s)
+        time.sleep(timeout_s)
 
     def step(self, now: float, ros_now_ns: int | None = None) -> None:
         self.steps.append(now)
@@ -304,6 +313,7 @@ def test_a_controller_that_does_not_answer_is_a_named_fault_not_a_hang() -> None
     fleet.inbox.append(encode_ack(30_000_000, [1, 3]))  # vehicle 2 never answers the tick at 30 ms
     waited = _wait_for(fleet, False, 30_000_000, 0.05, "its control tick")  # type: ignore[arg-type]
     assert 0.05 <= waited < 2.0
+    assert fleet.waits and max(fleet.waits) <= 0.05 + 1e-9  # blocking waits, each within the bound
     assert fleet.acks.faulted == [(2, 30_000_000)] and fleet.acks.waited() == (1, 3)
     assert len(fleet.errors) == 1 and "lockstep fault" in fleet.errors[0] and "[2]" in fleet.errors[0]
     assert fleet.steps == [pytest.approx(0.03)]  # then one step at the tick's time: the answers act from there
@@ -327,3 +337,33 @@ def test_fly_gives_the_link_faults_to_the_fleet_in_lockstep_and_to_the_relay_on_
     assert lockstep["mavlink_fault_seed"] == 3 and lockstep["thrust_tau"] == 0.03
     real = {name for _k, name, _v in condition_mock_items(arena, faults, "real", 3)}
     assert not {n for n in real if n.startswith("mavlink_fault")} and "drag_rotor_xy" in real  # the relay does it
+
+
+@pytest.mark.ros
+def test_the_fleet_waits_for_answers_without_polling(ros_domain: int) -> None:
+    """PolledSubscription.wait blocks until a message is waiting (True at once when one is), else runs its bound."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from std_msgs.msg import Int64MultiArray
+
+    from bpe_quadrotor_ros.ros.io import LOCKSTEP_QOS
+    from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
+
+    context = Context()
+    rclpy.init(context=context, domain_id=ros_domain)
+    try:
+        node = Node("wait_test", context=context)
+        sub = PolledSubscription(node, Int64MultiArray, "/lockstep/ack", LOCKSTEP_QOS, PolledGroup())
+        pub = node.create_publisher(Int64MultiArray, "/lockstep/ack", LOCKSTEP_QOS)
+        t = time.monotonic()
+        assert sub.wait(0.2, context) is False and time.monotonic() - t >= 0.19  # nothing: the whole bound
+        threading.Timer(0.1, lambda: pub.publish(Int64MultiArray(data=[30, 1]))).start()
+        t = time.monotonic()
+        assert sub.wait(10.0, context) is True and time.monotonic() - t < 5.0  # woken by the message
+        assert [list(m.data) for m, _ in sub.take_all()] == [[30, 1]]
+        node.destroy_node()
+        t = time.monotonic()
+        assert sub.wait(0.05, context) is False and time.monotonic() - t >= 0.04  # closed: sleeps out its bound
+    finally:
+        rclpy.try_shutdown(context=context)

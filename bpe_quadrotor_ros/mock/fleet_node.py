@@ -83,8 +83,9 @@ from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 MAX_PORT_OFFSET = 65535 - 14580 - 253  # vehicle 254's SITL port 14580+253+offset must stay a UDP port
 SERVICE_HZ = 5.0  # [Hz] parameter services are served this often (a wake-up of the executor costs ~1 ms)
+SERVICE_MAX_GAP_S = 1.0  # [s, wall] lockstep: the services are served at least this often
 CLOCK_REPEAT_S = 0.5  # [s, wall] lockstep: /clock is published again this often while the fleet waits
-WAIT_POLL_MIN_S, WAIT_POLL_MAX_S = 0.0001, 0.002  # [s, wall] lockstep: poll period for answers (grows while waiting)
+WAIT_BLOCK_MAX_S = 0.05  # [s, wall] lockstep: longest single wait for answers (a stop signal is seen this soon)
 LOOP_BEHIND = "loop fell behind its deadlines (machine loaded); skipped periods"
 
 MODE_NAMES = frozenset(px4.MODES)  # PX4 mode names the mock knows (fault_refuse_modes)
@@ -529,6 +530,10 @@ class MockFleetNode(Node):
         self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = sec, nsec
         self._clock_pub.publish(self._clock_msg)
 
+    def wait_acks(self, timeout_s: float) -> None:
+        """Lockstep: block until a controller answer is waiting or ``timeout_s`` [s, wall] has passed."""
+        self._ack_sub.wait(timeout_s, self.context)
+
     def take_acks(self) -> None:
         """Lockstep: account for every controller answer that arrived."""
         for msg, _rx in self._ack_sub.take_all():
@@ -661,7 +666,6 @@ def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float,
     """
     start = time.monotonic()
     repeat = start + CLOCK_REPEAT_S
-    pause = WAIT_POLL_MIN_S
     while not stop:
         node.take_acks()
         missing = node.acks.missing(t_ns)
@@ -677,8 +681,9 @@ def _wait_for(node: MockFleetNode, stop: StopSignals, t_ns: int, bound_s: float,
         if wall >= repeat:
             node.publish_clock(t_ns)
             repeat = wall + CLOCK_REPEAT_S
-        time.sleep(pause)
-        pause = min(pause * 1.5, WAIT_POLL_MAX_S)
+        # Blocks until an answer arrives (no polling: a poll loop's cost grows with the wall time a tick takes,
+        # which grows with the fleet); bounded so that a stop signal, the repeat and the bound are seen in time.
+        node.wait_acks(min(WAIT_BLOCK_MAX_S, repeat - wall, start + bound_s - wall))
     waited = time.monotonic() - start
     node.step(t_ns * 1e-9, t_ns)  # what the answers sent acts from this step's time on
     return waited
@@ -699,9 +704,9 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
     prm = node.params
     step_ns = round(1e9 / prm.loop_hz)
     ticks = TickSchedule(timer_period_ns(prm.control_hz))
-    service_period = 1.0 / service_hz
+    service_period_ns = round(1e9 / service_hz)
     wall0 = time.monotonic()
-    next_service = wall0 + service_period
+    next_service, next_service_ns = wall0 + SERVICE_MAX_GAP_S, service_period_ns
     t_ns, n_ticks, wait_s = 0, 0, 0.0
     try:
         node.publish_clock(0)
@@ -729,10 +734,13 @@ def spin_lockstep(node: MockFleetNode, stop: StopSignals, service_hz: float = SE
                 if active is None:
                     active = (t_ns * 1e-9, time.monotonic() - wall0)
                 time.sleep(step_ns * 1e-9)  # every mission over: real time from here
+            # Parameter services at service_hz of simulated time (at least once a wall second): on the wall clock
+            # alone their cost per simulated second would grow as the fleet slows down.
             wall = time.monotonic()
-            if wall >= next_service:
+            if t_ns >= next_service_ns or wall >= next_service:
                 executor.spin_once(timeout_sec=0.0)
-                next_service = wall + service_period
+                next_service = wall + SERVICE_MAX_GAP_S
+                next_service_ns = t_ns + service_period_ns
     finally:
         sim_s, wall_s = active if active is not None else (t_ns * 1e-9, time.monotonic() - wall0)
         summary = node.lockstep_summary(sim_s, wall_s, wait_s, n_ticks)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import gc
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 import rclpy
@@ -43,11 +44,13 @@ from bpe_quadrotor_ros.ros.param_schema import wants_help
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
 # Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on: they
-# are served once every SERVICE_EVERY passes of the control executor (a pass returns after one callback, or after
-# SPIN_TIMEOUT_S), not waited on between, so a wake-up of the control executor builds a wait set of the host's few
-# entities instead of every hosted node's (rclpy builds it in Python on every wake-up).
+# are served once every SERVICE_EVERY control ticks (and at least every SERVICE_MAX_GAP_S of wall time, when nothing
+# ticks), not waited on between, so a wake-up of the control executor builds a wait set of the host's few entities
+# instead of every hosted node's (rclpy builds it in Python on every wake-up). Counted in ticks, not executor passes:
+# in lockstep a slower clock means more passes per tick, and the cost per simulated second would grow with the fleet.
 SERVICE_EVERY = 8
 SERVICE_CALLS = 2  # ready callbacks served per service pass (rclpy serves one per spin_once)
+SERVICE_MAX_GAP_S = 1.0
 
 # Builds the process's nodes in the given context: (agents, other nodes such as the formation host).
 Builder = Callable[[Context], tuple[list[AgentNode], list[Node]]]
@@ -139,13 +142,16 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
             hosted = [a for a in agents if not a.owns_timer]
             for node in (*others, *agents):
                 (services if node in hosted else executor).add_node(node)
-            passes = 0
+            served = [0, time.monotonic()]  # ticks and wall time [s] of the last service pass
 
             def spin_once(timeout_s: float) -> None:
-                nonlocal passes
                 executor.spin_once(timeout_sec=timeout_s)
-                passes += 1
-                if hosted and passes % SERVICE_EVERY == 0:
+                if not hosted:
+                    return
+                ticks = max(a.tick_clock.ticks for a in hosted)
+                wall = time.monotonic()
+                if ticks - served[0] >= SERVICE_EVERY or wall - served[1] >= SERVICE_MAX_GAP_S:
+                    served[:] = [ticks, wall]
                     for _ in range(SERVICE_CALLS):
                         services.spin_once(timeout_sec=0.0)
             closing: list[tuple[threading.Thread, AgentNode]] = []

@@ -14,11 +14,14 @@ under-estimated; it may be over-estimated by one poll period, so a staleness che
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar, cast
 
 from rclpy.callback_groups import CallbackGroup
+from rclpy.context import Context
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -123,6 +126,19 @@ class PolledSubscription(Generic[T]):
         except Exception:  # noqa: BLE001 - InvalidHandle after destroy_node: nothing to take
             return []
         return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
+
+    def wait(self, timeout_s: float, context: Context) -> bool:
+        """Block until a message is waiting to be taken or ``timeout_s`` [s, wall] has passed, without polling (one
+        rcl wait set); True if one is waiting. A closed subscription sleeps out the timeout and gives False."""
+        try:
+            ws = _rclpy.WaitSet(1, 0, 0, 0, 0, 0, context.handle)
+            ws.clear_entities()
+            ws.add_subscription(self._sub.handle)
+            ws.wait(max(0, int(timeout_s * 1e9)))
+            return bool(ws.get_ready_entities("subscription"))
+        except Exception:  # noqa: BLE001 - InvalidHandle after destroy_node, or a context shutting down
+            time.sleep(max(0.0, timeout_s))
+            return False
 
     def take_dated(self, now: float) -> list[tuple[Any, float]]:
         """Every message waiting (oldest first), each dated on the node clock as :meth:`poll` dates the newest.
