@@ -15,7 +15,8 @@ period, 15 ms, after it was due). It stops at the first n that fails.
 Also prints, per n, the whole flight's CPU (all processes and the recording, % of one core, from summary.json)
 and per vehicle, the 33 Hz timer's period error (p50/p99) and the age of the newest neighbour pose when a
 setpoint leaves (median/p99), from the flight's recording. ``--write-docs [PATH]`` also writes the table into its
-section of docs/measurements.md (``formation_size``; ``formation_size_per_vehicle`` for that layout).
+section of docs/measurements.md (``formation_size``; ``formation_size_per_vehicle`` for that layout). The figures
+of every flight go to ``<out>/bench_formation.json`` (scripts/plot_speed.py draws them).
 """
 
 from __future__ import annotations
@@ -157,6 +158,9 @@ def main() -> int:
         per = "n/a" if cpu_best is None else f"{cpu_best / n_best:.1f} % of one core per vehicle"
         print(f"largest formation in real time (< 1 % late ticks, no staleness fault, missions completed): "
               f"{n_best} vehicles ({per})")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_formation.json").write_text(json.dumps(
+        [{**r, "real_time": real_time} for r, real_time in flown], indent=2, default=str) + "\n")
     if args.write_docs:
         sys.path.insert(0, str(ROOT))
         from bpe_quadrotor_ros.analysis.doc_sections import command_line, write_measurement
