@@ -48,8 +48,8 @@ from bpe_quadrotor_ros.ros.polled import SharedSubscriptions
 HOST_NAME = "formation"
 # From this many vehicles on a timer, the followers' laws are evaluated in one batched call (equal, bit for bit, to
 # each vehicle's own): below it numpy's fixed cost per call is more than the per-vehicle float math it replaces
-# (docs/measurements.md, tick_cost).
-BATCH_FROM = 16
+# (docs/measurements.md, hot_path_cost: even at about 20 followers).
+BATCH_FROM = 20
 # The host node's own parameters (every agent node of the process has the follower / leader ones).
 PARAMETERS = Schema(HOST_NAME, "every vehicle's controller in one process (one node per vehicle, one executor, one "
                     "control clock)", (
