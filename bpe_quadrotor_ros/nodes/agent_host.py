@@ -43,13 +43,16 @@ from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, Sto
 from bpe_quadrotor_ros.ros.param_schema import wants_help
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
-# Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on: they
-# are served once every SERVICE_EVERY control ticks (and at least every SERVICE_MAX_GAP_S of wall time, when nothing
-# ticks), not waited on between, so a wake-up of the control executor builds a wait set of the host's few entities
-# instead of every hosted node's (rclpy builds it in Python on every wake-up). Counted in ticks, not executor passes:
-# in lockstep a slower clock means more passes per tick, and the cost per simulated second would grow with the fleet.
+# Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on: each
+# is served once every SERVICE_EVERY control ticks (and all at least every SERVICE_MAX_GAP_S of wall time, when
+# nothing ticks), not waited on between, so a wake-up of the control executor builds a wait set of the host's few
+# entities instead of every hosted node's (rclpy builds it in Python on every wake-up). Each hosted node has an
+# executor of its own, and a tick serves the next len(hosted) / SERVICE_EVERY of them in turn: one executor holding
+# every hosted node costs more than linearly in their number per pass (rclpy matches every QoS event handler against
+# the whole wait set), which made the cost per vehicle grow with the fleet. Counted in ticks, not executor passes: in
+# lockstep a slower clock means more passes per tick.
 SERVICE_EVERY = 8
-SERVICE_CALLS = 2  # ready callbacks served per service pass (rclpy serves one per spin_once)
+SERVICE_CALLS = 2  # ready callbacks served per node and turn (rclpy serves one per spin_once)
 SERVICE_MAX_GAP_S = 1.0
 
 # Builds the process's nodes in the given context: (agents, other nodes such as the formation host).
@@ -138,22 +141,37 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
                 (agents or others)[0].get_logger().info(f"stopped by signal {stop.name} during start-up")
                 return EXIT_OK
             executor = SingleThreadedExecutor()
-            services = SingleThreadedExecutor()
             hosted = [a for a in agents if not a.owns_timer]
+            services: list[SingleThreadedExecutor] = []
             for node in (*others, *agents):
-                (services if node in hosted else executor).add_node(node)
-            served = [0, time.monotonic()]  # ticks and wall time [s] of the last service pass
+                if node in hosted:
+                    services.append(SingleThreadedExecutor())
+                    services[-1].add_node(node)
+                else:
+                    executor.add_node(node)
+            per_tick = -(-len(services) // SERVICE_EVERY)  # ceil: every node once per SERVICE_EVERY ticks
+            served = [0.0, time.monotonic()]  # ticks and wall time [s] of the last turn
+            next_node = [0]
+
+            def serve(count: int) -> None:
+                for _ in range(count):
+                    turn = services[next_node[0] % len(services)]
+                    next_node[0] += 1
+                    for _ in range(SERVICE_CALLS):
+                        turn.spin_once(timeout_sec=0.0)
 
             def spin_once(timeout_s: float) -> None:
                 executor.spin_once(timeout_sec=timeout_s)
-                if not hosted:
+                if not services:
                     return
                 ticks = max(a.tick_clock.ticks for a in hosted)
                 wall = time.monotonic()
-                if ticks - served[0] >= SERVICE_EVERY or wall - served[1] >= SERVICE_MAX_GAP_S:
-                    served[:] = [ticks, wall]
-                    for _ in range(SERVICE_CALLS):
-                        services.spin_once(timeout_sec=0.0)
+                if wall - served[1] >= SERVICE_MAX_GAP_S:
+                    served[:2] = [ticks, wall]
+                    serve(len(services))
+                elif ticks > served[0]:
+                    serve(per_tick * min(int(ticks - served[0]), SERVICE_EVERY))
+                    served[:2] = [ticks, wall]
             closing: list[tuple[threading.Thread, AgentNode]] = []
             closed: set[AgentNode] = set()
 
