@@ -74,6 +74,7 @@ class World:
                 continue
             pose, twist = PoseStamped(), TwistStamped()
             pose.header.frame_id = twist.header.frame_id = "world"
+            pose.header.stamp = twist.header.stamp = self.node.get_clock().now().to_msg()  # as a bridge stamps them
             fill_pose(pose, self.positions[k], np.eye(3))
             fill_twist(twist, np.zeros(3), np.zeros(3))
             pose_pub.publish(pose)

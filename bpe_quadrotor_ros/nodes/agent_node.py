@@ -140,6 +140,16 @@ class TickStart(NamedTuple):
     status: VehicleStatus
 
 
+def _state_of(k: int) -> Callable[[Any], bool]:
+    """Whether a state message reads as vehicle k's (what counts for its topic's publisher latch)."""
+    def valid(msg: Any) -> bool:
+        try:
+            return parse_state(msg, 0.0).id == k
+        except BpeError:
+            return False
+    return valid
+
+
 def hover_setpoint(mass: float) -> tuple[FloatArray, float]:
     """Level, hover-thrust setpoint: zero body rates [rad/s, FRD] and m g [N] (keeps PX4's offboard signal)."""
     return np.zeros(3), mass * GRAVITY
@@ -266,7 +276,8 @@ class AgentNode(Node):
             self, FormationLand, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._state_subs: dict[int, PolledSubscription[Any]] = {
             k: PolledSubscription(self, VehicleState, expand(p.state_topic, k), STATUS_QOS, self._polled,
-                                  on_system_clock=on_system_clock, latch_rate_hz=p.control_hz)
+                                  on_system_clock=on_system_clock, latch_rate_hz=p.control_hz,
+                                  latch_valid=_state_of(k))
             for k in self._state_ids()
         }
         self._trust = InputTrust(

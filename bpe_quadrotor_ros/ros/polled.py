@@ -108,13 +108,14 @@ class PolledSubscription(Generic[T]):
     """
 
     __slots__ = ("_sub", "_convert", "_validate", "_raw", "_value", "_converted", "_system", "_last_poll", "count",
-                 "t_rx", "rejected", "reject_reason", "latch", "judge")
+                 "t_rx", "rejected", "reject_reason", "latch", "judge", "_latch_valid")
 
     def __init__(
         self, node: Node, msg_type: Any, topic: str, qos: QoSProfile, group: PolledGroup, *,
         on_system_clock: bool = True, convert: Callable[[Any], T] | None = None,
         validate: Callable[[T], str | None] | None = None, raw: bool = False, latch_rate_hz: float | None = None,
         judge: Callable[[], Callable[[Any, T, float], str | None]] | None = None,
+        latch_valid: Callable[[Any], bool] | None = None,
     ) -> None:
         # No QoS event handlers: in this group they could never run, and every executor that has the node walks
         # each of its event handlers on every wake-up (rclpy checks each against the whole wait set: quadratic).
@@ -135,6 +136,10 @@ class PolledSubscription(Generic[T]):
         # Samples that break the first writer's publication sequence are dropped before anything else looks at them
         # (another publisher on the topic); None: every sample is taken.
         self.latch: SequenceLatch | None = None if latch_rate_hz is None else SequenceLatch(latch_rate_hz)
+        # Content a sample must have to count for the latch (``latch_valid(message)``): junk from another publisher
+        # neither moves the latch nor is refused by it, so a fast junk publisher whose numbers catch up with the
+        # first writer's cannot take the latch over; the reader refuses the junk for its content.
+        self._latch_valid = latch_valid
         # A stateful check of each valid sample against the last accepted one (motion-capture plausibility); made
         # here from its factory, one per subscription.
         self.judge: Callable[[Any, T, float], str | None] | None = None if judge is None else judge()
@@ -154,7 +159,9 @@ class PolledSubscription(Generic[T]):
             return [(msg, rx * 1e-9 if rx else None) for msg, rx, _ in taken]
         now = self._last_poll if self._last_poll is not None else 0.0
         limit = latch.limit(now) if latch.last is not None else None
-        return [(msg, rx * 1e-9 if rx else None) for msg, rx, seq in taken if latch.accept(seq, now, limit)]
+        valid = self._latch_valid
+        return [(msg, rx * 1e-9 if rx else None) for msg, rx, seq in taken
+                if (valid is not None and not valid(msg)) or latch.accept(seq, now, limit)]
 
     def wait(self, timeout_s: float, context: Context) -> bool:
         """Block until a message is waiting to be taken or ``timeout_s`` [s, wall] has passed, without polling (one

@@ -78,7 +78,8 @@ class _Judge:
         if stamp > now + self.limits.max_stamp_ahead_s:
             return f"stamp {stamp - now:.2f} s ahead of the clock"
         if stamp <= self.t_last:
-            return f"stamp {stamp:.3f} s not after the last accepted one ({self.t_last:.3f} s)"
+            hint = " (unstamped? the motion capture must carry its capture time)" if stamp == 0.0 else ""
+            return f"stamp {stamp:.3f} s not after the last accepted one ({self.t_last:.3f} s){hint}"
         return None
 
 
