@@ -424,7 +424,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     monitor = FlightMonitor(recording, plan.vehicle_ids, plan.domain_id,
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
                                       "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)},
-                            live=live, formation_key=formation_key_of(key_path), record_every=args.record_every)
+                            live=live, formation_key=formation_key_of(key_path), record_every=args.record_every,
+                            watch_clock=plan.clock == CLOCK_LOCKSTEP)
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:
@@ -443,6 +444,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     others = second_publishers(out / "logs")
     for line in others:
         print(f"[fly] WARNING: {line}")
+    others += [line for line in monitor.second_publishers if line not in others]  # printed as they were seen
     extra = {
         "ok": result.ok, "message": result.message, "failed": list(result.failed),
         "interrupted": result.interrupted, "started_unix_s": started, "elapsed_s": result.elapsed_s,

@@ -62,6 +62,8 @@ STATE_TYPE = "bpe_quadrotor_interfaces/msg/VehicleState"
 # The controllers' diagnostics (diagnostic_msgs/DiagnosticArray, one status per vehicle, with its link health).
 DIAGNOSTICS_TOPIC = "/diagnostics"
 LINK_REMINDER_S = 10.0  # [s] a link out of band is reported again this often
+CLOCK_WATCH_PERIOD_S = 2.0  # [s] lockstep: the publishers of /clock are counted this often (one graph call)
+CLOCK_TOPIC = "/clock"
 # Topics a decimating recorder (``record_every`` > 1) still keeps whole: the events the report reads phase changes,
 # land-alls, the start time and the link health from, and the log.
 EVENT_TOPICS = re.compile(r"^(/vehicle\d+/state|/formation/start|/formation/land|/diagnostics|/rosout)$")
@@ -425,6 +427,9 @@ class FlightMonitor:
         metadata: key/values stored in the MCAP ``flight`` metadata record.
         poll_period_s: recorder poll period [s].
         record_every: keep one message in this many of every stream, the events whole (``FlightRecorder``).
+        watch_clock: lockstep: count the publishers of ``/clock`` every ``CLOCK_WATCH_PERIOD_S``; more than the
+            clock owner is a named warning on the console and in :attr:`second_publishers` (the controllers take
+            every ``/clock`` sample, and one served between two real ones may leave no trace in the flight).
         console: where the link-health lines go (from the polling thread), one line each.
         live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
             the caller closes it.
@@ -436,7 +441,8 @@ class FlightMonitor:
 
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
                  *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print,
-                 live: Sink | None = None, formation_key: bytes | None = None, record_every: int = 1) -> None:
+                 live: Sink | None = None, formation_key: bytes | None = None, record_every: int = 1,
+                 watch_clock: bool = False) -> None:
         import rclpy
         from bpe_quadrotor_interfaces.msg import FormationLand
         from rclpy.context import Context
@@ -456,6 +462,9 @@ class FlightMonitor:
         # key the console shows only states with a valid tag.
         self._auth = FormationAuth(formation_key, 0)
         self.error: str | None = None
+        self._watch_clock = bool(watch_clock)
+        self._next_clock_check = 0.0
+        self.second_publishers: list[str] = []  # warnings of the /clock watch, in order
         self._period_s = float(poll_period_s)
         self._context = Context()
         # The runner owns SIGINT (it lands the vehicles first): rclpy must not install its handler.
@@ -541,10 +550,29 @@ class FlightMonitor:
             if self.error is None:
                 self.error = f"{type(exc).__name__}: {exc}"
 
+    def _watch_clock_publishers(self) -> None:
+        now = time.monotonic()
+        if not self._watch_clock or now < self._next_clock_check:
+            return
+        self._next_clock_check = now + CLOCK_WATCH_PERIOD_S
+        from bpe_quadrotor_ros.supervision.publishers import second_publisher_line
+
+        nodes = sorted(str(i.node_name) for i in self.node.get_publishers_info_by_topic(CLOCK_TOPIC))
+        if len(nodes) > 1:
+            line = second_publisher_line(CLOCK_TOPIC, nodes, 1, latched=False)
+            if line not in self.second_publishers:
+                self.second_publishers.append(line)
+                self._console(f"[fly] WARNING: {line}")
+
     def _run(self) -> None:
         # Event.wait, not sleep: close() wakes the thread at once.
         while not self._stop.wait(self._period_s):
             self._poll()
+            try:
+                self._watch_clock_publishers()
+            except Exception as exc:  # noqa: BLE001 - a graph call on a context shutting down: not worth a crash
+                if self.error is None:
+                    self.error = f"{type(exc).__name__}: {exc}"
 
     def status_line(self) -> str:
         """``v1 FORMATION | v2 FORMATION | ...`` (``?`` until a state arrives), plus the recorded topic count."""

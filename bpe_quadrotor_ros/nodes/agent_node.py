@@ -268,15 +268,18 @@ class AgentNode(Node):
                                              limits=mocap_limits(self.config.safety))
         link_clock = self._now if not on_system_clock else time.monotonic
         self.measurements.compare_own_with(px4_estimate(lambda: self._link, link_clock))
-        # Each input latches onto its first publisher (nodes/input_trust.py); land-all is taken from anyone.
+        # Each input latches onto its first publisher (nodes/input_trust.py); land-all is taken from anyone. With a
+        # key the tags authenticate the formation's own messages instead: a latch there would let a forged first
+        # message lock the real sender out.
+        tagged = self.auth.enabled
         self._start_sub: PolledSubscription[Any] = PolledSubscription(
             self, FormationStart, p.start_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock,
-            latch_rate_hz=1.0)
+            latch_rate_hz=None if tagged else 1.0)
         self._land_sub: PolledSubscription[Any] = PolledSubscription(
             self, FormationLand, p.land_topic, LATCHED_QOS, self._polled, on_system_clock=on_system_clock)
         self._state_subs: dict[int, PolledSubscription[Any]] = {
             k: PolledSubscription(self, VehicleState, expand(p.state_topic, k), STATUS_QOS, self._polled,
-                                  on_system_clock=on_system_clock, latch_rate_hz=p.control_hz,
+                                  on_system_clock=on_system_clock, latch_rate_hz=None if tagged else p.control_hz,
                                   latch_valid=_state_of(k))
             for k in self._state_ids()
         }
