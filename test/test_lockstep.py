@@ -67,8 +67,8 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("nodes/input_trust.py", "InputTrust.check", "monotonic"): "the rate of the graph look-ups (a cost bound, "
                                                                "no flight decision)",
     ("flight/domain_check.py", "formation_topics", "monotonic"): "fly's discovery period before any process starts",
-    ("flight/recorder.py", "FlightMonitor._watch_clock_publishers", "monotonic"): "the rate of fly's /clock "
-                                                                                   "publisher count (no flight decision)",
+    ("flight/recorder.py", "FlightMonitor._watch_clock_publishers", "monotonic"):
+        "the rate of fly's /clock publisher count (no flight decision)",
     ("flight/domain_check.py", "formation_topics", "sleep"): "fly's discovery period before any process starts",
     ("nodes/agent_node.py", "AgentNode.begin_tick", "monotonic"): "tick lateness measurement (terms, late ticks)",
     ("nodes/agent_node.py", "AgentNode._wait_streaming", "monotonic"): "shutdown bound: must end if the clock "
