@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import re
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -105,3 +106,25 @@ def test_installed_preflight_runs_and_refuses_a_missing_experiment(tmp_path: Pat
                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 2 and len(lines) == 1 and "no_such_experiment" in lines[0], proc.stderr
+
+
+# What `source install/setup.bash`, an activated venv or the ROS wheels' start-up (its library path and the mark that
+# it ran) add to an environment: a fresh shell has none of it.
+SOURCED = ("PYTHONPATH", "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "LD_LIBRARY_PATH", "COLCON_PREFIX_PATH",
+           "VIRTUAL_ENV", "_ROS_WHEELS_BOOTSTRAP_COMPLETE")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("script", ["fly", "preflight"])
+def test_the_wrapper_scripts_run_from_a_fresh_shell(script: str, tmp_path: Path, ros_domain: int) -> None:
+    """The README's commands from a shell that sourced nothing: the wrapper puts the colcon install (the interface
+    package's module and type support) on the environment itself; a bad option is one line and exit 2, not an
+    import error."""
+    env = {k: v for k, v in os.environ.items() if k not in SOURCED}
+    env.update(VENV=sys.prefix, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    args = {"fly": ["paper_flight", "--out", str(tmp_path / "out"), "--duration", "0"],
+            "preflight": ["paper_flight", "--port-offset", "-5"]}[script]
+    proc = subprocess.run([str(ROOT / "scripts" / script), *args], capture_output=True, text=True, env=env,
+                          cwd=tmp_path, timeout=120)
+    assert "Traceback" not in proc.stderr and "ModuleNotFoundError" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
