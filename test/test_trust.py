@@ -93,6 +93,19 @@ def test_a_second_publisher_is_a_named_warning_once() -> None:
     assert not sched.warnings
 
 
+def test_a_publisher_whose_node_is_not_discovered_yet_is_no_warning() -> None:
+    """The flight tool's land-all publisher may show as ``_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_``: it stands
+    for the allowed extra publisher then; a second unnamed one, or a named stranger, is still a warning."""
+    unknown = "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_"
+    topic = WatchedTopic("/formation/land", 1, ("fly_monitor",), latched=False)
+    sched = GraphSchedule([topic], 1.0)
+    assert sched.report(topic, ["leader_1", unknown]) is None
+    assert not sched.warnings
+    assert sched.report(topic, ["leader_1", unknown, "intruder"]) is not None
+    assert sched.report(topic, ["leader_1", unknown, unknown]) is not None
+    assert sched.report(topic, ["leader_1", "fly_monitor", unknown]) is not None
+
+
 # ---- motion-capture plausibility -----------------------------------------------------------------------------------
 
 def test_a_pose_jump_a_replayed_stamp_and_a_future_stamp_are_refused() -> None:

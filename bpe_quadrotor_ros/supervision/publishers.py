@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 SECOND_PUBLISHER = "second publisher"  # log tag of the warning (fly reads it from the controllers' logs)
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"  # rmw's name of a publisher whose node is not discovered yet
 SEQ_SLACK = 8  # sequence numbers a writer may run ahead of rate x elapsed (bursts, start-up)
 SEQ_RATE_FACTOR = 2.0  # a writer may publish up to twice its nominal rate
 SEQ_UNKNOWN_MIN = 2**63  # rmw's "sequence numbers unsupported" is UINT64_MAX
@@ -134,8 +135,14 @@ class GraphSchedule:
         return topic
 
     def report(self, topic: WatchedTopic, nodes: Sequence[str]) -> str | None:
-        """Record the publishers' node names of ``topic``; the warning line when it is new (None otherwise)."""
-        foreign = [n for n in nodes if n not in topic.extra_ok]
+        """Record the publishers' node names of ``topic``; the warning line when it is new (None otherwise).
+
+        A publisher whose node name the graph has not resolved (``UNKNOWN_NODE``, e.g. the flight tool's) stands for
+        an allowed extra publisher that is not among the named ones, as far as there are such; any other counts."""
+        unknown = [n for n in nodes if UNKNOWN_NODE in n]
+        missing_extra = [e for e in topic.extra_ok if e not in nodes]
+        foreign = [n for n in nodes if n not in topic.extra_ok and UNKNOWN_NODE not in n]
+        foreign += unknown[len(missing_extra):]
         if len(foreign) <= topic.expected:
             self.warnings.pop(topic.topic, None)
             return None
