@@ -31,7 +31,7 @@ from harness import Allocator, finish_flight
 pytestmark = [pytest.mark.flight, pytest.mark.slow]
 
 FLIGHT_TIMEOUT_S = 400.0  # [s, wall] a loaded machine is slow, never wrong
-DURATION_S = 8.0
+DURATION_S = 30.0  # [s, simulated] long enough on a fast machine for an attack sent at FORMATION to land in it
 
 
 def _forged(msg: Any, sender: int) -> Any:

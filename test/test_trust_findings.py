@@ -314,7 +314,7 @@ def test_finding_7_a_foreign_clock_is_named_on_the_console(tmp_path: Path, alloc
             msg.clock.sec = int(intruder.t0 or 0.0) + 1000
             intruder.node.create_publisher(Clock, "/clock", LATCHED_QOS).publish(msg)
 
-        code, text = _run(_start(tmp_path / "out", domain, alloc.port_offset(), 6.0), (_started, intruder.start),
+        code, text = _run(_start(tmp_path / "out", domain, alloc.port_offset(), 30.0), (_started, intruder.start),
                           (_all_flying, jump))
     finally:
         intruder.close()

@@ -62,7 +62,7 @@ STATE_TYPE = "bpe_quadrotor_interfaces/msg/VehicleState"
 # The controllers' diagnostics (diagnostic_msgs/DiagnosticArray, one status per vehicle, with its link health).
 DIAGNOSTICS_TOPIC = "/diagnostics"
 LINK_REMINDER_S = 10.0  # [s] a link out of band is reported again this often
-CLOCK_WATCH_PERIOD_S = 2.0  # [s] lockstep: the publishers of /clock are counted this often (one graph call)
+CLOCK_WATCH_PERIOD_S = 0.5  # [s] lockstep: the publishers of /clock are counted this often (one graph call, ~75 us)
 CLOCK_TOPIC = "/clock"
 # Topics a decimating recorder (``record_every`` > 1) still keeps whole: the events the report reads phase changes,
 # land-alls, the start time and the link health from, and the log.
@@ -427,9 +427,10 @@ class FlightMonitor:
         metadata: key/values stored in the MCAP ``flight`` metadata record.
         poll_period_s: recorder poll period [s].
         record_every: keep one message in this many of every stream, the events whole (``FlightRecorder``).
-        watch_clock: lockstep: count the publishers of ``/clock`` every ``CLOCK_WATCH_PERIOD_S``; more than the
-            clock owner is a named warning on the console and in :attr:`second_publishers` (the controllers take
-            every ``/clock`` sample, and one served between two real ones may leave no trace in the flight).
+        watch_clock: lockstep: count the publishers of ``/clock`` every ``CLOCK_WATCH_PERIOD_S`` and once at
+            ``close``; more than the clock owner is a named warning on the console and in
+            :attr:`second_publishers` (the controllers take every ``/clock`` sample, and one served between two
+            real ones may leave no trace in the flight).
         console: where the link-health lines go (from the polling thread), one line each.
         live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
             the caller closes it.
@@ -617,6 +618,12 @@ class FlightMonitor:
         stopped = not self._thread.is_alive()
         if stopped:
             self._poll()  # what arrived since the thread's last poll
+            self._next_clock_check = 0.0
+            try:
+                self._watch_clock_publishers()  # once more at the end: a short-lived foreign clock of a fast flight
+            except Exception as exc:  # noqa: BLE001 - a graph call on a context shutting down: not worth a crash
+                if self.error is None:
+                    self.error = f"{type(exc).__name__}: {exc}"
         self.sink.close()
         if stopped:
             self.node.destroy_node()
