@@ -290,7 +290,7 @@ class AgentNode(Node):
         self._state_pub = self.create_publisher(VehicleState, self._state_topic, STATUS_QOS)
         self._terms_pub = self.create_publisher(ControlTerms, expand(p.terms_topic, self.vid), STATUS_QOS)
         self._terms = TermsBuilder(self.neighbours)
-        self._velocity = VelocityBroadcast(self, expand(p.velocity_topic, self.vid))
+        self._velocity = VelocityBroadcast(self, expand(p.velocity_topic, self.vid)) if p.velocity_broadcast else None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", STATUS_QOS)
         # Link health on /diagnostics and the console (supervision/link_health.py); ages and round trips only on the
         # system clock (simulated time dates receptions by the tick).
@@ -509,7 +509,8 @@ class AgentNode(Node):
         self._last_step, self._last_t = step, now
         self._publish_terms(now, step, out, omega, thrust, clipped, timing)
         self._publish_state(now, step, status)
-        self._velocity.publish(now, m.own_velocity())
+        if self._velocity is not None:
+            self._velocity.publish(now, m.own_velocity())
         if now >= self._next_diag:
             self._next_diag = now + DIAGNOSTICS_PERIOD_S
             self._publish_diagnostics(step, status)

@@ -68,9 +68,11 @@ PARAMETERS = Schema("follower / leader", "one vehicle of the bearing-based forma
           "bearings (cameras.bearing_source), else 'mocap'", choices=BEARING_SOURCES),
     Param("bearing_topic", "str", "/vehicle{id}/bearing/vehicle{j}", "bearing topic pattern, {id} = this vehicle, "
           "{j} = neighbour (geometry_msgs/Vector3Stamped, unit vector ENU)", contains=("{id}", "{j}")),
-    Param("velocity_topic", "str", "/vehicle{id}/velocity", "own velocity broadcast, published every tick (the "
-          "velocity this node flies on; geometry_msgs/TwistStamped, linear ENU); a follower with bearing_source "
-          "'topic' takes its neighbours' velocities from theirs", contains=("{id}",)),
+    Param("velocity_topic", "str", "/vehicle{id}/velocity", "own velocity broadcast, published every tick while "
+          "velocity_broadcast is on (the velocity this node flies on; geometry_msgs/TwistStamped, linear ENU); a "
+          "follower with bearing_source 'topic' takes its neighbours' velocities from theirs", contains=("{id}",)),
+    Param("velocity_broadcast", "bool", FromConfig("velocity_broadcast"), "publish the velocity broadcast; "
+          "default: on when the experiment file has cameras flying on their bearings (its readers), else off"),
     Param("state_topic", "str", "/vehicle{id}/state", "health/mission state topic pattern "
           "(bpe_quadrotor_interfaces/VehicleState)", contains=("{id}",)),
     Param("terms_topic", "str", "/vehicle{id}/control/terms", "per-tick control terms topic pattern "
@@ -130,6 +132,7 @@ class NodeParams:
     bearing_source: str
     bearing_topic: str
     velocity_topic: str
+    velocity_broadcast: bool
     state_topic: str
     terms_topic: str
     start_topic: str
