@@ -217,6 +217,56 @@ def test_ids_selects_the_vehicles(monkeypatch: pytest.MonkeyPatch, fakes: dict[i
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
+def test_hosted_services_answer_a_waiting_request_and_sweep_each_node(monkeypatch: pytest.MonkeyPatch,
+                                                                      ros_domain: int) -> None:
+    # The host's cheap check: one rcl wait set says which hosted node has a request waiting, and only its executor
+    # runs; every node's executor also runs in turn (the sweep), on the fake clock.
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.node import Node
+
+    from bpe_quadrotor_ros.nodes import agent_host
+
+    ctx = _context(monkeypatch, ros_domain, [])
+    try:
+        hosted = [Node(f"hosted_{i}", context=ctx) for i in range(3)]
+        for i, n in enumerate(hosted):
+            n.declare_parameter("answer", 40 + i)
+        now = [0.0]
+        services = agent_host.HostedServices(hosted, ctx, clock=lambda: now[0])
+        asker = Node("asker", context=ctx)
+        client = asker.create_client(GetParameters, "/hosted_1/get_parameters")
+        asker_ex = SingleThreadedExecutor(context=ctx)
+        asker_ex.add_node(asker)
+        assert client.wait_for_service(timeout_sec=10.0)
+        assert services.waiting() == set()
+        future = client.call_async(GetParameters.Request(names=["answer"]))
+        # The request reaches the node's service (DDS delivers it asynchronously): seen by the wait set.
+        deadline = time.monotonic() + 10.0
+        while services.waiting() != {1} and time.monotonic() < deadline:
+            asker_ex.spin_once(timeout_sec=0.01)
+        assert services.waiting() == {1}
+        services.after_spin(agent_host.SERVICE_EVERY - 1)  # not yet its turn: nothing served
+        assert services.served == 0 and not future.done()
+        services.after_spin(agent_host.SERVICE_EVERY)
+        assert services.served == 1
+        while not future.done() and time.monotonic() < deadline:
+            asker_ex.spin_once(timeout_sec=0.01)
+        assert future.result() is not None and future.result().values[0].integer_value == 41
+        assert services.waiting() == set()
+        # The sweep: without ticks, each node's executor in turn, one per SWEEP_PERIOD_S / 3 of wall time.
+        turns = []
+        monkeypatch.setattr(services, "_run", turns.append)
+        for _ in range(6):
+            now[0] += 1.01 * agent_host.SWEEP_PERIOD_S / 3
+            services.after_spin(agent_host.SERVICE_EVERY)
+        assert turns == [0, 1, 2, 0, 1, 2]
+        for n in (*hosted, asker):
+            n.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 # ---------------------------------------------------------------------------------------------- subprocesses
 
 

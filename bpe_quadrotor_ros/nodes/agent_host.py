@@ -25,6 +25,7 @@ from collections.abc import Callable, Sequence
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -43,17 +44,82 @@ from bpe_quadrotor_ros.ros.lifecycle import StartupInterrupted, StopSignals, Sto
 from bpe_quadrotor_ros.ros.param_schema import wants_help
 
 SPIN_TIMEOUT_S = 0.05  # bounds how long a signal waits to be seen [s]
-# Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on: each
-# is served once every SERVICE_EVERY control ticks (and all at least every SERVICE_MAX_GAP_S of wall time, when
-# nothing ticks), not waited on between, so a wake-up of the control executor builds a wait set of the host's few
-# entities instead of every hosted node's (rclpy builds it in Python on every wake-up). Each hosted node has an
-# executor of its own, and a tick serves the next len(hosted) / SERVICE_EVERY of them in turn: one executor holding
-# every hosted node costs more than linearly in their number per pass (rclpy matches every QoS event handler against
-# the whole wait set), which made the cost per vehicle grow with the fleet. Counted in ticks, not executor passes: in
-# lockstep a slower clock means more passes per tick.
+# Hosted agents (ticked by their host's timer) have only services and QoS events for an executor to wait on, and an
+# executor pass costs a few hundred microseconds of Python whatever it finds (rclpy builds its wait set on every
+# wake-up). So they are not waited on between ticks: every SERVICE_EVERY control ticks one rcl wait set over every
+# hosted node's services (a C call per service, no executor) says which nodes have a request waiting, and only
+# their executors run. Each hosted node has an executor of its own (one executor holding every hosted node costs more
+# than linearly in their number per pass: rclpy matches every QoS event handler against the whole wait set), and
+# every one of them also runs in turn, one node per SWEEP_PERIOD_S / len(hosted) of wall time, for what is not a
+# service (QoS events: a warning can wait that long). Counted in ticks, not executor passes: in lockstep a slower
+# clock means more passes per tick; and at least every SERVICE_MAX_GAP_S of wall time when nothing ticks.
 SERVICE_EVERY = 8
 SERVICE_CALLS = 2  # ready callbacks served per node and turn (rclpy serves one per spin_once)
 SERVICE_MAX_GAP_S = 1.0
+SWEEP_PERIOD_S = 2.0  # [s, wall] every hosted node's executor runs at least this often
+
+
+class HostedServices:
+    """Serves the services of the nodes a host ticks, at the cost of one rcl wait set per check (see above).
+
+    Args:
+        nodes: the hosted nodes; each gets an executor of its own.
+        context: their rclpy context.
+        clock: wall time [s] (``time.monotonic``; tests pass a fake).
+    """
+
+    def __init__(self, nodes: Sequence[Node], context: Context,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.nodes = tuple(nodes)
+        self.executors = [SingleThreadedExecutor(context=context) for _ in self.nodes]
+        for ex, node in zip(self.executors, self.nodes, strict=True):
+            ex.add_node(node)
+        self._context = context
+        self._clock = clock
+        self._ticks = 0
+        self._checked = clock()
+        self._swept = clock()
+        self._next = 0  # the next node of the sweep
+        self.served = 0  # executor passes run for a waiting request (tests, diagnostics)
+
+    def _pointers(self) -> dict[int, int]:
+        """Service handle pointer -> index of its node, taken fresh (a node's services may grow at run time)."""
+        return {srv.handle.pointer: i for i, node in enumerate(self.nodes) for srv in node.services}
+
+    def waiting(self) -> set[int]:
+        """Indices of the nodes with a service request waiting (one rcl wait set, timeout 0)."""
+        pointers = self._pointers()
+        if not pointers:
+            return set()
+        try:
+            ws = _rclpy.WaitSet(0, 0, 0, 0, len(pointers), 0, self._context.handle)
+            for node in self.nodes:
+                for srv in node.services:
+                    ws.add_service(srv.handle)
+            ws.wait(0)
+            return {pointers[p] for p in ws.get_ready_entities("service") if p in pointers}
+        except Exception:  # noqa: BLE001 - a node being destroyed, a context shutting down: serve them all
+            return set(range(len(self.nodes)))
+
+    def _run(self, i: int) -> None:
+        for _ in range(SERVICE_CALLS):
+            self.executors[i].spin_once(timeout_sec=0.0)
+
+    def after_spin(self, ticks: int) -> None:
+        """Call after every pass of the control executor, with the hosted agents' tick count."""
+        if not self.nodes:
+            return
+        now = self._clock()
+        if ticks - self._ticks >= SERVICE_EVERY or now - self._checked >= SERVICE_MAX_GAP_S:
+            self._ticks, self._checked = ticks, now
+            for i in sorted(self.waiting()):
+                self.served += 1
+                self._run(i)
+        if now - self._swept >= SWEEP_PERIOD_S / len(self.nodes):
+            self._swept = now
+            self._run(self._next % len(self.nodes))
+            self._next += 1
+
 
 # Builds the process's nodes in the given context: (agents, other nodes such as the formation host).
 Builder = Callable[[Context], tuple[list[AgentNode], list[Node]]]
@@ -142,36 +208,16 @@ def run_agents(label: str, args: Sequence[str] | None, build: Builder) -> int:
                 return EXIT_OK
             executor = SingleThreadedExecutor()
             hosted = [a for a in agents if not a.owns_timer]
-            services: list[SingleThreadedExecutor] = []
             for node in (*others, *agents):
-                if node in hosted:
-                    services.append(SingleThreadedExecutor())
-                    services[-1].add_node(node)
-                else:
+                if node not in hosted:
                     executor.add_node(node)
-            per_tick = -(-len(services) // SERVICE_EVERY)  # ceil: every node once per SERVICE_EVERY ticks
-            served = [0.0, time.monotonic()]  # ticks and wall time [s] of the last turn
-            next_node = [0]
-
-            def serve(count: int) -> None:
-                for _ in range(count):
-                    turn = services[next_node[0] % len(services)]
-                    next_node[0] += 1
-                    for _ in range(SERVICE_CALLS):
-                        turn.spin_once(timeout_sec=0.0)
+            services = HostedServices(hosted, rclpy.get_default_context())
 
             def spin_once(timeout_s: float) -> None:
                 executor.spin_once(timeout_sec=timeout_s)
-                if not services:
-                    return
-                ticks = max(a.tick_clock.ticks for a in hosted)
-                wall = time.monotonic()
-                if wall - served[1] >= SERVICE_MAX_GAP_S:
-                    served[:2] = [ticks, wall]
-                    serve(len(services))
-                elif ticks > served[0]:
-                    serve(per_tick * min(int(ticks - served[0]), SERVICE_EVERY))
-                    served[:2] = [ticks, wall]
+                if hosted:
+                    services.after_spin(max(a.tick_clock.ticks for a in hosted))
+
             closing: list[tuple[threading.Thread, AgentNode]] = []
             closed: set[AgentNode] = set()
 
