@@ -58,7 +58,7 @@ from bpe_quadrotor_ros.mock.cameras import CameraPlan, FleetCameras, camera_plan
 from bpe_quadrotor_ros.mock.fleet_physics import FleetPhysics
 from bpe_quadrotor_ros.mock.model import DEFAULT_MASS, MockModelParams
 from bpe_quadrotor_ros.mock.px4_params import OFFBOARD_LOSS_ACTIONS, Px4Params
-from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint
+from bpe_quadrotor_ros.mock.udp import UdpAutopilotEndpoint, check_address
 from bpe_quadrotor_ros.mock.vehicle_core import (
     MocapParams,
     MockVehicleCore,
@@ -103,6 +103,9 @@ COMMON_PARAMETERS = Schema("mock_fleet / mock_vehicle", "mock PX4 vehicles on MA
           "origin"),
     Param("mavlink_port_offset", "int", 0, "added to both SITL ports (14580+k-1, 14540+k-1); 0 on a real SITL "
           "layout", range=within(0, MAX_PORT_OFFSET)),
+    Param("mavlink_address", "str", "127.0.0.1", "IPv4 address every vehicle's MAVLink endpoint binds and first "
+          "sends to (PX4 SITL: 127.0.0.1); 0.0.0.0 or this host's address serves links on other hosts, which then "
+          "speak first (udpout:HOST:14580+k-1+offset; docs/architecture.md section 5)"),
     Param("signing_key_file", "str", "", "MAVLink 2 signing (PX4's rules, docs/px4.md section 12): a file holding "
           "the 32-byte secret key as 64 hex characters; every frame is then signed, and unsigned, badly signed or "
           "replayed ones are dropped (PX4 lets HEARTBEAT and RADIO_STATUS through unsigned); '' = no signing, "
@@ -222,6 +225,7 @@ class MockFleetParams:
     lockstep_settle_s: float = 4.0  # lockstep: wall time the clock stays at 0 once everyone is ready [s]
     link_faults: dict[str, FaultSpec] = field(default_factory=dict)  # MAVLink faults per direction ({}: none)
     mavlink_fault_seed: int = 0  # seed of the MAVLink faults
+    mavlink_address: str = "127.0.0.1"  # IPv4 address the vehicles' MAVLink endpoints bind
     cameras: CameraPlan | None = None  # the experiment's simulated cameras (None: none)
 
     @property
@@ -337,6 +341,7 @@ def read_common(values: Mapping[str, Any]) -> _Common:
     Raises:
         ConfigError: an unreadable signing key file, bad fault_refuse_modes, or a record's own refusal.
     """
+    check_address(str(values["mavlink_address"]))
     key_file = str(values["signing_key_file"])
     signing_key = read_key_file(key_file) if key_file else None  # ConfigError names the file, never the key
     refuse_modes = parse_refuse_modes(str(values["fault_refuse_modes"]))
@@ -489,7 +494,7 @@ class MockFleetNode(Node):
                 ap_port, cl_port = px4.sitl_ports(k, prm.mavlink_port_offset)
                 # One signer per vehicle, as each PX4 has its own signing state (docs/px4.md section 12).
                 signer = Signer(prm.signing_key) if prm.signing_key is not None else None
-                endpoint = UdpAutopilotEndpoint(ap_port, cl_port, log=log, signer=signer)
+                endpoint = UdpAutopilotEndpoint(ap_port, cl_port, prm.mavlink_address, log=log, signer=signer)
                 topics = (ros_io.topic_for(prm.pose_topic, k), ros_io.topic_for(prm.twist_topic, k))
                 try:
                     pose_pub = self.create_publisher(PoseStamped, topics[0], ros_io.SENSOR_QOS)
@@ -504,8 +509,8 @@ class MockFleetNode(Node):
                 self.vehicles.append(_Vehicle(core, endpoint, pose_pub, twist_pub, prm.frame_id, tag, link))
                 m = spec.model
                 logger.info(
-                    f"mock PX4 vehicle {k}: sysid {core.autopilot.system_id}, UDP 127.0.0.1:{ap_port} -> {cl_port}, "
-                    f"start {spec.initial_position} m NED, mass {m.mass:g} kg x{m.mass_scale:g}, "
+                    f"mock PX4 vehicle {k}: sysid {core.autopilot.system_id}, UDP {prm.mavlink_address}:{ap_port} -> "
+                    f"{cl_port}, start {spec.initial_position} m NED, mass {m.mass:g} kg x{m.mass_scale:g}, "
                     f"physics {spec.physics_hz:g} Hz (loop {prm.loop_hz:g} Hz), mocap {spec.mocap.mocap_hz:g} Hz on "
                     f"{topics[0]}, MAVLink signing {'on' if signer is not None else 'off'}")
         except BaseException:

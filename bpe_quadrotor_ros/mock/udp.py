@@ -1,21 +1,37 @@
 """PX4's UDP link for one mock vehicle: the mock's only I/O.
 
-:class:`UdpAutopilotEndpoint` is a non-blocking socket bound to 127.0.0.1:autopilot_port that sends to
-127.0.0.1:client_port until the first well-formed MAVLink frame arrives, then to that frame's sender (PX4's partner
-latching; a later well-formed sender takes over). Datagrams without a well-formed frame are junk: counted, logged
-once, never answered, and they never choose the partner. MAVLink 2 out; MAVLink 1 and 2 in.
+:class:`UdpAutopilotEndpoint` is a non-blocking socket bound to 127.0.0.1:autopilot_port (or another address of the
+host) that sends to the same address's client_port until the first well-formed MAVLink frame arrives, then to that
+frame's sender (PX4's partner latching; a later well-formed sender takes over). Datagrams without a well-formed frame
+are junk: counted, logged once, never answered, and they never choose the partner. MAVLink 2 out; MAVLink 1 and 2 in.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import socket
 import time
 from collections.abc import Callable
 
-from bpe_quadrotor_ros.errors import LinkError
+from bpe_quadrotor_ros.errors import ConfigError, LinkError
 from bpe_quadrotor_ros.mavlink.codec import MAVLinkMessage, parse_datagram, well_formed
 from bpe_quadrotor_ros.mavlink.signing import Signer, Throttle, Verdict
 from bpe_quadrotor_ros.mock.autopilot import REJECT_LOG_PERIOD_S, LogOnce
+
+
+def check_address(text: str) -> str:
+    """``text`` if it is an IPv4 address the endpoints can bind (``mavlink_address``: 127.0.0.1, 0.0.0.0, an address
+    of this host).
+
+    Raises:
+        ConfigError: not an IPv4 address in dotted form (one line naming the parameter).
+    """
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        raise ConfigError(f"mavlink_address: expected an IPv4 address such as 127.0.0.1 or 0.0.0.0, got "
+                          f"{text[:40]!r}") from None
+    return text
 
 
 class UdpAutopilotEndpoint:
@@ -35,7 +51,7 @@ class UdpAutopilotEndpoint:
     Args:
         autopilot_port: local UDP port (PX4: 14580 + instance).
         client_port: initial remote port (PX4: 14540 + instance).
-        host: address to bind and send to (localhost only).
+        host: IPv4 address to bind and first send to (127.0.0.1 as PX4 SITL; another host's links then speak first).
         log: log-once sink for transport trouble.
         signer: check incoming signatures with this signer (the autopilot's); None: no signing.
         clock: monotonic clock [s] of the throttled rejection log.
