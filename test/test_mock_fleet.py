@@ -358,6 +358,8 @@ def test_bad_parameters_exit_2_with_one_line(fleets: list[subprocess.Popen[str]]
         "offboard_loss_action": ("-p", "offboard_loss_action:=DANCE", "-p", "ids:=[1]"),
         "mocap_dropout: must be < 1 (range [0, 1)), got 1.0": ("-p", "mocap_dropout:=1.0", "-p", "ids:=[1]"),
         "no_such.yaml": ("-p", "config_file:=/no_such.yaml"),
+        "mavlink_address: expected an IPv4 address": ("-p", "mavlink_address:=arena", "-p", "ids:=[1]"),
+        "cannot bind UDP 192.0.2.1:": ("-p", "mavlink_address:=192.0.2.1", "-p", "ids:=[1]"),  # not this host's
     }
     for i, args in enumerate(cases.values()):
         fleets.append(start(*args, offset=port_offset + 20 + 3 * i, stderr=subprocess.PIPE))

@@ -1,14 +1,14 @@
 """Several computers: each vehicle's controller in its own Linux network namespace, as separate computers would be.
 
-Topology (made by the test, removed after it), named after the test's leased ROS domain d, so that two runs never
-share it: a bridge ``bpe<d>br`` (10.199.d.1/24) in the root namespace, and per vehicle k a namespace ``bpe<d>_k``
-joined to it by a veth pair (10.199.d.(10+k)/24 inside, default route via the bridge). The root namespace is the
-arena: ``mock_fleet`` (every vehicle and the motion capture, MAVLink on 127.0.0.1 as PX4 SITL) and the fault relay
-(flight/relay.py, no faults) that bridges each vehicle's MAVLink between 127.0.0.1 and its namespace's address, as
-the radio link of a real vehicle would. The controllers (leader_1, follower_2, follower_3, the per-vehicle layout)
-run with ``ip netns exec``: their DDS traffic (motion capture, states, start) crosses the veths (UDPv4 only, shared
-memory off: no shortcut between "computers"; discovery over the subnet), and each link listens on its namespace's
-own interface.
+Topology (test/netns.py; made by the test, removed after it), named after the test's leased ROS domain d, so that
+two runs never share it: a bridge ``bpe<d>br`` (10.199.d.1/24) in the root namespace, and per vehicle k a namespace
+``bpe<d>_k`` joined to it by a veth pair (10.199.d.(10+k)/24 inside, default route via the bridge). The root
+namespace is the arena: ``mock_fleet`` (every vehicle and the motion capture, MAVLink on 127.0.0.1 as PX4 SITL) and
+the fault relay (flight/relay.py, no faults) that bridges each vehicle's MAVLink between 127.0.0.1 and its
+namespace's address, as the radio link of a real vehicle would. The controllers (leader_1, follower_2, follower_3,
+the per-vehicle layout) run with ``ip netns exec``: their DDS traffic (motion capture, states, start) crosses the
+veths (UDPv4 only, shared memory off: no shortcut between "computers"; discovery over the subnet), and each link
+listens on its namespace's own interface.
 
 Passes if every controller completes its mission (exit 0), every follower flew the formation, and nothing crashed.
 Skips, saying why, where network namespaces cannot be made (not Linux, not root, no ``ip``, or the kernel refuses).
@@ -18,9 +18,6 @@ A leased ROS domain and MAVLink port offset (conftest; the block holds the relay
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
 import sys
 import threading
 import time
@@ -29,6 +26,7 @@ from pathlib import Path
 
 import pytest
 from harness import Allocator
+from netns import subnet_hosts, why_no_netns
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -44,71 +42,25 @@ DURATION_S = 8.0
 IDS = (1, 2, 3)
 
 
-def _names(domain: int) -> tuple[str, str, str]:
-    """(name prefix of the namespaces and links, bridge, subnet) of the topology of ``domain``."""
-    return f"bpe{domain}", f"bpe{domain}br", f"10.199.{domain}"
-
-
-def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check)
-
-
-def _why_no_netns(tag: str) -> str:
-    """'' if network namespaces can be made here, else why not."""
-    if not sys.platform.startswith("linux"):
-        return f"network namespaces are Linux-only (platform {sys.platform})"
-    if os.geteuid() != 0:
-        return "network namespaces need root (CAP_NET_ADMIN); run as root to fly the several-computers test"
-    if shutil.which("ip") is None:
-        return "the 'ip' tool (iproute2) is not installed"
-    probe = _ip("netns", "add", f"{tag}_probe", check=False)
-    if probe.returncode != 0:
-        return f"the kernel refused a network namespace: {probe.stderr.strip()}"
-    _ip("netns", "del", f"{tag}_probe", check=False)
-    return ""
-
-
-def _teardown(domain: int) -> None:
-    tag, bridge, _ = _names(domain)
-    for k in IDS:
-        _ip("netns", "del", f"{tag}_{k}", check=False)
-        _ip("link", "del", f"{tag}h{k}", check=False)
-    _ip("link", "del", bridge, check=False)
+def _names(domain: int) -> tuple[str, str]:
+    """(name prefix of the namespaces and links, subnet) of the topology of ``domain`` (test/netns.py)."""
+    return f"bpe{domain}", f"10.199.{domain}"
 
 
 @pytest.fixture
 def namespaces(ros_domain: int) -> Iterator[dict[int, str]]:
-    tag, bridge, subnet = _names(ros_domain)
-    why = _why_no_netns(tag)
+    tag, subnet = _names(ros_domain)
+    why = why_no_netns(tag)
     if why:
         pytest.skip(why)
-    _teardown(ros_domain)  # a previous run killed half-way
-    try:
-        _ip("link", "add", bridge, "type", "bridge", "mcast_snooping", "0")
-        _ip("addr", "add", f"{subnet}.1/24", "dev", bridge)
-        _ip("link", "set", bridge, "up")
-        addrs = {}
-        for k in IDS:
-            ns, host, peer = f"{tag}_{k}", f"{tag}h{k}", f"{tag}n{k}"
-            _ip("netns", "add", ns)
-            _ip("link", "add", host, "type", "veth", "peer", "name", peer)
-            _ip("link", "set", peer, "netns", ns)
-            _ip("link", "set", host, "master", bridge)
-            _ip("link", "set", host, "up")
-            addrs[k] = f"{subnet}.{10 + k}"
-            _ip("-n", ns, "addr", "add", f"{addrs[k]}/24", "dev", peer)
-            _ip("-n", ns, "link", "set", peer, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-            _ip("-n", ns, "route", "add", "default", "via", f"{subnet}.1")
-        yield addrs
-    finally:
-        _teardown(ros_domain)
+    with subnet_hosts(tag, subnet, {str(k): 10 + k for k in IDS}) as addrs:
+        yield {int(h): a for h, a in addrs.items()}
 
 
 def test_each_controller_on_its_own_computer(namespaces: dict[int, str], tmp_path: Path, ros_domain: int,
                                              alloc: Allocator) -> None:
     offset = alloc.port_offset(RELAY_PORT_SHIFT + MAX_RELAY_VEHICLE_ID)  # the relay's link ports L too
-    tag, _, _ = _names(ros_domain)
+    tag, _ = _names(ros_domain)
     path = resolve_config("paper_flight").resolve()
     cfg = load_config(path)
     ctrl = {k: {"mavlink_endpoint": f"udpin:{namespaces[k]}:{link_port(k, offset)}"} for k in IDS}
