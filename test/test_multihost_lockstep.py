@@ -38,6 +38,7 @@ import signal
 import struct
 import subprocess
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -146,6 +147,13 @@ class Flight:
     def fly(self, controllers: Sequence[tuple[str, ProcessSpec]]) -> dict[str, int | None]:
         """Fly: fleet, recorder, then ``(host, formation spec)`` each; wait until every controller process has
         ended, then stop the fleet and the recorder. Returns every process's exit code."""
+        try:
+            return self._fly(controllers)
+        finally:
+            for f in self._files:
+                f.close()
+
+    def _fly(self, controllers: Sequence[tuple[str, ProcessSpec]]) -> dict[str, int | None]:
         (mock,) = self.plan.mocks
         fleet = self.start("mock_fleet", "fleet", mock.command(sys.executable))
         # The fleet logs its clock once every endpoint is bound; the clock stays at 0 until every vehicle answered.
@@ -160,19 +168,21 @@ class Flight:
             params.write_text(spec.params_file_text())
             procs[spec.name] = self.start(spec.name, host, spec.command(sys.executable, str(params)))
         codes: dict[str, int | None] = {}
+        deadline = time.monotonic() + FLIGHT_TIMEOUT_S
         for name, proc in procs.items():
-            try:
-                codes[name] = proc.wait(timeout=FLIGHT_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                pytest.fail(f"{name} did not end within {FLIGHT_TIMEOUT_S:g} s; logs in {self.logs}")
+            while name not in codes:
+                try:
+                    codes[name] = proc.wait(timeout=1.0)
+                except subprocess.TimeoutExpired:
+                    assert fleet.poll() is None, f"mock_fleet exited in flight; logs in {self.logs}"
+                    if time.monotonic() > deadline:
+                        pytest.fail(f"{name} did not end within {FLIGHT_TIMEOUT_S:g} s; logs in {self.logs}")
         for name, proc in (("mock_fleet", fleet), ("recorder", recorder)):
             proc.send_signal(signal.SIGINT)
             try:
                 codes[name] = proc.wait(timeout=STOP_TIMEOUT_S)
             except subprocess.TimeoutExpired:
                 pytest.fail(f"{name} did not end within {STOP_TIMEOUT_S:g} s of SIGINT; logs in {self.logs}")
-        for f in self._files:
-            f.close()
         return codes
 
 
@@ -225,5 +235,5 @@ def test_split_formation_flies_the_one_host_flight(hosts: dict[str, str], tmp_pa
         assert not differ, f"{topic}: {len(differ)} of {len(common)} samples differ, the first at {differ[0]!r}"
     for k in IDS[1:]:  # the followers flew the formation (t_formation set) in the compared ticks
         terms = a[TERMS.format(k=k)]
-        formation = [key for key, text in terms.items() if "t_formation=nan" not in text]
-        assert len(formation) > DURATION_S * 10, (k, len(formation))
+        flown = [key for key, text in terms.items() if "t_formation=nan" not in text]
+        assert len(flown) > DURATION_S * 10, (k, len(flown))
