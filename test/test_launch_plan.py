@@ -72,8 +72,9 @@ def test_isolation_environment() -> None:
     plan = plan_pv(_config(2), "c.yaml", domain_id=83, port_offset=4300)
     env = plan.environment({"ROS_DOMAIN_ID": "0", "HOME": "/h"})
     assert env["ROS_DOMAIN_ID"] == "83"
-    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
-    assert env["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"  # no shared memory: a killed process cannot hang the others
+    # No shared memory (a killed process cannot hang the others): the profile, read under SYSTEM_DEFAULT.
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    assert Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).is_file()
     assert env["HOME"] == "/h"
 
 
@@ -170,7 +171,7 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     actions = opaque[0].kwargs["function"](context=None)
     nodes = [a for a in actions if "executable" in a.kwargs]
     env = {a.kwargs["name"]: a.kwargs["value"] for a in actions if "value" in a.kwargs}
-    assert env["ROS_DOMAIN_ID"] == "85" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["ROS_DOMAIN_ID"] == "85" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
     from bpe_quadrotor_ros.config.paths import resolve_config
     from bpe_quadrotor_ros.config.yaml_loader import load_config
 

@@ -215,14 +215,14 @@ def test_the_scripts_format_their_tables() -> None:
     import argparse
 
     main_job = load_script(SCRIPTS / "bench_main_job.py")
-    runs = [{"ok": True, "cpu_pct": 35.0 + k, "idle_pct": 70.0, "late": k, "ticks": 1000, "rms_m": [0.014, 0.025]}
-            for k in range(3)]
-    args = argparse.Namespace(layout="fleet", busy=1, duration=30.0)
+    runs = [{"ok": True, "cpu_pct": 35.0 + k, "command_pct": 28.0 + k, "idle_pct": 70.0, "late": k, "ticks": 1000,
+             "rms_m": [0.014, 0.025]} for k in range(3)]
+    args = argparse.Namespace(layout="fleet", busy=1, duration=30.0, dds="udp")
     md = main_job.docs_table(runs, args)
-    assert len(_table_lines(md)) == 3 and "| 3/3 |" in md and "1.4-1.4, 2.5-2.5" in md
+    assert len(_table_lines(md)) == 3 and "| 3/3 |" in md and "1.4-1.4, 2.5-2.5" in md and "| 29 (max 30) |" in md
     assert main_job.section_name(args) == "main_job_30s_busy1"
-    assert main_job.section_name(argparse.Namespace(layout="per-vehicle", busy=0, duration=130.0)) == \
-        "main_job_130s_per_vehicle"
+    assert main_job.section_name(argparse.Namespace(layout="per-vehicle", busy=0, duration=130.0, dds="shm")) == \
+        "main_job_130s_per_vehicle_shm"
 
     formation = load_script(SCRIPTS / "bench_formation.py")
     flight = {"n": 12, "ok": True, "late": 0, "ticks": 3959, "late_fraction": 0.0, "stale": False, "cpu_pct": 108.0,
@@ -238,7 +238,7 @@ def test_the_scripts_format_their_tables() -> None:
              "cpu_ms_per_vehicle_per_sim_s": None, "rms_max_m": None, "faults": ["vehicle 7: no answer"]}]
     md = lockstep.docs_table(rows)
     assert len(_table_lines(md)) == 4 and "| 3 | yes | 3.39x | 25.0 | 7.4 | 113 | 0.6 | none |" in md
-    assert lockstep.section_name(argparse.Namespace(duration=20.0, cpus="0,1")) == "lockstep_20s_cpus0_1"
+    assert lockstep.section_name(argparse.Namespace(duration=20.0, cpus="0,1", dds="udp")) == "lockstep_20s_cpus0_1"
 
     mock = load_script(SCRIPTS / "bench_mock.py")
     md = mock.docs_table({"parked": 4.0, "position": 40.0, "rates": 43.0},

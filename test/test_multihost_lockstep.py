@@ -129,9 +129,8 @@ class Flight:
         self.out, self.plan, self.reaper, self.tag, self.fleet_ip = out, plan, reaper, tag, fleet_ip
         self.logs = out / "logs"
         self.logs.mkdir(parents=True)
+        # Separate computers: the plan's DDS is UDP over the subnet (dds="subnet").
         self.env = plan.environment(child_environment())
-        # Separate computers: discovery over the subnet, no shared-memory transport between them.
-        self.env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
         self._files: list[IO[str]] = []
 
     def start(self, name: str, host: str, argv: Sequence[str]) -> subprocess.Popen[str]:
@@ -204,6 +203,7 @@ def _plan(path: Path, domain: int, offset: int, fleet_ip: str) -> LaunchPlan:
     there (the SITL port the mock binds)."""
     ctrl = {k: {"mavlink_endpoint": f"udpout:{fleet_ip}:{sitl_ports(k, offset)[0]}"} for k in IDS}
     return plan_formation(load_config(path), str(path), domain_id=domain, port_offset=offset, duration_s=DURATION_S,
+                          dds="subnet",
                           clock=CLOCK_LOCKSTEP, mock_parameters={k: {"mavlink_address": fleet_ip} for k in IDS},
                           controller_parameters=ctrl)
 

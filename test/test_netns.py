@@ -65,11 +65,9 @@ def test_each_controller_on_its_own_computer(namespaces: dict[int, str], tmp_pat
     cfg = load_config(path)
     ctrl = {k: {"mavlink_endpoint": f"udpin:{namespaces[k]}:{link_port(k, offset)}"} for k in IDS}
     plan = plan_formation(cfg, str(path), domain_id=ros_domain, port_offset=offset, duration_s=DURATION_S,
-                          layout="per-vehicle", controller_parameters=ctrl)
+                          layout="per-vehicle", controller_parameters=ctrl, dds="subnet")
     fleet = plan_formation(cfg, str(path), domain_id=ros_domain, port_offset=offset, duration_s=DURATION_S)
-    env = plan.environment(child_environment())
-    # Separate computers: discovery over the subnet, no shared-memory transport between the "computers".
-    env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+    env = plan.environment(child_environment())  # separate computers: UDP over the subnet (dds="subnet")
     relay = UdpRelay(IDS, offset, {}, link_hosts=namespaces)
     stop = threading.Event()
 

@@ -26,7 +26,7 @@ from fakes import fake_config
 from harness import Allocator, Reaper, wait_for
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, isolation_env, plan_formation
 from bpe_quadrotor_ros.flight.runner import (
     FlightResult,
     Isolation,
@@ -292,3 +292,29 @@ def test_reserve_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, allo
             reserve_isolation(2, d4, o3, env={})
     with pytest.raises(ConfigError):
         reserve_isolation(2, env={"BPE_FLY_DOMAIN_ID": "x"})
+
+
+# A participant made with the flight's environment, then its threads: Fast DDS names its shared-memory listeners
+# dds.shm.*; with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (and any FASTDDS_BUILTIN_TRANSPORTS) they are there.
+_THREADS = """
+import os, rclpy
+rclpy.init()
+node = rclpy.create_node("transport_probe")
+names = sorted(open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+print(" ".join(names))
+node.destroy_node()
+rclpy.shutdown()
+"""
+
+
+def test_flight_processes_have_no_shared_memory_transport(ros_domain: int) -> None:
+    def threads(env: dict[str, str]) -> list[str]:
+        run = subprocess.run([sys.executable, "-c", _THREADS], env=env, capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr[-500:]
+        return run.stdout.split()
+
+    flight = threads({**os.environ, **dict(isolation_env(ros_domain))})
+    assert any(n.startswith("dds.udp") for n in flight) and not any(n.startswith("dds.shm") for n in flight), flight
+    localhost = threads(dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                             FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
+    assert any(n.startswith("dds.shm") for n in localhost), localhost  # what the profile is for

@@ -17,8 +17,6 @@ import time
 import rclpy
 from rclpy.context import Context
 
-from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
-
 DISCOVERY_S = 3.2  # [s, wall] how long the graph is watched: past one Fast DDS participant announcement period
 # (3 s), since a loaded machine can miss the first announcements and then discovers a peer only at the next
 ENDPOINTS_S = 3.0  # [s, wall] more, once another node is seen: its topics come after it (the endpoint discovery)
@@ -37,7 +35,6 @@ def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S) -> list[str]:
     # formation they cannot reach is none of theirs, and localhost peers are found at once, not at the next
     # multicast announcement.
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]
     context = Context()
     found: set[str] = set()
     try:

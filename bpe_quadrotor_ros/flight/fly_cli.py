@@ -22,8 +22,8 @@ Signing: ``--signing`` writes a new random MAVLink 2 key into ``--out`` (``mavli
 passes it as ``signing_key_file`` to every mock and controller: the whole flight is signed (docs/px4.md section 12).
 
 Isolation: ``--domain-id`` / ``BPE_FLY_DOMAIN_ID`` (default: a free id in 90-99, locked for the flight),
-``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST,
-DDS over UDP only (``launch_plan.DDS_TRANSPORTS``).
+``--port-offset`` / ``BPE_FLY_PORT_OFFSET`` (default tied to the domain id), DDS over UDP on this host only
+(``launch_plan.DDS_ENV``).
 """
 
 from __future__ import annotations
@@ -45,7 +45,15 @@ from bpe_quadrotor_ros.config.schema import MAX_DURATION_S, MAX_SEED
 from bpe_quadrotor_ros.errors import BpeError, ConfigError
 from bpe_quadrotor_ros.flight.conditions import Conditions
 from bpe_quadrotor_ros.flight.fault_model import FaultSpec
-from bpe_quadrotor_ros.flight.launch_plan import LAYOUT_FLEET, LAYOUTS, LaunchPlan, ParamValue, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import (
+    DDS_SHM,
+    DDS_UDP,
+    LAYOUT_FLEET,
+    LAYOUTS,
+    LaunchPlan,
+    ParamValue,
+    plan_formation,
+)
 from bpe_quadrotor_ros.flight.live import LIVE_HOST, LIVE_PORT
 from bpe_quadrotor_ros.ros.lockstep import CLOCK_LOCKSTEP, CLOCK_REAL, CLOCKS, LOCKSTEP_FAULT, SUMMARY_TAG
 from bpe_quadrotor_ros.supervision.publishers import SECOND_PUBLISHER
@@ -103,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "mock fleet owns simulated time and waits for every controller at each control period, so "
                         "the flight runs as fast as the machine allows and does not depend on its load (the "
                         "vehicles in one mock_fleet, in either layout); the report gives the real-time factor")
+    p.add_argument("--dds", choices=(DDS_UDP, DDS_SHM), default=DDS_UDP,
+                   help="udp: DDS over UDP on this host only, so a killed process cannot hang the others (default); "
+                        "shm: Fast DDS shared memory plus UDP, to compare their cost (no crash isolation)")
     p.add_argument("--no-plots", action="store_true", help="skip the plots (summary.json only)")
     p.add_argument("--reference", default=None, metavar="DIR|none",
                    help="an experiment flying on camera bearings is compared with the same flight on motion-capture "
@@ -362,7 +373,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         kwargs: dict[str, Any] = dict(
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
             mock_parameters=_grouped([*mock_items, *args.mock_param], ids),
-            controller_parameters=_grouped(args.node_param, ids), layout=args.layout, clock=args.clock)
+            controller_parameters=_grouped(args.node_param, ids), layout=args.layout, clock=args.clock,
+            dds=args.dds)
         key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
         if key_path is not None:
             kwargs["signing_key_file"] = str(key_path)

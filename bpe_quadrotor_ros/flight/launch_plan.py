@@ -14,7 +14,7 @@ the same set of nodes with the same parameters. Two layouts of the same nodes:
 Mocks start first so the autopilot ports are bound before a controller talks to them.
 
 Isolation (so that flights and tests side by side do not hear each other): every flight gets its own
-``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a MAVLink UDP port offset added to the SITL
+``ROS_DOMAIN_ID``, DDS over UDP on this host only (:data:`DDS_ENV`) and a MAVLink UDP port offset added to the SITL
 ports of every vehicle (``mavlink/px4.py: sitl_ports``).
 """
 
@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 from bpe_quadrotor_ros.errors import ConfigError
@@ -228,23 +229,37 @@ class LaunchPlan:
         return env
 
 
-# Fast DDS transports of every flight process: UDP only, no shared memory. Fast DDS 2.14's shared-memory transport
-# can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (Fast-DDS GitHub #6484 and #6485,
-# and older reports); a call into DDS then blocks with Python's lock held, so not even the stop watchdog runs (the
-# likely cause of a lockstep mock_fleet that froze for good 0.5 s after a controller was SIGKILLed). Crash isolation
-# between the processes of one computer is what failure propagation relies on. It costs about 6 % of one core for the
-# main job's 3 vehicles (docs/architecture.md section 2, docs/measurements.md).
-DDS_TRANSPORTS = ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+# Fast DDS transports of every flight process: UDP on the loopback interface only, no shared memory. Fast DDS 2.14's
+# shared-memory transport can hang a process whose peer was killed (SIGKILL, a crash) while it held a port (Fast-DDS
+# GitHub #6484 and #6485, and older reports); a call into DDS then blocks with Python's lock held, so not even the
+# stop watchdog runs. Crash isolation between the processes of one computer is what failure propagation relies on.
+# The profile (dds_udp_localhost.xml) is read under ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT: under LOCALHOST,
+# rmw_fastrtps (Jazzy) installs shared memory plus UDP itself, whatever FASTDDS_BUILTIN_TRANSPORTS says. Measured
+# against shared memory, it costs nothing measurable (docs/measurements.md, dds_transport_cpu).
+DDS_PROFILE = Path(__file__).resolve().with_name("dds_udp_localhost.xml")
+DDS_ENV = (("ROS_AUTOMATIC_DISCOVERY_RANGE", "SYSTEM_DEFAULT"), ("FASTRTPS_DEFAULT_PROFILES_FILE", str(DDS_PROFILE)))
+# ``shm``: rmw_fastrtps's own localhost set-up (shared memory plus UDP), for measuring what the profile costs; a
+# killed process may then hang the others. ``subnet``: UDP only, discovery over the subnet, for a formation split
+# over several computers (docs/architecture.md section 5); under SUBNET Fast DDS's built-in transports are used, so
+# FASTDDS_BUILTIN_TRANSPORTS does choose them.
+DDS_UDP, DDS_SHM, DDS_SUBNET = "udp", "shm", "subnet"
+DDS_CHOICES = (DDS_UDP, DDS_SHM, DDS_SUBNET)
+_DDS_ENVS = {
+    DDS_UDP: DDS_ENV,
+    DDS_SHM: (("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),),
+    DDS_SUBNET: (("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET"), ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")),
+}
 
 
-def isolation_env(domain_id: int) -> tuple[tuple[str, str], ...]:
-    """Environment that keeps a flight's DDS traffic on this host and in its own domain, over UDP
-    (:data:`DDS_TRANSPORTS`)."""
+def isolation_env(domain_id: int, dds: str = DDS_UDP) -> tuple[tuple[str, str], ...]:
+    """Environment that keeps a flight's DDS traffic on this host and in its own domain, over UDP only
+    (:data:`DDS_ENV`; ``dds``: see :func:`plan_formation`)."""
+    if dds not in _DDS_ENVS:
+        raise ConfigError(f"dds: must be one of {', '.join(DDS_CHOICES)}, got {dds!r}")
     return (
         ("ROS_DOMAIN_ID", str(domain_id)),
-        ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
+        *_DDS_ENVS[dds],
         ("ROS_STATIC_PEERS", ""),
-        DDS_TRANSPORTS,
         ("PYTHONUNBUFFERED", "1"),  # child logs reach their files as they happen, also when killed
     )
 
@@ -267,6 +282,7 @@ def plan_formation(
     layout: str = LAYOUT_FLEET,
     signing_key_file: str | None = None,
     clock: str = CLOCK_REAL,
+    dds: str = DDS_UDP,
 ) -> LaunchPlan:
     """The processes of one formation flight.
 
@@ -289,6 +305,9 @@ def plan_formation(
             and every controller runs on it (``use_sim_time:=true``) and answers it (nodes/lockstep_answer.py);
             mock vehicles only. One process owns time, so in lockstep the per-vehicle layout keeps a process per
             controller but simulates the vehicles in one ``mock_fleet`` (mock parameters: one set for all).
+        dds: ``"udp"`` (default: DDS over UDP on this host only, :data:`DDS_ENV`), ``"shm"`` (Fast DDS shared
+            memory plus UDP, to measure what UDP costs; no crash isolation) or ``"subnet"`` (UDP over the subnet:
+            a formation over several computers).
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
@@ -372,7 +391,7 @@ def plan_formation(
         domain_id=domain_id,
         port_offset=port_offset,
         processes=tuple(processes),
-        env=isolation_env(domain_id),
+        env=isolation_env(domain_id, dds),
         layout=layout,
         clock=clock,
     )

@@ -37,7 +37,6 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import DDS_TRANSPORTS
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
@@ -453,9 +452,9 @@ class FlightMonitor:
         from bpe_quadrotor_ros.ros.auth import FormationAuth
         from bpe_quadrotor_ros.ros.io import LATCHED_QOS, topic_for
 
+        # Localhost discovery (read when the participant is made). The children are UDP-only (launch_plan.DDS_ENV),
+        # so this participant's traffic with them is UDP too: a killed child holds no shared memory of this process.
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        os.environ[DDS_TRANSPORTS[0]] = DDS_TRANSPORTS[1]  # as the children have it (read when the participant is
-        # made): a transport in common with them, and a killed child cannot hang this process
         self.ids = list(ids)
         self._console = console
         self.phases: dict[int, str] = {}
