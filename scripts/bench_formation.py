@@ -6,8 +6,10 @@ on a circle around it (a rotating rigid shape, so every desired bearing varies: 
 follower i > 2 senses {1, i-1}. The formation flies with ``fly`` (``--layout``, default the fleet layout: one
 mock_fleet and one formation process) for ``--duration`` s at ``--mocap-hz`` motion capture (default 100 Hz), and
 the run counts as real time when every controller finished its mission, no vehicle had a staleness fault in the
-formation phase, and under 1 % of the formation-phase control ticks were late (a tick starting more than half a
-period, 15 ms, after it was due). It stops at the first n that fails.
+formation phase, and under 0.5 % of the formation-phase control ticks were late (a tick starting more than half a
+period, 15 ms, after it was due). It stops at the first n that fails. Whether the followers' RMS error was within
+the experiment's bound (fly's verdict) is printed beside: the circle's chain converges more slowly the longer it is,
+which says nothing of the machine.
 
     python scripts/bench_formation.py [--sizes 3 6 9 12] [--duration 10] [--layout fleet] [--out runs/bench_formation]
         [--write-docs [PATH]]
@@ -33,6 +35,7 @@ from typing import Any
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+LATE_LIMIT = 0.005  # a run is real time with fewer late control ticks than this fraction
 
 
 def formation_config(n: int, duration_s: float, mocap_hz: float = 100.0) -> dict[str, Any]:
@@ -89,7 +92,13 @@ def fly(n: int, duration_s: float, out: Path, mocap_hz: float, layout: str) -> d
     ticks = sum(r.get("formation_ticks") or 0 for r in rows)
     late = sum(r.get("formation_late_ticks") or 0 for r in rows)
     cpu = summary.get("cpu") or {}
-    return {"n": n, "ok": bool(summary.get("ok")) and proc.returncode == 0, "exit": proc.returncode,
+    # Missions completed is summary.json's ok; fly's exit code also carries the error bound (its verdict), which
+    # is the benchmark circle's convergence, not the machine's speed: shown beside it.
+    verdict = summary.get("verdict") or {}
+    rms = [f.get("rms_position_error_m") for f in summary.get("followers", {}).values()]
+    return {"n": n, "ok": bool(summary.get("ok")) and proc.returncode in (0, 1), "exit": proc.returncode,
+            "within_bound": bool(verdict.get("ok")),
+            "rms_max_m": max((x for x in rms if x is not None), default=None),
             "stale": any(_stale_in_formation(r) for r in rows), "cpu_pct": cpu.get("total_pct"),
             "saturated": cpu.get("saturated"),
             "ticks": ticks, "late": late, "late_fraction": late / ticks if ticks else math.nan, "wall_s": wall,
@@ -103,16 +112,20 @@ def docs_table(rows: list[tuple[dict[str, Any], bool]]) -> str:
 
     lines = ["| vehicles | missions completed | late control ticks (formation phase) | staleness fault | whole-flight "
              "CPU [% of one core] | per vehicle | timer period error p50 / p99 [ms] | neighbour pose age median / "
-             "p99 [ms] | real time |", "|---|---|---|---|---|---|---|---|---|"]
+             "p99 [ms] | follower RMS, max [cm] (within the bound) | real time |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r, real_time in rows:
         cpu = r["cpu_pct"]
         per = "n/a" if cpu is None else f"{cpu / r['n']:.1f}"
+        bound = "yes" if r.get("within_bound") else "no"
+        rms = "n/a" if r.get("rms_max_m") is None else f"{100 * r['rms_max_m']:.1f} ({bound})"
         lines.append(
             f"| {r['n']} | {'yes' if r['ok'] else 'no'} | {r['late']} of {r['ticks']} "
             f"({100 * r['late_fraction']:.2f} %) | {'yes' if r['stale'] else 'no'} | "
             f"{'n/a' if cpu is None else f'{cpu:.0f}'} | {per} | "
             f"{ms(r['timing'].get('period_error_ms', {}), 'p50', 'p99')} | "
-            f"{ms(r['timing'].get('neighbour_pose_age_ms', {}), 'median', 'p99')} | {'yes' if real_time else 'no'} |")
+            f"{ms(r['timing'].get('neighbour_pose_age_ms', {}), 'median', 'p99')} | {rms} | "
+            f"{'yes' if real_time else 'no'} |")
     return "\n".join(lines)
 
 
@@ -130,7 +143,7 @@ def main() -> int:
     best: tuple[int, float | None] | None = None
     print(f"layout {args.layout}, motion capture {args.mocap_hz:g} Hz, formation {args.duration:g} s")
     print(f"{'n':>3} {'ok':>3} {'late/ticks':>12} {'late %':>7} {'stale':>5} {'CPU %core':>9} {'/vehicle':>8} "
-          f"{'period err p50/p99 ms':>22} {'pose age med/p99 ms':>20} {'wall s':>7}")
+          f"{'period err p50/p99 ms':>22} {'pose age med/p99 ms':>20} {'wall s':>7} {'RMS max m':>9}")
     for n in args.sizes:
         r = fly(n, args.duration, args.out, args.mocap_hz, args.layout)
         pe = r["timing"].get("period_error_ms", {})
@@ -139,14 +152,15 @@ def main() -> int:
         def f(x: Any) -> str:
             return "  n/a" if x is None else f"{x:5.2f}"
 
-        real_time = r["ok"] and r["ticks"] > 0 and r["late_fraction"] < 0.01 and not r["stale"]
+        real_time = r["ok"] and r["ticks"] > 0 and r["late_fraction"] < LATE_LIMIT and not r["stale"]
         flown.append((r, real_time))
         cpu = r["cpu_pct"]
         print(f"{n:3d} {'yes' if r['ok'] else 'no':>3} {r['late']:5d}/{r['ticks']:<6d} "
               f"{100 * r['late_fraction']:6.2f}% {'yes' if r['stale'] else 'no':>5} "
               f"{'n/a' if cpu is None else f'{cpu:.1f}':>9} {'n/a' if cpu is None else f'{cpu / n:.1f}':>8} "
               f"{f(pe.get('p50')):>10} / {f(pe.get('p99')):<9} "
-              f"{f(age.get('median')):>8} / {f(age.get('p99')):<9} {r['wall_s']:7.1f}", flush=True)
+              f"{f(age.get('median')):>8} / {f(age.get('p99')):<9} {r['wall_s']:7.1f} "
+              f"{f(r.get('rms_max_m')):>9}" + ("" if r.get("within_bound") else " (over the bound)"), flush=True)
         if not real_time:
             print(f"    n = {n} is not real time: {r['message']}" + (" (staleness fault)" if r["stale"] else ""))
             break
@@ -156,7 +170,8 @@ def main() -> int:
     else:
         n_best, cpu_best = best
         per = "n/a" if cpu_best is None else f"{cpu_best / n_best:.1f} % of one core per vehicle"
-        print(f"largest formation in real time (< 1 % late ticks, no staleness fault, missions completed): "
+        print(f"largest formation in real time (< {100 * LATE_LIMIT:g} % late ticks, no staleness fault, missions "
+              "completed): "
               f"{n_best} vehicles ({per})")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_formation.json").write_text(json.dumps(

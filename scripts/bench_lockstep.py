@@ -69,7 +69,10 @@ def figures(n: int, folder: Path, returncode: int = 0, wall: float | None = None
     sim_s = float(ls.get("sim_s") or 0.0)
     work = float(cpu_s.get("mock_fleet", 0.0)) + float(cpu_s.get("formation", 0.0))
     rms = [f.get("rms_position_error_m") for f in (s.get("followers") or {}).values()]
-    return {"n": n, "ok": bool(s.get("ok")) and returncode == 0, "exit": returncode,
+    # Missions completed is summary.json's ok; fly's exit code 1 may be its error bound alone (the verdict: the
+    # benchmark circle's convergence, shown in the RMS column), not a failed mission.
+    return {"n": n, "ok": bool(s.get("ok")) and returncode in (0, 1), "exit": returncode,
+            "within_bound": bool((s.get("verdict") or {}).get("ok")),
             "rtf": ls.get("real_time_factor"), "sim_s": sim_s, "lockstep_wall_s": ls.get("wall_s"),
             "flight_wall_s": wall, "faults": ls.get("fault_messages"),
             "cpu_ms_per_vehicle_per_sim_s": 1e3 * work / (n * sim_s) if sim_s else None,
@@ -89,13 +92,15 @@ def docs_table(rows: list[dict[str, Any]]) -> str:
     def num(x: Any, fmt: str) -> str:
         return "n/a" if x is None else fmt.format(x)
 
-    lines = ["| vehicles | completed | real-time factor | simulated s | wall s | CPU per vehicle per simulated s [ms] "
-             "| follower RMS, max [cm] | lockstep faults |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| vehicles | missions completed | real-time factor | simulated s | wall s "
+             "| CPU per vehicle per simulated s [ms] "
+             "| follower RMS, max [cm] (within the bound) | lockstep faults |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         rms = None if r["rms_max_m"] is None else 100 * r["rms_max_m"]
         lines.append(f"| {r['n']} | {'yes' if r['ok'] else 'no'} | {num(r['rtf'], '{:.2f}x')} | {r['sim_s']:.1f} | "
                      f"{num(r['lockstep_wall_s'], '{:.1f}')} | {num(r['cpu_ms_per_vehicle_per_sim_s'], '{:.0f}')} | "
-                     f"{num(rms, '{:.1f}')} | {'; '.join(r['faults'] or []) or 'none'} |")
+                     f"{num(rms, '{:.1f}')}{'' if rms is None else (' (yes)' if r.get('within_bound') else ' (no)')} "
+                     f"| {'; '.join(r['faults'] or []) or 'none'} |")
     return "\n".join(lines)
 
 

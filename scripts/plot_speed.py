@@ -115,7 +115,7 @@ def main() -> int:
     lockstep = lockstep_points(args.lockstep)
     realtime = realtime_points(args.formation)
     for n, rtf, ok in lockstep:
-        print(f"lockstep  {n:4d} vehicles  {rtf:6.2f}x  {'passed' if ok else 'not passed by fly'}")
+        print(f"lockstep  {n:4d} vehicles  {rtf:6.2f}x  {'missions completed' if ok else 'missions not completed'}")
     for n, rt in realtime:
         print(f"real time {n:4d} vehicles  {'flew in real time' if rt else 'not real time'}")
     for label, n, rtf, _ in ANCHORS:
@@ -140,7 +140,7 @@ def docs_table(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int
         link = png.as_posix()
     lines = [f"![speed against fleet size]({link})", "",
              "| source | vehicles | real-time factor |", "|---|---|---|"]
-    lines += [f"| this project, lockstep{'' if ok else ' (not passed by fly)'} | {n} | {rtf:.2f}x |"
+    lines += [f"| this project, lockstep{'' if ok else ' (missions not completed)'} | {n} | {rtf:.2f}x |"
               for n, rtf, ok in lockstep]
     lines += [f"| this project, real time | {n} | {'real time' if rt else 'not real time'} |" for n, rt in realtime]
     lines += [f"| {label} | {'hundreds' if note else n} | {rtf:g}x |" for label, n, rtf, note in ANCHORS]

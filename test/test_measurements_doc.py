@@ -226,18 +226,19 @@ def test_the_scripts_format_their_tables() -> None:
 
     formation = load_script(SCRIPTS / "bench_formation.py")
     flight = {"n": 12, "ok": True, "late": 0, "ticks": 3959, "late_fraction": 0.0, "stale": False, "cpu_pct": 108.0,
-              "timing": {"period_error_ms": {"p50": 0.17, "p99": 2.3}, "neighbour_pose_age_ms": {"median": 4.8}}}
+              "timing": {"period_error_ms": {"p50": 0.17, "p99": 2.3}, "neighbour_pose_age_ms": {"median": 4.8}},
+              "rms_max_m": 0.2939, "within_bound": False}
     md = formation.docs_table([(flight, True), ({**flight, "n": 15, "cpu_pct": None, "timing": {}}, False)])
     assert len(_table_lines(md)) == 4
-    assert "| 12 | yes | 0 of 3959 (0.00 %) | no | 108 | 9.0 | 0.2 / 2.3 | 4.8 / n/a | yes |" in md
+    assert "| 12 | yes | 0 of 3959 (0.00 %) | no | 108 | 9.0 | 0.2 / 2.3 | 4.8 / n/a | 29.4 (no) | yes |" in md
 
     lockstep = load_script(SCRIPTS / "bench_lockstep.py")
     rows = [{"n": 3, "ok": True, "rtf": 3.39, "sim_s": 25.0, "lockstep_wall_s": 7.4,
-             "cpu_ms_per_vehicle_per_sim_s": 113.0, "rms_max_m": 0.006, "faults": None},
+             "cpu_ms_per_vehicle_per_sim_s": 113.0, "rms_max_m": 0.006, "faults": None, "within_bound": True},
             {"n": 30, "ok": False, "rtf": None, "sim_s": 0.0, "lockstep_wall_s": None,
              "cpu_ms_per_vehicle_per_sim_s": None, "rms_max_m": None, "faults": ["vehicle 7: no answer"]}]
     md = lockstep.docs_table(rows)
-    assert len(_table_lines(md)) == 4 and "| 3 | yes | 3.39x | 25.0 | 7.4 | 113 | 0.6 | none |" in md
+    assert len(_table_lines(md)) == 4 and "| 3 | yes | 3.39x | 25.0 | 7.4 | 113 | 0.6 (yes) | none |" in md
     assert lockstep.section_name(argparse.Namespace(duration=20.0, cpus="0,1", dds="udp")) == "lockstep_20s_cpus0_1"
 
     mock = load_script(SCRIPTS / "bench_mock.py")
