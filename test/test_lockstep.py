@@ -78,9 +78,8 @@ ALLOWED: dict[tuple[str, str, str], str] = {
     ("mock/fleet_node.py", "MockFleetNode.__init__", "monotonic"): "clock real: the mock runs on the wall clock",
     ("mock/fleet_node.py", "MockFleetNode.summary", "monotonic"): "exit statistics",
     ("mock/fleet_node.py", "_wait_for", "monotonic"): "lockstep: the wall-time bound of an answer",
-    ("nodes/agent_host.py", "run_agents", "monotonic"): "the hosted nodes' services: at least once a wall second",
-    ("nodes/agent_host.py", "run_agents.spin_once", "monotonic"): "the hosted nodes' services: at least once a wall "
-                                                                  "second",
+    ("nodes/agent_host.py", "HostedServices.__init__", "monotonic"): "the hosted nodes' services: checked at least "
+                                                                      "once a wall second, swept in wall time",
     ("ros/polled.py", "PolledSubscription.wait", "sleep"): "a closed subscription: the wait's wall-time bound",
     ("mock/fleet_node.py", "spin", "monotonic"): "clock real: the deadline loop on the wall clock",
     ("mock/fleet_node.py", "spin", "sleep"): "clock real: the deadline loop on the wall clock",

@@ -27,8 +27,9 @@ from collections.abc import Sequence
 from functools import partial
 from typing import Any
 
-from rclpy.clock import ROSClock
+from rclpy.clock import JumpThreshold, ROSClock
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -132,8 +133,25 @@ class FormationHost(Node):
             raise ConfigError("use_sim_time: every agent of a formation needs the same control_hz in lockstep (the "
                               f"clock owner waits at one control period), got {sorted(1.0 / p for p in by_period)}")
         clock = self.get_clock()
+        # Simulated time moves only when a /clock message is taken, so within a callback it is one value: read once
+        # and kept until the clock moves (a jump callback forgets it), where a tick asked the clock about ten times
+        # per vehicle (rclpy's Clock.now costs ~10 us). Equal to reading the clock each time.
+        cached: list[float | None] = [None]
+
+        def now() -> float:
+            t = cached[0]
+            if t is None:
+                t = cached[0] = clock.now().nanoseconds * 1e-9
+            return t
+
+        def moved(_jump: object) -> None:
+            cached[0] = None
+
+        self._time_jump = clock.create_jump_callback(
+            JumpThreshold(min_forward=Duration(nanoseconds=1), min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=True), post_callback=moved)
         for a in self.agents:
-            a.use_time_of(lambda: clock.now().nanoseconds * 1e-9)
+            a.use_time_of(now)
             # One /clock subscription for the process: each agent's clock follows the host's time source, so a
             # /clock message is taken once, not once per hosted node (rclpy exposes a node's TimeSource only
             # privately).
