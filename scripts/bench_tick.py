@@ -2,13 +2,16 @@
 """Cost of one follower control tick, in-process (no ROS spin): median and p99 in microseconds, per stage.
 
 A tick is what the follower node does between its timer firing and the setpoint leaving, in the node's order:
-  1. convert   the newest mocap messages -> NED (``ros_io.pose_to_ned``, ``twist_to_ned``): own + neighbours'
-  2. measure   bearings and distances (``geometry.bearing``), relative velocities, as ``(k, 3)`` arrays
+  1. convert   the newest motion-capture samples -> NED, own + neighbours': the node takes them serialised (raw
+               CDR, ``nodes/measurements.py``) and decodes them with ``ros_io.pose_cdr_to_ned`` and
+               ``ros_io.twist_cdr_to_ned``; the bench serialises its messages once (``rclpy.serialization``)
+  2. measure   what ``MeasurementStore.relative`` does: bearings and distances (``geometry.bearing`` of
+               ``p_j - p_i``), relative velocities ``v_j - v_i``, as ``(k, 3)`` and ``(k,)`` arrays
   3. desired   the desired trajectory at t: ``FormationTrajectory.sample_agents(t, (i, *neighbours))``
                (``--all-rows``: ``sample(t)`` of every agent, for comparison)
-  4. law       ``relative_desired`` and ``control.law.follower_command``
-  5. send      thrust curve and MAVLink SET_ATTITUDE_TARGET encoding (``VehicleLink.send_rates_thrust``) over a
-               transport that drops the bytes
+  4. law       ``control.law.relative_desired`` and ``control.law.follower_command``
+  5. send      ``VehicleLink.send_rates_thrust``: the setpoint's checks, the thrust curve and the MAVLink
+               SET_ATTITUDE_TARGET frame, over a transport that drops the bytes
 
     python scripts/bench_tick.py [--config paper_flight] [--follower 3] [--n 5000] [--all-rows] [--write-docs [PATH]]
 
@@ -28,13 +31,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 
 from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
 from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
 from bpe_quadrotor_ros.control.geometry import bearing, rotmat_from_euler_zyx  # noqa: E402
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired  # noqa: E402
 from bpe_quadrotor_ros.mavlink.link import VehicleLink  # noqa: E402
-from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, pose_to_ned, twist_to_ned  # noqa: E402
+from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, pose_cdr_to_ned, twist_cdr_to_ned  # noqa: E402
 
 WARMUP = 500  # ticks run before timing starts
 STAGES = (
@@ -86,11 +90,13 @@ def main() -> int:
     traj = cfg.trajectory
     rng = np.random.default_rng(0)
     p_now, v_now, _, _ = traj.sample(5.0)
-    poses, twists = {}, {}
+    poses, twists = {}, {}  # serialised, as the node's raw subscriptions take them
     for k in rows:
         R = rotmat_from_euler_zyx(0.05, -0.03, 0.2)
-        poses[k] = fill_pose(PoseStamped(), p_now[k - 1] + 0.05 * rng.standard_normal(3), R)
-        twists[k] = fill_twist(TwistStamped(), v_now[k - 1], np.zeros(3))
+        pose_msg, twist_msg = PoseStamped(), TwistStamped()
+        pose_msg.header.frame_id = twist_msg.header.frame_id = "world"
+        poses[k] = serialize_message(fill_pose(pose_msg, p_now[k - 1] + 0.05 * rng.standard_normal(3), R))
+        twists[k] = serialize_message(fill_twist(twist_msg, v_now[k - 1], np.zeros(3)))
     transport = _NullTransport()
     link = VehicleLink("udpin:127.0.0.1:0", vid, agent.vehicle.thrust_curve, transport=transport)
     link.start()
@@ -101,11 +107,11 @@ def main() -> int:
         for it in range(args.n + WARMUP):
             t = 5.0 + it / cfg.rates.control_hz
             t0 = clock()
-            # 1. the node converts each newest sample once, at the tick
-            pose = {j: pose_to_ned(poses[j]) for j in rows}
-            vel = {j: twist_to_ned(twists[j]) for j in rows}
+            # 1. the node decodes each newest serialised sample once, at the tick
+            pose = {j: pose_cdr_to_ned(poses[j]) for j in rows}
+            vel = {j: twist_cdr_to_ned(twists[j]) for j in rows}
             t1 = clock()
-            # 2. measurements (nodes/measurements.py): own position only forms the bearings
+            # 2. measurements (MeasurementStore.relative): own position only forms the bearings
             p_i, R_i = pose[vid]
             v_i = vel[vid]
             pairs = [bearing(pose[j][0] - p_i) for j in nbrs]

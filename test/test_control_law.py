@@ -7,6 +7,7 @@ The errata E1-E4 have their own file (test_control_errata.py); the closed-loop r
 from __future__ import annotations
 
 import inspect
+import dataclasses
 import math
 import re
 
@@ -303,6 +304,30 @@ def test_commands_accept_lists_and_other_dtypes(rng: np.random.Generator) -> Non
         for field in ("u", "u_b", "u_c", "omega", "r3_star"):
             np.testing.assert_array_equal(getattr(a, field), getattr(other, field))
         assert a.thrust == other.thrust
+
+
+def test_commands_take_an_overflowing_sum_down_the_checked_path(rng: np.random.Generator) -> None:
+    # one sum proves a call's arrays finite; finite entries whose sum overflows take the per-argument checks instead
+    kw = follower_kwargs(rng, k=2, distances=np.array([0.3, 0.45]), gains=Gains(kp=1.9, kd=3.0, n=20.0, ko=0.4))
+    kw["p_ij_star"] = np.array([[1e308, 1e308, 0.0], [0.0, 1.0, 2.0]])
+    a = law.follower_command(**kw)  # type: ignore[arg-type]
+    b = law.follower_command(**{n: (x.tolist() if isinstance(x, np.ndarray) else x) for n, x in kw.items()})
+    for field in ("u", "u_b", "u_c", "omega", "r3_star"):
+        assert getattr(a, field).tobytes() == getattr(b, field).tobytes()
+    assert repr((a.thrust, a.min_distance)) == repr((b.thrust, b.min_distance))
+
+
+def test_command_output_is_the_dataclass(rng: np.random.Generator) -> None:
+    out = law.follower_command(**follower_kwargs(rng))  # type: ignore[arg-type]
+    names = [f.name for f in dataclasses.fields(law.ControlOutput)]
+    assert type(out) is law.ControlOutput and list(vars(out)) == names
+    same = law.ControlOutput(**{n: getattr(out, n) for n in names})
+    assert repr(same) == repr(out)
+    for n in ("omega", "u", "u_b", "u_c", "r3_star"):
+        v = getattr(out, n)
+        assert v.shape == (3,) and v.dtype == np.float64
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.thrust = 1.0  # type: ignore[misc]
 
 
 def test_follower_renormalises_bearings(rng: np.random.Generator) -> None:

@@ -35,6 +35,20 @@ def test_pose_to_ned_equals_the_numpy_reference(rng: np.random.Generator) -> Non
         np.testing.assert_allclose(R, geo.rot_enu_flu_to_ned_frd(geo.quat_wxyz_to_rotmat(q)), rtol=0, atol=4 * TOL)
 
 
+def test_pose_to_ned_is_the_plain_float_row_maps_bit_for_bit(rng: np.random.Generator) -> None:
+    # pose_to_ned writes out rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(q)): the same floats, signed zeros
+    # included (lockstep flights are compared bit for bit)
+    for k in range(500):
+        q = rng.normal(size=4) * rng.uniform(0.5, 2.0)
+        if k % 5 == 0:
+            q[rng.integers(0, 4, 2)] = 0.0  # zero components: the signs of the zero products count
+        p_enu = rng.uniform(-5.0, 5.0, 3)
+        p, R = ros_io.pose_to_ned(_pose_msg(p_enu, q))
+        want = np.array(geo.rot_rows_enu_flu_to_ned_frd(geo.quat_wxyz_to_rotmat_rows(*q.tolist())))
+        assert R.tobytes() == want.tobytes(), (q, R, want)
+        assert p.tobytes() == np.array([p_enu[1], p_enu[0], -p_enu[2]]).tobytes()
+
+
 def test_pose_to_ned_level_north_facing(rng: np.random.Generator) -> None:
     # docs/control.md#frames check: R_ned_frd = I is ENU yaw +90 deg, q_enu = (cos 45, 0, 0, sin 45)
     c = math.cos(math.pi / 4)

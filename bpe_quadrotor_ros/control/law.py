@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +28,7 @@ from bpe_quadrotor_ros.control.validate import FloatArray, check_floats, check_p
 from bpe_quadrotor_ros.errors import InputError
 
 BoolArray = NDArray[np.bool_]
+_FLOAT64 = np.dtype(np.float64)  # the native float64 descriptor (a singleton: compared with ``is``)
 
 # Smallest vertical specific force kept when saturating [m/s^2]: the rotors can only push "up" (along -r3 in NED).
 MIN_VERTICAL_SPECIFIC_FORCE = 0.2 * GRAVITY
@@ -143,7 +144,7 @@ def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, Bool
         ``(u_sat (n, 3), accel_saturated (n,) bool, tilt_saturated (n,) bool)``.
     """
     a_max = limits.max_accel
-    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    tan_max = limits.tan_max_tilt
     rows, acc_flags, tilt_flags = [], [], []
     for ux, uy, uz in u.tolist():
         n2 = ux * ux + uy * uy + uz * uz
@@ -275,7 +276,7 @@ def collision_terms_batched(
 def saturate_batched(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, BoolArray]:
     """:func:`saturate` on whole arrays: ``(u_sat (n, 3), accel_saturated (n,), tilt_saturated (n,))``."""
     a_max = limits.max_accel
-    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    tan_max = limits.tan_max_tilt
     n2 = _dot3(u, u)
     acc = n2 > a_max * a_max
     if acc.any():
@@ -357,18 +358,32 @@ def relative_desired(
     Returns:
         ``(p_ij_star (k, 3), v_ij_star (k, 3))`` with ``p_ij* = p_j* - p_i*``.
     """
-    row = {a: r for r, a in enumerate(ids)}
-    try:
-        ri, rj = row[i], [row[j] for j in neighbours]
-    except KeyError as exc:
-        raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
+    key = (i, tuple(neighbours), tuple(ids))
+    rows = _RELATIVE_ROWS.get(key)
+    if rows is None:
+        row = {a: r for r, a in enumerate(ids)}
+        try:
+            rows = row[i], tuple(row[j] for j in neighbours)
+        except KeyError as exc:
+            raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
+        if len(_RELATIVE_ROWS) >= 256:  # a bound for callers with ever new id lists; a node has one
+            _RELATIVE_ROWS.clear()
+        _RELATIVE_ROWS[key] = rows
+    ri, rj = rows
     # Row differences in floats: fancy indexing and two array subtractions cost more than the arithmetic itself.
-    P, V = np.asarray(p_star, dtype=np.float64).tolist(), np.asarray(v_star, dtype=np.float64).tolist()
+    P = (p_star if type(p_star) is np.ndarray and p_star.dtype is _FLOAT64 else np.asarray(p_star, dtype=np.float64))
+    V = (v_star if type(v_star) is np.ndarray and v_star.dtype is _FLOAT64 else np.asarray(v_star, dtype=np.float64))
+    P, V = P.tolist(), V.tolist()
     (pi0, pi1, pi2), (vi0, vi1, vi2) = P[ri], V[ri]
+    if not rj:
+        return np.zeros((0, 3)), np.zeros((0, 3))
     p_ij = [(P[r][0] - pi0, P[r][1] - pi1, P[r][2] - pi2) for r in rj]
     v_ij = [(V[r][0] - vi0, V[r][1] - vi1, V[r][2] - vi2) for r in rj]
-    k = len(rj)
-    return np.array(p_ij, dtype=np.float64).reshape(k, 3), np.array(v_ij, dtype=np.float64).reshape(k, 3)
+    return np.array(p_ij, dtype=np.float64), np.array(v_ij, dtype=np.float64)
+
+
+# relative_desired's row indices per (i, neighbours, ids): constant for a node, so its dict is built once.
+_RELATIVE_ROWS: dict[tuple[int, tuple[int, ...], tuple[int, ...]], tuple[int, tuple[int, ...]]] = {}
 
 
 # The one-agent commands run once per control tick (33 Hz per vehicle, two cores for a whole flight): their math is
@@ -396,7 +411,7 @@ def _saturate1(ux: float, uy: float, uz: float, limits: Limits) -> tuple[Vec3, b
         ux, uy, uz = ux * k, uy * k, uz * k
     fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
     fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-    max_xy = fz_new * math.tan(math.radians(limits.max_tilt_deg))
+    max_xy = fz_new * limits.tan_max_tilt
     fxy = math.sqrt(ux * ux + uy * uy)
     tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
     if tilt:
@@ -440,23 +455,32 @@ def _finish(
     yaw_error = (math.atan2(c0, a0) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi  # yaw_errors: atan2(R10, R00)
     # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (docs/control.md#e4).
     omega = (-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -gains.k_yaw * yaw_error)
-    return ControlOutput(
-        omega=np.array(omega, dtype=np.float64),
-        thrust=T,
-        u=np.array((ux, uy, uz), dtype=np.float64),
-        u_b=np.array(u_b, dtype=np.float64),
-        u_c=np.array(u_c, dtype=np.float64),
-        r3_star=np.array((r0, r1, r2), dtype=np.float64),
-        accel_saturated=acc_sat,
-        tilt_saturated=tilt_sat,
-        inside_safety_radius=inside,
-        min_distance=min_distance,
+    # one array cut into five (3,) rows: one numpy call instead of five
+    vec = np.array((*omega, ux, uy, uz, *u_b, *u_c, r0, r1, r2), dtype=np.float64)
+    return _output(vec[0:3], T, vec[3:6], vec[6:9], vec[9:12], vec[12:15], acc_sat, tilt_sat, inside, min_distance)
+
+
+def _output(
+    omega: FloatArray, thrust: float, u: FloatArray, u_b: FloatArray, u_c: FloatArray, r3_star: FloatArray,
+    accel_saturated: bool, tilt_saturated: bool, inside_safety_radius: bool, min_distance: float,
+) -> ControlOutput:
+    """``ControlOutput(...)`` of these fields, without the frozen dataclass's ``object.__setattr__`` per field (most
+    of its construction cost); the same object (test_control_law.py compares the two)."""
+    out: ControlOutput = object.__new__(ControlOutput)
+    out.__dict__.update(
+        omega=omega, thrust=thrust, u=u, u_b=u_b, u_c=u_c, r3_star=r3_star, accel_saturated=accel_saturated,
+        tilt_saturated=tilt_saturated, inside_safety_radius=inside_safety_radius, min_distance=min_distance,
     )
+    return out
 
 
 def _check_rotation(R: FloatArray) -> list[list[float]]:
     """Rows of ``R`` after checking it is a finite (3, 3) rotation: ``|R^T R - I| <= 1e-3`` entry-wise, det > 0."""
-    rows: list[list[float]] = check_floats("R", R, (3, 3))
+    return _check_rotation_rows(check_floats("R", R, (3, 3)))
+
+
+def _check_rotation_rows(rows: list[list[float]]) -> list[list[float]]:
+    """:func:`_check_rotation` of ``R``'s rows, known finite."""
     (a, b, c), (d, e, f), (g, h, i) = rows
     dev = max(
         abs(a * a + d * d + g * g - 1.0),
@@ -470,6 +494,48 @@ def _check_rotation(R: FloatArray) -> list[list[float]]:
     if dev > 1e-3 or det <= 0.0:
         raise InputError("R: not a rotation matrix (R^T R != I or det <= 0)")
     return rows
+
+
+def _plain_follower_inputs(
+    bearings: Any, rel_velocities: Any, distances: Any, R: Any, p_ij_star: Any, v_ij_star: Any, u_star: Any,
+    j_star: Any,
+) -> tuple[Any, ...] | None:
+    """:func:`follower_command`'s arrays as plain floats (``tolist()``) in argument order, when every one is a float64
+    ndarray of its shape (k >= 1 neighbours) and every entry is finite; None otherwise, and the checks then run one by
+    one and name the bad argument.
+
+    One sum of all the entries proves them finite (a sum of finite numbers is non-finite only by overflow, which
+    merely sends the call down the checked path): the per-argument checks' result at a fraction of their cost.
+    """
+    nd, f64 = np.ndarray, _FLOAT64
+    if type(bearings) is not nd or bearings.dtype is not f64 or bearings.ndim != 2:
+        return None
+    k, three = bearings.shape
+    rows = (k, 3)
+    if (
+        k == 0 or three != 3
+        or type(rel_velocities) is not nd or rel_velocities.dtype is not f64 or rel_velocities.shape != rows
+        or type(p_ij_star) is not nd or p_ij_star.dtype is not f64 or p_ij_star.shape != rows
+        or type(v_ij_star) is not nd or v_ij_star.dtype is not f64 or v_ij_star.shape != rows
+        or type(u_star) is not nd or u_star.dtype is not f64 or u_star.shape != (3,)
+        or type(j_star) is not nd or j_star.dtype is not f64 or j_star.shape != (3,)
+        or type(R) is not nd or R.dtype is not f64 or R.shape != (3, 3)
+    ):
+        return None
+    d = None
+    if distances is not None:
+        if type(distances) is not nd or distances.dtype is not f64 or distances.shape != (k,):
+            return None
+        d = distances.tolist()
+    g, v, p_s, v_s, u_s, j_s, R_rows = (
+        bearings.tolist(), rel_velocities.tolist(), p_ij_star.tolist(), v_ij_star.tolist(), u_star.tolist(),
+        j_star.tolist(), R.tolist(),
+    )
+    total = (sum(map(sum, g)) + sum(map(sum, v)) + sum(map(sum, p_s)) + sum(map(sum, v_s)) + sum(u_s) + sum(j_s)
+             + sum(map(sum, R_rows)) + (0.0 if d is None else sum(d)))
+    if not math.isfinite(total):
+        return None
+    return g, v, p_s, v_s, u_s, j_s, R_rows, d
 
 
 def follower_command(
@@ -506,7 +572,8 @@ def follower_command(
     Raises:
         InputError: wrong shape, non-finite value, zero bearing, no neighbour, not a rotation.
     """
-    g_rows: list[list[float]] = check_floats("bearings", bearings, (None, 3))
+    plain = _plain_follower_inputs(bearings, rel_velocities, distances, R, p_ij_star, v_ij_star, u_star, j_star)
+    g_rows: list[list[float]] = plain[0] if plain is not None else check_floats("bearings", bearings, (None, 3))
     k = len(g_rows)
     if k == 0:
         raise InputError("bearings: a follower needs at least one neighbour")
@@ -516,13 +583,18 @@ def follower_command(
         if gn < 1e-6:
             raise InputError("bearings: a bearing has zero length")
         g.append((x / gn, y / gn, z / gn))
-    v_ij = check_floats("rel_velocities", rel_velocities, (k, 3))
-    p_s = check_floats("p_ij_star", p_ij_star, (k, 3))
-    v_s = check_floats("v_ij_star", v_ij_star, (k, 3))
-    u_s = check_floats("u_star", u_star, (3,))
-    j_s = check_floats("j_star", j_star, (3,))
-    R_rows = _check_rotation(R)
-    mass = check_positive("mass", mass)
+    if plain is not None:  # every array finite and of its shape: only the rotation itself is left to check
+        _, v_ij, p_s, v_s, u_s, j_s, R_rows, d_plain = plain
+        R_rows = _check_rotation_rows(R_rows)
+    else:  # the checks one by one, in argument order: the first bad argument is named
+        v_ij = check_floats("rel_velocities", rel_velocities, (k, 3))
+        p_s = check_floats("p_ij_star", p_ij_star, (k, 3))
+        v_s = check_floats("v_ij_star", v_ij_star, (k, 3))
+        u_s = check_floats("u_star", u_star, (3,))
+        j_s = check_floats("j_star", j_star, (3,))
+        R_rows = _check_rotation(R)
+    if not (type(mass) is float and 0.0 < mass < math.inf):
+        mass = check_positive("mass", mass)
     if not math.isfinite(yaw_ref):
         raise InputError("yaw_ref: must be finite")
     kp, kd = gains.kp, gains.kd
@@ -538,7 +610,7 @@ def follower_command(
     inside, dmin = False, math.inf
     u_c: Vec3 = (0.0, 0.0, 0.0)
     if distances is not None:
-        d: list[float] = check_floats("distances", distances, (k,))
+        d: list[float] = d_plain if plain is not None else check_floats("distances", distances, (k,))
         if any(x < 0.0 for x in d):
             raise InputError("distances: must be >= 0")
         dmin = min(d)
@@ -709,7 +781,7 @@ def _follower_batch(rows: list[FollowerInputs]) -> list[ControlOutput | None]:
     real_d = slot & has_d[:, None]
     gains = np.array([(x.gains.kp, x.gains.kd, x.gains.n, x.gains.ko, x.gains.k_yaw, x.mass, x.collision.r,
                        x.collision.z_floor, x.collision.eps1, x.limits.max_accel,
-                       math.tan(math.radians(x.limits.max_tilt_deg))) for x in rows])
+                       x.limits.tan_max_tilt) for x in rows])
     kp, kd, n, ko, k_yaw, mass, r_safe, z_floor, eps1, a_max, tan_max = gains.T
     with np.errstate(all="ignore"):  # padding and rows that fail a check; their values are never used
         # the one-agent path's checks: finite inputs (a finite sum proves it), non-zero bearings, a rotation,

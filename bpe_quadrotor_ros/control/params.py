@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import MISSING, dataclass, field, fields
+from functools import cached_property
 from typing import Any
 
 from bpe_quadrotor_ros.errors import InputError
@@ -105,3 +106,8 @@ class Limits:
             raise InputError(f"max_accel: must be > 0, got {self.max_accel!r}")
         if not 0.0 < self.max_tilt_deg < 90.0:
             raise InputError(f"max_tilt_deg: must be in (0, 90), got {self.max_tilt_deg!r}")
+
+    @cached_property
+    def tan_max_tilt(self) -> float:
+        """``tan(max_tilt_deg)``: the largest ratio of horizontal to vertical specific force (computed once)."""
+        return math.tan(math.radians(self.max_tilt_deg))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 from bpe_quadrotor_ros.control.geometry import GRAVITY
@@ -107,10 +108,15 @@ class ArctanThrustCurve:
         u, _ = _clip_unit(u)
         return self.a * math.atan(self.b * 100.0 * u + self.c) + self.d
 
+    @cached_property
+    def _range(self) -> tuple[float, float]:
+        """``(thrust(0), thrust(1))`` [N], computed once."""
+        return self.thrust(0.0), self.thrust(1.0)
+
     def command(self, thrust_n: float) -> tuple[float, bool]:
         if not math.isfinite(thrust_n):
             return 0.0, True
-        lo, hi = self.thrust(0.0), self.thrust(1.0)
+        lo, hi = self._range
         if thrust_n <= lo:
             return 0.0, thrust_n < lo
         if thrust_n >= hi:

@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple, TypeAlias
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bpe_quadrotor_ros.control.geometry import euler_zyx, rotmat_to_quat_wxyz
@@ -38,6 +39,7 @@ MAV_ESTIMATOR_TYPE_MOCAP = 6
 MOCAP_MESSAGES = ("ODOMETRY", "VISION_POSITION_ESTIMATE")
 STATUSTEXT_CHUNK_LEN = 50  # STATUSTEXT.text is char[50]
 _IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+_FLOAT64 = np.dtype(np.float64)
 _UNKNOWN_COV = (math.nan,) + (0.0,) * 20
 
 _MODE_ALIASES = {
@@ -115,7 +117,11 @@ def rates_thrust_command(omega_frd: Any, thrust_n: Any, curve: ThrustCurve) -> t
     Raises:
         InputError: wrong shape or a non-finite rate or thrust (never sent; the node picks the fallback).
     """
-    omega = check_array("omega_frd", omega_frd, (3,))
+    if type(omega_frd) is np.ndarray and omega_frd.dtype is _FLOAT64 and omega_frd.shape == (3,):
+        w0, w1, w2 = omega_frd.tolist()  # a float64 (3,) array: finite if its sum is (or its check names it)
+        omega = omega_frd if math.isfinite(w0 + w1 + w2) else check_array("omega_frd", omega_frd, (3,))
+    else:
+        omega = check_array("omega_frd", omega_frd, (3,))
     try:
         t = float(thrust_n)
     except (TypeError, ValueError):

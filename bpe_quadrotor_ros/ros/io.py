@@ -6,6 +6,7 @@ REP 103 data (world ENU, body FLU); everything past this module is NED/FRD.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -14,7 +15,6 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from bpe_quadrotor_ros.control.geometry import (
-    quat_wxyz_to_rotmat_rows,
     rot_rows_enu_flu_to_ned_frd,
     rotmat_rows_to_quat_wxyz,
 )
@@ -88,8 +88,30 @@ def pose_to_ned(msg: PoseStamped) -> tuple[FloatArray, FloatArray]:
     """
     p = msg.pose.position
     q = msg.pose.orientation
-    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(q.w, q.x, q.y, q.z))
-    return np.array([p.y, p.x, -p.z], dtype=np.float64), np.array(R, dtype=np.float64)
+    return _pose_ned(p.x, p.y, p.z, q.w, q.x, q.y, q.z)
+
+
+def _pose_ned(px: float, py: float, pz: float, qw: float, qx: float, qy: float,
+              qz: float) -> tuple[FloatArray, FloatArray]:
+    """An ENU position and FLU->ENU quaternion -> (position (3,) [m, NED], attitude (3, 3) FRD->NED).
+
+    ``rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(qw, qx, qy, qz))`` written out (the same operations in
+    the same order, without the calls and intermediate tuples), and both arrays cut from one.
+    """
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if n == 0.0:  # as numpy's 0/0: a NaN attitude
+        n = math.nan
+    w, x, y, z = qw / n, qx / n, qy / n, qz / n
+    # the rows of R_enu_flu (control.geometry._unit_quat_rows), each product formed once; then A R B: rows 0 and 1
+    # swapped, row 2 and columns 1 and 2 negated (control.geometry.rot_rows_enu_flu_to_ned_frd)
+    xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
+    a = np.array((
+        py, px, -pz,
+        2.0 * (xy + zw), -(1.0 - 2.0 * (xx + zz)), -(2.0 * (yz - xw)),
+        1.0 - 2.0 * (yy + zz), -(2.0 * (xy - zw)), -(2.0 * (xz + yw)),
+        -(2.0 * (xz - yw)), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy),
+    ), dtype=np.float64)
+    return a[0:3], a[3:12].reshape(3, 3)
 
 
 def twist_to_ned(msg: TwistStamped) -> FloatArray:
@@ -149,8 +171,7 @@ def pose_cdr_to_ned(data: bytes) -> tuple[FloatArray, FloatArray]:
     """Serialised PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED): :func:`pose_to_ned`
     of the message, bit for bit. Raises ValueError on a truncated buffer."""
     px, py, pz, qx, qy, qz, qw = _stamped_fields(data, _POSE_LE, _POSE_BE)
-    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(qw, qx, qy, qz))
-    return np.array([py, px, -pz], dtype=np.float64), np.array(R, dtype=np.float64)
+    return _pose_ned(px, py, pz, qw, qx, qy, qz)
 
 
 def twist_cdr_to_ned(data: bytes) -> FloatArray:
