@@ -6,8 +6,8 @@ The errata E1-E4 have their own file (test_control_errata.py); the closed-loop r
 
 from __future__ import annotations
 
-import inspect
 import dataclasses
+import inspect
 import math
 import re
 

@@ -24,6 +24,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
@@ -40,6 +41,7 @@ Scalar1 = tuple[float, float, float, float]
 """``(s, s', s'', s''')`` at one time as plain floats."""
 
 _Z3: Vec3 = (0.0, 0.0, 0.0)
+_chain = chain.from_iterable
 
 _CONTINUITY_TOL_M = 1e-9  # a piecewise switch may not move the desired position by more than this
 
@@ -351,7 +353,17 @@ class ScaledOffset(Trajectory):
         return _scale_product(self.scale.eval(t), (_vec(t, self.offset), z, z, z))
 
     def _eval1(self, t: float) -> Sample1:
-        return _scale_product1(self.scale.eval1(t), (self._offset1, _Z3, _Z3, _Z3))
+        # _scale_product1(self.scale.eval1(t), (offset, 0, 0, 0)) written out: a product with a zero is the same
+        # (signed) zero on every axis, so each is formed once
+        s0, s1, s2, s3 = self.scale.eval1(t)
+        a0, a1, a2 = self._offset1
+        z0, z1, z2, z3 = s0 * 0.0, 2.0 * s1 * 0.0, 3.0 * s2 * 0.0, 3.0 * s1 * 0.0
+        return (
+            (s0 * a0, s0 * a1, s0 * a2),
+            (s1 * a0 + z0, s1 * a1 + z0, s1 * a2 + z0),
+            (s2 * a0 + z1 + z0, s2 * a1 + z1 + z0, s2 * a2 + z1 + z0),
+            (s3 * a0 + z2 + z3 + z0, s3 * a1 + z2 + z3 + z0, s3 * a2 + z2 + z3 + z0),
+        )
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -401,6 +413,7 @@ class Rotation(Trajectory):
         self._b = np.cross(self.axis, self._a)
         self._par1, self._a1, self._b1 = _tuple3(self._par), _tuple3(self._a), _tuple3(self._b)
         self._center1 = _tuple3(self.center)
+        self._w2, self._w3 = -(self.rate**2), self.rate**3  # _eval1's -w^2 and w^3
 
     @staticmethod
     def offset_for_radius(axis: FloatArray | Sequence[float], radius: float) -> FloatArray:
@@ -433,19 +446,31 @@ class Rotation(Trajectory):
     def _eval1(self, t: float) -> Sample1:
         th = self.rate * t + self.phase
         c, s = math.cos(th), math.sin(th)
-        w = self.rate
-        w2, w3 = -(w**2), w**3
+        w, w2, w3 = self.rate, self._w2, self._w3
         (r0, r1, r2), (a0, a1, a2), (b0, b1, b2) = self._par1, self._a1, self._b1
-        # per axis, the operations of _eval: par + c a + s b, w (-s a + c b), -w^2 (c a + s b), w^3 (s a - c b)
-        f = (
-            (r0 + c * a0 + s * b0, r1 + c * a1 + s * b1, r2 + c * a2 + s * b2),
-            (w * (-s * a0 + c * b0), w * (-s * a1 + c * b1), w * (-s * a2 + c * b2)),
-            (w2 * (c * a0 + s * b0), w2 * (c * a1 + s * b1), w2 * (c * a2 + s * b2)),
-            (w3 * (s * a0 - c * b0), w3 * (s * a1 - c * b1), w3 * (s * a2 - c * b2)),
-        )
-        (p0, p1, p2), v, acc, j = _scale_product1(self.scale.eval1(t), f)
+        # per axis, the operations of _eval: par + c a + s b, w (-s a + c b), -w^2 (c a + s b), w^3 (s a - c b),
+        # each product formed once
+        ns = -s
+        ca0, ca1, ca2, sb0, sb1, sb2 = c * a0, c * a1, c * a2, s * b0, s * b1, s * b2
+        cb0, cb1, cb2, sa0, sa1, sa2 = c * b0, c * b1, c * b2, s * a0, s * a1, s * a2
+        f00, f01, f02 = r0 + ca0 + sb0, r1 + ca1 + sb1, r2 + ca2 + sb2
+        f10, f11, f12 = w * (ns * a0 + cb0), w * (ns * a1 + cb1), w * (ns * a2 + cb2)
+        f20, f21, f22 = w2 * (ca0 + sb0), w2 * (ca1 + sb1), w2 * (ca2 + sb2)
+        f30, f31, f32 = w3 * (sa0 - cb0), w3 * (sa1 - cb1), w3 * (sa2 - cb2)
+        # _scale_product1 written out (2 s', 3 s'', 3 s' formed once), then the centre
+        s0, s1, s2, s3 = self.scale.eval1(t)
+        k1, k2, k3 = 2.0 * s1, 3.0 * s2, 3.0 * s1
         c0, c1, c2 = self._center1
-        return (p0 + c0, p1 + c1, p2 + c2), v, acc, j
+        return (
+            (s0 * f00 + c0, s0 * f01 + c1, s0 * f02 + c2),
+            (s1 * f00 + s0 * f10, s1 * f01 + s0 * f11, s1 * f02 + s0 * f12),
+            (s2 * f00 + k1 * f10 + s0 * f20, s2 * f01 + k1 * f11 + s0 * f21, s2 * f02 + k1 * f12 + s0 * f22),
+            (
+                s3 * f00 + k2 * f10 + k3 * f20 + s0 * f30,
+                s3 * f01 + k2 * f11 + k3 * f21 + s0 * f31,
+                s3 * f02 + k2 * f12 + k3 * f22 + s0 * f32,
+            ),
+        )
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -482,14 +507,16 @@ class SumTrajectory(Trajectory):
         return p, v, a, j
 
     def _eval1(self, t: float) -> Sample1:
-        p, v, a, j = self.terms[0]._eval1(t)
-        for term in self.terms[1:]:  # left to right, as _eval accumulates
-            dp, dv, da, dj = term._eval1(t)
-            p = (p[0] + dp[0], p[1] + dp[1], p[2] + dp[2])
-            v = (v[0] + dv[0], v[1] + dv[1], v[2] + dv[2])
-            a = (a[0] + da[0], a[1] + da[1], a[2] + da[2])
-            j = (j[0] + dj[0], j[1] + dj[1], j[2] + dj[2])
-        return p, v, a, j
+        terms = self.terms
+        first = terms[0]._eval1(t)
+        if len(terms) == 1:
+            return first
+        (p0, p1, p2), (v0, v1, v2), (a0, a1, a2), (j0, j1, j2) = first
+        for term in terms[1:]:  # left to right, as _eval accumulates
+            (q0, q1, q2), (w0, w1, w2), (b0, b1, b2), (k0, k1, k2) = term._eval1(t)
+            p0, p1, p2, v0, v1, v2 = p0 + q0, p1 + q1, p2 + q2, v0 + w0, v1 + w1, v2 + w2
+            a0, a1, a2, j0, j1, j2 = a0 + b0, a1 + b1, a2 + b2, j0 + k0, j1 + k1, j2 + k2
+        return (p0, p1, p2), (v0, v1, v2), (a0, a1, a2), (j0, j1, j2)
 
     @property
     def breakpoints(self) -> tuple[float, ...]:
@@ -638,13 +665,17 @@ class FormationTrajectory:
             tf = math.nan
         if not math.isfinite(tf):
             check_array("t", [t], (1,))  # raises with the message of sample()
-        rows = [self[agent_id]._eval1(tf) for agent_id in agent_ids]  # self[...] names an unknown id
+        trajs, n = self._trajs, len(self._trajs)
+        # an id 1..n is its row (self[...] checks it, and names an unknown id)
+        rows = [(trajs[i - 1] if type(i) is int and 0 < i <= n else self[i])._eval1(tf) for i in agent_ids]
         if not rows:
             z = np.zeros((0, 3))
             return z, z.copy(), z.copy(), z.copy()
-        # One (4, k, 3) array built from the floats, cut into four contiguous (k, 3) blocks.
-        p, v, a, j = np.array(list(zip(*rows, strict=True)), dtype=np.float64)
-        return p, v, a, j
+        # One flat (4 k 3) array filled from the floats in (quantity, row, axis) order, cut into four contiguous
+        # (k, 3) blocks: a flat fill costs less than numpy's nested-sequence conversion.
+        k = len(rows)
+        out = np.fromiter(_chain(_chain(zip(*rows, strict=True))), np.float64, 12 * k).reshape(4, k, 3)
+        return out[0], out[1], out[2], out[3]
 
     def sample_many(self, t: FloatArray) -> Samples:
         """``(p, v, a, j)`` at times ``t`` (k,) [s]: each (k, n, 3), agent axis ordered as :attr:`ids`."""
