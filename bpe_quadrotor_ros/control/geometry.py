@@ -18,6 +18,7 @@ Rows3 = tuple[Vec3, Vec3, Vec3]
 """A 3x3 matrix as three row tuples of plain floats: the form of the per-tick fast paths (numpy's per-call cost
 dominates on 3-vectors and 3x3 matrices, so the ROS boundary converts in floats and builds one array at the end)."""
 
+_FLOAT64 = np.dtype(np.float64)
 E3: FloatArray = np.array([0.0, 0.0, 1.0])
 GRAVITY = 9.81  # [m/s^2], along +e3 in NED (docs/control.md#frames)
 
@@ -46,7 +47,8 @@ def bearing(p_ij: FloatArray) -> tuple[FloatArray, float]:
         ``(g_ij, |p_ij|)``: unit (3,) bearing from i to j, and distance [m].
     """
     # plain floats: a norm and three divisions cost less than numpy's per-call overhead on a 3-vector
-    x, y, z = np.asarray(p_ij, dtype=np.float64).tolist()
+    a = p_ij if type(p_ij) is np.ndarray and p_ij.dtype is _FLOAT64 else np.asarray(p_ij, dtype=np.float64)
+    x, y, z = a.tolist()
     d = math.sqrt(x * x + y * y + z * z)
     if d == 0.0:  # as numpy's 0/0: NaN bearing (callers reject it), never ZeroDivisionError
         return np.full(3, math.nan), d

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -29,6 +30,7 @@ from bpe_quadrotor_ros.errors import InputError
 
 BoolArray = NDArray[np.bool_]
 _FLOAT64 = np.dtype(np.float64)  # the native float64 descriptor (a singleton: compared with ``is``)
+_chain = chain.from_iterable
 
 # Smallest vertical specific force kept when saturating [m/s^2]: the rotors can only push "up" (along -r3 in NED).
 MIN_VERTICAL_SPECIFIC_FORCE = 0.2 * GRAVITY
@@ -377,9 +379,15 @@ def relative_desired(
     (pi0, pi1, pi2), (vi0, vi1, vi2) = P[ri], V[ri]
     if not rj:
         return np.zeros((0, 3)), np.zeros((0, 3))
-    p_ij = [(P[r][0] - pi0, P[r][1] - pi1, P[r][2] - pi2) for r in rj]
-    v_ij = [(V[r][0] - vi0, V[r][1] - vi1, V[r][2] - vi2) for r in rj]
-    return np.array(p_ij, dtype=np.float64), np.array(v_ij, dtype=np.float64)
+    flat: list[float] = []
+    for r in rj:
+        a = P[r]
+        flat += (a[0] - pi0, a[1] - pi1, a[2] - pi2)
+    for r in rj:
+        a = V[r]
+        flat += (a[0] - vi0, a[1] - vi1, a[2] - vi2)
+    both = np.array(flat, dtype=np.float64).reshape(2, len(rj), 3)  # both results cut from one flat array
+    return both[0], both[1]
 
 
 # relative_desired's row indices per (i, neighbours, ids): constant for a node, so its dict is built once.
@@ -401,25 +409,6 @@ def _gamma1(z: float, eps1: float, eps2: float) -> float:
     return 1.0 / z
 
 
-def _saturate1(ux: float, uy: float, uz: float, limits: Limits) -> tuple[Vec3, bool, bool]:
-    """One row of :func:`saturate`: ``(u_sat, accel_saturated, tilt_saturated)``."""
-    a_max = limits.max_accel
-    n2 = ux * ux + uy * uy + uz * uz
-    acc = n2 > a_max * a_max
-    if acc:
-        k = a_max / math.sqrt(n2)
-        ux, uy, uz = ux * k, uy * k, uz * k
-    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
-    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-    max_xy = fz_new * limits.tan_max_tilt
-    fxy = math.sqrt(ux * ux + uy * uy)
-    tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
-    if tilt:
-        k = max_xy / fxy if fxy > max_xy else 1.0
-        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
-    return (ux, uy, uz), acc, tilt
-
-
 def _finish(
     u_b: Vec3,
     u_c: Vec3,
@@ -439,7 +428,22 @@ def _finish(
         u_b, u_c: bearing (or leader PD) and collision terms [m/s^2, NED]; R: rows of the attitude FRD -> NED;
         j_star: desired jerk [m/s^3, NED] (used as du); gains, mass [kg], limits, yaw_ref [rad]: as the callers'.
     """
-    (ux, uy, uz), acc_sat, tilt_sat = _saturate1(u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2], limits)
+    # saturate, one row: |u| <= max_accel, then f = g e3 - u kept pointing up and within the tilt limit
+    ux, uy, uz = u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2]
+    a_max = limits.max_accel
+    n2 = ux * ux + uy * uy + uz * uz
+    acc_sat = n2 > a_max * a_max
+    if acc_sat:
+        k = a_max / math.sqrt(n2)
+        ux, uy, uz = ux * k, uy * k, uz * k
+    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
+    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * limits.tan_max_tilt
+    fxy = math.sqrt(ux * ux + uy * uy)
+    tilt_sat = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
+    if tilt_sat:
+        k = max_xy / fxy if fxy > max_xy else 1.0
+        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
     # thrust_and_axis: f = g e3 - u, T = m |f|, r3* = f / |f| (the paper's (u - g e3) points down: erratum E3)
     fx, fy, fz = -ux, -uy, GRAVITY - uz
     fn = math.sqrt(fx * fx + fy * fy + fz * fz)
@@ -531,9 +535,7 @@ def _plain_follower_inputs(
         bearings.tolist(), rel_velocities.tolist(), p_ij_star.tolist(), v_ij_star.tolist(), u_star.tolist(),
         j_star.tolist(), R.tolist(),
     )
-    total = (sum(map(sum, g)) + sum(map(sum, v)) + sum(map(sum, p_s)) + sum(map(sum, v_s)) + sum(u_s) + sum(j_s)
-             + sum(map(sum, R_rows)) + (0.0 if d is None else sum(d)))
-    if not math.isfinite(total):
+    if not math.isfinite(sum(_chain((*g, *v, *p_s, *v_s, u_s, j_s, *R_rows, d or ())))):
         return None
     return g, v, p_s, v_s, u_s, j_s, R_rows, d
 
@@ -621,7 +623,8 @@ def follower_command(
             for e, ((g0, g1, g2), (w0, w1, w2), dist) in enumerate(zip(g, v_ij, d, strict=True)):
                 margin = dist - r
                 inside = inside or margin <= 0.0
-                w = ko * _gamma1(max(margin, zf), eps1, eps2) * (g0 * w0 + g1 * w1 + g2 * w2)
+                z = max(margin, zf)
+                w = ko * (0.0 if z > eps1 else _gamma1(z, eps1, eps2)) * (g0 * w0 + g1 * w1 + g2 * w2)  # 0 far off
                 cx, cy, cz = (w * g0, w * g1, w * g2) if e == 0 else (cx + w * g0, cy + w * g1, cz + w * g2)
             u_c = (cx, cy, cz)
         else:

@@ -512,6 +512,10 @@ class SumTrajectory(Trajectory):
         if len(terms) == 1:
             return first
         (p0, p1, p2), (v0, v1, v2), (a0, a1, a2), (j0, j1, j2) = first
+        if len(terms) == 2:  # the common case (a path plus an offset): one addition per value, no loop
+            (q0, q1, q2), (w0, w1, w2), (b0, b1, b2), (k0, k1, k2) = terms[1]._eval1(t)
+            return ((p0 + q0, p1 + q1, p2 + q2), (v0 + w0, v1 + w1, v2 + w2), (a0 + b0, a1 + b1, a2 + b2),
+                    (j0 + k0, j1 + k1, j2 + k2))
         for term in terms[1:]:  # left to right, as _eval accumulates
             (q0, q1, q2), (w0, w1, w2), (b0, b1, b2), (k0, k1, k2) = term._eval1(t)
             p0, p1, p2, v0, v1, v2 = p0 + q0, p1 + q1, p2 + q2, v0 + w0, v1 + w1, v2 + w2

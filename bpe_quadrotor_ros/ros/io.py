@@ -176,8 +176,8 @@ def pose_cdr_to_ned(data: bytes) -> tuple[FloatArray, FloatArray]:
 
 def twist_cdr_to_ned(data: bytes) -> FloatArray:
     """Serialised TwistStamped -> (3,) velocity [m/s, NED]: :func:`twist_to_ned` of the message, bit for bit."""
-    vx, vy, vz, _, _, _ = _stamped_fields(data, _TWIST_LE, _TWIST_BE)
-    return np.array([vy, vx, -vz], dtype=np.float64)
+    vx, vy, vz = _stamped_fields(data, _TWIST_LE, _TWIST_BE)[:3]
+    return np.array((vy, vx, -vz), dtype=np.float64)
 
 
 def fill_pose(msg: PoseStamped, p_ned: FloatArray, R_ned_frd: FloatArray) -> PoseStamped:
