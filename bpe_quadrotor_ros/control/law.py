@@ -459,21 +459,13 @@ def _finish(
     yaw_error = (math.atan2(c0, a0) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi  # yaw_errors: atan2(R10, R00)
     # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (docs/control.md#e4).
     omega = (-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -gains.k_yaw * yaw_error)
-    # one array cut into five (3,) rows: one numpy call instead of five
+    # one array cut into five (3,) rows: one numpy call instead of five; the output built without the frozen
+    # dataclass's object.__setattr__ per field (most of its construction cost), the same object
     vec = np.array((*omega, ux, uy, uz, *u_b, *u_c, r0, r1, r2), dtype=np.float64)
-    return _output(vec[0:3], T, vec[3:6], vec[6:9], vec[9:12], vec[12:15], acc_sat, tilt_sat, inside, min_distance)
-
-
-def _output(
-    omega: FloatArray, thrust: float, u: FloatArray, u_b: FloatArray, u_c: FloatArray, r3_star: FloatArray,
-    accel_saturated: bool, tilt_saturated: bool, inside_safety_radius: bool, min_distance: float,
-) -> ControlOutput:
-    """``ControlOutput(...)`` of these fields, without the frozen dataclass's ``object.__setattr__`` per field (most
-    of its construction cost); the same object (test_control_law.py compares the two)."""
     out: ControlOutput = object.__new__(ControlOutput)
     out.__dict__.update(
-        omega=omega, thrust=thrust, u=u, u_b=u_b, u_c=u_c, r3_star=r3_star, accel_saturated=accel_saturated,
-        tilt_saturated=tilt_saturated, inside_safety_radius=inside_safety_radius, min_distance=min_distance,
+        omega=vec[0:3], thrust=T, u=vec[3:6], u_b=vec[6:9], u_c=vec[9:12], r3_star=vec[12:15],
+        accel_saturated=acc_sat, tilt_saturated=tilt_sat, inside_safety_radius=inside, min_distance=min_distance,
     )
     return out
 
@@ -613,9 +605,9 @@ def follower_command(
     u_c: Vec3 = (0.0, 0.0, 0.0)
     if distances is not None:
         d: list[float] = d_plain if plain is not None else check_floats("distances", distances, (k,))
-        if any(x < 0.0 for x in d):
+        dmin = min(d)  # finite entries: some is < 0 exactly when the smallest is
+        if dmin < 0.0:
             raise InputError("distances: must be >= 0")
-        dmin = min(d)
         if gains.ko > 0.0:
             # collision_terms row by row: k_o gamma(|p_ij| - r) (g^T v_ij) g, margin clamped to z_floor inside r
             ko, r, zf, eps1, eps2 = gains.ko, collision.r, collision.z_floor, collision.eps1, collision.eps2
@@ -628,7 +620,7 @@ def follower_command(
                 cx, cy, cz = (w * g0, w * g1, w * g2) if e == 0 else (cx + w * g0, cy + w * g1, cz + w * g2)
             u_c = (cx, cy, cz)
         else:
-            inside = any(x <= collision.r for x in d)
+            inside = dmin <= collision.r
     return _finish(u_b, u_c, R_rows, j_s, gains, mass, limits, yaw_ref, inside, dmin)
 
 

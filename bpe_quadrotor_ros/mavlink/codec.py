@@ -427,7 +427,9 @@ class HotMessage:
         Raises:
             struct.error: a value does not fit its wire type.
         """
-        payload = self.payload(fields)
+        if len(fields) != self.n_fields:  # payload(), written out
+            raise struct.error(f"{self.name}: {len(fields)} values for {self.n_fields} fields")
+        payload = self._struct.pack(*self._to_wire(fields)).rstrip(b"\x00") or b"\x00"
         mid = self.msgid
         frame = _V2_HEADER.pack(_V2_MAGIC, len(payload), IFLAG_SIGNED if signer is not None else 0, 0, seq,
                                 system_id, component_id, mid & 0xFFFF, mid >> 16) + payload

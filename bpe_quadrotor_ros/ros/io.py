@@ -135,25 +135,6 @@ _STAMPED_HEAD = 12  # payload bytes before frame_id's characters: sec, nanosec, 
 _POSE_LE, _POSE_BE = struct.Struct("<7d"), struct.Struct(">7d")
 _TWIST_LE, _TWIST_BE = struct.Struct("<6d"), struct.Struct(">6d")
 _U32_LE, _U32_BE = struct.Struct("<I"), struct.Struct(">I")
-
-
-def _stamped_fields(data: bytes, le: struct.Struct, be: struct.Struct) -> tuple[float, ...]:
-    """The float64 fields after a std_msgs/Header in a serialised ``*Stamped`` message.
-
-    Raises:
-        ValueError: the buffer is too short for its layout.
-    """
-    try:
-        little = data[1] == 1
-        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
-        start = 4 + _STAMPED_HEAD + length
-        start += -(start - 4) % 8
-        fields: tuple[float, ...] = (le if little else be).unpack_from(data, start)
-    except (struct.error, IndexError) as exc:
-        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
-    return fields
-
-
 _STAMP_LE, _STAMP_BE = struct.Struct("<iI"), struct.Struct(">iI")
 
 
@@ -170,13 +151,27 @@ def stamp_of_cdr(data: bytes) -> float:
 def pose_cdr_to_ned(data: bytes) -> tuple[FloatArray, FloatArray]:
     """Serialised PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED): :func:`pose_to_ned`
     of the message, bit for bit. Raises ValueError on a truncated buffer."""
-    px, py, pz, qx, qy, qz, qw = _stamped_fields(data, _POSE_LE, _POSE_BE)
+    try:  # the float64 fields start after frame_id's characters, padded to 8 bytes from the payload's start
+        little = data[1] == 1
+        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
+        start = 4 + _STAMPED_HEAD + length
+        start += -(start - 4) % 8
+        px, py, pz, qx, qy, qz, qw = (_POSE_LE if little else _POSE_BE).unpack_from(data, start)
+    except (struct.error, IndexError) as exc:
+        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
     return _pose_ned(px, py, pz, qw, qx, qy, qz)
 
 
 def twist_cdr_to_ned(data: bytes) -> FloatArray:
     """Serialised TwistStamped -> (3,) velocity [m/s, NED]: :func:`twist_to_ned` of the message, bit for bit."""
-    vx, vy, vz = _stamped_fields(data, _TWIST_LE, _TWIST_BE)[:3]
+    try:  # as pose_cdr_to_ned
+        little = data[1] == 1
+        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
+        start = 4 + _STAMPED_HEAD + length
+        start += -(start - 4) % 8
+        vx, vy, vz, _, _, _ = (_TWIST_LE if little else _TWIST_BE).unpack_from(data, start)
+    except (struct.error, IndexError) as exc:
+        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
     return np.array((vy, vx, -vz), dtype=np.float64)
 
 
