@@ -360,14 +360,15 @@ def relative_desired(
     Returns:
         ``(p_ij_star (k, 3), v_ij_star (k, 3))`` with ``p_ij* = p_j* - p_i*``.
     """
-    key = (i, tuple(neighbours), tuple(ids))
+    nbrs, known = tuple(neighbours), tuple(ids)
+    key = (i, nbrs, known)
     rows = _RELATIVE_ROWS.get(key)
     if rows is None:
-        row = {a: r for r, a in enumerate(ids)}
+        row = {a: r for r, a in enumerate(known)}
         try:
-            rows = row[i], tuple(row[j] for j in neighbours)
+            rows = row[i], tuple(row[j] for j in nbrs)
         except KeyError as exc:
-            raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
+            raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(known)})") from None
         if len(_RELATIVE_ROWS) >= 256:  # a bound for callers with ever new id lists; a node has one
             _RELATIVE_ROWS.clear()
         _RELATIVE_ROWS[key] = rows
