@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from itertools import chain
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +29,8 @@ from bpe_quadrotor_ros.control.validate import FloatArray, check_floats, check_p
 from bpe_quadrotor_ros.errors import InputError
 
 BoolArray = NDArray[np.bool_]
+_FLOAT64 = np.dtype(np.float64)  # the native float64 descriptor (a singleton: compared with ``is``)
+_chain = chain.from_iterable
 
 # Smallest vertical specific force kept when saturating [m/s^2]: the rotors can only push "up" (along -r3 in NED).
 MIN_VERTICAL_SPECIFIC_FORCE = 0.2 * GRAVITY
@@ -143,7 +146,7 @@ def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, Bool
         ``(u_sat (n, 3), accel_saturated (n,) bool, tilt_saturated (n,) bool)``.
     """
     a_max = limits.max_accel
-    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    tan_max = limits.tan_max_tilt
     rows, acc_flags, tilt_flags = [], [], []
     for ux, uy, uz in u.tolist():
         n2 = ux * ux + uy * uy + uz * uz
@@ -275,7 +278,7 @@ def collision_terms_batched(
 def saturate_batched(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, BoolArray]:
     """:func:`saturate` on whole arrays: ``(u_sat (n, 3), accel_saturated (n,), tilt_saturated (n,))``."""
     a_max = limits.max_accel
-    tan_max = math.tan(math.radians(limits.max_tilt_deg))
+    tan_max = limits.tan_max_tilt
     n2 = _dot3(u, u)
     acc = n2 > a_max * a_max
     if acc.any():
@@ -357,18 +360,39 @@ def relative_desired(
     Returns:
         ``(p_ij_star (k, 3), v_ij_star (k, 3))`` with ``p_ij* = p_j* - p_i*``.
     """
-    row = {a: r for r, a in enumerate(ids)}
-    try:
-        ri, rj = row[i], [row[j] for j in neighbours]
-    except KeyError as exc:
-        raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(ids)})") from None
+    nbrs, known = tuple(neighbours), tuple(ids)
+    key = (i, nbrs, known)
+    rows = _RELATIVE_ROWS.get(key)
+    if rows is None:
+        row = {a: r for r, a in enumerate(known)}
+        try:
+            rows = row[i], tuple(row[j] for j in nbrs)
+        except KeyError as exc:
+            raise InputError(f"relative_desired: unknown agent id {exc.args[0]} (known: {list(known)})") from None
+        if len(_RELATIVE_ROWS) >= 256:  # a bound for callers with ever new id lists; a node has one
+            _RELATIVE_ROWS.clear()
+        _RELATIVE_ROWS[key] = rows
+    ri, rj = rows
     # Row differences in floats: fancy indexing and two array subtractions cost more than the arithmetic itself.
-    P, V = np.asarray(p_star, dtype=np.float64).tolist(), np.asarray(v_star, dtype=np.float64).tolist()
+    P = (p_star if type(p_star) is np.ndarray and p_star.dtype is _FLOAT64 else np.asarray(p_star, dtype=np.float64))
+    V = (v_star if type(v_star) is np.ndarray and v_star.dtype is _FLOAT64 else np.asarray(v_star, dtype=np.float64))
+    P, V = P.tolist(), V.tolist()
     (pi0, pi1, pi2), (vi0, vi1, vi2) = P[ri], V[ri]
-    p_ij = [(P[r][0] - pi0, P[r][1] - pi1, P[r][2] - pi2) for r in rj]
-    v_ij = [(V[r][0] - vi0, V[r][1] - vi1, V[r][2] - vi2) for r in rj]
-    k = len(rj)
-    return np.array(p_ij, dtype=np.float64).reshape(k, 3), np.array(v_ij, dtype=np.float64).reshape(k, 3)
+    if not rj:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    flat: list[float] = []
+    for r in rj:
+        a = P[r]
+        flat += (a[0] - pi0, a[1] - pi1, a[2] - pi2)
+    for r in rj:
+        a = V[r]
+        flat += (a[0] - vi0, a[1] - vi1, a[2] - vi2)
+    both = np.array(flat, dtype=np.float64).reshape(2, len(rj), 3)  # both results cut from one flat array
+    return both[0], both[1]
+
+
+# relative_desired's row indices per (i, neighbours, ids): constant for a node, so its dict is built once.
+_RELATIVE_ROWS: dict[tuple[int, tuple[int, ...], tuple[int, ...]], tuple[int, tuple[int, ...]]] = {}
 
 
 # The one-agent commands run once per control tick (33 Hz per vehicle, two cores for a whole flight): their math is
@@ -384,25 +408,6 @@ def _gamma1(z: float, eps1: float, eps2: float) -> float:
     if z >= eps2:
         return (0.5 - 0.5 * math.cos(math.pi * (z - eps1) / (eps2 - eps1))) / z
     return 1.0 / z
-
-
-def _saturate1(ux: float, uy: float, uz: float, limits: Limits) -> tuple[Vec3, bool, bool]:
-    """One row of :func:`saturate`: ``(u_sat, accel_saturated, tilt_saturated)``."""
-    a_max = limits.max_accel
-    n2 = ux * ux + uy * uy + uz * uz
-    acc = n2 > a_max * a_max
-    if acc:
-        k = a_max / math.sqrt(n2)
-        ux, uy, uz = ux * k, uy * k, uz * k
-    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
-    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-    max_xy = fz_new * math.tan(math.radians(limits.max_tilt_deg))
-    fxy = math.sqrt(ux * ux + uy * uy)
-    tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
-    if tilt:
-        k = max_xy / fxy if fxy > max_xy else 1.0
-        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
-    return (ux, uy, uz), acc, tilt
 
 
 def _finish(
@@ -424,7 +429,22 @@ def _finish(
         u_b, u_c: bearing (or leader PD) and collision terms [m/s^2, NED]; R: rows of the attitude FRD -> NED;
         j_star: desired jerk [m/s^3, NED] (used as du); gains, mass [kg], limits, yaw_ref [rad]: as the callers'.
     """
-    (ux, uy, uz), acc_sat, tilt_sat = _saturate1(u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2], limits)
+    # saturate, one row: |u| <= max_accel, then f = g e3 - u kept pointing up and within the tilt limit
+    ux, uy, uz = u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2]
+    a_max = limits.max_accel
+    n2 = ux * ux + uy * uy + uz * uz
+    acc_sat = n2 > a_max * a_max
+    if acc_sat:
+        k = a_max / math.sqrt(n2)
+        ux, uy, uz = ux * k, uy * k, uz * k
+    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
+    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * limits.tan_max_tilt
+    fxy = math.sqrt(ux * ux + uy * uy)
+    tilt_sat = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
+    if tilt_sat:
+        k = max_xy / fxy if fxy > max_xy else 1.0
+        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
     # thrust_and_axis: f = g e3 - u, T = m |f|, r3* = f / |f| (the paper's (u - g e3) points down: erratum E3)
     fx, fy, fz = -ux, -uy, GRAVITY - uz
     fn = math.sqrt(fx * fx + fy * fy + fz * fz)
@@ -440,23 +460,24 @@ def _finish(
     yaw_error = (math.atan2(c0, a0) - yaw_ref + math.pi) % (2.0 * math.pi) - math.pi  # yaw_errors: atan2(R10, R00)
     # n [e3]x b = n (-b_y, b_x, 0). The paper prints "+" before the feed-forward; E4 needs "-" (docs/control.md#e4).
     omega = (-n * b1 - s * (b1 * q2 - b2 * q1), n * b0 - s * (b2 * q0 - b0 * q2), -gains.k_yaw * yaw_error)
-    return ControlOutput(
-        omega=np.array(omega, dtype=np.float64),
-        thrust=T,
-        u=np.array((ux, uy, uz), dtype=np.float64),
-        u_b=np.array(u_b, dtype=np.float64),
-        u_c=np.array(u_c, dtype=np.float64),
-        r3_star=np.array((r0, r1, r2), dtype=np.float64),
-        accel_saturated=acc_sat,
-        tilt_saturated=tilt_sat,
-        inside_safety_radius=inside,
-        min_distance=min_distance,
+    # one array cut into five (3,) rows: one numpy call instead of five; the output built without the frozen
+    # dataclass's object.__setattr__ per field (most of its construction cost), the same object
+    vec = np.array((*omega, ux, uy, uz, *u_b, *u_c, r0, r1, r2), dtype=np.float64)
+    out: ControlOutput = object.__new__(ControlOutput)
+    out.__dict__.update(
+        omega=vec[0:3], thrust=T, u=vec[3:6], u_b=vec[6:9], u_c=vec[9:12], r3_star=vec[12:15],
+        accel_saturated=acc_sat, tilt_saturated=tilt_sat, inside_safety_radius=inside, min_distance=min_distance,
     )
+    return out
 
 
 def _check_rotation(R: FloatArray) -> list[list[float]]:
     """Rows of ``R`` after checking it is a finite (3, 3) rotation: ``|R^T R - I| <= 1e-3`` entry-wise, det > 0."""
-    rows: list[list[float]] = check_floats("R", R, (3, 3))
+    return _check_rotation_rows(check_floats("R", R, (3, 3)))
+
+
+def _check_rotation_rows(rows: list[list[float]]) -> list[list[float]]:
+    """:func:`_check_rotation` of ``R``'s rows, known finite."""
     (a, b, c), (d, e, f), (g, h, i) = rows
     dev = max(
         abs(a * a + d * d + g * g - 1.0),
@@ -470,6 +491,46 @@ def _check_rotation(R: FloatArray) -> list[list[float]]:
     if dev > 1e-3 or det <= 0.0:
         raise InputError("R: not a rotation matrix (R^T R != I or det <= 0)")
     return rows
+
+
+def _plain_follower_inputs(
+    bearings: Any, rel_velocities: Any, distances: Any, R: Any, p_ij_star: Any, v_ij_star: Any, u_star: Any,
+    j_star: Any,
+) -> tuple[Any, ...] | None:
+    """:func:`follower_command`'s arrays as plain floats (``tolist()``) in argument order, when every one is a float64
+    ndarray of its shape (k >= 1 neighbours) and every entry is finite; None otherwise, and the checks then run one by
+    one and name the bad argument.
+
+    One sum of all the entries proves them finite (a sum of finite numbers is non-finite only by overflow, which
+    merely sends the call down the checked path): the per-argument checks' result at a fraction of their cost.
+    """
+    nd, f64 = np.ndarray, _FLOAT64
+    if type(bearings) is not nd or bearings.dtype is not f64 or bearings.ndim != 2:
+        return None
+    k, three = bearings.shape
+    rows = (k, 3)
+    if (
+        k == 0 or three != 3
+        or type(rel_velocities) is not nd or rel_velocities.dtype is not f64 or rel_velocities.shape != rows
+        or type(p_ij_star) is not nd or p_ij_star.dtype is not f64 or p_ij_star.shape != rows
+        or type(v_ij_star) is not nd or v_ij_star.dtype is not f64 or v_ij_star.shape != rows
+        or type(u_star) is not nd or u_star.dtype is not f64 or u_star.shape != (3,)
+        or type(j_star) is not nd or j_star.dtype is not f64 or j_star.shape != (3,)
+        or type(R) is not nd or R.dtype is not f64 or R.shape != (3, 3)
+    ):
+        return None
+    d = None
+    if distances is not None:
+        if type(distances) is not nd or distances.dtype is not f64 or distances.shape != (k,):
+            return None
+        d = distances.tolist()
+    g, v, p_s, v_s, u_s, j_s, R_rows = (
+        bearings.tolist(), rel_velocities.tolist(), p_ij_star.tolist(), v_ij_star.tolist(), u_star.tolist(),
+        j_star.tolist(), R.tolist(),
+    )
+    if not math.isfinite(sum(_chain((*g, *v, *p_s, *v_s, u_s, j_s, *R_rows, d or ())))):
+        return None
+    return g, v, p_s, v_s, u_s, j_s, R_rows, d
 
 
 def follower_command(
@@ -506,7 +567,8 @@ def follower_command(
     Raises:
         InputError: wrong shape, non-finite value, zero bearing, no neighbour, not a rotation.
     """
-    g_rows: list[list[float]] = check_floats("bearings", bearings, (None, 3))
+    plain = _plain_follower_inputs(bearings, rel_velocities, distances, R, p_ij_star, v_ij_star, u_star, j_star)
+    g_rows: list[list[float]] = plain[0] if plain is not None else check_floats("bearings", bearings, (None, 3))
     k = len(g_rows)
     if k == 0:
         raise InputError("bearings: a follower needs at least one neighbour")
@@ -516,13 +578,18 @@ def follower_command(
         if gn < 1e-6:
             raise InputError("bearings: a bearing has zero length")
         g.append((x / gn, y / gn, z / gn))
-    v_ij = check_floats("rel_velocities", rel_velocities, (k, 3))
-    p_s = check_floats("p_ij_star", p_ij_star, (k, 3))
-    v_s = check_floats("v_ij_star", v_ij_star, (k, 3))
-    u_s = check_floats("u_star", u_star, (3,))
-    j_s = check_floats("j_star", j_star, (3,))
-    R_rows = _check_rotation(R)
-    mass = check_positive("mass", mass)
+    if plain is not None:  # every array finite and of its shape: only the rotation itself is left to check
+        _, v_ij, p_s, v_s, u_s, j_s, R_rows, d_plain = plain
+        R_rows = _check_rotation_rows(R_rows)
+    else:  # the checks one by one, in argument order: the first bad argument is named
+        v_ij = check_floats("rel_velocities", rel_velocities, (k, 3))
+        p_s = check_floats("p_ij_star", p_ij_star, (k, 3))
+        v_s = check_floats("v_ij_star", v_ij_star, (k, 3))
+        u_s = check_floats("u_star", u_star, (3,))
+        j_s = check_floats("j_star", j_star, (3,))
+        R_rows = _check_rotation(R)
+    if not (type(mass) is float and 0.0 < mass < math.inf):
+        mass = check_positive("mass", mass)
     if not math.isfinite(yaw_ref):
         raise InputError("yaw_ref: must be finite")
     kp, kd = gains.kp, gains.kd
@@ -538,10 +605,10 @@ def follower_command(
     inside, dmin = False, math.inf
     u_c: Vec3 = (0.0, 0.0, 0.0)
     if distances is not None:
-        d: list[float] = check_floats("distances", distances, (k,))
-        if any(x < 0.0 for x in d):
+        d: list[float] = d_plain if plain is not None else check_floats("distances", distances, (k,))
+        dmin = min(d)  # finite entries: some is < 0 exactly when the smallest is
+        if dmin < 0.0:
             raise InputError("distances: must be >= 0")
-        dmin = min(d)
         if gains.ko > 0.0:
             # collision_terms row by row: k_o gamma(|p_ij| - r) (g^T v_ij) g, margin clamped to z_floor inside r
             ko, r, zf, eps1, eps2 = gains.ko, collision.r, collision.z_floor, collision.eps1, collision.eps2
@@ -549,11 +616,12 @@ def follower_command(
             for e, ((g0, g1, g2), (w0, w1, w2), dist) in enumerate(zip(g, v_ij, d, strict=True)):
                 margin = dist - r
                 inside = inside or margin <= 0.0
-                w = ko * _gamma1(max(margin, zf), eps1, eps2) * (g0 * w0 + g1 * w1 + g2 * w2)
+                z = max(margin, zf)
+                w = ko * (0.0 if z > eps1 else _gamma1(z, eps1, eps2)) * (g0 * w0 + g1 * w1 + g2 * w2)  # 0 far off
                 cx, cy, cz = (w * g0, w * g1, w * g2) if e == 0 else (cx + w * g0, cy + w * g1, cz + w * g2)
             u_c = (cx, cy, cz)
         else:
-            inside = any(x <= collision.r for x in d)
+            inside = dmin <= collision.r
     return _finish(u_b, u_c, R_rows, j_s, gains, mass, limits, yaw_ref, inside, dmin)
 
 
@@ -709,7 +777,7 @@ def _follower_batch(rows: list[FollowerInputs]) -> list[ControlOutput | None]:
     real_d = slot & has_d[:, None]
     gains = np.array([(x.gains.kp, x.gains.kd, x.gains.n, x.gains.ko, x.gains.k_yaw, x.mass, x.collision.r,
                        x.collision.z_floor, x.collision.eps1, x.limits.max_accel,
-                       math.tan(math.radians(x.limits.max_tilt_deg))) for x in rows])
+                       x.limits.tan_max_tilt) for x in rows])
     kp, kd, n, ko, k_yaw, mass, r_safe, z_floor, eps1, a_max, tan_max = gains.T
     with np.errstate(all="ignore"):  # padding and rows that fail a check; their values are never used
         # the one-agent path's checks: finite inputs (a finite sum proves it), non-zero bearings, a rotation,

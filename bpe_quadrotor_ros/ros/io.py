@@ -6,6 +6,7 @@ REP 103 data (world ENU, body FLU); everything past this module is NED/FRD.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -14,7 +15,6 @@ from geometry_msgs.msg import PoseStamped, TwistStamped, Vector3Stamped
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from bpe_quadrotor_ros.control.geometry import (
-    quat_wxyz_to_rotmat_rows,
     rot_rows_enu_flu_to_ned_frd,
     rotmat_rows_to_quat_wxyz,
 )
@@ -88,8 +88,30 @@ def pose_to_ned(msg: PoseStamped) -> tuple[FloatArray, FloatArray]:
     """
     p = msg.pose.position
     q = msg.pose.orientation
-    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(q.w, q.x, q.y, q.z))
-    return np.array([p.y, p.x, -p.z], dtype=np.float64), np.array(R, dtype=np.float64)
+    return _pose_ned(p.x, p.y, p.z, q.w, q.x, q.y, q.z)
+
+
+def _pose_ned(px: float, py: float, pz: float, qw: float, qx: float, qy: float,
+              qz: float) -> tuple[FloatArray, FloatArray]:
+    """An ENU position and FLU->ENU quaternion -> (position (3,) [m, NED], attitude (3, 3) FRD->NED).
+
+    ``rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(qw, qx, qy, qz))`` written out (the same operations in
+    the same order, without the calls and intermediate tuples), and both arrays cut from one.
+    """
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    if n == 0.0:  # as numpy's 0/0: a NaN attitude
+        n = math.nan
+    w, x, y, z = qw / n, qx / n, qy / n, qz / n
+    # the rows of R_enu_flu (control.geometry._unit_quat_rows), each product formed once; then A R B: rows 0 and 1
+    # swapped, row 2 and columns 1 and 2 negated (control.geometry.rot_rows_enu_flu_to_ned_frd)
+    xx, yy, zz, xy, xz, yz, xw, yw, zw = x * x, y * y, z * z, x * y, x * z, y * z, x * w, y * w, z * w
+    a = np.array((
+        py, px, -pz,
+        2.0 * (xy + zw), -(1.0 - 2.0 * (xx + zz)), -(2.0 * (yz - xw)),
+        1.0 - 2.0 * (yy + zz), -(2.0 * (xy - zw)), -(2.0 * (xz + yw)),
+        -(2.0 * (xz - yw)), 2.0 * (yz + xw), 1.0 - 2.0 * (xx + yy),
+    ), dtype=np.float64)
+    return a[0:3], a[3:12].reshape(3, 3)
 
 
 def twist_to_ned(msg: TwistStamped) -> FloatArray:
@@ -113,25 +135,6 @@ _STAMPED_HEAD = 12  # payload bytes before frame_id's characters: sec, nanosec, 
 _POSE_LE, _POSE_BE = struct.Struct("<7d"), struct.Struct(">7d")
 _TWIST_LE, _TWIST_BE = struct.Struct("<6d"), struct.Struct(">6d")
 _U32_LE, _U32_BE = struct.Struct("<I"), struct.Struct(">I")
-
-
-def _stamped_fields(data: bytes, le: struct.Struct, be: struct.Struct) -> tuple[float, ...]:
-    """The float64 fields after a std_msgs/Header in a serialised ``*Stamped`` message.
-
-    Raises:
-        ValueError: the buffer is too short for its layout.
-    """
-    try:
-        little = data[1] == 1
-        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
-        start = 4 + _STAMPED_HEAD + length
-        start += -(start - 4) % 8
-        fields: tuple[float, ...] = (le if little else be).unpack_from(data, start)
-    except (struct.error, IndexError) as exc:
-        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
-    return fields
-
-
 _STAMP_LE, _STAMP_BE = struct.Struct("<iI"), struct.Struct(">iI")
 
 
@@ -148,15 +151,28 @@ def stamp_of_cdr(data: bytes) -> float:
 def pose_cdr_to_ned(data: bytes) -> tuple[FloatArray, FloatArray]:
     """Serialised PoseStamped (ENU/FLU) -> (position (3,) [m, NED], attitude (3, 3) FRD->NED): :func:`pose_to_ned`
     of the message, bit for bit. Raises ValueError on a truncated buffer."""
-    px, py, pz, qx, qy, qz, qw = _stamped_fields(data, _POSE_LE, _POSE_BE)
-    R = rot_rows_enu_flu_to_ned_frd(quat_wxyz_to_rotmat_rows(qw, qx, qy, qz))
-    return np.array([py, px, -pz], dtype=np.float64), np.array(R, dtype=np.float64)
+    try:  # the float64 fields start after frame_id's characters, padded to 8 bytes from the payload's start
+        little = data[1] == 1
+        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
+        start = 4 + _STAMPED_HEAD + length
+        start += -(start - 4) % 8
+        px, py, pz, qx, qy, qz, qw = (_POSE_LE if little else _POSE_BE).unpack_from(data, start)
+    except (struct.error, IndexError) as exc:
+        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
+    return _pose_ned(px, py, pz, qw, qx, qy, qz)
 
 
 def twist_cdr_to_ned(data: bytes) -> FloatArray:
     """Serialised TwistStamped -> (3,) velocity [m/s, NED]: :func:`twist_to_ned` of the message, bit for bit."""
-    vx, vy, vz, _, _, _ = _stamped_fields(data, _TWIST_LE, _TWIST_BE)
-    return np.array([vy, vx, -vz], dtype=np.float64)
+    try:  # as pose_cdr_to_ned
+        little = data[1] == 1
+        (length,) = (_U32_LE if little else _U32_BE).unpack_from(data, 4 + 8)
+        start = 4 + _STAMPED_HEAD + length
+        start += -(start - 4) % 8
+        vx, vy, vz, _, _, _ = (_TWIST_LE if little else _TWIST_BE).unpack_from(data, start)
+    except (struct.error, IndexError) as exc:
+        raise ValueError(f"malformed serialised message ({len(data)} bytes): {exc}") from None
+    return np.array((vy, vx, -vz), dtype=np.float64)
 
 
 def fill_pose(msg: PoseStamped, p_ned: FloatArray, R_ned_frd: FloatArray) -> PoseStamped:
