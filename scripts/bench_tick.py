@@ -5,8 +5,8 @@ A tick is what the follower node does between its timer firing and the setpoint 
   1. convert   the newest motion-capture samples -> NED, own + neighbours': the node takes them serialised (raw
                CDR, ``nodes/measurements.py``) and decodes them with ``ros_io.pose_cdr_to_ned`` and
                ``ros_io.twist_cdr_to_ned``; the bench serialises its messages once (``rclpy.serialization``)
-  2. measure   what ``MeasurementStore.relative`` does: bearings and distances (``geometry.bearing`` of
-               ``p_j - p_i``), relative velocities ``v_j - v_i``, as ``(k, 3)`` and ``(k,)`` arrays
+  2. measure   ``MeasurementStore.relative``'s ``nodes.measurements.relative_rows``: bearings and distances of
+               ``p_j - p_i``, relative velocities ``v_j - v_i``, as ``(k, 3)`` and ``(k,)`` arrays
   3. desired   the desired trajectory at t: ``FormationTrajectory.sample_agents(t, (i, *neighbours))``
                (``--all-rows``: ``sample(t)`` of every agent, for comparison)
   4. law       ``control.law.relative_desired`` and ``control.law.follower_command``
@@ -35,9 +35,10 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from bpe_quadrotor_ros.config.paths import resolve_config  # noqa: E402
 from bpe_quadrotor_ros.config.yaml_loader import load_config  # noqa: E402
-from bpe_quadrotor_ros.control.geometry import bearing, rotmat_from_euler_zyx  # noqa: E402
+from bpe_quadrotor_ros.control.geometry import rotmat_from_euler_zyx  # noqa: E402
 from bpe_quadrotor_ros.control.law import follower_command, relative_desired  # noqa: E402
 from bpe_quadrotor_ros.mavlink.link import VehicleLink  # noqa: E402
+from bpe_quadrotor_ros.nodes.measurements import relative_rows  # noqa: E402
 from bpe_quadrotor_ros.ros.io import fill_pose, fill_twist, pose_cdr_to_ned, twist_cdr_to_ned  # noqa: E402
 
 WARMUP = 500  # ticks run before timing starts
@@ -114,10 +115,7 @@ def main() -> int:
             # 2. measurements (MeasurementStore.relative): own position only forms the bearings
             p_i, R_i = pose[vid]
             v_i = vel[vid]
-            pairs = [bearing(pose[j][0] - p_i) for j in nbrs]
-            g = np.array([gj for gj, _ in pairs])
-            d = np.array([dj for _, dj in pairs])
-            v_ij = np.array([vel[j] for j in nbrs]) - v_i
+            g, v_ij, d = relative_rows(p_i, v_i, [pose[j][0] for j in nbrs], [vel[j] for j in nbrs])
             t2 = clock()
             # 3. desired trajectory: own row + neighbours' rows only (or all of them)
             if args.all_rows:

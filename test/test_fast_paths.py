@@ -76,6 +76,27 @@ def test_pose_from_bytes_keeps_a_zero_quaternion_nan_and_refuses_a_truncated_buf
 
 
 @pytest.mark.unit
+def test_relative_rows_equal_the_numpy_measurements() -> None:
+    from bpe_quadrotor_ros.nodes.measurements import relative_rows
+
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        n = 1 + k % 4
+        scale = 10.0 ** rng.integers(-8, 4)
+        p_i, v_i = rng.standard_normal(3) * scale, rng.standard_normal(3)
+        p_j = [p_i + rng.standard_normal(3) * scale for _ in range(n)]
+        if k % 50 == 0:
+            p_j[0] = p_i.copy()  # a zero distance: NaN bearing, as geometry.bearing gives
+        v_j = [rng.standard_normal(3) for _ in range(n)]
+        pairs = [geo.bearing(q - p_i) for q in p_j]
+        g_ref, d_ref = np.array([g for g, _ in pairs]), np.array([d for _, d in pairs])
+        v_ref = np.array(v_j) - v_i
+        g, v, d = relative_rows(p_i, v_i, p_j, v_j)
+        for got, ref in ((g, g_ref), (v, v_ref), (d, d_ref)):
+            assert got.shape == ref.shape and got.dtype == ref.dtype and got.tobytes() == ref.tobytes()
+
+
+@pytest.mark.unit
 @pytest.mark.parametrize("neighbours", [(), (1,), (1, 2), (1, 2, 3, 4, 5, 6, 7)])
 def test_terms_serialized_deserialises_to_the_message(neighbours: tuple[int, ...]) -> None:
     b = TermsBuilder(neighbours)

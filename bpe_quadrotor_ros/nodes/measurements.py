@@ -86,6 +86,34 @@ class _Judges:
         return _CdrPoseJudge(self.limits) if self.kind == "pose" else _CdrTwistJudge(self.limits)
 
 
+def relative_rows(p_i: FloatArray, v_i: FloatArray, p_j: Sequence[FloatArray],
+                  v_j: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Bearings g (N, 3), relative velocities v_ij (N, 3) and distances d (N,) from the neighbours' positions
+    ``p_j`` and velocities ``v_j`` (each (3,) [NED]) and the own ``p_i``, ``v_i``.
+
+    ``geometry.bearing(p_j - p_i)`` per neighbour and ``v_j - v_i``, in plain floats (the same operations, so the
+    same bits: test_fast_paths.py); numpy's cost per call on 3-vectors was most of it. A zero distance gives a NaN
+    bearing, as ``bearing`` does (the law refuses it).
+    """
+    if not p_j:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+    px, py, pz = np.asarray(p_i, dtype=np.float64).tolist()
+    vx, vy, vz = np.asarray(v_i, dtype=np.float64).tolist()
+    g: list[float] = []
+    d: list[float] = []
+    v: list[float] = []
+    for q, w in zip(p_j, v_j, strict=True):
+        qx, qy, qz = np.asarray(q, dtype=np.float64).tolist()
+        x, y, z = qx - px, qy - py, qz - pz
+        dist = math.sqrt(x * x + y * y + z * z)
+        g += (x / dist, y / dist, z / dist) if dist != 0.0 else (math.nan, math.nan, math.nan)
+        d.append(dist)
+        wx, wy, wz = np.asarray(w, dtype=np.float64).tolist()
+        v += (wx - vx, wy - vy, wz - vz)
+    n = len(d)
+    return np.array(g).reshape(n, 3), np.array(v).reshape(n, 3), np.array(d)
+
+
 class MeasurementStore:
     """Newest motion-capture pose and twist of this vehicle and its neighbours (and measured bearings).
 
@@ -197,13 +225,10 @@ class MeasurementStore:
         """
         if self.use_bearing_topic:
             g = np.array([self.bearing[j].value for j in self.neighbours])
-            d: FloatArray | None = None
-        else:
-            pairs = [bearing(self.pose[j].value[0] - p_i) for j in self.neighbours]
-            g = np.array([gj for gj, _ in pairs])
-            d = np.array([dj for _, dj in pairs])
-        v_ij = np.array([self.twist[j].value for j in self.neighbours]) - v_i
-        return g, v_ij, d
+            v_ij = np.array([self.twist[j].value for j in self.neighbours]) - v_i
+            return g, v_ij, None
+        return relative_rows(p_i, v_i, [self.pose[j].value[0] for j in self.neighbours],
+                             [self.twist[j].value for j in self.neighbours])
 
     def own_stale(self, now: float, staleness_s: float) -> bool:
         """Own pose or twist older than ``staleness_s`` [s] (or never seen)."""
