@@ -41,6 +41,7 @@ def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
         duration_s=float(duration) if duration else None,
         mock_vehicles=LaunchConfiguration("mock").perform(context).lower() in ("true", "1", "yes"),
         layout=LaunchConfiguration("layout").perform(context),
+        formation_processes=int(LaunchConfiguration("formation_processes").perform(context)),
     )
     actions: list[Any] = [SetEnvironmentVariable(name=k, value=v) for k, v in plan.env]
     for p in plan.processes:
@@ -51,7 +52,9 @@ def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
                 f.write(p.params_file_text())
             params.append(path_)
         # A name remaps every node of the process (__node:=): only for a process of one node.
-        named = {} if p.hosts_several_nodes else {"name": p.name}
+        named: dict[str, Any] = {} if p.hosts_several_nodes else {"name": p.name}
+        if p.remaps:  # e.g. formation:__node:=formation_2 (only that node of the process)
+            named["ros_arguments"] = [x for source, target in p.remaps for x in ("-r", f"{source}:={target}")]
         actions.append(Node(package=PACKAGE, executable=p.executable, parameters=params, output="screen", **named))
     return actions
 
@@ -65,5 +68,7 @@ def generate_launch_description() -> Any:
         DeclareLaunchArgument("domain_id", default_value="", description="ROS_DOMAIN_ID; empty: environment"),
         DeclareLaunchArgument("mock", default_value="true", description="start mock vehicles (false: PX4)"),
         DeclareLaunchArgument("layout", default_value="fleet", description="fleet or per-vehicle"),
+        DeclareLaunchArgument("formation_processes", default_value="1",
+                              description="fleet layout: the controllers in this many formation processes"),
         OpaqueFunction(function=_setup),
     ])

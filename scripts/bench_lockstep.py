@@ -37,7 +37,7 @@ from bench_formation import formation_config  # noqa: E402
 
 
 def fly(n: int, duration_s: float, out: Path, cpus: str | None, *, domain_id: int | None = None,
-        port_offset: int | None = None, dds: str = "udp") -> dict[str, Any]:
+        port_offset: int | None = None, dds: str = "udp", processes: int = 1) -> dict[str, Any]:
     """Fly n vehicles in lockstep into ``out / f"n{n}"`` and read the figures of its summary.json (see the module
     docstring); ``domain_id`` / ``port_offset``: ROS_DOMAIN_ID and MAVLink port offset of the flight (None: leased
     by ``fly``)."""
@@ -50,7 +50,7 @@ def fly(n: int, duration_s: float, out: Path, cpus: str | None, *, domain_id: in
                        "circle)\n" + yaml.safe_dump(formation_config(n, duration_s), sort_keys=False))
     cmd = [sys.executable, "-m", "bpe_quadrotor_ros.flight.fly_cli", str(cfg), "--duration", str(duration_s),
            "--out", str(out / f"n{n}"), "--no-plots", "--clock", "lockstep", "--dds", dds,
-           "--timeout", str(WALL_LIMIT_S)]
+           "--timeout", str(WALL_LIMIT_S), "--formation-processes", str(min(processes, n))]
     if domain_id is not None:
         cmd += ["--domain-id", str(domain_id)]
     if port_offset is not None:
@@ -71,7 +71,7 @@ def figures(n: int, folder: Path, returncode: int = 0, wall: float | None = None
     ls = s.get("lockstep") or {}
     cpu_s = (s.get("cpu") or {}).get("per_process_cpu_s") or {}
     sim_s = float(ls.get("sim_s") or 0.0)
-    work = float(cpu_s.get("mock_fleet", 0.0)) + float(cpu_s.get("formation", 0.0))
+    work = sum(float(v) for k, v in cpu_s.items() if k != "fly")  # mock_fleet and every formation process
     rms = [f.get("rms_position_error_m") for f in (s.get("followers") or {}).values()]
     # Missions completed is summary.json's ok; fly's exit code 1 may be its error bound alone (the verdict: the
     # benchmark circle's convergence, shown in the RMS column), not a failed mission.
@@ -88,7 +88,8 @@ def section_name(args: argparse.Namespace) -> str:
     """The docs/measurements.md section of this run: ``lockstep_{duration}s[_cpus{list}]``."""
     cpus = f"_cpus{args.cpus.replace(',', '_')}" if args.cpus else ""
     shm = "_shm" if args.dds == "shm" else ""
-    return f"lockstep_{args.duration:g}s{cpus}{shm}".replace(".", "_")
+    procs = f"_x{args.formation_processes}" if getattr(args, "formation_processes", 1) > 1 else ""
+    return f"lockstep_{args.duration:g}s{cpus}{shm}{procs}".replace(".", "_")
 
 
 def docs_table(rows: list[dict[str, Any]]) -> str:
@@ -115,14 +116,17 @@ def main() -> int:
     ap.add_argument("--cpus", default=None, help="taskset -c list for the whole flight, e.g. 0,1")
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "bench_lockstep")
     ap.add_argument("--dds", choices=("udp", "shm"), default="udp", help="fly's DDS transport (fly --dds)")
+    ap.add_argument("--formation-processes", type=int, default=1, metavar="K",
+                    help="the controllers in K formation processes (fly --formation-processes)")
     ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
                     metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
-    print(f"lockstep benchmark: formation {args.duration:g} s, cpus {args.cpus or 'all'}, DDS {args.dds}")
+    print(f"lockstep benchmark: formation {args.duration:g} s, cpus {args.cpus or 'all'}, DDS {args.dds}, "
+          f"{args.formation_processes} formation process(es)")
     print(f"{'n':>3} {'ok':>3} {'RTF':>6} {'sim s':>7} {'wall s':>7} {'CPU ms/veh/sim s':>17} {'max RMS m':>9}  faults")
     rows = []
     for n in args.sizes:
-        r = fly(n, args.duration, args.out, args.cpus, dds=args.dds)
+        r = fly(n, args.duration, args.out, args.cpus, dds=args.dds, processes=args.formation_processes)
         rows.append(r)
         cpu = r["cpu_ms_per_vehicle_per_sim_s"]
         print(f"{n:>3} {'yes' if r['ok'] else 'NO':>3} {r['rtf'] or float('nan'):>6.2f} {r['sim_s']:>7.1f} "

@@ -166,7 +166,7 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     assert len(opaque) == 1
     _LaunchConfiguration.values = {
         "config": "paper_flight", "duration": "7.5", "port_offset": "4400", "domain_id": "85", "mock": "true",
-        "layout": "per-vehicle",
+        "layout": "per-vehicle", "formation_processes": "1",
     }
     actions = opaque[0].kwargs["function"](context=None)
     nodes = [a for a in actions if "executable" in a.kwargs]
@@ -198,6 +198,25 @@ def test_fleet_layout_is_two_processes_whatever_the_size() -> None:
     assert "id" not in formation.parameter_dict()  # the formation host sets each node's id itself
     with pytest.raises(ValueError, match="not one"):
         _ = fleet.vehicle_id
+
+
+def test_fleet_layout_in_several_formation_processes() -> None:
+    # Contiguous blocks of ids, each process and its host node named apart, per-node sections where they fly.
+    plan = plan_formation(_config(5), "/x/p.yaml", domain_id=81, port_offset=4100, duration_s=12.0,
+                          formation_processes=2, controller_parameters={4: {"kp": 0.5}})
+    assert [(p.name, p.vehicle_ids) for p in plan.processes] == [
+        ("mock_fleet", (1, 2, 3, 4, 5)), ("formation_1", (1, 2, 3)), ("formation_2", (4, 5))]
+    first, second = plan.processes[1:]
+    assert first.parameter_dict()["ids"] == [1, 2, 3] and second.parameter_dict()["ids"] == [4, 5]
+    assert first.node_parameters == () and second.node_parameters == (("follower_4", (("kp", 0.5),)),)
+    assert second.ros_args()[-2:] == ("-r", "formation:__node:=formation_2")
+    assert [len(p.vehicle_ids) for p in plan_formation(_config(5), "c.yaml", domain_id=81,
+                                                       formation_processes=5).processes[1:]] == [1] * 5
+    for bad in (0, 6, True, 1.5):
+        with pytest.raises(ConfigError, match="formation_processes"):
+            plan_formation(_config(5), "c.yaml", domain_id=81, formation_processes=bad)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="fleet layout"):
+        plan_formation(_config(5), "c.yaml", domain_id=81, formation_processes=2, layout="per-vehicle")
 
 
 def test_fleet_layout_parameters_fleet_wide_and_per_node() -> None:

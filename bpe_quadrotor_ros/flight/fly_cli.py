@@ -97,7 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rms-window-start", type=float, default=None,
                    help="RMS error window starts this long after t0 [s] "
                    "(default: min(mission.rms_window_start_s, duration/2))")
-    p.add_argument("--timeout", type=float, default=None, help="fail if not done after this [s] (default 4 x (duration + 90 s))")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="fail if not done after this [s] (default 4 x (duration + 90 s))")
     p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra mock vehicle parameter (repeatable), e.g. all:mocap_pos_std=0.002 (the fleet "
                         "takes one set for every vehicle: per-vehicle values need --layout per-vehicle --clock real)")
@@ -111,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "mock fleet owns simulated time and waits for every controller at each control period, so "
                         "the flight runs as fast as the machine allows and does not depend on its load (the "
                         "vehicles in one mock_fleet, in either layout); the report gives the real-time factor")
+    p.add_argument("--formation-processes", type=int, default=1, metavar="K",
+                   help="fleet layout: the controllers in K formation processes, each flying a block of ids, so that "
+                        "they tick in parallel on a computer with several cores (default 1)")
     p.add_argument("--dds", choices=(DDS_UDP, DDS_SHM), default=DDS_UDP,
                    help="udp: DDS over UDP on this host only, so a killed process cannot hang the others (default); "
                         "shm: Fast DDS shared memory plus UDP, to compare their cost (no crash isolation)")
@@ -374,7 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             domain_id=iso.domain_id, port_offset=iso.port_offset, duration_s=args.duration,
             mock_parameters=_grouped([*mock_items, *args.mock_param], ids),
             controller_parameters=_grouped(args.node_param, ids), layout=args.layout, clock=args.clock,
-            dds=args.dds)
+            dds=args.dds, formation_processes=args.formation_processes)
         key_path = (args.out / SIGNING_KEY_NAME).resolve() if args.signing else None
         if key_path is not None:
             kwargs["signing_key_file"] = str(key_path)

@@ -55,6 +55,7 @@ ParamValue = bool | int | float | str | Sequence[float] | Sequence[int] | Sequen
 LAYOUT_FLEET = "fleet"
 LAYOUT_PER_VEHICLE = "per-vehicle"
 LAYOUTS = (LAYOUT_FLEET, LAYOUT_PER_VEHICLE)
+HOST_NODE = "formation"  # the formation process's host node (nodes/formation.py HOST_NAME)
 MULTI_NODE_EXECUTABLES = frozenset({"formation"})  # mock_fleet is one node for every vehicle: it may be named
 
 
@@ -121,6 +122,8 @@ class ProcessSpec:
         parameters: ROS parameters as ordered ``(name, value)`` pairs (every node of the process gets them).
         node_parameters: per-node sections ``(node name, ((name, value), ...))`` for a process that hosts several
             nodes; given to it as a ``--params-file`` (:meth:`params_file_text`).
+        remaps: ROS remapping rules ``(from, to)`` (``-r from:=to``), e.g. ``("formation:__node", "formation_2")``
+            renames only the node named ``formation`` of a process hosting several.
     """
 
     name: str
@@ -129,6 +132,7 @@ class ProcessSpec:
     vehicle_ids: tuple[int, ...]
     parameters: tuple[tuple[str, ParamValue], ...]
     node_parameters: tuple[tuple[str, tuple[tuple[str, ParamValue], ...]], ...] = ()
+    remaps: tuple[tuple[str, str], ...] = ()
 
     @property
     def hosts_several_nodes(self) -> bool:
@@ -152,10 +156,12 @@ class ProcessSpec:
         return dict(self.parameters)
 
     def ros_args(self) -> tuple[str, ...]:
-        """``--ros-args -p name:=value ...`` for the command line."""
+        """``--ros-args -p name:=value ... -r from:=to ...`` for the command line."""
         args: list[str] = ["--ros-args"]
         for name, value in self.parameters:
             args += ["-p", f"{name}:={format_param(value)}"]
+        for source, target in self.remaps:
+            args += ["-r", f"{source}:={target}"]
         return tuple(args)
 
     def params_file_text(self) -> str:
@@ -283,6 +289,7 @@ def plan_formation(
     signing_key_file: str | None = None,
     clock: str = CLOCK_REAL,
     dds: str = DDS_UDP,
+    formation_processes: int = 1,
 ) -> LaunchPlan:
     """The processes of one formation flight.
 
@@ -308,6 +315,9 @@ def plan_formation(
         dds: ``"udp"`` (default: DDS over UDP on this host only, :data:`DDS_ENV`), ``"shm"`` (Fast DDS shared
             memory plus UDP, to measure what UDP costs; no crash isolation) or ``"subnet"`` (UDP over the subnet:
             a formation over several computers).
+        formation_processes: the fleet layout's controllers in this many ``formation`` processes, each flying a
+            contiguous block of ids (``-p ids:=[...]``) and named ``formation_1``, ``formation_2``, ... (process and
+            host node): on a computer with several cores they tick in parallel. 1: one ``formation`` process.
 
     Returns:
         The plan. Each mock starts on the floor under its agent's desired position at t = 0
@@ -321,6 +331,12 @@ def plan_formation(
     """
     if layout not in LAYOUTS:
         raise ConfigError(f"layout: must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    if isinstance(formation_processes, bool) or not isinstance(formation_processes, int) or not (
+            1 <= formation_processes <= max(1, len(config.agents))):
+        raise ConfigError(f"formation_processes: must be an integer from 1 to the number of vehicles "
+                          f"({len(config.agents)}), got {formation_processes!r}")
+    if formation_processes > 1 and layout != LAYOUT_FLEET:
+        raise ConfigError("formation_processes: only the fleet layout hosts controllers in formation processes")
     if clock not in CLOCKS:
         raise ConfigError(f"clock: must be one of {', '.join(CLOCKS)}, got {clock!r}")
     lockstep = clock == CLOCK_LOCKSTEP
@@ -370,8 +386,13 @@ def plan_formation(
         sections = tuple(
             (f"{a.role}_{int(a.id)}", tuple(extra_ctrl[int(a.id)].items()))
             for a in agents if extra_ctrl.get(int(a.id)))
-        processes.append(ProcessSpec("formation", "formation", "controller", tuple(ids), tuple(ctrl_common),
-                                     sections))
+        for block, group in enumerate(_blocks(ids, formation_processes), start=1):
+            name = "formation" if formation_processes == 1 else f"formation_{block}"
+            params_ = tuple(ctrl_common) if formation_processes == 1 else (*ctrl_common, ("ids", list(group)))
+            processes.append(ProcessSpec(
+                name, "formation", "controller", tuple(group), params_,
+                tuple(sec for sec in sections if int(sec[0].rsplit("_", 1)[1]) in group),
+                () if formation_processes == 1 else ((f"{HOST_NODE}:__node", name),)))
     else:
         if mock_vehicles and not lockstep:
             for row, k in enumerate(ids):
@@ -395,6 +416,17 @@ def plan_formation(
         layout=layout,
         clock=clock,
     )
+
+
+def _blocks(ids: Sequence[int], count: int) -> list[list[int]]:
+    """``ids`` in ``count`` contiguous blocks of sizes differing by at most one (the first ones larger)."""
+    size, extra = divmod(len(ids), count)
+    out, start = [], 0
+    for b in range(count):
+        end = start + size + (1 if b < extra else 0)
+        out.append(list(ids[start:end]))
+        start = end
+    return out
 
 
 def _lockstep_rate(config: ConfigLike, extra: Mapping[int, Mapping[str, ParamValue]], ids: Sequence[int]) -> float:
