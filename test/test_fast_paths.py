@@ -154,6 +154,48 @@ def test_shared_subscription_takes_each_sample_once_for_every_reader(ros_domain:
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.ros
+def test_shared_subscription_on_simulated_time_takes_once_per_tick(ros_domain: int,
+                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    # Lockstep: every node of a tick polls at the same now; the first poll takes, the others read what it took.
+    from bpe_quadrotor_ros.ros.polled import PolledSubscription
+
+    takes: list[float] = []
+    real_poll = PolledSubscription.poll
+
+    def counted(self: PolledSubscription[object], now: float) -> bool:
+        takes.append(now)
+        return real_poll(self, now)
+
+    monkeypatch.setattr(PolledSubscription, "poll", counted)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    try:
+        nodes = [rclpy.create_node(f"sim_{k}", context=ctx) for k in range(3)]
+        pub_node = rclpy.create_node("sim_pub", context=ctx)
+        shared = SharedSubscriptions()
+        topic = "/vehicle8/mocap/pose"
+        views = [shared.subscribe(n, PoseStamped, topic, ros_io.SENSOR_QOS, PolledGroup(), on_system_clock=False,
+                                  convert=ros_io.pose_cdr_to_ned, raw=True) for n in nodes]
+        pub = pub_node.create_publisher(PoseStamped, topic, ros_io.SENSOR_QOS)
+        msg = _pose(np.random.default_rng(1), "world")
+        deadline, now = time.monotonic() + 10.0, 0.0
+        while not views[0].poll(now):  # discovery: one tick per attempt
+            assert time.monotonic() < deadline, "no sample within 10 s"
+            pub.publish(msg)
+            time.sleep(0.01)
+            now += 0.03
+        assert views[1].poll(now) and views[2].poll(now)  # the same tick: what the first poll took
+        assert takes.count(now) == 1
+        pub.publish(msg)
+        while not views[2].poll(now + 0.03):  # the next tick: its first poll takes again, in any reader order
+            assert time.monotonic() < deadline, "no second sample"
+            now += 0.03
+        assert views[0].poll(now + 0.03) and views[1].poll(now + 0.03) and takes.count(now + 0.03) == 1
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 # Drag and moving air with gusts (the arena conditions) on some rows: the batched step must take each row's force.
 _ARENA_AIR: dict[str, object] = {"drag_rotor_xy": 0.18, "drag_rotor_z": 0.36, "drag_frame": (0.004, 0.004, 0.009),
                                  "wind_velocity": (0.3, -0.1, 0.0), "gust_std": (0.15, 0.15, 0.05)}

@@ -273,12 +273,15 @@ class SharedPolled(Generic[T]):
     def poll(self, now: float) -> bool:
         """Take what has arrived (``now`` [s, node clock]); True if this view has not seen the newest sample yet.
 
-        Every view's poll takes from the subscription, as a subscription of its own would: a sample that arrives
-        between two readers' polls of one tick reaches the later reader (an empty take costs a microsecond or two;
-        a sample is still converted once)."""
+        On the system clock every view's poll takes from the subscription, as a subscription of its own would: a
+        sample that arrives between two readers' polls of one tick reaches the later reader. On simulated time
+        (lockstep) the nodes of a tick poll at the same ``now`` while the clock owner waits for them: the first
+        poll at a ``now`` takes, the others read what it took (their takes would be empty, a few microseconds
+        each). A sample is converted once either way."""
         sh = self._shared
-        if sh.sub.poll(now):
+        if (now != sh.polled_at or sh.system) and sh.sub.poll(now):
             sh.seq += 1
+        sh.polled_at = now
         fresh = sh.seq != self._seen
         self._seen = sh.seq
         return fresh
@@ -326,12 +329,14 @@ class SharedPolled(Generic[T]):
 
 
 class _Shared:
-    __slots__ = ("sub", "seq", "spec")
+    __slots__ = ("sub", "seq", "spec", "polled_at", "system")
 
-    def __init__(self, sub: PolledSubscription[Any], spec: tuple[Any, ...]) -> None:
+    def __init__(self, sub: PolledSubscription[Any], spec: tuple[Any, ...], system: bool) -> None:
         self.sub = sub
         self.seq = 0
         self.spec = spec
+        self.polled_at: float | None = None  # ``now`` of the last poll
+        self.system = system  # on the system clock: every poll takes
 
 
 class SharedSubscriptions:
@@ -361,7 +366,7 @@ class SharedSubscriptions:
             sub: PolledSubscription[T] = PolledSubscription(
                 node, msg_type, topic, qos, group, on_system_clock=on_system_clock, convert=convert,
                 validate=validate, raw=raw, latch_rate_hz=latch_rate_hz, judge=judge)
-            shared = self._by_topic[topic] = _Shared(sub, spec)
+            shared = self._by_topic[topic] = _Shared(sub, spec, on_system_clock)
         elif shared.spec != spec:
             raise ValueError(f"{topic}: shared with another type, QoS, clock or conversion")
         return SharedPolled(shared)
