@@ -17,6 +17,11 @@
         <address>127.0.0.1</address>
       </interfaceWhiteList>
       <maxInitialPeersRange>64</maxInitialPeersRange>
+      <!-- A lockstep fleet publishes every vehicle's motion capture in one burst per step: with the system's default
+           socket buffers (212 kB) a 100-vehicle burst overflowed them (the kernel's RcvbufErrors) and samples
+           were lost. The kernel caps these at net.core.rmem_max / wmem_max (docs/architecture.md section 2). -->
+      <sendBufferSize>4194304</sendBufferSize>
+      <receiveBufferSize>4194304</receiveBufferSize>
     </transport_descriptor>
   </transport_descriptors>
   <participant profile_name="bpe_udp_localhost" is_default_profile="true">
