@@ -103,7 +103,8 @@ def fly(n: int, duration_s: float, out: Path, mocap_hz: float, layout: str, proc
             "stale": any(_stale_in_formation(r) for r in rows), "cpu_pct": cpu.get("total_pct"),
             "saturated": cpu.get("saturated"),
             "ticks": ticks, "late": late, "late_fraction": late / ticks if ticks else math.nan, "wall_s": wall,
-            "timing": summary.get("timing", {}), "message": summary.get("message", proc.stderr[-300:])}
+            "timing": summary.get("timing", {}), "message": summary.get("message", proc.stderr[-300:]),
+            "formation_processes": min(processes, n)}
 
 
 def docs_table(rows: list[tuple[dict[str, Any], bool]]) -> str:

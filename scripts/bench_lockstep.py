@@ -60,7 +60,8 @@ def fly(n: int, duration_s: float, out: Path, cpus: str | None, *, domain_id: in
     t = time.monotonic()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.monotonic() - t
-    return figures(n, out / f"n{n}", proc.returncode, wall, proc.stdout[-300:] + proc.stderr[-300:])
+    return {**figures(n, out / f"n{n}", proc.returncode, wall, proc.stdout[-300:] + proc.stderr[-300:]),
+            "formation_processes": min(processes, n)}
 
 
 def figures(n: int, folder: Path, returncode: int = 0, wall: float | None = None, output: str = "") -> dict[str, Any]:

@@ -7,7 +7,7 @@ Reads what the benchmarks wrote: the lockstep real-time factor per size (``scrip
 the figures the other simulators' users report (:data:`ANCHORS`, each labelled with its source). Writes
 ``docs/img/speed_vs_size.png`` (or ``--out``) and prints the points it drew.
 
-    python scripts/plot_speed.py [--lockstep runs/bench_lockstep ...] [--formation runs/bench_formation]
+    python scripts/plot_speed.py [--lockstep runs/bench_lockstep ...] [--formation runs/bench_formation ...]
         [--out docs/img/speed_vs_size.png] [--write-docs [PATH]]
 
 ``--write-docs`` writes the points and the figure's link into its section of docs/measurements.md
@@ -50,43 +50,51 @@ def _read(path: Path) -> list[dict[str, Any]]:
     return rows if isinstance(rows, list) else []
 
 
-def lockstep_points(folders: list[Path]) -> list[tuple[int, float, bool]]:
-    """(vehicles, real-time factor, missions completed) of every lockstep flight in ``folders``."""
+def lockstep_points(folders: list[Path]) -> list[tuple[int, float, bool, int]]:
+    """(vehicles, real-time factor, missions completed, formation processes) of every lockstep flight in
+    ``folders``."""
     out = []
     for folder in folders:
         for r in _read(folder / "bench_lockstep.json"):
             if r.get("rtf") is not None:
-                out.append((int(r["n"]), float(r["rtf"]), bool(r.get("ok"))))
-    return sorted(out)
+                out.append((int(r["n"]), float(r["rtf"]), bool(r.get("ok")), int(r.get("formation_processes", 1))))
+    return sorted(out, key=lambda x: (x[3], x[0]))
 
 
-def realtime_points(folder: Path) -> list[tuple[int, bool]]:
-    """(vehicles, flew in real time) of every real-time formation flight in ``folder``."""
-    return sorted((int(r["n"]), bool(r.get("real_time"))) for r in _read(folder / "bench_formation.json"))
+def realtime_points(folders: list[Path]) -> list[tuple[int, bool, int]]:
+    """(vehicles, flew in real time, formation processes) of every real-time formation flight in ``folders``."""
+    return sorted(((int(r["n"]), bool(r.get("real_time")), int(r.get("formation_processes", 1)))
+                   for folder in folders for r in _read(folder / "bench_formation.json")), key=lambda x: (x[2], x[0]))
 
 
-def draw(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int, bool]], out: Path) -> None:
+def _procs(k: int) -> str:
+    return "" if k == 1 else f", {k} formation processes"
+
+
+def draw(lockstep: list[tuple[int, float, bool, int]], realtime: list[tuple[int, bool, int]], out: Path) -> None:
     fig = Figure(figsize=(7.0, 6.0), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_axes((0.11, 0.36, 0.85, 0.58))
     ax.set_xscale("log")
     ax.set_yscale("log")
-    if lockstep:
-        ax.plot([n for n, _, _ in lockstep], [r for _, r, _ in lockstep], "o-", color="C0", lw=2,
-                label="this project, lockstep (scripts/bench_lockstep.py)")
-        bad = [(n, r) for n, r, ok in lockstep if not ok]
-        if bad:
-            ax.plot([n for n, _ in bad], [r for _, r in bad], "x", color="C3", ms=10, mew=2,
-                    label="lockstep flight that fly did not pass (timed out, a mission not completed or an RMS bound)")
-    if realtime:
-        ok = [n for n, rt in realtime if rt]
-        no = [n for n, rt in realtime if not rt]
+    for i, k in enumerate(sorted({x[3] for x in lockstep})):
+        pts = [(n, r) for n, r, _, kk in lockstep if kk == k]
+        ax.plot([n for n, _ in pts], [r for _, r in pts], "o-" if k == 1 else "o--", color=f"C{2 * i}", lw=2,
+                label=f"this project, lockstep{_procs(k)} (scripts/bench_lockstep.py)")
+    bad = [(n, r) for n, r, ok, _ in lockstep if not ok]
+    if bad:
+        ax.plot([n for n, _ in bad], [r for _, r in bad], "x", color="C3", ms=10, mew=2,
+                label="lockstep flight whose missions did not all complete")
+    for k in sorted({x[2] for x in realtime}):
+        ok = [n for n, rt, kk in realtime if rt and kk == k]
+        no = [n for n, rt, kk in realtime if not rt and kk == k]
+        mk = "s" if k == 1 else "D"
         if ok:
-            ax.plot(ok, [1.0] * len(ok), "s", color="C2", ms=8,
-                    label="this project, real time: flew (scripts/bench_formation.py)")
+            ax.plot(ok, [1.0] * len(ok), mk, color="C2", ms=8,
+                    label=f"this project, real time{_procs(k)}: flew (scripts/bench_formation.py)")
         if no:
-            ax.plot(no, [1.0] * len(no), "s", mfc="none", color="C2", ms=8, mew=1.5,
-                    label="this project, real time: late ticks or a fault")
+            ax.plot(no, [1.0] * len(no), mk, mfc="none", color="C2", ms=8, mew=1.5,
+                    label=f"this project, real time{_procs(k)}: late ticks or a fault")
     markers = "v^<>D"
     for (label, n, rtf, note), mk in zip(ANCHORS, markers, strict=True):
         ax.plot([n], [rtf], mk, color="0.35", ms=8, label=label)
@@ -95,7 +103,7 @@ def draw(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int, bool
     ax.axhline(1.0, color="0.6", lw=0.8, ls=":")
     ax.set_xlabel("vehicles")
     ax.set_ylabel("real-time factor (simulated s per wall s)")
-    ax.set_title("Speed against fleet size (2-core machine, loaded)", fontsize=10)
+    ax.set_title("Speed against fleet size (this project's shared 2-core machine)", fontsize=10)
     ax.set_xlim(2, 400)
     ax.set_ylim(0.01, 10)
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
@@ -107,17 +115,18 @@ def draw(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int, bool
 def main() -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n", 1)[0])
     ap.add_argument("--lockstep", type=Path, nargs="+", default=[ROOT / "runs" / "bench_lockstep"])
-    ap.add_argument("--formation", type=Path, default=ROOT / "runs" / "bench_formation")
+    ap.add_argument("--formation", type=Path, nargs="+", default=[ROOT / "runs" / "bench_formation"])
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img" / "speed_vs_size.png")
     ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
                     metavar="PATH", help="write the points into their section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
     lockstep = lockstep_points(args.lockstep)
     realtime = realtime_points(args.formation)
-    for n, rtf, ok in lockstep:
-        print(f"lockstep  {n:4d} vehicles  {rtf:6.2f}x  {'missions completed' if ok else 'missions not completed'}")
-    for n, rt in realtime:
-        print(f"real time {n:4d} vehicles  {'flew in real time' if rt else 'not real time'}")
+    for n, rtf, ok, k in lockstep:
+        print(f"lockstep  {n:4d} vehicles  {rtf:6.2f}x  {'missions completed' if ok else 'missions not completed'}"
+              f"{_procs(k)}")
+    for n, rt, k in realtime:
+        print(f"real time {n:4d} vehicles  {'flew in real time' if rt else 'not real time'}{_procs(k)}")
     for label, n, rtf, _ in ANCHORS:
         print(f"anchor    {n:4d} vehicles  {rtf:6.2f}x  {label}")
     draw(lockstep, realtime, args.out)
@@ -131,7 +140,7 @@ def main() -> int:
     return 0
 
 
-def docs_table(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int, bool]], png: Path,
+def docs_table(lockstep: list[tuple[int, float, bool, int]], realtime: list[tuple[int, bool, int]], png: Path,
                doc: Path) -> str:
     """The figure's link and its points as the Markdown of docs/measurements.md."""
     try:
@@ -140,9 +149,10 @@ def docs_table(lockstep: list[tuple[int, float, bool]], realtime: list[tuple[int
         link = png.as_posix()
     lines = [f"![speed against fleet size]({link})", "",
              "| source | vehicles | real-time factor |", "|---|---|---|"]
-    lines += [f"| this project, lockstep{'' if ok else ' (missions not completed)'} | {n} | {rtf:.2f}x |"
-              for n, rtf, ok in lockstep]
-    lines += [f"| this project, real time | {n} | {'real time' if rt else 'not real time'} |" for n, rt in realtime]
+    lines += [f"| this project, lockstep{_procs(k)}{'' if ok else ' (missions not completed)'} | {n} | {rtf:.2f}x |"
+              for n, rtf, ok, k in lockstep]
+    lines += [f"| this project, real time{_procs(k)} | {n} | {'real time' if rt else 'not real time'} |"
+              for n, rt, k in realtime]
     lines += [f"| {label} | {'hundreds' if note else n} | {rtf:g}x |" for label, n, rtf, note in ANCHORS]
     return "\n".join(lines)
 
