@@ -132,6 +132,25 @@ def collision_terms(
     return w[:, None] * g, inside
 
 
+def _saturate_row(ux: float, uy: float, uz: float, a_max: float,
+                  tan_max: float) -> tuple[float, float, float, bool, bool]:
+    """:func:`saturate` of one row: (u_sat x, y, z, accel_saturated, tilt_saturated)."""
+    n2 = ux * ux + uy * uy + uz * uz
+    acc = n2 > a_max * a_max
+    if acc:
+        k = a_max / math.sqrt(n2)
+        ux, uy, uz = ux * k, uy * k, uz * k
+    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
+    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
+    max_xy = fz_new * tan_max
+    fxy = math.sqrt(ux * ux + uy * uy)
+    tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
+    if tilt:
+        k = max_xy / fxy if fxy > max_xy else 1.0
+        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
+    return ux, uy, uz, acc, tilt
+
+
 def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, BoolArray]:
     """Limit |u| and the tilt of the specific force ``f = g e3 - u`` (row by row).
 
@@ -149,19 +168,7 @@ def saturate(u: FloatArray, limits: Limits) -> tuple[FloatArray, BoolArray, Bool
     tan_max = limits.tan_max_tilt
     rows, acc_flags, tilt_flags = [], [], []
     for ux, uy, uz in u.tolist():
-        n2 = ux * ux + uy * uy + uz * uz
-        acc = n2 > a_max * a_max
-        if acc:
-            k = a_max / math.sqrt(n2)
-            ux, uy, uz = ux * k, uy * k, uz * k
-        fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
-        fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-        max_xy = fz_new * tan_max
-        fxy = math.sqrt(ux * ux + uy * uy)
-        tilt = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
-        if tilt:
-            k = max_xy / fxy if fxy > max_xy else 1.0
-            ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
+        ux, uy, uz, acc, tilt = _saturate_row(ux, uy, uz, a_max, tan_max)
         rows.append((ux, uy, uz))
         acc_flags.append(acc)
         tilt_flags.append(tilt)
@@ -430,21 +437,8 @@ def _finish(
         j_star: desired jerk [m/s^3, NED] (used as du); gains, mass [kg], limits, yaw_ref [rad]: as the callers'.
     """
     # saturate, one row: |u| <= max_accel, then f = g e3 - u kept pointing up and within the tilt limit
-    ux, uy, uz = u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2]
-    a_max = limits.max_accel
-    n2 = ux * ux + uy * uy + uz * uz
-    acc_sat = n2 > a_max * a_max
-    if acc_sat:
-        k = a_max / math.sqrt(n2)
-        ux, uy, uz = ux * k, uy * k, uz * k
-    fz = GRAVITY - uz  # f = g e3 - u; the rotors can only produce f with f_z > 0
-    fz_new = max(fz, MIN_VERTICAL_SPECIFIC_FORCE)
-    max_xy = fz_new * limits.tan_max_tilt
-    fxy = math.sqrt(ux * ux + uy * uy)
-    tilt_sat = fz < MIN_VERTICAL_SPECIFIC_FORCE or fxy > max_xy
-    if tilt_sat:
-        k = max_xy / fxy if fxy > max_xy else 1.0
-        ux, uy, uz = ux * k, uy * k, GRAVITY - fz_new
+    ux, uy, uz, acc_sat, tilt_sat = _saturate_row(u_b[0] + u_c[0], u_b[1] + u_c[1], u_b[2] + u_c[2],
+                                                  limits.max_accel, limits.tan_max_tilt)
     # thrust_and_axis: f = g e3 - u, T = m |f|, r3* = f / |f| (the paper's (u - g e3) points down: erratum E3)
     fx, fy, fz = -ux, -uy, GRAVITY - uz
     fn = math.sqrt(fx * fx + fy * fy + fz * fz)
