@@ -7,6 +7,7 @@ Arguments (``name:=value``):
     domain_id    ROS_DOMAIN_ID of every node (default: inherited from the environment, else 0)
     mock         ``true`` starts mock vehicles; ``false`` for PX4 SITL / real vehicles (default true)
     layout       ``fleet``: one mock_fleet and one formation process (default); ``per-vehicle``: a process per node
+    formation_processes  fleet layout: the controllers in this many formation processes (default 1)
 
 The set of nodes and their parameters come from ``bpe_quadrotor_ros.flight.launch_plan.plan_formation``, the same
 function ``scripts/fly`` uses, so both start the same flight.
@@ -19,13 +20,22 @@ import tempfile
 from typing import Any
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable, UnsetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
-from bpe_quadrotor_ros.flight.launch_plan import PACKAGE, plan_formation
+from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.launch_plan import DDS_OVERRIDDEN, PACKAGE, plan_formation
+
+
+def _int_arg(context: Any, name: str) -> int:
+    value = LaunchConfiguration(name).perform(context)
+    try:
+        return int(value)
+    except ValueError:
+        raise ConfigError(f"{name}:= must be an integer, got {value!r}") from None
 
 
 def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
@@ -37,13 +47,15 @@ def _setup(context: Any, *args: Any, **kwargs: Any) -> list[Any]:
         load_config(path),
         str(path),
         domain_id=int(domain) if domain else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
-        port_offset=int(LaunchConfiguration("port_offset").perform(context)),
+        port_offset=_int_arg(context, "port_offset"),
         duration_s=float(duration) if duration else None,
         mock_vehicles=LaunchConfiguration("mock").perform(context).lower() in ("true", "1", "yes"),
         layout=LaunchConfiguration("layout").perform(context),
-        formation_processes=int(LaunchConfiguration("formation_processes").perform(context)),
+        formation_processes=_int_arg(context, "formation_processes"),
     )
-    actions: list[Any] = [SetEnvironmentVariable(name=k, value=v) for k, v in plan.env]
+    # The DDS variables the plan does not set are dropped, as fly drops them (launch_plan.flight_environment).
+    actions: list[Any] = [UnsetEnvironmentVariable(name=k) for k in DDS_OVERRIDDEN if k not in dict(plan.env)]
+    actions += [SetEnvironmentVariable(name=k, value=v) for k, v in plan.env]
     for p in plan.processes:
         params: list[Any] = [p.parameter_dict()]
         if p.node_parameters:  # per-node sections of a process hosting several nodes

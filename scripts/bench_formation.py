@@ -143,6 +143,8 @@ def main() -> int:
     ap.add_argument("--write-docs", type=Path, nargs="?", const=ROOT / "docs" / "measurements.md", default=None,
                     metavar="PATH", help="write the table into its section of docs/measurements.md (or PATH)")
     args = ap.parse_args()
+    if args.formation_processes > 1 and args.layout != "fleet":
+        ap.error("--formation-processes: only the fleet layout hosts controllers in formation processes")
     flown: list[tuple[dict[str, Any], bool]] = []
     best: tuple[int, float | None] | None = None
     print(f"layout {args.layout}, motion capture {args.mocap_hz:g} Hz, formation {args.duration:g} s, "

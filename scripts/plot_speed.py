@@ -67,6 +67,9 @@ def realtime_points(folders: list[Path]) -> list[tuple[int, bool, int]]:
                    for folder in folders for r in _read(folder / "bench_formation.json")), key=lambda x: (x[2], x[0]))
 
 
+LOCKSTEP_COLOURS = ("C0", "C1", "C4")  # C2: the real-time points, C3: a lockstep flight that did not complete
+
+
 def _procs(k: int) -> str:
     return "" if k == 1 else f", {k} formation processes"
 
@@ -79,7 +82,8 @@ def draw(lockstep: list[tuple[int, float, bool, int]], realtime: list[tuple[int,
     ax.set_yscale("log")
     for i, k in enumerate(sorted({x[3] for x in lockstep})):
         pts = [(n, r) for n, r, _, kk in lockstep if kk == k]
-        ax.plot([n for n, _ in pts], [r for _, r in pts], "o-" if k == 1 else "o--", color=f"C{2 * i}", lw=2,
+        ax.plot([n for n, _ in pts], [r for _, r in pts], "o-" if k == 1 else "o--",
+                color=LOCKSTEP_COLOURS[i % len(LOCKSTEP_COLOURS)], lw=2,
                 label=f"this project, lockstep{_procs(k)} (scripts/bench_lockstep.py)")
     bad = [(n, r) for n, r, ok, _ in lockstep if not ok]
     if bad:

@@ -261,6 +261,16 @@ def test_hosted_services_answer_a_waiting_request_and_sweep_each_node(monkeypatc
             now[0] += 1.01 * agent_host.SWEEP_PERIOD_S / 3
             services.after_spin(agent_host.SERVICE_EVERY)
         assert turns == [0, 1, 2, 0, 1, 2]
+        # Calls further apart than the turns (many nodes, a slow pass) catch up: still a sweep per SWEEP_PERIOD_S.
+        turns.clear()
+        now[0] += 2.5 * agent_host.SWEEP_PERIOD_S / 3
+        services.after_spin(agent_host.SERVICE_EVERY)
+        now[0] += 0.6 * agent_host.SWEEP_PERIOD_S / 3
+        services.after_spin(agent_host.SERVICE_EVERY)
+        assert turns == [0, 1, 2]
+        now[0] += 10 * agent_host.SWEEP_PERIOD_S  # a long stall: one sweep, not ten
+        services.after_spin(agent_host.SERVICE_EVERY)
+        assert turns == [0, 1, 2, 0, 1, 2]
         for n in (*hosted, asker):
             n.destroy_node()
     finally:

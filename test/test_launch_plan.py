@@ -12,7 +12,7 @@ import pytest
 from fakes import FakeAgent, FakeConfig, fake_config, load_script
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import MOCK_HOME_AMSL_M, format_param, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import DDS_MAX_PROCESSES, MOCK_HOME_AMSL_M, format_param, plan_formation
 
 pytestmark = pytest.mark.unit
 
@@ -141,6 +141,7 @@ def _stub_launch(monkeypatch: pytest.MonkeyPatch) -> None:
     actions.DeclareLaunchArgument = _Recorder  # type: ignore[attr-defined]
     actions.OpaqueFunction = _Recorder  # type: ignore[attr-defined]
     actions.SetEnvironmentVariable = _Recorder  # type: ignore[attr-defined]
+    actions.UnsetEnvironmentVariable = _Recorder  # type: ignore[attr-defined]
     subs = types.ModuleType("launch.substitutions")
     subs.LaunchConfiguration = _LaunchConfiguration  # type: ignore[attr-defined]
     launch_ros = types.ModuleType("launch_ros")
@@ -172,6 +173,8 @@ def test_launch_file_starts_the_planned_nodes(monkeypatch: pytest.MonkeyPatch) -
     nodes = [a for a in actions if "executable" in a.kwargs]
     env = {a.kwargs["name"]: a.kwargs["value"] for a in actions if "value" in a.kwargs}
     assert env["ROS_DOMAIN_ID"] == "85" and env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
+    unset = {a.kwargs["name"] for a in actions if set(a.kwargs) == {"name"}}
+    assert "ROS_LOCALHOST_ONLY" in unset and "FASTRTPS_DEFAULT_PROFILES_FILE" not in unset  # the plan sets the profile
     from bpe_quadrotor_ros.config.paths import resolve_config
     from bpe_quadrotor_ros.config.yaml_loader import load_config
 
@@ -217,6 +220,18 @@ def test_fleet_layout_in_several_formation_processes() -> None:
             plan_formation(_config(5), "c.yaml", domain_id=81, formation_processes=bad)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="fleet layout"):
         plan_formation(_config(5), "c.yaml", domain_id=81, formation_processes=2, layout="per-vehicle")
+
+
+def test_a_plan_stays_within_the_dds_profiles_discovery() -> None:
+    # The flight profile discovers 62 processes on one host (maxInitialPeersRange): more would fly deaf.
+    big = fake_config(70)
+    assert len(plan_formation(big, "c.yaml", domain_id=81, formation_processes=61).processes) == DDS_MAX_PROCESSES
+    with pytest.raises(ConfigError, match="discovers at most 62"):
+        plan_formation(big, "c.yaml", domain_id=81, formation_processes=62)
+    with pytest.raises(ConfigError, match="per-vehicle layout"):
+        plan_pv(fake_config(32), "c.yaml", domain_id=81)
+    assert len(plan_pv(fake_config(31), "c.yaml", domain_id=81).processes) == 62
+    assert len(plan_formation(big, "c.yaml", domain_id=81, formation_processes=62, dds="subnet").processes) == 63
 
 
 def test_fleet_layout_parameters_fleet_wide_and_per_node() -> None:

@@ -70,12 +70,13 @@ def test_defaults_come_from_the_experiment_file(ctx: Context) -> None:
     assert params.control_hz == CFG.rates.control_hz
     assert params.mavlink_endpoint == "udpin:127.0.0.1:14542"  # PX4 SITL convention for vehicle 3
     assert node.get_parameter("kp").value == CFG.agent(3).gains.kp
-    assert not params.velocity_broadcast  # motion-capture bearings: nobody reads the broadcast
+    assert not params.velocity_broadcast  # no cameras: nobody reads the broadcast
     node.destroy_node()
 
 
 def test_the_velocity_broadcast_follows_the_cameras(ctx: Context) -> None:
-    # On by default exactly when followers fly on camera bearings (their neighbours' velocities come from it).
+    # On by default exactly when the file has cameras: a follower on their bearings takes its neighbours'
+    # velocities from it (also one switched to them by its bearing_source parameter).
     camera = node_with(ctx, id=2, config_file="paper_flight_camera")
     params, cfg = read_params(camera, "follower")
     assert cfg.bearing_source == "topic" and params.velocity_broadcast

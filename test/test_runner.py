@@ -26,7 +26,13 @@ from fakes import fake_config
 from harness import Allocator, Reaper, wait_for
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import EXECUTABLE_MODULES, LaunchPlan, isolation_env, plan_formation
+from bpe_quadrotor_ros.flight.launch_plan import (
+    EXECUTABLE_MODULES,
+    LaunchPlan,
+    flight_environment,
+    isolation_env,
+    plan_formation,
+)
 from bpe_quadrotor_ros.flight.runner import (
     FlightResult,
     Isolation,
@@ -313,8 +319,13 @@ def test_flight_processes_have_no_shared_memory_transport(ros_domain: int) -> No
         assert run.returncode == 0, run.stderr[-500:]
         return run.stdout.split()
 
-    flight = threads({**os.environ, **dict(isolation_env(ros_domain))})
+    flight = threads(flight_environment(os.environ, isolation_env(ros_domain)))
     assert any(n.startswith("dds.udp") for n in flight) and not any(n.startswith("dds.shm") for n in flight), flight
+    # A shell's ROS_LOCALHOST_ONLY=1 (older tutorials) or profile file would bring shared memory back: dropped.
+    inherited = threads(flight_environment({**os.environ, "ROS_LOCALHOST_ONLY": "1",
+                                            "FASTRTPS_DEFAULT_PROFILES_FILE": "/nonexistent.xml"},
+                                           isolation_env(ros_domain)))
+    assert not any(n.startswith("dds.shm") for n in inherited), inherited
     localhost = threads(dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                              FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
     assert any(n.startswith("dds.shm") for n in localhost), localhost  # what the profile is for

@@ -288,11 +288,6 @@ class FormationConfig:
         """What the followers fly on: ``"topic"`` with cameras flying on their bearings, else ``"mocap"``."""
         return self.cameras.bearing_source if self.cameras.enabled else "mocap"
 
-    @property
-    def velocity_broadcast(self) -> bool:
-        """Whether the nodes broadcast their velocity: only followers flying on camera bearings read it."""
-        return self.bearing_source == "topic"
-
     def start_xy(self, agent_id: int) -> tuple[float, float]:
         """Where vehicle ``agent_id`` stands before the flight, (x, y) [m, NED]: its spawn point, else its slot
         at t = 0 (the desired position's x, y)."""

@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RMS error window starts this long after t0 [s] "
                    "(default: min(mission.rms_window_start_s, duration/2))")
     p.add_argument("--timeout", type=float, default=None,
-                   help="fail if not done after this [s] (default 4 x (duration + 90 s))")
+                   help="fail if not done after this [s] (default duration + 90 s; lockstep: 4 x (duration + 90 s))")
     p.add_argument("--mock-param", type=_param, action="append", default=[], metavar="ID:NAME=VALUE",
                    help="extra mock vehicle parameter (repeatable), e.g. all:mocap_pos_std=0.002 (the fleet "
                         "takes one set for every vehicle: per-vehicle values need --layout per-vehicle --clock real)")

@@ -21,7 +21,7 @@ ports of every vehicle (``mavlink/px4.py: sitl_ports``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -229,10 +229,10 @@ class LaunchPlan:
         raise KeyError(name)
 
     def environment(self, base: Mapping[str, str]) -> dict[str, str]:
-        """``base`` (e.g. ``os.environ``) with the flight's isolation variables set."""
-        env = dict(base)
-        env.update(self.env)
-        return env
+        """``base`` (e.g. ``os.environ``) with the flight's isolation variables set, and without the DDS variables
+        of :data:`DDS_OVERRIDDEN` that the plan does not set (an inherited ``ROS_LOCALHOST_ONLY=1`` would force
+        rmw_fastrtps's localhost set-up, shared memory included, and an inherited profile would replace the plan's)."""
+        return flight_environment(base, self.env)
 
 
 # Fast DDS transports of every flight process: UDP on the loopback interface only, no shared memory. Fast DDS 2.14's
@@ -249,12 +249,25 @@ DDS_ENV = (("ROS_AUTOMATIC_DISCOVERY_RANGE", "SYSTEM_DEFAULT"), ("FASTRTPS_DEFAU
 # over several computers (docs/architecture.md section 5); under SUBNET Fast DDS's built-in transports are used, so
 # FASTDDS_BUILTIN_TRANSPORTS does choose them.
 DDS_UDP, DDS_SHM, DDS_SUBNET = "udp", "shm", "subnet"
+# Variables of the caller's environment that would change a flight's DDS set-up; a plan sets those it needs.
+DDS_OVERRIDDEN = ("ROS_LOCALHOST_ONLY", "FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                  "FASTDDS_BUILTIN_TRANSPORTS")
+# The profile's discovery reaches participant indices 0 to 63 of the host (maxInitialPeersRange): two processes
+# with higher indices would never discover each other, so a flight on it starts at most this many processes.
+DDS_MAX_PROCESSES = 62  # and two for fly's own participants (the domain check, the recorder)
 DDS_CHOICES = (DDS_UDP, DDS_SHM, DDS_SUBNET)
 _DDS_ENVS = {
     DDS_UDP: DDS_ENV,
     DDS_SHM: (("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),),
     DDS_SUBNET: (("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET"), ("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")),
 }
+
+
+def flight_environment(base: Mapping[str, str], env: Iterable[tuple[str, str]]) -> dict[str, str]:
+    """``base`` without :data:`DDS_OVERRIDDEN`, then ``env`` (:func:`isolation_env`) over it."""
+    out = {k: v for k, v in base.items() if k not in DDS_OVERRIDDEN}
+    out.update(env)
+    return out
 
 
 def isolation_env(domain_id: int, dds: str = DDS_UDP) -> tuple[tuple[str, str], ...]:
@@ -406,6 +419,10 @@ def plan_formation(
             params = dict([("id", k), *ctrl_common])
             params.update(extra_ctrl.get(k, {}))
             processes.append(ProcessSpec(f"{a.role}_{k}", str(a.role), "controller", (k,), tuple(params.items())))
+    if dds == DDS_UDP and len(processes) > DDS_MAX_PROCESSES:
+        raise ConfigError(f"{len(processes)} processes: the flight DDS profile discovers at most {DDS_MAX_PROCESSES} "
+                          f"on one host (the per-vehicle layout starts two per vehicle; use the fleet layout, fewer "
+                          f"formation processes, or dds subnet)")
     return LaunchPlan(
         config_file=str(config_file),
         duration_s=duration,

@@ -115,10 +115,16 @@ class HostedServices:
             for i in sorted(self.waiting()):
                 self.served += 1
                 self._run(i)
-        if now - self._swept >= SWEEP_PERIOD_S / len(self.nodes):
-            self._swept = now
-            self._run(self._next % len(self.nodes))
-            self._next += 1
+        # Every node whose turn has come since the last call (several when the calls are further apart than the
+        # turns: many nodes, or a slow pass), at most one sweep's worth.
+        n = len(self.nodes)
+        period = SWEEP_PERIOD_S / n
+        due = min(n, int((now - self._swept) / period))
+        if due:
+            self._swept = now if due == n else self._swept + due * period
+            for _ in range(due):
+                self._run(self._next % n)
+                self._next += 1
 
 
 # Builds the process's nodes in the given context: (agents, other nodes such as the formation host).

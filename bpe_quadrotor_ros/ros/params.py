@@ -71,8 +71,8 @@ PARAMETERS = Schema("follower / leader", "one vehicle of the bearing-based forma
     Param("velocity_topic", "str", "/vehicle{id}/velocity", "own velocity broadcast, published every tick while "
           "velocity_broadcast is on (the velocity this node flies on; geometry_msgs/TwistStamped, linear ENU); a "
           "follower with bearing_source 'topic' takes its neighbours' velocities from theirs", contains=("{id}",)),
-    Param("velocity_broadcast", "bool", FromConfig("velocity_broadcast"), "publish the velocity broadcast; "
-          "default: on when the experiment file has cameras flying on their bearings (its readers), else off"),
+    Param("velocity_broadcast", "bool", FromConfig("cameras.enabled"), "publish the velocity broadcast; "
+          "default: on when the experiment file has cameras (whose bearings its readers fly on), else off"),
     Param("state_topic", "str", "/vehicle{id}/state", "health/mission state topic pattern "
           "(bpe_quadrotor_interfaces/VehicleState)", contains=("{id}",)),
     Param("terms_topic", "str", "/vehicle{id}/control/terms", "per-tick control terms topic pattern "
