@@ -2,8 +2,12 @@
 """Largest formation this machine flies in real time: n vehicles on mock vehicles, short flights.
 
 For each n (default 3, 6, 9, 12, 15) a config is generated: the leader hovers at the centre, the followers turn
-on a circle around it (a rotating rigid shape, so every desired bearing varies: BPE), follower 2 senses {1},
-follower i > 2 senses {1, i-1}. The formation flies with ``fly`` (``--layout``, default the fleet layout: one
+on a circle around it (a rotating rigid shape, so every desired bearing varies: BPE) at 0.2 rad/s, no faster than
+1.5 m/s on the circle; follower 2 senses {1}, follower i > 2 senses {1, max(2, i - m)} with m = round((n - 1) / 6):
+a neighbour about 60 degrees back on the circle, so that each triangle (leader, neighbour, follower) is well
+conditioned and the chains are at most about six deep. (A chain {1, i - 1} of nearly tangent bearings converges
+ever more slowly along the circle: at 24 vehicles its tail was still a metre off after 20 s, and at 100, on a 28 m
+circle at 5.7 m/s, it left the geofence.) The formation flies with ``fly`` (``--layout``, default the fleet layout: one
 mock_fleet and one formation process) for ``--duration`` s at ``--mocap-hz`` motion capture (default 100 Hz), and
 the run counts as real time when every controller finished its mission, no vehicle had a staleness fault in the
 formation phase, and under 0.5 % of the formation-phase control ticks were late (a tick starting more than half a
@@ -35,6 +39,7 @@ from typing import Any
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+MAX_SPEED_MPS = 1.5  # the followers' speed on the circle at most (large circles turn more slowly)
 LATE_LIMIT = 0.005  # a run is real time with fewer late control ticks than this fraction
 
 
@@ -44,16 +49,18 @@ def formation_config(n: int, duration_s: float, mocap_hz: float = 100.0) -> dict
     altitude = -1.5
     agents: list[dict[str, Any]] = [{"id": 1, "role": "leader", "gains": {"kp": 2.0, "kd": 3.0, "ko": 0.0}}]
     traj: dict[int, Any] = {1: {"type": "static", "point": [0.0, 0.0, altitude]}}
+    back = max(1, round((n - 1) / 6))  # the neighbour about 60 degrees back on the circle
+    rate = min(0.2, MAX_SPEED_MPS / radius)
     for i in range(2, n + 1):
-        agents.append({"id": i, "role": "follower", "neighbours": [1] if i == 2 else [1, i - 1]})
-        traj[i] = {"type": "rotation", "axis": [0.0, 0.0, 1.0], "rate": 0.2, "radius": radius,
+        agents.append({"id": i, "role": "follower", "neighbours": [1] if i == 2 else [1, max(2, i - back)]})
+        traj[i] = {"type": "rotation", "axis": [0.0, 0.0, 1.0], "rate": rate, "radius": radius,
                    "phase": 2.0 * math.pi * (i - 2) / (n - 1), "center": [0.0, 0.0, altitude]}
     box = radius + 1.5
     return {
         "name": f"bench_{n}",
         "description": f"benchmark: {n} vehicles, leader hovering, followers on a turning circle",
         "defaults": {
-            "gains": {"kp": 5.5, "kd": 5.2, "n": 5.0, "ko": 0.4, "k_yaw": 1.0},
+            "gains": {"kp": 3.0, "kd": 3.0, "n": 5.0, "ko": 0.4, "k_yaw": 1.0},
             "vehicle": {"mass": 0.410, "thrust_curve": {"type": "arctan", "a": 12.38808, "b": 0.01430,
                                                         "c": -0.54490, "d": 6.22994}},
         },
