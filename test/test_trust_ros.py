@@ -14,7 +14,7 @@ from std_msgs.msg import String
 from bpe_quadrotor_ros.flight.domain_check import formation_topics
 from bpe_quadrotor_ros.ros.io import STATUS_QOS
 from bpe_quadrotor_ros.ros.polled import PolledGroup, PolledSubscription
-from bpe_quadrotor_ros.ros.publisher_watch import PublisherWatch
+from bpe_quadrotor_ros.ros.publisher_watch import PublisherWatch, graph_counts
 from bpe_quadrotor_ros.supervision.publishers import SECOND_PUBLISHER, WatchedTopic
 
 pytestmark = pytest.mark.ros
@@ -52,6 +52,20 @@ def test_a_second_publisher_is_refused_and_named(ros_domain: int) -> None:
         assert line is not None and line.startswith(f"{SECOND_PUBLISHER} on {TOPIC}: 2 publishers")
         assert "intruder" in line and "follower_2" in line
         assert watch.check(0.5) is None  # one topic, looked up once a period
+        # Another node of the context (the same participant, the same graph) takes the count within the period.
+        other = PublisherWatch(rclpy.create_node("reader_2", context=ctx), [WatchedTopic(TOPIC)], period_s=1.0)
+        counts = graph_counts(ctx)
+        before = counts.lookups
+        line = other.check(0.6)
+        assert line is not None and "intruder" in line and counts.lookups == before  # the count reused
+        nodes[1].destroy_node()  # the intruder leaves the graph
+        deadline = time.monotonic() + 10.0
+        while reader.count_publishers(TOPIC) > 1:
+            assert time.monotonic() < deadline, "the intruder still in the graph after 10 s"
+            time.sleep(0.01)
+        assert watch.check(1.2) is None and counts.lookups == before + 1  # its next round: looked up again
+        assert other.check(1.7) is None and counts.lookups == before + 1  # the other's: that count reused
+        assert not watch.warnings and not other.warnings  # both saw the intruder leave
     finally:
         rclpy.try_shutdown(context=ctx)
 
