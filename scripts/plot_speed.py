@@ -75,9 +75,9 @@ def _procs(k: int) -> str:
 
 
 def draw(lockstep: list[tuple[int, float, bool, int]], realtime: list[tuple[int, bool, int]], out: Path) -> None:
-    fig = Figure(figsize=(7.0, 6.0), dpi=110)
+    fig = Figure(figsize=(7.0, 6.9), dpi=110)
     FigureCanvasAgg(fig)
-    ax = fig.add_axes((0.11, 0.36, 0.85, 0.58))
+    ax = fig.add_axes((0.11, 0.42, 0.85, 0.52))
     ax.set_xscale("log")
     ax.set_yscale("log")
     for i, k in enumerate(sorted({x[3] for x in lockstep})):
