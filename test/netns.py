@@ -1,11 +1,12 @@
 """Linux network namespaces as separate computers on one subnet, for the several-computers tests.
 
 :func:`why_no_netns` says why namespaces cannot be made here ('' if they can); :func:`subnet_hosts` makes the
-topology and removes it again, however the test ends: a bridge ``<tag>br`` (``<subnet>.1/24``) in the root
-namespace, and per host h a namespace ``<tag>_<h>`` joined to it by a veth pair (``<tag>h<h>`` on the bridge,
-``<tag>n<h>`` inside, with the host's address and a default route via the bridge). Multicast crosses the bridge
-(snooping off), so DDS discovery works between the namespaces. ``tag`` and ``subnet`` are named after a leased ROS
-domain, so two runs never share a topology, and every name stays within Linux's 15 characters.
+topology (:func:`hosts_or_skip`: or skips the test) and removes it again, however the test ends: a bridge
+``<tag>br`` (``<subnet>.1/24``) in the root namespace, and per host h a namespace ``<tag>_<h>`` joined to it by a
+veth pair (``<tag>h<h>`` on the bridge, ``<tag>n<h>`` inside, with the host's address and a default route via the
+bridge). Multicast crosses the bridge (snooping off), so DDS discovery works between the namespaces. ``tag`` and
+``subnet`` are named after a leased ROS domain, so two runs never share a topology, and every name stays within
+Linux's 15 characters.
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Iterator, Mapping, Sequence
+
+import pytest
 
 
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
@@ -75,3 +78,18 @@ def subnet_hosts(tag: str, subnet: str, hosts: Mapping[str, int]) -> Iterator[di
         yield addrs
     finally:
         remove(tag, list(hosts))
+
+
+def topology_names(prefix: str, octet: int, domain: int) -> tuple[str, str]:
+    """(tag, subnet) of the topology of a leased ROS ``domain``: ``<prefix><domain>``, ``10.<octet>.<domain>``."""
+    return f"{prefix}{domain}", f"10.{octet}.{domain}"
+
+
+@contextlib.contextmanager
+def hosts_or_skip(tag: str, subnet: str, hosts: Mapping[str, int]) -> Iterator[dict[str, str]]:
+    """:func:`subnet_hosts`, or the test skipped with :func:`why_no_netns`'s reason."""
+    why = why_no_netns(tag)
+    if why:
+        pytest.skip(why)
+    with subnet_hosts(tag, subnet, hosts) as addrs:
+        yield addrs

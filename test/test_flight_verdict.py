@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -182,30 +183,42 @@ def test_a_bound_too_tight_for_the_flight_exits_1(tmp_path: Path, alloc: Allocat
 @pytest.mark.flight
 def test_a_land_all_from_a_stranger_exits_1(tmp_path: Path, alloc: Allocator) -> None:
     import rclpy
-    from bpe_quadrotor_interfaces.msg import FormationLand
+    from bpe_quadrotor_interfaces.msg import FormationLand, VehicleState
     from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
 
     from bpe_quadrotor_ros.ros.formation_msgs import land_message
-    from bpe_quadrotor_ros.ros.io import LATCHED_QOS
+    from bpe_quadrotor_ros.ros.io import LATCHED_QOS, STATUS_QOS
 
     domain = alloc.domain()
-    fly = _start("paper_flight", tmp_path / "out", domain, alloc.port_offset(), 8.0)
-    seen: list[str] = []
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("stranger", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    fly = _start("paper_flight", tmp_path / "out", domain, alloc.port_offset(), 8.0)
+    seen: list[str] = []
     try:
         assert fly.stdout is not None
-        for line in fly.stdout:  # the console's status lines: publish once the formation flies
+        for line in fly.stdout:  # fly's domain check refuses a domain with formation topics: after it, then
             seen.append(line)
-            if "v1 FORMATION" in line:
-                node.create_publisher(FormationLand, "/formation/land", LATCHED_QOS).publish(
-                    land_message("stranger"))
+            if line.startswith("[fly] started"):
                 break
+        # Publish once the leader's state says FORMATION (in lockstep the 8 s formation may pass between two of
+        # the console's status lines); the publisher is made first, so it is discovered by then.
+        land = node.create_publisher(FormationLand, "/formation/land", LATCHED_QOS)
+        phases: list[str] = []
+        node.create_subscription(VehicleState, "/vehicle1/state", lambda m: phases.append(str(m.phase)), STATUS_QOS)
+        deadline = time.monotonic() + FLIGHT_TIMEOUT_S
+        while "FORMATION" not in phases and fly.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert "FORMATION" in phases, f"the leader never reported FORMATION (phases seen: {sorted(set(phases))})"
+        land.publish(land_message("stranger"))
         code, text = _finish(fly, "".join(seen))
     finally:
         if fly.poll() is None:
             _finish(fly)
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     line = _last_line(text)

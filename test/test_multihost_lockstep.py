@@ -45,7 +45,7 @@ from typing import IO, Any
 
 import pytest
 from harness import Allocator, Reaper, wait_for
-from netns import subnet_hosts, why_no_netns
+from netns import hosts_or_skip, topology_names
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -75,16 +75,12 @@ WALL_CLOCK_TERMS = ("tick_lateness_s", "late", "late_ticks", "tick_period_s", "n
 
 def _names(domain: int) -> tuple[str, str]:
     """(name prefix of the namespaces and links, subnet) of the topology of ``domain``."""
-    return f"bpm{domain}", f"10.198.{domain}"
+    return topology_names("bpm", 198, domain)
 
 
 @pytest.fixture
 def hosts(ros_domain: int) -> Iterator[dict[str, str]]:
-    tag, subnet = _names(ros_domain)
-    why = why_no_netns(tag)
-    if why:
-        pytest.skip(why)
-    with subnet_hosts(tag, subnet, HOSTS) as addrs:
+    with hosts_or_skip(*_names(ros_domain), HOSTS) as addrs:
         yield addrs
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 from harness import Allocator
-from netns import subnet_hosts, why_no_netns
+from netns import hosts_or_skip, topology_names
 
 from bpe_quadrotor_ros.config.paths import resolve_config
 from bpe_quadrotor_ros.config.yaml_loader import load_config
@@ -44,16 +44,12 @@ IDS = (1, 2, 3)
 
 def _names(domain: int) -> tuple[str, str]:
     """(name prefix of the namespaces and links, subnet) of the topology of ``domain`` (test/netns.py)."""
-    return f"bpe{domain}", f"10.199.{domain}"
+    return topology_names("bpe", 199, domain)
 
 
 @pytest.fixture
 def namespaces(ros_domain: int) -> Iterator[dict[int, str]]:
-    tag, subnet = _names(ros_domain)
-    why = why_no_netns(tag)
-    if why:
-        pytest.skip(why)
-    with subnet_hosts(tag, subnet, {str(k): 10 + k for k in IDS}) as addrs:
+    with hosts_or_skip(*_names(ros_domain), {str(k): 10 + k for k in IDS}) as addrs:
         yield {int(h): a for h, a in addrs.items()}
 
 
