@@ -25,6 +25,10 @@ per controller; the vehicles in one mock_fleet, which owns the time):
   refuses a mode it cannot run): the leader falls back to SAFE_HOLD and announces land-all; no follower flies the
   formation for more than a moment (its own OFFBOARD was accepted in the same instant), everyone lands.
 
+And ``follower2_killed`` once more in the cost benchmarks' formation of 24 vehicles (fleet layout), where every
+follower depends on follower 2 through chains up to six deep: each leaves FORMATION within the bound of the first of
+its neighbours to fail, hop by hop.
+
 The wall-clock timing of the same reactions stays covered by test_flight_formation.py's real-time fault flight
 (staleness of a stopped mock and a killed controller, on the wall clock).
 
@@ -44,7 +48,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fakes import LOG_LINE, wait_while_alive
+import yaml
+from fakes import LOG_LINE, load_script, wait_while_alive
 from harness import Allocator
 
 from bpe_quadrotor_ros.config.paths import resolve_config
@@ -55,6 +60,7 @@ from bpe_quadrotor_ros.flight.recorder import FlightMonitor
 from bpe_quadrotor_ros.flight.report import Recording, read_recording
 from bpe_quadrotor_ros.flight.runner import ProcessGroup, wait_for_ports
 from bpe_quadrotor_ros.mavlink.px4 import sitl_ports
+from bpe_quadrotor_ros.supervision.health import dependents
 
 pytestmark = pytest.mark.flight
 
@@ -110,7 +116,8 @@ class Flight:
 
     def landing(self) -> tuple[int, ...]:
         """The vehicles that must end on the ground (a stopped controller leaves its vehicle hovering in HOLD)."""
-        return (1, 3) if self.scenario == "follower2_stopped" else (1, 2, 3)
+        ids = tuple(a.id for a in self.config.agents)
+        return tuple(k for k in ids if k != 2) if self.scenario == "follower2_stopped" else ids
 
     def disarmed(self, k: int) -> bool:
         """The mock's last arming event of vehicle k is a disarm."""
@@ -122,14 +129,16 @@ class Flight:
         return [(t, str(s.get("phase"))) for t, s in self.rec.states.get(k, [])]
 
 
-def _fly(scenario: str, layout: str, out: Path, alloc: Allocator) -> Flight:
+def _fly(scenario: str, layout: str, out: Path, alloc: Allocator, path: Path | None = None) -> Flight:
+    """Fly ``scenario`` (``SCENARIOS``) with the experiment at ``path`` (default paper_flight)."""
     alone, mock_params = SCENARIOS[scenario]
-    path = resolve_config("paper_flight").resolve()
+    path = resolve_config("paper_flight").resolve() if path is None else path
     cfg = load_config(path)
+    ids = tuple(a.id for a in cfg.agents)
     domain, offset = alloc.domain(), alloc.port_offset(cfg.n)
     mock = {**mock_params, "lockstep_timeout_s": LOCKSTEP_TIMEOUT_S}
     plan = plan_formation(cfg, str(path), domain_id=domain, port_offset=offset, duration_s=DURATION_S,
-                          mock_parameters={k: mock for k in (1, 2, 3)}, layout=layout, clock="lockstep")
+                          mock_parameters={k: mock for k in ids}, layout=layout, clock="lockstep")
     role = str(cfg.agent(alone).role)
     if layout == LAYOUT_FLEET:
         plan = split_out(plan, alone, role)
@@ -149,15 +158,15 @@ def _fly(scenario: str, layout: str, out: Path, alloc: Allocator) -> Flight:
                 wait_while_alive(lambda: all(c.returncode is not None for c in controllers), 90.0,
                                  "every controller's end", group, allowed_exits=tuple(c.name for c in controllers))
             else:
-                wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in (1, 2, 3)), 60.0,
-                                 "FORMATION", group)
+                wait_while_alive(lambda: all(monitor.phases.get(k) == "FORMATION" for k in ids),
+                                 60.0 + 5.0 * len(ids), "FORMATION", group)
                 time.sleep(0.5)  # into the formation; the fault's time is the tick the fleet gave up on (below)
                 os.kill(group.child(victim).pid, signal.SIGKILL if scenario in KILLED else signal.SIGINT)
                 survivors = [c for c in controllers if c.name != victim]
                 wait_while_alive(lambda: all(c.returncode is not None for c in survivors), 60.0,
                                  "the survivors' end", group, allowed_exits=tuple(c.name for c in controllers))
             # every vehicle on the ground (the killed controller's through its failsafe: RTL, land, disarm)
-            deadline = time.monotonic() + 40.0
+            deadline = time.monotonic() + 40.0 + 2.0 * len(ids)
             while time.monotonic() < deadline and not all(flight.disarmed(k) for k in flight.landing()):
                 time.sleep(0.2)
             flight.codes = group.stop()
@@ -250,3 +259,66 @@ def test_the_formation_answers_the_failure(flight: Flight) -> None:
             flying = [t for t, ph in f.phases(k) if ph in ("OFFBOARD", "FORMATION")]
             assert not flying or flying[-1] - t_land < 0.5, (k, flying[-1] - t_land)  # only until the land-all
             assert any(ph == "LANDING" for _, ph in f.phases(k)), k
+
+
+# ---------------------------------------------------------------------------------------------- a large formation
+
+LARGE_N = 24  # the size the cost benchmarks fly in real time
+
+
+@pytest.fixture(scope="module")
+def large(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
+    """``follower2_killed`` in the benchmark's formation of LARGE_N vehicles (fleet layout, lockstep): follower i
+    senses the leader and the follower about 60 degrees back on the circle (scripts/bench_formation.py), so every
+    follower depends on follower 2, through chains up to six deep."""
+    bench = load_script(Path(__file__).resolve().parents[1] / "scripts" / "bench_formation.py")
+    out = tmp_path_factory.mktemp(f"follower2_killed_{LARGE_N}")
+    path = out / f"bench_{LARGE_N}.yaml"
+    path.write_text(yaml.safe_dump(bench.formation_config(LARGE_N, DURATION_S), sort_keys=False))
+    with Allocator() as lease:
+        yield _fly("follower2_killed", LAYOUT_FLEET, out, lease, path)
+
+
+def test_a_large_formation_answers_the_failure_hop_by_hop(large: Flight) -> None:
+    """Each dependent of the killed follower 2 leaves FORMATION within LEAVE_WITHIN_S of the first of its neighbours
+    to fail (follower 2 itself at the fault): the bound per hop of the sensing graph holds at 24 vehicles. The
+    leader, which senses nobody, flies its formation to the end without a failure."""
+    f = large
+    assert f.rec is not None
+    graph = {a.id: tuple(a.neighbours) for a in f.config.agents}
+    deps = dependents(graph, [2])
+    assert deps == frozenset(range(3, LARGE_N + 1)), deps  # the benchmark's graph: everyone but the leader
+    left = {2: f.t_fault}
+    pending = set(deps)
+    while pending:  # hop by hop: a vehicle is judged once every neighbour that fails before it has been
+        ready = {k for k in pending if not pending.intersection(graph[k])}
+        assert ready, pending
+        for k in sorted(ready):
+            t_cause = min(left[j] for j in graph[k] if j in left)
+            after = [t for t, ph in f.phases(k) if t > t_cause and ph != "FORMATION"]
+            assert after, (k, f.phases(k)[-3:])
+            assert after[0] - t_cause < LEAVE_WITHIN_S, (k, after[0] - t_cause)
+            left[k] = after[0]
+        pending -= ready
+    hops = max(left.values()) - f.t_fault
+    print(f"[follower2_killed-{LARGE_N}] every dependent out of FORMATION {hops:.2f} s (simulated) after the fault; "
+          f"per hop at most {max(left[k] - min(left[j] for j in graph[k] if j in left) for k in deps):.2f} s")
+    leader = f.phases(1)
+    end = next(t for t, ph in leader if ph == "LANDING")
+    assert f.rec.t0 is not None and end >= f.rec.t0 + DURATION_S - 0.1, (end, f.rec.t0)
+    assert all(s.get("failures") == [] for _, s in f.rec.states[1])
+
+
+def test_a_large_formation_ends_safe(large: Flight) -> None:
+    """Every vehicle ends on the ground disarmed inside the geofence; only the killed controller is a lockstep fault,
+    and no process left a traceback."""
+    f = large
+    assert f.rec is not None
+    assert all(f.disarmed(k) for k in f.landing()), [k for k in f.landing() if not f.disarmed(k)]
+    lo, hi = np.array(f.config.safety.geofence_min), np.array(f.config.safety.geofence_max)
+    for k in f.landing():
+        p = np.asarray(f.rec.tracks[k].p)
+        assert ((p >= lo) & (p <= hi)).all(), (k, p.min(axis=0), p.max(axis=0))
+    assert [x["vehicle"] for x in f.lockstep.get("faults", [])] == [2], f.lockstep
+    for log in (f.out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(errors="replace"), log

@@ -15,7 +15,9 @@ from bpe_quadrotor_ros.analysis.doc_sections import (
     MEASURE,
     command_line,
     fields,
+    machine_description,
     measurement_body,
+    reference_loop_ms,
     replace_section,
     sections,
     write_measurement,
@@ -188,6 +190,12 @@ def test_command_line_is_what_a_user_types_from_the_root() -> None:
         "python scripts/bench_tick.py --n 2000 --write-docs"
     assert command_line(["scripts/error_budget.py", "--mock", "runs/a b"]) == \
         "python scripts/error_budget.py --mock 'runs/a b'"
+
+
+def test_the_machine_line_says_how_fast_the_machine_runs_python_now() -> None:
+    ms = reference_loop_ms(rounds=2)
+    assert 0.0 < ms < 10_000.0
+    assert re.search(r", reference loop \d+\.\d ms(, |$)", machine_description())
 
 
 def test_a_script_regenerates_its_section(tmp_path: Path) -> None:

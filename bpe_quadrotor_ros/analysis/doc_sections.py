@@ -8,7 +8,7 @@ command that regenerates it and the table::
 
     <!-- BEGIN measure tick_cost -->
     - measured: 2026-12-16
-    - machine: 2 cores, ..., Linux x86_64, Python 3.12
+    - machine: 2 cores, ..., Linux x86_64, Python 3.12, reference loop 11.2 ms, load average 0.50 at the end
     - version: `09c45f5`
     - command: `python scripts/bench_tick.py --n 2000 --write-docs`
 
@@ -23,12 +23,14 @@ A section assembled by hand from several runs says so with ``- hand-assembled fr
 from __future__ import annotations
 
 import datetime
+import math
 import os
 import platform
 import re
 import shlex
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -86,8 +88,29 @@ def fields(body: str) -> dict[str, list[str]]:
     return out
 
 
+REFERENCE_LOOP_N = 200_000  # iterations of :func:`reference_loop_ms`'s loop
+
+
+def reference_loop_ms(rounds: int = 5) -> float:
+    """CPU time [ms] of a fixed pure-Python loop, best of ``rounds``: how fast this machine runs Python now.
+
+    On a shared virtual machine the same code costs up to twice as much CPU in one hour as in another (the host's
+    other tenants, its clock); a section's figures compare with another section's in the ratio of their reference
+    loops, not as they stand.
+    """
+    best = math.inf
+    for _ in range(rounds):
+        t = time.process_time()
+        acc = 0
+        for i in range(REFERENCE_LOOP_N):
+            acc += i * i
+        best = min(best, time.process_time() - t)
+    return 1e3 * best
+
+
 def machine_description() -> str:
-    """Cores, CPU model, OS and Python of this machine, in one line."""
+    """Cores, CPU model, OS and Python of this machine, its speed now (:func:`reference_loop_ms`) and its load,
+    in one line."""
     model = ""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -98,6 +121,7 @@ def machine_description() -> str:
         pass
     parts = [f"{os.cpu_count()} cores"] + ([model] if model else [])
     parts.append(f"{platform.system()} {platform.machine()}, Python {platform.python_version()}")
+    parts.append(f"reference loop {reference_loop_ms():.1f} ms")
     try:
         load = os.getloadavg()
         parts.append(f"load average {load[0]:.2f} at the end")

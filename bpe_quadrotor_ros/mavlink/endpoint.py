@@ -153,9 +153,12 @@ class _UdpTransport:
         self._sock.setblocking(False)
 
     def recv(self, timeout_s: float) -> bytes:
-        r, _, _ = select.select([self._sock], [], [], timeout_s)
-        if not r:
-            return b""
+        # The socket is non-blocking: without a timeout (a driven link draining what arrived) one recvfrom is
+        # enough, where select + recvfrom are two system calls per datagram.
+        if timeout_s > 0.0:
+            r, _, _ = select.select([self._sock], [], [], timeout_s)
+            if not r:
+                return b""
         try:
             data, addr = self._sock.recvfrom(65535)
         except (BlockingIOError, ConnectionRefusedError):

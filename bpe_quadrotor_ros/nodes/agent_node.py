@@ -253,7 +253,7 @@ class AgentNode(Node):
         log_line: Callable[[str], None] = lambda line: self.get_logger().info(f"link: {line}")  # noqa: E731
         if bool(self.get_parameter("use_sim_time").value):
             # Simulated time: the link's heartbeat-alive, command and offboard-stream timeouts run on ROS time too.
-            self._link = link_factory(p, self.agent, log_line, clock=self._now)  # type: ignore[call-arg]
+            self._link = link_factory(p, self.agent, log_line, clock=self._now)
         else:
             self._link = link_factory(p, self.agent, log_line)
         self._link.start()

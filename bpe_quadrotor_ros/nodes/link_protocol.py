@@ -66,7 +66,12 @@ class VehicleLinkLike(Protocol):
     def set_mode(self, name: str) -> PendingLike: ...
 
 
-LinkFactory = Callable[[NodeParams, AgentConfig, Callable[[str], None]], VehicleLinkLike]
+class LinkFactory(Protocol):
+    """Builds a node's vehicle link (:func:`default_link_factory`; tests give fakes). With ``clock`` (simulated
+    time), the node drives the link from its tick on that clock (``service()``)."""
+
+    def __call__(self, params: NodeParams, agent: AgentConfig, log: Callable[[str], None], *,
+                 clock: Callable[[], float] | None = None) -> VehicleLinkLike: ...
 
 
 def default_link_factory(params: NodeParams, agent: AgentConfig, log: Callable[[str], None],
