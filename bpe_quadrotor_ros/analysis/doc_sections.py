@@ -94,9 +94,9 @@ REFERENCE_LOOP_N = 200_000  # iterations of :func:`reference_loop_ms`'s loop
 def reference_loop_ms(rounds: int = 5) -> float:
     """CPU time [ms] of a fixed pure-Python loop, best of ``rounds``: how fast this machine runs Python now.
 
-    On a shared virtual machine the same code costs up to twice as much CPU in one hour as in another (the host's
-    other tenants, its clock); a section's figures compare with another section's in the ratio of their reference
-    loops, not as they stand.
+    On a shared virtual machine the same code may cost twice as much CPU in one minute as in the next (the host's
+    other tenants): the figure tells a reader of a measurement section which speed the machine had when it was
+    written.
     """
     best = math.inf
     for _ in range(rounds):
