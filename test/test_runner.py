@@ -26,9 +26,11 @@ from fakes import fake_config
 from harness import Allocator, Reaper, wait_for
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.fly_cli import child_environment
 from bpe_quadrotor_ros.flight.launch_plan import (
     EXECUTABLE_MODULES,
     LaunchPlan,
+    flight_dds,
     flight_environment,
     isolation_env,
     plan_formation,
@@ -329,3 +331,37 @@ def test_flight_processes_have_no_shared_memory_transport(ros_domain: int) -> No
     localhost = threads(dict(os.environ, ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                              FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
     assert any(n.startswith("dds.shm") for n in localhost), localhost  # what the profile is for
+
+
+# fly's own participants (its domain check, its monitor and recorder), made inside launch_plan.flight_dds in a
+# process whose environment says otherwise.
+_OWN_THREADS = """
+import os, rclpy
+from rclpy.context import Context
+from bpe_quadrotor_ros.flight.launch_plan import flight_dds
+before = dict(os.environ)
+context = Context()
+with flight_dds():
+    rclpy.init(context=context)
+    node = rclpy.create_node("monitor_probe", context=context)
+assert dict(os.environ) == before, "flight_dds left the environment changed"
+names = sorted(open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
+print(" ".join(names))
+node.destroy_node()
+rclpy.shutdown(context=context)
+"""
+
+
+def test_fly_s_own_participants_take_the_flight_profile(ros_domain: int) -> None:
+    """With rmw_fastrtps's localhost set-up fly's monitor kept the system's 212 kB UDP receive buffer and dropped
+    motion capture of a 100-vehicle fleet: inside ``flight_dds`` it is made as the children are (UDP only, the
+    profile's buffers), whatever the process inherited, and the environment is given back after the block."""
+    env = dict(child_environment(), ROS_DOMAIN_ID=str(ros_domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_LOCALHOST_ONLY="1")
+    run = subprocess.run([sys.executable, "-c", _OWN_THREADS], env=env, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr[-800:]
+    names = run.stdout.split()
+    assert any(n.startswith("dds.udp") for n in names) and not any(n.startswith("dds.shm") for n in names), names
+    with pytest.raises(ConfigError, match="dds"):
+        with flight_dds("carrier-pigeon"):
+            pass

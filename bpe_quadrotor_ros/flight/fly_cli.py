@@ -400,7 +400,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     from bpe_quadrotor_ros.flight.domain_check import busy_reason, formation_topics
 
-    busy = formation_topics(iso.domain_id)
+    busy = formation_topics(iso.domain_id, dds=args.dds)
     if busy:
         iso.release()
         print(f"fly: {busy_reason(iso.domain_id, busy)}", file=sys.stderr)
@@ -441,7 +441,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             metadata={"config": str(path), "duration_s": str(plan.duration_s),
                                       "domain_id": str(plan.domain_id), "port_offset": str(plan.port_offset)},
                             live=live, formation_key=formation_key_of(key_path), record_every=args.record_every,
-                            watch_clock=plan.clock == CLOCK_LOCKSTEP)
+                            watch_clock=plan.clock == CLOCK_LOCKSTEP, dds=args.dds)
     group = ProcessGroup(out / "logs")
     cpu = CpuSampler()
     try:

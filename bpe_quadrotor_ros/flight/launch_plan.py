@@ -21,7 +21,9 @@ ports of every vehicle (``mavlink/px4.py: sitl_ports``).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+import os
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -268,6 +270,33 @@ def flight_environment(base: Mapping[str, str], env: Iterable[tuple[str, str]]) 
     out = {k: v for k, v in base.items() if k not in DDS_OVERRIDDEN}
     out.update(env)
     return out
+
+
+@contextmanager
+def flight_dds(dds: str = DDS_UDP) -> Iterator[None]:
+    """Within the block, participants that this process makes get a flight's DDS set-up (``dds``, as its children
+    get from :func:`isolation_env`); the environment is restored after it.
+
+    For fly's own participants (its domain check, its monitor and recorder): with rmw_fastrtps's localhost defaults
+    the monitor's UDP socket kept the system's 212 kB receive buffer, and in a 100-vehicle lockstep flight it dropped
+    thousands of the fleet's motion-capture datagrams (``ss -uamp``: its socket's drop counter), so the recording
+    and the report made from it lost samples. Fast DDS reads the profile file once per process, at its first
+    participant: make that one inside this block.
+    """
+    if dds not in _DDS_ENVS:
+        raise ConfigError(f"dds: must be one of {', '.join(DDS_CHOICES)}, got {dds!r}")
+    saved = {k: os.environ.get(k) for k in (*DDS_OVERRIDDEN, *(k for k, _ in _DDS_ENVS[dds]))}
+    try:
+        for k in DDS_OVERRIDDEN:
+            os.environ.pop(k, None)
+        os.environ.update(dict(_DDS_ENVS[dds]))
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def isolation_env(domain_id: int, dds: str = DDS_UDP) -> tuple[tuple[str, str], ...]:

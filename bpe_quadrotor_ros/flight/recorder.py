@@ -37,6 +37,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
+from bpe_quadrotor_ros.flight.launch_plan import DDS_UDP, flight_dds
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
@@ -430,6 +431,7 @@ class FlightMonitor:
             ``close``; more than the clock owner is a named warning on the console and in
             :attr:`second_publishers` (the controllers take every ``/clock`` sample, and one served between two
             real ones may leave no trace in the flight).
+        dds: the flight's DDS set-up (``launch_plan.flight_dds``), which this participant takes too.
         console: where the link-health lines go (from the polling thread), one line each.
         live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
             the caller closes it.
@@ -442,7 +444,7 @@ class FlightMonitor:
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
                  *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print,
                  live: Sink | None = None, formation_key: bytes | None = None, record_every: int = 1,
-                 watch_clock: bool = False) -> None:
+                 watch_clock: bool = False, dds: str = DDS_UDP) -> None:
         import rclpy
         from bpe_quadrotor_interfaces.msg import FormationLand
         from rclpy.context import Context
@@ -452,9 +454,6 @@ class FlightMonitor:
         from bpe_quadrotor_ros.ros.auth import FormationAuth
         from bpe_quadrotor_ros.ros.io import LATCHED_QOS, topic_for
 
-        # Localhost discovery (read when the participant is made). The children are UDP-only (launch_plan.DDS_ENV),
-        # so this participant's traffic with them is UDP too: a killed child holds no shared memory of this process.
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.ids = list(ids)
         self._console = console
         self.phases: dict[int, str] = {}
@@ -467,10 +466,13 @@ class FlightMonitor:
         self.second_publishers: list[str] = []  # warnings of the /clock watch, in order
         self._period_s = float(poll_period_s)
         self._context = Context()
-        # The runner owns SIGINT (it lands the vehicles first): rclpy must not install its handler.
-        rclpy.init(context=self._context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        # Nothing spins this node, so parameter services would never answer (``ros2 param`` would hang on it).
-        self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
+        # The children's DDS set-up (read when the participant is made): UDP only, as they have, with the profile's
+        # socket buffers, so that this participant takes every motion-capture burst a large fleet sends.
+        with flight_dds(dds):
+            # The runner owns SIGINT (it lands the vehicles first): rclpy must not install its handler.
+            rclpy.init(context=self._context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+            # Nothing spins this node, so parameter services would never answer (``ros2 param`` would hang on it).
+            self.node = rclpy.create_node("fly_monitor", context=self._context, start_parameter_services=False)
         self.sink = McapSink(out, metadata)
         sink: Sink = self.sink if live is None else TeeSink(self.sink, live)
         self.recorder = FlightRecorder(self.node, sink, mocap_topics(self.ids), poll_period_s=None,
