@@ -365,3 +365,9 @@ def test_fly_s_own_participants_take_the_flight_profile(ros_domain: int) -> None
     with pytest.raises(ConfigError, match="dds"):
         with flight_dds("carrier-pigeon"):
             pass
+    # None: a process that made participants before (the profile can no longer apply): localhost, as rmw sets it up.
+    before = dict(os.environ)
+    with flight_dds(None):
+        assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        assert "FASTRTPS_DEFAULT_PROFILES_FILE" not in os.environ
+    assert dict(os.environ) == before

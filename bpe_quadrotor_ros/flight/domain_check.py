@@ -16,7 +16,7 @@ import time
 import rclpy
 from rclpy.context import Context
 
-from bpe_quadrotor_ros.flight.launch_plan import DDS_UDP, flight_dds
+from bpe_quadrotor_ros.flight.launch_plan import flight_dds
 
 DISCOVERY_S = 3.2  # [s, wall] how long the graph is watched: past one Fast DDS participant announcement period
 # (3 s), since a loaded machine can miss the first announcements and then discovers a peer only at the next
@@ -25,12 +25,13 @@ ENDPOINTS_S = 3.0  # [s, wall] more, once another node is seen: its topics come 
 FORMATION_TOPIC = re.compile(r"^/(formation/.*|clock|lockstep/.*|vehicle\d+/(state|mocap/.*|control/terms))$")
 
 
-def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S, dds: str = DDS_UDP) -> list[str]:
+def formation_topics(domain_id: int, wait_s: float = DISCOVERY_S, dds: str | None = None) -> list[str]:
     """The formation topics that some participant of ``domain_id`` has, seen within ``wait_s`` [s] (sorted).
 
     A node seen without topics gets :data:`ENDPOINTS_S` more (DDS announces a participant before its endpoints, and
     a loaded machine can take seconds between the two). Returns early once a topic is seen. Never raises: a domain
     that cannot be joined gives an empty list (the flight then fails at its own start with the middleware's reason).
+    ``dds``: as for ``launch_plan.flight_dds`` (fly passes its flight's, before any other participant of its own).
     """
     # Discover as the flight's processes will (``launch_plan.flight_dds``, read when the participant is made; fly's
     # monitor takes the same): a formation they cannot reach is none of theirs, and localhost peers are found at

@@ -273,7 +273,7 @@ def flight_environment(base: Mapping[str, str], env: Iterable[tuple[str, str]]) 
 
 
 @contextmanager
-def flight_dds(dds: str = DDS_UDP) -> Iterator[None]:
+def flight_dds(dds: str | None = DDS_UDP) -> Iterator[None]:
     """Within the block, participants that this process makes get a flight's DDS set-up (``dds``, as its children
     get from :func:`isolation_env`); the environment is restored after it.
 
@@ -281,15 +281,18 @@ def flight_dds(dds: str = DDS_UDP) -> Iterator[None]:
     the monitor's UDP socket kept the system's 212 kB receive buffer, and in a 100-vehicle lockstep flight it dropped
     thousands of the fleet's motion-capture datagrams (``ss -uamp``: its socket's drop counter), so the recording
     and the report made from it lost samples. Fast DDS reads the profile file once per process, at its first
-    participant: make that one inside this block.
+    participant: make that one inside this block. In a process that made participants before, the profile no longer
+    takes effect and ``SYSTEM_DEFAULT`` would give Fast DDS's built-in transports on every interface: there pass
+    ``dds=None``, rmw_fastrtps's localhost set-up (this host only, the system's socket buffers).
     """
-    if dds not in _DDS_ENVS:
+    if dds is not None and dds not in _DDS_ENVS:
         raise ConfigError(f"dds: must be one of {', '.join(DDS_CHOICES)}, got {dds!r}")
-    saved = {k: os.environ.get(k) for k in (*DDS_OVERRIDDEN, *(k for k, _ in _DDS_ENVS[dds]))}
+    env = _DDS_ENVS[dds] if dds is not None else (("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),)
+    saved = {k: os.environ.get(k) for k in (*DDS_OVERRIDDEN, *(k for k, _ in env))}
     try:
         for k in DDS_OVERRIDDEN:
             os.environ.pop(k, None)
-        os.environ.update(dict(_DDS_ENVS[dds]))
+        os.environ.update(dict(env))
         yield
     finally:
         for k, v in saved.items():

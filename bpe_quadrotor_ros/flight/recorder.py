@@ -37,7 +37,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from bpe_quadrotor_ros.errors import ConfigError
-from bpe_quadrotor_ros.flight.launch_plan import DDS_UDP, flight_dds
+from bpe_quadrotor_ros.flight.launch_plan import flight_dds
 from bpe_quadrotor_ros.ros.marker_scene import MARKERS_TOPIC
 from bpe_quadrotor_ros.ros.polled import PolledGroup, take_all
 
@@ -431,7 +431,8 @@ class FlightMonitor:
             ``close``; more than the clock owner is a named warning on the console and in
             :attr:`second_publishers` (the controllers take every ``/clock`` sample, and one served between two
             real ones may leave no trace in the flight).
-        dds: the flight's DDS set-up (``launch_plan.flight_dds``), which this participant takes too.
+        dds: the flight's DDS set-up, which this participant takes too (``launch_plan.flight_dds``; fly, whose
+            domain check made the process's first participant under it); None: rmw_fastrtps's localhost one.
         console: where the link-health lines go (from the polling thread), one line each.
         live: a second sink that gets every recorded message too (``fly --live``: ``flight.live.LiveView``);
             the caller closes it.
@@ -444,7 +445,7 @@ class FlightMonitor:
     def __init__(self, out: Path, ids: Sequence[int], domain_id: int, metadata: dict[str, str] | None = None,
                  *, poll_period_s: float = POLL_PERIOD_S, console: Callable[[str], None] = print,
                  live: Sink | None = None, formation_key: bytes | None = None, record_every: int = 1,
-                 watch_clock: bool = False, dds: str = DDS_UDP) -> None:
+                 watch_clock: bool = False, dds: str | None = None) -> None:
         import rclpy
         from bpe_quadrotor_interfaces.msg import FormationLand
         from rclpy.context import Context
